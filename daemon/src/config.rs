@@ -1,0 +1,635 @@
+//! The RON configuration (DESIGN.md "Configuration"): parsed into raw serde structs that
+//! refuse unknown keys, then validated into [`Config`] with typed units. Errors name the
+//! file, the line and column, the key, the value and the reason.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use serde::Deserialize;
+
+use crate::core::control_law::Interaction;
+use crate::core::gain::Gain;
+use crate::core::homography::HomographyOptions;
+use crate::core::step::{ControllerConfig, Law};
+use crate::core::visibility_gain::Visibility;
+use crate::core::{Intrinsics, PointSet, MAX_POINTS};
+use crate::safety::SafetyLimits;
+
+// ---------------------------------------------------------------- raw (close to the file)
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    camera: RawCamera,
+    target: RawTarget,
+    law: RawLaw,
+    safety: RawSafety,
+    #[serde(default)]
+    run: RawRun,
+    #[serde(default)]
+    services: RawServices,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCamera {
+    fx: f64,
+    fy: f64,
+    #[serde(default)]
+    skew: f64,
+    cx: f64,
+    cy: f64,
+    width: u32,
+    height: u32,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTarget {
+    desired: Vec<(f64, f64)>,
+    reference_point: usize,
+    #[serde(default)]
+    plane_points: Option<[usize; 3]>,
+    d_star: f64,
+    #[serde(default)]
+    normal_star: Option<(f64, f64, f64)>,
+}
+
+/// Gain schedule as written in the file.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub enum RawGain {
+    /// λ constant.
+    Constant(f64),
+    /// Adaptive λ (see [`Gain::Adaptive`]).
+    Adaptive {
+        /// λ(0).
+        at_zero: f64,
+        /// λ(∞).
+        at_infinity: f64,
+        /// −dλ/dx at 0.
+        slope_at_zero: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawVisibility {
+    #[serde(default)]
+    u_bounds: Option<(f64, f64)>,
+    #[serde(default)]
+    v_bounds: Option<(f64, f64)>,
+    #[serde(default)]
+    depth_bounds: Option<(f64, f64)>,
+    #[serde(default = "one")]
+    m: f64,
+    #[serde(default = "one")]
+    n: f64,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// Which law the daemon runs (an extension of DESIGN.md's `law` section).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+pub enum Scheme {
+    /// 2½D visual servoing (the product).
+    #[default]
+    TwoAndAHalfD,
+    /// 2D servoing with L(s*, Z*).
+    ImageBasedDesired,
+    /// 2D servoing with L(s, Ẑ).
+    ImageBasedCurrent,
+    /// 3D servoing on the homography's R, t/d*.
+    PositionBased,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHomography {
+    #[serde(default = "default_refine")]
+    refine_iterations: u32,
+    #[serde(default = "default_outlier")]
+    outlier_threshold_px: f64,
+    #[serde(default = "default_max_outliers")]
+    max_outliers: usize,
+}
+
+fn default_refine() -> u32 {
+    HomographyOptions::default().refine_iterations
+}
+fn default_outlier() -> f64 {
+    HomographyOptions::default().outlier_threshold_px
+}
+fn default_max_outliers() -> usize {
+    HomographyOptions::default().max_outliers
+}
+
+impl Default for RawHomography {
+    fn default() -> Self {
+        Self { refine_iterations: default_refine(), outlier_threshold_px: default_outlier(), max_outliers: default_max_outliers() }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLaw {
+    gain: RawGain,
+    #[serde(default)]
+    visibility: Option<RawVisibility>,
+    #[serde(default = "default_tolerance")]
+    converged_tolerance: f64,
+    #[serde(default)]
+    scheme: Scheme,
+    #[serde(default)]
+    homography: RawHomography,
+}
+
+fn default_tolerance() -> f64 {
+    1e-4
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSafety {
+    frame_timeout_ms: f64,
+    stop_time_ms: f64,
+    max_linear: f64,
+    max_angular: f64,
+    #[serde(default)]
+    max_linear_norm: Option<f64>,
+    #[serde(default)]
+    max_angular_norm: Option<f64>,
+    #[serde(default)]
+    max_linear_accel: Option<f64>,
+    #[serde(default)]
+    max_angular_accel: Option<f64>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRun {
+    #[serde(default = "default_rate")]
+    rate_hz: f64,
+    #[serde(default)]
+    cpu: Option<usize>,
+    #[serde(default)]
+    fifo_priority: Option<i32>,
+    #[serde(default = "yes")]
+    lock_memory: bool,
+}
+
+fn default_rate() -> f64 {
+    1000.0
+}
+fn yes() -> bool {
+    true
+}
+
+impl Default for RawRun {
+    fn default() -> Self {
+        Self { rate_hz: default_rate(), cpu: None, fifo_priority: None, lock_memory: true }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawServices {
+    #[serde(default = "default_frames")]
+    frames: String,
+    #[serde(default = "default_commands")]
+    commands: String,
+    #[serde(default = "default_status")]
+    status: String,
+}
+
+fn default_frames() -> String {
+    "servo/frames".into()
+}
+fn default_commands() -> String {
+    "robot/command".into()
+}
+fn default_status() -> String {
+    "servo/status".into()
+}
+
+impl Default for RawServices {
+    fn default() -> Self {
+        Self { frames: default_frames(), commands: default_commands(), status: default_status() }
+    }
+}
+
+// ---------------------------------------------------------------- validated
+
+/// Real-time settings of the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunConfig {
+    /// Loop rate, Hz.
+    pub rate_hz: f64,
+    /// Loop period, ns.
+    pub period_ns: u64,
+    /// Core to pin the loop to.
+    pub cpu: Option<usize>,
+    /// SCHED_FIFO priority (1–99).
+    pub fifo_priority: Option<i32>,
+    /// mlockall before the loop.
+    pub lock_memory: bool,
+}
+
+/// iceoryx2 service names.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Services {
+    /// Frames in.
+    pub frames: String,
+    /// Commands out.
+    pub commands: String,
+    /// Status out.
+    pub status: String,
+}
+
+/// A validated configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// Image width and height, pixels.
+    pub image_size: (u32, u32),
+    /// What the control core needs.
+    pub controller: ControllerConfig,
+    /// The scheme as configured.
+    pub scheme: Scheme,
+    /// ‖e‖ below which the status is `converged`.
+    pub converged_tolerance: f64,
+    /// Watchdog and limits.
+    pub safety: SafetyLimits,
+    /// Loop settings.
+    pub run: RunConfig,
+    /// Service names.
+    pub services: Services,
+    /// FNV-1a hash of the file's bytes, reported in Status.
+    pub hash: u64,
+}
+
+/// A refused configuration.
+#[derive(Debug)]
+pub enum ConfigError {
+    /// The file could not be read.
+    Io {
+        /// File.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// RON syntax or shape error.
+    Parse {
+        /// File.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        col: usize,
+        /// What the parser said.
+        message: String,
+    },
+    /// A value outside its domain.
+    Invalid {
+        /// File.
+        path: PathBuf,
+        /// Where the key is written, when it could be found.
+        position: Option<(usize, usize)>,
+        /// Dotted key (`safety.max_linear`).
+        key: String,
+        /// The value as read.
+        value: String,
+        /// Why it is refused.
+        reason: String,
+    },
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConfigError::Io { path, source } => write!(f, "{}: {source}", path.display()),
+            ConfigError::Parse { path, line, col, message } => write!(f, "{}:{line}:{col}: {message}", path.display()),
+            ConfigError::Invalid { path, position, key, value, reason } => {
+                match position {
+                    Some((l, c)) => write!(f, "{}:{l}:{c}: ", path.display())?,
+                    None => write!(f, "{}: ", path.display())?,
+                }
+                write!(f, "`{key}` = {value}: {reason}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Position (1-based line, column) of a dotted key in RON text, found by searching each
+/// segment `name:` after the previous one. Best effort, for error messages only.
+fn locate(text: &str, key: &str) -> Option<(usize, usize)> {
+    let mut from = 0;
+    for seg in key.split('.') {
+        let seg = seg.split('[').next().unwrap_or(seg);
+        let mut hit = None;
+        let mut search = from;
+        while let Some(i) = text[search..].find(seg) {
+            let at = search + i;
+            let before_ok = at == 0 || !text.as_bytes()[at - 1].is_ascii_alphanumeric() && text.as_bytes()[at - 1] != b'_';
+            let rest = text[at + seg.len()..].trim_start();
+            if before_ok && rest.starts_with(':') {
+                hit = Some(at);
+                break;
+            }
+            search = at + seg.len();
+        }
+        from = hit?;
+    }
+    let line = text[..from].matches('\n').count() + 1;
+    let col = from - text[..from].rfind('\n').map_or(0, |i| i + 1) + 1;
+    Some((line, col))
+}
+
+struct Checker<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Checker<'_> {
+    fn fail(&self, key: &str, value: impl fmt::Debug, reason: &str) -> ConfigError {
+        ConfigError::Invalid {
+            path: self.path.to_path_buf(),
+            position: locate(self.text, key),
+            key: key.to_string(),
+            value: format!("{value:?}"),
+            reason: reason.to_string(),
+        }
+    }
+
+    fn positive(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() && v > 0.0 {
+            Ok(v)
+        } else {
+            Err(self.fail(key, v, "must be finite and > 0"))
+        }
+    }
+
+    fn finite(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
+        if v.is_finite() {
+            Ok(v)
+        } else {
+            Err(self.fail(key, v, "must be finite"))
+        }
+    }
+
+    fn interval(&self, key: &str, (a, b): (f64, f64)) -> Result<(f64, f64), ConfigError> {
+        if a.is_finite() && b.is_finite() && a < b {
+            Ok((a, b))
+        } else {
+            Err(self.fail(key, (a, b), "must be a finite interval (min, max) with min < max"))
+        }
+    }
+}
+
+/// Parses and validates RON text; `path` is used in messages.
+pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
+    let raw: RawConfig = ron::from_str(text).map_err(|e| ConfigError::Parse {
+        path: path.to_path_buf(),
+        line: e.span.start.line,
+        col: e.span.start.col,
+        message: e.code.to_string(),
+    })?;
+    let c = Checker { path, text };
+
+    let cam = &raw.camera;
+    let camera = Intrinsics {
+        fx: c.positive("camera.fx", cam.fx)?,
+        fy: c.positive("camera.fy", cam.fy)?,
+        skew: c.finite("camera.skew", cam.skew)?,
+        cx: c.finite("camera.cx", cam.cx)?,
+        cy: c.finite("camera.cy", cam.cy)?,
+    };
+    if cam.width == 0 {
+        return Err(c.fail("camera.width", cam.width, "must be > 0"));
+    }
+    if cam.height == 0 {
+        return Err(c.fail("camera.height", cam.height, "must be > 0"));
+    }
+
+    let t = &raw.target;
+    if !(4..=MAX_POINTS).contains(&t.desired.len()) {
+        return Err(c.fail("target.desired", t.desired.len(), "needs between 4 and 64 points"));
+    }
+    for (i, p) in t.desired.iter().enumerate() {
+        if !(p.0.is_finite() && p.1.is_finite()) {
+            return Err(c.fail("target.desired", (i, p), "every desired point must be finite"));
+        }
+    }
+    if t.reference_point >= t.desired.len() {
+        return Err(c.fail("target.reference_point", t.reference_point, "must index a desired point"));
+    }
+    if let Some(pp) = t.plane_points {
+        return Err(c.fail(
+            "target.plane_points",
+            pp,
+            "non-planar targets (virtual plane through 3 points) are not supported by this build; use None for a planar target",
+        ));
+    }
+    let d_star = c.positive("target.d_star", t.d_star)?;
+    let normal_star_prior = match t.normal_star {
+        None => None,
+        Some(n) => {
+            let v = Vector3::new(n.0, n.1, n.2);
+            if !(v.iter().all(|x| x.is_finite()) && v.norm() > 1e-9) {
+                return Err(c.fail("target.normal_star", n, "must be a finite non-zero vector"));
+            }
+            Some(v.normalize())
+        }
+    };
+    let pts: Vec<[f64; 2]> = t.desired.iter().map(|p| [p.0, p.1]).collect();
+    let desired_px = PointSet::from_slice(&pts);
+
+    let l = &raw.law;
+    let gain = match l.gain {
+        RawGain::Constant(g) => Gain::Constant(c.positive("law.gain", g)?),
+        RawGain::Adaptive { at_zero, at_infinity, slope_at_zero } => {
+            let g0 = c.positive("law.gain.at_zero", at_zero)?;
+            let gi = c.positive("law.gain.at_infinity", at_infinity)?;
+            let s = c.finite("law.gain.slope_at_zero", slope_at_zero)?;
+            if !(s >= 0.0) {
+                return Err(c.fail("law.gain.slope_at_zero", s, "must be >= 0"));
+            }
+            if !(g0 >= gi) {
+                return Err(c.fail("law.gain.at_zero", g0, "must be >= at_infinity (the gain rises as the error falls)"));
+            }
+            Gain::Adaptive { at_zero: g0, at_infinity: gi, slope_at_zero: s }
+        }
+    };
+    let visibility = match l.visibility {
+        None => None,
+        Some(v) => Some(Visibility {
+            u_bounds: c.interval("law.visibility.u_bounds", v.u_bounds.unwrap_or((0.0, cam.width as f64)))?,
+            v_bounds: c.interval("law.visibility.v_bounds", v.v_bounds.unwrap_or((0.0, cam.height as f64)))?,
+            depth_bounds: match v.depth_bounds {
+                Some(b) => Some(c.interval("law.visibility.depth_bounds", b)?),
+                None => None,
+            },
+            m: c.positive("law.visibility.m", v.m)?,
+            n: c.positive("law.visibility.n", v.n)?,
+        }),
+    };
+    let converged_tolerance = c.positive("law.converged_tolerance", l.converged_tolerance)?;
+    let h = l.homography;
+    if !(1.0..=1e4).contains(&h.outlier_threshold_px) {
+        return Err(c.fail("law.homography.outlier_threshold_px", h.outlier_threshold_px, "must be in [1, 1e4] pixels"));
+    }
+    if h.refine_iterations > 50 {
+        return Err(c.fail("law.homography.refine_iterations", h.refine_iterations, "must be <= 50"));
+    }
+    let homography = HomographyOptions {
+        refine_iterations: h.refine_iterations,
+        outlier_threshold_px: h.outlier_threshold_px,
+        max_outliers: h.max_outliers,
+    };
+    let law = match l.scheme {
+        Scheme::TwoAndAHalfD => Law::TwoAndAHalfD,
+        Scheme::ImageBasedDesired => Law::ImageBased(Interaction::Desired),
+        Scheme::ImageBasedCurrent => Law::ImageBased(Interaction::Current),
+        Scheme::PositionBased => Law::PositionBased,
+    };
+
+    let s = &raw.safety;
+    let opt_pos = |key: &str, v: Option<f64>| -> Result<Option<f64>, ConfigError> {
+        match v {
+            None => Ok(None),
+            Some(x) => Ok(Some(c.positive(key, x)?)),
+        }
+    };
+    let ms_to_ns = |ms: f64| (ms * 1e6).round() as u64;
+    let safety = SafetyLimits {
+        frame_timeout_ns: ms_to_ns(c.positive("safety.frame_timeout_ms", s.frame_timeout_ms)?),
+        stop_time_ns: ms_to_ns(c.positive("safety.stop_time_ms", s.stop_time_ms)?),
+        max_linear: c.positive("safety.max_linear", s.max_linear)?,
+        max_angular: c.positive("safety.max_angular", s.max_angular)?,
+        max_linear_norm: opt_pos("safety.max_linear_norm", s.max_linear_norm)?,
+        max_angular_norm: opt_pos("safety.max_angular_norm", s.max_angular_norm)?,
+        max_linear_accel: opt_pos("safety.max_linear_accel", s.max_linear_accel)?,
+        max_angular_accel: opt_pos("safety.max_angular_accel", s.max_angular_accel)?,
+    };
+
+    let r = &raw.run;
+    if !(1.0..=100_000.0).contains(&r.rate_hz) {
+        return Err(c.fail("run.rate_hz", r.rate_hz, "must be in [1, 100000] Hz"));
+    }
+    if let Some(p) = r.fifo_priority {
+        if !(1..=99).contains(&p) {
+            return Err(c.fail("run.fifo_priority", p, "must be in 1..=99"));
+        }
+    }
+    let run = RunConfig {
+        rate_hz: r.rate_hz,
+        period_ns: (1e9 / r.rate_hz).round() as u64,
+        cpu: r.cpu,
+        fifo_priority: r.fifo_priority,
+        lock_memory: r.lock_memory,
+    };
+    let sv = &raw.services;
+    for (key, name) in [("services.frames", &sv.frames), ("services.commands", &sv.commands), ("services.status", &sv.status)] {
+        if name.is_empty() || name.len() > 200 {
+            return Err(c.fail(key, name, "must be a non-empty service name of at most 200 bytes"));
+        }
+    }
+    let services = Services { frames: sv.frames.clone(), commands: sv.commands.clone(), status: sv.status.clone() };
+
+    let controller = ControllerConfig {
+        camera,
+        desired_px,
+        reference_point: t.reference_point,
+        d_hat_star: d_star,
+        normal_star_prior,
+        gain,
+        visibility,
+        homography,
+        law,
+    };
+    Ok(Config {
+        image_size: (cam.width, cam.height),
+        controller,
+        scheme: l.scheme,
+        converged_tolerance,
+        safety,
+        run,
+        services,
+        hash: fnv1a(text.as_bytes()),
+    })
+}
+
+/// Reads and validates a configuration file.
+pub fn load(path: &Path) -> Result<Config, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
+    parse(&text, path)
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+impl fmt::Display for Config {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let c = &self.controller;
+        writeln!(f, "camera: fx={} fy={} skew={} cx={} cy={} size={}x{}", c.camera.fx, c.camera.fy, c.camera.skew, c.camera.cx, c.camera.cy, self.image_size.0, self.image_size.1)?;
+        writeln!(f, "target: {} desired points, reference point {}, d*={} m, n* prior {:?}", c.desired_px.len, c.reference_point, c.d_hat_star, c.normal_star_prior.map(|v| (v.x, v.y, v.z)))?;
+        writeln!(f, "law: {:?}, gain {:?}, visibility {:?}, converged below {}", self.scheme, c.gain, c.visibility, self.converged_tolerance)?;
+        writeln!(f, "homography: {:?}", c.homography)?;
+        writeln!(f, "safety: {:?}", self.safety)?;
+        writeln!(f, "run: {:?}", self.run)?;
+        writeln!(f, "services: frames={:?} commands={:?} status={:?}", self.services.frames, self.services.commands, self.services.status)?;
+        write!(f, "hash: {:016x}", self.hash)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    pub(crate) const EXAMPLE: &str = include_str!("../../deploy/servod.ron");
+
+    #[test]
+    fn the_shipped_example_is_valid() {
+        let c = parse(EXAMPLE, Path::new("servod.ron")).unwrap();
+        assert_eq!(c.controller.desired_px.len, 4);
+        assert_eq!(c.safety.frame_timeout_ns, 100_000_000);
+        assert_eq!(c.run.period_ns, 1_000_000);
+    }
+
+    #[test]
+    fn an_unknown_key_is_refused_with_its_position() {
+        let text = EXAMPLE.replace("max_linear: 0.25", "max_linaer: 0.25");
+        let e = parse(&text, Path::new("x.ron")).unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, ConfigError::Parse { .. }), "{msg}");
+        assert!(msg.contains("max_linaer"), "{msg}");
+    }
+
+    #[test]
+    fn a_negative_limit_is_refused_naming_key_and_line() {
+        let text = EXAMPLE.replace("max_angular: 0.8", "max_angular: -0.8");
+        let e = parse(&text, Path::new("x.ron")).unwrap_err();
+        let line = text.lines().position(|l| l.contains("max_angular: -0.8")).unwrap() + 1;
+        let msg = e.to_string();
+        assert!(msg.contains("safety.max_angular") && msg.contains("-0.8"), "{msg}");
+        assert!(msg.starts_with(&format!("x.ron:{line}:")), "{msg}");
+    }
+
+    #[test]
+    fn nan_values_fail_containment_checks() {
+        let text = EXAMPLE.replace("d_star: 0.5", "d_star: NaN");
+        assert!(parse(&text, Path::new("x.ron")).is_err());
+    }
+
+    #[test]
+    fn reference_point_out_of_range_is_refused() {
+        let text = EXAMPLE.replace("reference_point: 0", "reference_point: 4");
+        let msg = parse(&text, Path::new("x.ron")).unwrap_err().to_string();
+        assert!(msg.contains("target.reference_point"), "{msg}");
+    }
+}

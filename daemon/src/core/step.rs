@@ -1,0 +1,180 @@
+//! One control step from pixels to screw (DESIGN.md "One cycle", step 3), for the 2½D law
+//! and for the 2D and 3D laws that share its inputs.
+
+use nalgebra::Vector3;
+
+use super::camera::Intrinsics;
+use super::control_law::{image_based, position_based, two_and_a_half_d, Interaction};
+use super::decomposition::{candidates, select, DecompositionError, Selected};
+use super::gain::Gain;
+use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
+use super::points::{PointSet, MAX_POINTS};
+use super::task_function::{task_state, TaskError, TaskState};
+use super::visibility_gain::{Visibility, VisibilityFactors};
+use super::Screw;
+
+/// Which law turns the measurements into a screw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Law {
+    /// 2½D visual servoing, eq. (23) / (52).
+    TwoAndAHalfD,
+    /// 2D (image-based) servoing, Section III.
+    ImageBased(Interaction),
+    /// 3D (position-based) servoing on the homography's R and t/d*.
+    PositionBased,
+}
+
+/// Everything the step needs from the configuration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerConfig {
+    /// Â.
+    pub camera: Intrinsics,
+    /// Desired image points p*, pixels.
+    pub desired_px: PointSet,
+    /// Index of the reference point (on π).
+    pub reference_point: usize,
+    /// d̂*, metres.
+    pub d_hat_star: f64,
+    /// Optional prior on n* (unit, desired frame).
+    pub normal_star_prior: Option<Vector3<f64>>,
+    /// λ schedule.
+    pub gain: Gain,
+    /// D of eq. (53), or `None` for D = I.
+    pub visibility: Option<Visibility>,
+    /// Homography estimator tuning.
+    pub homography: HomographyOptions,
+    /// The law.
+    pub law: Law,
+}
+
+/// Why a frame gave no command. Each variant is a distinct, countable reason.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum StepError {
+    /// Fewer than 4 valid points.
+    #[error("fewer than 4 valid points")]
+    TooFewPoints,
+    /// The reference point is not in the frame.
+    #[error("reference point not seen")]
+    ReferencePointMissing,
+    /// A valid point has a non-finite coordinate.
+    #[error("non-finite point coordinate")]
+    NonFiniteInput,
+    /// Homography estimation failed.
+    #[error("homography: {0}")]
+    Homography(#[from] HomographyError),
+    /// Decomposition failed.
+    #[error("decomposition: {0}")]
+    Decomposition(#[from] DecompositionError),
+    /// The reconstruction puts the camera or the reference point behind π.
+    #[error("task function: {0}")]
+    Task(#[from] TaskError),
+    /// The law produced a non-finite screw.
+    #[error("the law produced a non-finite screw")]
+    NonFiniteOutput,
+}
+
+/// The result of one step and the quantities behind it (for status, logs and tests).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepOutput {
+    /// The unsaturated screw −λ L̂⁻¹ D e.
+    pub screw: Screw,
+    /// Task function e (eq. 19).
+    pub task: TaskState,
+    /// ‖e‖₂.
+    pub e_norm: f64,
+    /// λ used.
+    pub lambda: f64,
+    /// f_u, f_v, f_w of D (all 1 when D = I).
+    pub factors: VisibilityFactors,
+    /// Homography fit figures.
+    pub fit: HomographyFit,
+    /// The selected decomposition.
+    pub selected: Selected,
+}
+
+/// The control core with its only state: the previous n* (for continuity of the choice).
+#[derive(Debug, Clone)]
+pub struct Controller {
+    cfg: ControllerConfig,
+    desired_norm: PointSet,
+    previous_n_star: Option<Vector3<f64>>,
+}
+
+impl Controller {
+    /// Prepares the constant parts (the desired points normalized once, eq. 4).
+    pub fn new(cfg: ControllerConfig) -> Self {
+        let mut desired_norm = PointSet::default();
+        cfg.camera.normalize_set(&cfg.desired_px, &mut desired_norm);
+        Self { cfg, desired_norm, previous_n_star: None }
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+
+    /// Replaces gains and limits that may change at run time (reload), keeping the geometry.
+    pub fn set_gain(&mut self, gain: Gain, visibility: Option<Visibility>) {
+        self.cfg.gain = gain;
+        self.cfg.visibility = visibility;
+    }
+
+    /// Forgets the history (the previous n*).
+    pub fn reset(&mut self) {
+        self.previous_n_star = None;
+    }
+
+    /// One step from the current pixel points.
+    pub fn step(&mut self, current_px: &PointSet) -> Result<StepOutput, StepError> {
+        let cfg = &self.cfg;
+        let n = current_px.len.min(cfg.desired_px.len);
+        if (0..n).any(|i| current_px.is_valid(i) && !(current_px.xy[i].x.is_finite() && current_px.xy[i].y.is_finite())) {
+            return Err(StepError::NonFiniteInput);
+        }
+        if current_px.count_valid() < 4 {
+            return Err(StepError::TooFewPoints);
+        }
+        let k = cfg.reference_point;
+        if !current_px.is_valid(k) {
+            return Err(StepError::ReferencePointMissing);
+        }
+        // G (eq. 5 numerator) from pixels, then H = Â⁻¹ G Â.
+        let fit = estimate(&cfg.desired_px, current_px, &cfg.homography)?;
+        let h = cfg.camera.inverse_matrix() * fit.g * cfg.camera.matrix();
+        let mut current = PointSet::default();
+        cfg.camera.normalize_set(current_px, &mut current);
+        current.valid &= fit.inliers | (1 << k);
+        // Decomposition (eq. 6) and solution choice.
+        let cands = candidates(&h)?;
+        let selected = select(&cands, &self.desired_norm, &current, cfg.normal_star_prior, self.previous_n_star)?;
+        // Eqs. (7)–(9), (14), (19).
+        let task = task_state(&selected, current.xy[k], self.desired_norm.xy[k])?;
+        self.previous_n_star = Some(selected.solution.n_star);
+        let e_norm = task.e.norm();
+        let lambda = cfg.gain.value(e_norm);
+        let factors = match &cfg.visibility {
+            Some(v) => v.factors(current_px, task.rho1 * cfg.d_hat_star),
+            None => VisibilityFactors::ONE,
+        };
+        let screw = match cfg.law {
+            Law::TwoAndAHalfD => two_and_a_half_d(&task.e, task.m, task.rho1, cfg.d_hat_star, lambda, &factors.diagonal()),
+            Law::PositionBased => position_based(&selected.solution.r, &selected.solution.t_over_d, cfg.d_hat_star, lambda),
+            Law::ImageBased(interaction) => {
+                let s = &selected.solution;
+                let normal = s.r * s.n_star;
+                let mut depth = [0.0; MAX_POINTS];
+                for i in current.valid_indices() {
+                    // Ẑᵢ = ρ₁ᵢ d̂* with ρ₁ᵢ = r / nᵀmᵢ (eq. 8 applied to point i).
+                    depth[i] = selected.r / normal.dot(&current.homogeneous(i)) * cfg.d_hat_star;
+                }
+                image_based(&current, &self.desired_norm, interaction, &depth, cfg.d_hat_star, lambda)
+                    .ok_or(StepError::NonFiniteOutput)?
+            }
+        };
+        if !screw.iter().all(|v| v.is_finite()) {
+            return Err(StepError::NonFiniteOutput);
+        }
+        Ok(StepOutput { screw, task, e_norm, lambda, factors, fit, selected })
+    }
+}
+

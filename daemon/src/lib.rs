@@ -1,0 +1,20 @@
+//! servod — a real-time controller for the 2½D visual servoing of
+//! Malis, Chaumette and Boudet, "2 1/2 D Visual Servoing", IEEE T-RA 15(2), 1999.
+//!
+//! Layers, from the inside out:
+//! - [`core`]: the control law as pure, allocation-free functions of
+//!   (state, frame, configuration). No clock, no IPC, no logging.
+//! - [`config`]: the RON configuration, parsed then validated into typed units.
+//! - [`frame`]: validation of an incoming frame of tracked points.
+//! - [`safety`]: watchdog, direction-preserving saturation, acceleration limit, NaN guard.
+//! - [`pipeline`]: one cycle (validate → law → safety) shared by the live loop and replay.
+//! - [`replay`]: the offline CSV replay of DESIGN.md.
+#![warn(missing_docs)]
+
+pub mod config;
+pub mod core;
+pub mod frame;
+pub mod pipeline;
+pub mod replay;
+pub mod safety;
+pub mod status;

@@ -1,0 +1,202 @@
+//! One cycle of servod from a (possibly absent) frame to the command that goes to the robot:
+//! validation → control core → watchdog → saturation → acceleration limit → non-finite guard.
+//! The live loop and `servod replay` both drive this type, so they cannot fork; time is
+//! injected (`now_ns`), which is what makes replay deterministic.
+
+use crate::config::Config;
+use crate::core::{Controller, Screw, StepOutput};
+use crate::frame::{validate, Frame, FrameReject, FrameRules};
+use crate::safety::{limit_acceleration, ramp_factor, saturate, SafetyLimits};
+use crate::status::{Reason, StatusCode, REASON_COUNT};
+
+/// What the cycle sends.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    /// The screw, finite by construction.
+    pub screw: Screw,
+    /// Why the screw is what it is.
+    pub status: StatusCode,
+    /// ‖e‖ of the last valid frame (NaN before any).
+    pub e_norm: f64,
+    /// seq of the newest frame seen (0 before any).
+    pub frame_seq: u64,
+}
+
+/// Counters reported in Status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    /// Commands per [`StatusCode`].
+    pub status: [u64; 7],
+    /// Rejections per [`Reason::index`].
+    pub reasons: [u64; REASON_COUNT],
+    /// Frames offered to the pipeline.
+    pub frames_seen: u64,
+    /// Frames that produced a fresh screw.
+    pub frames_used: u64,
+    /// Sequence numbers skipped by the tracker (sum of gaps).
+    pub seq_gaps: u64,
+}
+
+/// The pipeline's state between cycles.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    controller: Controller,
+    rules: FrameRules,
+    limits: SafetyLimits,
+    tolerance: f64,
+    period_ns: u64,
+    /// Screw computed from the last valid frame (held between frames).
+    held: Screw,
+    /// Status of the last frame processed (what the held screw stands for).
+    frame_status: StatusCode,
+    last_valid_stamp_ns: Option<u64>,
+    last_seq: Option<u64>,
+    last_sent: Screw,
+    last_sent_ns: Option<u64>,
+    ramp_from: Option<Screw>,
+    e_norm: f64,
+    frame_seq: u64,
+    last_output: Option<StepOutput>,
+    counters: Counters,
+}
+
+impl Pipeline {
+    /// A pipeline at rest (no frame yet: the first commands are stale zeros).
+    pub fn new(cfg: &Config) -> Self {
+        let rules = FrameRules {
+            point_count: cfg.controller.desired_px.len,
+            reference_point: cfg.controller.reference_point,
+            max_age_ns: cfg.safety.frame_timeout_ns,
+            future_tolerance_ns: 1_000_000,
+        };
+        Self {
+            controller: Controller::new(cfg.controller),
+            rules,
+            limits: cfg.safety,
+            tolerance: cfg.converged_tolerance,
+            period_ns: cfg.run.period_ns,
+            held: Screw::zeros(),
+            frame_status: StatusCode::Stale,
+            last_valid_stamp_ns: None,
+            last_seq: None,
+            last_sent: Screw::zeros(),
+            last_sent_ns: None,
+            ramp_from: None,
+            e_norm: f64::NAN,
+            frame_seq: 0,
+            last_output: None,
+            counters: Counters::default(),
+        }
+    }
+
+    /// Counters since start.
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The core's output for the last valid frame.
+    pub fn last_output(&self) -> Option<&StepOutput> {
+        self.last_output.as_ref()
+    }
+
+    /// Applies gains and limits from a reloaded configuration. The geometry (camera, target)
+    /// must be unchanged; returns `false` (and changes nothing) otherwise.
+    pub fn reload(&mut self, cfg: &Config) -> bool {
+        let c = self.controller.config();
+        let n = &cfg.controller;
+        if c.camera != n.camera || c.desired_px != n.desired_px || c.reference_point != n.reference_point || c.law != n.law {
+            return false;
+        }
+        self.controller.set_gain(n.gain, n.visibility);
+        self.limits = cfg.safety;
+        self.rules.max_age_ns = cfg.safety.frame_timeout_ns;
+        self.tolerance = cfg.converged_tolerance;
+        true
+    }
+
+    /// Processes the newest frame (if any) and returns the command for `now_ns`.
+    pub fn tick(&mut self, now_ns: u64, frame: Option<&Frame>) -> Command {
+        if let Some(f) = frame {
+            self.take_frame(now_ns, f);
+        }
+        let (mut screw, mut status) = self.watchdog(now_ns);
+        if status != StatusCode::Stale {
+            let (s, hit) = saturate(&screw, &self.limits);
+            let dt = self.last_sent_ns.map_or(self.period_ns, |t| now_ns.saturating_sub(t)) as f64 * 1e-9;
+            let (s, limited) = limit_acceleration(&s, &self.last_sent, dt, &self.limits);
+            screw = s;
+            if (hit || limited) && matches!(status, StatusCode::Ok | StatusCode::Converged) {
+                status = StatusCode::Saturated;
+            }
+        }
+        if !screw.iter().all(|v| v.is_finite()) {
+            // Unreachable by construction; the guard stays because the robot must never see NaN.
+            self.count_reason(Reason::Step(crate::core::StepError::NonFiniteOutput));
+            screw = Screw::zeros();
+            self.held = Screw::zeros();
+            status = StatusCode::Degenerate;
+        }
+        self.last_sent = screw;
+        self.last_sent_ns = Some(now_ns);
+        self.counters.status[status as usize] += 1;
+        Command { screw, status, e_norm: self.e_norm, frame_seq: self.frame_seq }
+    }
+
+    /// The command sent at shutdown.
+    pub fn stop(&mut self) -> Command {
+        self.last_sent = Screw::zeros();
+        self.counters.status[StatusCode::Stopped as usize] += 1;
+        Command { screw: Screw::zeros(), status: StatusCode::Stopped, e_norm: self.e_norm, frame_seq: self.frame_seq }
+    }
+
+    fn count_reason(&mut self, r: Reason) {
+        self.counters.reasons[r.index()] += 1;
+    }
+
+    fn take_frame(&mut self, now_ns: u64, f: &Frame) {
+        self.counters.frames_seen += 1;
+        self.frame_seq = f.seq;
+        if let Err(r) = validate(f, &self.rules, now_ns, self.last_seq) {
+            self.count_reason(Reason::Frame(r));
+            self.frame_status = StatusCode::InvalidFrame;
+            if !matches!(r, FrameReject::SeqNotIncreasing | FrameReject::WrongPointCount) {
+                self.last_seq = Some(f.seq);
+            }
+            return;
+        }
+        if let Some(s) = self.last_seq {
+            self.counters.seq_gaps += f.seq - s - 1;
+        }
+        self.last_seq = Some(f.seq);
+        match self.controller.step(&f.points) {
+            Ok(out) => {
+                self.held = out.screw;
+                self.e_norm = out.e_norm;
+                self.last_valid_stamp_ns = Some(f.stamp_ns);
+                self.frame_status = if out.e_norm < self.tolerance { StatusCode::Converged } else { StatusCode::Ok };
+                self.counters.frames_used += 1;
+                self.last_output = Some(out);
+            }
+            Err(e) => {
+                let r = Reason::Step(e);
+                self.count_reason(r);
+                self.frame_status = r.status();
+            }
+        }
+    }
+
+    /// The screw before limits: held while fresh, ramped to zero after the frame timeout.
+    fn watchdog(&mut self, now_ns: u64) -> (Screw, StatusCode) {
+        let Some(t) = self.last_valid_stamp_ns else {
+            return (Screw::zeros(), StatusCode::Stale);
+        };
+        let age = now_ns.saturating_sub(t);
+        if age <= self.limits.frame_timeout_ns {
+            self.ramp_from = None;
+            return (self.held, self.frame_status);
+        }
+        let from = *self.ramp_from.get_or_insert(self.last_sent);
+        let k = ramp_factor(age - self.limits.frame_timeout_ns, self.limits.stop_time_ns);
+        (from * k, StatusCode::Stale)
+    }
+}

@@ -1,0 +1,121 @@
+//! Status codes carried by every command (DESIGN.md "Status codes") and the reasons counted
+//! behind `invalid_frame` and `degenerate`.
+
+use crate::core::StepError;
+use crate::frame::FrameReject;
+
+/// The status of one command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u8)]
+pub enum StatusCode {
+    /// Normal control.
+    Ok = 0,
+    /// ‖e‖ under the configured tolerance.
+    Converged = 1,
+    /// The screw was scaled down by a velocity or acceleration limit.
+    Saturated = 2,
+    /// The watchdog is ramping down or holding zero (no valid frame recently).
+    Stale = 3,
+    /// The newest frame was rejected; the last screw is held.
+    InvalidFrame = 4,
+    /// Homography or decomposition ill-conditioned (or a non-finite result was caught).
+    Degenerate = 5,
+    /// Shutdown: zero screw.
+    Stopped = 6,
+}
+
+impl StatusCode {
+    /// Every code, in numeric order.
+    pub const ALL: [StatusCode; 7] = [
+        StatusCode::Ok,
+        StatusCode::Converged,
+        StatusCode::Saturated,
+        StatusCode::Stale,
+        StatusCode::InvalidFrame,
+        StatusCode::Degenerate,
+        StatusCode::Stopped,
+    ];
+
+    /// The name used in CSV and logs.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StatusCode::Ok => "ok",
+            StatusCode::Converged => "converged",
+            StatusCode::Saturated => "saturated",
+            StatusCode::Stale => "stale",
+            StatusCode::InvalidFrame => "invalid_frame",
+            StatusCode::Degenerate => "degenerate",
+            StatusCode::Stopped => "stopped",
+        }
+    }
+
+    /// From the wire value; unknown values are `None`.
+    pub fn from_u8(v: u8) -> Option<Self> {
+        Self::ALL.get(v as usize).copied()
+    }
+}
+
+/// Why a frame gave no fresh command: a frame rejection or a step failure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reason {
+    /// Rejected by validation.
+    Frame(FrameReject),
+    /// Rejected by the control core.
+    Step(StepError),
+}
+
+/// Number of distinct [`Reason`] slots in [`Reason::index`].
+pub const REASON_COUNT: usize = 16;
+
+impl Reason {
+    /// Dense index for counters.
+    pub fn index(self) -> usize {
+        use crate::core::decomposition::DecompositionError as D;
+        use crate::core::homography::HomographyError as H;
+        match self {
+            Reason::Frame(r) => r as usize,
+            Reason::Step(StepError::TooFewPoints) => 8,
+            Reason::Step(StepError::ReferencePointMissing) => 9,
+            Reason::Step(StepError::NonFiniteInput) => 10,
+            Reason::Step(StepError::Homography(H::TooFewPoints | H::Degenerate)) => 11,
+            Reason::Step(StepError::Decomposition(D::Singular)) => 12,
+            Reason::Step(StepError::Decomposition(D::NoAdmissibleSolution)) => 13,
+            Reason::Step(StepError::Task(_)) => 14,
+            Reason::Step(StepError::NonFiniteOutput) => 15,
+        }
+    }
+
+    /// Name of the counter slot `i` (for reports).
+    pub fn name_of(i: usize) -> &'static str {
+        const NAMES: [&str; REASON_COUNT] = [
+            "wrong_point_count",
+            "non_finite",
+            "out_of_range",
+            "too_few_points",
+            "reference_point_missing",
+            "seq_not_increasing",
+            "from_the_future",
+            "too_old",
+            "step_too_few_points",
+            "step_reference_point_missing",
+            "step_non_finite_input",
+            "homography_degenerate",
+            "decomposition_singular",
+            "no_admissible_decomposition",
+            "behind_plane",
+            "non_finite_output",
+        ];
+        NAMES.get(i).copied().unwrap_or("unknown")
+    }
+
+    /// The status a command carries for this reason.
+    pub fn status(self) -> StatusCode {
+        match self {
+            Reason::Frame(_)
+            | Reason::Step(StepError::TooFewPoints | StepError::ReferencePointMissing | StepError::NonFiniteInput) => {
+                StatusCode::InvalidFrame
+            }
+            Reason::Step(_) => StatusCode::Degenerate,
+        }
+    }
+}
