@@ -1,1 +1,5 @@
-pub fn x(){}
+//! Shared pieces of servod's client processes: the simulated robot and camera that the
+//! mock clients, the demo and the closed-loop tests are built on.
+#![warn(missing_docs)]
+
+pub mod sim;

@@ -1,1 +1,164 @@
+//! Ground-truth scenes for servod's workspace tests: random planar targets seen by a
+//! random camera from a desired and a current pose, with the exact quantities the paper's
+//! reconstruction should recover.
 
+use nalgebra::{Isometry3, Matrix3, Point3, Vector2, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use servod::core::{Intrinsics, PointSet};
+use servod_clients::sim::{look_at, Camera, Imperfections};
+
+/// Image size used by every scene, px.
+pub const SIZE: (f64, f64) = (640.0, 480.0);
+
+/// A planar scene with its ground truth. Convention: x = R x* + t (desired → current).
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// True intrinsics.
+    pub intrinsics: Intrinsics,
+    /// Target points in the world (plane z = 0).
+    pub world: Vec<Point3<f64>>,
+    /// Desired camera pose (camera → world).
+    pub desired_pose: Isometry3<f64>,
+    /// Current camera pose.
+    pub current_pose: Isometry3<f64>,
+    /// Exact desired pixels.
+    pub desired_px: PointSet,
+    /// Exact current pixels.
+    pub current_px: PointSet,
+    /// R of x = R x* + t.
+    pub r: Matrix3<f64>,
+    /// t / d*.
+    pub t_over_d: Vector3<f64>,
+    /// n* in the desired frame, n*ᵀx* = d* > 0.
+    pub n_star: Vector3<f64>,
+    /// d*, metres.
+    pub d_star: f64,
+}
+
+impl Scene {
+    /// Depth of point `i` in the current and desired views.
+    pub fn depths(&self, i: usize) -> (f64, f64) {
+        let z = self.current_pose.inverse_transform_point(&self.world[i]).z;
+        let zs = self.desired_pose.inverse_transform_point(&self.world[i]).z;
+        (z, zs)
+    }
+
+    /// Normalized image of point `i` in the current view (exact).
+    pub fn m(&self, i: usize) -> Vector2<f64> {
+        let x = self.current_pose.inverse_transform_point(&self.world[i]);
+        Vector2::new(x.x / x.z, x.y / x.z)
+    }
+
+    /// Normalized image of point `i` in the desired view (exact).
+    pub fn m_star(&self, i: usize) -> Vector2<f64> {
+        let x = self.desired_pose.inverse_transform_point(&self.world[i]);
+        Vector2::new(x.x / x.z, x.y / x.z)
+    }
+
+    /// The relative pose desired → current.
+    pub fn relative(&self) -> Isometry3<f64> {
+        self.current_pose.inverse() * self.desired_pose
+    }
+}
+
+/// Random intrinsics of a plausible camera for a 640×480 image.
+pub fn random_intrinsics(rng: &mut StdRng) -> Intrinsics {
+    let fx = rng.random_range(450.0..1200.0);
+    Intrinsics {
+        fx,
+        fy: fx * rng.random_range(0.95..1.05),
+        skew: rng.random_range(-1.0..1.0),
+        cx: rng.random_range(290.0..350.0),
+        cy: rng.random_range(210.0..270.0),
+    }
+}
+
+fn random_unit(rng: &mut StdRng) -> Vector3<f64> {
+    loop {
+        let v = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+        let n = v.norm();
+        if n > 0.1 && n <= 1.0 {
+            return v / n;
+        }
+    }
+}
+
+/// A random camera pose looking at the target from `distance`, within `tilt` rad of the normal.
+fn random_view(rng: &mut StdRng, distance: f64, tilt: f64) -> Isometry3<f64> {
+    let az = rng.random_range(0.0..std::f64::consts::TAU);
+    let el = rng.random_range(0.0..tilt);
+    let eye = Point3::new(distance * el.sin() * az.cos(), distance * el.sin() * az.sin(), -distance * el.cos());
+    let aim = Point3::new(rng.random_range(-0.03..0.03), rng.random_range(-0.03..0.03), 0.0);
+    let roll = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+    let up = Vector3::new(roll.cos(), roll.sin(), 0.0);
+    look_at(eye, aim, up)
+}
+
+/// A random planar scene with `n` points, every point visible in both views.
+pub fn random_scene(seed: u64, n: usize) -> Scene {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let intrinsics = random_intrinsics(&mut rng);
+    let cam = Camera::new(intrinsics, SIZE, Imperfections::NONE, 0);
+    loop {
+        let side = rng.random_range(0.15..0.35);
+        let world: Vec<Point3<f64>> = (0..n)
+            .map(|k| {
+                // The first four at the corners of a quadrilateral, the rest inside: never collinear.
+                let corner = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)];
+                let (a, b) = if k < 4 {
+                    (corner[k].0 * rng.random_range(0.8..1.0), corner[k].1 * rng.random_range(0.8..1.0))
+                } else {
+                    (rng.random_range(-0.9..0.9), rng.random_range(-0.9..0.9))
+                };
+                Point3::new(a * side / 2.0, b * side / 2.0, 0.0)
+            })
+            .collect();
+        let (dd, dc) = (rng.random_range(0.45..0.9), rng.random_range(0.4..1.2));
+        let desired_pose = random_view(&mut rng, dd, 0.5);
+        let current_pose = random_view(&mut rng, dc, 0.9);
+        if !(cam.all_visible(&desired_pose, &world) && cam.all_visible(&current_pose, &world)) {
+            continue;
+        }
+        let rel = current_pose.inverse() * desired_pose;
+        let r = rel.rotation.to_rotation_matrix().into_inner();
+        let t = rel.translation.vector;
+        let mut n_star = desired_pose.rotation.inverse() * Vector3::z();
+        let x0 = desired_pose.inverse_transform_point(&world[0]).coords;
+        let mut d_star = n_star.dot(&x0);
+        if d_star < 0.0 {
+            n_star = -n_star;
+            d_star = -d_star;
+        }
+        let mut c = cam.clone();
+        let desired_px = c.render(&desired_pose, &world);
+        let current_px = c.render(&current_pose, &world);
+        return Scene { intrinsics, world, desired_pose, current_pose, desired_px, current_px, r, t_over_d: t / d_star, n_star, d_star };
+    }
+}
+
+/// A RON configuration for `scene` with the given Â, d̂* and gain (text, parsed by the tests
+/// through servod's own loader). Limits are wide so that only the law is seen.
+pub fn config_ron(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, gain: &str, extra_law: &str) -> String {
+    let pts: Vec<String> = desired_px.valid_indices().map(|i| format!("({:?}, {:?})", desired_px.xy[i].x, desired_px.xy[i].y)).collect();
+    format!(
+        "(
+    camera: (fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?}, width: 640, height: 480),
+    target: (desired: [{}], reference_point: 0, d_star: {:?}),
+    law: (gain: {gain}, converged_tolerance: 1e-6, {extra_law}),
+    safety: (frame_timeout_ms: 100.0, stop_time_ms: 200.0, max_linear: 1e9, max_angular: 1e9),
+)",
+        camera.fx,
+        camera.fy,
+        camera.skew,
+        camera.cx,
+        camera.cy,
+        pts.join(", "),
+        d_hat_star
+    )
+}
+
+/// Parses a configuration produced by [`config_ron`].
+pub fn config(text: &str) -> servod::config::Config {
+    servod::config::parse(text, std::path::Path::new("test.ron")).unwrap_or_else(|e| panic!("{e}\n{text}"))
+}

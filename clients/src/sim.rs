@@ -1,0 +1,165 @@
+//! A simulated eye-in-hand cell: a camera pose integrated on SE(3) from velocity screws,
+//! and a pinhole camera (true intrinsics A, possibly different from servod's Â) that
+//! renders target points with noise, dropouts and field-of-view clipping.
+
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector2, Vector3, Vector6};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+use servod::core::{Intrinsics, PointSet, MAX_POINTS};
+
+/// [ω]×.
+pub fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
+}
+
+/// The SE(3) exponential of the twist ξ = (v, ω) (v linear, ω angular, body frame):
+/// R = exp([ω]×), t = V v with V = I + (1 − cos θ)/θ² [ω]× + (θ − sin θ)/θ³ [ω]×².
+pub fn se3_exp(xi: &Vector6<f64>) -> Isometry3<f64> {
+    let v = Vector3::new(xi[0], xi[1], xi[2]);
+    let w = Vector3::new(xi[3], xi[4], xi[5]);
+    let th = w.norm();
+    let k = skew(&w);
+    let (a, b) = if th < 1e-6 {
+        // Taylor series of (1 − cos θ)/θ² and (θ − sin θ)/θ³.
+        (0.5 - th * th / 24.0, 1.0 / 6.0 - th * th / 120.0)
+    } else {
+        ((1.0 - th.cos()) / (th * th), (th - th.sin()) / (th * th * th))
+    };
+    let vm = Matrix3::identity() + k * a + k * k * b;
+    Isometry3::from_parts(Translation3::from(vm * v), UnitQuaternion::from_scaled_axis(w))
+}
+
+/// Advances a camera pose (camera → world) by the body-frame screw `screw` held for `dt` s:
+/// ᵂT_c ← ᵂT_c · exp(ξ dt). A point fixed in the world then moves in the camera frame as
+/// ẋ = −v − ω × x (paper eq. 13).
+pub fn integrate(pose: &Isometry3<f64>, screw: &Vector6<f64>, dt: f64) -> Isometry3<f64> {
+    pose * se3_exp(&(screw * dt))
+}
+
+/// A camera pose looking from `eye` at `target`, with `up` giving the image's −y direction.
+/// Camera axes: z forward, x right, y down.
+pub fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Isometry3<f64> {
+    let z = (target - eye).normalize();
+    let x = (-up).cross(&z).normalize();
+    let y = z.cross(&x);
+    let r = Matrix3::from_columns(&[x, y, z]);
+    let q = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r));
+    Isometry3::from_parts(Translation3::from(eye.coords), q)
+}
+
+/// What can go wrong with the picture, besides geometry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Imperfections {
+    /// Standard deviation of Gaussian pixel noise, px.
+    pub noise_px: f64,
+    /// Probability that a visible point is not reported in a frame.
+    pub dropout: f64,
+}
+
+impl Imperfections {
+    /// A perfect camera.
+    pub const NONE: Self = Self { noise_px: 0.0, dropout: 0.0 };
+}
+
+/// A simulated pinhole camera with true intrinsics and an image size.
+#[derive(Debug, Clone)]
+pub struct Camera {
+    /// True intrinsics A.
+    pub intrinsics: Intrinsics,
+    /// Image width and height, px: points outside are not seen.
+    pub size: (f64, f64),
+    /// Noise and dropouts.
+    pub imperfections: Imperfections,
+    rng: StdRng,
+}
+
+impl Camera {
+    /// A camera with a seeded random source (deterministic runs).
+    pub fn new(intrinsics: Intrinsics, size: (f64, f64), imperfections: Imperfections, seed: u64) -> Self {
+        Self { intrinsics, size, imperfections, rng: StdRng::seed_from_u64(seed) }
+    }
+
+    /// Noise-free pixel of a world point seen from `pose`, with its depth; `None` behind the camera.
+    pub fn project(&self, pose: &Isometry3<f64>, world: &Point3<f64>) -> Option<(Vector2<f64>, f64)> {
+        let x = pose.inverse_transform_point(world);
+        (x.z > 1e-9).then(|| (self.intrinsics.project(&x.coords), x.z))
+    }
+
+    /// Renders a frame: the pixels of `points` seen from `pose`. Points behind the camera,
+    /// outside the image or dropped out have their valid bit clear.
+    pub fn render(&mut self, pose: &Isometry3<f64>, points: &[Point3<f64>]) -> PointSet {
+        let mut out = PointSet { len: points.len().min(MAX_POINTS), ..PointSet::default() };
+        let normal = Normal::new(0.0, self.imperfections.noise_px.max(0.0)).expect("finite σ");
+        for (i, p) in points.iter().take(MAX_POINTS).enumerate() {
+            let Some((mut px, _)) = self.project(pose, p) else { continue };
+            if self.imperfections.noise_px > 0.0 {
+                px += Vector2::new(normal.sample(&mut self.rng), normal.sample(&mut self.rng));
+            }
+            let inside = (0.0..=self.size.0).contains(&px.x) && (0.0..=self.size.1).contains(&px.y);
+            let dropped = self.imperfections.dropout > 0.0 && self.rng.random::<f64>() < self.imperfections.dropout;
+            if inside && !dropped {
+                out.xy[i] = px;
+                out.valid |= 1 << i;
+            }
+        }
+        out
+    }
+
+    /// Whether every point is in front of the camera and inside the image (noise-free).
+    pub fn all_visible(&self, pose: &Isometry3<f64>, points: &[Point3<f64>]) -> bool {
+        points.iter().all(|p| {
+            self.project(pose, p)
+                .is_some_and(|(px, _)| (0.0..=self.size.0).contains(&px.x) && (0.0..=self.size.1).contains(&px.y))
+        })
+    }
+}
+
+/// A square planar target of `n` × `n` marks with the given side (metres), in the plane
+/// z = 0 of the world, centred on the origin.
+pub fn planar_grid(n: usize, side: f64) -> Vec<Point3<f64>> {
+    let mut v = Vec::with_capacity(n * n);
+    for i in 0..n {
+        for j in 0..n {
+            let s = |k: usize| if n == 1 { 0.0 } else { side * (k as f64 / (n - 1) as f64 - 0.5) };
+            v.push(Point3::new(s(j), s(i), 0.0));
+        }
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn se3_exp_of_a_pure_translation_translates() {
+        let g = se3_exp(&Vector6::new(0.1, -0.2, 0.3, 0.0, 0.0, 0.0));
+        assert!((g.translation.vector - Vector3::new(0.1, -0.2, 0.3)).norm() < 1e-15);
+    }
+
+    #[test]
+    fn se3_exp_of_a_screw_about_an_axis_closes_after_a_full_turn() {
+        // Rotation about the z axis through (1, 0, 0): v = −ω × q = (0, −1, 0)·ω for q = (1,0,0), ω = ẑ.
+        let two_pi = 2.0 * std::f64::consts::PI;
+        let g = se3_exp(&(Vector6::new(0.0, -1.0, 0.0, 0.0, 0.0, 1.0) * two_pi));
+        assert!(g.translation.vector.norm() < 1e-12);
+        assert!(g.rotation.angle() < 1e-12);
+        let half = se3_exp(&(Vector6::new(0.0, -1.0, 0.0, 0.0, 0.0, 1.0) * std::f64::consts::PI));
+        assert!((half.translation.vector - Vector3::new(2.0, 0.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn points_move_in_the_camera_frame_as_eq_13_says() {
+        let pose = look_at(Point3::new(0.1, 0.2, -1.0), Point3::origin(), Vector3::y());
+        let p = Point3::new(0.05, -0.02, 0.0);
+        let xi = Vector6::new(0.01, -0.03, 0.02, 0.2, -0.1, 0.3);
+        let dt = 1e-6;
+        let x0 = pose.inverse_transform_point(&p).coords;
+        let x1 = integrate(&pose, &xi, dt).inverse_transform_point(&p).coords;
+        let v = Vector3::new(xi[0], xi[1], xi[2]);
+        let w = Vector3::new(xi[3], xi[4], xi[5]);
+        let predicted = -v - w.cross(&x0);
+        assert!(((x1 - x0) / dt - predicted).norm() < 1e-5);
+    }
+}
