@@ -148,7 +148,15 @@ impl Controller {
         let cands = candidates(&h)?;
         let selected = select(&cands, &self.desired_norm, &current, cfg.normal_star_prior, self.previous_n_star)?;
         // Eqs. (7)–(9), (14), (19).
-        let task = task_state(&selected, current.xy[k], self.desired_norm.xy[k])?;
+        // The reference point's current image is taken from the fitted homography, H m*:
+        // the point lies on π, so this is its least-squares position given every point of
+        // the plane (less noisy than the raw measurement, and robust if it is an outlier).
+        let m_fit = h * self.desired_norm.homogeneous(k);
+        if !(m_fit.z > 0.0) {
+            return Err(StepError::Task(TaskError::BehindPlane));
+        }
+        let m_ref = nalgebra::Vector2::new(m_fit.x / m_fit.z, m_fit.y / m_fit.z);
+        let task = task_state(&selected, m_ref, self.desired_norm.xy[k])?;
         self.previous_n_star = Some(selected.solution.n_star);
         let e_norm = task.e.norm();
         let lambda = cfg.gain.value(e_norm);

@@ -1,0 +1,87 @@
+//! The control core closing the loop on the simulator, without IPC: frames at the paper's
+//! 25 Hz, the pipeline at 1 kHz, the screw integrated on SE(3).
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use servod::core::Intrinsics;
+use servod::frame::Frame;
+use servod::pipeline::Pipeline;
+use servod::status::StatusCode;
+use servod_clients::sim::{integrate, look_at, planar_grid, Camera, Imperfections};
+use servod_tests::{config, config_ron, SIZE};
+
+const TRUE_K: Intrinsics = Intrinsics { fx: 812.0, fy: 795.0, skew: 0.0, cx: 331.0, cy: 247.0 };
+
+struct Run {
+    converged_after_s: Option<f64>,
+    final_px_error: f64,
+    always_visible: bool,
+}
+
+fn servo(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, seconds: f64) -> Run {
+    let world = planar_grid(3, 0.2);
+    let desired_pose = look_at(Point3::new(0.02, -0.01, -0.6), Point3::origin(), Vector3::y());
+    let mut cam = Camera::new(TRUE_K, SIZE, Imperfections { noise_px, dropout: 0.0 }, 7);
+    let desired_px = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0).render(&desired_pose, &world);
+    assert_eq!(desired_px.count_valid(), 9);
+    let text = config_ron(&desired_px, &k_hat, d_hat, "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)", "")
+        .replace("max_linear: 1e9, max_angular: 1e9", "max_linear: 0.25, max_angular: 0.8");
+    let cfg = config(&text);
+    let mut pipe = Pipeline::new(&cfg);
+    let mut pose = start;
+    let dt_ns = 1_000_000u64;
+    let mut frame_seq = 0;
+    let mut run = Run { converged_after_s: None, final_px_error: f64::INFINITY, always_visible: true };
+    let steps = (seconds * 1000.0) as u64;
+    for k in 0..steps {
+        let now = 1_000_000_000 + k * dt_ns;
+        let frame = (k % 40 == 0).then(|| {
+            frame_seq += 1;
+            let pts = cam.render(&pose, &world);
+            run.always_visible &= pts.count_valid() == world.len();
+            Frame { seq: frame_seq, stamp_ns: now, count: world.len(), points: pts }
+        });
+        let cmd = pipe.tick(now, frame.as_ref());
+        assert!(cmd.screw.iter().all(|v| v.is_finite()));
+        if cmd.status == StatusCode::Converged && run.converged_after_s.is_none() {
+            run.converged_after_s = Some(k as f64 * 1e-3);
+        }
+        pose = integrate(&pose, &cmd.screw, 1e-3);
+    }
+    let exact = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0).render(&pose, &world);
+    run.final_px_error = (0..world.len()).map(|i| (exact.xy[i] - desired_px.xy[i]).norm()).fold(0.0, f64::max);
+    run
+}
+
+/// A large displacement: 0.9 m away, 0.15 m off-axis, rotated 70° about the view axis and tilted.
+fn far_start() -> Isometry3<f64> {
+    let up = Vector3::new(70f64.to_radians().sin(), 70f64.to_radians().cos(), 0.0);
+    look_at(Point3::new(0.15, 0.1, -0.9), Point3::new(0.02, 0.03, 0.0), up)
+}
+
+#[test]
+fn converges_from_a_large_displacement_with_exact_calibration() {
+    let r = servo(TRUE_K, 0.6, far_start(), 0.0, 30.0);
+    assert!(r.always_visible, "a point left the image");
+    assert!(r.final_px_error < 0.01, "final error {} px", r.final_px_error);
+    assert!(r.converged_after_s.is_some());
+    eprintln!("exact: converged after {:?} s", r.converged_after_s);
+}
+
+#[test]
+fn converges_from_a_large_displacement_with_coarse_calibration() {
+    // Section VI's coarse calibration: nominal focal length, image centre as principal point;
+    // d̂* = 0.5 m for d* ≈ 0.6 m.
+    let k_hat = Intrinsics { fx: 800.0, fy: 800.0, skew: 0.0, cx: 320.0, cy: 240.0 };
+    let r = servo(k_hat, 0.5, far_start(), 0.0, 40.0);
+    assert!(r.always_visible, "a point left the image");
+    assert!(r.final_px_error < 0.01, "final error {} px", r.final_px_error);
+    eprintln!("coarse: converged after {:?} s", r.converged_after_s);
+}
+
+#[test]
+fn converges_with_pixel_noise_to_within_the_noise() {
+    let k_hat = Intrinsics { fx: 800.0, fy: 800.0, skew: 0.0, cx: 320.0, cy: 240.0 };
+    let r = servo(k_hat, 0.5, far_start(), 0.5, 40.0);
+    assert!(r.always_visible);
+    assert!(r.final_px_error < 1.0, "final error {} px", r.final_px_error);
+}
