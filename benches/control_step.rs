@@ -1,1 +1,89 @@
-fn main(){}
+//! Criterion group `control_step`: the whole step from pixels (`full/N`, N = 4, 8, 16, 64,
+//! with 0.5 px noise so the refinement does real work) and the law alone from e (`law`).
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use nalgebra::{Vector2, Vector6};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use servod::core::control_law::two_and_a_half_d;
+use servod::core::{Controller, PointSet};
+use servod_tests::{config, config_ron, random_scene};
+
+fn noisy_frames(current: &PointSet, count: usize, seed: u64) -> Vec<PointSet> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let n = Normal::new(0.0, 0.5).unwrap();
+    (0..count)
+        .map(|_| {
+            let mut p = *current;
+            for i in 0..p.len {
+                p.xy[i] += Vector2::new(n.sample(&mut rng), n.sample(&mut rng));
+            }
+            p
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let mut g = c.benchmark_group("control_step");
+    for n in [4usize, 8, 16, 64] {
+        let s = random_scene(42, n);
+        let cfg = config(&config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", ""));
+        let mut ctl = Controller::new(cfg.controller);
+        let frames = noisy_frames(&s.current_px, 64, n as u64);
+        let mut k = 0;
+        g.bench_with_input(BenchmarkId::new("full", n), &n, |b, _| {
+            b.iter(|| {
+                k = (k + 1) & 63;
+                std::hint::black_box(ctl.step(std::hint::black_box(&frames[k])).ok())
+            })
+        });
+    }
+    let e = Vector6::new(0.05, -0.03, 0.2, 0.3, -0.2, 0.5);
+    let d = Vector6::repeat(1.0);
+    let m = Vector2::new(0.1, -0.05);
+    g.bench_function("law", |b| {
+        b.iter(|| two_and_a_half_d(std::hint::black_box(&e), m, std::hint::black_box(1.2), 0.5, 0.1, &d))
+    });
+    g.finish();
+
+    // The parts of the 8-point step, to see where the time goes.
+    let mut p = c.benchmark_group("control_step_parts");
+    let s = random_scene(42, 8);
+    let frames = noisy_frames(&s.current_px, 64, 8);
+    let mut k = 0;
+    for it in [0u32, 1, 5] {
+        let opts = servod::core::homography::HomographyOptions {
+            refine_iterations: it,
+            ..Default::default()
+        };
+        p.bench_function(BenchmarkId::new("homography_8_iterations", it), |b| {
+            b.iter(|| {
+                k = (k + 1) & 63;
+                servod::core::homography::estimate(&s.desired_px, std::hint::black_box(&frames[k]), &opts).ok()
+            })
+        });
+    }
+    let fit = servod::core::homography::estimate(&s.desired_px, &frames[0], &Default::default()).unwrap();
+    let h = s.intrinsics.inverse_matrix() * fit.g * s.intrinsics.matrix();
+    p.bench_function("decomposition_candidates", |b| {
+        b.iter(|| servod::core::decomposition::candidates(std::hint::black_box(&h)).ok())
+    });
+    let hth = h.transpose() * h;
+    p.bench_function("jacobi_eigen_3", |b| {
+        b.iter(|| servod::core::eigen3::symmetric_eigen(std::hint::black_box(&hth)))
+    });
+    p.bench_function("theta_u", |b| {
+        b.iter(|| servod::core::rotation::theta_u(std::hint::black_box(&h)))
+    });
+    p.bench_function("nalgebra_symmetric_eigen_3", |b| {
+        b.iter(|| nalgebra::SymmetricEigen::new(std::hint::black_box(hth)))
+    });
+    p.bench_function("nalgebra_svd_3", |b| {
+        b.iter(|| nalgebra::SVD::new(std::hint::black_box(h), true, true))
+    });
+    p.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -59,7 +59,10 @@ pub struct Imperfections {
 
 impl Imperfections {
     /// A perfect camera.
-    pub const NONE: Self = Self { noise_px: 0.0, dropout: 0.0 };
+    pub const NONE: Self = Self {
+        noise_px: 0.0,
+        dropout: 0.0,
+    };
 }
 
 /// A simulated pinhole camera with true intrinsics and an image size.
@@ -77,7 +80,12 @@ pub struct Camera {
 impl Camera {
     /// A camera with a seeded random source (deterministic runs).
     pub fn new(intrinsics: Intrinsics, size: (f64, f64), imperfections: Imperfections, seed: u64) -> Self {
-        Self { intrinsics, size, imperfections, rng: StdRng::seed_from_u64(seed) }
+        Self {
+            intrinsics,
+            size,
+            imperfections,
+            rng: StdRng::seed_from_u64(seed),
+        }
     }
 
     /// Noise-free pixel of a world point seen from `pose`, with its depth; `None` behind the camera.
@@ -89,10 +97,15 @@ impl Camera {
     /// Renders a frame: the pixels of `points` seen from `pose`. Points behind the camera,
     /// outside the image or dropped out have their valid bit clear.
     pub fn render(&mut self, pose: &Isometry3<f64>, points: &[Point3<f64>]) -> PointSet {
-        let mut out = PointSet { len: points.len().min(MAX_POINTS), ..PointSet::default() };
+        let mut out = PointSet {
+            len: points.len().min(MAX_POINTS),
+            ..PointSet::default()
+        };
         let normal = Normal::new(0.0, self.imperfections.noise_px.max(0.0)).expect("finite σ");
         for (i, p) in points.iter().take(MAX_POINTS).enumerate() {
-            let Some((mut px, _)) = self.project(pose, p) else { continue };
+            let Some((mut px, _)) = self.project(pose, p) else {
+                continue;
+            };
             if self.imperfections.noise_px > 0.0 {
                 px += Vector2::new(normal.sample(&mut self.rng), normal.sample(&mut self.rng));
             }
@@ -121,7 +134,13 @@ pub fn planar_grid(n: usize, side: f64) -> Vec<Point3<f64>> {
     let mut v = Vec::with_capacity(n * n);
     for i in 0..n {
         for j in 0..n {
-            let s = |k: usize| if n == 1 { 0.0 } else { side * (k as f64 / (n - 1) as f64 - 0.5) };
+            let s = |k: usize| {
+                if n == 1 {
+                    0.0
+                } else {
+                    side * (k as f64 / (n - 1) as f64 - 0.5)
+                }
+            };
             v.push(Point3::new(s(j), s(i), 0.0));
         }
     }

@@ -129,7 +129,11 @@ fn default_max_outliers() -> usize {
 
 impl Default for RawHomography {
     fn default() -> Self {
-        Self { refine_iterations: default_refine(), outlier_threshold_px: default_outlier(), max_outliers: default_max_outliers() }
+        Self {
+            refine_iterations: default_refine(),
+            outlier_threshold_px: default_outlier(),
+            max_outliers: default_max_outliers(),
+        }
     }
 }
 
@@ -190,7 +194,12 @@ fn yes() -> bool {
 
 impl Default for RawRun {
     fn default() -> Self {
-        Self { rate_hz: default_rate(), cpu: None, fifo_priority: None, lock_memory: true }
+        Self {
+            rate_hz: default_rate(),
+            cpu: None,
+            fifo_priority: None,
+            lock_memory: true,
+        }
     }
 }
 
@@ -217,7 +226,11 @@ fn default_status() -> String {
 
 impl Default for RawServices {
     fn default() -> Self {
-        Self { frames: default_frames(), commands: default_commands(), status: default_status() }
+        Self {
+            frames: default_frames(),
+            commands: default_commands(),
+            status: default_status(),
+        }
     }
 }
 
@@ -310,8 +323,19 @@ impl fmt::Display for ConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             ConfigError::Io { path, source } => write!(f, "{}: {source}", path.display()),
-            ConfigError::Parse { path, line, col, message } => write!(f, "{}:{line}:{col}: {message}", path.display()),
-            ConfigError::Invalid { path, position, key, value, reason } => {
+            ConfigError::Parse {
+                path,
+                line,
+                col,
+                message,
+            } => write!(f, "{}:{line}:{col}: {message}", path.display()),
+            ConfigError::Invalid {
+                path,
+                position,
+                key,
+                value,
+                reason,
+            } => {
                 match position {
                     Some((l, c)) => write!(f, "{}:{l}:{c}: ", path.display())?,
                     None => write!(f, "{}: ", path.display())?,
@@ -334,7 +358,8 @@ fn locate(text: &str, key: &str) -> Option<(usize, usize)> {
         let mut search = from;
         while let Some(i) = text[search..].find(seg) {
             let at = search + i;
-            let before_ok = at == 0 || !text.as_bytes()[at - 1].is_ascii_alphanumeric() && text.as_bytes()[at - 1] != b'_';
+            let before_ok =
+                at == 0 || !text.as_bytes()[at - 1].is_ascii_alphanumeric() && text.as_bytes()[at - 1] != b'_';
             let rest = text[at + seg.len()..].trim_start();
             if before_ok && rest.starts_with(':') {
                 hit = Some(at);
@@ -425,7 +450,11 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         }
     }
     if t.reference_point >= t.desired.len() {
-        return Err(c.fail("target.reference_point", t.reference_point, "must index a desired point"));
+        return Err(c.fail(
+            "target.reference_point",
+            t.reference_point,
+            "must index a desired point",
+        ));
     }
     if let Some(pp) = t.plane_points {
         return Err(c.fail(
@@ -451,7 +480,11 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
     let l = &raw.law;
     let gain = match l.gain {
         RawGain::Constant(g) => Gain::Constant(c.positive("law.gain", g)?),
-        RawGain::Adaptive { at_zero, at_infinity, slope_at_zero } => {
+        RawGain::Adaptive {
+            at_zero,
+            at_infinity,
+            slope_at_zero,
+        } => {
             let g0 = c.positive("law.gain.at_zero", at_zero)?;
             let gi = c.positive("law.gain.at_infinity", at_infinity)?;
             let s = c.finite("law.gain.slope_at_zero", slope_at_zero)?;
@@ -459,16 +492,27 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
                 return Err(c.fail("law.gain.slope_at_zero", s, "must be >= 0"));
             }
             if !(g0 >= gi) {
-                return Err(c.fail("law.gain.at_zero", g0, "must be >= at_infinity (the gain rises as the error falls)"));
+                return Err(c.fail(
+                    "law.gain.at_zero",
+                    g0,
+                    "must be >= at_infinity (the gain rises as the error falls)",
+                ));
             }
-            Gain::Adaptive { at_zero: g0, at_infinity: gi, slope_at_zero: s }
+            Gain::Adaptive {
+                at_zero: g0,
+                at_infinity: gi,
+                slope_at_zero: s,
+            }
         }
     };
     let visibility = match l.visibility {
         None => None,
         Some(v) => Some(Visibility {
             u_bounds: c.interval("law.visibility.u_bounds", v.u_bounds.unwrap_or((0.0, cam.width as f64)))?,
-            v_bounds: c.interval("law.visibility.v_bounds", v.v_bounds.unwrap_or((0.0, cam.height as f64)))?,
+            v_bounds: c.interval(
+                "law.visibility.v_bounds",
+                v.v_bounds.unwrap_or((0.0, cam.height as f64)),
+            )?,
             depth_bounds: match v.depth_bounds {
                 Some(b) => Some(c.interval("law.visibility.depth_bounds", b)?),
                 None => None,
@@ -480,7 +524,11 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
     let converged_tolerance = c.positive("law.converged_tolerance", l.converged_tolerance)?;
     let h = l.homography;
     if !(1.0..=1e4).contains(&h.outlier_threshold_px) {
-        return Err(c.fail("law.homography.outlier_threshold_px", h.outlier_threshold_px, "must be in [1, 1e4] pixels"));
+        return Err(c.fail(
+            "law.homography.outlier_threshold_px",
+            h.outlier_threshold_px,
+            "must be in [1, 1e4] pixels",
+        ));
     }
     if h.refine_iterations > 50 {
         return Err(c.fail("law.homography.refine_iterations", h.refine_iterations, "must be <= 50"));
@@ -533,12 +581,20 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         lock_memory: r.lock_memory,
     };
     let sv = &raw.services;
-    for (key, name) in [("services.frames", &sv.frames), ("services.commands", &sv.commands), ("services.status", &sv.status)] {
+    for (key, name) in [
+        ("services.frames", &sv.frames),
+        ("services.commands", &sv.commands),
+        ("services.status", &sv.status),
+    ] {
         if name.is_empty() || name.len() > 200 {
             return Err(c.fail(key, name, "must be a non-empty service name of at most 200 bytes"));
         }
     }
-    let services = Services { frames: sv.frames.clone(), commands: sv.commands.clone(), status: sv.status.clone() };
+    let services = Services {
+        frames: sv.frames.clone(),
+        commands: sv.commands.clone(),
+        status: sv.status.clone(),
+    };
 
     let controller = ControllerConfig {
         camera,
@@ -565,24 +621,48 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
 
 /// Reads and validates a configuration file.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     parse(&text, path)
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
 }
 
 impl fmt::Display for Config {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let c = &self.controller;
-        writeln!(f, "camera: fx={} fy={} skew={} cx={} cy={} size={}x{}", c.camera.fx, c.camera.fy, c.camera.skew, c.camera.cx, c.camera.cy, self.image_size.0, self.image_size.1)?;
-        writeln!(f, "target: {} desired points, reference point {}, d*={} m, n* prior {:?}", c.desired_px.len, c.reference_point, c.d_hat_star, c.normal_star_prior.map(|v| (v.x, v.y, v.z)))?;
-        writeln!(f, "law: {:?}, gain {:?}, visibility {:?}, converged below {}", self.scheme, c.gain, c.visibility, self.converged_tolerance)?;
+        writeln!(
+            f,
+            "camera: fx={} fy={} skew={} cx={} cy={} size={}x{}",
+            c.camera.fx, c.camera.fy, c.camera.skew, c.camera.cx, c.camera.cy, self.image_size.0, self.image_size.1
+        )?;
+        writeln!(
+            f,
+            "target: {} desired points, reference point {}, d*={} m, n* prior {:?}",
+            c.desired_px.len,
+            c.reference_point,
+            c.d_hat_star,
+            c.normal_star_prior.map(|v| (v.x, v.y, v.z))
+        )?;
+        writeln!(
+            f,
+            "law: {:?}, gain {:?}, visibility {:?}, converged below {}",
+            self.scheme, c.gain, c.visibility, self.converged_tolerance
+        )?;
         writeln!(f, "homography: {:?}", c.homography)?;
         writeln!(f, "safety: {:?}", self.safety)?;
         writeln!(f, "run: {:?}", self.run)?;
-        writeln!(f, "services: frames={:?} commands={:?} status={:?}", self.services.frames, self.services.commands, self.services.status)?;
+        writeln!(
+            f,
+            "services: frames={:?} commands={:?} status={:?}",
+            self.services.frames, self.services.commands, self.services.status
+        )?;
         write!(f, "hash: {:016x}", self.hash)
     }
 }

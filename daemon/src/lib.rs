@@ -10,6 +10,9 @@
 //! - [`pipeline`]: one cycle (validate → law → safety) shared by the live loop and replay.
 //! - [`replay`]: the offline CSV replay of DESIGN.md.
 #![warn(missing_docs)]
+// `!(x > 0.0)` is how this crate rejects NaN together with out-of-range values: the
+// negated comparison is the point, not an accident.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod config;
 pub mod core;

@@ -8,7 +8,11 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "servod", version, about = "2½D visual-servoing controller (Malis, Chaumette & Boudet 1999)")]
+#[command(
+    name = "servod",
+    version,
+    about = "2½D visual-servoing controller (Malis, Chaumette & Boudet 1999)"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

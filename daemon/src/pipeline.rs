@@ -104,7 +104,11 @@ impl Pipeline {
     pub fn reload(&mut self, cfg: &Config) -> bool {
         let c = self.controller.config();
         let n = &cfg.controller;
-        if c.camera != n.camera || c.desired_px != n.desired_px || c.reference_point != n.reference_point || c.law != n.law {
+        if c.camera != n.camera
+            || c.desired_px != n.desired_px
+            || c.reference_point != n.reference_point
+            || c.law != n.law
+        {
             return false;
         }
         self.controller.set_gain(n.gain, n.visibility);
@@ -139,14 +143,24 @@ impl Pipeline {
         self.last_sent = screw;
         self.last_sent_ns = Some(now_ns);
         self.counters.status[status as usize] += 1;
-        Command { screw, status, e_norm: self.e_norm, frame_seq: self.frame_seq }
+        Command {
+            screw,
+            status,
+            e_norm: self.e_norm,
+            frame_seq: self.frame_seq,
+        }
     }
 
     /// The command sent at shutdown.
     pub fn stop(&mut self) -> Command {
         self.last_sent = Screw::zeros();
         self.counters.status[StatusCode::Stopped as usize] += 1;
-        Command { screw: Screw::zeros(), status: StatusCode::Stopped, e_norm: self.e_norm, frame_seq: self.frame_seq }
+        Command {
+            screw: Screw::zeros(),
+            status: StatusCode::Stopped,
+            e_norm: self.e_norm,
+            frame_seq: self.frame_seq,
+        }
     }
 
     fn count_reason(&mut self, r: Reason) {
@@ -173,7 +187,11 @@ impl Pipeline {
                 self.held = out.screw;
                 self.e_norm = out.e_norm;
                 self.last_valid_stamp_ns = Some(f.stamp_ns);
-                self.frame_status = if out.e_norm < self.tolerance { StatusCode::Converged } else { StatusCode::Ok };
+                self.frame_status = if out.e_norm < self.tolerance {
+                    StatusCode::Converged
+                } else {
+                    StatusCode::Ok
+                };
                 self.counters.frames_used += 1;
                 self.last_output = Some(out);
             }

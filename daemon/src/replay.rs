@@ -25,7 +25,14 @@ pub struct CsvError {
 
 impl fmt::Display for CsvError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}:{}:{}: {}", self.path.display(), self.line, self.column, self.message)
+        write!(
+            f,
+            "{}:{}:{}: {}",
+            self.path.display(),
+            self.line,
+            self.column,
+            self.message
+        )
     }
 }
 
@@ -34,7 +41,12 @@ impl std::error::Error for CsvError {}
 /// Reads a FRAMES.csv (`seq,stamp_ns,u0,v0,...`) for a target of `points` points.
 /// `nan` marks a point not seen; both coordinates of a point must be `nan` together.
 pub fn read_frames(path: &Path, points: usize) -> Result<Vec<Frame>, CsvError> {
-    let err = |line: u64, column: usize, message: String| CsvError { path: path.to_path_buf(), line, column, message };
+    let err = |line: u64, column: usize, message: String| CsvError {
+        path: path.to_path_buf(),
+        line,
+        column,
+        message,
+    };
     let mut rdr = csv::ReaderBuilder::new()
         .has_headers(true)
         .flexible(true)
@@ -44,7 +56,14 @@ pub fn read_frames(path: &Path, points: usize) -> Result<Vec<Frame>, CsvError> {
     let expected = 2 + 2 * points;
     let header = rdr.headers().map_err(|e| err(1, 0, e.to_string()))?.clone();
     if header.len() != expected {
-        return Err(err(1, 0, format!("header has {} columns, the configuration's {points} points need {expected}", header.len())));
+        return Err(err(
+            1,
+            0,
+            format!(
+                "header has {} columns, the configuration's {points} points need {expected}",
+                header.len()
+            ),
+        ));
     }
     let mut want = vec!["seq".to_string(), "stamp_ns".to_string()];
     for i in 0..points {
@@ -53,7 +72,11 @@ pub fn read_frames(path: &Path, points: usize) -> Result<Vec<Frame>, CsvError> {
     }
     for (c, (got, want)) in header.iter().zip(&want).enumerate() {
         if got != want {
-            return Err(err(1, c + 1, format!("header column {} is `{got}`, expected `{want}`", c + 1)));
+            return Err(err(
+                1,
+                c + 1,
+                format!("header column {} is `{got}`, expected `{want}`", c + 1),
+            ));
         }
     }
     let mut frames = Vec::new();
@@ -64,15 +87,32 @@ pub fn read_frames(path: &Path, points: usize) -> Result<Vec<Frame>, CsvError> {
             return Err(err(line, 0, format!("{} columns, expected {expected}", rec.len())));
         }
         let int = |c: usize| -> Result<u64, CsvError> {
-            rec[c].parse::<u64>().map_err(|_| err(line, c + 1, format!("column `{}`: `{}` is not an unsigned integer", &header[c], &rec[c])))
+            rec[c].parse::<u64>().map_err(|_| {
+                err(
+                    line,
+                    c + 1,
+                    format!("column `{}`: `{}` is not an unsigned integer", &header[c], &rec[c]),
+                )
+            })
         };
-        let mut f = Frame { seq: int(0)?, stamp_ns: int(1)?, count: points, points: PointSet::default() };
+        let mut f = Frame {
+            seq: int(0)?,
+            stamp_ns: int(1)?,
+            count: points,
+            points: PointSet::default(),
+        };
         f.points.len = points;
         for i in 0..points {
             let mut xy = [0.0; 2];
             for (k, v) in xy.iter_mut().enumerate() {
                 let c = 2 + 2 * i + k;
-                *v = rec[c].parse::<f64>().map_err(|_| err(line, c + 1, format!("column `{}`: `{}` is not a number", &header[c], &rec[c])))?;
+                *v = rec[c].parse::<f64>().map_err(|_| {
+                    err(
+                        line,
+                        c + 1,
+                        format!("column `{}`: `{}` is not a number", &header[c], &rec[c]),
+                    )
+                })?;
             }
             match (xy[0].is_nan(), xy[1].is_nan()) {
                 (false, false) => {
@@ -80,7 +120,13 @@ pub fn read_frames(path: &Path, points: usize) -> Result<Vec<Frame>, CsvError> {
                     f.points.valid |= 1 << i;
                 }
                 (true, true) => {}
-                _ => return Err(err(line, 3 + 2 * i, format!("point {i} has one coordinate `nan`: both or neither"))),
+                _ => {
+                    return Err(err(
+                        line,
+                        3 + 2 * i,
+                        format!("point {i} has one coordinate `nan`: both or neither"),
+                    ))
+                }
             }
         }
         frames.push(f);

@@ -74,21 +74,15 @@ pub fn random_intrinsics(rng: &mut StdRng) -> Intrinsics {
     }
 }
 
-fn random_unit(rng: &mut StdRng) -> Vector3<f64> {
-    loop {
-        let v = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
-        let n = v.norm();
-        if n > 0.1 && n <= 1.0 {
-            return v / n;
-        }
-    }
-}
-
 /// A random camera pose looking at the target from `distance`, within `tilt` rad of the normal.
 fn random_view(rng: &mut StdRng, distance: f64, tilt: f64) -> Isometry3<f64> {
     let az = rng.random_range(0.0..std::f64::consts::TAU);
     let el = rng.random_range(0.0..tilt);
-    let eye = Point3::new(distance * el.sin() * az.cos(), distance * el.sin() * az.sin(), -distance * el.cos());
+    let eye = Point3::new(
+        distance * el.sin() * az.cos(),
+        distance * el.sin() * az.sin(),
+        -distance * el.cos(),
+    );
     let aim = Point3::new(rng.random_range(-0.03..0.03), rng.random_range(-0.03..0.03), 0.0);
     let roll = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
     let up = Vector3::new(roll.cos(), roll.sin(), 0.0);
@@ -107,7 +101,10 @@ pub fn random_scene(seed: u64, n: usize) -> Scene {
                 // The first four at the corners of a quadrilateral, the rest inside: never collinear.
                 let corner = [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)];
                 let (a, b) = if k < 4 {
-                    (corner[k].0 * rng.random_range(0.8..1.0), corner[k].1 * rng.random_range(0.8..1.0))
+                    (
+                        corner[k].0 * rng.random_range(0.8..1.0),
+                        corner[k].1 * rng.random_range(0.8..1.0),
+                    )
                 } else {
                     (rng.random_range(-0.9..0.9), rng.random_range(-0.9..0.9))
                 };
@@ -133,14 +130,28 @@ pub fn random_scene(seed: u64, n: usize) -> Scene {
         let mut c = cam.clone();
         let desired_px = c.render(&desired_pose, &world);
         let current_px = c.render(&current_pose, &world);
-        return Scene { intrinsics, world, desired_pose, current_pose, desired_px, current_px, r, t_over_d: t / d_star, n_star, d_star };
+        return Scene {
+            intrinsics,
+            world,
+            desired_pose,
+            current_pose,
+            desired_px,
+            current_px,
+            r,
+            t_over_d: t / d_star,
+            n_star,
+            d_star,
+        };
     }
 }
 
 /// A RON configuration for `scene` with the given Â, d̂* and gain (text, parsed by the tests
 /// through servod's own loader). Limits are wide so that only the law is seen.
 pub fn config_ron(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, gain: &str, extra_law: &str) -> String {
-    let pts: Vec<String> = desired_px.valid_indices().map(|i| format!("({:?}, {:?})", desired_px.xy[i].x, desired_px.xy[i].y)).collect();
+    let pts: Vec<String> = desired_px
+        .valid_indices()
+        .map(|i| format!("({:?}, {:?})", desired_px.xy[i].x, desired_px.xy[i].y))
+        .collect();
     format!(
         "(
     camera: (fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?}, width: 640, height: 480),

@@ -9,7 +9,13 @@ use servod::status::StatusCode;
 use servod_clients::sim::{integrate, look_at, planar_grid, Camera, Imperfections};
 use servod_tests::{config, config_ron, SIZE};
 
-const TRUE_K: Intrinsics = Intrinsics { fx: 812.0, fy: 795.0, skew: 0.0, cx: 331.0, cy: 247.0 };
+const TRUE_K: Intrinsics = Intrinsics {
+    fx: 812.0,
+    fy: 795.0,
+    skew: 0.0,
+    cx: 331.0,
+    cy: 247.0,
+};
 
 struct Run {
     converged_after_s: Option<f64>,
@@ -23,14 +29,27 @@ fn servo(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, se
     let mut cam = Camera::new(TRUE_K, SIZE, Imperfections { noise_px, dropout: 0.0 }, 7);
     let desired_px = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0).render(&desired_pose, &world);
     assert_eq!(desired_px.count_valid(), 9);
-    let text = config_ron(&desired_px, &k_hat, d_hat, "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)", "")
-        .replace("max_linear: 1e9, max_angular: 1e9", "max_linear: 0.25, max_angular: 0.8");
+    let text = config_ron(
+        &desired_px,
+        &k_hat,
+        d_hat,
+        "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
+        "",
+    )
+    .replace(
+        "max_linear: 1e9, max_angular: 1e9",
+        "max_linear: 0.25, max_angular: 0.8",
+    );
     let cfg = config(&text);
     let mut pipe = Pipeline::new(&cfg);
     let mut pose = start;
     let dt_ns = 1_000_000u64;
     let mut frame_seq = 0;
-    let mut run = Run { converged_after_s: None, final_px_error: f64::INFINITY, always_visible: true };
+    let mut run = Run {
+        converged_after_s: None,
+        final_px_error: f64::INFINITY,
+        always_visible: true,
+    };
     let steps = (seconds * 1000.0) as u64;
     for k in 0..steps {
         let now = 1_000_000_000 + k * dt_ns;
@@ -38,7 +57,12 @@ fn servo(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, se
             frame_seq += 1;
             let pts = cam.render(&pose, &world);
             run.always_visible &= pts.count_valid() == world.len();
-            Frame { seq: frame_seq, stamp_ns: now, count: world.len(), points: pts }
+            Frame {
+                seq: frame_seq,
+                stamp_ns: now,
+                count: world.len(),
+                points: pts,
+            }
         });
         let cmd = pipe.tick(now, frame.as_ref());
         assert!(cmd.screw.iter().all(|v| v.is_finite()));
@@ -48,7 +72,9 @@ fn servo(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, se
         pose = integrate(&pose, &cmd.screw, 1e-3);
     }
     let exact = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0).render(&pose, &world);
-    run.final_px_error = (0..world.len()).map(|i| (exact.xy[i] - desired_px.xy[i]).norm()).fold(0.0, f64::max);
+    run.final_px_error = (0..world.len())
+        .map(|i| (exact.xy[i] - desired_px.xy[i]).norm())
+        .fold(0.0, f64::max);
     run
 }
 
@@ -71,7 +97,13 @@ fn converges_from_a_large_displacement_with_exact_calibration() {
 fn converges_from_a_large_displacement_with_coarse_calibration() {
     // Section VI's coarse calibration: nominal focal length, image centre as principal point;
     // d̂* = 0.5 m for d* ≈ 0.6 m.
-    let k_hat = Intrinsics { fx: 800.0, fy: 800.0, skew: 0.0, cx: 320.0, cy: 240.0 };
+    let k_hat = Intrinsics {
+        fx: 800.0,
+        fy: 800.0,
+        skew: 0.0,
+        cx: 320.0,
+        cy: 240.0,
+    };
     let r = servo(k_hat, 0.5, far_start(), 0.0, 40.0);
     assert!(r.always_visible, "a point left the image");
     assert!(r.final_px_error < 0.01, "final error {} px", r.final_px_error);
@@ -80,7 +112,13 @@ fn converges_from_a_large_displacement_with_coarse_calibration() {
 
 #[test]
 fn converges_with_pixel_noise_to_within_the_noise() {
-    let k_hat = Intrinsics { fx: 800.0, fy: 800.0, skew: 0.0, cx: 320.0, cy: 240.0 };
+    let k_hat = Intrinsics {
+        fx: 800.0,
+        fy: 800.0,
+        skew: 0.0,
+        cx: 320.0,
+        cy: 240.0,
+    };
     let r = servo(k_hat, 0.5, far_start(), 0.5, 40.0);
     assert!(r.always_visible);
     assert!(r.final_px_error < 1.0, "final error {} px", r.final_px_error);

@@ -46,13 +46,20 @@ fn eq23_from_truth(s: &Scene, d_hat: f64, lambda: f64) -> Vector6<f64> {
 fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     let s = random_scene(seed, n);
     let h = s.intrinsics.inverse_matrix()
-        * servod::core::homography::estimate(&s.desired_px, &s.current_px, &Default::default()).unwrap().g
+        * servod::core::homography::estimate(&s.desired_px, &s.current_px, &Default::default())
+            .unwrap()
+            .g
         * s.intrinsics.matrix();
     // The true (R, t/d*, n*) is among the candidates.
     let c = candidates(&h).unwrap();
     let best = c.solutions[..c.count]
         .iter()
-        .map(|k| (k.r - s.r).norm().max((k.t_over_d - s.t_over_d).norm()).max((k.n_star - s.n_star).norm()))
+        .map(|k| {
+            (k.r - s.r)
+                .norm()
+                .max((k.t_over_d - s.t_over_d).norm())
+                .max((k.n_star - s.n_star).norm())
+        })
         .fold(f64::INFINITY, f64::min);
     prop_assert!(best < 1e-9, "seed {seed}: closest candidate off by {best:e}");
 
@@ -63,11 +70,28 @@ fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     let prior = s.n_star;
     let (d_hat, lambda) = (0.8 * s.d_star, 0.3);
     let extra = "";
-    let mut text = config_ron(&s.desired_px, &s.intrinsics, d_hat, &format!("Constant({lambda:?})"), extra);
-    text = text.replace("reference_point: 0,", &format!("reference_point: 0, normal_star: Some(({:?}, {:?}, {:?})),", prior.x, prior.y, prior.z));
+    let mut text = config_ron(
+        &s.desired_px,
+        &s.intrinsics,
+        d_hat,
+        &format!("Constant({lambda:?})"),
+        extra,
+    );
+    text = text.replace(
+        "reference_point: 0,",
+        &format!(
+            "reference_point: 0, normal_star: Some(({:?}, {:?}, {:?})),",
+            prior.x, prior.y, prior.z
+        ),
+    );
     let cfg = config(&text);
     let mut pipe = servod::pipeline::Pipeline::new(&cfg);
-    let frame = Frame { seq: 1, stamp_ns: 1_000_000_000, count: n, points: s.current_px };
+    let frame = Frame {
+        seq: 1,
+        stamp_ns: 1_000_000_000,
+        count: n,
+        points: s.current_px,
+    };
     let cmd = pipe.tick(frame.stamp_ns, Some(&frame));
     let out = *pipe.last_output().expect("a valid frame gives an output");
     let sol = out.selected.solution;
@@ -75,11 +99,19 @@ fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     prop_assert!((sol.t_over_d - s.t_over_d).norm() < 1e-9, "seed {seed}: t/d*");
     prop_assert!((sol.n_star - s.n_star).norm() < 1e-9, "seed {seed}: n*");
     let (z, zs) = s.depths(0);
-    prop_assert!((out.task.rho1 - z / s.d_star).abs() < 1e-9 * (z / s.d_star), "seed {seed}: ρ1");
+    prop_assert!(
+        (out.task.rho1 - z / s.d_star).abs() < 1e-9 * (z / s.d_star),
+        "seed {seed}: ρ1"
+    );
     prop_assert!((out.task.rho2 - z / zs).abs() < 1e-9 * (z / zs), "seed {seed}: ρ2");
     let want = eq23_from_truth(&s, d_hat, lambda);
     let rel = (cmd.screw - want).norm() / want.norm();
-    prop_assert!(rel < 1e-9, "seed {seed}: screw {:?} vs eq. 23 {:?} (rel {rel:e})", cmd.screw, want);
+    prop_assert!(
+        rel < 1e-9,
+        "seed {seed}: screw {:?} vs eq. 23 {:?} (rel {rel:e})",
+        cmd.screw,
+        want
+    );
     Ok(())
 }
 
@@ -105,10 +137,14 @@ fn zero_error_gives_a_zero_screw() {
         let s = random_scene(seed, 6);
         let cfg = config(&config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", ""));
         let mut pipe = servod::pipeline::Pipeline::new(&cfg);
-        let frame = Frame { seq: 1, stamp_ns: 5, count: 6, points: s.desired_px };
+        let frame = Frame {
+            seq: 1,
+            stamp_ns: 5,
+            count: 6,
+            points: s.desired_px,
+        };
         let cmd = pipe.tick(5, Some(&frame));
         assert!(cmd.screw.norm() < 1e-12, "seed {seed}: {:?}", cmd.screw);
         assert_eq!(cmd.status, servod::status::StatusCode::Converged);
     }
 }
-

@@ -23,7 +23,7 @@ fn screw_from_g(s: &Scene, g: &Matrix3<f64>, current_px: &PointSet) -> Vector6<f
     k.normalize_set(&s.desired_px, &mut des);
     k.normalize_set(current_px, &mut cur);
     let c = candidates(&h).expect("decomposable");
-    let sel = select(&c, &des, &cur, Some(s.n_star), None).expect("admissible");
+    let sel = select(&c, &des, &cur, u64::MAX, Some(s.n_star), None).expect("admissible");
     let m = h * des.homogeneous(0);
     let t = task_state(&sel, m.xy() / m.z, des.xy[0]).expect("in front");
     two_and_a_half_d(&t.e, t.m, t.rho1, s.d_star, LAMBDA, &Vector6::repeat(1.0))
@@ -46,7 +46,10 @@ fn reference_dlt(des: &PointSet, cur: &PointSet) -> Matrix3<f64> {
         let p = td * Vector3::new(des.xy[i].x, des.xy[i].y, 1.0);
         let q = tc * Vector3::new(cur.xy[i].x, cur.xy[i].y, 1.0);
         let (x, y, u, v) = (p.x, p.y, q.x, q.y);
-        let rows = [[x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y, -u], [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y, -v]];
+        let rows = [
+            [x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y, -u],
+            [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y, -v],
+        ];
         for (k, row) in rows.iter().enumerate() {
             for c in 0..9 {
                 a[(2 * r + k, c)] = row[c];
@@ -54,7 +57,11 @@ fn reference_dlt(des: &PointSet, cur: &PointSet) -> Matrix3<f64> {
         }
     }
     let svd = (a.transpose() * &a).symmetric_eigen();
-    let (imin, _) = svd.eigenvalues.iter().enumerate().fold((0, f64::INFINITY), |b, (i, &v)| if v < b.1 { (i, v) } else { b });
+    let (imin, _) = svd
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .fold((0, f64::INFINITY), |b, (i, &v)| if v < b.1 { (i, v) } else { b });
     let h = svd.eigenvectors.column(imin);
     let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
     tc.try_inverse().unwrap() * hn * td
@@ -82,15 +89,35 @@ fn rel_err(v: &Vector6<f64>, truth: &Vector6<f64>) -> f64 {
 fn with_half_a_pixel_of_noise_the_screw_is_as_accurate_as_with_the_plain_dlt() {
     let mut rng = StdRng::seed_from_u64(11);
     let (mut base, mut lin, mut refined) = (vec![], vec![], vec![]);
-    let linear_only = HomographyOptions { refine_iterations: 0, max_outliers: 0, ..Default::default() };
-    let full = HomographyOptions { max_outliers: 0, ..Default::default() };
+    let linear_only = HomographyOptions {
+        refine_iterations: 0,
+        max_outliers: 0,
+        ..Default::default()
+    };
+    let full = HomographyOptions {
+        max_outliers: 0,
+        ..Default::default()
+    };
     for seed in 0..400 {
         let s = random_scene(1000 + seed, 8);
-        let truth = screw_from_g(&s, &estimate(&s.desired_px, &s.current_px, &full).unwrap().g, &s.current_px);
+        let truth = screw_from_g(
+            &s,
+            &estimate(&s.desired_px, &s.current_px, &full).unwrap().g,
+            &s.current_px,
+        );
         let cur = noisy(&s, &mut rng, 0.5);
-        base.push(rel_err(&screw_from_g(&s, &reference_dlt(&s.desired_px, &cur), &cur), &truth));
-        lin.push(rel_err(&screw_from_g(&s, &estimate(&s.desired_px, &cur, &linear_only).unwrap().g, &cur), &truth));
-        refined.push(rel_err(&screw_from_g(&s, &estimate(&s.desired_px, &cur, &full).unwrap().g, &cur), &truth));
+        base.push(rel_err(
+            &screw_from_g(&s, &reference_dlt(&s.desired_px, &cur), &cur),
+            &truth,
+        ));
+        lin.push(rel_err(
+            &screw_from_g(&s, &estimate(&s.desired_px, &cur, &linear_only).unwrap().g, &cur),
+            &truth,
+        ));
+        refined.push(rel_err(
+            &screw_from_g(&s, &estimate(&s.desired_px, &cur, &full).unwrap().g, &cur),
+            &truth,
+        ));
     }
     let (b, l, r) = (median(base), median(lin), median(refined));
     eprintln!("median relative screw error: homogeneous DLT {b:.5}, servod linear {l:.5}, servod refined {r:.5}");
@@ -107,9 +134,16 @@ fn two_gross_outliers_among_ten_points_stay_within_twice_the_clean_error() {
     let opts = HomographyOptions::default();
     for seed in 0..300 {
         let s = random_scene(5000 + seed, 10);
-        let truth = screw_from_g(&s, &estimate(&s.desired_px, &s.current_px, &opts).unwrap().g, &s.current_px);
+        let truth = screw_from_g(
+            &s,
+            &estimate(&s.desired_px, &s.current_px, &opts).unwrap().g,
+            &s.current_px,
+        );
         let cur = noisy(&s, &mut rng, 0.5);
-        clean.push(rel_err(&screw_from_g(&s, &estimate(&s.desired_px, &cur, &opts).unwrap().g, &cur), &truth));
+        clean.push(rel_err(
+            &screw_from_g(&s, &estimate(&s.desired_px, &cur, &opts).unwrap().g, &cur),
+            &truth,
+        ));
         let mut bad = cur;
         // Two distinct points other than the reference point, pushed 30–60 px away.
         let a = rng.random_range(1..10);
@@ -124,7 +158,10 @@ fn two_gross_outliers_among_ten_points_stay_within_twice_the_clean_error() {
         dirty.push(rel_err(&screw_from_g(&s, &fit.g, &bad), &truth));
     }
     let (c, d) = (median(clean), median(dirty));
-    eprintln!("median relative screw error: clean {c:.5}, with 2 outliers {d:.5} (ratio {:.2})", d / c);
+    eprintln!(
+        "median relative screw error: clean {c:.5}, with 2 outliers {d:.5} (ratio {:.2})",
+        d / c
+    );
     assert!(d <= 2.0 * c, "outliers: {d} vs clean {c}");
 }
 
@@ -144,7 +181,10 @@ fn transfer_error(s: &Scene, g: &Matrix3<f64>) -> f64 {
 fn with_half_a_pixel_of_noise_refinement_brings_the_homography_closer_to_the_truth() {
     let mut rng = StdRng::seed_from_u64(13);
     let (mut base, mut refined) = (vec![], vec![]);
-    let full = HomographyOptions { max_outliers: 0, ..Default::default() };
+    let full = HomographyOptions {
+        max_outliers: 0,
+        ..Default::default()
+    };
     for seed in 0..400 {
         let s = random_scene(9000 + seed, 8);
         let cur = noisy(&s, &mut rng, 0.5);

@@ -65,8 +65,11 @@ impl Intrinsics {
     pub fn normalize_set(&self, pixels: &PointSet, out: &mut PointSet) {
         out.len = pixels.len;
         out.valid = pixels.valid;
+        let (ifx, ify) = (1.0 / self.fx, 1.0 / self.fy);
         for i in 0..pixels.len {
-            out.xy[i] = self.normalize(pixels.xy[i]);
+            let p = pixels.xy[i];
+            let y = (p.y - self.cy) * ify;
+            out.xy[i] = Vector2::new((p.x - self.cx - self.skew * y) * ifx, y);
         }
     }
 }
@@ -77,14 +80,26 @@ mod tests {
 
     #[test]
     fn inverse_matrix_inverts_the_intrinsics() {
-        let k = Intrinsics { fx: 812.0, fy: 790.5, skew: 3.2, cx: 318.0, cy: 244.0 };
+        let k = Intrinsics {
+            fx: 812.0,
+            fy: 790.5,
+            skew: 3.2,
+            cx: 318.0,
+            cy: 244.0,
+        };
         let err = (k.matrix() * k.inverse_matrix() - Matrix3::identity()).norm();
         assert!(err < 1e-13, "{err}");
     }
 
     #[test]
     fn normalize_and_project_round_trip() {
-        let k = Intrinsics { fx: 812.0, fy: 790.5, skew: 3.2, cx: 318.0, cy: 244.0 };
+        let k = Intrinsics {
+            fx: 812.0,
+            fy: 790.5,
+            skew: 3.2,
+            cx: 318.0,
+            cy: 244.0,
+        };
         let p = Vector2::new(101.25, 403.5);
         let back = k.project_normalized(k.normalize(p));
         assert!((back - p).norm() < 1e-12);

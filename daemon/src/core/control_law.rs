@@ -25,7 +25,14 @@ pub fn l_v_inverse_times(m: Vector2<f64>, rho1: f64, a: &Vector3<f64>) -> Vector
 /// v = −λ d̂* L_v⁻¹ (D_v e_v − L_{(v,ω)} D_ω θu), ω = −λ D_ω θu,
 /// using L_ω⁻¹ θu = θu (eq. 24), which also holds for θu scaled by the scalar D_ω.
 #[inline]
-pub fn two_and_a_half_d(e: &Vector6<f64>, m: Vector2<f64>, rho1: f64, d_hat_star: f64, lambda: f64, d: &Vector6<f64>) -> Screw {
+pub fn two_and_a_half_d(
+    e: &Vector6<f64>,
+    m: Vector2<f64>,
+    rho1: f64,
+    d_hat_star: f64,
+    lambda: f64,
+    d: &Vector6<f64>,
+) -> Screw {
     let de = d.component_mul(e);
     let e_v = Vector3::new(de[0], de[1], de[2]);
     let e_w = Vector3::new(de[3], de[4], de[5]);
@@ -56,6 +63,7 @@ fn point_rows(x: f64, y: f64, z: f64) -> ([f64; 6], [f64; 6]) {
 /// Image-based law v = −λ L⁺ (s − s*) (eqs. 1–2 with C = L⁺), through the 6×6 normal
 /// equations. `depth[i]` is used with [`Interaction::Current`]; `d_hat_star` with
 /// [`Interaction::Desired`]. `None` when L has not full rank.
+#[allow(clippy::needless_range_loop)] // i indexes three parallel arrays
 pub fn image_based(
     s: &PointSet,
     s_star: &PointSet,
@@ -111,7 +119,14 @@ mod tests {
 
     #[test]
     fn zero_error_gives_zero_screw() {
-        let v = two_and_a_half_d(&Vector6::zeros(), Vector2::new(0.1, 0.2), 1.3, 0.5, 0.7, &Vector6::repeat(1.0));
+        let v = two_and_a_half_d(
+            &Vector6::zeros(),
+            Vector2::new(0.1, 0.2),
+            1.3,
+            0.5,
+            0.7,
+            &Vector6::repeat(1.0),
+        );
         assert_eq!(v, Screw::zeros());
     }
 }

@@ -5,7 +5,7 @@
 //! x = R x* + t in the current frame F; the plane π is n*ᵀ x* = d* (d* > 0); then the
 //! normalized images satisfy m ∝ H m*, and n = R n* is π's normal in F.
 //!
-//! Method: the SVD construction of Ma, Soatto, Košecká and Sastry, *An Invitation to 3-D
+//! Method: the SVD construction (H's right singular vectors from the eigenvectors of HᵀH) of Ma, Soatto, Košecká and Sastry, *An Invitation to 3-D
 //! Vision*, §5.3.3 (equivalent to Faugeras–Lustman): with H scaled so that σ₂ = 1 and
 //! det H > 0, and v₁, v₂, v₃ the right singular vectors,
 //! u₁,₂ = (√(1−σ₃²) v₁ ± √(σ₁²−1) v₃) / √(σ₁²−σ₃²), R = [Hv₂, Hu, Hv₂×Hu][v₂, u, v₂×u]ᵀ,
@@ -15,6 +15,7 @@
 
 use nalgebra::{Matrix3, Vector3, SVD};
 
+use super::eigen3::symmetric_eigen;
 use super::points::PointSet;
 
 /// One candidate (R, t_{d*}, n*) of eq. (6).
@@ -67,31 +68,44 @@ pub fn candidates(h: &Matrix3<f64>) -> Result<Candidates, DecompositionError> {
     if !h.iter().all(|v| v.is_finite()) {
         return Err(DecompositionError::Singular);
     }
-    let svd = SVD::new(*h, false, true);
-    let v_t = svd.v_t.ok_or(DecompositionError::Singular)?;
-    let mut s = svd.singular_values;
-    // nalgebra sorts singular values in decreasing order; keep the columns consistent.
-    let mut v = v_t.transpose();
-    sort_desc(&mut s, &mut v);
-    let s2 = s[1];
-    if !(s2 > 1e-300) || !(s[2] > 0.0) {
+    // HᵀH = V Σ² Vᵀ: the right singular vectors and squared singular values of H.
+    let (lambda, v) = symmetric_eigen(&(h.transpose() * h)).ok_or(DecompositionError::Singular)?;
+    if !(lambda[1] > 1e-300 && lambda[2] > 0.0) {
         return Err(DecompositionError::Singular);
     }
+    let s = lambda.map(f64::sqrt);
+    let s2 = s[1];
     let mut hn = h / s2;
     if hn.determinant() < 0.0 {
         hn = -hn;
     }
     let (s1, s3) = (s[0] / s2, s[2] / s2);
     let sigma = Vector3::new(s1, 1.0, s3);
-    let zero = Solution { r: Matrix3::identity(), t_over_d: Vector3::zeros(), n_star: Vector3::z() };
-    let mut out = Candidates { h: hn, solutions: [zero; 4], count: 0, sigma };
+    let zero = Solution {
+        r: Matrix3::identity(),
+        t_over_d: Vector3::zeros(),
+        n_star: Vector3::z(),
+    };
+    let mut out = Candidates {
+        h: hn,
+        solutions: [zero; 4],
+        count: 0,
+        sigma,
+    };
 
     if s1 - s3 < PURE_ROTATION_SPREAD {
-        out.solutions[0] = Solution { r: nearest_rotation(&hn), ..zero };
+        out.solutions[0] = Solution {
+            r: nearest_rotation(&hn),
+            ..zero
+        };
         out.count = 1;
         return Ok(out);
     }
-    let (v1, v2, v3) = (v.column(0).into_owned(), v.column(1).into_owned(), v.column(2).into_owned());
+    let (v1, v2, v3) = (
+        v.column(0).into_owned(),
+        v.column(1).into_owned(),
+        v.column(2).into_owned(),
+    );
     let a = (1.0 - s3 * s3).max(0.0).sqrt();
     let b = (s1 * s1 - 1.0).max(0.0).sqrt();
     let c = (s1 * s1 - s3 * s3).sqrt();
@@ -104,22 +118,19 @@ pub fn candidates(h: &Matrix3<f64>) -> Result<Candidates, DecompositionError> {
         let r = image * basis.transpose();
         let n = v2.cross(&u).normalize();
         let t = (hn - r) * n;
-        out.solutions[2 * k] = Solution { r, t_over_d: t, n_star: n };
-        out.solutions[2 * k + 1] = Solution { r, t_over_d: -t, n_star: -n };
+        out.solutions[2 * k] = Solution {
+            r,
+            t_over_d: t,
+            n_star: n,
+        };
+        out.solutions[2 * k + 1] = Solution {
+            r,
+            t_over_d: -t,
+            n_star: -n,
+        };
     }
     out.count = 4;
     Ok(out)
-}
-
-fn sort_desc(s: &mut Vector3<f64>, v: &mut Matrix3<f64>) {
-    for i in 0..3 {
-        for j in i + 1..3 {
-            if s[j] > s[i] {
-                s.swap_rows(i, j);
-                v.swap_columns(i, j);
-            }
-        }
-    }
 }
 
 /// The rotation closest to `m` in the Frobenius norm (U Vᵀ of its SVD, det forced to +1).
@@ -170,27 +181,38 @@ pub struct Selected {
 /// Least value of nᵀm accepted as "in front of the camera".
 const MIN_COSINE: f64 = 1e-9;
 
-/// Picks a solution: every valid point in front of both views (n*ᵀm* > 0 and nᵀm > 0),
-/// then the prior n*, then continuity with `previous` n*, then the desired view's optical axis.
+/// Picks a solution: every point of `mask` in front of both views (n*ᵀm* > 0 and nᵀm > 0),
+/// then the prior n*, then continuity with `previous` n*, then the desired view's optical
+/// axis. `desired` and `current` are normalized coordinates.
 pub fn select(
     cands: &Candidates,
     desired: &PointSet,
     current: &PointSet,
+    mask: u64,
     prior: Option<Vector3<f64>>,
     previous: Option<Vector3<f64>>,
 ) -> Result<Selected, DecompositionError> {
     let r_det = cands.h.determinant();
     if cands.is_pure_rotation() {
         let n_star = prior.or(previous).unwrap_or_else(Vector3::z);
-        let sol = Solution { n_star, ..cands.solutions[0] };
-        return Ok(Selected { solution: sol, r: r_det, admissible: 1, choice: Choice::Unique, pure_rotation: true });
+        let sol = Solution {
+            n_star,
+            ..cands.solutions[0]
+        };
+        return Ok(Selected {
+            solution: sol,
+            r: r_det,
+            admissible: 1,
+            choice: Choice::Unique,
+            pure_rotation: true,
+        });
     }
     let mut ok = [false; 4];
     let mut admissible = 0;
     for (k, s) in cands.solutions[..cands.count].iter().enumerate() {
         let n = s.r * s.n_star;
         let visible = (0..current.len.min(desired.len)).all(|i| {
-            !(current.is_valid(i) && desired.is_valid(i))
+            !(current.is_valid(i) && desired.is_valid(i) && (mask >> i) & 1 == 1)
                 || (s.n_star.dot(&desired.homogeneous(i)) > MIN_COSINE && n.dot(&current.homogeneous(i)) > MIN_COSINE)
         });
         ok[k] = visible;
@@ -206,13 +228,19 @@ pub fn select(
         _ => (Vector3::z(), Choice::OpticalAxis),
     };
     let mut best = (f64::NEG_INFINITY, 0);
-    for k in 0..cands.count {
-        let score = cands.solutions[k].n_star.dot(&reference);
+    for (k, sol) in cands.solutions[..cands.count].iter().enumerate() {
+        let score = sol.n_star.dot(&reference);
         if ok[k] && score > best.0 {
             best = (score, k);
         }
     }
-    Ok(Selected { solution: cands.solutions[best.1], r: r_det, admissible, choice, pure_rotation: false })
+    Ok(Selected {
+        solution: cands.solutions[best.1],
+        r: r_det,
+        admissible,
+        choice,
+        pure_rotation: false,
+    })
 }
 
 #[cfg(test)]
@@ -221,6 +249,7 @@ mod tests {
 
     /// OpenCV's own test vector for decomposeHomographyMat (test_homography_decomp.cpp).
     #[test]
+    #[allow(clippy::excessive_precision)] // the digits as published
     fn opencv_test_vector_is_among_the_solutions() {
         let k = Matrix3::new(640.0, 0.0, 320.0, 0.0, 640.0, 240.0, 0.0, 0.0, 1.0);
         let g = Matrix3::new(

@@ -24,7 +24,11 @@ impl Gain {
     pub fn value(&self, x: f64) -> f64 {
         match *self {
             Gain::Constant(l) => l,
-            Gain::Adaptive { at_zero, at_infinity, slope_at_zero } => {
+            Gain::Adaptive {
+                at_zero,
+                at_infinity,
+                slope_at_zero,
+            } => {
                 let span = at_zero - at_infinity;
                 if span.abs() < 1e-300 {
                     return at_zero;
@@ -41,7 +45,11 @@ mod tests {
 
     #[test]
     fn adaptive_gain_hits_its_three_defining_values() {
-        let g = Gain::Adaptive { at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0 };
+        let g = Gain::Adaptive {
+            at_zero: 4.0,
+            at_infinity: 0.4,
+            slope_at_zero: 30.0,
+        };
         assert!((g.value(0.0) - 4.0).abs() < 1e-15);
         assert!((g.value(1e6) - 0.4).abs() < 1e-15);
         let h = 1e-7;

@@ -2,7 +2,7 @@
 //! from N ≥ 4 matched points of a planar target.
 //!
 //! Method (Hartley & Zisserman, *Multiple View Geometry*, 2nd ed., Alg. 4.2 and §4.5):
-//! 1. Hartley normalization of both point sets (centroid to the origin, mean distance √2);
+//! 1. Hartley normalization of both point sets (centroid to the origin, RMS distance √2);
 //! 2. linear estimate with g₃₃ = 1 (8 unknowns, normal equations, Cholesky) — safe here
 //!    because g₃₃ is the image of the desired points' centroid, which is visible;
 //! 3. bounded Gauss–Newton refinement of the transfer error in the current image
@@ -12,11 +12,10 @@
 //!
 //! Everything is on fixed-size stack storage.
 
-use nalgebra::{Cholesky, Matrix3, SMatrix, SVector, Vector2};
+use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
 
-use super::points::{PointSet, MAX_POINTS};
+use super::points::PointSet;
 
-type M8 = SMatrix<f64, 8, 8>;
 type V8 = SVector<f64, 8>;
 
 /// Tuning of the estimator.
@@ -32,7 +31,11 @@ pub struct HomographyOptions {
 
 impl Default for HomographyOptions {
     fn default() -> Self {
-        Self { refine_iterations: 5, outlier_threshold_px: 3.0, max_outliers: 4 }
+        Self {
+            refine_iterations: 2,
+            outlier_threshold_px: 3.0,
+            max_outliers: 4,
+        }
     }
 }
 
@@ -54,7 +57,8 @@ pub struct HomographyFit {
     pub g: Matrix3<f64>,
     /// RMS transfer error over the inliers, pixels.
     pub rms_px: f64,
-    /// Condition estimate of the linear system (ratio of extreme Cholesky pivots, squared).
+    /// Condition estimate of the linear system: max of the condition of the points' Gram
+    /// matrix and of the 2×2 Schur complement (see `NormalEquations`).
     pub conditioning: f64,
     /// Points used in the final fit (bit i ⇔ point i of the frame).
     pub inliers: u64,
@@ -65,68 +69,86 @@ pub struct HomographyFit {
 /// Condition estimate above which the linear system counts as singular.
 const MAX_CONDITIONING: f64 = 1e13;
 
-/// The valid correspondences, compacted and Hartley-normalized.
-struct Normalized {
-    des: [Vector2<f64>; MAX_POINTS],
-    cur: [Vector2<f64>; MAX_POINTS],
-    /// Frame index of compacted point k.
-    index: [u8; MAX_POINTS],
-    n: usize,
-    t_des: Matrix3<f64>,
-    t_cur_inv: Matrix3<f64>,
-    /// Pixels per normalized unit in the current image (1 / Hartley scale).
-    cur_scale: f64,
+/// The usable correspondences and their Hartley normalizations, applied on the fly
+/// (no copies of the points).
+struct Normalized<'a> {
+    des: &'a PointSet,
+    cur: &'a PointSet,
+    /// Frame indices of the usable correspondences.
+    usable: u64,
+    cd: Vector2<f64>,
+    sd: f64,
+    cc: Vector2<f64>,
+    sc: f64,
 }
 
-/// Centroid and √2 / mean distance of the selected points, or `None` when they coincide.
-fn hartley(pts: &[Vector2<f64>]) -> Option<(Vector2<f64>, f64)> {
-    let n = pts.len() as f64;
-    let c = pts.iter().fold(Vector2::zeros(), |a, p| a + p) / n;
-    let mean = pts.iter().map(|p| (p - c).norm()).sum::<f64>() / n;
-    (mean > 1e-12 && mean.is_finite()).then(|| (c, std::f64::consts::SQRT_2 / mean))
-}
+/// Iterator over the set bits of a mask, lowest first.
+#[derive(Clone, Copy)]
+struct Bits(u64);
 
-impl Normalized {
-    fn new(desired: &PointSet, current: &PointSet, mask: u64) -> Result<Self, HomographyError> {
-        let mut s = Normalized {
-            des: [Vector2::zeros(); MAX_POINTS],
-            cur: [Vector2::zeros(); MAX_POINTS],
-            index: [0; MAX_POINTS],
-            n: 0,
-            t_des: Matrix3::identity(),
-            t_cur_inv: Matrix3::identity(),
-            cur_scale: 1.0,
-        };
-        for i in 0..current.len.min(desired.len) {
-            if (mask >> i) & 1 == 1 && current.is_valid(i) && desired.is_valid(i) {
-                s.des[s.n] = desired.xy[i];
-                s.cur[s.n] = current.xy[i];
-                s.index[s.n] = i as u8;
-                s.n += 1;
-            }
+impl Iterator for Bits {
+    type Item = usize;
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        if self.0 == 0 {
+            return None;
         }
-        if s.n < 4 {
+        let i = self.0.trailing_zeros() as usize;
+        self.0 &= self.0 - 1;
+        Some(i)
+    }
+}
+
+/// Centroid and scale of the points of `set` selected by `mask` (RMS distance to the
+/// centroid made √2, the root-mean-square variant of Hartley's normalization, which needs
+/// one square root instead of one per point), or `None` when the points coincide.
+fn hartley(set: &PointSet, mask: u64) -> Option<(Vector2<f64>, f64)> {
+    let n = mask.count_ones() as f64;
+    let c = Bits(mask).fold(Vector2::zeros(), |a, i| a + set.xy[i]) / n;
+    let ms = Bits(mask).map(|i| (set.xy[i] - c).norm_squared()).sum::<f64>() / n;
+    (ms > 1e-24 && ms.is_finite()).then(|| (c, (2.0 / ms).sqrt()))
+}
+
+impl<'a> Normalized<'a> {
+    fn new(des: &'a PointSet, cur: &'a PointSet) -> Result<Self, HomographyError> {
+        let len = cur.len.min(des.len);
+        let usable = cur.valid & des.valid & super::points::mask_of_len(len);
+        if usable.count_ones() < 4 {
             return Err(HomographyError::TooFewPoints);
         }
-        let (cd, sd) = hartley(&s.des[..s.n]).ok_or(HomographyError::Degenerate)?;
-        let (cc, sc) = hartley(&s.cur[..s.n]).ok_or(HomographyError::Degenerate)?;
-        for k in 0..s.n {
-            s.des[k] = (s.des[k] - cd) * sd;
-            s.cur[k] = (s.cur[k] - cc) * sc;
-        }
-        s.t_des = Matrix3::new(sd, 0.0, -sd * cd.x, 0.0, sd, -sd * cd.y, 0.0, 0.0, 1.0);
-        s.t_cur_inv = Matrix3::new(1.0 / sc, 0.0, cc.x, 0.0, 1.0 / sc, cc.y, 0.0, 0.0, 1.0);
-        s.cur_scale = 1.0 / sc;
-        Ok(s)
+        let (cd, sd) = hartley(des, usable).ok_or(HomographyError::Degenerate)?;
+        let (cc, sc) = hartley(cur, usable).ok_or(HomographyError::Degenerate)?;
+        Ok(Self {
+            des,
+            cur,
+            usable,
+            cd,
+            sd,
+            cc,
+            sc,
+        })
     }
 
-    fn all(&self) -> u64 {
-        super::points::mask_of_len(self.n)
+    /// Normalized (desired, current) coordinates of correspondence `i`.
+    #[inline]
+    fn pair(&self, i: usize) -> (Vector2<f64>, Vector2<f64>) {
+        (
+            (self.des.xy[i] - self.cd) * self.sd,
+            (self.cur.xy[i] - self.cc) * self.sc,
+        )
+    }
+
+    /// Pixels per normalized unit in the current image.
+    fn cur_scale(&self) -> f64 {
+        1.0 / self.sc
     }
 
     /// Pixel homography from the normalized-coordinates parameters.
     fn denormalize(&self, h: &V8) -> Matrix3<f64> {
-        self.t_cur_inv * to_matrix(h) * self.t_des
+        let (sd, cd, sc, cc) = (self.sd, self.cd, self.sc, self.cc);
+        let t_des = Matrix3::new(sd, 0.0, -sd * cd.x, 0.0, sd, -sd * cd.y, 0.0, 0.0, 1.0);
+        let t_cur_inv = Matrix3::new(1.0 / sc, 0.0, cc.x, 0.0, 1.0 / sc, cc.y, 0.0, 0.0, 1.0);
+        t_cur_inv * to_matrix(h) * t_des
     }
 }
 
@@ -141,136 +163,185 @@ fn transfer(h: &V8, p: &Vector2<f64>) -> Option<(Vector2<f64>, f64)> {
     if w.abs() < 1e-12 {
         return None;
     }
-    let u = (h[0] * p.x + h[1] * p.y + h[2]) / w;
-    let v = (h[3] * p.x + h[4] * p.y + h[5]) / w;
+    let iw = 1.0 / w;
+    let u = (h[0] * p.x + h[1] * p.y + h[2]) * iw;
+    let v = (h[3] * p.x + h[4] * p.y + h[5]) * iw;
     Some((Vector2::new(u, v), w))
 }
 
-/// Adds the two rows `a_u`, `a_v` (with right-hand sides) of one correspondence to AᵀA, Aᵀb.
-/// The DLT and the Gauss–Newton Jacobian share this row shape:
-/// `[x, y, 1, 0, 0, 0, -u x, -u y] / w`.
-#[inline]
-fn accumulate(ata: &mut M8, atb: &mut V8, p: &Vector2<f64>, u: f64, v: f64, w: f64, bu: f64, bv: f64) {
-    let iw = 1.0 / w;
-    let (x, y) = (p.x * iw, p.y * iw);
-    let ru = [x, y, iw, 0.0, 0.0, 0.0, -u * x, -u * y];
-    let rv = [0.0, 0.0, 0.0, x, y, iw, -v * x, -v * y];
-    for r in 0..8 {
-        for c in r..8 {
-            ata[(r, c)] += ru[r] * ru[c] + rv[r] * rv[c];
-        }
-        atb[r] += ru[r] * bu + rv[r] * bv;
-    }
+/// The 8×8 normal equations of the DLT / Gauss–Newton system, kept in block form.
+///
+/// Each correspondence contributes the rows (1/w)·[pᵀ, 0, −u qᵀ] and (1/w)·[0, pᵀ, −v qᵀ]
+/// with p = (x, y, 1), q = (x, y): the two 3-column blocks share the same Gram matrix M,
+/// so the system is solved through the 2×2 Schur complement of diag(M, M) instead of a
+/// dense 8×8 factorization.
+#[derive(Default)]
+struct NormalEquations {
+    m: Matrix3<f64>,
+    cu: SMatrix<f64, 3, 2>,
+    cv: SMatrix<f64, 3, 2>,
+    e: Matrix2<f64>,
+    ba: Vector3<f64>,
+    bb: Vector3<f64>,
+    bc: Vector2<f64>,
 }
 
-/// Solves the symmetric system (upper triangle filled) and returns the condition estimate.
-fn solve(mut ata: M8, atb: V8) -> Result<(V8, f64), HomographyError> {
-    for r in 0..8 {
-        for c in 0..r {
-            ata[(r, c)] = ata[(c, r)];
+impl NormalEquations {
+    /// Adds one correspondence: desired point `p`, predicted (or measured) image (u, v),
+    /// projective depth `w`, and right-hand sides (bu, bv).
+    #[inline]
+    fn add(&mut self, p: &Vector2<f64>, u: f64, v: f64, w: f64, bu: f64, bv: f64) {
+        let iw = 1.0 / w;
+        let om = iw * iw;
+        let ph = Vector3::new(p.x, p.y, 1.0);
+        let pp = ph * ph.transpose() * om;
+        self.m += pp;
+        let pq = pp.fixed_view::<3, 2>(0, 0);
+        self.cu -= pq * u;
+        self.cv -= pq * v;
+        self.e += pp.fixed_view::<2, 2>(0, 0) * (u * u + v * v);
+        self.ba += ph * (iw * bu);
+        self.bb += ph * (iw * bv);
+        self.bc -= p * (iw * (u * bu + v * bv));
+    }
+
+    /// Solves for (h₁ … h₈); returns them with the condition estimate
+    /// max(cond M, cond S) (S the Schur complement; cond M as ‖M‖_F‖M⁻¹‖_F).
+    fn solve(&self) -> Result<(V8, f64), HomographyError> {
+        let m = &self.m;
+        // M⁻¹ by cofactors: M is a symmetric 3×3 Gram matrix.
+        let c00 = m[(1, 1)] * m[(2, 2)] - m[(1, 2)] * m[(1, 2)];
+        let c01 = m[(0, 2)] * m[(1, 2)] - m[(0, 1)] * m[(2, 2)];
+        let c02 = m[(0, 1)] * m[(1, 2)] - m[(0, 2)] * m[(1, 1)];
+        let c11 = m[(0, 0)] * m[(2, 2)] - m[(0, 2)] * m[(0, 2)];
+        let c12 = m[(0, 1)] * m[(0, 2)] - m[(0, 0)] * m[(1, 2)];
+        let c22 = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(0, 1)];
+        let det = m[(0, 0)] * c00 + m[(0, 1)] * c01 + m[(0, 2)] * c02;
+        if !(det > 0.0) {
+            return Err(HomographyError::Degenerate);
         }
-    }
-    let chol = Cholesky::new(ata).ok_or(HomographyError::Degenerate)?;
-    let l = chol.l_dirty();
-    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for i in 0..8 {
-        lo = lo.min(l[(i, i)].abs());
-        hi = hi.max(l[(i, i)].abs());
-    }
-    let cond = (hi / lo).powi(2);
-    if !(cond < MAX_CONDITIONING) {
-        return Err(HomographyError::Degenerate);
-    }
-    let x = chol.solve(&atb);
-    if x.iter().all(|v| v.is_finite()) {
-        Ok((x, cond))
-    } else {
-        Err(HomographyError::Degenerate)
+        let mi = Matrix3::new(c00, c01, c02, c01, c11, c12, c02, c12, c22) / det;
+        let cond_m = m.norm() * mi.norm();
+        let (mi_cu, mi_cv) = (mi * self.cu, mi * self.cv);
+        let (mi_ba, mi_bb) = (mi * self.ba, mi * self.bb);
+        let s = self.e - self.cu.transpose() * mi_cu - self.cv.transpose() * mi_cv;
+        let r = self.bc - self.cu.transpose() * mi_ba - self.cv.transpose() * mi_bb;
+        // 2×2 symmetric: eigenvalues in closed form for the condition, inverse by cofactors.
+        let (a, b, d) = (s[(0, 0)], 0.5 * (s[(0, 1)] + s[(1, 0)]), s[(1, 1)]);
+        let half_tr = 0.5 * (a + d);
+        let rad = (0.25 * (a - d) * (a - d) + b * b).sqrt();
+        let (l_max, l_min) = (half_tr + rad, half_tr - rad);
+        let cond = cond_m.max(l_max / l_min);
+        if !(l_min > 0.0 && cond < MAX_CONDITIONING) {
+            return Err(HomographyError::Degenerate);
+        }
+        let det_s = a * d - b * b;
+        let hc = Vector2::new(d * r.x - b * r.y, a * r.y - b * r.x) / det_s;
+        let ha = mi_ba - mi_cu * hc;
+        let hb = mi_bb - mi_cv * hc;
+        let x = V8::from_column_slice(&[ha.x, ha.y, ha.z, hb.x, hb.y, hb.z, hc.x, hc.y]);
+        if x.iter().all(|v| v.is_finite()) {
+            Ok((x, cond))
+        } else {
+            Err(HomographyError::Degenerate)
+        }
     }
 }
 
 /// Linear estimate over the compacted points selected by `mask`.
 fn linear(nz: &Normalized, mask: u64) -> Result<(V8, f64), HomographyError> {
-    let mut ata = M8::zeros();
-    let mut atb = V8::zeros();
-    for k in 0..nz.n {
-        if (mask >> k) & 1 == 1 {
-            let q = &nz.cur[k];
-            accumulate(&mut ata, &mut atb, &nz.des[k], q.x, q.y, 1.0, q.x, q.y);
-        }
+    let mut ne = NormalEquations::default();
+    for i in Bits(mask) {
+        let (p, q) = nz.pair(i);
+        ne.add(&p, q.x, q.y, 1.0, q.x, q.y);
     }
-    solve(ata, atb)
+    ne.solve()
 }
 
-/// Sum of squared transfer errors (normalized units) over `mask`; infinite if a point maps to infinity.
-fn cost(nz: &Normalized, h: &V8, mask: u64) -> f64 {
-    let mut c = 0.0;
-    for k in 0..nz.n {
-        if (mask >> k) & 1 == 1 {
-            match transfer(h, &nz.des[k]) {
-                Some((m, _)) => c += (m - nz.cur[k]).norm_squared(),
-                None => return f64::INFINITY,
-            }
-        }
+/// Sum and largest of the squared transfer errors (normalized units) over `mask`;
+/// infinite if a point maps to infinity.
+fn evaluate(nz: &Normalized, h: &V8, mask: u64) -> (f64, f64) {
+    let (mut sum, mut max) = (0.0, 0.0f64);
+    for i in Bits(mask) {
+        let (p, q) = nz.pair(i);
+        let Some((m, _)) = transfer(h, &p) else {
+            return (f64::INFINITY, f64::INFINITY);
+        };
+        let e = (m - q).norm_squared();
+        sum += e;
+        max = max.max(e);
     }
-    c
+    (sum, max)
 }
 
-/// Bounded Gauss–Newton on the transfer error, with step halving so the cost never rises.
-fn refine(nz: &Normalized, mut h: V8, mask: u64, iterations: u32) -> (V8, u32) {
-    let mut c = cost(nz, &h, mask);
-    let mut taken = 0;
-    for _ in 0..iterations {
-        let mut jtj = M8::zeros();
-        let mut jtr = V8::zeros();
-        for k in 0..nz.n {
-            if (mask >> k) & 1 == 1 {
-                let Some((m, w)) = transfer(&h, &nz.des[k]) else { return (h, taken) };
-                let r = nz.cur[k] - m;
-                accumulate(&mut jtj, &mut jtr, &nz.des[k], m.x, m.y, w, r.x, r.y);
-            }
-        }
-        let Ok((delta, _)) = solve(jtj, jtr) else { break };
-        let mut step = 1.0;
-        let mut improved = false;
-        for _ in 0..4 {
-            let cand = h + delta * step;
-            let cc = cost(nz, &cand, mask);
-            if cc <= c {
-                h = cand;
-                improved = c - cc > 1e-14 * c.max(1e-300);
-                c = cc;
+/// A fit over a mask: parameters, condition estimate, Gauss–Newton iterations, and the
+/// sum and largest squared transfer error.
+#[derive(Clone, Copy)]
+struct Fit {
+    h: V8,
+    cond: f64,
+    iterations: u32,
+    cost: f64,
+    worst: f64,
+}
+
+/// Bounded Gauss–Newton on the transfer error. Each pass over the points both builds the
+/// next step and scores the current estimate, so a step that raised the cost is undone
+/// at the next pass (started from the linear estimate, GN near the optimum rarely needs it).
+fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit {
+    let mut h = h0;
+    let mut accepted: Option<Fit> = None;
+    for it in 0..iterations {
+        let mut ne = NormalEquations::default();
+        let (mut cost, mut worst) = (0.0, 0.0f64);
+        for i in Bits(mask) {
+            let (p, q) = nz.pair(i);
+            let Some((m, w)) = transfer(&h, &p) else {
+                cost = f64::INFINITY;
                 break;
+            };
+            let r = q - m;
+            let e = r.norm_squared();
+            cost += e;
+            worst = worst.max(e);
+            ne.add(&p, m.x, m.y, w, r.x, r.y);
+        }
+        if let Some(prev) = accepted {
+            if !(cost <= prev.cost) {
+                return prev;
             }
-            step *= 0.5;
         }
-        taken += 1;
-        if !improved || delta.norm() * step < 1e-13 * (1.0 + h.norm()) {
-            break;
+        let here = Fit {
+            h,
+            cond,
+            iterations: it,
+            cost,
+            worst,
+        };
+        accepted = Some(here);
+        let Ok((delta, _)) = ne.solve() else { return here };
+        if delta.norm() < 1e-12 * (1.0 + h.norm()) {
+            return here;
         }
+        h += delta;
     }
-    (h, taken)
+    let (cost, worst) = evaluate(nz, &h, mask);
+    match accepted {
+        Some(prev) if !(cost <= prev.cost) => prev,
+        _ => Fit {
+            h,
+            cond,
+            iterations,
+            cost,
+            worst,
+        },
+    }
 }
 
-/// Fits over `mask` (compacted indices): linear estimate, then refinement.
-fn fit(nz: &Normalized, mask: u64, iterations: u32) -> Result<(V8, f64, u32), HomographyError> {
+/// Fits over `mask`: linear estimate, then refinement.
+fn fit(nz: &Normalized, mask: u64, iterations: u32) -> Result<Fit, HomographyError> {
     let (h0, cond) = linear(nz, mask)?;
-    let (h, it) = refine(nz, h0, mask, iterations);
-    Ok((h, cond, it))
-}
-
-/// Largest transfer error (normalized units) over `mask`, and the compacted index where it occurs.
-fn worst(nz: &Normalized, h: &V8, mask: u64) -> (f64, usize) {
-    let mut best = (0.0, 0);
-    for k in 0..nz.n {
-        if (mask >> k) & 1 == 1 {
-            let e = transfer(h, &nz.des[k]).map_or(f64::INFINITY, |(m, _)| (m - nz.cur[k]).norm());
-            if !(e <= best.0) {
-                best = (e, k);
-            }
-        }
-    }
-    best
+    Ok(refine(nz, h0, cond, mask, iterations))
 }
 
 /// Estimates G with p ∝ G p* over the points valid in both sets.
@@ -279,46 +350,44 @@ pub fn estimate(
     current_px: &PointSet,
     opts: &HomographyOptions,
 ) -> Result<HomographyFit, HomographyError> {
-    let nz = Normalized::new(desired_px, current_px, u64::MAX)?;
-    let mut mask = nz.all();
-    let (mut h, mut cond, mut it) = fit(&nz, mask, opts.refine_iterations)?;
-    let threshold = opts.outlier_threshold_px / nz.cur_scale;
+    let nz = Normalized::new(desired_px, current_px)?;
+    let mut mask = nz.usable;
+    let mut f = fit(&nz, mask, opts.refine_iterations)?;
+    let threshold = opts.outlier_threshold_px / nz.cur_scale();
     let mut dropped = 0;
-    while dropped < opts.max_outliers && mask.count_ones() >= 6 && worst(&nz, &h, mask).0 > threshold {
+    while dropped < opts.max_outliers && mask.count_ones() >= 6 && f.worst.sqrt() > threshold {
         // Leave-one-out: drop the point without which the others fit best.
         let mut best: Option<(f64, usize)> = None;
-        for k in 0..nz.n {
-            if (mask >> k) & 1 == 0 {
-                continue;
-            }
-            let m = mask & !(1 << k);
+        for i in Bits(mask) {
+            let m = mask & !(1 << i);
             if let Ok((hk, _)) = linear(&nz, m) {
-                let ck = cost(&nz, &hk, m);
+                let ck = evaluate(&nz, &hk, m).0;
                 if best.is_none_or(|(c, _)| ck < c) {
-                    best = Some((ck, k));
+                    best = Some((ck, i));
                 }
             }
         }
-        let Some((_, k)) = best else { break };
-        let m = mask & !(1 << k);
-        let Ok(f) = fit(&nz, m, opts.refine_iterations) else { break };
+        let Some((_, i)) = best else { break };
+        let m = mask & !(1 << i);
+        let Ok(next) = fit(&nz, m, opts.refine_iterations) else {
+            break;
+        };
         mask = m;
-        (h, cond, it) = f;
+        f = next;
         dropped += 1;
     }
-    let inliers_n = mask.count_ones() as f64;
-    let rms = (cost(&nz, &h, mask) / inliers_n).sqrt() * nz.cur_scale;
-    let g = nz.denormalize(&h);
+    let rms = (f.cost / mask.count_ones() as f64).sqrt() * nz.cur_scale();
+    let g = nz.denormalize(&f.h);
     if !g.iter().all(|v| v.is_finite()) || !rms.is_finite() {
         return Err(HomographyError::Degenerate);
     }
-    let mut inliers = 0u64;
-    for k in 0..nz.n {
-        if (mask >> k) & 1 == 1 {
-            inliers |= 1 << nz.index[k];
-        }
-    }
-    Ok(HomographyFit { g, rms_px: rms, conditioning: cond, inliers, iterations: it })
+    Ok(HomographyFit {
+        g,
+        rms_px: rms,
+        conditioning: f.cond,
+        inliers: mask,
+        iterations: f.iterations,
+    })
 }
 
 #[cfg(test)]
@@ -369,7 +438,10 @@ mod tests {
     fn three_points_are_too_few() {
         let (_, des, mut cur) = scene();
         cur.valid = 0b0000111;
-        assert_eq!(estimate(&des, &cur, &HomographyOptions::default()).unwrap_err(), HomographyError::TooFewPoints);
+        assert_eq!(
+            estimate(&des, &cur, &HomographyOptions::default()).unwrap_err(),
+            HomographyError::TooFewPoints
+        );
     }
 
     #[test]

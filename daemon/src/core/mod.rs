@@ -5,6 +5,7 @@
 pub mod camera;
 pub mod control_law;
 pub mod decomposition;
+pub mod eigen3;
 pub mod gain;
 pub mod homography;
 pub mod points;

@@ -18,7 +18,11 @@ pub struct PointSet {
 
 impl Default for PointSet {
     fn default() -> Self {
-        Self { xy: [Vector2::zeros(); MAX_POINTS], len: 0, valid: 0 }
+        Self {
+            xy: [Vector2::zeros(); MAX_POINTS],
+            len: 0,
+            valid: 0,
+        }
     }
 }
 

@@ -97,6 +97,8 @@ pub struct StepOutput {
 pub struct Controller {
     cfg: ControllerConfig,
     desired_norm: PointSet,
+    /// Scratch space for the current points in normalized coordinates.
+    current_norm: PointSet,
     previous_n_star: Option<Vector3<f64>>,
 }
 
@@ -105,7 +107,12 @@ impl Controller {
     pub fn new(cfg: ControllerConfig) -> Self {
         let mut desired_norm = PointSet::default();
         cfg.camera.normalize_set(&cfg.desired_px, &mut desired_norm);
-        Self { cfg, desired_norm, previous_n_star: None }
+        Self {
+            cfg,
+            desired_norm,
+            current_norm: PointSet::default(),
+            previous_n_star: None,
+        }
     }
 
     /// The configuration in use.
@@ -128,7 +135,8 @@ impl Controller {
     pub fn step(&mut self, current_px: &PointSet) -> Result<StepOutput, StepError> {
         let cfg = &self.cfg;
         let n = current_px.len.min(cfg.desired_px.len);
-        if (0..n).any(|i| current_px.is_valid(i) && !(current_px.xy[i].x.is_finite() && current_px.xy[i].y.is_finite())) {
+        if (0..n).any(|i| current_px.is_valid(i) && !(current_px.xy[i].x.is_finite() && current_px.xy[i].y.is_finite()))
+        {
             return Err(StepError::NonFiniteInput);
         }
         if current_px.count_valid() < 4 {
@@ -141,12 +149,18 @@ impl Controller {
         // G (eq. 5 numerator) from pixels, then H = Â⁻¹ G Â.
         let fit = estimate(&cfg.desired_px, current_px, &cfg.homography)?;
         let h = cfg.camera.inverse_matrix() * fit.g * cfg.camera.matrix();
-        let mut current = PointSet::default();
-        cfg.camera.normalize_set(current_px, &mut current);
-        current.valid &= fit.inliers | (1 << k);
-        // Decomposition (eq. 6) and solution choice.
+        let current = &mut self.current_norm;
+        cfg.camera.normalize_set(current_px, current);
+        // Decomposition (eq. 6) and solution choice, over the homography's inliers.
         let cands = candidates(&h)?;
-        let selected = select(&cands, &self.desired_norm, &current, cfg.normal_star_prior, self.previous_n_star)?;
+        let selected = select(
+            &cands,
+            &self.desired_norm,
+            current,
+            fit.inliers,
+            cfg.normal_star_prior,
+            self.previous_n_star,
+        )?;
         // Eqs. (7)–(9), (14), (19).
         // The reference point's current image is taken from the fitted homography, H m*:
         // the point lies on π, so this is its least-squares position given every point of
@@ -165,8 +179,15 @@ impl Controller {
             None => VisibilityFactors::ONE,
         };
         let screw = match cfg.law {
-            Law::TwoAndAHalfD => two_and_a_half_d(&task.e, task.m, task.rho1, cfg.d_hat_star, lambda, &factors.diagonal()),
-            Law::PositionBased => position_based(&selected.solution.r, &selected.solution.t_over_d, cfg.d_hat_star, lambda),
+            Law::TwoAndAHalfD => {
+                two_and_a_half_d(&task.e, task.m, task.rho1, cfg.d_hat_star, lambda, &factors.diagonal())
+            }
+            Law::PositionBased => position_based(
+                &selected.solution.r,
+                &selected.solution.t_over_d,
+                cfg.d_hat_star,
+                lambda,
+            ),
             Law::ImageBased(interaction) => {
                 let s = &selected.solution;
                 let normal = s.r * s.n_star;
@@ -175,14 +196,21 @@ impl Controller {
                     // Ẑᵢ = ρ₁ᵢ d̂* with ρ₁ᵢ = r / nᵀmᵢ (eq. 8 applied to point i).
                     depth[i] = selected.r / normal.dot(&current.homogeneous(i)) * cfg.d_hat_star;
                 }
-                image_based(&current, &self.desired_norm, interaction, &depth, cfg.d_hat_star, lambda)
+                image_based(current, &self.desired_norm, interaction, &depth, cfg.d_hat_star, lambda)
                     .ok_or(StepError::NonFiniteOutput)?
             }
         };
         if !screw.iter().all(|v| v.is_finite()) {
             return Err(StepError::NonFiniteOutput);
         }
-        Ok(StepOutput { screw, task, e_norm, lambda, factors, fit, selected })
+        Ok(StepOutput {
+            screw,
+            task,
+            e_norm,
+            lambda,
+            factors,
+            fit,
+            selected,
+        })
     }
 }
-

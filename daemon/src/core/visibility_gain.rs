@@ -51,7 +51,11 @@ pub struct VisibilityFactors {
 
 impl VisibilityFactors {
     /// All ones: D = I.
-    pub const ONE: Self = Self { f_u: 1.0, f_v: 1.0, f_w: 1.0 };
+    pub const ONE: Self = Self {
+        f_u: 1.0,
+        f_v: 1.0,
+        f_w: 1.0,
+    };
 
     /// Diagonal of D (eq. 53): (1, f_u, f_u f_v, f_u f_v f_w · I₃).
     pub fn diagonal(&self) -> Vector6<f64> {
@@ -65,7 +69,11 @@ impl Visibility {
     /// f_u, f_v from the valid pixel points (the minimum over points is the value at the one
     /// nearest the bound, f being symmetric and decreasing from the centre) and f_w from `depth`.
     pub fn factors(&self, pixels: &PointSet, depth: f64) -> VisibilityFactors {
-        let mut f = VisibilityFactors { f_u: 1.0, f_v: 1.0, f_w: self.depth_bounds.map_or(1.0, |b| bell(depth, b, self.m, self.n)) };
+        let mut f = VisibilityFactors {
+            f_u: 1.0,
+            f_v: 1.0,
+            f_w: self.depth_bounds.map_or(1.0, |b| bell(depth, b, self.m, self.n)),
+        };
         for i in pixels.valid_indices() {
             f.f_u = f.f_u.min(bell(pixels.xy[i].x, self.u_bounds, self.m, self.n));
             f.f_v = f.f_v.min(bell(pixels.xy[i].y, self.v_bounds, self.m, self.n));

@@ -1,0 +1,110 @@
+//! Zero heap allocations per steady-state cycle of the pipeline (validation, law, safety),
+//! counted by a global allocator over 10 000 cycles with noisy frames, dropouts,
+//! invalid frames and watchdog time-outs mixed in.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use servod::frame::Frame;
+use servod::pipeline::Pipeline;
+use servod_clients::sim::{Camera, Imperfections};
+use servod_tests::{config, config_ron, random_scene, SIZE};
+
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn ten_thousand_cycles_allocate_nothing() {
+    let s = random_scene(3, 12);
+    let text = config_ron(
+        &s.desired_px,
+        &s.intrinsics,
+        s.d_star,
+        "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
+        "visibility: Some((depth_bounds: Some((0.1, 3.0)))),",
+    )
+    .replace(
+        "max_linear: 1e9, max_angular: 1e9",
+        "max_linear: 0.25, max_angular: 0.8, max_linear_accel: Some(2.0), max_angular_accel: Some(4.0)",
+    );
+    let cfg = config(&text);
+    let mut pipe = Pipeline::new(&cfg);
+    let mut cam = Camera::new(
+        s.intrinsics,
+        SIZE,
+        Imperfections {
+            noise_px: 0.7,
+            dropout: 0.05,
+        },
+        9,
+    );
+    // Frames prepared before counting; a few are corrupted on purpose.
+    let mut frames = Vec::with_capacity(10_000);
+    for k in 0..10_000u64 {
+        let mut points = cam.render(&s.current_pose, &s.world);
+        if k % 97 == 0 {
+            points.xy[3].x = f64::NAN;
+        }
+        if k % 89 == 0 {
+            points.valid &= 0b111;
+        }
+        if k % 83 == 0 {
+            // collinear
+            for i in 0..points.len {
+                points.xy[i] = nalgebra::Vector2::new(i as f64, 2.0 * i as f64);
+            }
+        }
+        frames.push(Frame {
+            seq: k + 1,
+            stamp_ns: 1_000_000 * (k + 1),
+            count: 12,
+            points,
+        });
+    }
+    let mut checksum = 0.0;
+    COUNTING.store(true, Ordering::SeqCst);
+    for (k, f) in frames.iter().enumerate() {
+        // every 1000 cycles, a 300 ms gap in the frames exercises the watchdog ramp.
+        let frame = if k % 1000 > 700 { None } else { Some(f) };
+        let cmd = pipe.tick(f.stamp_ns, frame);
+        checksum += cmd.screw.sum();
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    let n = ALLOCATIONS.load(Ordering::SeqCst);
+    assert!(checksum.is_finite());
+    let c = pipe.counters();
+    assert!(
+        c.frames_used > 5000 && c.status[servod::status::StatusCode::Stale as usize] > 0,
+        "{c:?}"
+    );
+    assert_eq!(n, 0, "{n} allocations in 10 000 cycles");
+    // The counter does see allocations (so the zero above means something).
+    COUNTING.store(true, Ordering::SeqCst);
+    let b = std::hint::black_box(Box::new(1u64));
+    COUNTING.store(false, Ordering::SeqCst);
+    drop(b);
+    assert!(ALLOCATIONS.load(Ordering::SeqCst) >= 1);
+}
