@@ -218,3 +218,113 @@ impl Pipeline {
         (from * k, StatusCode::Stale)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::PointSet;
+    use std::path::Path;
+
+    const MS: u64 = 1_000_000;
+
+    fn config(text: &str) -> Config {
+        crate::config::parse(text, Path::new("t.ron")).unwrap()
+    }
+
+    fn example() -> String {
+        include_str!("../../deploy/servod.ron").to_string()
+    }
+
+    /// The desired points shifted 20 px right and 10 px down: a plain translation of the image.
+    fn frame(seq: u64, stamp_ns: u64) -> Frame {
+        let mut p = PointSet::from_slice(&[[270.0, 180.0], [410.0, 180.0], [410.0, 320.0], [270.0, 320.0]]);
+        p.len = 4;
+        Frame { seq, stamp_ns, count: 4, points: p }
+    }
+
+    #[test]
+    fn watchdog_ramps_to_zero_within_the_stop_time_then_holds_zero() {
+        let cfg = config(&example());
+        let mut p = Pipeline::new(&cfg);
+        let t0 = 10_000 * MS;
+        let first = p.tick(t0, Some(&frame(1, t0)));
+        assert!(first.screw.norm() > 0.0);
+        assert_ne!(first.status, StatusCode::Stale);
+        // Fresh until the timeout (100 ms): the screw is held.
+        let held = p.tick(t0 + 100 * MS, None);
+        assert_eq!(held.screw, first.screw);
+        // Half-way through the 200 ms ramp: half the screw, stale.
+        let mid = p.tick(t0 + 200 * MS, None);
+        assert_eq!(mid.status, StatusCode::Stale);
+        assert!((mid.screw - first.screw * 0.5).norm() < 1e-12, "{:?}", mid.screw);
+        // After timeout + stop time: exactly zero, and it stays there.
+        for dt in [300, 301, 5000] {
+            let c = p.tick(t0 + dt * MS, None);
+            assert_eq!(c.screw, Screw::zeros());
+            assert_eq!(c.status, StatusCode::Stale);
+        }
+        // A fresh frame resumes control.
+        let back = p.tick(t0 + 6000 * MS, Some(&frame(2, t0 + 6000 * MS)));
+        assert_ne!(back.status, StatusCode::Stale);
+        assert!((back.screw - first.screw).norm() < 1e-12);
+    }
+
+    #[test]
+    fn before_any_frame_the_command_is_a_stale_zero() {
+        let mut p = Pipeline::new(&config(&example()));
+        let c = p.tick(123, None);
+        assert_eq!((c.screw, c.status), (Screw::zeros(), StatusCode::Stale));
+    }
+
+    #[test]
+    fn resuming_after_a_timeout_goes_through_the_acceleration_limit() {
+        let text = example().replace("max_linear_accel: None", "max_linear_accel: Some(0.5)");
+        let mut p = Pipeline::new(&config(&text));
+        let t0 = 10_000 * MS;
+        p.tick(t0, Some(&frame(1, t0)));
+        p.tick(t0 + 400 * MS, None); // stopped
+        let c = p.tick(t0 + 401 * MS, Some(&frame(2, t0 + 401 * MS)));
+        // 1 ms at 0.5 m/s²: at most 0.5 mm/s of change per axis.
+        assert!(c.screw.fixed_rows::<3>(0).amax() <= 0.0005 + 1e-15, "{:?}", c.screw);
+        assert_eq!(c.status, StatusCode::Saturated);
+    }
+
+    #[test]
+    fn stale_and_old_frames_are_rejected_and_counted() {
+        let mut p = Pipeline::new(&config(&example()));
+        let t0 = 10_000 * MS;
+        p.tick(t0, Some(&frame(5, t0)));
+        let c = p.tick(t0 + MS, Some(&frame(5, t0 + MS)));
+        assert_eq!(c.status, StatusCode::InvalidFrame);
+        let c = p.tick(t0 + 300 * MS, Some(&frame(6, t0)));
+        assert_eq!(c.status, StatusCode::Stale, "too old a frame does not feed the watchdog");
+        let c = p.tick(t0 + 301 * MS, Some(&frame(7, t0 + 400 * MS)));
+        assert_eq!(c.status, StatusCode::Stale);
+        let r = p.counters().reasons;
+        assert_eq!(r[FrameReject::SeqNotIncreasing as usize], 1);
+        assert_eq!(r[FrameReject::TooOld as usize], 1);
+        assert_eq!(r[FrameReject::FromTheFuture as usize], 1);
+    }
+
+    #[test]
+    fn reload_accepts_new_gains_and_refuses_a_new_geometry() {
+        let cfg = config(&example());
+        let mut p = Pipeline::new(&cfg);
+        let t0 = 10_000 * MS;
+        let a = p.tick(t0, Some(&frame(1, t0)));
+        assert!(p.reload(&config(&example().replace("Constant(0.1)", "Constant(0.05)"))));
+        let b = p.tick(t0 + MS, Some(&frame(2, t0 + MS)));
+        assert!((b.screw - a.screw * 0.5).norm() < 1e-12);
+        assert!(!p.reload(&config(&example().replace("cx: 320.0", "cx: 321.0"))));
+        let c = p.tick(t0 + 2 * MS, Some(&frame(3, t0 + 2 * MS)));
+        assert!((c.screw - b.screw).norm() < 1e-15, "refused reload changed nothing");
+    }
+
+    #[test]
+    fn stop_sends_a_zero_screw_marked_stopped() {
+        let mut p = Pipeline::new(&config(&example()));
+        p.tick(10, Some(&frame(1, 10)));
+        let s = p.stop();
+        assert_eq!((s.screw, s.status), (Screw::zeros(), StatusCode::Stopped));
+    }
+}
