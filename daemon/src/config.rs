@@ -183,6 +183,17 @@ struct RawRun {
     fifo_priority: Option<i32>,
     #[serde(default = "yes")]
     lock_memory: bool,
+    #[serde(default = "default_validity")]
+    command_validity_ms: f64,
+    #[serde(default = "default_report")]
+    report_interval_ms: f64,
+}
+
+fn default_validity() -> f64 {
+    50.0
+}
+fn default_report() -> f64 {
+    100.0
 }
 
 fn default_rate() -> f64 {
@@ -199,6 +210,8 @@ impl Default for RawRun {
             cpu: None,
             fifo_priority: None,
             lock_memory: true,
+            command_validity_ms: default_validity(),
+            report_interval_ms: default_report(),
         }
     }
 }
@@ -249,6 +262,10 @@ pub struct RunConfig {
     pub fifo_priority: Option<i32>,
     /// mlockall before the loop.
     pub lock_memory: bool,
+    /// Each command's `valid_until` is its send time plus this, ns.
+    pub command_validity_ns: u64,
+    /// How often the loop hands its histograms to the reporter, ns.
+    pub report_interval_ns: u64,
 }
 
 /// iceoryx2 service names.
@@ -579,6 +596,8 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         cpu: r.cpu,
         fifo_priority: r.fifo_priority,
         lock_memory: r.lock_memory,
+        command_validity_ns: ms_to_ns(c.positive("run.command_validity_ms", r.command_validity_ms)?),
+        report_interval_ns: ms_to_ns(c.positive("run.report_interval_ms", r.report_interval_ms)?),
     };
     let sv = &raw.services;
     for (key, name) in [

@@ -9,6 +9,7 @@
 //! - [`safety`]: watchdog, direction-preserving saturation, acceleration limit, NaN guard.
 //! - [`pipeline`]: one cycle (validate → law → safety) shared by the live loop and replay.
 //! - [`replay`]: the offline CSV replay of DESIGN.md.
+//! - [`runtime`]: `servod run`: the real-time loop over iceoryx2, signals, reporter.
 #![warn(missing_docs)]
 // `!(x > 0.0)` is how this crate rejects NaN together with out-of-range values: the
 // negated comparison is the point, not an accident.
@@ -19,5 +20,6 @@ pub mod core;
 pub mod frame;
 pub mod pipeline;
 pub mod replay;
+pub mod runtime;
 pub mod safety;
 pub mod status;

@@ -32,6 +32,18 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Runs the real-time loop: frames in, velocity commands out, until SIGINT/SIGTERM.
+    Run {
+        /// RON configuration (re-read on SIGHUP).
+        #[arg(long)]
+        config: PathBuf,
+        /// Print a status line every second.
+        #[arg(long)]
+        verbose: bool,
+        /// Stop by itself after this many seconds.
+        #[arg(long)]
+        duration_s: Option<f64>,
+    },
     /// Validates a configuration and prints it.
     CheckConfig {
         /// RON configuration.
@@ -43,6 +55,18 @@ enum Command {
 fn run() -> anyhow::Result<ExitCode> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Run {
+            config,
+            verbose,
+            duration_s,
+        } => {
+            let duration = duration_s.map(std::time::Duration::from_secs_f64);
+            servod::runtime::run(&servod::runtime::RunOptions {
+                config_path: config,
+                verbose,
+                duration,
+            })?;
+        }
         Command::CheckConfig { config } => {
             let cfg = servod::config::load(&config)?;
             println!("{cfg}");

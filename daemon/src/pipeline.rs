@@ -239,7 +239,12 @@ mod tests {
     fn frame(seq: u64, stamp_ns: u64) -> Frame {
         let mut p = PointSet::from_slice(&[[270.0, 180.0], [410.0, 180.0], [410.0, 320.0], [270.0, 320.0]]);
         p.len = 4;
-        Frame { seq, stamp_ns, count: 4, points: p }
+        Frame {
+            seq,
+            stamp_ns,
+            count: 4,
+            points: p,
+        }
     }
 
     #[test]
@@ -297,7 +302,11 @@ mod tests {
         let c = p.tick(t0 + MS, Some(&frame(5, t0 + MS)));
         assert_eq!(c.status, StatusCode::InvalidFrame);
         let c = p.tick(t0 + 300 * MS, Some(&frame(6, t0)));
-        assert_eq!(c.status, StatusCode::Stale, "too old a frame does not feed the watchdog");
+        assert_eq!(
+            c.status,
+            StatusCode::Stale,
+            "too old a frame does not feed the watchdog"
+        );
         let c = p.tick(t0 + 301 * MS, Some(&frame(7, t0 + 400 * MS)));
         assert_eq!(c.status, StatusCode::Stale);
         let r = p.counters().reasons;

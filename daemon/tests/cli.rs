@@ -7,7 +7,10 @@ const CONFIG: &str = include_str!("../../deploy/servod.ron");
 const DESIRED: [(f64, f64); 4] = [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)];
 
 fn servod(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_servod")).args(args).output().expect("servod runs")
+    Command::new(env!("CARGO_BIN_EXE_servod"))
+        .args(args)
+        .output()
+        .expect("servod runs")
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
@@ -25,7 +28,10 @@ fn warp(k: f64) -> Vec<(f64, f64)> {
             let c = (0.3 * k).cos();
             let s = (0.3 * k).sin();
             let w = 1.0 + 1e-4 * k * x;
-            ((1.0 + 0.1 * k) * (c * x - s * y) / w + 320.0 + 20.0 * k, (1.0 + 0.1 * k) * (s * x + c * y) / w + 240.0)
+            (
+                (1.0 + 0.1 * k) * (c * x - s * y) / w + 320.0 + 20.0 * k,
+                (1.0 + 0.1 * k) * (s * x + c * y) / w + 240.0,
+            )
         })
         .collect()
 }
@@ -43,7 +49,9 @@ fn frames_csv(rows: &[(u64, u64, Vec<(f64, f64)>)]) -> String {
 }
 
 fn sequence() -> Vec<(u64, u64, Vec<(f64, f64)>)> {
-    (0..50u64).map(|i| (i + 1, 1_000_000_000 + i * 40_000_000, warp(1.0 - i as f64 / 49.0))).collect()
+    (0..50u64)
+        .map(|i| (i + 1, 1_000_000_000 + i * 40_000_000, warp(1.0 - i as f64 / 49.0)))
+        .collect()
 }
 
 #[test]
@@ -51,10 +59,24 @@ fn replay_writes_one_finite_command_per_frame_and_is_byte_for_byte_deterministic
     let dir = tempfile::tempdir().unwrap();
     let cfg = write(dir.path(), "servod.ron", CONFIG);
     let frames = write(dir.path(), "frames.csv", &frames_csv(&sequence()));
-    let a = servod(&["replay", "--config", cfg.to_str().unwrap(), "--frames", frames.to_str().unwrap()]);
+    let a = servod(&[
+        "replay",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
     assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
     let out = dir.path().join("commands.csv");
-    let b = servod(&["replay", "--config", cfg.to_str().unwrap(), "--frames", frames.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let b = servod(&[
+        "replay",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(b.status.success());
     assert_eq!(a.stdout, std::fs::read(&out).unwrap(), "stdout and --out differ");
     let text = String::from_utf8(a.stdout).unwrap();
@@ -73,15 +95,31 @@ fn replay_writes_one_finite_command_per_frame_and_is_byte_for_byte_deterministic
     // The last frame is the desired image: zero screw, converged.
     let last = rows.last().unwrap();
     assert_eq!(last[7], "converged");
-    assert!(last[1..7].iter().all(|v| v.parse::<f64>().unwrap().abs() < 1e-12), "{last:?}");
+    assert!(
+        last[1..7].iter().all(|v| v.parse::<f64>().unwrap().abs() < 1e-12),
+        "{last:?}"
+    );
 }
 
 #[test]
 fn replay_formats_floats_for_an_exact_round_trip() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write(dir.path(), "servod.ron", &CONFIG.replace("max_linear: 0.25, max_angular: 0.8", "max_linear: 10.0, max_angular: 10.0"));
+    let cfg = write(
+        dir.path(),
+        "servod.ron",
+        &CONFIG.replace(
+            "max_linear: 0.25, max_angular: 0.8",
+            "max_linear: 10.0, max_angular: 10.0",
+        ),
+    );
     let frames = write(dir.path(), "frames.csv", &frames_csv(&sequence()[..3]));
-    let o = servod(&["replay", "--config", cfg.to_str().unwrap(), "--frames", frames.to_str().unwrap()]);
+    let o = servod(&[
+        "replay",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
     let text = String::from_utf8(o.stdout).unwrap();
     for l in text.lines().skip(1) {
         for v in l.split(',').skip(1).take(6) {
@@ -104,7 +142,13 @@ fn a_frame_with_too_few_points_holds_the_last_screw_and_says_invalid_frame() {
     rows.push(bad);
     let text = frames_csv(&rows).replace("NaN", "nan");
     let frames = write(dir.path(), "frames.csv", &text);
-    let o = servod(&["replay", "--config", cfg.to_str().unwrap(), "--frames", frames.to_str().unwrap()]);
+    let o = servod(&[
+        "replay",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let out = String::from_utf8(o.stdout).unwrap();
     let lines: Vec<&str> = out.lines().collect();
@@ -126,7 +170,15 @@ fn text_in_a_number_is_refused_with_file_line_and_column_and_nothing_is_written(
     text = lines.join("\n") + "\n";
     let frames = write(dir.path(), "frames.csv", &text);
     let out = dir.path().join("commands.csv");
-    let o = servod(&["replay", "--config", cfg.to_str().unwrap(), "--frames", frames.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o = servod(&[
+        "replay",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("frames.csv:3:5:") && err.contains("12x"), "{err}");
@@ -140,13 +192,25 @@ fn a_wrong_column_count_is_refused_with_its_line() {
     let cfg = write(dir.path(), "servod.ron", CONFIG);
     let text = frames_csv(&sequence()[..3]) + "9,2000000000,1,2,3\n";
     let frames = write(dir.path(), "frames.csv", &text);
-    let o = servod(&["replay", "--config", cfg.to_str().unwrap(), "--frames", frames.to_str().unwrap()]);
+    let o = servod(&[
+        "replay",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("frames.csv:5:") && err.contains("columns"), "{err}");
     // and a header for another number of points
     let frames = write(dir.path(), "frames2.csv", "seq,stamp_ns,u0,v0\n1,2,3,4\n");
-    let o = servod(&["replay", "--config", cfg.to_str().unwrap(), "--frames", frames.to_str().unwrap()]);
+    let o = servod(&[
+        "replay",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--frames",
+        frames.to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("frames2.csv:1:"));
 }
@@ -155,7 +219,13 @@ fn a_wrong_column_count_is_refused_with_its_line() {
 fn a_missing_frames_file_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = write(dir.path(), "servod.ron", CONFIG);
-    let o = servod(&["replay", "--config", cfg.to_str().unwrap(), "--frames", dir.path().join("nope.csv").to_str().unwrap()]);
+    let o = servod(&[
+        "replay",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--frames",
+        dir.path().join("nope.csv").to_str().unwrap(),
+    ]);
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("nope.csv"));
 }
@@ -168,10 +238,17 @@ fn check_config_prints_the_validated_configuration_or_the_error() {
     assert!(o.status.success());
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("4 desired points") && text.contains("d*=0.5"), "{text}");
-    let bad = write(dir.path(), "bad.ron", &CONFIG.replace("frame_timeout_ms: 100.0", "frame_timeout_ms: 0.0"));
+    let bad = write(
+        dir.path(),
+        "bad.ron",
+        &CONFIG.replace("frame_timeout_ms: 100.0", "frame_timeout_ms: 0.0"),
+    );
     let o = servod(&["check-config", "--config", bad.to_str().unwrap()]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     let line = CONFIG.lines().position(|l| l.contains("frame_timeout_ms")).unwrap() + 1;
-    assert!(err.contains(&format!("bad.ron:{line}:")) && err.contains("safety.frame_timeout_ms"), "{err}");
+    assert!(
+        err.contains(&format!("bad.ron:{line}:")) && err.contains("safety.frame_timeout_ms"),
+        "{err}"
+    );
 }

@@ -1,1 +1,343 @@
-pub fn x() {}
+//! The messages servod exchanges over iceoryx2 shared memory, and the default service
+//! names. Every type is `#[repr(C)]`, `Copy`, self-contained (no pointers) and carries an
+//! explicit `#[type_name]`, so that a peer built elsewhere — another Rust crate, C, C++ or
+//! Python through ctypes — can open the same service. No math, no I/O.
+//!
+//! Conventions: times are CLOCK_MONOTONIC nanoseconds; pixel coordinates are (u, v) with u
+//! to the right and v down; the velocity screw is `[vx, vy, vz, wx, wy, wz]` in m/s and rad/s.
+//! The byte layout of each type is written in its docs and checked by tests.
+#![warn(missing_docs)]
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Largest number of points in a [`FeatureFrame`].
+pub const MAX_POINTS: usize = 64;
+
+/// Default service names (DESIGN.md "Data flow").
+pub mod services {
+    /// Tracker → servod: [`FeatureFrame`](crate::FeatureFrame).
+    pub const FRAMES: &str = "servo/frames";
+    /// servod → robot driver: [`VelocityCommand`](crate::VelocityCommand).
+    pub const COMMANDS: &str = "robot/command";
+    /// servod → monitoring: [`Status`](crate::Status).
+    pub const STATUS: &str = "servo/status";
+    /// Robot driver → simulated camera: [`RobotState`](crate::RobotState).
+    pub const ROBOT_STATE: &str = "robot/state";
+}
+
+/// Tracked image points of one camera frame (tracker → servod).
+///
+/// Layout (size 1064, align 8): `seq` u64 @0, `capture_stamp_ns` u64 @8,
+/// `publish_stamp_ns` u64 @16, `valid_mask` u64 @24, `point_count` u32 @32, `reserved` u32
+/// @36, `points` [[f64; 2]; 64] @40 (point i at 40 + 16 i: u then v, pixels).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servod::FeatureFrame")]
+pub struct FeatureFrame {
+    /// Sequence number, strictly increasing per tracker run.
+    pub seq: u64,
+    /// When the image was exposed, ns (CLOCK_MONOTONIC).
+    pub capture_stamp_ns: u64,
+    /// When the tracker published this frame, ns (CLOCK_MONOTONIC).
+    pub publish_stamp_ns: u64,
+    /// Bit i set ⇔ point i was seen. Point i matches desired point i of servod's config.
+    pub valid_mask: u64,
+    /// Number of points the tracker sends (must equal the configured number).
+    pub point_count: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// Pixel coordinates (u, v); entries with a clear valid bit are ignored.
+    pub points: [[f64; 2]; MAX_POINTS],
+}
+
+impl Default for FeatureFrame {
+    fn default() -> Self {
+        Self {
+            seq: 0,
+            capture_stamp_ns: 0,
+            publish_stamp_ns: 0,
+            valid_mask: 0,
+            point_count: 0,
+            reserved: 0,
+            points: [[0.0; 2]; MAX_POINTS],
+        }
+    }
+}
+
+/// Frame in which a [`VelocityCommand`]'s screw is expressed.
+pub mod screw_frame {
+    /// The current camera frame (the paper's v, eq. 23).
+    pub const CAMERA: u8 = 0;
+    /// The end-effector frame (through the configured hand-eye transform).
+    pub const END_EFFECTOR: u8 = 1;
+}
+
+/// Status codes, as carried in [`VelocityCommand::status`] and counted in [`Status`].
+pub mod status_code {
+    /// Normal control.
+    pub const OK: u8 = 0;
+    /// ‖e‖ under the configured tolerance.
+    pub const CONVERGED: u8 = 1;
+    /// Scaled down by a velocity or acceleration limit.
+    pub const SATURATED: u8 = 2;
+    /// Watchdog: ramping down or holding zero.
+    pub const STALE: u8 = 3;
+    /// The newest frame was rejected.
+    pub const INVALID_FRAME: u8 = 4;
+    /// Homography or decomposition ill-conditioned.
+    pub const DEGENERATE: u8 = 5;
+    /// Shutdown: zero screw.
+    pub const STOPPED: u8 = 6;
+    /// Number of codes.
+    pub const COUNT: usize = 7;
+}
+
+/// A velocity command (servod → robot driver).
+///
+/// Layout (size 96, align 8): `seq` u64 @0, `frame_seq` u64 @8, `stamp_ns` u64 @16,
+/// `valid_until_ns` u64 @24, `screw` [f64; 6] @32, `error_norm` f64 @80, `status` u8 @88,
+/// `screw_frame` u8 @89, `reserved` [u8; 6] @90.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servod::VelocityCommand")]
+pub struct VelocityCommand {
+    /// Command sequence number (one per loop cycle).
+    pub seq: u64,
+    /// seq of the newest frame servod had seen.
+    pub frame_seq: u64,
+    /// When the command was sent, ns (CLOCK_MONOTONIC).
+    pub stamp_ns: u64,
+    /// The driver must stop on its own if no newer command arrives by this time, ns.
+    pub valid_until_ns: u64,
+    /// `[vx, vy, vz, wx, wy, wz]`, m/s and rad/s, in the frame given by `screw_frame`. Always finite.
+    pub screw: [f64; 6],
+    /// ‖e‖ of the last valid frame (NaN before the first).
+    pub error_norm: f64,
+    /// One of [`status_code`].
+    pub status: u8,
+    /// One of [`screw_frame`].
+    pub screw_frame: u8,
+    /// Zero.
+    pub reserved: [u8; 6],
+}
+
+/// Pose and twist of the camera, published by a (simulated) robot driver.
+///
+/// Layout (size 128, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `position` [f64; 3] @16,
+/// `orientation` [f64; 4] @40 (quaternion x, y, z, w), `twist` [f64; 6] @72,
+/// `last_command_seq` u64 @120.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servod::RobotState")]
+pub struct RobotState {
+    /// Sequence number.
+    pub seq: u64,
+    /// Time of the state, ns (CLOCK_MONOTONIC).
+    pub stamp_ns: u64,
+    /// Camera position in the world, metres.
+    pub position: [f64; 3],
+    /// Camera orientation in the world, unit quaternion (x, y, z, w).
+    pub orientation: [f64; 4],
+    /// Camera twist being executed, body frame, m/s and rad/s.
+    pub twist: [f64; 6],
+    /// seq of the command being executed (0 if none).
+    pub last_command_seq: u64,
+}
+
+/// Indices of the histograms summarized in [`Status::percentiles_ns`].
+pub mod histogram {
+    /// Wake-up latency: actual wake time − deadline.
+    pub const WAKEUP_LATENCY: usize = 0;
+    /// Compute time of one cycle (receive → send).
+    pub const COMPUTE: usize = 1;
+    /// Frame age at send: capture stamp → command sent.
+    pub const FRAME_AGE: usize = 2;
+    /// Tracker publish stamp → command sent.
+    pub const PUBLISH_TO_SEND: usize = 3;
+    /// Period between successive wake-ups.
+    pub const PERIOD: usize = 4;
+    /// Number of histograms.
+    pub const COUNT: usize = 5;
+    /// Percentiles reported, in order (the last is the maximum).
+    pub const PERCENTILES: [f64; 6] = [50.0, 90.0, 99.0, 99.9, 99.99, 100.0];
+}
+
+/// Number of frame-rejection and step-failure reasons counted in [`Status::reason_counts`].
+pub const REASON_COUNT: usize = 16;
+
+/// Periodic state of servod (servod → monitoring), published off the real-time path.
+///
+/// Layout (size 688, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
+/// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
+/// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
+/// `reason_counts` [u64; 16] @160, `percentiles_ns` [[u64; 6]; 5] @288,
+/// `histogram_counts` [u64; 5] @528, `last_screw` [f64; 6] @568, `last_status` u8 @616,
+/// `rt_flags` u8 @617, `reserved` [u8; 6] @618, `uptime_ns` u64 @624, `reloads` u64 @632,
+/// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
+/// `pid` u64 @664, `reserved2` [u64; 2] @672.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servod::Status")]
+pub struct Status {
+    /// Status sequence number.
+    pub seq: u64,
+    /// When published, ns.
+    pub stamp_ns: u64,
+    /// FNV-1a hash of the configuration file in use.
+    pub config_hash: u64,
+    /// Loop cycles since start.
+    pub cycles: u64,
+    /// Cycles that woke more than one period late.
+    pub overruns: u64,
+    /// Slots skipped because of overruns.
+    pub missed_slots: u64,
+    /// Frames received.
+    pub frames_seen: u64,
+    /// Frames that produced a fresh screw.
+    pub frames_used: u64,
+    /// Tracker sequence numbers never seen.
+    pub seq_gaps: u64,
+    /// Subscribers currently connected to the command service (0: nobody listens).
+    pub command_subscribers: u64,
+    /// Measured loop rate over the last report interval, Hz.
+    pub loop_rate_hz: f64,
+    /// ‖e‖ of the last valid frame.
+    pub error_norm: f64,
+    /// Commands sent per [`status_code`] (8 slots, 7 used).
+    pub status_counts: [u64; 8],
+    /// Rejections per reason (servod's `status::Reason::index`).
+    pub reason_counts: [u64; REASON_COUNT],
+    /// For each [`histogram`], the [`histogram::PERCENTILES`], ns, since start.
+    pub percentiles_ns: [[u64; 6]; histogram::COUNT],
+    /// Samples in each histogram.
+    pub histogram_counts: [u64; histogram::COUNT],
+    /// The last screw sent.
+    pub last_screw: [f64; 6],
+    /// Status of the last command.
+    pub last_status: u8,
+    /// Bit 0: SCHED_FIFO active; bit 1: memory locked; bit 2: pinned to a core.
+    pub rt_flags: u8,
+    /// Zero.
+    pub reserved: [u8; 6],
+    /// Time since the loop started, ns.
+    pub uptime_ns: u64,
+    /// Accepted SIGHUP reloads.
+    pub reloads: u64,
+    /// Refused SIGHUP reloads.
+    pub reloads_refused: u64,
+    /// Cycles in the last report interval.
+    pub interval_cycles: u64,
+    /// Overruns in the last report interval.
+    pub interval_overruns: u64,
+    /// Process id of servod.
+    pub pid: u64,
+    /// Zero.
+    pub reserved2: [u64; 2],
+}
+
+impl Default for Status {
+    fn default() -> Self {
+        // All-zero is a valid Status.
+        Self {
+            seq: 0,
+            stamp_ns: 0,
+            config_hash: 0,
+            cycles: 0,
+            overruns: 0,
+            missed_slots: 0,
+            frames_seen: 0,
+            frames_used: 0,
+            seq_gaps: 0,
+            command_subscribers: 0,
+            loop_rate_hz: 0.0,
+            error_norm: 0.0,
+            status_counts: [0; 8],
+            reason_counts: [0; REASON_COUNT],
+            percentiles_ns: [[0; 6]; histogram::COUNT],
+            histogram_counts: [0; histogram::COUNT],
+            last_screw: [0.0; 6],
+            last_status: 0,
+            rt_flags: 0,
+            reserved: [0; 6],
+            uptime_ns: 0,
+            reloads: 0,
+            reloads_refused: 0,
+            interval_cycles: 0,
+            interval_overruns: 0,
+            pid: 0,
+            reserved2: [0; 2],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::mem::{align_of, offset_of, size_of};
+
+    #[test]
+    fn feature_frame_layout_is_as_documented() {
+        assert_eq!((size_of::<FeatureFrame>(), align_of::<FeatureFrame>()), (1064, 8));
+        assert_eq!(offset_of!(FeatureFrame, seq), 0);
+        assert_eq!(offset_of!(FeatureFrame, capture_stamp_ns), 8);
+        assert_eq!(offset_of!(FeatureFrame, publish_stamp_ns), 16);
+        assert_eq!(offset_of!(FeatureFrame, valid_mask), 24);
+        assert_eq!(offset_of!(FeatureFrame, point_count), 32);
+        assert_eq!(offset_of!(FeatureFrame, reserved), 36);
+        assert_eq!(offset_of!(FeatureFrame, points), 40);
+    }
+
+    #[test]
+    fn velocity_command_layout_is_as_documented() {
+        assert_eq!((size_of::<VelocityCommand>(), align_of::<VelocityCommand>()), (96, 8));
+        assert_eq!(offset_of!(VelocityCommand, frame_seq), 8);
+        assert_eq!(offset_of!(VelocityCommand, stamp_ns), 16);
+        assert_eq!(offset_of!(VelocityCommand, valid_until_ns), 24);
+        assert_eq!(offset_of!(VelocityCommand, screw), 32);
+        assert_eq!(offset_of!(VelocityCommand, error_norm), 80);
+        assert_eq!(offset_of!(VelocityCommand, status), 88);
+        assert_eq!(offset_of!(VelocityCommand, screw_frame), 89);
+        assert_eq!(offset_of!(VelocityCommand, reserved), 90);
+    }
+
+    #[test]
+    fn robot_state_layout_is_as_documented() {
+        assert_eq!((size_of::<RobotState>(), align_of::<RobotState>()), (128, 8));
+        assert_eq!(offset_of!(RobotState, position), 16);
+        assert_eq!(offset_of!(RobotState, orientation), 40);
+        assert_eq!(offset_of!(RobotState, twist), 72);
+        assert_eq!(offset_of!(RobotState, last_command_seq), 120);
+    }
+
+    #[test]
+    fn status_layout_is_as_documented() {
+        assert_eq!((size_of::<Status>(), align_of::<Status>()), (688, 8));
+        assert_eq!(offset_of!(Status, command_subscribers), 72);
+        assert_eq!(offset_of!(Status, loop_rate_hz), 80);
+        assert_eq!(offset_of!(Status, error_norm), 88);
+        assert_eq!(offset_of!(Status, status_counts), 96);
+        assert_eq!(offset_of!(Status, reason_counts), 160);
+        assert_eq!(offset_of!(Status, percentiles_ns), 288);
+        assert_eq!(offset_of!(Status, histogram_counts), 528);
+        assert_eq!(offset_of!(Status, last_screw), 568);
+        assert_eq!(offset_of!(Status, last_status), 616);
+        assert_eq!(offset_of!(Status, rt_flags), 617);
+        assert_eq!(offset_of!(Status, uptime_ns), 624);
+        assert_eq!(offset_of!(Status, reloads), 632);
+        assert_eq!(offset_of!(Status, reloads_refused), 640);
+        assert_eq!(offset_of!(Status, interval_cycles), 648);
+        assert_eq!(offset_of!(Status, interval_overruns), 656);
+        assert_eq!(offset_of!(Status, pid), 664);
+        assert_eq!(offset_of!(Status, reserved2), 672);
+    }
+
+    #[test]
+    fn status_codes_match_the_daemon_order() {
+        use status_code::*;
+        assert_eq!(
+            [OK, CONVERGED, SATURATED, STALE, INVALID_FRAME, DEGENERATE, STOPPED],
+            [0, 1, 2, 3, 4, 5, 6]
+        );
+    }
+}

@@ -1,0 +1,328 @@
+//! `servod run`: the real-time loop of DESIGN.md ("One cycle of the loop") around the
+//! [`Pipeline`], with its set-up, signals, reload and the non-real-time reporter thread.
+//!
+//! Threads: the loop runs on the thread that calls [`run`] and owns the frame subscriber and
+//! the command publisher; the reporter thread owns the status publisher, prints, reloads
+//! the configuration and drops what the loop hands back. They share only atomics.
+
+pub mod metrics;
+pub mod ports;
+mod reporter;
+pub mod rt;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use ipc_types::{histogram, FeatureFrame, VelocityCommand};
+
+use crate::config::{self, Config, ConfigError};
+use crate::frame::Frame;
+use crate::pipeline::Pipeline;
+use metrics::{Exchange, Interval, Snapshot};
+use rt::{now_ns, sleep_until, RtState};
+
+/// Why `servod run` could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The configuration was refused.
+    #[error("{0}")]
+    Config(#[from] ConfigError),
+    /// iceoryx2 set-up failed.
+    #[error("{0}")]
+    Ipc(#[from] ports::IpcError),
+    /// Signal handlers could not be installed.
+    #[error("installing signal handlers: {0}")]
+    Signals(std::io::Error),
+    /// The reporter thread could not be started.
+    #[error("starting the reporter thread: {0}")]
+    Thread(std::io::Error),
+}
+
+/// Options of `servod run` beyond the configuration file.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The RON configuration (re-read on SIGHUP).
+    pub config_path: PathBuf,
+    /// Print a status line every second.
+    pub verbose: bool,
+    /// Stop by itself after this long (tests, benchmarks).
+    pub duration: Option<Duration>,
+}
+
+/// Outcome of a SIGHUP reload, as reported by the loop.
+const RELOAD_NONE: u8 = 0;
+const RELOAD_ACCEPTED: u8 = 1;
+const RELOAD_REFUSED: u8 = 2;
+
+/// State shared by the loop and the reporter: atomics only.
+struct Shared {
+    stop: Arc<AtomicBool>,
+    hangup: Arc<AtomicBool>,
+    dump: Arc<AtomicBool>,
+    exchange: Exchange,
+    /// A validated configuration waiting to be applied by the loop.
+    reload: AtomicPtr<Config>,
+    /// Configurations the loop is done with, to be dropped by the reporter.
+    retired: AtomicPtr<Config>,
+    reload_result: AtomicU8,
+    rt_flags: AtomicU8,
+    loop_started: AtomicBool,
+    loop_done: AtomicBool,
+}
+
+impl Shared {
+    fn take_ptr(slot: &AtomicPtr<Config>) -> Option<Box<Config>> {
+        let p = slot.swap(std::ptr::null_mut(), Ordering::AcqRel);
+        // SAFETY: the slots only ever hold pointers from Box::into_raw, owned by the slot.
+        (!p.is_null()).then(|| unsafe { Box::from_raw(p) })
+    }
+
+    fn put_ptr(slot: &AtomicPtr<Config>, cfg: Box<Config>) -> Option<Box<Config>> {
+        let p = slot.swap(Box::into_raw(cfg), Ordering::AcqRel);
+        // SAFETY: as above.
+        (!p.is_null()).then(|| unsafe { Box::from_raw(p) })
+    }
+}
+
+impl Drop for Shared {
+    fn drop(&mut self) {
+        drop(Self::take_ptr(&self.reload));
+        drop(Self::take_ptr(&self.retired));
+    }
+}
+
+/// Runs servod until SIGINT/SIGTERM (or `duration`): returns after the final zero command.
+pub fn run(opts: &RunOptions) -> Result<(), RunError> {
+    let cfg = config::load(&opts.config_path)?;
+    let (exchange, interval) = Exchange::new();
+    let shared = Arc::new(Shared {
+        stop: Arc::new(AtomicBool::new(false)),
+        hangup: Arc::new(AtomicBool::new(false)),
+        dump: Arc::new(AtomicBool::new(false)),
+        exchange,
+        reload: AtomicPtr::new(std::ptr::null_mut()),
+        retired: AtomicPtr::new(std::ptr::null_mut()),
+        reload_result: AtomicU8::new(RELOAD_NONE),
+        rt_flags: AtomicU8::new(0),
+        loop_started: AtomicBool::new(false),
+        loop_done: AtomicBool::new(false),
+    });
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM, SIGUSR1};
+    for (sig, flag) in [
+        (SIGINT, &shared.stop),
+        (SIGTERM, &shared.stop),
+        (SIGHUP, &shared.hangup),
+        (SIGUSR1, &shared.dump),
+    ] {
+        signal_hook::flag::register(sig, Arc::clone(flag)).map_err(RunError::Signals)?;
+    }
+    let removed = ports::clean_up_dead_nodes();
+    if removed > 0 {
+        eprintln!("servod: removed the stale resources of {removed} dead iceoryx2 node(s)");
+    }
+    let reporter = {
+        let (cfg, shared, opts) = (cfg.clone(), Arc::clone(&shared), opts.clone());
+        std::thread::Builder::new()
+            .name("servod-report".into())
+            .spawn(move || reporter::run(&cfg, &shared, &opts))
+            .map_err(RunError::Thread)?
+    };
+    let result = control_loop(&cfg, &shared, interval, opts.duration);
+    shared.loop_done.store(true, Ordering::Release);
+    let _ = reporter.join();
+    result
+}
+
+/// Set-up, then the fixed-rate cycle; returns after sending the final `stopped` command.
+fn control_loop(
+    cfg: &Config,
+    shared: &Shared,
+    mut interval: Box<Interval>,
+    duration: Option<Duration>,
+) -> Result<(), RunError> {
+    // Ports first, so that mlockall(MCL_FUTURE) also covers their mappings.
+    let node = ports::node("servod")?;
+    let patience = Duration::from_secs(3);
+    let frames_service = ports::latest_value_service::<FeatureFrame>(&node, &cfg.services.frames, patience)?;
+    let commands_service = ports::latest_value_service::<VelocityCommand>(&node, &cfg.services.commands, patience)?;
+    let frames = ports::latest_subscriber(&frames_service)?;
+    let commands = ports::publisher(&commands_service)?;
+    let _ = frames.update_connections();
+    let _ = commands.update_connections();
+
+    let rt = real_time_setup(cfg);
+    shared.rt_flags.store(rt.flags(), Ordering::Relaxed);
+
+    let mut pipeline = Pipeline::new(cfg);
+    let mut frame = Frame::default();
+    let period = cfg.run.period_ns;
+    let hand_off_every = (cfg.run.report_interval_ns / period).max(1);
+    let (mut cycles, mut overruns, mut missed, mut seq) = (0u64, 0u64, 0u64, 0u64);
+    let start = now_ns();
+    let end = duration.map(|d| start + d.as_nanos() as u64);
+    let mut next = start + period;
+    let mut last_wake: Option<u64> = None;
+    shared.loop_started.store(true, Ordering::Release);
+
+    loop {
+        // 1. Sleep to the absolute deadline; measure the wake-up latency; skip missed slots.
+        sleep_until(next);
+        let wake = now_ns();
+        let late = wake.saturating_sub(next);
+        interval.record(histogram::WAKEUP_LATENCY, late);
+        if let Some(prev) = last_wake {
+            interval.record(histogram::PERIOD, wake - prev);
+        } else {
+            interval.span_ns.0 = wake;
+        }
+        last_wake = Some(wake);
+        if late >= period {
+            let skipped = late / period;
+            overruns += 1;
+            interval.overruns += 1;
+            missed += skipped;
+            next += skipped * period;
+        }
+
+        // 2. Drain the frames, keep the newest (copied out of shared memory).
+        let mut fresh = false;
+        let mut published_ns = 0;
+        while let Ok(Some(sample)) = frames.receive() {
+            ports::frame_from_wire(&sample, &mut frame);
+            published_ns = sample.publish_stamp_ns;
+            fresh = true;
+        }
+
+        // 3–4. Law and safety (the same code as `servod replay`).
+        let cmd = pipeline.tick(wake, fresh.then_some(&frame));
+
+        // 5. Send; record compute time and frame age.
+        seq += 1;
+        send(&commands, &cmd, seq, cfg.run.command_validity_ns);
+        let sent = now_ns();
+        interval.record(histogram::COMPUTE, sent - wake);
+        if fresh {
+            interval.record(histogram::FRAME_AGE, sent.saturating_sub(frame.stamp_ns));
+            interval.record(histogram::PUBLISH_TO_SEND, sent.saturating_sub(published_ns));
+        }
+        cycles += 1;
+        interval.cycles += 1;
+        interval.span_ns.1 = wake;
+
+        // A reloaded configuration prepared by the reporter.
+        if !shared.reload.load(Ordering::Relaxed).is_null() {
+            if let Some(new) = Shared::take_ptr(&shared.reload) {
+                let ok = pipeline.reload(&new);
+                shared
+                    .reload_result
+                    .store(if ok { RELOAD_ACCEPTED } else { RELOAD_REFUSED }, Ordering::Release);
+                drop(Shared::put_ptr(&shared.retired, new)); // an older retiree cannot exist: the reporter empties the slot first
+            }
+        }
+
+        // 6. Every interval, hand the histograms and counters to the reporter.
+        if cycles % hand_off_every == 0 {
+            interval.snapshot = Some(snapshot(
+                &pipeline,
+                &commands_service,
+                &cmd,
+                cycles,
+                overruns,
+                missed,
+                sent,
+            ));
+            shared.exchange.hand_off(&mut interval);
+        }
+        if shared.stop.load(Ordering::Relaxed) || end.is_some_and(|e| wake >= e) {
+            break;
+        }
+        next += period;
+    }
+
+    // Shutdown: one zero screw with status `stopped`, then the last statistics.
+    let stop = pipeline.stop();
+    seq += 1;
+    send(&commands, &stop, seq, cfg.run.command_validity_ns);
+    interval.snapshot = Some(snapshot(
+        &pipeline,
+        &commands_service,
+        &stop,
+        cycles,
+        overruns,
+        missed,
+        now_ns(),
+    ));
+    let deadline = now_ns() + 500_000_000;
+    while !shared.exchange.hand_off(&mut interval) && now_ns() < deadline {
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok(())
+}
+
+#[inline]
+fn send(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, VelocityCommand, ()>,
+    cmd: &crate::pipeline::Command,
+    seq: u64,
+    validity_ns: u64,
+) {
+    let now = now_ns();
+    if let Ok(sample) = publisher.loan_uninit() {
+        let _ = sample
+            .write_payload(ports::command_to_wire(cmd, seq, now, now + validity_ns))
+            .send();
+    }
+}
+
+fn snapshot(
+    pipeline: &Pipeline,
+    commands: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, VelocityCommand, ()>,
+    last: &crate::pipeline::Command,
+    cycles: u64,
+    overruns: u64,
+    missed_slots: u64,
+    now: u64,
+) -> Snapshot {
+    Snapshot {
+        counters: *pipeline.counters(),
+        cycles,
+        overruns,
+        missed_slots,
+        last: *last,
+        now_ns: now,
+        command_subscribers: commands.dynamic_config().number_of_subscribers() as u64,
+        heartbeat: cycles,
+    }
+}
+
+/// Memory locking, stack prefault, pinning and SCHED_FIFO, each with a clear warning when
+/// not permitted (the loop still runs, with a weaker timing guarantee).
+fn real_time_setup(cfg: &Config) -> RtState {
+    let mut rt = RtState::default();
+    if cfg.run.lock_memory {
+        match rt::lock_memory() {
+            Ok(()) => rt.memory_locked = true,
+            Err(e) => eprintln!("servod: warning: mlockall failed ({e}); page faults may add latency"),
+        }
+    }
+    rt::prefault_stack(512 * 1024);
+    if let Some(cpu) = cfg.run.cpu {
+        match rt::pin_to(cpu) {
+            Ok(()) => rt.pinned = true,
+            Err(e) => eprintln!("servod: warning: {e}; running unpinned"),
+        }
+    }
+    if let Some(p) = cfg.run.fifo_priority {
+        match rt::set_fifo(p) {
+            Ok(()) => rt.fifo = true,
+            Err(e) => {
+                eprintln!("servod: warning: SCHED_FIFO priority {p} refused ({e}); running with the default scheduler")
+            }
+        }
+    }
+    rt
+}

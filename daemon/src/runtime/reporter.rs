@@ -1,0 +1,191 @@
+//! The reporter thread: everything the loop must not do. Merges the loop's histograms,
+//! publishes `Status`, prints summaries (SIGUSR1, exit, `--verbose`), reloads the
+//! configuration on SIGHUP, and drops what the loop retires.
+
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+use ipc_types::{histogram, Status};
+
+use super::metrics::{new_histogram, percentiles, Interval};
+use super::{ports, RunOptions, Shared, RELOAD_ACCEPTED, RELOAD_NONE, RELOAD_REFUSED};
+use crate::config::{self, Config};
+use crate::status::{Reason, StatusCode, REASON_COUNT};
+
+const NAMES: [&str; histogram::COUNT] = ["wake-up latency", "compute", "frame age", "publish→send", "period"];
+
+struct Totals {
+    hist: [Histogram<u64>; histogram::COUNT],
+    status: Status,
+}
+
+pub(super) fn run(cfg: &Config, shared: &Shared, opts: &RunOptions) {
+    let publisher = ports::node("servod-report")
+        .and_then(|node| {
+            let svc = ports::latest_value_service::<Status>(&node, &cfg.services.status, Duration::from_secs(3))?;
+            let p = ports::publisher(&svc)?;
+            Ok((node, svc, p))
+        })
+        .map_err(|e| eprintln!("servod: warning: no status service ({e}); status is only printed"))
+        .ok();
+    let mut totals = Totals {
+        hist: std::array::from_fn(|_| new_histogram()),
+        status: Status::default(),
+    };
+    totals.status.config_hash = cfg.hash;
+    totals.status.pid = std::process::id() as u64;
+    let mut started_ns = None;
+    let mut last_print = std::time::Instant::now();
+    loop {
+        let done = shared.loop_done.load(Ordering::Acquire);
+        while let Some(iv) = shared.exchange.take() {
+            absorb(&mut totals, &iv, &mut started_ns, shared);
+            shared.exchange.give_back(iv);
+            if let Some((_, _, p)) = &publisher {
+                totals.status.seq += 1;
+                let _ = p.send_copy(totals.status);
+            }
+        }
+        if shared.hangup.swap(false, Ordering::AcqRel) {
+            reload(opts, shared);
+        }
+        match shared.reload_result.swap(RELOAD_NONE, Ordering::AcqRel) {
+            RELOAD_ACCEPTED => {
+                totals.status.reloads += 1;
+                eprintln!("servod: reload accepted (gains, visibility, limits, timeouts)");
+            }
+            RELOAD_REFUSED => {
+                totals.status.reloads_refused += 1;
+                eprintln!("servod: reload refused: camera, target or law changed; restart servod to change them");
+            }
+            _ => {}
+        }
+        drop(Shared::take_ptr(&shared.retired));
+        if shared.dump.swap(false, Ordering::AcqRel) {
+            print_summary(&totals);
+        }
+        if opts.verbose && last_print.elapsed() >= Duration::from_secs(1) {
+            last_print = std::time::Instant::now();
+            print_line(&totals.status);
+        }
+        if done {
+            // The loop's last interval (with the `stopped` command) was handed off before `done`.
+            while let Some(iv) = shared.exchange.take() {
+                absorb(&mut totals, &iv, &mut started_ns, shared);
+                shared.exchange.give_back(iv);
+            }
+            if let Some((_, _, p)) = &publisher {
+                totals.status.seq += 1;
+                let _ = p.send_copy(totals.status);
+            }
+            print_summary(&totals);
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &Shared) {
+    for (acc, h) in t.hist.iter_mut().zip(&iv.hist) {
+        let _ = acc.add(h);
+    }
+    let s = &mut t.status;
+    for (k, acc) in t.hist.iter().enumerate() {
+        s.percentiles_ns[k] = percentiles(acc);
+        s.histogram_counts[k] = acc.len();
+    }
+    s.interval_cycles = iv.cycles;
+    s.interval_overruns = iv.overruns;
+    let span = iv.span_ns.1.saturating_sub(iv.span_ns.0);
+    if iv.cycles > 1 && span > 0 {
+        s.loop_rate_hz = (iv.cycles - 1) as f64 * 1e9 / span as f64;
+    }
+    s.rt_flags = shared.rt_flags.load(Ordering::Relaxed);
+    if let Some(snap) = &iv.snapshot {
+        let start = *started_ns.get_or_insert(iv.span_ns.0);
+        s.stamp_ns = snap.now_ns;
+        s.uptime_ns = snap.now_ns.saturating_sub(start);
+        s.cycles = snap.cycles;
+        s.overruns = snap.overruns;
+        s.missed_slots = snap.missed_slots;
+        s.frames_seen = snap.counters.frames_seen;
+        s.frames_used = snap.counters.frames_used;
+        s.seq_gaps = snap.counters.seq_gaps;
+        s.command_subscribers = snap.command_subscribers;
+        s.error_norm = snap.last.e_norm;
+        s.last_status = snap.last.status as u8;
+        s.last_screw.copy_from_slice(snap.last.screw.as_slice());
+        s.status_counts[..7].copy_from_slice(&snap.counters.status);
+        s.reason_counts.copy_from_slice(&snap.counters.reasons);
+    }
+}
+
+fn reload(opts: &RunOptions, shared: &Shared) {
+    match config::load(&opts.config_path) {
+        Ok(cfg) => {
+            // A reload still waiting is superseded by this one.
+            drop(Shared::put_ptr(&shared.reload, Box::new(cfg)));
+        }
+        Err(e) => eprintln!("servod: reload refused, keeping the running configuration: {e}"),
+    }
+}
+
+fn print_line(s: &Status) {
+    eprintln!(
+        "servod: {} cycles, {:.0} Hz, {} overruns, frames {}/{} used, ‖e‖ {:.3e}, status {}, {} command subscriber(s), wake-up p99 {:.1} µs",
+        s.cycles,
+        s.loop_rate_hz,
+        s.overruns,
+        s.frames_used,
+        s.frames_seen,
+        s.error_norm,
+        StatusCode::from_u8(s.last_status).map_or("?", |c| c.as_str()),
+        s.command_subscribers,
+        s.percentiles_ns[histogram::WAKEUP_LATENCY][2] as f64 / 1e3
+    );
+}
+
+fn print_summary(t: &Totals) {
+    let s = &t.status;
+    eprintln!(
+        "servod summary: {} cycles in {:.1} s, {} overruns ({} slots skipped), frames {} seen / {} used, {} seq gaps",
+        s.cycles,
+        s.uptime_ns as f64 / 1e9,
+        s.overruns,
+        s.missed_slots,
+        s.frames_seen,
+        s.frames_used,
+        s.seq_gaps
+    );
+    eprintln!(
+        "  {:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}",
+        "µs", "p50", "p90", "p99", "p99.9", "p99.99", "max", "samples"
+    );
+    for (k, name) in NAMES.iter().enumerate() {
+        let p = s.percentiles_ns[k];
+        eprintln!(
+            "  {:<16} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>10}",
+            name,
+            p[0] as f64 / 1e3,
+            p[1] as f64 / 1e3,
+            p[2] as f64 / 1e3,
+            p[3] as f64 / 1e3,
+            p[4] as f64 / 1e3,
+            p[5] as f64 / 1e3,
+            s.histogram_counts[k]
+        );
+    }
+    let codes: Vec<String> = StatusCode::ALL
+        .iter()
+        .map(|c| format!("{}={}", c.as_str(), s.status_counts[*c as usize]))
+        .collect();
+    eprintln!("  commands: {}", codes.join(" "));
+    let reasons: Vec<String> = (0..REASON_COUNT)
+        .filter(|&i| s.reason_counts[i] > 0)
+        .map(|i| format!("{}={}", Reason::name_of(i), s.reason_counts[i]))
+        .collect();
+    if !reasons.is_empty() {
+        eprintln!("  rejected: {}", reasons.join(" "));
+    }
+}

@@ -1,0 +1,314 @@
+//! servod as a real process over real iceoryx2 shared memory: this test process publishes
+//! frames and subscribes to the commands; servod runs as a child process.
+//! Every test uses its own service names; every wait has a deadline.
+
+use std::io::Read;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use ipc_types::{status_code, FeatureFrame, VelocityCommand};
+
+static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+const DESIRED: [(f64, f64); 4] = [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)];
+
+struct Cell {
+    dir: tempfile::TempDir,
+    frames: String,
+    commands: String,
+    status: String,
+}
+
+impl Cell {
+    fn new(rate_hz: f64) -> Self {
+        let n = COUNTER.fetch_add(1, Ordering::SeqCst);
+        let prefix = format!("servod-test/{}/{n}", std::process::id());
+        let cell = Cell {
+            dir: tempfile::tempdir().unwrap(),
+            frames: format!("{prefix}/frames"),
+            commands: format!("{prefix}/command"),
+            status: format!("{prefix}/status"),
+        };
+        let cfg = include_str!("../../deploy/servod.ron")
+            .replace("rate_hz: 1000.0", &format!("rate_hz: {rate_hz:?}"))
+            .replace("frames: \"servo/frames\"", &format!("frames: {:?}", cell.frames))
+            .replace("commands: \"robot/command\"", &format!("commands: {:?}", cell.commands))
+            .replace("status: \"servo/status\"", &format!("status: {:?}", cell.status));
+        std::fs::write(cell.config(), cfg).unwrap();
+        cell
+    }
+
+    fn config(&self) -> std::path::PathBuf {
+        self.dir.path().join("servod.ron")
+    }
+
+    fn start_servod(&self) -> Child {
+        Command::new(env!("CARGO_BIN_EXE_servod"))
+            .args(["run", "--config", self.config().to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("servod starts")
+    }
+}
+
+struct Peer {
+    _node: Node<ipc::Service>,
+    frames: iceoryx2::port::publisher::Publisher<ipc::Service, FeatureFrame, ()>,
+    commands: iceoryx2::port::subscriber::Subscriber<ipc::Service, VelocityCommand, ()>,
+    seq: u64,
+}
+
+fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()> {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        match node
+            .service_builder(&ServiceName::new(name).unwrap())
+            .publish_subscribe::<T>()
+            .subscriber_max_buffer_size(1)
+            .history_size(0)
+            .enable_safe_overflow(true)
+            .open_or_create()
+        {
+            Ok(s) => return s,
+            Err(e) if Instant::now() > deadline => panic!("{name}: {e:?}"),
+            Err(_) => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+impl Peer {
+    fn new(cell: &Cell) -> Self {
+        let node = NodeBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+            .unwrap();
+        let frames = service::<FeatureFrame>(&node, &cell.frames)
+            .publisher_builder()
+            .create()
+            .unwrap();
+        let commands = service::<VelocityCommand>(&node, &cell.commands)
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .unwrap();
+        Peer {
+            _node: node,
+            frames,
+            commands,
+            seq: 0,
+        }
+    }
+
+    /// Publishes the desired image shifted by (du, dv) pixels.
+    fn publish(&mut self, du: f64, dv: f64) {
+        self.seq += 1;
+        let mut f = FeatureFrame {
+            seq: self.seq,
+            point_count: 4,
+            valid_mask: 0b1111,
+            ..FeatureFrame::default()
+        };
+        for (i, (u, v)) in DESIRED.iter().enumerate() {
+            f.points[i] = [u + du, v + dv];
+        }
+        f.capture_stamp_ns = now_ns();
+        f.publish_stamp_ns = f.capture_stamp_ns;
+        self.frames.send_copy(f).unwrap();
+    }
+
+    fn latest(&self) -> Option<VelocityCommand> {
+        let mut last = None;
+        while let Ok(Some(s)) = self.commands.receive() {
+            last = Some(*s);
+        }
+        last
+    }
+
+    /// Polls until `pred` holds for a received command, or the deadline.
+    fn wait_for(
+        &mut self,
+        deadline: Duration,
+        mut publish: impl FnMut(&mut Self),
+        pred: impl Fn(&VelocityCommand) -> bool,
+    ) -> Option<(VelocityCommand, Duration)> {
+        let t0 = Instant::now();
+        while t0.elapsed() < deadline {
+            publish(self);
+            if let Some(c) = self.latest() {
+                if pred(&c) {
+                    return Some((c, t0.elapsed()));
+                }
+            }
+            std::thread::sleep(Duration::from_micros(500));
+        }
+        None
+    }
+}
+
+fn stop(mut child: Child, sig: i32) -> (std::process::ExitStatus, String) {
+    unsafe { libc::kill(child.id() as i32, sig) };
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            let mut err = String::new();
+            child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+            return (st, err);
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("servod did not exit after signal {sig}");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn finite(c: &VelocityCommand) -> bool {
+    c.screw.iter().all(|v| v.is_finite())
+}
+
+#[test]
+fn commands_flow_at_the_configured_rate_with_increasing_seq() {
+    let cell = Cell::new(500.0);
+    let mut peer = Peer::new(&cell);
+    let servod = cell.start_servod();
+    let mut n = 0;
+    let (first, _) = peer
+        .wait_for(
+            Duration::from_secs(10),
+            |p| {
+                n += 1;
+                if n % 20 == 0 {
+                    p.publish(20.0, 10.0)
+                }
+            },
+            |c| c.status == status_code::OK || c.status == status_code::SATURATED,
+        )
+        .expect("servod answers frames");
+    let t0 = Instant::now();
+    let mut last_seq = first.seq;
+    let mut seen = 0;
+    while t0.elapsed() < Duration::from_secs(2) {
+        if t0.elapsed().as_millis() % 10 == 0 {
+            peer.publish(20.0, 10.0);
+        }
+        if let Some(c) = peer.latest() {
+            assert!(c.seq > last_seq, "seq went from {last_seq} to {}", c.seq);
+            assert!(finite(&c));
+            assert!(c.valid_until_ns > c.stamp_ns);
+            last_seq = c.seq;
+            seen += 1;
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    let rate = (last_seq - first.seq) as f64 / t0.elapsed().as_secs_f64();
+    let (status, err) = stop(servod, libc::SIGTERM);
+    assert!(status.success(), "{err}");
+    eprintln!("command seq advanced at {rate:.0} Hz (configured 500 Hz); {seen} distinct commands seen");
+    // Overruns on a loaded VM skip slots: the rate can only fall short, never exceed.
+    assert!((250.0..=520.0).contains(&rate), "rate {rate}");
+}
+
+#[test]
+fn without_frames_the_screw_ramps_to_a_stale_zero_within_timeout_plus_stop_time() {
+    let cell = Cell::new(1000.0);
+    let mut peer = Peer::new(&cell);
+    let servod = cell.start_servod();
+    let moving = peer
+        .wait_for(
+            Duration::from_secs(10),
+            |p| p.publish(30.0, -15.0),
+            |c| c.status != status_code::STALE && c.screw.iter().any(|v| *v != 0.0),
+        )
+        .expect("servod moves on frames");
+    assert!(finite(&moving.0));
+    // Frames stop now.
+    let (c, after) = peer
+        .wait_for(
+            Duration::from_secs(5),
+            |_| {},
+            |c| c.status == status_code::STALE && c.screw == [0.0; 6],
+        )
+        .expect("stale zero");
+    let (status, err) = stop(servod, libc::SIGTERM);
+    assert!(status.success(), "{err}");
+    eprintln!("stale zero {after:?} after the last frame (timeout 100 ms + stop 200 ms)");
+    assert!(after >= Duration::from_millis(250), "stopped too early: {after:?}");
+    assert!(after <= Duration::from_millis(300 + 300), "too slow: {after:?}");
+    assert_eq!(c.status, status_code::STALE);
+}
+
+#[test]
+fn sigterm_sends_a_final_zero_command_marked_stopped_and_exits_zero() {
+    let cell = Cell::new(1000.0);
+    let mut peer = Peer::new(&cell);
+    let servod = cell.start_servod();
+    peer.wait_for(
+        Duration::from_secs(10),
+        |p| p.publish(30.0, 0.0),
+        |c| c.status == status_code::OK || c.status == status_code::SATURATED,
+    )
+    .expect("running");
+    let pid = servod.id() as i32;
+    unsafe { libc::kill(pid, libc::SIGTERM) };
+    let (last, _) = peer
+        .wait_for(Duration::from_secs(5), |_| {}, |c| c.status == status_code::STOPPED)
+        .expect("a stopped command");
+    assert_eq!(last.screw, [0.0; 6]);
+    let (status, err) = stop(servod, 0);
+    assert!(status.success(), "{err}");
+    assert!(err.contains("servod summary"), "{err}");
+}
+
+#[test]
+fn after_kill_9_a_restarted_servod_serves_again_without_manual_cleanup() {
+    let cell = Cell::new(1000.0);
+    let mut peer = Peer::new(&cell);
+    let mut servod = cell.start_servod();
+    peer.wait_for(Duration::from_secs(10), |p| p.publish(10.0, 0.0), |c| c.seq > 10)
+        .expect("running");
+    servod.kill().unwrap(); // SIGKILL
+    servod.wait().unwrap(); // reaped: its lock is gone
+    let servod = cell.start_servod();
+    let (c, _) = peer
+        .wait_for(
+            Duration::from_secs(10),
+            |p| p.publish(10.0, 0.0),
+            |c| c.seq < 1000 && c.status != status_code::STALE,
+        )
+        .expect("the new servod serves the same services");
+    assert!(finite(&c));
+    let (status, err) = stop(servod, libc::SIGINT);
+    assert!(status.success(), "{err}");
+}
+
+#[test]
+fn a_bad_config_is_refused_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("bad.ron");
+    std::fs::write(
+        &p,
+        include_str!("../../deploy/servod.ron").replace("rate_hz: 1000.0", "rate_hz: -3.0"),
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_servod"))
+        .args(["run", "--config", p.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("run.rate_hz"));
+    let _ = Path::new("");
+}
