@@ -36,7 +36,10 @@ fn warp(k: f64) -> Vec<(f64, f64)> {
         .collect()
 }
 
-fn frames_csv(rows: &[(u64, u64, Vec<(f64, f64)>)]) -> String {
+/// (seq, stamp_ns, points) of one CSV row.
+type Row = (u64, u64, Vec<(f64, f64)>);
+
+fn frames_csv(rows: &[Row]) -> String {
     let mut s = String::from("seq,stamp_ns,u0,v0,u1,v1,u2,v2,u3,v3\n");
     for (seq, t, pts) in rows {
         s += &format!("{seq},{t}");
@@ -48,7 +51,7 @@ fn frames_csv(rows: &[(u64, u64, Vec<(f64, f64)>)]) -> String {
     s
 }
 
-fn sequence() -> Vec<(u64, u64, Vec<(f64, f64)>)> {
+fn sequence() -> Vec<Row> {
     (0..50u64)
         .map(|i| (i + 1, 1_000_000_000 + i * 40_000_000, warp(1.0 - i as f64 / 49.0)))
         .collect()

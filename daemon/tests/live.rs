@@ -202,7 +202,7 @@ fn commands_flow_at_the_configured_rate_with_increasing_seq() {
     let mut last_seq = first.seq;
     let mut seen = 0;
     while t0.elapsed() < Duration::from_secs(2) {
-        if t0.elapsed().as_millis() % 10 == 0 {
+        if t0.elapsed().as_millis().is_multiple_of(10) {
             peer.publish(20.0, 10.0);
         }
         if let Some(c) = peer.latest() {
