@@ -7,6 +7,10 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 
+/// Accounts for (and pools) the real-time thread's allocations; see `runtime::alloc`.
+#[global_allocator]
+static ALLOCATOR: servod::runtime::alloc::ServodAllocator = servod::runtime::alloc::ServodAllocator;
+
 #[derive(Parser)]
 #[command(
     name = "servod",

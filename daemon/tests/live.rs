@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use ipc_types::{status_code, FeatureFrame, VelocityCommand};
+use ipc_types::{status_code, FeatureFrame, Status, VelocityCommand};
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
@@ -56,7 +56,7 @@ impl Cell {
 }
 
 struct Peer {
-    _node: Node<ipc::Service>,
+    node: Node<ipc::Service>,
     frames: iceoryx2::port::publisher::Publisher<ipc::Service, FeatureFrame, ()>,
     commands: iceoryx2::port::subscriber::Subscriber<ipc::Service, VelocityCommand, ()>,
     seq: u64,
@@ -105,7 +105,7 @@ impl Peer {
             .create()
             .unwrap();
         Peer {
-            _node: node,
+            node,
             frames,
             commands,
             seq: 0,
@@ -311,4 +311,57 @@ fn a_bad_config_is_refused_before_anything_starts() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("run.rate_hz"));
     let _ = Path::new("");
+}
+
+#[test]
+fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
+    let cell = Cell::new(2000.0);
+    let mut peer = Peer::new(&cell);
+    let status = service::<Status>(&peer.node, &cell.status)
+        .subscriber_builder()
+        .buffer_size(1)
+        .create()
+        .unwrap();
+    let servod = cell.start_servod();
+    let t0 = Instant::now();
+    let mut last: Option<Status> = None;
+    let mut k = 0u64;
+    while t0.elapsed() < Duration::from_secs(40) {
+        k += 1;
+        // Moving frames, with a corrupt one now and then so the rejection path runs too.
+        let phase = (k as f64 * 0.01).sin();
+        if k % 50 == 0 {
+            peer.publish(f64::NAN, 0.0);
+        } else {
+            peer.publish(25.0 * phase, 10.0 * phase);
+        }
+        while let Ok(Some(s)) = status.receive() {
+            last = Some(*s);
+        }
+        if last.is_some_and(|s| s.cycles >= 12_000) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let (st, err) = stop(servod, libc::SIGTERM);
+    assert!(st.success(), "{err}");
+    let s = last.expect("status arrives");
+    eprintln!(
+        "{} cycles, {} frames used, {} rejected as invalid; loop-thread allocations: heap {}, pool {}",
+        s.cycles,
+        s.frames_used,
+        s.status_counts[status_code::INVALID_FRAME as usize],
+        s.rt_heap_allocations,
+        s.rt_pool_allocations
+    );
+    assert!(s.cycles >= 12_000, "only {} cycles", s.cycles);
+    assert!(s.rt_flags & (1 << 3) != 0, "allocation accounting not active");
+    assert!(s.frames_used > 1000 && s.status_counts[status_code::INVALID_FRAME as usize] > 0);
+    assert_eq!(s.rt_heap_allocations, 0, "the loop allocated from the heap");
+    // iceoryx2's one Arc per loan, served by the pool.
+    assert!(
+        s.rt_pool_allocations >= s.cycles - 10 && s.rt_pool_allocations <= s.cycles + 10,
+        "{}",
+        s.rt_pool_allocations
+    );
 }

@@ -175,7 +175,7 @@ pub const REASON_COUNT: usize = 16;
 /// `histogram_counts` [u64; 5] @528, `last_screw` [f64; 6] @568, `last_status` u8 @616,
 /// `rt_flags` u8 @617, `reserved` [u8; 6] @618, `uptime_ns` u64 @624, `reloads` u64 @632,
 /// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
-/// `pid` u64 @664, `reserved2` [u64; 2] @672.
+/// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]
@@ -216,7 +216,8 @@ pub struct Status {
     pub last_screw: [f64; 6],
     /// Status of the last command.
     pub last_status: u8,
-    /// Bit 0: SCHED_FIFO active; bit 1: memory locked; bit 2: pinned to a core.
+    /// Bit 0: SCHED_FIFO active; bit 1: memory locked; bit 2: pinned to a core;
+    /// bit 3: the loop thread's allocations are being counted.
     pub rt_flags: u8,
     /// Zero.
     pub reserved: [u8; 6],
@@ -232,8 +233,11 @@ pub struct Status {
     pub interval_overruns: u64,
     /// Process id of servod.
     pub pid: u64,
-    /// Zero.
-    pub reserved2: [u64; 2],
+    /// Heap allocations made by the loop thread since the loop started (should stay 0).
+    pub rt_heap_allocations: u64,
+    /// Allocations of the loop thread served by servod's preallocated pool (iceoryx2's
+    /// per-loan `Arc`).
+    pub rt_pool_allocations: u64,
 }
 
 impl Default for Status {
@@ -266,7 +270,8 @@ impl Default for Status {
             interval_cycles: 0,
             interval_overruns: 0,
             pid: 0,
-            reserved2: [0; 2],
+            rt_heap_allocations: 0,
+            rt_pool_allocations: 0,
         }
     }
 }
@@ -329,7 +334,8 @@ mod tests {
         assert_eq!(offset_of!(Status, interval_cycles), 648);
         assert_eq!(offset_of!(Status, interval_overruns), 656);
         assert_eq!(offset_of!(Status, pid), 664);
-        assert_eq!(offset_of!(Status, reserved2), 672);
+        assert_eq!(offset_of!(Status, rt_heap_allocations), 672);
+        assert_eq!(offset_of!(Status, rt_pool_allocations), 680);
     }
 
     #[test]

@@ -37,6 +37,8 @@ pub struct Snapshot {
     pub command_subscribers: u64,
     /// Heartbeat of the loop (cycles), for the watchdog pings.
     pub heartbeat: u64,
+    /// What the loop thread allocated so far.
+    pub allocations: super::alloc::RtAllocations,
 }
 
 /// One interval's histograms and the snapshot closing it.

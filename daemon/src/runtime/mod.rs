@@ -5,6 +5,7 @@
 //! the command publisher; the reporter thread owns the status publisher, prints, reloads
 //! the configuration and drops what the loop hands back. They share only atomics.
 
+pub mod alloc;
 pub mod metrics;
 pub mod ports;
 mod reporter;
@@ -98,6 +99,8 @@ impl Drop for Shared {
 /// Runs servod until SIGINT/SIGTERM (or `duration`): returns after the final zero command.
 pub fn run(opts: &RunOptions) -> Result<(), RunError> {
     let cfg = config::load(&opts.config_path)?;
+    // iceoryx2's own messages: errors only, unless IOX2_LOG_LEVEL says otherwise.
+    set_log_level_from_env_or(LogLevel::Error);
     let (exchange, interval) = Exchange::new();
     let shared = Arc::new(Shared {
         stop: Arc::new(AtomicBool::new(false)),
@@ -167,6 +170,7 @@ fn control_loop(
     let mut next = start + period;
     let mut last_wake: Option<u64> = None;
     shared.loop_started.store(true, Ordering::Release);
+    alloc::set_real_time_thread(true);
 
     loop {
         // 1. Sleep to the absolute deadline; measure the wake-up latency; skip missed slots.
@@ -243,6 +247,8 @@ fn control_loop(
         next += period;
     }
 
+    alloc::set_real_time_thread(false);
+
     // Shutdown: one zero screw with status `stopped`, then the last statistics.
     let stop = pipeline.stop();
     seq += 1;
@@ -296,6 +302,7 @@ fn snapshot(
         now_ns: now,
         command_subscribers: commands.dynamic_config().number_of_subscribers() as u64,
         heartbeat: cycles,
+        allocations: alloc::rt_allocations(),
     }
 }
 

@@ -118,6 +118,11 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.last_screw.copy_from_slice(snap.last.screw.as_slice());
         s.status_counts[..7].copy_from_slice(&snap.counters.status);
         s.reason_counts.copy_from_slice(&snap.counters.reasons);
+        s.rt_heap_allocations = snap.allocations.heap;
+        s.rt_pool_allocations = snap.allocations.pool;
+        if snap.allocations.accounting {
+            s.rt_flags |= 1 << 3;
+        }
     }
 }
 
@@ -187,5 +192,11 @@ fn print_summary(t: &Totals) {
         .collect();
     if !reasons.is_empty() {
         eprintln!("  rejected: {}", reasons.join(" "));
+    }
+    if s.rt_flags & (1 << 3) != 0 {
+        eprintln!(
+            "  loop-thread allocations: {} from the heap, {} from the preallocated pool",
+            s.rt_heap_allocations, s.rt_pool_allocations
+        );
     }
 }
