@@ -330,7 +330,7 @@ fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
         k += 1;
         // Moving frames, with a corrupt one now and then so the rejection path runs too.
         let phase = (k as f64 * 0.01).sin();
-        if k % 50 == 0 {
+        if k.is_multiple_of(50) {
             peer.publish(f64::NAN, 0.0);
         } else {
             peer.publish(25.0 * phase, 10.0 * phase);
