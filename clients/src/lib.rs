@@ -2,4 +2,8 @@
 //! mock clients, the demo and the closed-loop tests are built on.
 #![warn(missing_docs)]
 
+pub mod cell;
+pub mod report;
+pub mod scenario;
 pub mod sim;
+pub mod svg;

@@ -37,6 +37,16 @@ pub fn integrate(pose: &Isometry3<f64>, screw: &Vector6<f64>, dt: f64) -> Isomet
     pose * se3_exp(&(screw * dt))
 }
 
+/// Ad_X ξ: the twist ξ = (v, ω) of a frame B, expressed in frame A, where X = (R, p) maps
+/// B coordinates to A coordinates: (R v + p × R ω, R ω).
+pub fn adjoint(x: &Isometry3<f64>, xi: &Vector6<f64>) -> Vector6<f64> {
+    let r = x.rotation;
+    let p = x.translation.vector;
+    let w = r * Vector3::new(xi[3], xi[4], xi[5]);
+    let v = r * Vector3::new(xi[0], xi[1], xi[2]) + p.cross(&w);
+    Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
+}
+
 /// A camera pose looking from `eye` at `target`, with `up` giving the image's −y direction.
 /// Camera axes: z forward, x right, y down.
 pub fn look_at(eye: Point3<f64>, target: Point3<f64>, up: Vector3<f64>) -> Isometry3<f64> {
@@ -150,6 +160,17 @@ pub fn planar_grid(n: usize, side: f64) -> Vec<Point3<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_twist_carried_through_the_adjoint_moves_the_rigidly_attached_frame_identically() {
+        // Effector E carries camera C at X (C → E). Moving E by exp(Ad_X ξ) moves C by exp(ξ).
+        let x = Isometry3::from_parts(Translation3::new(0.1, -0.05, 0.2), UnitQuaternion::from_scaled_axis(Vector3::new(0.3, 0.1, -0.2)));
+        let xi = Vector6::new(0.02, -0.01, 0.03, 0.1, 0.2, -0.1);
+        let e0 = look_at(Point3::new(0.0, 0.0, -1.0), Point3::origin(), Vector3::y());
+        let c_direct = integrate(&(e0 * x), &xi, 0.5);
+        let c_via_e = integrate(&e0, &adjoint(&x, &xi), 0.5) * x;
+        assert!((c_direct.to_homogeneous() - c_via_e.to_homogeneous()).norm() < 1e-12);
+    }
 
     #[test]
     fn se3_exp_of_a_pure_translation_translates() {

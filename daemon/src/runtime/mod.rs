@@ -180,7 +180,8 @@ fn control_loop(
         interval.record(histogram::WAKEUP_LATENCY, late);
         if let Some(prev) = last_wake {
             interval.record(histogram::PERIOD, wake - prev);
-        } else {
+        }
+        if interval.cycles == 0 {
             interval.span_ns.0 = wake;
         }
         last_wake = Some(wake);

@@ -1,0 +1,164 @@
+//! servo-demo: the whole chain in one command. Starts mock-robot, mock-tracker and servod as
+//! separate processes on a scenario (the built-in one: a large displacement with coarse
+//! calibration), shows progress, stops on convergence or a time limit, prints a summary and
+//! writes an SVG of the points' image trajectories. Ctrl-C stops every process cleanly.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use clap::Parser;
+use servod_clients::cell::{Cell, Monitor, Role};
+use servod_clients::report;
+use servod_clients::scenario::Scenario;
+
+#[derive(Parser)]
+#[command(name = "servo-demo", about = "servod, mock-robot and mock-tracker on a simulated cell")]
+struct Args {
+    /// Scenario file (default: the built-in large displacement with coarse calibration).
+    #[arg(long)]
+    scenario: Option<PathBuf>,
+    /// Give up after this many seconds.
+    #[arg(long, default_value_t = 60.0)]
+    timeout_s: f64,
+    /// Converged when every point is within this many pixels of its desired position for a second.
+    #[arg(long, default_value_t = 0.5)]
+    tolerance_px: f64,
+    /// Where to write the image-trajectory plot.
+    #[arg(long, default_value = "servo-demo.svg")]
+    svg: PathBuf,
+    /// Keep the working directory (configs and process logs) and print its path.
+    #[arg(long)]
+    keep: bool,
+    /// No progress lines.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("servo-demo: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let scenario = match &args.scenario {
+        Some(p) => Scenario::load(p)?,
+        None => Scenario::default_demo(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))?;
+    }
+    let dir = tempfile::Builder::new().prefix("servo-demo-").tempdir()?;
+    let prefix = format!("servo-demo/{}", std::process::id());
+    let mut cell = Cell::new(&scenario, dir.path(), &prefix)?;
+    println!("servo-demo: {}", scenario.description);
+    println!("  processes: mock-robot, mock-tracker ({} Hz camera), servod (1 kHz) on services {prefix}/*", scenario.frame_rate_hz);
+    let mut monitor = Monitor::new(&cell.services, scenario.target.len())?;
+    cell.start(Role::Robot)?;
+    cell.start(Role::Tracker)?;
+    cell.start(Role::Servod)?;
+
+    let t0 = Instant::now();
+    let (mut within_since, mut converged_at) = (None::<Instant>, None::<(f64, u64)>);
+    let mut last_print = Instant::now() - Duration::from_secs(1);
+    let mut initial_error = None;
+    let outcome = loop {
+        std::thread::sleep(Duration::from_millis(10));
+        monitor.poll();
+        let err_px = monitor.pixel_error(&scenario);
+        initial_error = initial_error.or(err_px);
+        let now = Instant::now();
+        match err_px {
+            Some(e) if e < args.tolerance_px => {
+                let since = *within_since.get_or_insert(now);
+                if converged_at.is_none() {
+                    converged_at = Some((since.duration_since(t0).as_secs_f64(), monitor.last_status.map_or(0, |s| s.frames_used)));
+                }
+                if now.duration_since(since) >= Duration::from_secs(1) {
+                    break "converged";
+                }
+            }
+            _ => {
+                within_since = None;
+                converged_at = None;
+            }
+        }
+        if !args.quiet && now.duration_since(last_print) >= Duration::from_millis(500) {
+            last_print = now;
+            match monitor.last_status {
+                Some(s) => println!(
+                    "  t={:5.1}s  max point error {:>7}  {}",
+                    t0.elapsed().as_secs_f64(),
+                    err_px.map_or("(out)".into(), |e| format!("{e:.2}px")),
+                    report::one_line(&s)
+                ),
+                None => println!("  t={:5.1}s  waiting for servod…", t0.elapsed().as_secs_f64()),
+            }
+        }
+        if stop.load(Ordering::Relaxed) {
+            break "interrupted";
+        }
+        if t0.elapsed().as_secs_f64() > args.timeout_s {
+            break "time limit";
+        }
+        for role in [Role::Servod, Role::Robot, Role::Tracker] {
+            if !cell.is_running(role) {
+                break;
+            }
+        }
+        if !cell.is_running(Role::Servod) {
+            break "servod exited";
+        }
+    };
+    monitor.poll();
+    let final_error = monitor.pixel_error(&scenario);
+    let status = monitor.last_status;
+    let exits = cell.stop_all();
+
+    println!("\nservo-demo: {outcome} after {:.1} s", t0.elapsed().as_secs_f64());
+    if let Some((t, frames)) = converged_at.filter(|_| outcome == "converged") {
+        println!("  converged (every point within {} px) at t = {t:.1} s, after {frames} camera frames", args.tolerance_px);
+    }
+    println!(
+        "  point error: initial {}, final {}",
+        initial_error.map_or("n/a".into(), |e| format!("{e:.1} px")),
+        final_error.map_or("n/a".into(), |e| format!("{e:.3} px"))
+    );
+    if let Some(s) = status {
+        println!("  servod: {} cycles, {} overruns, frames {} seen / {} used, final ‖e‖ {:.3e}", s.cycles, s.overruns, s.frames_seen, s.frames_used, s.error_norm);
+        println!("  latency (servod's own histograms):");
+        for line in report::stats_table(&s).lines() {
+            println!("    {line}");
+        }
+        let rejected: u64 = s.reason_counts.iter().sum();
+        println!("  faults: {rejected} frames rejected, loop-thread heap allocations {}", s.rt_heap_allocations);
+    }
+    let clean = exits.iter().all(|e| e.is_some_and(|s| s.success()));
+    println!("  processes stopped cleanly: {}", if clean { "yes" } else { "no" });
+    let desired: Vec<(f64, f64)> = {
+        let d = scenario.desired_pixels();
+        (0..d.len).map(|i| (d.xy[i].x, d.xy[i].y)).collect()
+    };
+    let svg = servod_clients::svg::image_trajectories(
+        scenario.camera.width as f64,
+        scenario.camera.height as f64,
+        &monitor.tracks,
+        &desired,
+        &format!("servo-demo: image trajectories ({outcome})"),
+    );
+    std::fs::write(&args.svg, svg)?;
+    println!("  image trajectories: {}", args.svg.display());
+    if args.keep {
+        let kept = dir.keep();
+        println!("  configuration and logs kept in {}", kept.display());
+    }
+    Ok(if outcome == "converged" { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}

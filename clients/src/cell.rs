@@ -1,0 +1,246 @@
+//! A whole simulated cell as separate processes — servod, mock-robot, mock-tracker — on
+//! service names of its own, and a monitor that watches it through the same services.
+//! Used by the demo and by the end-to-end tests.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use ipc_types::{FeatureFrame, RobotState, Status};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use servod::runtime::ports;
+
+use crate::scenario::Scenario;
+
+/// Where the binaries are: next to the running executable (tests run from `target/*/deps`).
+pub fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("current executable");
+    let mut dir = exe.parent().expect("executable directory").to_path_buf();
+    if dir.ends_with("deps") {
+        dir.pop();
+    }
+    dir.join(name)
+}
+
+/// The four service names of a cell.
+#[derive(Debug, Clone)]
+pub struct Services {
+    /// Frames.
+    pub frames: String,
+    /// Commands.
+    pub commands: String,
+    /// servod status.
+    pub status: String,
+    /// Robot state.
+    pub state: String,
+}
+
+impl Services {
+    /// Names under `prefix`.
+    pub fn under(prefix: &str) -> Self {
+        Self {
+            frames: format!("{prefix}/frames"),
+            commands: format!("{prefix}/command"),
+            status: format!("{prefix}/status"),
+            state: format!("{prefix}/robot-state"),
+        }
+    }
+}
+
+/// One of the cell's processes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The controller.
+    Servod,
+    /// The simulated arm.
+    Robot,
+    /// The simulated camera.
+    Tracker,
+}
+
+impl Role {
+    fn name(self) -> &'static str {
+        match self {
+            Role::Servod => "servod",
+            Role::Robot => "mock-robot",
+            Role::Tracker => "mock-tracker",
+        }
+    }
+}
+
+/// The running cell. Dropping it stops every process (SIGTERM, then SIGKILL).
+pub struct Cell {
+    /// Working directory (configs and logs).
+    pub dir: PathBuf,
+    /// Service names.
+    pub services: Services,
+    /// servod's configuration file.
+    pub config: PathBuf,
+    /// The scenario file given to the mocks.
+    pub scenario_file: PathBuf,
+    /// Extra arguments per role.
+    pub extra: [Vec<String>; 3],
+    children: [Option<Child>; 3],
+    starts: [u32; 3],
+}
+
+fn idx(r: Role) -> usize {
+    r as usize
+}
+
+impl Cell {
+    /// Writes the configuration and scenario into `dir`, with services under `prefix`.
+    pub fn new(scenario: &Scenario, dir: &Path, prefix: &str) -> anyhow::Result<Self> {
+        let services = Services::under(prefix);
+        let config = dir.join("servod.ron");
+        std::fs::write(&config, scenario.servod_config((&services.frames, &services.commands, &services.status))?)?;
+        let scenario_file = dir.join("scenario.ron");
+        std::fs::write(&scenario_file, ron::ser::to_string_pretty(scenario, Default::default())?)?;
+        Ok(Self { dir: dir.to_path_buf(), services, config, scenario_file, extra: Default::default(), children: [None, None, None], starts: [0; 3] })
+    }
+
+    fn command(&self, role: Role) -> Command {
+        let mut c = Command::new(binary(role.name()));
+        let s = &self.services;
+        match role {
+            Role::Servod => {
+                c.args(["run", "--config"]).arg(&self.config);
+            }
+            Role::Robot => {
+                c.arg("--scenario").arg(&self.scenario_file).args(["--commands", &s.commands, "--state", &s.state]);
+            }
+            Role::Tracker => {
+                c.arg("--scenario").arg(&self.scenario_file).args(["--frames", &s.frames, "--state", &s.state]);
+            }
+        }
+        c.args(&self.extra[idx(role)]);
+        c
+    }
+
+    /// Starts (or restarts) a process; its stderr goes to `<role>.<n>.log` in the directory.
+    pub fn start(&mut self, role: Role) -> anyhow::Result<()> {
+        let i = idx(role);
+        self.starts[i] += 1;
+        let log = std::fs::File::create(self.dir.join(format!("{}.{}.log", role.name(), self.starts[i])))?;
+        let child = self.command(role).stdout(Stdio::null()).stderr(log).spawn().map_err(|e| anyhow::anyhow!("starting {}: {e} ({})", role.name(), binary(role.name()).display()))?;
+        self.children[i] = Some(child);
+        Ok(())
+    }
+
+    /// Sends `signal` and waits (up to 10 s) for the process to exit; it is reaped, so a
+    /// successor's node creation can clean up after a `kill -9`.
+    pub fn signal(&mut self, role: Role, signal: i32) -> Option<std::process::ExitStatus> {
+        let mut child = self.children[idx(role)].take()?;
+        // SAFETY: plain kill(2) on our own child's pid.
+        unsafe { libc::kill(child.id() as i32, signal) };
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Ok(Some(st)) = child.try_wait() {
+                return Some(st);
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                return child.wait().ok();
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Whether the process is running.
+    pub fn is_running(&mut self, role: Role) -> bool {
+        matches!(self.children[idx(role)].as_mut().map(|c| c.try_wait()), Some(Ok(None)))
+    }
+
+    /// The text of a role's n-th log (1-based).
+    pub fn log(&self, role: Role, n: u32) -> String {
+        std::fs::read_to_string(self.dir.join(format!("{}.{n}.log", role.name()))).unwrap_or_default()
+    }
+
+    /// Stops every process with SIGTERM; returns their exit statuses (servod, robot, tracker).
+    pub fn stop_all(&mut self) -> [Option<std::process::ExitStatus>; 3] {
+        [self.signal(Role::Servod, libc::SIGTERM), self.signal(Role::Tracker, libc::SIGTERM), self.signal(Role::Robot, libc::SIGTERM)]
+    }
+}
+
+impl Drop for Cell {
+    fn drop(&mut self) {
+        self.stop_all();
+    }
+}
+
+/// Watches a cell through its services: servod's status, the robot's state, the frames.
+pub struct Monitor {
+    _node: Node<ipc::Service>,
+    status: Subscriber<ipc::Service, Status, ()>,
+    state: Subscriber<ipc::Service, RobotState, ()>,
+    frames: Subscriber<ipc::Service, FeatureFrame, ()>,
+    /// Newest status.
+    pub last_status: Option<Status>,
+    /// Newest robot state.
+    pub last_state: Option<RobotState>,
+    /// Newest frame.
+    pub last_frame: Option<FeatureFrame>,
+    /// Point tracks in the image (one entry per new frame where the point was seen).
+    pub tracks: Vec<Vec<(f64, f64)>>,
+}
+
+impl Monitor {
+    /// Subscribes to the cell's services.
+    pub fn new(services: &Services, points: usize) -> anyhow::Result<Self> {
+        let node = ports::node("servod-monitor")?;
+        let p = Duration::from_secs(5);
+        let status = ports::latest_subscriber(&ports::latest_value_service::<Status>(&node, &services.status, p)?)?;
+        let state = ports::latest_subscriber(&ports::latest_value_service::<RobotState>(&node, &services.state, p)?)?;
+        let frames = ports::latest_subscriber(&ports::latest_value_service::<FeatureFrame>(&node, &services.frames, p)?)?;
+        Ok(Self { _node: node, status, state, frames, last_status: None, last_state: None, last_frame: None, tracks: vec![Vec::new(); points] })
+    }
+
+    /// Takes the newest of everything.
+    pub fn poll(&mut self) {
+        while let Ok(Some(s)) = self.status.receive() {
+            self.last_status = Some(*s);
+        }
+        while let Ok(Some(s)) = self.state.receive() {
+            self.last_state = Some(*s);
+        }
+        while let Ok(Some(f)) = self.frames.receive() {
+            if self.last_frame.is_none_or(|l| l.seq != f.seq) {
+                for (i, t) in self.tracks.iter_mut().enumerate() {
+                    if i < 64 && (f.valid_mask >> i) & 1 == 1 {
+                        t.push((f.points[i][0], f.points[i][1]));
+                    }
+                }
+            }
+            self.last_frame = Some(*f);
+        }
+    }
+
+    /// The camera pose of the newest robot state.
+    pub fn camera_pose(&self) -> Option<Isometry3<f64>> {
+        self.last_state.map(|s| {
+            let q = UnitQuaternion::from_quaternion(Quaternion::new(s.orientation[3], s.orientation[0], s.orientation[1], s.orientation[2]));
+            Isometry3::from_parts(Translation3::new(s.position[0], s.position[1], s.position[2]), q)
+        })
+    }
+
+    /// Largest distance (px) between where the points truly are now (noise-free) and the
+    /// desired image; `None` before the first state or when a point is out of view.
+    pub fn pixel_error(&self, scenario: &Scenario) -> Option<f64> {
+        let pose = self.camera_pose()?;
+        let mut cam = scenario.true_camera(0);
+        cam.imperfections = crate::sim::Imperfections::NONE;
+        let now = cam.render(&pose, &scenario.world());
+        let want = scenario.desired_pixels();
+        if now.count_valid() != scenario.target.len() {
+            return None;
+        }
+        Some((0..now.len).map(|i| (now.xy[i] - want.xy[i]).norm()).fold(0.0, f64::max))
+    }
+
+    /// Norm of the robot's current camera twist.
+    pub fn speed(&self) -> f64 {
+        self.last_state.map_or(0.0, |s| s.twist.iter().map(|v| v * v).sum::<f64>().sqrt())
+    }
+}

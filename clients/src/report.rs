@@ -1,0 +1,84 @@
+//! Human-readable views of servod's `Status` (for servoctl and the demo).
+
+use ipc_types::{histogram, status_code, Status};
+use servod::status::{Reason, StatusCode, REASON_COUNT};
+
+const HIST_NAMES: [&str; histogram::COUNT] = ["wake-up latency", "compute", "frame age", "publish→send", "period"];
+
+/// Name of a status code.
+pub fn status_name(code: u8) -> &'static str {
+    StatusCode::from_u8(code).map_or("unknown", |c| c.as_str())
+}
+
+/// One line: what an operator glances at.
+pub fn one_line(s: &Status) -> String {
+    format!(
+        "{:>9} cycles {:>6.0} Hz  ‖e‖ {:>9.3e}  {:<13} frames {}/{}  overruns {}  listeners {}  wake p99 {:.0} µs",
+        s.cycles,
+        s.loop_rate_hz,
+        s.error_norm,
+        status_name(s.last_status),
+        s.frames_used,
+        s.frames_seen,
+        s.overruns,
+        s.command_subscribers,
+        s.percentiles_ns[histogram::WAKEUP_LATENCY][2] as f64 / 1e3
+    )
+}
+
+/// The percentile table of every histogram, µs.
+pub fn stats_table(s: &Status) -> String {
+    let mut out = format!("{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}\n", "µs", "p50", "p90", "p99", "p99.9", "p99.99", "max", "samples");
+    for (k, name) in HIST_NAMES.iter().enumerate() {
+        let p = s.percentiles_ns[k];
+        out += &format!("{:<16}", name);
+        for v in p {
+            out += &format!(" {:>9.1}", v as f64 / 1e3);
+        }
+        out += &format!(" {:>10}\n", s.histogram_counts[k]);
+    }
+    out
+}
+
+/// Everything in a Status, as text.
+pub fn full(s: &Status) -> String {
+    let mut out = format!(
+        "servod pid {}  up {:.1} s  config {:016x}  rt: fifo={} mlock={} pinned={}\n",
+        s.pid,
+        s.uptime_ns as f64 / 1e9,
+        s.config_hash,
+        s.rt_flags & 1 != 0,
+        s.rt_flags & 2 != 0,
+        s.rt_flags & 4 != 0
+    );
+    out += &format!(
+        "loop: {} cycles at {:.1} Hz, {} overruns ({} slots skipped; {} in the last interval)\n",
+        s.cycles, s.loop_rate_hz, s.overruns, s.missed_slots, s.interval_overruns
+    );
+    out += &format!(
+        "frames: {} seen, {} used, {} seq gaps; command subscribers: {}{}\n",
+        s.frames_seen,
+        s.frames_used,
+        s.seq_gaps,
+        s.command_subscribers,
+        if s.command_subscribers == 0 { "  (nobody receives the commands)" } else { "" }
+    );
+    out += &format!(
+        "last: status {}, ‖e‖ {:.4e}, screw [{}]\n",
+        status_name(s.last_status),
+        s.error_norm,
+        s.last_screw.iter().map(|v| format!("{v:+.4}")).collect::<Vec<_>>().join(", ")
+    );
+    let codes: Vec<String> =
+        (0..status_code::COUNT).map(|i| format!("{}={}", status_name(i as u8), s.status_counts[i])).collect();
+    out += &format!("commands: {}\n", codes.join(" "));
+    let reasons: Vec<String> =
+        (0..REASON_COUNT).filter(|&i| s.reason_counts[i] > 0).map(|i| format!("{}={}", Reason::name_of(i), s.reason_counts[i])).collect();
+    out += &format!("rejected: {}\n", if reasons.is_empty() { "none".to_string() } else { reasons.join(" ") });
+    if s.rt_flags & 8 != 0 {
+        out += &format!("loop-thread allocations: heap {}, pool {}\n", s.rt_heap_allocations, s.rt_pool_allocations);
+    }
+    out += &format!("reloads: {} accepted, {} refused\n", s.reloads, s.reloads_refused);
+    out += &stats_table(s);
+    out
+}

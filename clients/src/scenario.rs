@@ -1,0 +1,231 @@
+//! A simulated robot cell, as one RON file shared by the demo, mock-robot and mock-tracker:
+//! the true camera, the target, the desired and initial camera poses, and the calibration
+//! servod is given (which may be wrong, as in the paper's Section VI).
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use servod::core::{Intrinsics, PointSet};
+
+use crate::sim::{look_at, Camera, Imperfections};
+
+/// Pinhole camera as written in the file (pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    /// α_u.
+    pub fx: f64,
+    /// α_v.
+    pub fy: f64,
+    /// α_uv.
+    #[serde(default)]
+    pub skew: f64,
+    /// u0.
+    pub cx: f64,
+    /// v0.
+    pub cy: f64,
+    /// Image width, px.
+    pub width: u32,
+    /// Image height, px.
+    pub height: u32,
+}
+
+impl CameraSpec {
+    /// The intrinsics.
+    pub fn intrinsics(&self) -> Intrinsics {
+        Intrinsics { fx: self.fx, fy: self.fy, skew: self.skew, cx: self.cx, cy: self.cy }
+    }
+}
+
+/// A camera placement: where it is, what it looks at, which way is up in the image.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct View {
+    /// Camera centre, world, metres.
+    pub eye: (f64, f64, f64),
+    /// Point the optical axis goes through.
+    pub look_at: (f64, f64, f64),
+    /// Direction that appears upwards in the image.
+    pub up: (f64, f64, f64),
+}
+
+impl View {
+    /// Camera → world pose.
+    pub fn pose(&self) -> Isometry3<f64> {
+        let v = |t: (f64, f64, f64)| Vector3::new(t.0, t.1, t.2);
+        look_at(Point3::from(v(self.eye)), Point3::from(v(self.look_at)), v(self.up))
+    }
+}
+
+/// A rigid transform error: translation (metres) and rotation vector (degrees).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Offset {
+    /// Translation, metres.
+    pub translation: (f64, f64, f64),
+    /// Rotation vector, degrees.
+    pub rotation_deg: (f64, f64, f64),
+}
+
+impl Offset {
+    /// As an isometry.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        let r = Vector3::new(self.rotation_deg.0, self.rotation_deg.1, self.rotation_deg.2) * std::f64::consts::PI / 180.0;
+        Isometry3::from_parts(
+            Translation3::new(self.translation.0, self.translation.1, self.translation.2),
+            UnitQuaternion::from_scaled_axis(r),
+        )
+    }
+}
+
+/// The whole cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Free text: what this scenario shows and the choices made.
+    pub description: String,
+    /// The true camera (renders the frames).
+    pub camera: CameraSpec,
+    /// The calibration servod is configured with (Â).
+    pub servod_camera: CameraSpec,
+    /// Target points in the world, metres.
+    pub target: Vec<(f64, f64, f64)>,
+    /// Index of the reference point.
+    pub reference_point: usize,
+    /// Where the camera should end up (defines the desired image).
+    pub desired: View,
+    /// Where the camera starts.
+    pub initial: View,
+    /// d̂* given to servod, metres.
+    pub d_star_guess: f64,
+    /// True hand-eye transform error: the camera sits at X·offset while servod's driver
+    /// assumes X (the paper's hand-eye calibration error).
+    #[serde(default)]
+    pub hand_eye_error: Offset,
+    /// Pixel noise, px (σ).
+    #[serde(default)]
+    pub noise_px: f64,
+    /// Probability that a visible point is missing from a frame.
+    #[serde(default)]
+    pub dropout: f64,
+    /// Camera frame rate, Hz.
+    pub frame_rate_hz: f64,
+    /// Extra latency between exposure and publication, ms.
+    #[serde(default)]
+    pub latency_ms: f64,
+}
+
+impl Scenario {
+    /// Reads a scenario file.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        ron::from_str(&text).map_err(|e| anyhow::anyhow!("{}:{}: {}", path.display(), e.span.start, e.code))
+    }
+
+    /// The built-in default: a large displacement (0.9 m away, 70° about the view axis,
+    /// tilted) with coarse calibration (nominal focal length and image centre for the true
+    /// 812/795 px and (331, 247); d̂* = 0.5 m for d* ≈ 0.6 m; hand-eye off by 1 cm and 3°).
+    pub fn default_demo() -> Self {
+        let up = (70f64.to_radians().sin(), 70f64.to_radians().cos(), 0.0);
+        Scenario {
+            description: "Large displacement with coarse calibration (servod's demo).".into(),
+            camera: CameraSpec { fx: 812.0, fy: 795.0, skew: 0.0, cx: 331.0, cy: 247.0, width: 640, height: 480 },
+            servod_camera: CameraSpec { fx: 800.0, fy: 800.0, skew: 0.0, cx: 320.0, cy: 240.0, width: 640, height: 480 },
+            target: vec![
+                (-0.1, -0.1, 0.0),
+                (0.1, -0.1, 0.0),
+                (0.1, 0.1, 0.0),
+                (-0.1, 0.1, 0.0),
+                (0.0, -0.05, 0.0),
+                (0.05, 0.04, 0.0),
+            ],
+            reference_point: 0,
+            desired: View { eye: (0.02, -0.01, -0.6), look_at: (0.0, 0.0, 0.0), up: (0.0, 1.0, 0.0) },
+            initial: View { eye: (0.15, 0.1, -0.9), look_at: (0.02, 0.03, 0.0), up },
+            d_star_guess: 0.5,
+            hand_eye_error: Offset { translation: (0.01, 0.0, 0.0), rotation_deg: (0.0, 3.0, 0.0) },
+            noise_px: 0.2,
+            dropout: 0.0,
+            frame_rate_hz: 25.0,
+            latency_ms: 0.0,
+        }
+    }
+
+    /// Target points as world points.
+    pub fn world(&self) -> Vec<Point3<f64>> {
+        self.target.iter().map(|t| Point3::new(t.0, t.1, t.2)).collect()
+    }
+
+    /// The true camera with this scenario's imperfections.
+    pub fn true_camera(&self, seed: u64) -> Camera {
+        let size = (self.camera.width as f64, self.camera.height as f64);
+        Camera::new(self.camera.intrinsics(), size, Imperfections { noise_px: self.noise_px, dropout: self.dropout }, seed)
+    }
+
+    /// The desired image (noise-free, true camera), pixels.
+    pub fn desired_pixels(&self) -> PointSet {
+        let mut cam = self.true_camera(0);
+        cam.imperfections = Imperfections::NONE;
+        cam.render(&self.desired.pose(), &self.world())
+    }
+
+    /// A servod configuration (RON) for this scenario, using `services` = (frames, commands, status).
+    pub fn servod_config(&self, services: (&str, &str, &str)) -> anyhow::Result<String> {
+        let d = self.desired_pixels();
+        anyhow::ensure!(d.count_valid() == self.target.len(), "a target point is not visible from the desired pose");
+        let pts: Vec<String> = (0..d.len).map(|i| format!("({:?}, {:?})", d.xy[i].x, d.xy[i].y)).collect();
+        let c = &self.servod_camera;
+        Ok(format!(
+            "// Generated from a servod scenario: {desc}
+(
+    camera: (fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?}, width: {}, height: {}),
+    target: (desired: [{pts}], reference_point: {rp}, plane_points: None, d_star: {ds:?}, normal_star: None),
+    law: (gain: Adaptive(at_zero: 2.0, at_infinity: 0.4, slope_at_zero: 30.0), visibility: None, converged_tolerance: 1e-3),
+    safety: (frame_timeout_ms: 150.0, stop_time_ms: 200.0, max_linear: 0.25, max_angular: 0.8,
+             max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)),
+    run: (rate_hz: 1000.0, cpu: None, fifo_priority: None, lock_memory: true),
+    services: (frames: {f:?}, commands: {cm:?}, status: {st:?}),
+)
+",
+            c.fx,
+            c.fy,
+            c.skew,
+            c.cx,
+            c.cy,
+            c.width,
+            c.height,
+            desc = self.description.replace('\n', " "),
+            pts = pts.join(", "),
+            rp = self.reference_point,
+            ds = self.d_star_guess,
+            f = services.0,
+            cm = services.1,
+            st = services.2,
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_default_scenario_gives_a_valid_servod_config() {
+        let s = Scenario::default_demo();
+        let text = s.servod_config(("a/f", "a/c", "a/s")).unwrap();
+        let cfg = servod::config::parse(&text, Path::new("demo.ron")).unwrap();
+        assert_eq!(cfg.controller.desired_px.len, 6);
+        // The initial view sees every point too.
+        let cam = s.true_camera(0);
+        assert!(cam.all_visible(&s.initial.pose(), &s.world()));
+    }
+
+    #[test]
+    fn a_scenario_round_trips_through_ron() {
+        let s = Scenario::default_demo();
+        let text = ron::ser::to_string_pretty(&s, Default::default()).unwrap();
+        let back: Scenario = ron::from_str(&text).unwrap();
+        assert_eq!(back, s);
+    }
+}
