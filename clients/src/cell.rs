@@ -95,10 +95,24 @@ impl Cell {
     pub fn new(scenario: &Scenario, dir: &Path, prefix: &str) -> anyhow::Result<Self> {
         let services = Services::under(prefix);
         let config = dir.join("servod.ron");
-        std::fs::write(&config, scenario.servod_config((&services.frames, &services.commands, &services.status))?)?;
+        std::fs::write(
+            &config,
+            scenario.servod_config((&services.frames, &services.commands, &services.status))?,
+        )?;
         let scenario_file = dir.join("scenario.ron");
-        std::fs::write(&scenario_file, ron::ser::to_string_pretty(scenario, Default::default())?)?;
-        Ok(Self { dir: dir.to_path_buf(), services, config, scenario_file, extra: Default::default(), children: [None, None, None], starts: [0; 3] })
+        std::fs::write(
+            &scenario_file,
+            ron::ser::to_string_pretty(scenario, Default::default())?,
+        )?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            services,
+            config,
+            scenario_file,
+            extra: Default::default(),
+            children: [None, None, None],
+            starts: [0; 3],
+        })
     }
 
     fn command(&self, role: Role) -> Command {
@@ -109,10 +123,14 @@ impl Cell {
                 c.args(["run", "--config"]).arg(&self.config);
             }
             Role::Robot => {
-                c.arg("--scenario").arg(&self.scenario_file).args(["--commands", &s.commands, "--state", &s.state]);
+                c.arg("--scenario")
+                    .arg(&self.scenario_file)
+                    .args(["--commands", &s.commands, "--state", &s.state]);
             }
             Role::Tracker => {
-                c.arg("--scenario").arg(&self.scenario_file).args(["--frames", &s.frames, "--state", &s.state]);
+                c.arg("--scenario")
+                    .arg(&self.scenario_file)
+                    .args(["--frames", &s.frames, "--state", &s.state]);
             }
         }
         c.args(&self.extra[idx(role)]);
@@ -124,7 +142,12 @@ impl Cell {
         let i = idx(role);
         self.starts[i] += 1;
         let log = std::fs::File::create(self.dir.join(format!("{}.{}.log", role.name(), self.starts[i])))?;
-        let child = self.command(role).stdout(Stdio::null()).stderr(log).spawn().map_err(|e| anyhow::anyhow!("starting {}: {e} ({})", role.name(), binary(role.name()).display()))?;
+        let child = self
+            .command(role)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .map_err(|e| anyhow::anyhow!("starting {}: {e} ({})", role.name(), binary(role.name()).display()))?;
         self.children[i] = Some(child);
         Ok(())
     }
@@ -160,7 +183,11 @@ impl Cell {
 
     /// Stops every process with SIGTERM; returns their exit statuses (servod, robot, tracker).
     pub fn stop_all(&mut self) -> [Option<std::process::ExitStatus>; 3] {
-        [self.signal(Role::Servod, libc::SIGTERM), self.signal(Role::Tracker, libc::SIGTERM), self.signal(Role::Robot, libc::SIGTERM)]
+        [
+            self.signal(Role::Servod, libc::SIGTERM),
+            self.signal(Role::Tracker, libc::SIGTERM),
+            self.signal(Role::Robot, libc::SIGTERM),
+        ]
     }
 }
 
@@ -193,8 +220,21 @@ impl Monitor {
         let p = Duration::from_secs(5);
         let status = ports::latest_subscriber(&ports::latest_value_service::<Status>(&node, &services.status, p)?)?;
         let state = ports::latest_subscriber(&ports::latest_value_service::<RobotState>(&node, &services.state, p)?)?;
-        let frames = ports::latest_subscriber(&ports::latest_value_service::<FeatureFrame>(&node, &services.frames, p)?)?;
-        Ok(Self { _node: node, status, state, frames, last_status: None, last_state: None, last_frame: None, tracks: vec![Vec::new(); points] })
+        let frames = ports::latest_subscriber(&ports::latest_value_service::<FeatureFrame>(
+            &node,
+            &services.frames,
+            p,
+        )?)?;
+        Ok(Self {
+            _node: node,
+            status,
+            state,
+            frames,
+            last_status: None,
+            last_state: None,
+            last_frame: None,
+            tracks: vec![Vec::new(); points],
+        })
     }
 
     /// Takes the newest of everything.
@@ -220,7 +260,12 @@ impl Monitor {
     /// The camera pose of the newest robot state.
     pub fn camera_pose(&self) -> Option<Isometry3<f64>> {
         self.last_state.map(|s| {
-            let q = UnitQuaternion::from_quaternion(Quaternion::new(s.orientation[3], s.orientation[0], s.orientation[1], s.orientation[2]));
+            let q = UnitQuaternion::from_quaternion(Quaternion::new(
+                s.orientation[3],
+                s.orientation[0],
+                s.orientation[1],
+                s.orientation[2],
+            ));
             Isometry3::from_parts(Translation3::new(s.position[0], s.position[1], s.position[2]), q)
         })
     }
@@ -236,11 +281,16 @@ impl Monitor {
         if now.count_valid() != scenario.target.len() {
             return None;
         }
-        Some((0..now.len).map(|i| (now.xy[i] - want.xy[i]).norm()).fold(0.0, f64::max))
+        Some(
+            (0..now.len)
+                .map(|i| (now.xy[i] - want.xy[i]).norm())
+                .fold(0.0, f64::max),
+        )
     }
 
     /// Norm of the robot's current camera twist.
     pub fn speed(&self) -> f64 {
-        self.last_state.map_or(0.0, |s| s.twist.iter().map(|v| v * v).sum::<f64>().sqrt())
+        self.last_state
+            .map_or(0.0, |s| s.twist.iter().map(|v| v * v).sum::<f64>().sqrt())
     }
 }

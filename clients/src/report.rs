@@ -28,7 +28,10 @@ pub fn one_line(s: &Status) -> String {
 
 /// The percentile table of every histogram, µs.
 pub fn stats_table(s: &Status) -> String {
-    let mut out = format!("{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}\n", "µs", "p50", "p90", "p99", "p99.9", "p99.99", "max", "samples");
+    let mut out = format!(
+        "{:<16} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}\n",
+        "µs", "p50", "p90", "p99", "p99.9", "p99.99", "max", "samples"
+    );
     for (k, name) in HIST_NAMES.iter().enumerate() {
         let p = s.percentiles_ns[k];
         out += &format!("{:<16}", name);
@@ -61,22 +64,43 @@ pub fn full(s: &Status) -> String {
         s.frames_used,
         s.seq_gaps,
         s.command_subscribers,
-        if s.command_subscribers == 0 { "  (nobody receives the commands)" } else { "" }
+        if s.command_subscribers == 0 {
+            "  (nobody receives the commands)"
+        } else {
+            ""
+        }
     );
     out += &format!(
         "last: status {}, ‖e‖ {:.4e}, screw [{}]\n",
         status_name(s.last_status),
         s.error_norm,
-        s.last_screw.iter().map(|v| format!("{v:+.4}")).collect::<Vec<_>>().join(", ")
+        s.last_screw
+            .iter()
+            .map(|v| format!("{v:+.4}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     );
-    let codes: Vec<String> =
-        (0..status_code::COUNT).map(|i| format!("{}={}", status_name(i as u8), s.status_counts[i])).collect();
+    let codes: Vec<String> = (0..status_code::COUNT)
+        .map(|i| format!("{}={}", status_name(i as u8), s.status_counts[i]))
+        .collect();
     out += &format!("commands: {}\n", codes.join(" "));
-    let reasons: Vec<String> =
-        (0..REASON_COUNT).filter(|&i| s.reason_counts[i] > 0).map(|i| format!("{}={}", Reason::name_of(i), s.reason_counts[i])).collect();
-    out += &format!("rejected: {}\n", if reasons.is_empty() { "none".to_string() } else { reasons.join(" ") });
+    let reasons: Vec<String> = (0..REASON_COUNT)
+        .filter(|&i| s.reason_counts[i] > 0)
+        .map(|i| format!("{}={}", Reason::name_of(i), s.reason_counts[i]))
+        .collect();
+    out += &format!(
+        "rejected: {}\n",
+        if reasons.is_empty() {
+            "none".to_string()
+        } else {
+            reasons.join(" ")
+        }
+    );
     if s.rt_flags & 8 != 0 {
-        out += &format!("loop-thread allocations: heap {}, pool {}\n", s.rt_heap_allocations, s.rt_pool_allocations);
+        out += &format!(
+            "loop-thread allocations: heap {}, pool {}\n",
+            s.rt_heap_allocations, s.rt_pool_allocations
+        );
     }
     out += &format!("reloads: {} accepted, {} refused\n", s.reloads, s.reloads_refused);
     out += &stats_table(s);

@@ -34,7 +34,13 @@ pub struct CameraSpec {
 impl CameraSpec {
     /// The intrinsics.
     pub fn intrinsics(&self) -> Intrinsics {
-        Intrinsics { fx: self.fx, fy: self.fy, skew: self.skew, cx: self.cx, cy: self.cy }
+        Intrinsics {
+            fx: self.fx,
+            fy: self.fy,
+            skew: self.skew,
+            cx: self.cx,
+            cy: self.cy,
+        }
     }
 }
 
@@ -71,7 +77,8 @@ pub struct Offset {
 impl Offset {
     /// As an isometry.
     pub fn isometry(&self) -> Isometry3<f64> {
-        let r = Vector3::new(self.rotation_deg.0, self.rotation_deg.1, self.rotation_deg.2) * std::f64::consts::PI / 180.0;
+        let r =
+            Vector3::new(self.rotation_deg.0, self.rotation_deg.1, self.rotation_deg.2) * std::f64::consts::PI / 180.0;
         Isometry3::from_parts(
             Translation3::new(self.translation.0, self.translation.1, self.translation.2),
             UnitQuaternion::from_scaled_axis(r),
@@ -130,8 +137,24 @@ impl Scenario {
         let up = (70f64.to_radians().sin(), 70f64.to_radians().cos(), 0.0);
         Scenario {
             description: "Large displacement with coarse calibration (servod's demo).".into(),
-            camera: CameraSpec { fx: 812.0, fy: 795.0, skew: 0.0, cx: 331.0, cy: 247.0, width: 640, height: 480 },
-            servod_camera: CameraSpec { fx: 800.0, fy: 800.0, skew: 0.0, cx: 320.0, cy: 240.0, width: 640, height: 480 },
+            camera: CameraSpec {
+                fx: 812.0,
+                fy: 795.0,
+                skew: 0.0,
+                cx: 331.0,
+                cy: 247.0,
+                width: 640,
+                height: 480,
+            },
+            servod_camera: CameraSpec {
+                fx: 800.0,
+                fy: 800.0,
+                skew: 0.0,
+                cx: 320.0,
+                cy: 240.0,
+                width: 640,
+                height: 480,
+            },
             target: vec![
                 (-0.1, -0.1, 0.0),
                 (0.1, -0.1, 0.0),
@@ -141,10 +164,21 @@ impl Scenario {
                 (0.05, 0.04, 0.0),
             ],
             reference_point: 0,
-            desired: View { eye: (0.02, -0.01, -0.6), look_at: (0.0, 0.0, 0.0), up: (0.0, 1.0, 0.0) },
-            initial: View { eye: (0.15, 0.1, -0.9), look_at: (0.02, 0.03, 0.0), up },
+            desired: View {
+                eye: (0.02, -0.01, -0.6),
+                look_at: (0.0, 0.0, 0.0),
+                up: (0.0, 1.0, 0.0),
+            },
+            initial: View {
+                eye: (0.15, 0.1, -0.9),
+                look_at: (0.02, 0.03, 0.0),
+                up,
+            },
             d_star_guess: 0.5,
-            hand_eye_error: Offset { translation: (0.01, 0.0, 0.0), rotation_deg: (0.0, 3.0, 0.0) },
+            hand_eye_error: Offset {
+                translation: (0.01, 0.0, 0.0),
+                rotation_deg: (0.0, 3.0, 0.0),
+            },
             noise_px: 0.2,
             dropout: 0.0,
             frame_rate_hz: 25.0,
@@ -160,7 +194,15 @@ impl Scenario {
     /// The true camera with this scenario's imperfections.
     pub fn true_camera(&self, seed: u64) -> Camera {
         let size = (self.camera.width as f64, self.camera.height as f64);
-        Camera::new(self.camera.intrinsics(), size, Imperfections { noise_px: self.noise_px, dropout: self.dropout }, seed)
+        Camera::new(
+            self.camera.intrinsics(),
+            size,
+            Imperfections {
+                noise_px: self.noise_px,
+                dropout: self.dropout,
+            },
+            seed,
+        )
     }
 
     /// The desired image (noise-free, true camera), pixels.
@@ -173,8 +215,13 @@ impl Scenario {
     /// A servod configuration (RON) for this scenario, using `services` = (frames, commands, status).
     pub fn servod_config(&self, services: (&str, &str, &str)) -> anyhow::Result<String> {
         let d = self.desired_pixels();
-        anyhow::ensure!(d.count_valid() == self.target.len(), "a target point is not visible from the desired pose");
-        let pts: Vec<String> = (0..d.len).map(|i| format!("({:?}, {:?})", d.xy[i].x, d.xy[i].y)).collect();
+        anyhow::ensure!(
+            d.count_valid() == self.target.len(),
+            "a target point is not visible from the desired pose"
+        );
+        let pts: Vec<String> = (0..d.len)
+            .map(|i| format!("({:?}, {:?})", d.xy[i].x, d.xy[i].y))
+            .collect();
         let c = &self.servod_camera;
         Ok(format!(
             "// Generated from a servod scenario: {desc}

@@ -164,7 +164,10 @@ mod tests {
     #[test]
     fn a_twist_carried_through_the_adjoint_moves_the_rigidly_attached_frame_identically() {
         // Effector E carries camera C at X (C → E). Moving E by exp(Ad_X ξ) moves C by exp(ξ).
-        let x = Isometry3::from_parts(Translation3::new(0.1, -0.05, 0.2), UnitQuaternion::from_scaled_axis(Vector3::new(0.3, 0.1, -0.2)));
+        let x = Isometry3::from_parts(
+            Translation3::new(0.1, -0.05, 0.2),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.3, 0.1, -0.2)),
+        );
         let xi = Vector6::new(0.02, -0.01, 0.03, 0.1, 0.2, -0.1);
         let e0 = look_at(Point3::new(0.0, 0.0, -1.0), Point3::origin(), Vector3::y());
         let c_direct = integrate(&(e0 * x), &xi, 0.5);

@@ -4,11 +4,19 @@
 
 use std::fmt::Write;
 
-const COLORS: [&str; 8] = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2"];
+const COLORS: [&str; 8] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#17becf", "#8c564b", "#e377c2",
+];
 
 /// Renders `tracks[i]` (pixel positions of point i over time) in a `width`×`height` image,
 /// with `desired[i]` marked. `title` goes on top.
-pub fn image_trajectories(width: f64, height: f64, tracks: &[Vec<(f64, f64)>], desired: &[(f64, f64)], title: &str) -> String {
+pub fn image_trajectories(
+    width: f64,
+    height: f64,
+    tracks: &[Vec<(f64, f64)>],
+    desired: &[(f64, f64)],
+    title: &str,
+) -> String {
     let margin = 40.0;
     let mut s = String::new();
     let _ = write!(
@@ -19,14 +27,26 @@ pub fn image_trajectories(width: f64, height: f64, tracks: &[Vec<(f64, f64)>], d
         vx = -margin,
         vy = -margin
     );
-    let _ = write!(s, r##"<rect x="0" y="0" width="{width}" height="{height}" fill="#fafafa" stroke="#333"/>"##);
+    let _ = write!(
+        s,
+        r##"<rect x="0" y="0" width="{width}" height="{height}" fill="#fafafa" stroke="#333"/>"##
+    );
     let _ = write!(s, r#"<text x="0" y="-14">{}</text>"#, escape(title));
-    let _ = write!(s, r#"<text x="{}" y="{}" text-anchor="end">u (px) → ; v (px) ↓</text>"#, width, height + 24.0);
+    let _ = write!(
+        s,
+        r#"<text x="{}" y="{}" text-anchor="end">u (px) → ; v (px) ↓</text>"#,
+        width,
+        height + 24.0
+    );
     for (i, track) in tracks.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
         if track.len() > 1 {
             let pts: Vec<String> = track.iter().map(|(u, v)| format!("{u:.1},{v:.1}")).collect();
-            let _ = write!(s, r#"<polyline fill="none" stroke="{color}" stroke-width="1.5" points="{}"/>"#, pts.join(" "));
+            let _ = write!(
+                s,
+                r#"<polyline fill="none" stroke="{color}" stroke-width="1.5" points="{}"/>"#,
+                pts.join(" ")
+            );
         }
         if let Some((u, v)) = track.first() {
             let _ = write!(s, r#"<circle cx="{u:.1}" cy="{v:.1}" r="3" fill="{color}"/>"#);
@@ -45,7 +65,11 @@ pub fn image_trajectories(width: f64, height: f64, tracks: &[Vec<(f64, f64)>], d
             ty = v - 7.0
         );
     }
-    let _ = write!(s, r#"<text x="0" y="{}">dot: start · line: trajectory · cross: desired position</text>"#, height + 24.0);
+    let _ = write!(
+        s,
+        r#"<text x="0" y="{}">dot: start · line: trajectory · cross: desired position</text>"#,
+        height + 24.0
+    );
     s.push_str("</svg>\n");
     s
 }
@@ -60,7 +84,13 @@ mod tests {
 
     #[test]
     fn the_plot_has_one_polyline_per_moving_point_and_a_mark_per_desired_point() {
-        let svg = image_trajectories(640.0, 480.0, &[vec![(1.0, 2.0), (3.0, 4.0)], vec![(5.0, 6.0)]], &[(3.0, 4.0), (5.0, 6.0)], "a < b");
+        let svg = image_trajectories(
+            640.0,
+            480.0,
+            &[vec![(1.0, 2.0), (3.0, 4.0)], vec![(5.0, 6.0)]],
+            &[(3.0, 4.0), (5.0, 6.0)],
+            "a < b",
+        );
         assert_eq!(svg.matches("<polyline").count(), 1);
         assert_eq!(svg.matches("<path").count(), 2);
         assert!(svg.contains("a &lt; b") && svg.ends_with("</svg>\n"));

@@ -75,15 +75,26 @@ fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => Scenario::load(p)?,
         None => Scenario::default_demo(),
     };
-    anyhow::ensure!((1.0..=100_000.0).contains(&args.rate), "--rate must be in [1, 100000] Hz");
+    anyhow::ensure!(
+        (1.0..=100_000.0).contains(&args.rate),
+        "--rate must be in [1, 100000] Hz"
+    );
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))?;
     }
     let node = ports::node("mock-robot")?;
     let patience = Duration::from_secs(3);
-    let commands = ports::latest_subscriber(&ports::latest_value_service::<VelocityCommand>(&node, &args.commands, patience)?)?;
-    let state_pub = ports::publisher(&ports::latest_value_service::<RobotState>(&node, &args.state, patience)?)?;
+    let commands = ports::latest_subscriber(&ports::latest_value_service::<VelocityCommand>(
+        &node,
+        &args.commands,
+        patience,
+    )?)?;
+    let state_pub = ports::publisher(&ports::latest_value_service::<RobotState>(
+        &node,
+        &args.state,
+        patience,
+    )?)?;
     let mut log = match &args.log {
         Some(p) => {
             let mut f = std::io::BufWriter::new(std::fs::File::create(p)?);
@@ -134,7 +145,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         guarded_before = valid.is_some();
         // Commands are followed at once; stopping on its own is bounded by the deceleration.
-        twist = if valid.is_some() { target } else { limit_acceleration(&target, &twist, dt, &arm).0 };
+        twist = if valid.is_some() {
+            target
+        } else {
+            limit_acceleration(&target, &twist, dt, &arm).0
+        };
         // How long the arm keeps moving without a valid command.
         if valid.is_none() && twist.norm() > 0.0 {
             let since = *unguarded_since.get_or_insert(now);
@@ -163,7 +178,19 @@ fn run(args: Args) -> anyhow::Result<()> {
             writeln!(
                 f,
                 "{t},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                p.x, p.y, p.z, q.i, q.j, q.k, q.w, camera_twist[0], camera_twist[1], camera_twist[2], camera_twist[3], camera_twist[4], camera_twist[5],
+                p.x,
+                p.y,
+                p.z,
+                q.i,
+                q.j,
+                q.k,
+                q.w,
+                camera_twist[0],
+                camera_twist[1],
+                camera_twist[2],
+                camera_twist[3],
+                camera_twist[4],
+                camera_twist[5],
                 valid.is_some() as u8
             )?;
         }

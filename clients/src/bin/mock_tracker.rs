@@ -68,7 +68,12 @@ fn main() -> ExitCode {
 }
 
 fn pose_of(s: &RobotState) -> Isometry3<f64> {
-    let q = UnitQuaternion::from_quaternion(Quaternion::new(s.orientation[3], s.orientation[0], s.orientation[1], s.orientation[2]));
+    let q = UnitQuaternion::from_quaternion(Quaternion::new(
+        s.orientation[3],
+        s.orientation[0],
+        s.orientation[1],
+        s.orientation[2],
+    ));
     Isometry3::from_parts(Translation3::new(s.position[0], s.position[1], s.position[2]), q)
 }
 
@@ -84,8 +89,14 @@ fn run(args: Args) -> anyhow::Result<()> {
         scenario.dropout = d;
     }
     let rate = args.rate.unwrap_or(scenario.frame_rate_hz);
-    anyhow::ensure!((0.1..=10_000.0).contains(&rate), "frame rate must be in [0.1, 10000] Hz");
-    anyhow::ensure!(scenario.target.len() <= MAX_POINTS, "at most {MAX_POINTS} target points");
+    anyhow::ensure!(
+        (0.1..=10_000.0).contains(&rate),
+        "frame rate must be in [0.1, 10000] Hz"
+    );
+    anyhow::ensure!(
+        scenario.target.len() <= MAX_POINTS,
+        "at most {MAX_POINTS} target points"
+    );
     let latency_ns = (args.latency_ms.unwrap_or(scenario.latency_ms).max(0.0) * 1e6) as u64;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -93,7 +104,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     let node = ports::node("mock-tracker")?;
     let patience = Duration::from_secs(3);
-    let frames = ports::publisher(&ports::latest_value_service::<FeatureFrame>(&node, &args.frames, patience)?)?;
+    let frames = ports::publisher(&ports::latest_value_service::<FeatureFrame>(
+        &node,
+        &args.frames,
+        patience,
+    )?)?;
     let end = args.duration_s.map(|d| now_ns() + (d * 1e9) as u64);
     let running = || !stop.load(Ordering::Relaxed) && end.is_none_or(|e| now_ns() < e);
 
@@ -107,7 +122,12 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             let at = t0 + f.stamp_ns.saturating_sub(first);
             sleep_until(at);
-            let mut w = FeatureFrame { seq: k as u64 + 1, point_count: f.count as u32, valid_mask: f.points.valid, ..FeatureFrame::default() };
+            let mut w = FeatureFrame {
+                seq: k as u64 + 1,
+                point_count: f.count as u32,
+                valid_mask: f.points.valid,
+                ..FeatureFrame::default()
+            };
             for i in 0..f.points.len {
                 w.points[i] = [f.points.xy[i].x, f.points.xy[i].y];
             }
@@ -119,7 +139,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
 
-    let states = ports::latest_subscriber(&ports::latest_value_service::<RobotState>(&node, &args.state, patience)?)?;
+    let states = ports::latest_subscriber(&ports::latest_value_service::<RobotState>(
+        &node,
+        &args.state,
+        patience,
+    )?)?;
     let world = scenario.world();
     let mut camera = scenario.true_camera(args.seed);
     let mut rng = StdRng::seed_from_u64(args.seed ^ 0x5eed);
@@ -139,7 +163,13 @@ fn run(args: Args) -> anyhow::Result<()> {
             if let Some(state) = pose {
                 let pts = camera.render(&pose_of(&state), &world);
                 seq += 1;
-                let mut w = FeatureFrame { seq, capture_stamp_ns: now, point_count: world.len() as u32, valid_mask: pts.valid, ..FeatureFrame::default() };
+                let mut w = FeatureFrame {
+                    seq,
+                    capture_stamp_ns: now,
+                    point_count: world.len() as u32,
+                    valid_mask: pts.valid,
+                    ..FeatureFrame::default()
+                };
                 for i in 0..pts.len {
                     w.points[i] = [pts.xy[i].x, pts.xy[i].y];
                 }

@@ -15,7 +15,10 @@ use servod_clients::report;
 use servod_clients::scenario::Scenario;
 
 #[derive(Parser)]
-#[command(name = "servo-demo", about = "servod, mock-robot and mock-tracker on a simulated cell")]
+#[command(
+    name = "servo-demo",
+    about = "servod, mock-robot and mock-tracker on a simulated cell"
+)]
 struct Args {
     /// Scenario file (default: the built-in large displacement with coarse calibration).
     #[arg(long)]
@@ -60,7 +63,10 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let prefix = format!("servo-demo/{}", std::process::id());
     let mut cell = Cell::new(&scenario, dir.path(), &prefix)?;
     println!("servo-demo: {}", scenario.description);
-    println!("  processes: mock-robot, mock-tracker ({} Hz camera), servod (1 kHz) on services {prefix}/*", scenario.frame_rate_hz);
+    println!(
+        "  processes: mock-robot, mock-tracker ({} Hz camera), servod (1 kHz) on services {prefix}/*",
+        scenario.frame_rate_hz
+    );
     let mut monitor = Monitor::new(&cell.services, scenario.target.len())?;
     cell.start(Role::Robot)?;
     cell.start(Role::Tracker)?;
@@ -80,7 +86,10 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             Some(e) if e < args.tolerance_px => {
                 let since = *within_since.get_or_insert(now);
                 if converged_at.is_none() {
-                    converged_at = Some((since.duration_since(t0).as_secs_f64(), monitor.last_status.map_or(0, |s| s.frames_used)));
+                    converged_at = Some((
+                        since.duration_since(t0).as_secs_f64(),
+                        monitor.last_status.map_or(0, |s| s.frames_used),
+                    ));
                 }
                 if now.duration_since(since) >= Duration::from_secs(1) {
                     break "converged";
@@ -125,7 +134,10 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     println!("\nservo-demo: {outcome} after {:.1} s", t0.elapsed().as_secs_f64());
     if let Some((t, frames)) = converged_at.filter(|_| outcome == "converged") {
-        println!("  converged (every point within {} px) at t = {t:.1} s, after {frames} camera frames", args.tolerance_px);
+        println!(
+            "  converged (every point within {} px) at t = {t:.1} s, after {frames} camera frames",
+            args.tolerance_px
+        );
     }
     println!(
         "  point error: initial {}, final {}",
@@ -133,13 +145,19 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         final_error.map_or("n/a".into(), |e| format!("{e:.3} px"))
     );
     if let Some(s) = status {
-        println!("  servod: {} cycles, {} overruns, frames {} seen / {} used, final ‖e‖ {:.3e}", s.cycles, s.overruns, s.frames_seen, s.frames_used, s.error_norm);
+        println!(
+            "  servod: {} cycles, {} overruns, frames {} seen / {} used, final ‖e‖ {:.3e}",
+            s.cycles, s.overruns, s.frames_seen, s.frames_used, s.error_norm
+        );
         println!("  latency (servod's own histograms):");
         for line in report::stats_table(&s).lines() {
             println!("    {line}");
         }
         let rejected: u64 = s.reason_counts.iter().sum();
-        println!("  faults: {rejected} frames rejected, loop-thread heap allocations {}", s.rt_heap_allocations);
+        println!(
+            "  faults: {rejected} frames rejected, loop-thread heap allocations {}",
+            s.rt_heap_allocations
+        );
     }
     let clean = exits.iter().all(|e| e.is_some_and(|s| s.success()));
     println!("  processes stopped cleanly: {}", if clean { "yes" } else { "no" });
@@ -160,5 +178,9 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         let kept = dir.keep();
         println!("  configuration and logs kept in {}", kept.display());
     }
-    Ok(if outcome == "converged" { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if outcome == "converged" {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
 }

@@ -74,9 +74,16 @@ fn main() -> ExitCode {
     }
 }
 
-fn wait_for<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(service: &str, timeout: Duration) -> anyhow::Result<T> {
+fn wait_for<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
+    service: &str,
+    timeout: Duration,
+) -> anyhow::Result<T> {
     let node = ports::node("servoctl")?;
-    let sub = ports::latest_subscriber(&ports::latest_value_service::<T>(&node, service, Duration::from_secs(3))?)?;
+    let sub = ports::latest_subscriber(&ports::latest_value_service::<T>(
+        &node,
+        service,
+        Duration::from_secs(3),
+    )?)?;
     let t0 = Instant::now();
     loop {
         let mut last = None;
@@ -86,7 +93,11 @@ fn wait_for<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'stati
         if let Some(v) = last {
             return Ok(v);
         }
-        anyhow::ensure!(t0.elapsed() < timeout, "nothing on {service:?} within {:.1} s: is servod (or the tracker) running with these service names?", timeout.as_secs_f64());
+        anyhow::ensure!(
+            t0.elapsed() < timeout,
+            "nothing on {service:?} within {:.1} s: is servod (or the tracker) running with these service names?",
+            timeout.as_secs_f64()
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
 }
@@ -105,7 +116,11 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             let stop = Arc::new(AtomicBool::new(false));
             signal_hook::flag::register(signal_hook::consts::SIGINT, Arc::clone(&stop))?;
             let node = ports::node("servoctl")?;
-            let sub = ports::latest_subscriber(&ports::latest_value_service::<Status>(&node, &service, Duration::from_secs(3))?)?;
+            let sub = ports::latest_subscriber(&ports::latest_value_service::<Status>(
+                &node,
+                &service,
+                Duration::from_secs(3),
+            )?)?;
             let mut lines = 0;
             let mut last_seq = 0;
             while !stop.load(Ordering::Relaxed) && count.is_none_or(|c| lines < c) {
@@ -124,15 +139,29 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 std::thread::sleep(Duration::from_millis(200));
             }
         }
-        Cmd::Teach { config, frames, out, timeout_s } => {
+        Cmd::Teach {
+            config,
+            frames,
+            out,
+            timeout_s,
+        } => {
             let text = std::fs::read_to_string(&config).map_err(|e| anyhow::anyhow!("{}: {e}", config.display()))?;
             let current = servod::config::parse(&text, &config)?;
             let n = current.controller.desired_px.len;
             let f: FeatureFrame = wait_for(&frames, Duration::from_secs_f64(timeout_s))?;
-            anyhow::ensure!(f.point_count as usize == n, "the frame has {} points, the configuration {n}", f.point_count);
+            anyhow::ensure!(
+                f.point_count as usize == n,
+                "the frame has {} points, the configuration {n}",
+                f.point_count
+            );
             let missing: Vec<usize> = (0..n).filter(|i| (f.valid_mask >> i) & 1 == 0).collect();
-            anyhow::ensure!(missing.is_empty(), "points {missing:?} are not seen: teach from a frame where every point is visible");
-            let pts: Vec<String> = (0..n).map(|i| format!("({:?}, {:?})", f.points[i][0], f.points[i][1])).collect();
+            anyhow::ensure!(
+                missing.is_empty(),
+                "points {missing:?} are not seen: teach from a frame where every point is visible"
+            );
+            let pts: Vec<String> = (0..n)
+                .map(|i| format!("({:?}, {:?})", f.points[i][0], f.points[i][1]))
+                .collect();
             let new_text = replace_desired(&text, &format!("[{}]", pts.join(", ")))?;
             let target = out.unwrap_or_else(|| config.clone());
             servod::config::parse(&new_text, &target)?;
@@ -140,7 +169,11 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 std::fs::copy(&config, config.with_extension("ron.bak"))?;
             }
             std::fs::write(&target, new_text)?;
-            println!("taught {n} desired points from frame {} into {}", f.seq, target.display());
+            println!(
+                "taught {n} desired points from frame {} into {}",
+                f.seq,
+                target.display()
+            );
         }
     }
     Ok(ExitCode::SUCCESS)
@@ -148,8 +181,13 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
 
 /// Replaces the list after `desired:` (up to its matching `]`) with `list`.
 fn replace_desired(text: &str, list: &str) -> anyhow::Result<String> {
-    let key = text.find("desired:").ok_or_else(|| anyhow::anyhow!("no `desired:` key in the configuration"))?;
-    let open = key + text[key..].find('[').ok_or_else(|| anyhow::anyhow!("`desired:` is not followed by a list"))?;
+    let key = text
+        .find("desired:")
+        .ok_or_else(|| anyhow::anyhow!("no `desired:` key in the configuration"))?;
+    let open = key
+        + text[key..]
+            .find('[')
+            .ok_or_else(|| anyhow::anyhow!("`desired:` is not followed by a list"))?;
     let mut depth = 0;
     for (i, ch) in text[open..].char_indices() {
         match ch {

@@ -1,0 +1,120 @@
+//! The whole chain as separate processes over real shared memory: servod, mock-robot and
+//! mock-tracker, watched through their services. Every wait has a deadline; the margins
+//! are generous because these are 2-core VMs with a stock kernel.
+
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use servod_clients::cell::{Cell, Monitor, Role};
+use servod_clients::scenario::Scenario;
+
+static N: AtomicU32 = AtomicU32::new(0);
+
+fn cell(dir: &std::path::Path) -> (Scenario, Cell, Monitor) {
+    let scenario = Scenario::default_demo();
+    let prefix = format!("chain-test/{}/{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst));
+    let cell = Cell::new(&scenario, dir, &prefix).unwrap();
+    let monitor = Monitor::new(&cell.services, scenario.target.len()).unwrap();
+    (scenario, cell, monitor)
+}
+
+fn start_all(cell: &mut Cell) {
+    cell.start(Role::Robot).unwrap();
+    cell.start(Role::Tracker).unwrap();
+    cell.start(Role::Servod).unwrap();
+}
+
+/// Waits until `pred` holds, polling the monitor; returns how long it took.
+fn until(m: &mut Monitor, limit: Duration, mut pred: impl FnMut(&Monitor) -> bool) -> Option<Duration> {
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        m.poll();
+        if pred(m) {
+            return Some(t0.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    None
+}
+
+/// Converged: every point within `tol` px of its desired position for a full second.
+fn converge(m: &mut Monitor, s: &Scenario, tol: f64, limit: Duration) -> Option<Duration> {
+    let mut since: Option<Instant> = None;
+    until(m, limit, |m| match m.pixel_error(s) {
+        Some(e) if e < tol => since.get_or_insert_with(Instant::now).elapsed() >= Duration::from_secs(1),
+        _ => {
+            since = None;
+            false
+        }
+    })
+}
+
+#[test]
+fn the_chain_converges_from_the_default_scenario_to_within_half_a_pixel() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, mut cell, mut m) = cell(dir.path());
+    start_all(&mut cell);
+    let t = converge(&mut m, &s, 0.5, Duration::from_secs(90))
+        .unwrap_or_else(|| panic!("no convergence; servod log:\n{}", cell.log(Role::Servod, 1)));
+    eprintln!("converged to 0.5 px in {t:?}");
+    let st = m.last_status.unwrap();
+    assert_eq!(st.rt_heap_allocations, 0);
+    let exits = cell.stop_all();
+    assert!(exits.iter().all(|e| e.is_some_and(|e| e.success())), "{exits:?}");
+}
+
+#[test]
+fn killing_the_tracker_brings_the_robot_to_rest_and_a_restart_resumes_and_converges() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, mut cell, mut m) = cell(dir.path());
+    start_all(&mut cell);
+    until(&mut m, Duration::from_secs(30), |m| {
+        m.speed() > 0.01 && m.last_status.is_some()
+    })
+    .expect("moving");
+    cell.signal(Role::Tracker, libc::SIGKILL);
+    let rest = until(&mut m, Duration::from_secs(5), |m| m.speed() == 0.0).expect("the robot comes to rest");
+    eprintln!("robot at rest {rest:?} after the tracker died (frame timeout 150 ms + stop time 200 ms)");
+    assert!(rest <= Duration::from_millis(150 + 200 + 400), "{rest:?}");
+    assert_eq!(
+        m.last_status.map(|s| s.last_status),
+        Some(ipc_types::status_code::STALE)
+    );
+    cell.start(Role::Tracker).unwrap();
+    converge(&mut m, &s, 0.5, Duration::from_secs(90)).expect("converges after the tracker's restart");
+}
+
+#[test]
+fn killing_servod_stops_the_robot_on_its_own_and_a_restarted_servod_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, mut cell, mut m) = cell(dir.path());
+    start_all(&mut cell);
+    until(&mut m, Duration::from_secs(30), |m| m.speed() > 0.01).expect("moving");
+    cell.signal(Role::Servod, libc::SIGKILL);
+    let rest = until(&mut m, Duration::from_secs(5), |m| m.speed() == 0.0).expect("the robot stops by itself");
+    // valid_until (50 ms) plus braking from ≤ 0.8 rad/s at 3 rad/s².
+    eprintln!("robot at rest {rest:?} after servod died");
+    assert!(rest <= Duration::from_millis(50 + 300 + 400), "{rest:?}");
+    cell.start(Role::Servod).unwrap();
+    converge(&mut m, &s, 0.5, Duration::from_secs(90))
+        .unwrap_or_else(|| panic!("no convergence after restart:\n{}", cell.log(Role::Servod, 2)));
+}
+
+#[test]
+fn with_the_robot_gone_servod_keeps_running_and_reports_that_nobody_listens() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_s, mut cell, mut m) = cell(dir.path());
+    start_all(&mut cell);
+    until(&mut m, Duration::from_secs(30), |m| {
+        m.last_status.is_some_and(|s| s.command_subscribers >= 1)
+    })
+    .expect("robot connected");
+    cell.signal(Role::Robot, libc::SIGTERM);
+    let before = m.last_status.unwrap().cycles;
+    until(&mut m, Duration::from_secs(10), |m| {
+        m.last_status
+            .is_some_and(|s| s.command_subscribers == 0 && s.cycles > before + 500)
+    })
+    .expect("servod reports zero command subscribers and keeps cycling");
+    assert!(cell.is_running(Role::Servod));
+}
