@@ -1,0 +1,53 @@
+"""ctypes mirrors of servod's shared-memory messages (ipc-types/src/lib.rs).
+
+Each class has the same fields, order, sizes and alignment as the Rust `#[repr(C)]` type,
+and `type_name()` returns the Rust `#[type_name]`, so iceoryx2 lets the two sides connect.
+"""
+
+import ctypes
+
+MAX_POINTS = 64
+
+
+class FeatureFrame(ctypes.Structure):
+    """Tracked image points of one camera frame (tracker -> servod); 1064 bytes."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("capture_stamp_ns", ctypes.c_uint64),
+        ("publish_stamp_ns", ctypes.c_uint64),
+        ("valid_mask", ctypes.c_uint64),
+        ("point_count", ctypes.c_uint32),
+        ("reserved", ctypes.c_uint32),
+        ("points", (ctypes.c_double * 2) * MAX_POINTS),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "servod::FeatureFrame"
+
+
+class VelocityCommand(ctypes.Structure):
+    """A velocity command (servod -> robot driver); 96 bytes."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("frame_seq", ctypes.c_uint64),
+        ("stamp_ns", ctypes.c_uint64),
+        ("valid_until_ns", ctypes.c_uint64),
+        ("screw", ctypes.c_double * 6),
+        ("error_norm", ctypes.c_double),
+        ("status", ctypes.c_uint8),
+        ("screw_frame", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 6),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "servod::VelocityCommand"
+
+
+STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped"]
+
+assert ctypes.sizeof(FeatureFrame) == 1064 and ctypes.alignment(FeatureFrame) == 8
+assert ctypes.sizeof(VelocityCommand) == 96 and ctypes.alignment(VelocityCommand) == 8
