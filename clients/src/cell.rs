@@ -171,6 +171,11 @@ impl Cell {
         }
     }
 
+    /// Process id of a running role.
+    pub fn pid(&self, role: Role) -> Option<u32> {
+        self.children[idx(role)].as_ref().map(|c| c.id())
+    }
+
     /// Whether the process is running.
     pub fn is_running(&mut self, role: Role) -> bool {
         matches!(self.children[idx(role)].as_mut().map(|c| c.try_wait()), Some(Ok(None)))

@@ -3,6 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod cell;
+pub mod latency;
 pub mod report;
 pub mod scenario;
 pub mod sim;

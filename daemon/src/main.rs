@@ -47,6 +47,10 @@ enum Command {
         /// Stop by itself after this many seconds.
         #[arg(long)]
         duration_s: Option<f64>,
+        /// Write the loop's histograms to this HDR interval log (V2, tags wakeup, compute,
+        /// frame_age, publish_to_send, period; ns).
+        #[arg(long)]
+        histogram_log: Option<PathBuf>,
     },
     /// Validates a configuration and prints it.
     CheckConfig {
@@ -63,12 +67,14 @@ fn run() -> anyhow::Result<ExitCode> {
             config,
             verbose,
             duration_s,
+            histogram_log,
         } => {
             let duration = duration_s.map(std::time::Duration::from_secs_f64);
             servod::runtime::run(&servod::runtime::RunOptions {
                 config_path: config,
                 verbose,
                 duration,
+                histogram_log,
             })?;
         }
         Command::CheckConfig { config } => {

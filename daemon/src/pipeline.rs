@@ -35,6 +35,8 @@ pub struct Counters {
     pub frames_used: u64,
     /// Sequence numbers skipped by the tracker (sum of gaps).
     pub seq_gaps: u64,
+    /// New tracker sessions accepted after a timeout (seq started again).
+    pub seq_resets: u64,
 }
 
 /// The pipeline's state between cycles.
@@ -170,6 +172,15 @@ impl Pipeline {
     fn take_frame(&mut self, now_ns: u64, f: &Frame) {
         self.counters.frames_seen += 1;
         self.frame_seq = f.seq;
+        // Sequence numbers are continuous within one tracker session. Once the stream has
+        // timed out, a new session (a restarted tracker starts again at 1) is accepted.
+        let timed_out = self
+            .last_valid_stamp_ns
+            .is_none_or(|t| now_ns.saturating_sub(t) > self.limits.frame_timeout_ns);
+        if timed_out && self.last_seq.is_some_and(|s| f.seq <= s) {
+            self.last_seq = None;
+            self.counters.seq_resets += 1;
+        }
         if let Err(r) = validate(f, &self.rules, now_ns, self.last_seq) {
             self.count_reason(Reason::Frame(r));
             self.frame_status = StatusCode::InvalidFrame;
@@ -313,6 +324,23 @@ mod tests {
         assert_eq!(r[FrameReject::SeqNotIncreasing as usize], 1);
         assert_eq!(r[FrameReject::TooOld as usize], 1);
         assert_eq!(r[FrameReject::FromTheFuture as usize], 1);
+    }
+
+    #[test]
+    fn a_restarted_tracker_is_accepted_once_the_stream_has_timed_out() {
+        let mut p = Pipeline::new(&config(&example()));
+        let t0 = 10_000 * MS;
+        p.tick(t0, Some(&frame(500, t0)));
+        // Within the timeout a smaller seq is a replay or a bug: refused.
+        let c = p.tick(t0 + 50 * MS, Some(&frame(1, t0 + 50 * MS)));
+        assert_eq!(c.status, StatusCode::InvalidFrame);
+        // After the timeout it is a new tracker session.
+        let c = p.tick(t0 + 500 * MS, Some(&frame(1, t0 + 500 * MS)));
+        assert_ne!(c.status, StatusCode::Stale);
+        assert_ne!(c.status, StatusCode::InvalidFrame);
+        assert_eq!(p.counters().seq_resets, 1);
+        let c = p.tick(t0 + 501 * MS, Some(&frame(2, t0 + 501 * MS)));
+        assert_ne!(c.status, StatusCode::InvalidFrame);
     }
 
     #[test]

@@ -38,6 +38,9 @@ struct Args {
     /// No progress lines.
     #[arg(long)]
     quiet: bool,
+    /// Print the built-in scenario (RON) and exit: a starting point for your own.
+    #[arg(long)]
+    print_scenario: bool,
 }
 
 fn main() -> ExitCode {
@@ -55,6 +58,13 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         Some(p) => Scenario::load(p)?,
         None => Scenario::default_demo(),
     };
+    if args.print_scenario {
+        println!(
+            "{}",
+            ron::ser::to_string_pretty(&scenario, ron::ser::PrettyConfig::default())?
+        );
+        return Ok(ExitCode::SUCCESS);
+    }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, Arc::clone(&stop))?;

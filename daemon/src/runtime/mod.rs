@@ -8,7 +8,7 @@
 pub mod alloc;
 pub mod metrics;
 pub mod ports;
-mod reporter;
+pub mod reporter;
 pub mod rt;
 
 use std::path::PathBuf;
@@ -52,6 +52,9 @@ pub struct RunOptions {
     pub verbose: bool,
     /// Stop by itself after this long (tests, benchmarks).
     pub duration: Option<Duration>,
+    /// Write every interval's histograms to this HDR interval log (V2, deflate; tags
+    /// `wakeup`, `compute`, `frame_age`, `publish_to_send`, `period`; values in ns).
+    pub histogram_log: Option<PathBuf>,
 }
 
 /// Outcome of a SIGHUP reload, as reported by the loop.
@@ -99,7 +102,6 @@ impl Drop for Shared {
 /// Runs servod until SIGINT/SIGTERM (or `duration`): returns after the final zero command.
 pub fn run(opts: &RunOptions) -> Result<(), RunError> {
     let cfg = config::load(&opts.config_path)?;
-    // iceoryx2's own messages: errors only, unless IOX2_LOG_LEVEL says otherwise.
     set_log_level_from_env_or(LogLevel::Error);
     let (exchange, interval) = Exchange::new();
     let shared = Arc::new(Shared {

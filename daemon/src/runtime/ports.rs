@@ -49,6 +49,8 @@ pub fn clean_up_dead_nodes() -> usize {
 
 /// A node whose signal handling is left to signal-hook.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    // iceoryx2's own messages: errors only, unless IOX2_LOG_LEVEL says otherwise.
+    set_log_level_from_env_or(LogLevel::Error);
     let name = NodeName::new(name).map_err(|e| err("node name", e))?;
     NodeBuilder::new()
         .name(&name)

@@ -5,6 +5,8 @@
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
+use hdrhistogram::serialization::interval_log::{IntervalLogWriter, IntervalLogWriterBuilder, Tag};
+use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::Histogram;
 use ipc_types::{histogram, Status};
 
@@ -14,6 +16,8 @@ use crate::config::{self, Config};
 use crate::status::{Reason, StatusCode, REASON_COUNT};
 
 const NAMES: [&str; histogram::COUNT] = ["wake-up latency", "compute", "frame age", "publish→send", "period"];
+/// Tags of the histograms in the HDR interval log.
+pub const LOG_TAGS: [&str; histogram::COUNT] = ["wakeup", "compute", "frame_age", "publish_to_send", "period"];
 
 struct Totals {
     hist: [Histogram<u64>; histogram::COUNT],
@@ -37,14 +41,46 @@ pub(super) fn run(cfg: &Config, shared: &Shared, opts: &RunOptions) {
     totals.status.pid = std::process::id() as u64;
     let mut started_ns = None;
     let mut last_print = std::time::Instant::now();
+    let mut log_file = opts.histogram_log.as_ref().and_then(|p| {
+        std::fs::File::create(p)
+            .map_err(|e| eprintln!("servod: warning: histogram log {}: {e}", p.display()))
+            .ok()
+    });
+    let mut serializer = V2DeflateSerializer::new();
+    let mut log = log_file.as_mut().and_then(|f| {
+        IntervalLogWriterBuilder::new()
+            .add_comment("servod loop histograms, values in ns")
+            .with_start_time(std::time::SystemTime::now())
+            .begin_log_with(f, &mut serializer)
+            .ok()
+    });
+    // systemd: READY once the loop runs; WATCHDOG pings only while its heartbeat advances,
+    // so a hung loop lets systemd restart the service.
+    let watchdog = sd_notify::watchdog_enabled();
+    let (mut ready, mut last_ping, mut pinged_heartbeat) = (false, std::time::Instant::now(), 0u64);
     loop {
         let done = shared.loop_done.load(Ordering::Acquire);
         while let Some(iv) = shared.exchange.take() {
             absorb(&mut totals, &iv, &mut started_ns, shared);
+            if let Some(w) = log.as_mut() {
+                write_interval(w, &iv, started_ns.unwrap_or(0));
+            }
             shared.exchange.give_back(iv);
             if let Some((_, _, p)) = &publisher {
                 totals.status.seq += 1;
                 let _ = p.send_copy(totals.status);
+            }
+        }
+        let heartbeat = totals.status.cycles;
+        if !ready && heartbeat > 0 {
+            ready = true;
+            let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+        }
+        if let Some(period) = watchdog {
+            if heartbeat > pinged_heartbeat && last_ping.elapsed() >= period / 3 {
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+                pinged_heartbeat = heartbeat;
+                last_ping = std::time::Instant::now();
             }
         }
         if shared.hangup.swap(false, Ordering::AcqRel) {
@@ -70,9 +106,13 @@ pub(super) fn run(cfg: &Config, shared: &Shared, opts: &RunOptions) {
             print_line(&totals.status);
         }
         if done {
+            let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
             // The loop's last interval (with the `stopped` command) was handed off before `done`.
             while let Some(iv) = shared.exchange.take() {
                 absorb(&mut totals, &iv, &mut started_ns, shared);
+                if let Some(w) = log.as_mut() {
+                    write_interval(w, &iv, started_ns.unwrap_or(0));
+                }
                 shared.exchange.give_back(iv);
             }
             if let Some((_, _, p)) = &publisher {
@@ -83,6 +123,16 @@ pub(super) fn run(cfg: &Config, shared: &Shared, opts: &RunOptions) {
             return;
         }
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn write_interval(w: &mut IntervalLogWriter<'_, '_, std::fs::File, V2DeflateSerializer>, iv: &Interval, start_ns: u64) {
+    let begin = Duration::from_nanos(iv.span_ns.0.saturating_sub(start_ns));
+    let length = Duration::from_nanos(iv.span_ns.1.saturating_sub(iv.span_ns.0));
+    for (h, tag) in iv.hist.iter().zip(LOG_TAGS) {
+        if !h.is_empty() {
+            let _ = w.write_histogram(h, begin, length, Tag::new(tag));
+        }
     }
 }
 

@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Installs servod and its tools. Run from the repository root after
+# `cargo build --release --workspace`, as root:
+#     sudo deploy/install.sh
+# DESTDIR=/some/root stages the files without touching the system (packaging, tests).
+set -euo pipefail
+here=$(cd "$(dirname "$0")" && pwd)
+root=$(cd "$here/.." && pwd)
+DESTDIR=${DESTDIR:-}
+PREFIX=${PREFIX:-/usr/local}
+BIN_DIR=${BIN_DIR:-$root/target/release}
+
+for b in servod servoctl mock-robot mock-tracker servo-bench servo-demo; do
+    [ -x "$BIN_DIR/$b" ] || { echo "install.sh: $BIN_DIR/$b missing: run cargo build --release --workspace" >&2; exit 1; }
+    install -D -m 0755 "$BIN_DIR/$b" "$DESTDIR$PREFIX/bin/$b"
+done
+# Configuration: never overwrite an integrator's file.
+for f in servod.ron; do
+    if [ -e "$DESTDIR/etc/servod/$f" ]; then
+        install -D -m 0644 "$here/$f" "$DESTDIR/etc/servod/$f.example"
+    else
+        install -D -m 0644 "$here/$f" "$DESTDIR/etc/servod/$f"
+    fi
+done
+install -D -m 0644 "$here/scenario.ron" "$DESTDIR/etc/servod/scenario.ron"
+install -D -m 0644 "$here/iceoryx2.toml" "$DESTDIR/etc/iceoryx2/iceoryx2.toml"
+for u in servod.service mock-robot.service mock-tracker.service; do
+    install -D -m 0644 "$here/$u" "$DESTDIR/etc/systemd/system/$u"
+done
+install -D -m 0644 "$here/servod-tmpfiles.conf" "$DESTDIR/etc/tmpfiles.d/servod.conf"
+install -D -m 0644 "$root/README.md" "$DESTDIR$PREFIX/share/doc/servod/README.md"
+
+if [ -z "$DESTDIR" ]; then
+    id -u servod >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin servod
+    systemd-tmpfiles --create /etc/tmpfiles.d/servod.conf
+    systemctl daemon-reload
+    echo "installed; start with: systemctl enable --now servod (tracker and driver must run as user servod)"
+fi

@@ -1,0 +1,125 @@
+//! The deployment files: systemd units verified by systemd-analyze, servod's exposure score,
+//! the install script staged into a directory, and the shipped configuration files.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn deploy() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy")
+}
+
+/// A copy of a unit whose ExecStart points at the freshly built binary (verify checks that
+/// the executable exists); nothing else changes.
+fn staged_unit(dir: &Path, name: &str) -> PathBuf {
+    let text = std::fs::read_to_string(deploy().join(name)).unwrap();
+    let bin_dir = servod_clients::cell::binary("servod").parent().unwrap().to_path_buf();
+    let text = text.replace("/usr/local/bin/", &format!("{}/", bin_dir.display()));
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn the_units_pass_systemd_analyze_verify() {
+    let dir = tempfile::tempdir().unwrap();
+    for unit in ["servod.service", "mock-robot.service", "mock-tracker.service"] {
+        let p = staged_unit(dir.path(), unit);
+        let o = Command::new("systemd-analyze")
+            .arg("verify")
+            .arg(&p)
+            .output()
+            .expect("systemd-analyze is installed");
+        let err = String::from_utf8_lossy(&o.stderr);
+        let relevant: Vec<&str> = err.lines().filter(|l| l.contains(unit)).collect();
+        assert!(o.status.success() && relevant.is_empty(), "{unit}: {err}");
+    }
+}
+
+#[test]
+fn servod_service_exposure_is_at_most_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = staged_unit(dir.path(), "servod.service");
+    let o = Command::new("systemd-analyze")
+        .args(["security", "--offline=yes"])
+        .arg(&p)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    let line = text
+        .lines()
+        .find(|l| l.contains("Overall exposure level"))
+        .unwrap_or_else(|| panic!("{text}"));
+    let score: f64 = line
+        .split(':')
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    eprintln!("{}", line.trim());
+    assert!(score <= 3.0, "{line}");
+}
+
+#[test]
+fn install_sh_stages_every_file() {
+    let root = tempfile::tempdir().unwrap();
+    let bin_dir = servod_clients::cell::binary("servod").parent().unwrap().to_path_buf();
+    let missing: Vec<&str> = [
+        "servod",
+        "servoctl",
+        "mock-robot",
+        "mock-tracker",
+        "servo-bench",
+        "servo-demo",
+    ]
+    .into_iter()
+    .filter(|b| !bin_dir.join(b).exists())
+    .collect();
+    assert!(missing.is_empty(), "binaries not built: {missing:?}");
+    let o = Command::new("bash")
+        .arg(deploy().join("install.sh"))
+        .env("DESTDIR", root.path())
+        .env("BIN_DIR", &bin_dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in [
+        "usr/local/bin/servod",
+        "usr/local/bin/servoctl",
+        "etc/servod/servod.ron",
+        "etc/servod/scenario.ron",
+        "etc/iceoryx2/iceoryx2.toml",
+        "etc/systemd/system/servod.service",
+        "etc/systemd/system/mock-robot.service",
+        "etc/tmpfiles.d/servod.conf",
+    ] {
+        assert!(root.path().join(f).exists(), "{f} not installed");
+    }
+    // A second run keeps the integrator's configuration.
+    std::fs::write(root.path().join("etc/servod/servod.ron"), "// mine").unwrap();
+    let o = Command::new("bash")
+        .arg(deploy().join("install.sh"))
+        .env("DESTDIR", root.path())
+        .env("BIN_DIR", &bin_dir)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    assert_eq!(
+        std::fs::read_to_string(root.path().join("etc/servod/servod.ron")).unwrap(),
+        "// mine"
+    );
+    assert!(root.path().join("etc/servod/servod.ron.example").exists());
+}
+
+#[test]
+fn the_shipped_configurations_load() {
+    let d = deploy();
+    servod::config::load(&d.join("servod.ron")).unwrap();
+    let s = servod_clients::scenario::Scenario::load(&d.join("scenario.ron")).unwrap();
+    s.servod_config(("a", "b", "c")).unwrap();
+    use iceoryx2::prelude::SemanticString;
+    let path = iceoryx2::prelude::FilePath::new(d.join("iceoryx2.toml").to_str().unwrap().as_bytes()).unwrap();
+    iceoryx2::config::Config::from_file(&path).expect("iceoryx2 0.10 accepts deploy/iceoryx2.toml");
+}
