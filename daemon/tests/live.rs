@@ -365,3 +365,52 @@ fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
         s.rt_pool_allocations
     );
 }
+
+#[test]
+fn sighup_reloads_gains_refuses_a_bad_file_and_sigusr1_prints_a_summary() {
+    let cell = Cell::new(1000.0);
+    let mut peer = Peer::new(&cell);
+    let servod = cell.start_servod();
+    let (before, _) = peer
+        .wait_for(
+            Duration::from_secs(10),
+            |p| p.publish(4.0, 2.0),
+            |c| c.status == status_code::OK,
+        )
+        .expect("running unsaturated");
+    // Halve the gain: the same frame gives half the screw.
+    let text = std::fs::read_to_string(cell.config()).unwrap();
+    std::fs::write(cell.config(), text.replace("Constant(0.1)", "Constant(0.05)")).unwrap();
+    unsafe { libc::kill(servod.id() as i32, libc::SIGHUP) };
+    let ratio = |c: &VelocityCommand| c.screw[0] / before.screw[0];
+    let (after, _) = peer
+        .wait_for(
+            Duration::from_secs(5),
+            |p| p.publish(4.0, 2.0),
+            |c| (ratio(c) - 0.5).abs() < 1e-9,
+        )
+        .expect("the new gain is in force");
+    assert_eq!(after.status, status_code::OK);
+    // A broken file is refused and the running configuration kept.
+    std::fs::write(cell.config(), "( this is not a config").unwrap();
+    unsafe { libc::kill(servod.id() as i32, libc::SIGHUP) };
+    let (kept, _) = peer
+        .wait_for(
+            Duration::from_secs(5),
+            |p| p.publish(4.0, 2.0),
+            |c| c.status == status_code::OK && c.seq > after.seq + 300,
+        )
+        .unwrap();
+    assert!((ratio(&kept) - 0.5).abs() < 1e-9, "{kept:?} vs {before:?}");
+    unsafe { libc::kill(servod.id() as i32, libc::SIGUSR1) };
+    peer.wait_for(Duration::from_millis(300), |p| p.publish(4.0, 2.0), |_| false);
+    let (status, err) = stop(servod, libc::SIGTERM);
+    assert!(status.success(), "{err}");
+    assert!(err.contains("reload accepted"), "{err}");
+    assert!(err.contains("reload refused"), "{err}");
+    assert_eq!(
+        err.matches("servod summary").count(),
+        2,
+        "one on SIGUSR1, one at exit:\n{err}"
+    );
+}

@@ -24,6 +24,10 @@ struct Run {
 }
 
 fn servo(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, seconds: f64) -> Run {
+    servo_with(k_hat, d_hat, start, noise_px, seconds, "")
+}
+
+fn servo_with(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, seconds: f64, law: &str) -> Run {
     let world = planar_grid(3, 0.2);
     let desired_pose = look_at(Point3::new(0.02, -0.01, -0.6), Point3::origin(), Vector3::y());
     let mut cam = Camera::new(TRUE_K, SIZE, Imperfections { noise_px, dropout: 0.0 }, 7);
@@ -34,7 +38,7 @@ fn servo(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, se
         &k_hat,
         d_hat,
         "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
-        "",
+        law,
     )
     .replace(
         "max_linear: 1e9, max_angular: 1e9",
@@ -122,4 +126,25 @@ fn converges_with_pixel_noise_to_within_the_noise() {
     let r = servo(k_hat, 0.5, far_start(), 0.5, 40.0);
     assert!(r.always_visible);
     assert!(r.final_px_error < 1.0, "final error {} px", r.final_px_error);
+}
+
+/// A small displacement: 2D and 3D servoing converge too (Sections II–III), which checks
+/// their implementation independently of the 2½D law.
+fn near_start() -> Isometry3<f64> {
+    let up = Vector3::new(10f64.to_radians().sin(), 10f64.to_radians().cos(), 0.0);
+    look_at(Point3::new(0.05, -0.03, -0.68), Point3::new(0.01, 0.0, 0.0), up)
+}
+
+#[test]
+fn the_2d_and_3d_laws_converge_from_a_small_displacement() {
+    for scheme in [
+        "PositionBased",
+        "ImageBasedDesired",
+        "ImageBasedCurrent",
+        "TwoAndAHalfD",
+    ] {
+        let r = servo_with(TRUE_K, 0.6, near_start(), 0.0, 30.0, &format!("scheme: {scheme},"));
+        assert!(r.final_px_error < 0.05, "{scheme}: final error {} px", r.final_px_error);
+        eprintln!("{scheme}: converged after {:?} s", r.converged_after_s);
+    }
 }
