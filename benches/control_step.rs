@@ -39,6 +39,20 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // The 8-point step with a single Gauss–Newton iteration (law.homography.refine_iterations: 1).
+    {
+        let s = random_scene(42, 8);
+        let text = config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", "homography: (refine_iterations: 1),");
+        let mut ctl = Controller::new(config(&text).controller);
+        let frames = noisy_frames(&s.current_px, 64, 8);
+        let mut k = 0;
+        g.bench_function("full_1_iteration/8", |b| {
+            b.iter(|| {
+                k = (k + 1) & 63;
+                std::hint::black_box(ctl.step(std::hint::black_box(&frames[k])).ok())
+            })
+        });
+    }
     let e = Vector6::new(0.05, -0.03, 0.2, 0.3, -0.2, 0.5);
     let d = Vector6::repeat(1.0);
     let m = Vector2::new(0.1, -0.05);
