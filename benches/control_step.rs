@@ -42,11 +42,34 @@ fn bench(c: &mut Criterion) {
     // The 8-point step with a single Gauss–Newton iteration (law.homography.refine_iterations: 1).
     {
         let s = random_scene(42, 8);
-        let text = config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", "homography: (refine_iterations: 1),");
+        let text = config_ron(
+            &s.desired_px,
+            &s.intrinsics,
+            s.d_star,
+            "Constant(0.5)",
+            "homography: (refine_iterations: 1),",
+        );
         let mut ctl = Controller::new(config(&text).controller);
         let frames = noisy_frames(&s.current_px, 64, 8);
         let mut k = 0;
         g.bench_function("full_1_iteration/8", |b| {
+            b.iter(|| {
+                k = (k + 1) & 63;
+                std::hint::black_box(ctl.step(std::hint::black_box(&frames[k])).ok())
+            })
+        });
+    }
+    // Non-planar targets: the virtual plane through points 0, 1, 2 (fundamental matrix path).
+    for n in [12usize, 32] {
+        let s = servod_tests::random_scene_with_relief(42, n, 0.08);
+        let text = config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", "").replace(
+            "reference_point: 0,",
+            "reference_point: 0, plane_points: Some([0, 1, 2]),",
+        );
+        let mut ctl = Controller::new(config(&text).controller);
+        let frames = noisy_frames(&s.current_px, 64, n as u64);
+        let mut k = 0;
+        g.bench_with_input(BenchmarkId::new("nonplanar", n), &n, |b, _| {
             b.iter(|| {
                 k = (k + 1) & 63;
                 std::hint::black_box(ctl.step(std::hint::black_box(&frames[k])).ok())

@@ -50,7 +50,7 @@ struct RawTarget {
     desired: Vec<(f64, f64)>,
     reference_point: usize,
     #[serde(default)]
-    plane_points: Option<[usize; 3]>,
+    plane_points: Option<Vec<usize>>,
     d_star: f64,
     #[serde(default)]
     normal_star: Option<(f64, f64, f64)>,
@@ -115,6 +115,12 @@ struct RawHomography {
     outlier_threshold_px: f64,
     #[serde(default = "default_max_outliers")]
     max_outliers: usize,
+    #[serde(default = "default_parallax")]
+    min_parallax_px: f64,
+}
+
+fn default_parallax() -> f64 {
+    0.5
 }
 
 fn default_refine() -> u32 {
@@ -133,6 +139,7 @@ impl Default for RawHomography {
             refine_iterations: default_refine(),
             outlier_threshold_px: default_outlier(),
             max_outliers: default_max_outliers(),
+            min_parallax_px: default_parallax(),
         }
     }
 }
@@ -473,12 +480,40 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
             "must index a desired point",
         ));
     }
-    if let Some(pp) = t.plane_points {
-        return Err(c.fail(
-            "target.plane_points",
-            pp,
-            "non-planar targets (virtual plane through 3 points) are not supported by this build; use None for a planar target",
-        ));
+    let plane_points = match &t.plane_points {
+        None => None,
+        Some(v) => match v.as_slice() {
+            [a, b, d] => Some([*a, *b, *d]),
+            _ => return Err(c.fail("target.plane_points", v, "needs exactly three point indices")),
+        },
+    };
+    if let Some(pp) = plane_points {
+        let key = "target.plane_points";
+        if pp.iter().any(|&i| i >= t.desired.len()) {
+            return Err(c.fail(key, pp, "every index must name a desired point"));
+        }
+        if pp[0] == pp[1] || pp[1] == pp[2] || pp[0] == pp[2] {
+            return Err(c.fail(key, pp, "the three points must be distinct"));
+        }
+        if !pp.contains(&t.reference_point) {
+            return Err(c.fail(
+                key,
+                pp,
+                "the reference point must be one of the plane points (eqs. 8-9 hold on the plane)",
+            ));
+        }
+        if t.desired.len() < 8 {
+            return Err(c.fail(
+                key,
+                pp,
+                "a non-planar target needs at least 8 points (3 on the plane, 5 off it)",
+            ));
+        }
+        let [a, b, d] = pp.map(|i| t.desired[i]);
+        let area = (b.0 - a.0) * (d.1 - a.1) - (b.1 - a.1) * (d.0 - a.0);
+        if !(area.abs() > 1.0) {
+            return Err(c.fail(key, pp, "the three plane points are collinear in the desired image"));
+        }
     }
     let d_star = c.positive("target.d_star", t.d_star)?;
     let normal_star_prior = match t.normal_star {
@@ -624,6 +659,8 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         gain,
         visibility,
         homography,
+        plane_points,
+        min_parallax_px: c.positive("law.homography.min_parallax_px", h.min_parallax_px)?,
         law,
     };
     Ok(Config {
@@ -723,6 +760,24 @@ mod tests {
     fn nan_values_fail_containment_checks() {
         let text = EXAMPLE.replace("d_star: 0.5", "d_star: NaN");
         assert!(parse(&text, Path::new("x.ron")).is_err());
+    }
+
+    #[test]
+    fn plane_points_are_validated() {
+        // The example has 4 points: a virtual plane needs 8.
+        let text = EXAMPLE.replace("plane_points: None", "plane_points: Some([0, 1, 2])");
+        let msg = parse(&text, Path::new("x.ron")).unwrap_err().to_string();
+        assert!(msg.contains("at least 8 points"), "{msg}");
+        let text = EXAMPLE.replace("plane_points: None", "plane_points: Some([0, 1])");
+        assert!(parse(&text, Path::new("x.ron"))
+            .unwrap_err()
+            .to_string()
+            .contains("exactly three"));
+        let text = EXAMPLE.replace("plane_points: None", "plane_points: Some([1, 2, 3])");
+        assert!(parse(&text, Path::new("x.ron"))
+            .unwrap_err()
+            .to_string()
+            .contains("reference point"));
     }
 
     #[test]

@@ -74,7 +74,10 @@ impl Reason {
         use crate::core::homography::HomographyError as H;
         match self {
             Reason::Frame(r) => r as usize,
-            Reason::Step(StepError::TooFewPoints) => 8,
+            Reason::Step(
+                StepError::TooFewPoints | StepError::Plane(crate::core::virtual_plane::PlaneError::TooFewPoints),
+            ) => 8,
+            Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::Degenerate)) => 11,
             Reason::Step(StepError::ReferencePointMissing) => 9,
             Reason::Step(StepError::NonFiniteInput) => 10,
             Reason::Step(StepError::Homography(H::TooFewPoints | H::Degenerate)) => 11,

@@ -91,6 +91,13 @@ fn random_view(rng: &mut StdRng, distance: f64, tilt: f64) -> Isometry3<f64> {
 
 /// A random planar scene with `n` points, every point visible in both views.
 pub fn random_scene(seed: u64, n: usize) -> Scene {
+    random_scene_with_relief(seed, n, 0.0)
+}
+
+/// A random scene whose points 0, 1, 2 lie on the plane π (world z = 0) and the others up to
+/// `relief` metres off it: a non-planar target whose virtual plane is π. `n_star`, `d_star`
+/// and `t_over_d` describe π.
+pub fn random_scene_with_relief(seed: u64, n: usize, relief: f64) -> Scene {
     let mut rng = StdRng::seed_from_u64(seed);
     let intrinsics = random_intrinsics(&mut rng);
     let cam = Camera::new(intrinsics, SIZE, Imperfections::NONE, 0);
@@ -108,7 +115,12 @@ pub fn random_scene(seed: u64, n: usize) -> Scene {
                 } else {
                     (rng.random_range(-0.9..0.9), rng.random_range(-0.9..0.9))
                 };
-                Point3::new(a * side / 2.0, b * side / 2.0, 0.0)
+                let z = if k < 3 || relief == 0.0 {
+                    0.0
+                } else {
+                    rng.random_range(-relief..relief)
+                };
+                Point3::new(a * side / 2.0, b * side / 2.0, z)
             })
             .collect();
         let (dd, dc) = (rng.random_range(0.45..0.9), rng.random_range(0.4..1.2));

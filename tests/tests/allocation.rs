@@ -101,6 +101,35 @@ fn ten_thousand_cycles_allocate_nothing() {
         "{c:?}"
     );
     assert_eq!(n, 0, "{n} allocations in 10 000 cycles");
+
+    // The non-planar path (virtual plane, fundamental matrix) as well.
+    let s2 = servod_tests::random_scene_with_relief(5, 12, 0.08);
+    let text2 = config_ron(&s2.desired_px, &s2.intrinsics, s2.d_star, "Constant(0.5)", "").replace(
+        "reference_point: 0,",
+        "reference_point: 0, plane_points: Some([0, 1, 2]),",
+    );
+    let mut ctl = servod::core::Controller::new(config(&text2).controller);
+    let mut cam2 = Camera::new(
+        s2.intrinsics,
+        SIZE,
+        Imperfections {
+            noise_px: 0.3,
+            dropout: 0.0,
+        },
+        3,
+    );
+    let frames2: Vec<_> = (0..2000).map(|_| cam2.render(&s2.current_pose, &s2.world)).collect();
+    let mut used = 0;
+    COUNTING.store(true, Ordering::SeqCst);
+    for f in &frames2 {
+        if let Ok(out) = ctl.step(f) {
+            used += out.plane.is_some_and(|p| !p.low_parallax) as u32;
+        }
+    }
+    COUNTING.store(false, Ordering::SeqCst);
+    let n = ALLOCATIONS.load(Ordering::SeqCst);
+    assert!(used > 1000, "the epipolar path ran {used} times");
+    assert_eq!(n, 0, "{n} allocations in 2 000 non-planar steps");
     // The counter does see allocations (so the zero above means something).
     COUNTING.store(true, Ordering::SeqCst);
     let b = std::hint::black_box(Box::new(1u64));

@@ -12,6 +12,7 @@ pub mod points;
 pub mod rotation;
 pub mod step;
 pub mod task_function;
+pub mod virtual_plane;
 pub mod visibility_gain;
 
 pub use camera::Intrinsics;

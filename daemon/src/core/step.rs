@@ -10,6 +10,7 @@ use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
 use super::points::{PointSet, MAX_POINTS};
 use super::task_function::{task_state, TaskError, TaskState};
+use super::virtual_plane::{estimate_plane, PlaneError, PlaneFit};
 use super::visibility_gain::{Visibility, VisibilityFactors};
 use super::Screw;
 
@@ -43,6 +44,12 @@ pub struct ControllerConfig {
     pub visibility: Option<Visibility>,
     /// Homography estimator tuning.
     pub homography: HomographyOptions,
+    /// Non-planar target: the three desired points defining the virtual plane π.
+    pub plane_points: Option<[usize; 3]>,
+    /// Non-planar target: below this all-points homography RMS (px) the parallax is too
+    /// small for epipolar geometry and the all-points homography is used. The steady-state
+    /// image error is of the order of this value: set it near the tracker's noise.
+    pub min_parallax_px: f64,
     /// The law.
     pub law: Law,
 }
@@ -62,6 +69,9 @@ pub enum StepError {
     /// Homography estimation failed.
     #[error("homography: {0}")]
     Homography(#[from] HomographyError),
+    /// The virtual plane's homography (non-planar target) could not be estimated.
+    #[error("virtual plane: {0}")]
+    Plane(#[from] PlaneError),
     /// Decomposition failed.
     #[error("decomposition: {0}")]
     Decomposition(#[from] DecompositionError),
@@ -90,6 +100,8 @@ pub struct StepOutput {
     pub fit: HomographyFit,
     /// The selected decomposition.
     pub selected: Selected,
+    /// For a non-planar target: how the virtual plane's homography was obtained.
+    pub plane: Option<PlaneFit>,
 }
 
 /// The control core with its only state: the previous n* (for continuity of the choice).
@@ -146,8 +158,31 @@ impl Controller {
         if !current_px.is_valid(k) {
             return Err(StepError::ReferencePointMissing);
         }
-        // G (eq. 5 numerator) from pixels, then H = Â⁻¹ G Â.
-        let fit = estimate(&cfg.desired_px, current_px, &cfg.homography)?;
+        // G (eq. 5 numerator) from pixels — of the target's plane, or of the virtual plane
+        // through three points (Section IV-A) — then H = Â⁻¹ G Â.
+        let (fit, plane, visibility_mask) = match cfg.plane_points {
+            None => {
+                let fit = estimate(&cfg.desired_px, current_px, &cfg.homography)?;
+                (fit, None, fit.inliers)
+            }
+            Some(pp) => {
+                let p = estimate_plane(&cfg.desired_px, current_px, pp, cfg.min_parallax_px, &cfg.homography)?;
+                let mask = pp.iter().fold(0u64, |m, &i| m | 1 << i);
+                let rms = if p.low_parallax {
+                    p.parallax_rms_px
+                } else {
+                    p.epipolar_rms_px
+                };
+                let fit = HomographyFit {
+                    g: p.g,
+                    rms_px: rms,
+                    conditioning: f64::NAN,
+                    inliers: current_px.valid,
+                    iterations: 0,
+                };
+                (fit, Some(p), mask)
+            }
+        };
         let h = cfg.camera.inverse_matrix() * fit.g * cfg.camera.matrix();
         let current = &mut self.current_norm;
         cfg.camera.normalize_set(current_px, current);
@@ -157,19 +192,25 @@ impl Controller {
             &cands,
             &self.desired_norm,
             current,
-            fit.inliers,
+            visibility_mask,
             cfg.normal_star_prior,
             self.previous_n_star,
         )?;
         // Eqs. (7)–(9), (14), (19).
-        // The reference point's current image is taken from the fitted homography, H m*:
-        // the point lies on π, so this is its least-squares position given every point of
-        // the plane (less noisy than the raw measurement, and robust if it is an outlier).
-        let m_fit = h * self.desired_norm.homogeneous(k);
-        if !(m_fit.z > 0.0) {
-            return Err(StepError::Task(TaskError::BehindPlane));
-        }
-        let m_ref = nalgebra::Vector2::new(m_fit.x / m_fit.z, m_fit.y / m_fit.z);
+        // Planar target: the reference point's current image is taken from the fitted
+        // homography, H m*: every point lies on π, so this is its least-squares position
+        // (less noisy than the raw measurement, and robust if it is an outlier). A virtual
+        // plane's homography is fixed by three points only (and near the goal replaced by
+        // the all-points fit), so there the measurement is used.
+        let m_ref = if plane.is_none() {
+            let m_fit = cands.h * self.desired_norm.homogeneous(k); // sign fixed by det H > 0
+            if !(m_fit.z > 0.0) {
+                return Err(StepError::Task(TaskError::BehindPlane));
+            }
+            nalgebra::Vector2::new(m_fit.x / m_fit.z, m_fit.y / m_fit.z)
+        } else {
+            current.xy[k]
+        };
         let task = task_state(&selected, m_ref, self.desired_norm.xy[k])?;
         self.previous_n_star = Some(selected.solution.n_star);
         let e_norm = task.e.norm();
@@ -211,6 +252,7 @@ impl Controller {
             factors,
             fit,
             selected,
+            plane,
         })
     }
 }

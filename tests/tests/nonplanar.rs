@@ -1,0 +1,250 @@
+//! Non-planar targets (paper Section IV-A): the homography of the virtual plane through
+//! three points, from all points, against the ground truth of random scenes; the
+//! low-parallax fallback; and the closed loop on twelve marks on three planes.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use proptest::prelude::*;
+use servod::core::virtual_plane::{estimate_plane, PlaneError};
+use servod::core::{Controller, Intrinsics};
+use servod::frame::Frame;
+use servod::pipeline::Pipeline;
+use servod_clients::sim::{integrate, look_at, Camera, Imperfections};
+use servod_tests::{config, config_ron, random_scene_with_relief, Scene, SIZE};
+
+fn nonplanar_config(s: &Scene, extra: &str) -> servod::config::Config {
+    let text = config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", extra).replace(
+        "reference_point: 0,",
+        &format!(
+            "reference_point: 0, plane_points: Some([0, 1, 2]), normal_star: Some(({:?}, {:?}, {:?})),",
+            s.n_star.x, s.n_star.y, s.n_star.z
+        ),
+    );
+    config(&text)
+}
+
+fn check(seed: u64, n: usize) -> Result<(), TestCaseError> {
+    let s = random_scene_with_relief(seed, n, 0.08);
+    // Enough parallax for the epipolar geometry (else the fallback is exercised, below).
+    if s.t_over_d.norm() * s.d_star < 0.05 {
+        return Ok(());
+    }
+    let cfg = nonplanar_config(&s, "");
+    let mut ctl = Controller::new(cfg.controller);
+    let out = ctl
+        .step(&s.current_px)
+        .map_err(|e| TestCaseError::fail(format!("seed {seed}: {e}")))?;
+    let plane = out.plane.expect("non-planar path");
+    if plane.low_parallax {
+        return Ok(()); // the points happen to be explained by one homography
+    }
+    let sol = out.selected.solution;
+    let worst = (sol.r - s.r)
+        .norm()
+        .max((sol.t_over_d - s.t_over_d).norm())
+        .max((sol.n_star - s.n_star).norm());
+    WORST.with(|w| w.set(w.get().max(worst)));
+    prop_assert!(
+        (sol.r - s.r).norm() < 1e-9,
+        "seed {seed}: R off by {:e}",
+        (sol.r - s.r).norm()
+    );
+    prop_assert!(
+        (sol.t_over_d - s.t_over_d).norm() < 1e-9,
+        "seed {seed}: t/d* off by {:e}",
+        (sol.t_over_d - s.t_over_d).norm()
+    );
+    prop_assert!((sol.n_star - s.n_star).norm() < 1e-9, "seed {seed}: n*");
+    let (z, zs) = s.depths(0);
+    prop_assert!((out.task.rho1 / (z / s.d_star) - 1.0).abs() < 1e-9, "seed {seed}: ρ1");
+    prop_assert!((out.task.rho2 / (z / zs) - 1.0).abs() < 1e-9, "seed {seed}: ρ2");
+    Ok(())
+}
+
+thread_local! { static WORST: std::cell::Cell<f64> = const { std::cell::Cell::new(0.0) }; }
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 1000, ..ProptestConfig::default() })]
+    #[test]
+    fn random_non_planar_scenes_give_the_virtual_planes_exact_motion(seed in any::<u64>(), n in 8usize..=32) {
+        check(seed, n)?;
+    }
+}
+
+#[test]
+fn report_the_worst_error_over_a_thousand_scenes() {
+    for seed in 0..1000 {
+        check(seed * 7919, 8 + (seed as usize % 25)).unwrap();
+    }
+    eprintln!(
+        "worst max(|ΔR|, |Δt/d*|, |Δn*|) over 1000 non-planar scenes: {:e}",
+        WORST.with(|w| w.get())
+    );
+}
+
+#[test]
+fn without_translation_the_low_parallax_fallback_gives_the_exact_rotation() {
+    for seed in 0..50 {
+        let mut s = random_scene_with_relief(seed, 12, 0.08);
+        // Rotate the desired camera in place: t = 0, every plane's homography is R.
+        let rot = UnitQuaternion::from_scaled_axis(Vector3::new(0.05, -0.08, 0.3));
+        s.current_pose = Isometry3::from_parts(s.desired_pose.translation, s.desired_pose.rotation * rot);
+        let cam = Camera::new(s.intrinsics, (1e6, 1e6), Imperfections::NONE, 0);
+        let mut c = cam.clone();
+        s.current_px = c.render(&s.current_pose, &s.world);
+        let truth = (s.current_pose.inverse() * s.desired_pose)
+            .rotation
+            .to_rotation_matrix()
+            .into_inner();
+        let p = estimate_plane(&s.desired_px, &s.current_px, [0, 1, 2], 1.0, &Default::default()).unwrap();
+        assert!(p.low_parallax, "seed {seed}");
+        let mut ctl = Controller::new(nonplanar_config(&s, "").controller);
+        let out = ctl.step(&s.current_px).unwrap();
+        assert!((out.selected.solution.r - truth).norm() < 1e-9, "seed {seed}");
+        assert!(out.selected.solution.t_over_d.norm() < 1e-9);
+    }
+}
+
+#[test]
+fn fewer_than_eight_points_with_parallax_are_refused() {
+    let mut s = random_scene_with_relief(3, 12, 0.08);
+    s.current_px.valid &= 0b111_1111; // 7 points
+    let r = estimate_plane(&s.desired_px, &s.current_px, [0, 1, 2], 1e-6, &Default::default());
+    assert_eq!(r.unwrap_err(), PlaneError::TooFewPoints);
+    s.current_px.valid = 0xfff & !0b10; // a plane point missing
+    let r = estimate_plane(&s.desired_px, &s.current_px, [0, 1, 2], 1e-6, &Default::default());
+    assert_eq!(r.unwrap_err(), PlaneError::TooFewPoints);
+}
+
+/// Twelve marks on three parallel planes 4 cm apart (the paper's target is twelve marks on
+/// three planes; its exact geometry is not given), the virtual plane through marks 0, 1, 2.
+pub fn twelve_marks() -> Vec<Point3<f64>> {
+    let mut v = Vec::new();
+    for (k, z) in [0.0, 0.04, -0.04].into_iter().enumerate() {
+        let x0 = -0.09 + 0.07 * k as f64;
+        for (dx, dy) in [(0.0, -0.06), (0.05, -0.06), (0.0, 0.06), (0.05, 0.06)] {
+            v.push(Point3::new(x0 + dx, dy, z));
+        }
+    }
+    // π through marks 0, 1, 2 (all on z = 0): swap so that 0, 1, 2 are the first plane's.
+    v
+}
+
+#[test]
+fn the_closed_loop_converges_on_twelve_marks_on_three_planes_from_the_table_i_displacement() {
+    let k = Intrinsics {
+        fx: 800.0,
+        fy: 790.0,
+        skew: 0.0,
+        cx: 330.0,
+        cy: 245.0,
+    };
+    let world = twelve_marks();
+    let desired_pose = look_at(Point3::new(0.0, 0.0, -0.6), Point3::origin(), Vector3::y());
+    // Table I: uθ = (28.1, −33.8, 96.1)°, t/‖t‖ = (−0.11, 0.99, 0.10) for x = R x* + t;
+    // ‖t‖ is not given: with this target and camera, 0.4 m is the smallest of 0.05…0.5 m
+    // that keeps all twelve marks in view at the start (explore_table_i_start).
+    let tu = Vector3::new(28.1f64, -33.8, 96.1).map(f64::to_radians);
+    let t = Vector3::new(-0.11, 0.99, 0.10).normalize() * 0.4;
+    let current_from_desired = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(tu));
+    let start = desired_pose * current_from_desired.inverse();
+    let mut cam = Camera::new(k, SIZE, Imperfections::NONE, 1);
+    let desired_px = cam.render(&desired_pose, &world);
+    assert!(
+        cam.all_visible(&start, &world),
+        "the start pose does not see every mark"
+    );
+    let s = Scene {
+        intrinsics: k,
+        world: world.clone(),
+        desired_pose,
+        current_pose: start,
+        desired_px,
+        current_px: desired_px,
+        r: Default::default(),
+        t_over_d: Vector3::zeros(),
+        n_star: Vector3::z(),
+        d_star: 0.5,
+    };
+    let coarse = Intrinsics {
+        fx: 780.0,
+        fy: 780.0,
+        skew: 0.0,
+        cx: 320.0,
+        cy: 240.0,
+    };
+    // Noise-free frames: the low-parallax threshold can be small. The steady-state error
+    // is of the order of this threshold (measured: 0.026 px at 0.01 px, 2.9 px at 1 px),
+    // because below it the all-points homography, not π's, is used.
+    let text = config_ron(
+        &s.desired_px,
+        &coarse,
+        0.5,
+        "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
+        "homography: (min_parallax_px: 0.02),",
+    )
+    .replace(
+        "reference_point: 0,",
+        "reference_point: 0, plane_points: Some([0, 1, 2]),",
+    )
+    .replace(
+        "max_linear: 1e9, max_angular: 1e9",
+        "max_linear: 0.25, max_angular: 0.8",
+    );
+    let mut pipe = Pipeline::new(&config(&text));
+    let mut pose = start;
+    let mut seq = 0;
+    let mut always_visible = true;
+    for step in 0..60_000u64 {
+        let now = 1_000_000_000 + step * 1_000_000;
+        let frame = (step % 40 == 0).then(|| {
+            seq += 1;
+            let pts = cam.render(&pose, &world);
+            always_visible &= pts.count_valid() == world.len();
+            Frame {
+                seq,
+                stamp_ns: now,
+                count: world.len(),
+                points: pts,
+            }
+        });
+        let cmd = pipe.tick(now, frame.as_ref());
+        pose = integrate(&pose, &cmd.screw, 1e-3);
+    }
+    let end = cam.render(&pose, &world);
+    let err = (0..world.len())
+        .map(|i| (end.xy[i] - s.desired_px.xy[i]).norm())
+        .fold(0.0, f64::max);
+    let c = pipe.counters();
+    eprintln!("twelve marks: final error {err:.2e} px, frames used {} of {}, visible throughout: {always_visible}; reasons {:?}", c.frames_used, c.frames_seen, c.reasons);
+    assert!(always_visible, "a mark left the image");
+    assert!(err < 0.1, "final error {err} px");
+}
+
+#[test]
+#[ignore]
+fn explore_table_i_start() {
+    let k = Intrinsics {
+        fx: 800.0,
+        fy: 790.0,
+        skew: 0.0,
+        cx: 330.0,
+        cy: 245.0,
+    };
+    let world = twelve_marks();
+    let desired_pose = look_at(Point3::new(0.0, 0.0, -0.6), Point3::origin(), Vector3::y());
+    let tu = Vector3::new(28.1f64, -33.8, 96.1).map(f64::to_radians);
+    let cam = Camera::new(k, SIZE, Imperfections::NONE, 1);
+    for inv in [false, true] {
+        for m in [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5] {
+            let t = Vector3::new(-0.11, 0.99, 0.10).normalize() * m;
+            let x = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(tu));
+            let start = if inv {
+                desired_pose * x
+            } else {
+                desired_pose * x.inverse()
+            };
+            let px = cam.clone().render(&start, &world);
+            eprintln!("inv {inv} m {m}: visible {} / 12", px.count_valid());
+        }
+    }
+}
