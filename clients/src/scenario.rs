@@ -100,6 +100,10 @@ pub struct Scenario {
     pub target: Vec<(f64, f64, f64)>,
     /// Index of the reference point.
     pub reference_point: usize,
+    /// Non-planar target: the three points defining the virtual plane π (the reference
+    /// point must be one of them); `None` for a planar target.
+    #[serde(default)]
+    pub plane_points: Option<Vec<usize>>,
     /// Where the camera should end up (defines the desired image).
     pub desired: View,
     /// Where the camera starts.
@@ -164,6 +168,7 @@ impl Scenario {
                 (0.05, 0.04, 0.0),
             ],
             reference_point: 0,
+            plane_points: None,
             desired: View {
                 eye: (0.02, -0.01, -0.6),
                 look_at: (0.0, 0.0, 0.0),
@@ -183,6 +188,46 @@ impl Scenario {
             dropout: 0.0,
             frame_rate_hz: 25.0,
             latency_ms: 0.0,
+        }
+    }
+
+    /// The paper's main experiment, as far as it is specified: twelve marks on three planes
+    /// (here three parallel planes 4 cm apart, four marks each — the paper does not give the
+    /// geometry), π through marks 0, 1, 2, d* = 0.6 m, d̂* = 0.5 m, and the Table I
+    /// displacement uθ = (28.1, −33.8, 96.1)°, t/‖t‖ = (−0.11, 0.99, 0.10) for x = R x* + t
+    /// with ‖t‖ = 0.4 m (not given; the smallest tried that keeps all marks in view).
+    pub fn twelve_marks_table_i() -> Self {
+        let mut target = Vec::new();
+        for (k, z) in [0.0, 0.04, -0.04].into_iter().enumerate() {
+            let x0 = -0.09 + 0.07 * k as f64;
+            for (dx, dy) in [(0.0, -0.06), (0.05, -0.06), (0.0, 0.06), (0.05, 0.06)] {
+                target.push((x0 + dx, dy, z));
+            }
+        }
+        let desired = View {
+            eye: (0.0, 0.0, -0.6),
+            look_at: (0.0, 0.0, 0.0),
+            up: (0.0, 1.0, 0.0),
+        };
+        let tu = Vector3::new(28.1f64, -33.8, 96.1).map(f64::to_radians);
+        let t = Vector3::new(-0.11, 0.99, 0.10).normalize() * 0.4;
+        let current_from_desired = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(tu));
+        let start = desired.pose() * current_from_desired.inverse();
+        let eye = start.translation.vector;
+        let ahead = start * Point3::new(0.0, 0.0, 1.0);
+        let up = start.rotation * Vector3::new(0.0, -1.0, 0.0);
+        Scenario {
+            description: "Twelve marks on three planes, Table I displacement, coarse calibration.".into(),
+            target,
+            plane_points: Some(vec![0, 1, 2]),
+            desired,
+            initial: View {
+                eye: (eye.x, eye.y, eye.z),
+                look_at: (ahead.x, ahead.y, ahead.z),
+                up: (up.x, up.y, up.z),
+            },
+            hand_eye_error: Offset::default(),
+            ..Self::default_demo()
         }
     }
 
@@ -227,7 +272,7 @@ impl Scenario {
             "// Generated from a servod scenario: {desc}
 (
     camera: (fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?}, width: {}, height: {}),
-    target: (desired: [{pts}], reference_point: {rp}, plane_points: None, d_star: {ds:?}, normal_star: None),
+    target: (desired: [{pts}], reference_point: {rp}, plane_points: {pp}, d_star: {ds:?}, normal_star: None),
     law: (gain: Adaptive(at_zero: 2.0, at_infinity: 0.4, slope_at_zero: 30.0), visibility: None, converged_tolerance: 1e-3),
     safety: (frame_timeout_ms: 150.0, stop_time_ms: 200.0, max_linear: 0.25, max_angular: 0.8,
              max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)),
@@ -245,6 +290,10 @@ impl Scenario {
             desc = self.description.replace('\n', " "),
             pts = pts.join(", "),
             rp = self.reference_point,
+            pp = match &self.plane_points {
+                Some(v) => format!("Some({v:?})"),
+                None => "None".into(),
+            },
             ds = self.d_star_guess,
             f = services.0,
             cm = services.1,
@@ -266,6 +315,19 @@ mod tests {
         // The initial view sees every point too.
         let cam = s.true_camera(0);
         assert!(cam.all_visible(&s.initial.pose(), &s.world()));
+    }
+
+    #[test]
+    fn the_twelve_mark_scenario_starts_at_the_table_i_pose_with_every_mark_in_view() {
+        let s = Scenario::twelve_marks_table_i();
+        let text = s.servod_config(("a/f", "a/c", "a/s")).unwrap();
+        let cfg = servod::config::parse(&text, Path::new("twelve.ron")).unwrap();
+        assert_eq!(cfg.controller.plane_points, Some([0, 1, 2]));
+        assert!(s.true_camera(0).all_visible(&s.initial.pose(), &s.world()));
+        // The start pose is the Table I displacement from the desired pose.
+        let rel = s.initial.pose().inverse() * s.desired.pose();
+        let tu = rel.rotation.scaled_axis().map(f64::to_degrees);
+        assert!((tu - Vector3::new(28.1, -33.8, 96.1)).norm() < 1e-9, "{tu:?}");
     }
 
     #[test]

@@ -38,6 +38,10 @@ struct Args {
     /// No progress lines.
     #[arg(long)]
     quiet: bool,
+    /// Use the built-in non-planar scenario: twelve marks on three planes from the paper's
+    /// Table I displacement (virtual plane through marks 0, 1, 2).
+    #[arg(long, conflicts_with = "scenario")]
+    twelve_marks: bool,
     /// Print the built-in scenario (RON) and exit: a starting point for your own.
     #[arg(long)]
     print_scenario: bool,
@@ -56,6 +60,7 @@ fn main() -> ExitCode {
 fn run(args: Args) -> anyhow::Result<ExitCode> {
     let scenario = match &args.scenario {
         Some(p) => Scenario::load(p)?,
+        None if args.twelve_marks => Scenario::twelve_marks_table_i(),
         None => Scenario::default_demo(),
     };
     if args.print_scenario {

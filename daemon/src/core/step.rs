@@ -112,6 +112,8 @@ pub struct Controller {
     /// Scratch space for the current points in normalized coordinates.
     current_norm: PointSet,
     previous_n_star: Option<Vector3<f64>>,
+    /// Non-planar target: whether the last step was in the low-parallax regime.
+    low_parallax: bool,
 }
 
 impl Controller {
@@ -124,6 +126,7 @@ impl Controller {
             desired_norm,
             current_norm: PointSet::default(),
             previous_n_star: None,
+            low_parallax: false,
         }
     }
 
@@ -141,6 +144,7 @@ impl Controller {
     /// Forgets the history (the previous n*).
     pub fn reset(&mut self) {
         self.previous_n_star = None;
+        self.low_parallax = false;
     }
 
     /// One step from the current pixel points.
@@ -166,7 +170,16 @@ impl Controller {
                 (fit, None, fit.inliers)
             }
             Some(pp) => {
-                let p = estimate_plane(&cfg.desired_px, current_px, pp, cfg.min_parallax_px, &cfg.homography)?;
+                // Hysteresis: once in the low-parallax regime, stay until the parallax is
+                // twice the threshold, so noise near the threshold does not toggle between two
+                // different estimates (and make the screw chatter).
+                let threshold = if self.low_parallax {
+                    2.0 * cfg.min_parallax_px
+                } else {
+                    cfg.min_parallax_px
+                };
+                let p = estimate_plane(&cfg.desired_px, current_px, pp, threshold, &cfg.homography)?;
+                self.low_parallax = p.low_parallax;
                 let mask = pp.iter().fold(0u64, |m, &i| m | 1 << i);
                 let rms = if p.low_parallax {
                     p.parallax_rms_px
