@@ -131,6 +131,10 @@ pub fn twelve_marks() -> Vec<Point3<f64>> {
 
 #[test]
 fn the_closed_loop_converges_on_twelve_marks_on_three_planes_from_the_table_i_displacement() {
+    twelve_mark_loop(0.0, 0.1);
+}
+
+fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
     let k = Intrinsics {
         fx: 800.0,
         fy: 790.0,
@@ -149,6 +153,8 @@ fn the_closed_loop_converges_on_twelve_marks_on_three_planes_from_the_table_i_di
     let start = desired_pose * current_from_desired.inverse();
     let mut cam = Camera::new(k, SIZE, Imperfections::NONE, 1);
     let desired_px = cam.render(&desired_pose, &world);
+    let exact = cam.clone();
+    cam.imperfections.noise_px = noise_px;
     assert!(
         cam.all_visible(&start, &world),
         "the start pose does not see every mark"
@@ -210,14 +216,14 @@ fn the_closed_loop_converges_on_twelve_marks_on_three_planes_from_the_table_i_di
         let cmd = pipe.tick(now, frame.as_ref());
         pose = integrate(&pose, &cmd.screw, 1e-3);
     }
-    let end = cam.render(&pose, &world);
+    let end = exact.clone().render(&pose, &world);
     let err = (0..world.len())
         .map(|i| (end.xy[i] - s.desired_px.xy[i]).norm())
         .fold(0.0, f64::max);
     let c = pipe.counters();
-    eprintln!("twelve marks: final error {err:.2e} px, frames used {} of {}, visible throughout: {always_visible}; reasons {:?}", c.frames_used, c.frames_seen, c.reasons);
+    eprintln!("twelve marks, noise {noise_px} px: final error {err:.2e} px, frames used {} of {}, visible throughout: {always_visible}; reasons {:?}", c.frames_used, c.frames_seen, c.reasons);
     assert!(always_visible, "a mark left the image");
-    assert!(err < 0.1, "final error {err} px");
+    assert!(err < tolerance_px, "final error {err} px");
 }
 
 #[test]
