@@ -202,6 +202,17 @@ impl Drop for Cell {
     }
 }
 
+/// The camera pose (camera → world) a `RobotState` carries.
+pub fn camera_pose(s: &RobotState) -> Isometry3<f64> {
+    let q = UnitQuaternion::from_quaternion(Quaternion::new(
+        s.orientation[3],
+        s.orientation[0],
+        s.orientation[1],
+        s.orientation[2],
+    ));
+    Isometry3::from_parts(Translation3::new(s.position[0], s.position[1], s.position[2]), q)
+}
+
 /// Watches a cell through its services: servod's status, the robot's state, the frames.
 pub struct Monitor {
     _node: Node<ipc::Service>,

@@ -12,11 +12,11 @@ use std::time::Duration;
 
 use clap::Parser;
 use ipc_types::{services, FeatureFrame, RobotState, MAX_POINTS};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use servod::runtime::ports;
 use servod::runtime::rt::{now_ns, sleep_until};
+use servod_clients::cell::camera_pose;
 use servod_clients::scenario::Scenario;
 
 #[derive(Parser)]
@@ -65,16 +65,6 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
-}
-
-fn pose_of(s: &RobotState) -> Isometry3<f64> {
-    let q = UnitQuaternion::from_quaternion(Quaternion::new(
-        s.orientation[3],
-        s.orientation[0],
-        s.orientation[1],
-        s.orientation[2],
-    ));
-    Isometry3::from_parts(Translation3::new(s.position[0], s.position[1], s.position[2]), q)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -161,7 +151,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         if now >= next {
             next += period;
             if let Some(state) = pose {
-                let pts = camera.render(&pose_of(&state), &world);
+                let pts = camera.render(&camera_pose(&state), &world);
                 seq += 1;
                 let mut w = FeatureFrame {
                     seq,

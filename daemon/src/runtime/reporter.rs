@@ -106,19 +106,9 @@ pub(super) fn run(cfg: &Config, shared: &Shared, opts: &RunOptions) {
             print_line(&totals.status);
         }
         if done {
+            // `done` was read before the drain above, and the loop hands off its last
+            // interval (with the `stopped` command) before setting it: nothing is left.
             let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
-            // The loop's last interval (with the `stopped` command) was handed off before `done`.
-            while let Some(iv) = shared.exchange.take() {
-                absorb(&mut totals, &iv, &mut started_ns, shared);
-                if let Some(w) = log.as_mut() {
-                    write_interval(w, &iv, started_ns.unwrap_or(0));
-                }
-                shared.exchange.give_back(iv);
-            }
-            if let Some((_, _, p)) = &publisher {
-                totals.status.seq += 1;
-                let _ = p.send_copy(totals.status);
-            }
             print_summary(&totals);
             return;
         }
