@@ -275,15 +275,7 @@ impl Monitor {
 
     /// The camera pose of the newest robot state.
     pub fn camera_pose(&self) -> Option<Isometry3<f64>> {
-        self.last_state.map(|s| {
-            let q = UnitQuaternion::from_quaternion(Quaternion::new(
-                s.orientation[3],
-                s.orientation[0],
-                s.orientation[1],
-                s.orientation[2],
-            ));
-            Isometry3::from_parts(Translation3::new(s.position[0], s.position[1], s.position[2]), q)
-        })
+        self.last_state.as_ref().map(camera_pose)
     }
 
     /// Largest distance (px) between where the points truly are now (noise-free) and the

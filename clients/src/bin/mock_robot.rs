@@ -9,8 +9,7 @@
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use clap::Parser;
@@ -79,10 +78,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         (1.0..=100_000.0).contains(&args.rate),
         "--rate must be in [1, 100000] Hz"
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))?;
-    }
+    let stop = servod_clients::stop_flag()?;
     let node = ports::node("mock-robot")?;
     let patience = Duration::from_secs(3);
     let commands = ports::latest_subscriber(&ports::latest_value_service::<VelocityCommand>(

@@ -6,8 +6,7 @@
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use clap::Parser;
@@ -88,10 +87,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         "at most {MAX_POINTS} target points"
     );
     let latency_ns = (args.latency_ms.unwrap_or(scenario.latency_ms).max(0.0) * 1e6) as u64;
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))?;
-    }
+    let stop = servod_clients::stop_flag()?;
     let node = ports::node("mock-tracker")?;
     let patience = Duration::from_secs(3);
     let frames = ports::publisher(&ports::latest_value_service::<FeatureFrame>(

@@ -438,10 +438,7 @@ fn soak(duration: f64, seed: u64, fault_every: f64, out: Option<PathBuf>) -> any
         duration > 0.0 && duration <= 7.0 * 24.0 * 3600.0,
         "--duration must be in (0, 1 week]"
     );
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))?;
-    }
+    let stop = servod_clients::stop_flag()?;
     let tmp = tempfile::Builder::new().prefix("servo-soak-").tempdir()?;
     let dir = match &out {
         Some(d) => {

@@ -5,8 +5,7 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
@@ -70,10 +69,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop))?;
-    }
+    let stop = servod_clients::stop_flag()?;
     let dir = tempfile::Builder::new().prefix("servo-demo-").tempdir()?;
     let prefix = format!("servo-demo/{}", std::process::id());
     let mut cell = Cell::new(&scenario, dir.path(), &prefix)?;
