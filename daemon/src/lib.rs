@@ -4,6 +4,7 @@
 //! Layers, from the inside out:
 //! - [`core`]: the control law as pure, allocation-free functions of
 //!   (state, frame, configuration). No clock, no IPC, no logging.
+//! - [`analysis`]: stability bounds of the paper's Section V (eq. 51 so far).
 //! - [`config`]: the RON configuration, parsed then validated into typed units.
 //! - [`frame`]: validation of an incoming frame of tracked points.
 //! - [`safety`]: watchdog, direction-preserving saturation, acceleration limit, NaN guard.
@@ -15,6 +16,7 @@
 // negated comparison is the point, not an accident.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod analysis;
 pub mod config;
 pub mod core;
 pub mod frame;

@@ -52,6 +52,19 @@ enum Command {
         #[arg(long)]
         histogram_log: Option<PathBuf>,
     },
+    /// Checks the configured d̂* against the paper's stability bound with exact intrinsics
+    /// (Theorem 2, eq. 51). Calibration-error conditions are not implemented yet.
+    Analyze {
+        /// RON configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// Vision angle ψ in degrees (default: from Â and the image size).
+        #[arg(long)]
+        vision_angle: Option<f64>,
+        /// The true d*, metres, if known.
+        #[arg(long)]
+        d_star_true: Option<f64>,
+    },
     /// Validates a configuration and prints it.
     CheckConfig {
         /// RON configuration.
@@ -76,6 +89,47 @@ fn run() -> anyhow::Result<ExitCode> {
                 duration,
                 histogram_log,
             })?;
+        }
+        Command::Analyze {
+            config,
+            vision_angle,
+            d_star_true,
+        } => {
+            let cfg = servod::config::load(&config)?;
+            let gamma = match vision_angle {
+                Some(deg) => {
+                    anyhow::ensure!(deg > 0.0 && deg < 90.0, "--vision-angle must be in (0, 90) degrees");
+                    deg.to_radians().tan()
+                }
+                None => servod::analysis::vision_tangent(&cfg.controller.camera, cfg.image_size),
+            };
+            let (lo, hi) = servod::analysis::d_star_ratio_interval(gamma);
+            let d_hat = cfg.controller.d_hat_star;
+            println!(
+                "vision angle ψ = {:.2}°, γ̄ = tan ψ = {gamma:.4}, g²(γ̄) = {:.4} (eq. 39)",
+                gamma.atan().to_degrees(),
+                servod::analysis::g_squared(gamma)
+            );
+            println!("Theorem 2 with exact intrinsics (eq. 51): {lo:.3} < d̂*/d* < {hi:.3}");
+            println!(
+                "d̂* = {d_hat} m is inside the bound for {:.3} m < d* < {:.3} m",
+                d_hat / hi,
+                d_hat / lo
+            );
+            if let Some(d) = d_star_true {
+                let nu = d_hat / d;
+                let ok = lo < nu && nu < hi;
+                println!(
+                    "with d* = {d} m: d̂*/d* = {nu:.3} — {}",
+                    if ok { "inside the bound" } else { "OUTSIDE the bound" }
+                );
+                if !ok {
+                    return Ok(ExitCode::from(1));
+                }
+            }
+            println!(
+                "not checked: calibration errors (Corollary 1, eqs. 40–49) and the field of view during the motion"
+            );
         }
         Command::CheckConfig { config } => {
             let cfg = servod::config::load(&config)?;

@@ -255,3 +255,38 @@ fn check_config_prints_the_validated_configuration_or_the_error() {
         "{err}"
     );
 }
+
+#[test]
+fn analyze_reproduces_the_papers_example_1_and_flags_a_bad_guess() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "servod.ron", CONFIG);
+    // Paper, Example 1: a 20° vision angle gives 0.24 < d̂*/d* < 4.22, and for d* = 50 cm
+    // d̂* between 12 and 211 cm.
+    let o = servod(&[
+        "analyze",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--vision-angle",
+        "20",
+        "--d-star-true",
+        "0.5",
+    ]);
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}");
+    assert!(
+        text.contains("0.237 < d̂*/d* < 4.223") && text.contains("inside the bound"),
+        "{text}"
+    );
+    // d̂* = 0.5 m for a true 3 m: ν = 0.167, outside.
+    let o = servod(&[
+        "analyze",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--vision-angle",
+        "20",
+        "--d-star-true",
+        "3.0",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("OUTSIDE"));
+}
