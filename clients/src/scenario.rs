@@ -134,6 +134,11 @@ impl Scenario {
         ron::from_str(&text).map_err(|e| anyhow::anyhow!("{}:{}: {}", path.display(), e.span.start, e.code))
     }
 
+    /// The scenario in `path`, or the built-in demo scenario when there is none.
+    pub fn load_or_default(path: Option<&Path>) -> anyhow::Result<Self> {
+        path.map_or_else(|| Ok(Self::default_demo()), Self::load)
+    }
+
     /// The built-in default: a large displacement (0.9 m away, 70° about the view axis,
     /// tilted) with coarse calibration (nominal focal length and image centre for the true
     /// 812/795 px and (331, 247); d̂* = 0.5 m for d* ≈ 0.6 m; hand-eye off by 1 cm and 3°).

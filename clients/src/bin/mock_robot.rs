@@ -70,10 +70,7 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let scenario = match &args.scenario {
-        Some(p) => Scenario::load(p)?,
-        None => Scenario::default_demo(),
-    };
+    let scenario = Scenario::load_or_default(args.scenario.as_deref())?;
     anyhow::ensure!(
         (1.0..=100_000.0).contains(&args.rate),
         "--rate must be in [1, 100000] Hz"

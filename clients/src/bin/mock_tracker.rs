@@ -67,10 +67,7 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
-    let mut scenario = match &args.scenario {
-        Some(p) => Scenario::load(p)?,
-        None => Scenario::default_demo(),
-    };
+    let mut scenario = Scenario::load_or_default(args.scenario.as_deref())?;
     if let Some(n) = args.noise_px {
         scenario.noise_px = n;
     }

@@ -78,28 +78,24 @@ impl Intrinsics {
 mod tests {
     use super::*;
 
+    const K: Intrinsics = Intrinsics {
+        fx: 812.0,
+        fy: 790.5,
+        skew: 3.2,
+        cx: 318.0,
+        cy: 244.0,
+    };
+
     #[test]
     fn inverse_matrix_inverts_the_intrinsics() {
-        let k = Intrinsics {
-            fx: 812.0,
-            fy: 790.5,
-            skew: 3.2,
-            cx: 318.0,
-            cy: 244.0,
-        };
+        let k = K;
         let err = (k.matrix() * k.inverse_matrix() - Matrix3::identity()).norm();
         assert!(err < 1e-13, "{err}");
     }
 
     #[test]
     fn normalize_and_project_round_trip() {
-        let k = Intrinsics {
-            fx: 812.0,
-            fy: 790.5,
-            skew: 3.2,
-            cx: 318.0,
-            cy: 244.0,
-        };
+        let k = K;
         let p = Vector2::new(101.25, 403.5);
         let back = k.project_normalized(k.normalize(p));
         assert!((back - p).norm() < 1e-12);
