@@ -52,18 +52,25 @@ enum Command {
         #[arg(long)]
         histogram_log: Option<PathBuf>,
     },
-    /// Checks the configured d̂* against the paper's stability bound with exact intrinsics
-    /// (Theorem 2, eq. 51). Calibration-error conditions are not implemented yet.
+    /// Tells whether the configured Â and d̂* are safe by the paper's Section V: Theorem 1
+    /// (34), Theorem 2 (35–39, eq. 51), Corollary 1 (40–49) and a numerical check of
+    /// Q(e) + Q(e)ᵀ > 0 (eq. 32). Exit 1 when a condition that can be checked fails.
     Analyze {
         /// RON configuration.
         #[arg(long)]
         config: PathBuf,
-        /// Vision angle ψ in degrees (default: from Â and the image size).
-        #[arg(long)]
-        vision_angle: Option<f64>,
+        /// The true intrinsics, if known (default: the configured Â is exact).
+        #[arg(long, value_name = "FX,FY,SKEW,CX,CY", value_delimiter = ',')]
+        true_camera: Option<Vec<f64>>,
         /// The true d*, metres, if known.
         #[arg(long)]
         d_star_true: Option<f64>,
+        /// Vision angle ψ in degrees (default: from Â and the image size).
+        #[arg(long)]
+        vision_angle: Option<f64>,
+        /// States sampled by the numerical check.
+        #[arg(long, default_value_t = 4000)]
+        samples: usize,
     },
     /// Validates a configuration and prints it.
     CheckConfig {
@@ -92,10 +99,28 @@ fn run() -> anyhow::Result<ExitCode> {
         }
         Command::Analyze {
             config,
-            vision_angle,
+            true_camera,
             d_star_true,
+            vision_angle,
+            samples,
         } => {
             let cfg = servod::config::load(&config)?;
+            let truth = match true_camera.as_deref() {
+                Some(&[fx, fy, skew, cx, cy]) => servod::core::Intrinsics { fx, fy, skew, cx, cy },
+                Some(_) => anyhow::bail!("--true-camera takes five numbers: fx,fy,skew,cx,cy"),
+                None => cfg.controller.camera,
+            };
+            anyhow::ensure!(
+                [truth.fx, truth.fy, truth.skew, truth.cx, truth.cy]
+                    .iter()
+                    .all(|v| v.is_finite())
+                    && truth.fx != 0.0
+                    && truth.fy != 0.0,
+                "--true-camera: finite numbers with non-zero fx and fy expected"
+            );
+            if let Some(d) = d_star_true {
+                anyhow::ensure!(d.is_finite() && d > 0.0, "--d-star-true must be a positive distance");
+            }
             let gamma = match vision_angle {
                 Some(deg) => {
                     anyhow::ensure!(deg > 0.0 && deg < 90.0, "--vision-angle must be in (0, 90) degrees");
@@ -103,33 +128,11 @@ fn run() -> anyhow::Result<ExitCode> {
                 }
                 None => servod::analysis::vision_tangent(&cfg.controller.camera, cfg.image_size),
             };
-            let (lo, hi) = servod::analysis::d_star_ratio_interval(gamma);
-            let d_hat = cfg.controller.d_hat_star;
-            println!(
-                "vision angle ψ = {:.2}°, γ̄ = tan ψ = {gamma:.4}, g²(γ̄) = {:.4} (eq. 39)",
-                gamma.atan().to_degrees(),
-                servod::analysis::g_squared(gamma)
-            );
-            println!("Theorem 2 with exact intrinsics (eq. 51): {lo:.3} < d̂*/d* < {hi:.3}");
-            println!(
-                "d̂* = {d_hat} m is inside the bound for {:.3} m < d* < {:.3} m",
-                d_hat / hi,
-                d_hat / lo
-            );
-            if let Some(d) = d_star_true {
-                let nu = d_hat / d;
-                let ok = lo < nu && nu < hi;
-                println!(
-                    "with d* = {d} m: d̂*/d* = {nu:.3} — {}",
-                    if ok { "inside the bound" } else { "OUTSIDE the bound" }
-                );
-                if !ok {
-                    return Ok(ExitCode::from(1));
-                }
+            let report = analyze_report(&cfg, &truth, gamma, d_star_true, samples.max(1));
+            print!("{}", report.text);
+            if !report.safe {
+                return Ok(ExitCode::from(1));
             }
-            println!(
-                "not checked: calibration errors (Corollary 1, eqs. 40–49) and the field of view during the motion"
-            );
         }
         Command::CheckConfig { config } => {
             let cfg = servod::config::load(&config)?;
@@ -149,6 +152,131 @@ fn run() -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
+}
+
+struct AnalyzeReport {
+    text: String,
+    safe: bool,
+}
+
+/// The text of `servod analyze`, and whether every condition that could be checked holds.
+fn analyze_report(
+    cfg: &servod::config::Config,
+    truth: &servod::core::Intrinsics,
+    gamma: f64,
+    d_star_true: Option<f64>,
+    samples: usize,
+) -> AnalyzeReport {
+    use servod::analysis as a;
+    use std::fmt::Write as _;
+    let mut t = String::new();
+    let est = &cfg.controller.camera;
+    let d_hat = cfg.controller.d_hat_star;
+    let da = a::delta_a(est, truth);
+    let exact = da == nalgebra::Matrix3::identity();
+    let interval = |i: Option<(f64, f64)>| match i {
+        Some((lo, hi)) => format!("{lo:.3} < ν < {hi:.3}"),
+        None => "no admissible ν".to_string(),
+    };
+    let _ = writeln!(
+        t,
+        "vision angle ψ = {:.2}°, γ̄ = tan ψ = {gamma:.4}, g²(γ̄) = {:.4} (eq. 39)",
+        gamma.atan().to_degrees(),
+        a::g_squared(gamma)
+    );
+    if exact {
+        let _ = writeln!(
+            t,
+            "intrinsics: taken as exact (δA = I); give --true-camera to analyse an error"
+        );
+    } else {
+        let _ = writeln!(t, "δA = Â⁻¹A (eq. 25):");
+        for r in 0..3 {
+            let _ = writeln!(t, "  [{:9.5} {:9.5} {:9.5}]", da[(r, 0)], da[(r, 1)], da[(r, 2)]);
+        }
+    }
+    // ν = (d̂*/d*)‖δA⁻ᵀn*‖ (eq. 33): n* from the configured prior, else the optical axis.
+    let n_star = cfg
+        .controller
+        .normal_star_prior
+        .unwrap_or(nalgebra::Vector3::z())
+        .normalize();
+    let n_factor = da.try_inverse().map_or(f64::NAN, |i| (i.transpose() * n_star).norm());
+    let nu = d_star_true.map(|d| d_hat / d * n_factor);
+
+    let t1 = a::Theorem1::new(est, truth, d_star_true.map(|d| d_hat / d));
+    let _ = writeln!(
+        t,
+        "Theorem 1 (34), local stability: α̂u/αu = {:.3}, α̂v/αv = {:.3}{} — {}",
+        t1.alpha_u_ratio,
+        t1.alpha_v_ratio,
+        t1.d_ratio.map_or(String::new(), |r| format!(", d̂*/d* = {r:.3}")),
+        if t1.holds() { "holds" } else { "FAILS" }
+    );
+    let mut safe = t1.holds();
+    if exact {
+        let (lo, hi) = a::d_star_ratio_interval(gamma);
+        let _ = writeln!(t, "Theorem 2 with exact intrinsics (eq. 51): {lo:.3} < d̂*/d* < {hi:.3}");
+        let _ = writeln!(
+            t,
+            "d̂* = {d_hat} m is inside the bound for {:.3} m < d* < {:.3} m",
+            d_hat / hi,
+            d_hat / lo
+        );
+    }
+    let t2 = a::theorem_2(&da, gamma);
+    let _ = writeln!(
+        t,
+        "Theorem 2 (35–38), worst rotation axis (μ ≤ {:.3}): σ = {:.3}, σ1 = {:.3}, σ2 = {:.3}: {}",
+        t2.mu_max,
+        t2.sigma,
+        t2.sigma1,
+        t2.sigma2,
+        interval(t2.interval)
+    );
+    let c1 = a::corollary_1(&da, gamma);
+    let _ = writeln!(
+        t,
+        "Corollary 1 (40–49): σ = {:.3}, σ3 = {:.3}, k1 = {:.3}, k2 = {:.3} (printed form {:.3}), σ' = {:.3}: {}",
+        c1.sigma,
+        c1.sigma3,
+        c1.k1,
+        c1.k2,
+        c1.k2_printed,
+        c1.sigma_prime,
+        interval(c1.interval)
+    );
+    let numeric = a::numeric_nu_interval(&da, gamma, samples);
+    let _ = writeln!(
+        t,
+        "numerical check, Q(e) + Q(e)ᵀ > 0 (eq. 32) at {samples} sampled states: {}",
+        interval(numeric)
+    );
+    if let (Some(d), Some(nu)) = (d_star_true, nu) {
+        let inside = |i: Option<(f64, f64)>| i.is_some_and(|(lo, hi)| lo < nu && nu < hi);
+        let proven = inside(t2.interval) || inside(c1.interval);
+        let _ = writeln!(
+            t,
+            "with d* = {d} m: d̂*/d* = {:.3}, ν = {nu:.3} — {}{}",
+            d_hat / d,
+            if proven {
+                "inside the bound"
+            } else {
+                "OUTSIDE the bound of Theorem 2 / Corollary 1"
+            },
+            if inside(numeric) {
+                ""
+            } else {
+                "; Q + Qᵀ is not positive everywhere"
+            }
+        );
+        safe &= proven;
+    }
+    let _ = writeln!(
+        t,
+        "not covered: hand-eye errors, and whether the target stays in the field of view (see servo-sim)"
+    );
+    AnalyzeReport { text: t, safe }
 }
 
 fn main() -> ExitCode {

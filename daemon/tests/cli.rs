@@ -290,3 +290,39 @@ fn analyze_reproduces_the_papers_example_1_and_flags_a_bad_guess() {
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stdout).contains("OUTSIDE"));
 }
+
+#[test]
+fn analyze_with_a_true_camera_reproduces_example_3() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = write(dir.path(), "servod.ron", CONFIG);
+    // Paper, Example 3: α_u/α̂_u = 3/4, α_v/α̂_v = 4/3, δφ = 5°, ‖δp₀‖ = 0.0875 ⇒ 0.53 < ν < 1.51.
+    // The configured Â is fx = fy = 800, centre (320, 240); the true A below realises those errors.
+    let truth = format!("600,{},{},390,240", 800.0 * 4.0 / 3.0, 600.0 * 5f64.to_radians().tan());
+    let run = |d: &str| {
+        servod(&[
+            "analyze",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--vision-angle",
+            "20",
+            "--true-camera",
+            &truth,
+            "--d-star-true",
+            d,
+        ])
+    };
+    let o = run("0.5");
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{text}");
+    assert!(
+        text.contains("Corollary 1") && text.contains("0.537 < ν < 1.511"),
+        "{text}"
+    );
+    // d̂* = 0.5 m against a true 0.25 m: ν = 2, outside both closed-form bounds.
+    let o = run("0.25");
+    assert_eq!(o.status.code(), Some(1), "{}", String::from_utf8_lossy(&o.stdout));
+    // A malformed camera is a usage error, not a result.
+    let o = servod(&["analyze", "--config", cfg.to_str().unwrap(), "--true-camera", "1,2,3"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("five numbers"));
+}
