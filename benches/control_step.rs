@@ -59,7 +59,10 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
-    // Non-planar targets: the virtual plane through points 0, 1, 2 (fundamental matrix path).
+    // Non-planar targets: the virtual plane through points 0, 1, 2. `nonplanar/N` is the
+    // steady state (structure learned: one linear solve); `nonplanar_learning/N` a step of a
+    // fresh controller, which learns the structure (essential matrix, multi-start
+    // refinement, triangulation) as the first 25 frames with parallax do.
     for n in [12usize, 32] {
         let s = servod_tests::random_scene_with_relief(42, n, 0.08);
         let text = config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", "").replace(
@@ -69,10 +72,18 @@ fn bench(c: &mut Criterion) {
         let mut ctl = Controller::new(config(&text).controller);
         let frames = noisy_frames(&s.current_px, 64, n as u64);
         let mut k = 0;
+        let fresh = ctl.clone();
         g.bench_with_input(BenchmarkId::new("nonplanar", n), &n, |b, _| {
             b.iter(|| {
                 k = (k + 1) & 63;
                 std::hint::black_box(ctl.step(std::hint::black_box(&frames[k])).ok())
+            })
+        });
+        g.bench_with_input(BenchmarkId::new("nonplanar_learning", n), &n, |b, _| {
+            b.iter(|| {
+                k = (k + 1) & 63;
+                let mut c = fresh.clone();
+                std::hint::black_box(c.step(std::hint::black_box(&frames[k])).ok())
             })
         });
     }

@@ -4,7 +4,7 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
-use servod::core::virtual_plane::{estimate_plane, PlaneError};
+use servod::core::virtual_plane::{estimate_plane, PlaneError, Structure};
 use servod::core::{Controller, Intrinsics};
 use servod::frame::Frame;
 use servod::pipeline::Pipeline;
@@ -95,7 +95,16 @@ fn without_translation_the_low_parallax_fallback_gives_the_exact_rotation() {
             .rotation
             .to_rotation_matrix()
             .into_inner();
-        let p = estimate_plane(&s.desired_px, &s.current_px, [0, 1, 2], 1.0, &Default::default()).unwrap();
+        let p = estimate_plane(
+            &s.desired_px,
+            &s.current_px,
+            [0, 1, 2],
+            &s.intrinsics,
+            1.0,
+            &Default::default(),
+            &mut { Structure::UNKNOWN },
+        )
+        .unwrap();
         assert!(p.low_parallax, "seed {seed}");
         let mut ctl = Controller::new(nonplanar_config(&s, "").controller);
         let out = ctl.step(&s.current_px).unwrap();
@@ -108,10 +117,26 @@ fn without_translation_the_low_parallax_fallback_gives_the_exact_rotation() {
 fn fewer_than_eight_points_with_parallax_are_refused() {
     let mut s = random_scene_with_relief(3, 12, 0.08);
     s.current_px.valid &= 0b111_1111; // 7 points
-    let r = estimate_plane(&s.desired_px, &s.current_px, [0, 1, 2], 1e-6, &Default::default());
+    let r = estimate_plane(
+        &s.desired_px,
+        &s.current_px,
+        [0, 1, 2],
+        &s.intrinsics,
+        1e-6,
+        &Default::default(),
+        &mut { Structure::UNKNOWN },
+    );
     assert_eq!(r.unwrap_err(), PlaneError::TooFewPoints);
     s.current_px.valid = 0xfff & !0b10; // a plane point missing
-    let r = estimate_plane(&s.desired_px, &s.current_px, [0, 1, 2], 1e-6, &Default::default());
+    let r = estimate_plane(
+        &s.desired_px,
+        &s.current_px,
+        [0, 1, 2],
+        &s.intrinsics,
+        1e-6,
+        &Default::default(),
+        &mut { Structure::UNKNOWN },
+    );
     assert_eq!(r.unwrap_err(), PlaneError::TooFewPoints);
 }
 
@@ -131,7 +156,7 @@ pub fn twelve_marks() -> Vec<Point3<f64>> {
 
 #[test]
 fn the_closed_loop_converges_on_twelve_marks_on_three_planes_from_the_table_i_displacement() {
-    twelve_mark_loop(0.0, 0.1);
+    twelve_mark_loop(0.0, 1e-6);
 }
 
 fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
@@ -178,15 +203,12 @@ fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
         cx: 320.0,
         cy: 240.0,
     };
-    // Noise-free frames: the low-parallax threshold can be small. The steady-state error
-    // is of the order of this threshold (measured: 0.026 px at 0.01 px, 2.9 px at 1 px),
-    // because below it the all-points homography, not π's, is used.
     let text = config_ron(
         &s.desired_px,
         &coarse,
         0.5,
         "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
-        "homography: (min_parallax_px: 0.02),",
+        "",
     )
     .replace(
         "reference_point: 0,",
@@ -253,4 +275,59 @@ fn explore_table_i_start() {
             eprintln!("inv {inv} m {m}: visible {} / 12", px.count_valid());
         }
     }
+}
+
+/// The Table I start with the twelve marks: exact (true) intrinsics, so the only error
+/// source is the pixel noise.
+#[test]
+fn the_first_frame_at_the_table_i_pose_is_estimated_within_the_noise() {
+    let k = Intrinsics {
+        fx: 812.0,
+        fy: 795.0,
+        skew: 0.0,
+        cx: 331.0,
+        cy: 247.0,
+    };
+    let world = twelve_marks();
+    let desired_pose = look_at(Point3::new(0.0, 0.0, -0.6), Point3::origin(), Vector3::y());
+    let tu = Vector3::new(28.1f64, -33.8, 96.1).map(f64::to_radians);
+    let t = Vector3::new(-0.11, 0.99, 0.10).normalize() * 0.4;
+    let current_from_desired = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(tu));
+    let start = desired_pose * current_from_desired.inverse();
+    let truth = current_from_desired.rotation.to_rotation_matrix().into_inner();
+    let desired_px = Camera::new(k, SIZE, Imperfections::NONE, 0).render(&desired_pose, &world);
+    let text = config_ron(&desired_px, &k, 0.6, "Constant(0.1)", "").replace(
+        "reference_point: 0,",
+        "reference_point: 0, plane_points: Some([0, 1, 2]),",
+    );
+    let cfg = config(&text);
+    let mut worst: f64 = 0.0;
+    for seed in 0..40 {
+        let mut cam = Camera::new(
+            k,
+            SIZE,
+            Imperfections {
+                noise_px: 0.2,
+                dropout: 0.0,
+            },
+            seed,
+        );
+        let mut ctl = Controller::new(cfg.controller);
+        let out = ctl
+            .step(&cam.render(&start, &world))
+            .expect("a frame with ample parallax");
+        let p = out.plane.expect("non-planar path");
+        assert!(p.learned && !p.low_parallax);
+        // Rotation error as an angle.
+        let err = nalgebra::Rotation3::from_matrix_unchecked(out.selected.solution.r * truth.transpose()).angle();
+        worst = worst.max(err);
+    }
+    eprintln!("Table I first frame, 0.2 px noise, 40 draws: worst rotation error {worst:.4} rad");
+    // Measured 0.016 rad; the projective three-point construction this replaced gave up to 2.3.
+    assert!(worst < 0.03, "worst rotation error {worst} rad");
+}
+
+#[test]
+fn with_pixel_noise_the_closed_loop_on_twelve_marks_converges_to_within_the_noise() {
+    twelve_mark_loop(0.2, 1.0);
 }

@@ -10,7 +10,7 @@ use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
 use super::points::{PointSet, MAX_POINTS};
 use super::task_function::{task_state, TaskError, TaskState};
-use super::virtual_plane::{estimate_plane, PlaneError, PlaneFit};
+use super::virtual_plane::{estimate_plane, PlaneError, PlaneFit, Structure};
 use super::visibility_gain::{Visibility, VisibilityFactors};
 use super::Screw;
 
@@ -112,8 +112,8 @@ pub struct Controller {
     /// Scratch space for the current points in normalized coordinates.
     current_norm: PointSet,
     previous_n_star: Option<Vector3<f64>>,
-    /// Non-planar target: whether the last step was in the low-parallax regime.
-    low_parallax: bool,
+    /// Non-planar target: the parallax structure learned so far.
+    structure: Structure,
 }
 
 impl Controller {
@@ -126,7 +126,7 @@ impl Controller {
             desired_norm,
             current_norm: PointSet::default(),
             previous_n_star: None,
-            low_parallax: false,
+            structure: Structure::UNKNOWN,
         }
     }
 
@@ -144,7 +144,7 @@ impl Controller {
     /// Forgets the history (the previous n*).
     pub fn reset(&mut self) {
         self.previous_n_star = None;
-        self.low_parallax = false;
+        self.structure = Structure::UNKNOWN;
     }
 
     /// One step from the current pixel points.
@@ -170,22 +170,17 @@ impl Controller {
                 (fit, None, fit.inliers)
             }
             Some(pp) => {
-                // Hysteresis: once in the low-parallax regime, stay until the parallax is
-                // twice the threshold, so noise near the threshold does not toggle between two
-                // different estimates (and make the screw chatter).
-                let threshold = if self.low_parallax {
-                    2.0 * cfg.min_parallax_px
-                } else {
-                    cfg.min_parallax_px
-                };
-                let p = estimate_plane(&cfg.desired_px, current_px, pp, threshold, &cfg.homography)?;
-                self.low_parallax = p.low_parallax;
+                let p = estimate_plane(
+                    &cfg.desired_px,
+                    current_px,
+                    pp,
+                    &cfg.camera,
+                    cfg.min_parallax_px,
+                    &cfg.homography,
+                    &mut self.structure,
+                )?;
                 let mask = pp.iter().fold(0u64, |m, &i| m | 1 << i);
-                let rms = if p.low_parallax {
-                    p.parallax_rms_px
-                } else {
-                    p.epipolar_rms_px
-                };
+                let rms = p.residual_px;
                 let fit = HomographyFit {
                     g: p.g,
                     rms_px: rms,

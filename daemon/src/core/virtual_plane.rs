@@ -1,23 +1,31 @@
 //! The homography of a virtual plane π through three chosen points of a non-planar target
 //! (paper Section IV-A: "at least 8 points ... 3 to define π and 5 not belonging to π").
 //!
-//! Method (Hartley & Zisserman, *Multiple View Geometry*, 2nd ed.): the fundamental matrix
-//! F with pᵀ F p* = 0 from all points (normalized 8-point algorithm, Alg. 11.1, rank 2
-//! enforced), the epipole e' of the current image (Fᵀ e' = 0), and the homography of π
-//! compatible with F (Result 13.6, Alg. 13.1): G = [e']ₓF − e' vᵀ, with v fixed by the three
-//! plane points through (p* ᵢ)ᵀ v = bᵢ.
+//! The parallax of a point relative to π is a property of the target and the desired view
+//! only. With x = R x* + t and π: n*ᵀx* = d*, every point satisfies
+//! Z m = Z* H m* + t (d* − n*ᵀx*)/d*, i.e. in pixels p ∝ G p* + βᵢ τ with
+//! βᵢ = (d* − n*ᵀx*ᵢ)/Z*ᵢ (0 on π) and τ = A t/d*. So once the βᵢ are known, G and τ follow *linearly* from all the points, and the
+//! estimate stays well posed as t → 0 (τ → 0: one homography for all points, π's), where
+//! epipolar geometry degenerates. servod learns β while servoing, from the frames with
+//! ample parallax: the essential matrix of all points (normalized 8-point algorithm on F,
+//! Hartley & Zisserman Alg. 11.1, then E = ÂᵀFÂ projected on the essential manifold,
+//! §9.6), its decomposition chosen by cheirality, and the points triangulated in the
+//! desired view, which give π (through the three points) and every βᵢ. The β of successive
+//! frames are averaged with the squared parallax as weight.
 //!
-//! The result is then refined by maximum likelihood under the plane + parallax model
-//! (`refine_plane_parallax`), started from the homography fitted to all points.
+//! Why not the projective construction (G compatible with F through three points, H&Z
+//! Alg. 13.1, refined by plane + parallax maximum likelihood): for the paper's twelve-mark
+//! target at the Table I pose, with 0.2 px noise, it gave rotation errors of 0.2–2.3 rad on
+//! the first frame (20 noise draws): three close points leave G's projective part to the
+//! uncalibrated epipolar geometry, which noise moves a lot. The calibrated route uses Â,
+//! which the 2½D law needs anyway (eq. 5).
 //!
-//! Near the goal the translation vanishes, the epipolar geometry degenerates, and every
-//! plane's homography tends to the same H∞ = R. So when the all-points homography already
-//! explains the points to within `min_parallax_px` (or F comes out degenerate), the
-//! refinement starts from it without the epipolar step: exact in the limit, and without
-//! the bias the all-points fit alone would leave at small but non-zero parallax.
+//! Before anything is learned and without parallax, the homography fitted to all points is
+//! used (exact when t = 0).
 
 use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3, SVD};
 
+use super::camera::Intrinsics;
 use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
 use super::points::{PointSet, MAX_POINTS};
 
@@ -26,14 +34,14 @@ use super::points::{PointSet, MAX_POINTS};
 pub struct PlaneFit {
     /// G of π, pixels to pixels (p ∝ G p* for points of π).
     pub g: Matrix3<f64>,
-    /// Whether the low-parallax fallback (one homography for all points) was used.
+    /// Whether one homography for all points was used (nothing learned, little parallax).
     pub low_parallax: bool,
+    /// Whether this frame taught the structure.
+    pub learned: bool,
     /// RMS transfer error of the all-points homography, px (the parallax measure).
     pub parallax_rms_px: f64,
-    /// Mean distance of the points to their epipolar lines, px (0 with the fallback).
-    pub epipolar_rms_px: f64,
-    /// The epipole in Hartley-normalized current coordinates (z axis with the fallback).
-    pub epipole: Vector3<f64>,
+    /// RMS transfer residual of the model used, px.
+    pub residual_px: f64,
 }
 
 /// Why no plane homography could be estimated.
@@ -117,265 +125,405 @@ fn fundamental(desired: &PointSet, current: &PointSet, mask: u64) -> Result<Norm
     Ok((f2, td, tc))
 }
 
-/// Distance (px) of point i to its epipolar line F p*.
-fn epipolar_distance(f: &Matrix3<f64>, desired: &PointSet, current: &PointSet, i: usize) -> f64 {
-    let l = f * desired.homogeneous(i);
-    (current.homogeneous(i).dot(&l)).abs() / (l.x * l.x + l.y * l.y).sqrt()
-}
-
 type V11 = SVector<f64, 11>;
 
-/// Maximum-likelihood refinement of π's homography under the plane + parallax model
-/// (Hartley & Zisserman §13.3; Irani & Anandan's plane + parallax): p ∝ G p* + γᵢ ε, with
-/// γᵢ = 0 for the three plane points, ε ∝ the epipole, and one parallax γᵢ per other point.
-/// Levenberg–Marquardt on the transfer error in the current image; the per-point γᵢ are
-/// eliminated through a Schur complement (as in bundle adjustment), so each iteration
-/// solves an 11×11 system (8 for G with g₃₃ = 1, 3 for ε). Works in Hartley-normalized
-/// coordinates. As the translation vanishes, γᵢ → 0 and G tends to the all-points
-/// homography; the damping keeps the then unobservable ε bounded.
-fn refine_plane_parallax(
+/// What the controller learns about a non-planar target: βᵢ of every off-plane point (see
+/// the module notes), as a weighted mean over the frames that taught it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Structure {
+    sum: [f64; MAX_POINTS],
+    weight: [f64; MAX_POINTS],
+    /// Off-plane points whose β has been observed.
+    known: u64,
+    /// Frames learned from.
+    frames: u32,
+}
+
+/// Frames the structure is learned from; the first frames of a run, far from the goal,
+/// carry the most parallax and dominate the weighted mean anyway, and each costs a
+/// multi-start refinement (tens of µs).
+pub const LEARNING_FRAMES: u32 = 25;
+
+impl Structure {
+    /// Nothing learned yet.
+    pub const UNKNOWN: Self = Self {
+        sum: [0.0; MAX_POINTS],
+        weight: [0.0; MAX_POINTS],
+        known: 0,
+        frames: 0,
+    };
+
+    /// Whether more frames are wanted.
+    pub fn learning(&self) -> bool {
+        self.frames < LEARNING_FRAMES
+    }
+
+    /// βᵢ, if learned.
+    pub fn beta(&self, i: usize) -> Option<f64> {
+        ((self.known >> i) & 1 == 1).then(|| self.sum[i] / self.weight[i])
+    }
+
+    /// Off-plane points whose β is known.
+    pub fn known(&self) -> u64 {
+        self.known
+    }
+
+    fn learn(&mut self, beta: &[f64; MAX_POINTS], mask: u64, weight: f64) {
+        if !(weight > 0.0 && weight.is_finite()) {
+            return;
+        }
+        for i in (0..MAX_POINTS).filter(|&i| (mask >> i) & 1 == 1) {
+            self.sum[i] += weight * beta[i];
+            self.weight[i] += weight;
+        }
+        self.known |= mask;
+        self.frames += 1;
+    }
+}
+
+/// β of every point of `usable` from one frame with parallax (see the module notes), in
+/// normalized coordinates through Â. `None` when the epipolar geometry is degenerate or
+/// the points do not lie in front of both views.
+fn observe_structure(
+    desired: &PointSet,
+    current: &PointSet,
+    usable: u64,
+    plane: [usize; 3],
+    camera: &Intrinsics,
+    all_points_g: &Matrix3<f64>,
+) -> Option<[f64; MAX_POINTS]> {
+    if usable.count_ones() < 8 {
+        return None;
+    }
+    let a = camera.matrix();
+    let m = |set: &PointSet, i: usize| {
+        let n = camera.normalize(set.xy[i]);
+        Vector3::new(n.x, n.y, 1.0)
+    };
+    let idx = || (0..current.len).filter(|&i| (usable >> i) & 1 == 1);
+    // Depths (Z*, Z) of point i: Z m = Z* R m* + t, least squares.
+    let depths = |r: &Matrix3<f64>, t: &Vector3<f64>, i: usize| -> Option<(f64, f64)> {
+        let (mc, ms) = (m(current, i), r * m(desired, i));
+        let (a11, a12, a22) = (ms.dot(&ms), -ms.dot(&mc), mc.dot(&mc));
+        let (b1, b2) = (ms.dot(t), -mc.dot(t));
+        let det = a11 * a22 - a12 * a12;
+        (det.abs() > 1e-15 * a11 * a22).then(|| {
+            let zs = -(a22 * b1 - a12 * b2) / det;
+            let z = -(a11 * b2 - a12 * b1) / det;
+            (zs, z)
+        })
+    };
+    // Starts: the essential matrix's four (R, t), and the decompositions of the all-points
+    // homography (a nearly planar target makes the linear E poor and that H good). Each is
+    // refined on the Sampson error; the best that puts every point in front of both views wins.
+    let mut starts = [(Matrix3::identity(), Vector3::z()); 8];
+    let mut count = 0;
+    if let Ok((f, td, tc)) = fundamental(desired, current, usable) {
+        // E = Âᵀ F Â, F in pixels; E = [t]× R for x = R x* + t (mᵀ E m* = 0), so
+        // R ∈ {U W Vᵀ, U Wᵀ Vᵀ} and t = ±u₃ (H&Z Result 9.19).
+        let e = a.transpose() * tc.transpose() * f * td * a;
+        let svd = SVD::new(e, true, true);
+        if let (Some(mut u), Some(mut v_t)) = (svd.u, svd.v_t) {
+            if u.determinant() < 0.0 {
+                u = -u;
+            }
+            if v_t.determinant() < 0.0 {
+                v_t = -v_t;
+            }
+            let w = Matrix3::new(0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+            let t0: Vector3<f64> = u.column(2).into_owned();
+            for r in [u * w * v_t, u * w.transpose() * v_t] {
+                for t in [t0, -t0] {
+                    starts[count] = (r, t);
+                    count += 1;
+                }
+            }
+        }
+    }
+    let h = camera.inverse_matrix() * all_points_g * a;
+    if let Ok(c) = super::decomposition::candidates(&h) {
+        for sol in &c.solutions[..c.count] {
+            if let Some(t) = sol.t_over_d.try_normalize(1e-12) {
+                starts[count] = (sol.r, t);
+                count += 1;
+            }
+        }
+    }
+    // A few iterations from every start that puts most points in front, then the best
+    // one to convergence (the multi-start is what costs; measured by the bench
+    // `control_step/nonplanar_learning`).
+    let in_front = |r: &Matrix3<f64>, t: &Vector3<f64>| {
+        idx()
+            .filter(|&i| depths(r, t, i).is_some_and(|(zs, z)| zs > 0.0 && z > 0.0))
+            .count()
+    };
+    let n_usable = usable.count_ones() as usize;
+    let mut best: Option<(f64, Matrix3<f64>, Vector3<f64>)> = None;
+    for &(r0, t0) in &starts[..count] {
+        if 2 * in_front(&r0, &t0) < n_usable {
+            continue;
+        }
+        let (r, t, cost) = refine_motion(desired, current, usable, camera, r0, t0, 3);
+        if best.as_ref().is_none_or(|b| cost < b.0) {
+            best = Some((cost, r, t));
+        }
+    }
+    let (_, r, t) = best?;
+    let (r, t, _) = refine_motion(desired, current, usable, camera, r, t, 12);
+    if in_front(&r, &t) < n_usable {
+        return None;
+    }
+    // π through the three plane points, triangulated in the desired view (‖t‖ = 1).
+    let x_star = |i: usize| depths(&r, &t, i).map(|(zs, _)| m(desired, i) * zs);
+    let (x0, x1, x2) = (x_star(plane[0])?, x_star(plane[1])?, x_star(plane[2])?);
+    let mut n = (x1 - x0).cross(&(x2 - x0)).try_normalize(1e-300)?;
+    let mut d = n.dot(&x0);
+    if d < 0.0 {
+        n = -n;
+        d = -d;
+    }
+    if !(d > 1e-12) {
+        return None;
+    }
+    let mut beta = [0.0; MAX_POINTS];
+    for i in idx() {
+        if !plane.contains(&i) {
+            let x = x_star(i)?;
+            beta[i] = (d - n.dot(&x)) / x.z;
+        }
+    }
+    beta.iter().all(|b| b.is_finite()).then_some(beta)
+}
+
+/// Sum of squared Sampson distances (normalized coordinates) of the points of `usable` to
+/// the epipolar geometry of x = R x* + t.
+fn sampson_cost(
+    desired: &PointSet,
+    current: &PointSet,
+    usable: u64,
+    camera: &Intrinsics,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+) -> f64 {
+    let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
+    let e = tx * r;
+    (0..current.len)
+        .filter(|&i| (usable >> i) & 1 == 1)
+        .map(|i| {
+            let (mc, ms) = (camera.normalize(current.xy[i]), camera.normalize(desired.xy[i]));
+            let (mc, ms) = (Vector3::new(mc.x, mc.y, 1.0), Vector3::new(ms.x, ms.y, 1.0));
+            let (l, lt) = (e * ms, e.transpose() * mc);
+            let d = l.x * l.x + l.y * l.y + lt.x * lt.x + lt.y * lt.y;
+            let num = mc.dot(&l);
+            if d > 1e-300 {
+                num * num / d
+            } else {
+                0.0
+            }
+        })
+        .sum()
+}
+
+/// Levenberg–Marquardt on the Sampson error over the five degrees of freedom of (R, t/‖t‖):
+/// R ← exp([δω]×) R, t ← normalize(t + δ₁b₁ + δ₂b₂) for a basis (b₁, b₂) of t's tangent
+/// plane. Derivatives by forward differences (five parameters: cheap, and no hand-derived
+/// Jacobian to get wrong). Returns the refined motion and its cost.
+fn refine_motion(
+    desired: &PointSet,
+    current: &PointSet,
+    usable: u64,
+    camera: &Intrinsics,
+    r0: Matrix3<f64>,
+    t0: Vector3<f64>,
+    iterations: u32,
+) -> (Matrix3<f64>, Vector3<f64>, f64) {
+    let apply = |r: &Matrix3<f64>, t: &Vector3<f64>, d: &[f64; 5]| {
+        let rot = nalgebra::Rotation3::from_scaled_axis(Vector3::new(d[0], d[1], d[2]));
+        let b1 = t
+            .cross(&if t.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() })
+            .normalize();
+        let b2 = t.cross(&b1);
+        (rot.matrix() * r, (t + b1 * d[3] + b2 * d[4]).normalize())
+    };
+    let residuals = |r: &Matrix3<f64>, t: &Vector3<f64>, out: &mut [f64; MAX_POINTS]| {
+        let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
+        let e = tx * r;
+        for i in (0..current.len).filter(|&i| (usable >> i) & 1 == 1) {
+            let (mc, ms) = (camera.normalize(current.xy[i]), camera.normalize(desired.xy[i]));
+            let (mc, ms) = (Vector3::new(mc.x, mc.y, 1.0), Vector3::new(ms.x, ms.y, 1.0));
+            let (l, lt) = (e * ms, e.transpose() * mc);
+            let d = (l.x * l.x + l.y * l.y + lt.x * lt.x + lt.y * lt.y).max(1e-300);
+            out[i] = mc.dot(&l) / d.sqrt();
+        }
+    };
+    let (mut r, mut t) = (r0, t0.normalize());
+    let mut cost = sampson_cost(desired, current, usable, camera, &r, &t);
+    let mut mu = 1e-3;
+    let h = 1e-8;
+    for _ in 0..iterations {
+        let mut res = [0.0; MAX_POINTS];
+        residuals(&r, &t, &mut res);
+        let mut jac = [[0.0; 5]; MAX_POINTS];
+        for k in 0..5 {
+            let mut d = [0.0; 5];
+            d[k] = h;
+            let (rp, tp) = apply(&r, &t, &d);
+            let mut a = [0.0; MAX_POINTS];
+            residuals(&rp, &tp, &mut a);
+            for i in 0..MAX_POINTS {
+                jac[i][k] = (a[i] - res[i]) / h;
+            }
+        }
+        let mut jtj = nalgebra::Matrix5::<f64>::zeros();
+        let mut jtr = nalgebra::Vector5::<f64>::zeros();
+        for i in (0..current.len).filter(|&i| (usable >> i) & 1 == 1) {
+            let j = nalgebra::Vector5::from_row_slice(&jac[i]);
+            jtj += j * j.transpose();
+            jtr += j * res[i];
+        }
+        let mut improved = false;
+        for _ in 0..6 {
+            let mut a = jtj;
+            for k in 0..5 {
+                a[(k, k)] += mu * (1.0 + jtj[(k, k)]);
+            }
+            let Some(step) = a.cholesky().map(|c| -c.solve(&jtr)) else {
+                mu *= 10.0;
+                continue;
+            };
+            let (r2, t2) = apply(&r, &t, &[step[0], step[1], step[2], step[3], step[4]]);
+            let c2 = sampson_cost(desired, current, usable, camera, &r2, &t2);
+            if c2 < cost {
+                let done = cost - c2 < 1e-12 * cost;
+                (r, t, cost) = (r2, t2, c2);
+                mu = (mu / 4.0).max(1e-12);
+                improved = !done;
+                break;
+            }
+            mu *= 8.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    (r, t, cost)
+}
+
+/// π's homography from the learned structure: p ∝ G p* + βᵢ τ, linear in (G, τ) with
+/// g₃₃ = 1, solved by least squares on the cross-product equations in Hartley-normalized
+/// coordinates over the plane points and the learned off-plane points of `usable`.
+/// Returns G in pixels and the RMS transfer residual in pixels.
+fn plane_from_structure(
     desired: &PointSet,
     current: &PointSet,
     usable: u64,
     plane: u64,
-    g_px: &Matrix3<f64>,
-    eps_normalized: Vector3<f64>,
-    iterations: u32,
-) -> Option<Matrix3<f64>> {
-    let td = normalization(desired, usable)?;
-    let tc = normalization(current, usable)?;
-    let mut g = tc * g_px * td.try_inverse()?;
-    if !(g[(2, 2)].abs() > 1e-12) {
+    structure: &Structure,
+) -> Option<(Matrix3<f64>, f64)> {
+    let mask = usable & (plane | structure.known);
+    if mask.count_ones() < 8 || (mask & !plane).count_ones() < 5 {
         return None;
     }
-    g /= g[(2, 2)];
-    let mut eps = eps_normalized.try_normalize(1e-300).unwrap_or_else(Vector3::z);
-    let mut gamma = [0.0f64; MAX_POINTS];
-    let idx = |m: u64| (0..current.len).filter(move |&i| (m >> i) & 1 == 1);
-    let cost = |g: &Matrix3<f64>, eps: &Vector3<f64>, gamma: &[f64; MAX_POINTS]| -> f64 {
-        let mut c = 0.0;
-        for i in idx(usable) {
-            let w = g * (td * desired.homogeneous(i)) + eps * gamma[i];
-            if !(w.z.abs() > 1e-12) {
-                return f64::INFINITY;
-            }
-            let q = tc * current.homogeneous(i);
-            c += (q.x - w.x / w.z).powi(2) + (q.y - w.y / w.z).powi(2);
+    let td = normalization(desired, mask)?;
+    let tc = normalization(current, mask)?;
+    let beta = |i: usize| {
+        if (plane >> i) & 1 == 1 {
+            0.0
+        } else {
+            structure.beta(i).unwrap_or(0.0)
         }
-        c
     };
-    let mut c = cost(&g, &eps, &gamma);
-    let mut mu = 1e-6;
-    let mut wv = [(V11::zeros(), 0.0f64, 0.0f64); MAX_POINTS];
-    for _ in 0..iterations {
-        let mut u = SMatrix::<f64, 11, 11>::zeros();
-        let mut rhs = V11::zeros();
-        for i in idx(usable) {
-            let p = td * desired.homogeneous(i);
-            let w = g * p + eps * gamma[i];
-            let (iz, uu, vv) = (1.0 / w.z, w.x / w.z, w.y / w.z);
-            let q = tc * current.homogeneous(i);
-            let r = Vector2::new(q.x - uu, q.y - vv);
-            // ∂π/∂w = (1/w₃)[[1, 0, −u], [0, 1, −v]]; ∂w/∂G, ∂w/∂ε = γ I, ∂w/∂γ = ε.
-            let mut a = SMatrix::<f64, 2, 11>::zeros();
-            let dw = |row: usize| -> [f64; 3] {
-                [
-                    if row == 0 { iz } else { 0.0 },
-                    if row == 1 { iz } else { 0.0 },
-                    -iz * if row == 0 { uu } else { vv },
-                ]
-            };
-            for row in 0..2 {
-                let d = dw(row);
-                for c3 in 0..3 {
-                    a[(row, c3)] = d[0] * p[c3];
-                    a[(row, 3 + c3)] = d[1] * p[c3];
-                }
-                a[(row, 6)] = d[2] * p.x;
-                a[(row, 7)] = d[2] * p.y;
-                for k in 0..3 {
-                    a[(row, 8 + k)] = d[k] * gamma[i];
-                }
-            }
-            u += a.transpose() * a;
-            rhs += a.transpose() * r;
-            if (plane >> i) & 1 == 0 {
-                let b = Vector2::new(iz * (eps.x - uu * eps.z), iz * (eps.y - vv * eps.z));
-                wv[i] = (a.transpose() * b, b.norm_squared(), b.dot(&r));
-            }
-        }
-        let mut accepted = false;
-        for _ in 0..4 {
-            let mut s = u;
-            let mut srhs = rhs;
-            for i in idx(usable & !plane) {
-                let (w, v, rb) = wv[i];
-                s -= w * w.transpose() / (v + mu);
-                srhs -= w * (rb / (v + mu));
-            }
-            for k in 0..11 {
-                s[(k, k)] += mu * (1.0 + s[(k, k)]);
-            }
-            let Some(chol) = s.cholesky() else {
-                mu *= 10.0;
-                continue;
-            };
-            let delta = chol.solve(&srhs);
-            let mut g2 = g;
-            for k in 0..8 {
-                g2[(k / 3, k % 3)] += delta[k];
-            }
-            let eps2 = eps + Vector3::new(delta[8], delta[9], delta[10]);
-            let mut gamma2 = gamma;
-            for i in idx(usable & !plane) {
-                let (w, v, rb) = wv[i];
-                gamma2[i] += (rb - w.dot(&delta)) / (v + mu);
-            }
-            let c2 = cost(&g2, &eps2, &gamma2);
-            if c2 < c {
-                // Gauge: ε unit, its scale moved into the γᵢ.
-                let n = eps2.norm();
-                if n > 1e-300 {
-                    eps = eps2 / n;
-                    for i in idx(usable & !plane) {
-                        gamma[i] = gamma2[i] * n;
-                    }
-                } else {
-                    eps = eps2;
-                    gamma = gamma2;
-                }
-                g = g2;
-                let improvement = (c - c2) / c.max(1e-300);
-                c = c2;
-                mu = (mu / 3.0).max(1e-12);
-                accepted = improvement > 1e-12;
-                break;
-            }
-            mu *= 4.0;
-        }
-        if !accepted {
-            break;
+    let idx = |m: u64| (0..current.len).filter(move |&i| (m >> i) & 1 == 1);
+    let mut ata = SMatrix::<f64, 11, 11>::zeros();
+    let mut atb = V11::zeros();
+    for i in idx(mask) {
+        let (p, q, b) = (td * desired.homogeneous(i), tc * current.homogeneous(i), beta(i));
+        let rows = [
+            (
+                [p.x, p.y, 1.0, 0.0, 0.0, 0.0, -q.x * p.x, -q.x * p.y, b, 0.0, -q.x * b],
+                q.x,
+            ),
+            (
+                [0.0, 0.0, 0.0, p.x, p.y, 1.0, -q.y * p.x, -q.y * p.y, 0.0, b, -q.y * b],
+                q.y,
+            ),
+        ];
+        for (r, rhs) in rows {
+            let r = V11::from_row_slice(&r);
+            ata += r * r.transpose();
+            atb += r * rhs;
         }
     }
+    let x = ata.cholesky()?.solve(&atb);
+    let g = Matrix3::new(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], 1.0);
+    let tau = Vector3::new(x[8], x[9], x[10]);
+    let mut ss = 0.0;
+    for i in idx(mask) {
+        let w = g * (td * desired.homogeneous(i)) + tau * beta(i);
+        let q = tc * current.homogeneous(i);
+        ss += (q.x - w.x / w.z).powi(2) + (q.y - w.y / w.z).powi(2);
+    }
+    let rms_px = (ss / mask.count_ones() as f64).sqrt() / tc[(0, 0)];
     let out = tc.try_inverse()? * g * td;
-    out.iter().all(|x| x.is_finite()).then_some(out)
+    (out.iter().all(|v| v.is_finite()) && rms_px.is_finite()).then_some((out, rms_px))
 }
 
-/// Estimates the homography of the plane through desired points `plane` (pixels).
+/// Learning needs this many times `min_parallax_px` of all-points RMS, for a well
+/// conditioned essential matrix.
+const LEARN_PARALLAX_FACTOR: f64 = 4.0;
+
+/// Estimates the homography of the plane through desired points `plane` (pixels), learning
+/// the target's [`Structure`] from frames with ample parallax and using it once known.
 pub fn estimate_plane(
     desired: &PointSet,
     current: &PointSet,
     plane: [usize; 3],
+    camera: &Intrinsics,
     min_parallax_px: f64,
     opts: &HomographyOptions,
+    structure: &mut Structure,
 ) -> Result<PlaneFit, PlaneError> {
     let usable = current.valid & desired.valid & super::points::mask_of_len(current.len.min(desired.len));
     if plane.iter().any(|&i| (usable >> i) & 1 == 0) {
         return Err(PlaneError::TooFewPoints);
     }
-    // One homography for all points: the low-parallax estimate and the parallax measure.
+    // One homography for all points: the parallax measure, and the estimate when nothing
+    // is known about the structure.
     let all = HomographyOptions {
         max_outliers: 0,
         ..*opts
     };
-    let fit: Result<HomographyFit, _> = estimate(desired, current, &all);
+    let fit: HomographyFit = estimate(desired, current, &all)?;
     let plane_mask = plane.iter().fold(0u64, |m, &i| m | 1 << i);
-    let epipolar = if fit.as_ref().is_ok_and(|h| h.rms_px <= min_parallax_px) {
-        Err(PlaneError::Degenerate)
-    } else {
-        epipolar_plane(desired, current, usable, plane)
-    };
-    match (epipolar, &fit) {
-        // With parallax: the epipolar construction gives the epipole (and π's homography,
-        // kept if the refinement fails); the maximum-likelihood refinement starts from the
-        // all-points homography, which is smooth under noise where the three-point
-        // construction is not (measured on the twelve-mark chain with 0.2 px noise: final
-        // error 0.6–0.9 px from there, 8–14 px from the epipolar homography).
-        (Ok(p), Ok(h)) => {
-            let g = refine_plane_parallax(desired, current, usable, plane_mask, &h.g, p.epipole, 20).unwrap_or(p.g);
-            Ok(PlaneFit {
-                g,
-                parallax_rms_px: h.rms_px,
-                ..p
-            })
+    let off_plane = usable & !plane_mask;
+    let mut learned = false;
+    if structure.learning() && fit.rms_px > LEARN_PARALLAX_FACTOR * min_parallax_px {
+        if let Some(beta) = observe_structure(desired, current, usable, plane, camera, &fit.g) {
+            structure.learn(&beta, off_plane, fit.rms_px * fit.rms_px);
+            learned = true;
         }
-        (Ok(p), _) => Ok(PlaneFit {
-            parallax_rms_px: fit.as_ref().map_or(f64::INFINITY, |h| h.rms_px),
-            ..p
-        }),
-        // Too little parallax (by the threshold, or because F came out degenerate): start
-        // from the all-points homography; the refinement removes the bias it has for π
-        // when the parallax is small but not zero.
-        (Err(PlaneError::Degenerate), Ok(h)) => {
-            let g = if usable.count_ones() >= 8 {
-                refine_plane_parallax(desired, current, usable, plane_mask, &h.g, Vector3::z(), 10).unwrap_or(h.g)
-            } else {
-                h.g
-            };
-            Ok(PlaneFit {
-                g,
-                low_parallax: true,
-                parallax_rms_px: h.rms_px,
-                epipolar_rms_px: 0.0,
-                epipole: Vector3::z(),
-            })
-        }
-        (Err(e), _) => Err(e),
     }
-}
-
-/// π's homography through the epipolar geometry (needs 8 points with parallax).
-fn epipolar_plane(
-    desired: &PointSet,
-    current: &PointSet,
-    usable: u64,
-    plane: [usize; 3],
-) -> Result<PlaneFit, PlaneError> {
+    if let Some((g, residual_px)) = plane_from_structure(desired, current, usable, plane_mask, structure) {
+        return Ok(PlaneFit {
+            g,
+            low_parallax: false,
+            learned,
+            parallax_rms_px: fit.rms_px,
+            residual_px,
+        });
+    }
     if usable.count_ones() < 8 {
         return Err(PlaneError::TooFewPoints);
     }
-    // Everything in Hartley-normalized coordinates (pixel units leave F with entries ~1e-6
-    // and cost about four digits), G denormalized at the end.
-    let (f, td, tc) = fundamental(desired, current, usable)?;
-    let tc_inv = tc.try_inverse().ok_or(PlaneError::Degenerate)?;
-    // e' spans the left null space of F: Fᵀ e' = 0.
-    let svd = SVD::new(f.transpose(), false, true);
-    let v_t = svd.v_t.ok_or(PlaneError::Degenerate)?;
-    let imin = svd.singular_values.imin();
-    let e = v_t.row(imin).transpose();
-    let ex = Matrix3::new(0.0, -e.z, e.y, e.z, 0.0, -e.x, -e.y, e.x, 0.0);
-    let a = ex * f;
-    // (p*ᵢ)ᵀ v = bᵢ with bᵢ = (pᵢ × A p*ᵢ)ᵀ(pᵢ × e') / ‖pᵢ × e'‖².
-    let mut m = Matrix3::zeros();
-    let mut b = Vector3::zeros();
-    for (r, &i) in plane.iter().enumerate() {
-        let (ps, p) = (td * desired.homogeneous(i), tc * current.homogeneous(i));
-        let pe = p.cross(&e);
-        let n2 = pe.norm_squared();
-        if !(n2 > 1e-300) {
-            return Err(PlaneError::Degenerate);
-        }
-        b[r] = p.cross(&(a * ps)).dot(&pe) / n2;
-        m.set_row(r, &ps.transpose());
-    }
-    let v = m.try_inverse().ok_or(PlaneError::Degenerate)? * b;
-    let g = tc_inv * (a - e * v.transpose()) * td;
-    if !g.iter().all(|x| x.is_finite()) || g.norm() < 1e-300 {
+    if structure.known == 0 && fit.rms_px > LEARN_PARALLAX_FACTOR * min_parallax_px {
+        // Ample parallax, yet nothing could be learned: degenerate epipolar geometry.
         return Err(PlaneError::Degenerate);
     }
-    let f = tc.transpose() * f * td; // pixel F, for the epipolar residuals
-    let n = usable.count_ones() as f64;
-    let epi = ((0..current.len)
-        .filter(|&i| (usable >> i) & 1 == 1)
-        .map(|i| epipolar_distance(&f, desired, current, i).powi(2))
-        .sum::<f64>()
-        / n)
-        .sqrt();
     Ok(PlaneFit {
-        g: g / g.norm(),
-        low_parallax: false,
-        parallax_rms_px: f64::NAN, // filled in by the caller
-        epipolar_rms_px: epi,
-        epipole: e,
+        g: fit.g,
+        low_parallax: true,
+        learned,
+        parallax_rms_px: fit.rms_px,
+        residual_px: fit.rms_px,
     })
 }
