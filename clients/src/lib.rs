@@ -7,6 +7,7 @@ pub mod latency;
 pub mod report;
 pub mod scenario;
 pub mod sim;
+pub mod study;
 pub mod svg;
 
 /// A flag that SIGINT and SIGTERM set: the clients' way to stop cleanly (and leave no

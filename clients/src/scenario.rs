@@ -264,6 +264,14 @@ impl Scenario {
 
     /// A servod configuration (RON) for this scenario, using `services` = (frames, commands, status).
     pub fn servod_config(&self, services: (&str, &str, &str)) -> anyhow::Result<String> {
+        self.servod_config_with_law(
+            services,
+            "(gain: Adaptive(at_zero: 2.0, at_infinity: 0.4, slope_at_zero: 30.0), visibility: None, converged_tolerance: 1e-3)",
+        )
+    }
+
+    /// [`Self::servod_config`] with the `law` section given as RON text.
+    pub fn servod_config_with_law(&self, services: (&str, &str, &str), law: &str) -> anyhow::Result<String> {
         let d = self.desired_pixels();
         anyhow::ensure!(
             d.count_valid() == self.target.len(),
@@ -278,7 +286,7 @@ impl Scenario {
 (
     camera: (fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?}, width: {}, height: {}),
     target: (desired: [{pts}], reference_point: {rp}, plane_points: {pp}, d_star: {ds:?}, normal_star: None),
-    law: (gain: Adaptive(at_zero: 2.0, at_infinity: 0.4, slope_at_zero: 30.0), visibility: None, converged_tolerance: 1e-3),
+    law: {law},
     safety: (frame_timeout_ms: 150.0, stop_time_ms: 200.0, max_linear: 0.25, max_angular: 0.8,
              max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)),
     run: (rate_hz: 1000.0, cpu: None, fifo_priority: None, lock_memory: true),

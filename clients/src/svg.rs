@@ -74,6 +74,74 @@ pub fn image_trajectories(
     s
 }
 
+/// A line chart of `series` (name, (x, y) points) against a shared x axis, in the style of
+/// the paper's Figs. 12a–e and 17e: one coloured line per component, a zero line, the y
+/// range and a legend.
+pub fn time_series(title: &str, x_label: &str, series: &[(String, Vec<(f64, f64)>)]) -> String {
+    let (w, h, margin) = (640.0, 300.0, 50.0);
+    let finite = |v: f64| v.is_finite();
+    let all = || {
+        series
+            .iter()
+            .flat_map(|(_, p)| p.iter())
+            .filter(|p| finite(p.0) && finite(p.1))
+    };
+    let (x0, x1) = all().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+    let (mut y0, mut y1) = all().fold((0.0f64, 0.0f64), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+    if y1 - y0 < 1e-12 {
+        y0 -= 1.0;
+        y1 += 1.0;
+    }
+    let x1 = if x1 > x0 { x1 } else { x0 + 1.0 };
+    let sx = |x: f64| (x - x0) / (x1 - x0) * w;
+    let sy = |y: f64| h - (y - y0) / (y1 - y0) * h;
+    let mut s = String::new();
+    let _ = write!(
+        s,
+        r##"<svg xmlns="http://www.w3.org/2000/svg" width="{tw}" height="{th}" viewBox="{vx} {vy} {tw} {th}" font-family="sans-serif" font-size="12"><rect x="0" y="0" width="{w}" height="{h}" fill="#fafafa" stroke="#333"/>"##,
+        tw = w + 2.0 * margin + 90.0,
+        th = h + 2.0 * margin,
+        vx = -margin,
+        vy = -margin
+    );
+    let _ = write!(s, r#"<text x="0" y="-14">{}</text>"#, escape(title));
+    let _ = write!(
+        s,
+        r##"<line x1="0" x2="{w}" y1="{z:.1}" y2="{z:.1}" stroke="#999" stroke-dasharray="4 3"/>"##,
+        z = sy(0.0)
+    );
+    let _ = write!(
+        s,
+        r#"<text x="-6" y="10" text-anchor="end">{y1:.3}</text><text x="-6" y="{h}" text-anchor="end">{y0:.3}</text><text x="0" y="{ly}">{x0:.0}</text><text x="{w}" y="{ly}" text-anchor="end">{x1:.0} {xl}</text>"#,
+        ly = h + 16.0,
+        xl = escape(x_label)
+    );
+    for (i, (name, pts)) in series.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        let line: Vec<String> = pts
+            .iter()
+            .filter(|p| finite(p.0) && finite(p.1))
+            .map(|&(x, y)| format!("{:.1},{:.1}", sx(x), sy(y)))
+            .collect();
+        if line.len() > 1 {
+            let _ = write!(
+                s,
+                r#"<polyline fill="none" stroke="{color}" stroke-width="1.3" points="{}"/>"#,
+                line.join(" ")
+            );
+        }
+        let _ = write!(
+            s,
+            r#"<text x="{lx}" y="{ly}" fill="{color}">{}</text>"#,
+            escape(name),
+            lx = w + 10.0,
+            ly = 14.0 + 16.0 * i as f64
+        );
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
 fn escape(t: &str) -> String {
     t.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;")
 }
@@ -94,5 +162,19 @@ mod tests {
         assert_eq!(svg.matches("<polyline").count(), 1);
         assert_eq!(svg.matches("<path").count(), 2);
         assert!(svg.contains("a &lt; b") && svg.ends_with("</svg>\n"));
+    }
+
+    #[test]
+    fn a_time_series_has_one_line_and_one_legend_entry_per_series() {
+        let svg = time_series(
+            "e",
+            "iterations",
+            &[
+                ("x".into(), vec![(0.0, 1.0), (1.0, 0.5), (2.0, f64::NAN)]),
+                ("y".into(), vec![(0.0, -1.0), (2.0, 0.0)]),
+            ],
+        );
+        assert_eq!(svg.matches("<polyline").count(), 2);
+        assert!(svg.contains(">x</text>") && svg.contains(">y</text>") && !svg.contains("NaN"));
     }
 }
