@@ -11,7 +11,10 @@ use servod_clients::scenario::Scenario;
 static N: AtomicU32 = AtomicU32::new(0);
 
 fn cell(dir: &std::path::Path) -> (Scenario, Cell, Monitor) {
-    let scenario = Scenario::default_demo();
+    cell_for(dir, Scenario::default_demo())
+}
+
+fn cell_for(dir: &std::path::Path, scenario: Scenario) -> (Scenario, Cell, Monitor) {
     let prefix = format!("chain-test/{}/{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst));
     let cell = Cell::new(&scenario, dir, &prefix).unwrap();
     let monitor = Monitor::new(&cell.services, scenario.target.len()).unwrap();
@@ -59,6 +62,22 @@ fn the_chain_converges_from_the_default_scenario_to_within_half_a_pixel() {
     eprintln!("converged to 0.5 px in {t:?}");
     let st = m.last_status.unwrap();
     assert_eq!(st.rt_heap_allocations, 0);
+    let exits = cell.stop_all();
+    assert!(exits.iter().all(|e| e.is_some_and(|e| e.success())), "{exits:?}");
+}
+
+/// The paper's non-planar target through the whole chain: twelve marks on three planes,
+/// the Table I displacement, coarse calibration, 0.2 px tracker noise.
+#[test]
+fn the_chain_converges_on_the_twelve_mark_non_planar_target() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, mut cell, mut m) = cell_for(dir.path(), Scenario::twelve_marks_table_i());
+    assert!(s.plane_points.is_some() && s.noise_px > 0.0);
+    start_all(&mut cell);
+    let t = converge(&mut m, &s, 0.5, Duration::from_secs(90))
+        .unwrap_or_else(|| panic!("no convergence; servod log:\n{}", cell.log(Role::Servod, 1)));
+    eprintln!("twelve marks: converged to 0.5 px in {t:?}");
+    assert_eq!(m.last_status.unwrap().rt_heap_allocations, 0);
     let exits = cell.stop_all();
     assert!(exits.iter().all(|e| e.is_some_and(|e| e.success())), "{exits:?}");
 }

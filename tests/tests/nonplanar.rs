@@ -331,3 +331,99 @@ fn the_first_frame_at_the_table_i_pose_is_estimated_within_the_noise() {
 fn with_pixel_noise_the_closed_loop_on_twelve_marks_converges_to_within_the_noise() {
     twelve_mark_loop(0.2, 1.0);
 }
+
+/// `servod replay` end to end on the twelve-mark target: frames rendered along a path from
+/// the Table I pose to the goal (exact intrinsics, no noise) are replayed through the
+/// binary; every command's rotation must be ω = −λ θu with θu of the true relative pose
+/// (the 2½D law's eq. 23, second row), which only holds if π's homography was right.
+#[test]
+fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
+    use servod_clients::scenario::Scenario;
+    use servod_clients::study::{variant, Calibration};
+    let s = variant(&Scenario::twelve_marks_table_i(), Calibration::Exact, 0);
+    let lambda = 0.3;
+    let text = s
+        .servod_config_with_law(
+            ("replay/f", "replay/c", "replay/s"),
+            &format!("(gain: Constant({lambda:?}), visibility: None, converged_tolerance: 1e-12)"),
+        )
+        .unwrap()
+        .replace(
+            "max_linear: 0.25, max_angular: 0.8",
+            "max_linear: 100.0, max_angular: 100.0",
+        )
+        .replace("max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)", "");
+    let dir = tempfile::tempdir().unwrap();
+    let cfg_path = dir.path().join("twelve.ron");
+    std::fs::write(&cfg_path, &text).unwrap();
+    let (start, goal) = (s.initial.pose(), s.desired.pose());
+    let mut cam = s.true_camera(0);
+    cam.imperfections = Imperfections::NONE;
+    let mut csv = String::from("seq,stamp_ns");
+    for i in 0..12 {
+        csv.push_str(&format!(",u{i},v{i}"));
+    }
+    csv.push('\n');
+    let mut truths = Vec::new();
+    for k in 0..50u64 {
+        let a = k as f64 / 49.0;
+        let pose = start.lerp_slerp(&goal, a);
+        // The straight path lets a mark or two leave the view on the way: written as nan.
+        let px = cam.render(&pose, &s.world());
+        csv.push_str(&format!("{},{}", k + 1, 1_000_000_000 + k * 40_000_000));
+        for i in 0..12 {
+            if px.is_valid(i) {
+                csv.push_str(&format!(",{:?},{:?}", px.xy[i].x, px.xy[i].y));
+            } else {
+                csv.push_str(",nan,nan");
+            }
+        }
+        csv.push('\n');
+        // x = R x* + t: R of current ← desired; the law's θu is that of Rᵀ.
+        let r = (pose.inverse() * goal).rotation.to_rotation_matrix().into_inner();
+        truths.push(servod::core::rotation::theta_u(&r.transpose()));
+    }
+    let frames = dir.path().join("frames.csv");
+    std::fs::write(&frames, csv).unwrap();
+    let out = std::process::Command::new(servod_clients::cell::binary("servod"))
+        .args([
+            "replay",
+            "--config",
+            cfg_path.to_str().unwrap(),
+            "--frames",
+            frames.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8(out.stdout).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("{name} in {header:?}"))
+    };
+    let (wx, wy, wz, st) = (col("wx"), col("wy"), col("wz"), col("status"));
+    let mut checked = 0;
+    for (k, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        if f[st] != "ok" {
+            continue; // a frame servod could not use (a plane point out of view): screw held
+        }
+        let w = Vector3::new(
+            f[wx].parse().unwrap(),
+            f[wy].parse().unwrap(),
+            f[wz].parse::<f64>().unwrap(),
+        );
+        let want = -lambda * truths[k];
+        assert!(
+            (w - want).norm() <= 1e-7 * (1.0 + want.norm()),
+            "frame {k}: ω {w:?} vs {want:?}"
+        );
+        checked += 1;
+    }
+    eprintln!("replay: {checked} of 50 commands checked against the true rotation");
+    assert!(checked >= 40, "only {checked} frames usable");
+}
