@@ -34,7 +34,8 @@ pub struct LawChoice {
     pub scheme: Scheme,
     /// λ.
     pub gain: GainChoice,
-    /// D of eq. (52) on (2½D only), image bounds from the image size, m = n = 1.
+    /// D of eq. (52) on (2½D only): image bounds from the image size, servod's default shape
+    /// m = 1, n = 2 (see the README for m = n = 1).
     pub visibility: bool,
 }
 
@@ -130,7 +131,7 @@ impl LawChoice {
             }
         };
         let vis = if self.visibility {
-            "Some((m: 1.0, n: 1.0))"
+            "Some((m: 1.0, n: 2.0))"
         } else {
             "None"
         };
@@ -153,8 +154,8 @@ impl Default for SimOptions {
     fn default() -> Self {
         SimOptions {
             converged_px: 0.5,
-            max_time_s: 300.0,
-            stall_window_s: 20.0,
+            max_time_s: 900.0,
+            stall_window_s: 60.0,
         }
     }
 }
@@ -409,10 +410,12 @@ impl Calibration {
 }
 
 /// The `k`-th perturbation of `base` for a calibration: the error *sizes* are the paper's,
-/// their *directions* vary (all sign patterns in turn for the per-axis errors, random
-/// directions for "within"), and so does the reference point (among the plane points of a
-/// non-planar target, among all points of a planar one). Variant 0 of `Exact` is `base`
-/// with Â = A and no hand-eye error.
+/// their *directions* vary, and so does the reference point (among the plane points of a
+/// non-planar target, among all points of a planar one). Per-axis errors go through all
+/// sign patterns (hand-eye: 64, translation signs from k, rotation signs from k / 8;
+/// intrinsics under `Bad`: 16, from 7k mod 16); "within" errors get random directions and
+/// sizes. Variant 0 is the pattern with every sign positive and, for `Coarse`, `base` itself,
+/// so that the shipped scenario files are the variants 0.
 pub fn variant(base: &Scenario, calibration: Calibration, k: usize) -> Scenario {
     let mut s = base.clone();
     let mut rng = StdRng::seed_from_u64(0x5eed ^ (k as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
@@ -422,10 +425,7 @@ pub fn variant(base: &Scenario, calibration: Calibration, k: usize) -> Scenario 
     };
     let start = refs.iter().position(|&r| r == base.reference_point).unwrap_or(0);
     s.reference_point = refs[(start + k) % refs.len()];
-    let signs = |bits: usize| {
-        let b = |i: usize| if bits >> i & 1 == 0 { 1.0 } else { -1.0 };
-        (b(0), b(1), b(2))
-    };
+    let sign = |bits: usize, i: usize| if bits >> i & 1 == 0 { 1.0 } else { -1.0 };
     let random_unit = |rng: &mut StdRng| loop {
         let v = Vector3::new(
             rng.random_range(-1.0..1.0),
@@ -436,13 +436,11 @@ pub fn variant(base: &Scenario, calibration: Calibration, k: usize) -> Scenario 
             return v.normalize();
         }
     };
-    let per_axis = |k: usize, metres: f64, degrees: f64| {
-        // 64 sign patterns: translation signs from k, rotation signs from k / 8.
-        let (a, b, c) = signs(k % 8);
-        let (d, e, f) = signs((k / 8) % 8);
+    let per_axis = |metres: f64, degrees: f64| {
+        let (a, b) = (k % 8, (k / 8) % 8);
         Offset {
-            translation: (a * metres, b * metres, c * metres),
-            rotation_deg: (d * degrees, e * degrees, f * degrees),
+            translation: (sign(a, 0) * metres, sign(a, 1) * metres, sign(a, 2) * metres),
+            rotation_deg: (sign(b, 0) * degrees, sign(b, 1) * degrees, sign(b, 2) * degrees),
         }
     };
     match calibration {
@@ -450,6 +448,7 @@ pub fn variant(base: &Scenario, calibration: Calibration, k: usize) -> Scenario 
             s.servod_camera = CameraSpec { ..base.camera };
             s.hand_eye_error = Offset::default();
         }
+        Calibration::Coarse if k == 0 => {}
         Calibration::Coarse => {
             let t = random_unit(&mut rng) * rng.random_range(0.0..0.01);
             let r = random_unit(&mut rng) * rng.random_range(0.0..5.0);
@@ -459,16 +458,18 @@ pub fn variant(base: &Scenario, calibration: Calibration, k: usize) -> Scenario 
             };
         }
         Calibration::Bad => {
-            let mut factor = || if rng.random::<bool>() { 1.2 } else { 0.8 };
+            // 20 % on each intrinsic parameter, on top of the coarse Â of `base`.
+            let bits = (7 * k) % 16;
+            let f = |i: usize| 1.0 + 0.2 * sign(bits, i);
             let c = &mut s.servod_camera;
-            c.fx *= factor();
-            c.fy *= factor();
-            c.cx *= factor();
-            c.cy *= factor();
-            s.hand_eye_error = per_axis(k, 0.05, 5.0);
+            c.fx *= f(0);
+            c.fy *= f(1);
+            c.cx *= f(2);
+            c.cy *= f(3);
+            s.hand_eye_error = per_axis(0.05, 5.0);
         }
         Calibration::SectionVii => {
-            s.hand_eye_error = per_axis(k, 0.2, 20.0);
+            s.hand_eye_error = per_axis(0.2, 20.0);
         }
     }
     s
@@ -504,55 +505,129 @@ impl StudyRow {
     }
 }
 
-/// Runs every law over `variants` perturbations of `base` for a calibration.
+/// Runs every law over `variants` perturbations of `base` for a calibration, on `jobs`
+/// threads (one law per task).
 pub fn study(
     base: &Scenario,
     calibration: Calibration,
     laws: &[LawChoice],
     variants: usize,
     opts: &SimOptions,
+    jobs: usize,
 ) -> anyhow::Result<Vec<StudyRow>> {
     let scenarios: Vec<Scenario> = (0..variants).map(|k| variant(base, calibration, k)).collect();
-    let mut rows = Vec::new();
-    for law in laws {
-        let mut row = StudyRow {
-            law: *law,
-            calibration,
-            runs: 0,
-            converged: 0,
-            median_iterations: None,
-            left_image: 0,
-            stalled: (0, 0),
-            other: 0,
-            first_failure: None,
-        };
-        let mut iterations = Vec::new();
-        for (k, s) in scenarios.iter().enumerate() {
-            let r = run(s, law, opts, k as u64)?;
-            row.runs += 1;
-            match r.outcome {
-                Outcome::Converged { iterations: n } => {
-                    row.converged += 1;
-                    iterations.push(n);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let rows: std::sync::Mutex<Vec<Option<anyhow::Result<StudyRow>>>> =
+        std::sync::Mutex::new((0..laws.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.clamp(1, laws.len().max(1)) {
+            scope.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if i >= laws.len() {
+                    break;
                 }
-                Outcome::LeftImage { .. } => row.left_image += 1,
-                Outcome::Stalled { min_d, .. } => {
-                    row.stalled.0 += 1;
-                    if min_d < 0.05 {
-                        row.stalled.1 += 1;
-                    }
-                }
-                Outcome::ControllerFailed { .. } | Outcome::TimedOut { .. } => row.other += 1,
-            }
-            if !r.outcome.converged() && row.first_failure.is_none() {
-                row.first_failure = Some(format!("variant {k}: {}", r.outcome.describe()));
-            }
+                let row = study_one(&scenarios, calibration, &laws[i], opts);
+                rows.lock().expect("no worker panics while holding the lock")[i] = Some(row);
+            });
         }
-        iterations.sort_unstable();
-        row.median_iterations = iterations.get(iterations.len() / 2).copied();
-        rows.push(row);
+    });
+    rows.into_inner()
+        .expect("workers joined")
+        .into_iter()
+        .map(|r| r.expect("every law ran"))
+        .collect()
+}
+
+fn study_one(
+    scenarios: &[Scenario],
+    calibration: Calibration,
+    law: &LawChoice,
+    opts: &SimOptions,
+) -> anyhow::Result<StudyRow> {
+    let mut row = StudyRow {
+        law: *law,
+        calibration,
+        runs: 0,
+        converged: 0,
+        median_iterations: None,
+        left_image: 0,
+        stalled: (0, 0),
+        other: 0,
+        first_failure: None,
+    };
+    let mut iterations = Vec::new();
+    for (k, s) in scenarios.iter().enumerate() {
+        let r = run(s, law, opts, k as u64)?;
+        row.runs += 1;
+        match r.outcome {
+            Outcome::Converged { iterations: n } => {
+                row.converged += 1;
+                iterations.push(n);
+            }
+            Outcome::LeftImage { .. } => row.left_image += 1,
+            Outcome::Stalled { min_d, .. } => {
+                row.stalled.0 += 1;
+                if min_d < 0.05 {
+                    row.stalled.1 += 1;
+                }
+            }
+            Outcome::ControllerFailed { .. } | Outcome::TimedOut { .. } => row.other += 1,
+        }
+        if !r.outcome.converged() && row.first_failure.is_none() {
+            row.first_failure = Some(format!("variant {k}: {}", r.outcome.describe()));
+        }
     }
-    Ok(rows)
+    iterations.sort_unstable();
+    row.median_iterations = iterations.get(iterations.len() / 2).copied();
+    Ok(row)
+}
+
+/// The scenario files shipped with servo-sim (`clients/scenarios/`), by name.
+pub const BUILTIN_SCENARIOS: [(&str, &str); 4] = [
+    ("table-i-exact", include_str!("../scenarios/table_i_exact.ron")),
+    ("table-i-coarse", include_str!("../scenarios/table_i_coarse.ron")),
+    ("table-i-bad", include_str!("../scenarios/table_i_bad.ron")),
+    ("section-vii", include_str!("../scenarios/section_vii.ron")),
+];
+
+/// A built-in scenario by name, or a scenario file.
+pub fn load_scenario(name_or_path: &str) -> anyhow::Result<Scenario> {
+    match BUILTIN_SCENARIOS.iter().find(|(n, _)| *n == name_or_path) {
+        Some((n, text)) => ron::from_str(text).map_err(|e| anyhow::anyhow!("built-in scenario {n}: {e}")),
+        None => Scenario::load(std::path::Path::new(name_or_path)),
+    }
+}
+
+/// The study servo-sim runs by default: Section VI's three calibrations on Table I, and
+/// Section VII's hand-eye errors on its planar target.
+pub const DEFAULT_PLAN: [(&str, Calibration); 4] = [
+    ("table-i-coarse", Calibration::Exact),
+    ("table-i-coarse", Calibration::Coarse),
+    ("table-i-coarse", Calibration::Bad),
+    ("section-vii", Calibration::SectionVii),
+];
+
+/// The study as CSV.
+pub fn csv(rows: &[StudyRow]) -> String {
+    let mut t = String::from(
+        "law,calibration,runs,converged,success_rate,median_iterations,left_image,stalled,stalled_d_near_zero,other\n",
+    );
+    for r in rows {
+        t.push_str(&format!(
+            "\"{}\",{},{},{},{:.4},{},{},{},{},{}\n",
+            r.law.label(),
+            r.calibration.name(),
+            r.runs,
+            r.converged,
+            r.success_rate(),
+            r.median_iterations.map_or(String::new(), |n| n.to_string()),
+            r.left_image,
+            r.stalled.0,
+            r.stalled.1,
+            r.other
+        ));
+    }
+    t
 }
 
 /// The study as a Markdown table.
@@ -613,10 +688,16 @@ mod tests {
             seen.insert(format!("{o:?}"));
         }
         assert_eq!(seen.len(), 64);
-        let b = variant(&base, Calibration::Bad, 3);
-        for (got, nominal) in [(b.servod_camera.fx, 800.0), (b.servod_camera.cx, 320.0)] {
-            assert!(((got / nominal) - 1.0).abs() - 0.2 < 1e-12);
+        let mut patterns = std::collections::HashSet::new();
+        for k in 0..16 {
+            let b = variant(&base, Calibration::Bad, k).servod_camera;
+            for (got, nominal) in [(b.fx, 800.0), (b.fy, 800.0), (b.cx, 320.0), (b.cy, 240.0)] {
+                assert!(((got / nominal - 1.0).abs() - 0.2).abs() < 1e-12, "{got} vs {nominal}");
+            }
+            patterns.insert(format!("{b:?}"));
         }
+        assert_eq!(patterns.len(), 16);
+        assert_eq!(variant(&base, Calibration::Coarse, 0), base);
     }
 
     #[test]

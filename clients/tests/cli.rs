@@ -77,3 +77,67 @@ fn servoctl_teach_writes_the_current_frame_into_the_configuration() {
     assert!(dir.path().join("servod.ron.bak").exists());
     assert!(text.contains("reference_point: 0"), "the rest of the file is kept");
 }
+
+#[test]
+fn servo_sim_run_writes_the_papers_plots_and_study_writes_its_table() {
+    let dir = tempfile::tempdir().unwrap();
+    let sim = env!("CARGO_BIN_EXE_servo-sim");
+    let o = Command::new(sim)
+        .args([
+            "run",
+            "--scenario",
+            "section-vii",
+            "--visibility",
+            "--adaptive",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("2½D, λ adaptive, D on section-vii"), "{text}");
+    for f in ["image", "e", "screw", "gains"] {
+        let svg = std::fs::read_to_string(dir.path().join(format!("2.5d-adaptive-d-{f}.svg"))).unwrap();
+        assert!(svg.starts_with("<svg") && svg.ends_with("</svg>\n"), "{f}");
+    }
+    let trace = std::fs::read_to_string(dir.path().join("2.5d-adaptive-d-trace.csv")).unwrap();
+    assert!(trace.lines().count() > 10 && trace.starts_with("iteration,t,e0"));
+    // Exit status: 0 when the run converged, 1 when it did not (2D with L(s*,Z*) on Table I).
+    let o = Command::new(sim)
+        .args(["run", "--law", "2d-desired", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("left the image"));
+
+    let o = Command::new(sim)
+        .args(["study", "--case", "table-i-coarse:coarse", "--variants", "2", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let md = std::fs::read_to_string(dir.path().join("study.md")).unwrap();
+    assert_eq!(md.lines().count(), 2 + 7, "{md}");
+    let csv = std::fs::read_to_string(dir.path().join("study.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 7);
+
+    // Bad input: a precise error, no panic.
+    let o = Command::new(sim)
+        .args(["study", "--case", "table-i-coarse:awful"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("calibration is exact, coarse, bad or section-vii"));
+    let o = Command::new(sim)
+        .args(["run", "--scenario", "/nonexistent.ron"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent.ron"));
+    let o = Command::new(sim)
+        .args(["run", "--law", "3d", "--visibility"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("2½D law only"));
+}

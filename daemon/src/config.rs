@@ -84,12 +84,19 @@ struct RawVisibility {
     depth_bounds: Option<(f64, f64)>,
     #[serde(default = "one")]
     m: f64,
-    #[serde(default = "one")]
+    #[serde(default = "two")]
     n: f64,
 }
 
 fn one() -> f64 {
     1.0
+}
+
+/// n of eq. (54) by default: with n = 1 the gains fall so early that D stalls the servo
+/// even with exact calibration (servo-sim's study: 31 % success on Table I against 100 %
+/// with n = 2).
+fn two() -> f64 {
+    2.0
 }
 
 /// Which law the daemon runs (an extension of DESIGN.md's `law` section).
