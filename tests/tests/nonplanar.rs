@@ -427,3 +427,46 @@ fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
     eprintln!("replay: {checked} of 50 commands checked against the true rotation");
     assert!(checked >= 40, "only {checked} frames usable");
 }
+
+/// 2D servoing with L(s, Ẑ) on a non-planar target uses every point's own depth, which the
+/// learned parallax gives (Z*ᵢ = d*/(n*ᵀm*ᵢ + βᵢ), Zᵢ/Z*ᵢ = (H m*ᵢ + βᵢ t/d*)_z): with d̂* = d*
+/// the screw is −λ L⁺(s − s*) with the scene's true depths.
+#[test]
+fn the_current_interaction_matrix_of_a_non_planar_target_uses_the_true_depths() {
+    let mut checked = 0;
+    for seed in 0..200 {
+        let s = random_scene_with_relief(seed, 12, 0.08);
+        if s.t_over_d.norm() * s.d_star < 0.1 {
+            continue; // needs parallax to learn β from this one frame
+        }
+        let lambda = 0.5;
+        let mut ctl = Controller::new(nonplanar_config(&s, "scheme: ImageBasedCurrent,").controller);
+        let Ok(out) = ctl.step(&s.current_px) else { continue };
+        if !out.plane.is_some_and(|p| p.learned) {
+            continue;
+        }
+        // Independent: L stacked from eq. 1 with the true depths, pseudo-inverse by SVD.
+        let mut l = nalgebra::DMatrix::<f64>::zeros(24, 6);
+        let mut err = nalgebra::DVector::<f64>::zeros(24);
+        for i in 0..12 {
+            let (m, ms) = (s.m(i), s.m_star(i));
+            let z = s.depths(i).0;
+            let (x, y) = (m.x, m.y);
+            let rows = [
+                [-1.0 / z, 0.0, x / z, x * y, -(1.0 + x * x), y],
+                [0.0, -1.0 / z, y / z, 1.0 + y * y, -x * y, -x],
+            ];
+            for c in 0..6 {
+                l[(2 * i, c)] = rows[0][c];
+                l[(2 * i + 1, c)] = rows[1][c];
+            }
+            err[2 * i] = m.x - ms.x;
+            err[2 * i + 1] = m.y - ms.y;
+        }
+        let want = -lambda * l.pseudo_inverse(1e-12).unwrap() * err;
+        let rel = (out.screw - nalgebra::Vector6::from_column_slice(want.as_slice())).norm() / want.norm();
+        assert!(rel < 1e-7, "seed {seed}: relative error {rel:e}");
+        checked += 1;
+    }
+    assert!(checked > 50, "only {checked} scenes checked");
+}

@@ -138,9 +138,11 @@ fn under_coarse_calibration_two_and_a_half_d_succeeds_more_often_than_3d_and_2d(
 }
 
 /// Section VI-2: bad calibration. The paper's 2½D run converges; over the study's 64 error
-/// patterns it converges in a minority of runs, but still more often than 3D and 2D servoing.
+/// patterns it converges in a minority of runs, more often than 3D servoing and 2D servoing
+/// with L(s*, Z*). Not claimed by the paper and measured here: 2D servoing with the current
+/// L and the depths 2½D reconstructs does better than both (printed, not asserted).
 #[test]
-fn under_bad_calibration_two_and_a_half_d_still_does_better_than_3d_and_2d() {
+fn under_bad_calibration_two_and_a_half_d_does_better_than_3d_and_2d_with_the_desired_l() {
     let base = load_scenario("table-i-coarse").unwrap();
     let laws = [
         law(Scheme::TwoAndAHalfD),
@@ -151,11 +153,11 @@ fn under_bad_calibration_two_and_a_half_d_still_does_better_than_3d_and_2d() {
     let rows = study(&base, Calibration::Bad, &laws, 64, &SimOptions::default(), 2).unwrap();
     let rates: Vec<f64> = laws.iter().map(|l| rate(&rows, l)).collect();
     eprintln!(
-        "bad, 64 variants: 2½D {:.2}, 3D {:.2}, 2D {:.2} / {:.2}",
+        "bad, 64 variants: 2½D {:.2}, 3D {:.2}, 2D L(s*,Z*) {:.2}, 2D L(s,Ẑ) {:.2}",
         rates[0], rates[1], rates[2], rates[3]
     );
-    // Measured 0.39, 0.31, 0.00, 0.11.
-    assert!(rates[1..].iter().all(|&r| rates[0] > r), "{rates:?}");
+    // Measured 0.39, 0.31, 0.00, 0.75.
+    assert!(rates[0] > rates[1] && rates[0] > rates[2], "{rates:?}");
 }
 
 /// Section VII: with 20 cm and 20° hand-eye errors, D keeps the target in view and raises

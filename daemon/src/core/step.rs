@@ -242,8 +242,17 @@ impl Controller {
                 let normal = s.r * s.n_star;
                 let mut depth = [0.0; MAX_POINTS];
                 for i in current.valid_indices() {
-                    // Ẑᵢ = ρ₁ᵢ d̂* with ρ₁ᵢ = r / nᵀmᵢ (eq. 8 applied to point i).
-                    depth[i] = selected.r / normal.dot(&current.homogeneous(i)) * cfg.d_hat_star;
+                    depth[i] = match self.structure.beta(i).filter(|_| plane.is_some()) {
+                        // Off π (non-planar target, β learned): Z*ᵢ = d̂*/(n*ᵀm*ᵢ + βᵢ) from the
+                        // definition of β, and Zᵢ/Z*ᵢ = (H m*ᵢ + βᵢ t/d*)_z from m ∝ H m* + β t/d*.
+                        Some(beta) => {
+                            let ms = self.desired_norm.homogeneous(i);
+                            let z_star = cfg.d_hat_star / (s.n_star.dot(&ms) + beta);
+                            z_star * (cands.h * ms + s.t_over_d * beta).z
+                        }
+                        // Ẑᵢ = ρ₁ᵢ d̂* with ρ₁ᵢ = r / nᵀmᵢ (eq. 8 applied to point i).
+                        None => selected.r / normal.dot(&current.homogeneous(i)) * cfg.d_hat_star,
+                    };
                 }
                 image_based(current, &self.desired_norm, interaction, &depth, cfg.d_hat_star, lambda)
                     .ok_or(StepError::NonFiniteOutput)?
