@@ -496,6 +496,8 @@ pub struct StudyRow {
     pub other: usize,
     /// The first failure, described (which point left the image and when, or the stall).
     pub first_failure: Option<String>,
+    /// Every run's outcome, by variant.
+    pub outcomes: Vec<Outcome>,
 }
 
 impl StudyRow {
@@ -554,6 +556,7 @@ fn study_one(
         stalled: (0, 0),
         other: 0,
         first_failure: None,
+        outcomes: Vec::with_capacity(scenarios.len()),
     };
     let mut iterations = Vec::new();
     for (k, s) in scenarios.iter().enumerate() {
@@ -576,6 +579,7 @@ fn study_one(
         if !r.outcome.converged() && row.first_failure.is_none() {
             row.first_failure = Some(format!("variant {k}: {}", r.outcome.describe()));
         }
+        row.outcomes.push(r.outcome);
     }
     iterations.sort_unstable();
     row.median_iterations = iterations.get(iterations.len() / 2).copied();
@@ -606,6 +610,23 @@ pub const DEFAULT_PLAN: [(&str, Calibration); 4] = [
     ("table-i-coarse", Calibration::Bad),
     ("section-vii", Calibration::SectionVii),
 ];
+
+/// Every run of the study as CSV: law, calibration, variant, outcome.
+pub fn runs_csv(rows: &[StudyRow]) -> String {
+    let mut t = String::from("law,calibration,variant,converged,outcome\n");
+    for r in rows {
+        for (k, o) in r.outcomes.iter().enumerate() {
+            t.push_str(&format!(
+                "\"{}\",{},{k},{},\"{}\"\n",
+                r.law.label(),
+                r.calibration.name(),
+                o.converged(),
+                o.describe()
+            ));
+        }
+    }
+    t
+}
 
 /// The study as CSV.
 pub fn csv(rows: &[StudyRow]) -> String {

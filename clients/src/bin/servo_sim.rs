@@ -103,9 +103,16 @@ enum Command {
         /// Worker threads.
         #[arg(long, default_value_t = 2)]
         jobs: usize,
-        /// Writes study.md and study.csv here.
+        /// Writes study.md, study.csv and runs.csv (every run's outcome) here.
         #[arg(long)]
         out: Option<PathBuf>,
+    },
+    /// The paper's figures for the shipped scenarios (3D and 2D on Table I as Fig. 11, 2½D
+    /// under coarse and bad calibration as Figs. 12-14, D in Section VII as Fig. 17).
+    Figures {
+        /// Output directory (one sub-directory per figure).
+        #[arg(long, default_value = "servo-sim-figures")]
+        out: PathBuf,
     },
     /// Lists the built-in scenarios.
     Scenarios,
@@ -239,6 +246,66 @@ fn main() -> anyhow::Result<()> {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
     match Cli::parse().command {
+        Command::Figures { out } => {
+            let two_half = LawChoice::new(Scheme::TwoAndAHalfD);
+            let figures = [
+                ("fig11a-3d", "table-i-coarse", LawChoice::new(Scheme::PositionBased)),
+                ("fig11b-2d", "table-i-coarse", LawChoice::new(Scheme::ImageBasedDesired)),
+                ("fig12-coarse", "table-i-coarse", two_half),
+                ("fig13-bad", "table-i-bad", two_half),
+                (
+                    "fig14-bad-adaptive",
+                    "table-i-bad",
+                    LawChoice {
+                        gain: ADAPTIVE,
+                        ..two_half
+                    },
+                ),
+                (
+                    "fig17-section-vii-d",
+                    "section-vii",
+                    LawChoice {
+                        visibility: true,
+                        ..two_half
+                    },
+                ),
+                ("section-vii-without-d", "section-vii", two_half),
+            ];
+            for (name, scenario, law) in figures {
+                let s = study::load_scenario(scenario)?;
+                let run = study::run(&s, &law, &SimOptions::default(), 0)?;
+                let dir = out.join(name);
+                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                plots(&s, &law, &run, &dir)?;
+                println!("{name:22} {} on {scenario}: {}", law.label(), run.outcome.describe());
+            }
+            // Fig. 17's point: an error pattern where D = I loses the target and D converges.
+            let vii = study::load_scenario("section-vii")?;
+            let with_d = LawChoice {
+                visibility: true,
+                ..two_half
+            };
+            for k in 0..64 {
+                let s = study::variant(&vii, Calibration::SectionVii, k);
+                let (a, b) = (
+                    study::run(&s, &two_half, &SimOptions::default(), 0)?,
+                    study::run(&s, &with_d, &SimOptions::default(), 0)?,
+                );
+                if b.outcome.converged() && matches!(a.outcome, study::Outcome::LeftImage { .. }) {
+                    for (name, law, run) in [("fig17-variant-d", with_d, b), ("fig17-variant-without-d", two_half, a)] {
+                        let dir = out.join(name);
+                        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                        plots(&s, &law, &run, &dir)?;
+                        println!(
+                            "{name:22} {} on section-vii variant {k}: {}",
+                            law.label(),
+                            run.outcome.describe()
+                        );
+                    }
+                    break;
+                }
+            }
+        }
         Command::Scenarios => {
             for (name, text) in BUILTIN_SCENARIOS {
                 let s: servod_clients::scenario::Scenario = ron::from_str(text)?;
@@ -316,6 +383,7 @@ fn main() -> anyhow::Result<()> {
                 std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
                 write(&dir.join("study.md"), &table)?;
                 write(&dir.join("study.csv"), &study::csv(&rows))?;
+                write(&dir.join("runs.csv"), &study::runs_csv(&rows))?;
             }
         }
     }
