@@ -115,29 +115,23 @@ fn without_translation_the_low_parallax_fallback_gives_the_exact_rotation() {
 
 #[test]
 fn fewer_than_eight_points_with_parallax_are_refused() {
-    let mut s = random_scene_with_relief(3, 12, 0.08);
-    s.current_px.valid &= 0b111_1111; // 7 points
-    let r = estimate_plane(
-        &s.desired_px,
-        &s.current_px,
-        [0, 1, 2],
-        &s.intrinsics,
-        1e-6,
-        &Default::default(),
-        &mut { Structure::UNKNOWN },
-    );
-    assert_eq!(r.unwrap_err(), PlaneError::TooFewPoints);
-    s.current_px.valid = 0xfff & !0b10; // a plane point missing
-    let r = estimate_plane(
-        &s.desired_px,
-        &s.current_px,
-        [0, 1, 2],
-        &s.intrinsics,
-        1e-6,
-        &Default::default(),
-        &mut { Structure::UNKNOWN },
-    );
-    assert_eq!(r.unwrap_err(), PlaneError::TooFewPoints);
+    let s = random_scene_with_relief(3, 12, 0.08);
+    let estimate = |valid: u64| {
+        let mut current = s.current_px;
+        current.valid = valid;
+        let mut structure = Structure::UNKNOWN;
+        estimate_plane(
+            &s.desired_px,
+            &current,
+            [0, 1, 2],
+            &s.intrinsics,
+            1e-6,
+            &Default::default(),
+            &mut structure,
+        )
+    };
+    assert_eq!(estimate(0b111_1111).unwrap_err(), PlaneError::TooFewPoints); // 7 points
+    assert_eq!(estimate(0xfff & !0b10).unwrap_err(), PlaneError::TooFewPoints); // a plane point missing
 }
 
 /// Twelve marks on three parallel planes 4 cm apart (the paper's target is twelve marks on
@@ -159,6 +153,22 @@ fn the_closed_loop_converges_on_twelve_marks_on_three_planes_from_the_table_i_di
     twelve_mark_loop(0.0, 1e-6);
 }
 
+/// The desired pose 0.6 m in front of the twelve marks, the Table I start, and the
+/// displacement between them. Table I: uθ = (28.1, −33.8, 96.1)°, t/‖t‖ = (−0.11, 0.99, 0.10)
+/// for x = R x* + t; ‖t‖ is not given: with this target and camera, 0.4 m is the smallest of
+/// 0.05…0.5 m that keeps all twelve marks in view at the start (explore_table_i_start).
+fn table_i_poses() -> (Isometry3<f64>, Isometry3<f64>, Isometry3<f64>) {
+    let desired_pose = look_at(Point3::new(0.0, 0.0, -0.6), Point3::origin(), Vector3::y());
+    let tu = Vector3::new(28.1f64, -33.8, 96.1).map(f64::to_radians);
+    let t = Vector3::new(-0.11, 0.99, 0.10).normalize() * 0.4;
+    let current_from_desired = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(tu));
+    (
+        desired_pose,
+        desired_pose * current_from_desired.inverse(),
+        current_from_desired,
+    )
+}
+
 fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
     let k = Intrinsics {
         fx: 800.0,
@@ -168,14 +178,7 @@ fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
         cy: 245.0,
     };
     let world = twelve_marks();
-    let desired_pose = look_at(Point3::new(0.0, 0.0, -0.6), Point3::origin(), Vector3::y());
-    // Table I: uθ = (28.1, −33.8, 96.1)°, t/‖t‖ = (−0.11, 0.99, 0.10) for x = R x* + t;
-    // ‖t‖ is not given: with this target and camera, 0.4 m is the smallest of 0.05…0.5 m
-    // that keeps all twelve marks in view at the start (explore_table_i_start).
-    let tu = Vector3::new(28.1f64, -33.8, 96.1).map(f64::to_radians);
-    let t = Vector3::new(-0.11, 0.99, 0.10).normalize() * 0.4;
-    let current_from_desired = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(tu));
-    let start = desired_pose * current_from_desired.inverse();
+    let (desired_pose, start, _) = table_i_poses();
     let mut cam = Camera::new(k, SIZE, Imperfections::NONE, 1);
     let desired_px = cam.render(&desired_pose, &world);
     let exact = cam.clone();
@@ -289,11 +292,7 @@ fn the_first_frame_at_the_table_i_pose_is_estimated_within_the_noise() {
         cy: 247.0,
     };
     let world = twelve_marks();
-    let desired_pose = look_at(Point3::new(0.0, 0.0, -0.6), Point3::origin(), Vector3::y());
-    let tu = Vector3::new(28.1f64, -33.8, 96.1).map(f64::to_radians);
-    let t = Vector3::new(-0.11, 0.99, 0.10).normalize() * 0.4;
-    let current_from_desired = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(tu));
-    let start = desired_pose * current_from_desired.inverse();
+    let (desired_pose, start, current_from_desired) = table_i_poses();
     let truth = current_from_desired.rotation.to_rotation_matrix().into_inner();
     let desired_px = Camera::new(k, SIZE, Imperfections::NONE, 0).render(&desired_pose, &world);
     let text = config_ron(&desired_px, &k, 0.6, "Constant(0.1)", "").replace(
