@@ -37,6 +37,8 @@ pub struct LawChoice {
     /// D of eq. (52) on (2½D only): image bounds from the image size, servod's default shape
     /// m = 1, n = 2 (see the README for m = n = 1).
     pub visibility: bool,
+    /// With D: servod's reference-point switch when D holds the law near zero (an extension).
+    pub switch_reference: bool,
 }
 
 /// The default constant λ: slow, as in the paper's first experiments.
@@ -51,6 +53,7 @@ impl LawChoice {
             scheme,
             gain: GainChoice::Constant(LAMBDA),
             visibility: false,
+            switch_reference: false,
         }
     }
 
@@ -75,6 +78,17 @@ impl LawChoice {
                 visibility: true,
                 ..two_half
             },
+            LawChoice {
+                visibility: true,
+                switch_reference: true,
+                ..two_half
+            },
+            LawChoice {
+                gain: ADAPTIVE,
+                visibility: true,
+                switch_reference: true,
+                ..two_half
+            },
         ]
     }
 
@@ -90,7 +104,11 @@ impl LawChoice {
             GainChoice::Constant(_) => "λ const",
             GainChoice::Adaptive(..) => "λ adaptive",
         };
-        let d = if self.visibility { ", D" } else { "" };
+        let d = match (self.visibility, self.switch_reference) {
+            (false, _) => "",
+            (true, false) => ", D",
+            (true, true) => ", D + switch",
+        };
         format!("{scheme}, {gain}{d}")
     }
 
@@ -130,10 +148,10 @@ impl LawChoice {
                 format!("Adaptive(at_zero: {a:?}, at_infinity: {b:?}, slope_at_zero: {c:?})")
             }
         };
-        let vis = if self.visibility {
-            "Some((m: 1.0, n: 2.0))"
-        } else {
-            "None"
+        let vis = match (self.visibility, self.switch_reference) {
+            (false, _) => "None",
+            (true, false) => "Some((m: 1.0, n: 2.0))",
+            (true, true) => "Some((m: 1.0, n: 2.0, switch_reference: true))",
         };
         format!("(scheme: {scheme}, gain: {gain}, visibility: {vis}, converged_tolerance: 1e-9)")
     }

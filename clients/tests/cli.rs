@@ -118,9 +118,9 @@ fn servo_sim_run_writes_the_papers_plots_and_study_writes_its_table() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let md = std::fs::read_to_string(dir.path().join("study.md")).unwrap();
-    assert_eq!(md.lines().count(), 2 + 7, "{md}");
+    assert_eq!(md.lines().count(), 2 + 9, "{md}");
     let csv = std::fs::read_to_string(dir.path().join("study.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + 7);
+    assert_eq!(csv.lines().count(), 1 + 9);
 
     // Bad input: a precise error, no panic.
     let o = Command::new(sim)

@@ -86,6 +86,8 @@ struct RawVisibility {
     m: f64,
     #[serde(default = "two")]
     n: f64,
+    #[serde(default)]
+    switch_reference: bool,
 }
 
 fn one() -> f64 {
@@ -578,6 +580,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
             },
             m: c.positive("law.visibility.m", v.m)?,
             n: c.positive("law.visibility.n", v.n)?,
+            switch_reference: v.switch_reference,
         }),
     };
     let converged_tolerance = c.positive("law.converged_tolerance", l.converged_tolerance)?;

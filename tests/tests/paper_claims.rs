@@ -196,3 +196,75 @@ fn with_the_section_vii_errors_d_raises_the_success_rate_and_its_failures_are_st
     assert!(b.left_image * 2 < a.left_image);
     assert!(b.stalled.1 > 0, "the stall detection saw no stall with D near zero");
 }
+
+/// servod's remedy for D's stalls (not in the paper): after 1 s with f_u·f_v < 0.05, the
+/// point nearest the border becomes the reference point. It must do better than D alone
+/// where D stalls (Section VII) and change nothing where D does not act (coarse).
+#[test]
+fn the_reference_switch_recovers_most_of_ds_stalls() {
+    let switch = LawChoice {
+        switch_reference: true,
+        ..two_half_d_with_d()
+    };
+    let vii = load_scenario("section-vii").unwrap();
+    let laws = [two_half_d_with_d(), switch];
+    let rows = study(&vii, Calibration::SectionVii, &laws, 64, &SimOptions::default(), 2).unwrap();
+    let (d, s) = (row(&rows, &laws[0]), row(&rows, &laws[1]));
+    eprintln!(
+        "section VII, 64 variants: D {:.2} ({} stalls), D + switch {:.2} ({} stalls, {} left the image)",
+        d.success_rate(),
+        d.stalled.0,
+        s.success_rate(),
+        s.stalled.0,
+        s.left_image
+    );
+    // Measured 0.59 (14 stalls) against 0.83 (10 stalls, 1 left the image).
+    assert!(
+        s.success_rate() > d.success_rate() + 0.1,
+        "{} vs {}",
+        s.success_rate(),
+        d.success_rate()
+    );
+    let coarse = load_scenario("table-i-coarse").unwrap();
+    let rows = study(&coarse, Calibration::Coarse, &laws, 16, &SimOptions::default(), 2).unwrap();
+    assert_eq!(rows[0].outcomes, rows[1].outcomes);
+}
+
+/// The switch itself: a point held 5 px from the top border makes f_v ≈ 0; after
+/// `SWITCH_AFTER` such frames it becomes the reference point, and never without the option.
+#[test]
+fn a_point_held_at_the_border_becomes_the_reference_point() {
+    use servod::core::step::SWITCH_AFTER;
+    use servod::core::Controller;
+    // A scene whose topmost point is not the configured reference point 0.
+    let (s, top) = (0..)
+        .map(|seed| {
+            let s = servod_tests::random_scene(seed, 6);
+            let top = (0..6)
+                .min_by(|&a, &b| s.desired_px.xy[a].y.total_cmp(&s.desired_px.xy[b].y))
+                .unwrap();
+            (s, top)
+        })
+        .find(|&(_, top)| top != 0)
+        .unwrap();
+    let mut current = s.desired_px;
+    let shift = current.xy[top].y - 5.0;
+    for i in 0..6 {
+        current.xy[i].y -= shift;
+    }
+    for (switch, want) in [(true, top), (false, 0)] {
+        let vis = format!("visibility: Some((switch_reference: {switch})),");
+        let text = servod_tests::config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", &vis);
+        let mut ctl = Controller::new(servod_tests::config(&text).controller);
+        for k in 0..SWITCH_AFTER {
+            let out = ctl.step(&current).unwrap();
+            assert_eq!(out.reference_point, 0, "step {k}");
+            assert!(out.factors.f_v < 0.05, "f_v = {}", out.factors.f_v);
+        }
+        assert_eq!(
+            ctl.step(&current).unwrap().reference_point,
+            want,
+            "switch_reference: {switch}"
+        );
+    }
+}

@@ -77,6 +77,9 @@ enum Command {
         /// D of Section VII (2½D only).
         #[arg(long)]
         visibility: bool,
+        /// With --visibility: servod's reference switch when D holds the law near zero.
+        #[arg(long, requires = "visibility")]
+        switch_reference: bool,
         /// Pixel noise σ, px (overrides the scenario's).
         #[arg(long)]
         noise: Option<f64>,
@@ -118,7 +121,7 @@ enum Command {
     Scenarios,
 }
 
-fn law_choice(law: LawName, adaptive: bool, visibility: bool) -> anyhow::Result<LawChoice> {
+fn law_choice(law: LawName, adaptive: bool, visibility: bool, switch_reference: bool) -> anyhow::Result<LawChoice> {
     let scheme = match law {
         LawName::TwoAndAHalfD => Scheme::TwoAndAHalfD,
         LawName::ThreeD => Scheme::PositionBased,
@@ -137,6 +140,7 @@ fn law_choice(law: LawName, adaptive: bool, visibility: bool) -> anyhow::Result<
             GainChoice::Constant(LAMBDA)
         },
         visibility,
+        switch_reference,
     })
 }
 
@@ -317,6 +321,7 @@ fn main() -> anyhow::Result<()> {
             law,
             adaptive,
             visibility,
+            switch_reference,
             noise,
             seed,
             out,
@@ -326,7 +331,7 @@ fn main() -> anyhow::Result<()> {
                 anyhow::ensure!(n >= 0.0 && n.is_finite(), "--noise must be a finite σ ≥ 0");
                 s.noise_px = n;
             }
-            let law = law_choice(law, adaptive, visibility)?;
+            let law = law_choice(law, adaptive, visibility, switch_reference)?;
             let run = study::run(&s, &law, &SimOptions::default(), seed)?;
             std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
             let files = plots(&s, &law, &run, &out)?;

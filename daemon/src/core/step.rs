@@ -46,9 +46,9 @@ pub struct ControllerConfig {
     pub homography: HomographyOptions,
     /// Non-planar target: the three desired points defining the virtual plane π.
     pub plane_points: Option<[usize; 3]>,
-    /// Non-planar target: below this all-points homography RMS (px) the parallax is too
-    /// small for epipolar geometry and the all-points homography is used. The steady-state
-    /// image error is of the order of this value: set it near the tracker's noise.
+    /// Non-planar target: the target's structure is learned from frames whose all-points
+    /// homography leaves more than 4× this RMS (px); before anything is learned and below
+    /// this, one homography for all points is used.
     pub min_parallax_px: f64,
     /// The law.
     pub law: Law,
@@ -102,6 +102,8 @@ pub struct StepOutput {
     pub selected: Selected,
     /// For a non-planar target: how the virtual plane's homography was obtained.
     pub plane: Option<PlaneFit>,
+    /// The reference point used.
+    pub reference_point: usize,
 }
 
 /// The control core with its only state: the previous n* (for continuity of the choice).
@@ -114,7 +116,18 @@ pub struct Controller {
     previous_n_star: Option<Vector3<f64>>,
     /// Non-planar target: the parallax structure learned so far.
     structure: Structure,
+    /// The reference point in use (the configured one unless D's switch moved it).
+    reference: usize,
+    /// Consecutive steps with D's f_u·f_v below [`SWITCH_BELOW`].
+    damped_steps: u32,
 }
+
+/// D's reference switch: f_u·f_v below this for [`SWITCH_AFTER`] steps (1 s of a 25 Hz
+/// camera) makes the point nearest the border the reference point, whose image the
+/// translation then drives straight to its desired position, away from the border.
+pub const SWITCH_BELOW: f64 = 0.05;
+/// See [`SWITCH_BELOW`].
+pub const SWITCH_AFTER: u32 = 25;
 
 impl Controller {
     /// Prepares the constant parts (the desired points normalized once, eq. 4).
@@ -122,11 +135,13 @@ impl Controller {
         let mut desired_norm = PointSet::default();
         cfg.camera.normalize_set(&cfg.desired_px, &mut desired_norm);
         Self {
-            cfg,
             desired_norm,
             current_norm: PointSet::default(),
             previous_n_star: None,
             structure: Structure::UNKNOWN,
+            reference: cfg.reference_point,
+            damped_steps: 0,
+            cfg,
         }
     }
 
@@ -145,6 +160,8 @@ impl Controller {
     pub fn reset(&mut self) {
         self.previous_n_star = None;
         self.structure = Structure::UNKNOWN;
+        self.reference = self.cfg.reference_point;
+        self.damped_steps = 0;
     }
 
     /// One step from the current pixel points.
@@ -158,7 +175,7 @@ impl Controller {
         if current_px.count_valid() < 4 {
             return Err(StepError::TooFewPoints);
         }
-        let k = cfg.reference_point;
+        let k = self.reference;
         if !current_px.is_valid(k) {
             return Err(StepError::ReferencePointMissing);
         }
@@ -227,6 +244,25 @@ impl Controller {
             Some(v) => v.factors(current_px, task.rho1 * cfg.d_hat_star),
             None => VisibilityFactors::ONE,
         };
+        if let Some(v) = cfg.visibility.as_ref().filter(|v| v.switch_reference) {
+            self.damped_steps = if factors.f_u * factors.f_v < SWITCH_BELOW {
+                self.damped_steps + 1
+            } else {
+                0
+            };
+            if self.damped_steps >= SWITCH_AFTER {
+                // Candidates: points of π (any inlier of a planar target, the three plane
+                // points of a non-planar one). Takes effect from the next frame.
+                let candidates = match cfg.plane_points {
+                    Some(pp) => pp.iter().fold(0u64, |m, &i| m | 1 << i),
+                    None => visibility_mask,
+                };
+                if let Some(c) = v.critical_point(current_px, candidates) {
+                    self.reference = c;
+                }
+                self.damped_steps = 0;
+            }
+        }
         let screw = match cfg.law {
             Law::TwoAndAHalfD => {
                 two_and_a_half_d(&task.e, task.m, task.rho1, cfg.d_hat_star, lambda, &factors.diagonal())
@@ -270,6 +306,7 @@ impl Controller {
             fit,
             selected,
             plane,
+            reference_point: k,
         })
     }
 }

@@ -25,6 +25,11 @@ pub struct Visibility {
     pub m: f64,
     /// Exponent n of eq. (54).
     pub n: f64,
+    /// servod's extension (not in the paper): when D has held f_u·f_v near zero for a while,
+    /// make the point nearest the border the reference point (see [`Controller`]).
+    ///
+    /// [`Controller`]: super::step::Controller
+    pub switch_reference: bool,
 }
 
 /// The bell curve of eq. (54) (see the module notes).
@@ -79,6 +84,23 @@ impl Visibility {
             f.f_v = f.f_v.min(bell(pixels.xy[i].y, self.v_bounds, self.m, self.n));
         }
         f
+    }
+}
+
+impl Visibility {
+    /// Among the points of `candidates`, the one whose f_u or f_v is smallest: the point
+    /// nearest a bound.
+    pub fn critical_point(&self, pixels: &PointSet, candidates: u64) -> Option<usize> {
+        pixels
+            .valid_indices()
+            .filter(|&i| (candidates >> i) & 1 == 1)
+            .map(|i| {
+                let p = pixels.xy[i];
+                let f = bell(p.x, self.u_bounds, self.m, self.n).min(bell(p.y, self.v_bounds, self.m, self.n));
+                (i, f)
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, _)| i)
     }
 }
 
