@@ -122,6 +122,28 @@ fn servo_sim_run_writes_the_papers_plots_and_study_writes_its_table() {
     let csv = std::fs::read_to_string(dir.path().join("study.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + 9);
 
+    let runs = std::fs::read_to_string(dir.path().join("runs.csv")).unwrap();
+    assert_eq!(runs.lines().count(), 1 + 9 * 2, "{runs}");
+
+    let figs = dir.path().join("figures");
+    let o = Command::new(sim)
+        .args(["figures", "--out"])
+        .arg(&figs)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for d in [
+        "fig11b-2d",
+        "fig12-coarse",
+        "fig13-bad",
+        "fig17-section-vii-d",
+        "fig17-variant-d",
+    ] {
+        assert!(figs.join(d).read_dir().unwrap().count() >= 4, "{d}");
+    }
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(text.contains("fig11b-2d") && text.contains("left the image"), "{text}");
+
     // Bad input: a precise error, no panic.
     let o = Command::new(sim)
         .args(["study", "--case", "table-i-coarse:awful"])
