@@ -62,8 +62,20 @@ impl LawChoice {
         let two_half = LawChoice::new(Scheme::TwoAndAHalfD);
         vec![
             LawChoice::new(Scheme::PositionBased),
+            LawChoice {
+                gain: ADAPTIVE,
+                ..LawChoice::new(Scheme::PositionBased)
+            },
             LawChoice::new(Scheme::ImageBasedDesired),
+            LawChoice {
+                gain: ADAPTIVE,
+                ..LawChoice::new(Scheme::ImageBasedDesired)
+            },
             LawChoice::new(Scheme::ImageBasedCurrent),
+            LawChoice {
+                gain: ADAPTIVE,
+                ..LawChoice::new(Scheme::ImageBasedCurrent)
+            },
             two_half,
             LawChoice {
                 gain: ADAPTIVE,

@@ -118,12 +118,12 @@ fn servo_sim_run_writes_the_papers_plots_and_study_writes_its_table() {
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let md = std::fs::read_to_string(dir.path().join("study.md")).unwrap();
-    assert_eq!(md.lines().count(), 2 + 9, "{md}");
+    assert_eq!(md.lines().count(), 2 + 12, "{md}");
     let csv = std::fs::read_to_string(dir.path().join("study.csv")).unwrap();
-    assert_eq!(csv.lines().count(), 1 + 9);
+    assert_eq!(csv.lines().count(), 1 + 12);
 
     let runs = std::fs::read_to_string(dir.path().join("runs.csv")).unwrap();
-    assert_eq!(runs.lines().count(), 1 + 9 * 2, "{runs}");
+    assert_eq!(runs.lines().count(), 1 + 12 * 2, "{runs}");
 
     let figs = dir.path().join("figures");
     let o = Command::new(sim)
