@@ -324,10 +324,12 @@ pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -
             .fold(0.0, f64::max);
         worst.push(err);
         if err < opts.converged_px {
+            // The final pose, where no step is computed any more: e and the screw are NaN
+            // (the plots skip them; nothing is made up).
             trace.push(Sample {
                 t: k as f64 * dt,
-                e: [0.0; 6],
-                screw: [0.0; 6],
+                e: [f64::NAN; 6],
+                screw: [f64::NAN; 6],
                 gains: last_gains,
                 pixels,
             });
