@@ -225,8 +225,8 @@ impl Controller {
         // Planar target: the reference point's current image is taken from the fitted
         // homography, H m*: every point lies on π, so this is its least-squares position
         // (less noisy than the raw measurement, and robust if it is an outlier). A virtual
-        // plane's homography is fixed by three points only (and near the goal replaced by
-        // the all-points fit), so there the measurement is used.
+        // plane's homography may be the all-points fit (nothing learned yet), which does not
+        // map the reference point exactly, so there the measurement is used.
         let m_ref = if plane.is_none() {
             let m_fit = cands.h * self.desired_norm.homogeneous(k); // sign fixed by det H > 0
             if !(m_fit.z > 0.0) {
