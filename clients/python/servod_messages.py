@@ -39,7 +39,8 @@ class VelocityCommand(ctypes.Structure):
         ("error_norm", ctypes.c_double),
         ("status", ctypes.c_uint8),
         ("screw_frame", ctypes.c_uint8),
-        ("reserved", ctypes.c_uint8 * 6),
+        ("reference_point", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 5),
     ]
 
     @staticmethod

@@ -71,9 +71,10 @@ pub fn full(s: &Status) -> String {
         }
     );
     out += &format!(
-        "last: status {}, ‖e‖ {:.4e}, screw [{}]\n",
+        "last: status {}, ‖e‖ {:.4e}, reference point {}, screw [{}]\n",
         status_name(s.last_status),
         s.error_norm,
+        s.reference_point,
         s.last_screw
             .iter()
             .map(|v| format!("{v:+.4}"))

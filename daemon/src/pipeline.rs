@@ -18,6 +18,9 @@ pub struct Command {
     pub status: StatusCode,
     /// ‖e‖ of the last valid frame (NaN before any).
     pub e_norm: f64,
+    /// The reference point of the last valid frame (the configured one before any, and
+    /// unless D's reference switch moved it).
+    pub reference_point: u8,
     /// seq of the newest frame seen (0 before any).
     pub frame_seq: u64,
 }
@@ -57,6 +60,7 @@ pub struct Pipeline {
     last_sent_ns: Option<u64>,
     ramp_from: Option<Screw>,
     e_norm: f64,
+    reference_point: u8,
     frame_seq: u64,
     last_output: Option<StepOutput>,
     counters: Counters,
@@ -85,6 +89,7 @@ impl Pipeline {
             last_sent_ns: None,
             ramp_from: None,
             e_norm: f64::NAN,
+            reference_point: cfg.controller.reference_point as u8,
             frame_seq: 0,
             last_output: None,
             counters: Counters::default(),
@@ -149,6 +154,7 @@ impl Pipeline {
             screw,
             status,
             e_norm: self.e_norm,
+            reference_point: self.reference_point,
             frame_seq: self.frame_seq,
         }
     }
@@ -161,6 +167,7 @@ impl Pipeline {
             screw: Screw::zeros(),
             status: StatusCode::Stopped,
             e_norm: self.e_norm,
+            reference_point: self.reference_point,
             frame_seq: self.frame_seq,
         }
     }
@@ -197,6 +204,7 @@ impl Pipeline {
             Ok(out) => {
                 self.held = out.screw;
                 self.e_norm = out.e_norm;
+                self.reference_point = out.reference_point as u8; // < MAX_POINTS = 64
                 self.last_valid_stamp_ns = Some(f.stamp_ns);
                 self.frame_status = if out.e_norm < self.tolerance {
                     StatusCode::Converged

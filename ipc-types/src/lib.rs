@@ -173,7 +173,7 @@ pub const REASON_COUNT: usize = 16;
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
 /// `reason_counts` [u64; 16] @160, `percentiles_ns` [[u64; 6]; 5] @288,
 /// `histogram_counts` [u64; 5] @528, `last_screw` [f64; 6] @568, `last_status` u8 @616,
-/// `rt_flags` u8 @617, `reserved` [u8; 6] @618, `uptime_ns` u64 @624, `reloads` u64 @632,
+/// `rt_flags` u8 @617, `reference_point` u8 @618, `reserved` [u8; 5] @619, `uptime_ns` u64 @624, `reloads` u64 @632,
 /// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
 /// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -219,8 +219,10 @@ pub struct Status {
     /// Bit 0: SCHED_FIFO active; bit 1: memory locked; bit 2: pinned to a core;
     /// bit 3: the loop thread's allocations are being counted.
     pub rt_flags: u8,
+    /// The reference point in use (the configured one unless D's reference switch moved it).
+    pub reference_point: u8,
     /// Zero.
-    pub reserved: [u8; 6],
+    pub reserved: [u8; 5],
     /// Time since the loop started, ns.
     pub uptime_ns: u64,
     /// Accepted SIGHUP reloads.
@@ -263,7 +265,8 @@ impl Default for Status {
             last_screw: [0.0; 6],
             last_status: 0,
             rt_flags: 0,
-            reserved: [0; 6],
+            reference_point: 0,
+            reserved: [0; 5],
             uptime_ns: 0,
             reloads: 0,
             reloads_refused: 0,
@@ -328,6 +331,7 @@ mod tests {
         assert_eq!(offset_of!(Status, last_screw), 568);
         assert_eq!(offset_of!(Status, last_status), 616);
         assert_eq!(offset_of!(Status, rt_flags), 617);
+        assert_eq!(offset_of!(Status, reference_point), 618);
         assert_eq!(offset_of!(Status, uptime_ns), 624);
         assert_eq!(offset_of!(Status, reloads), 632);
         assert_eq!(offset_of!(Status, reloads_refused), 640);

@@ -266,5 +266,18 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
             want,
             "switch_reference: {switch}"
         );
+        // Through the pipeline, as the Status reports it.
+        let mut pipe = servod::pipeline::Pipeline::new(&servod_tests::config(&text));
+        let mut last = None;
+        for k in 0..=u64::from(SWITCH_AFTER) {
+            let frame = servod::frame::Frame {
+                seq: k + 1,
+                stamp_ns: 1_000_000_000 + k * 40_000_000,
+                count: 6,
+                points: current,
+            };
+            last = Some(pipe.tick(frame.stamp_ns, Some(&frame)));
+        }
+        assert_eq!(last.unwrap().reference_point as usize, want);
     }
 }
