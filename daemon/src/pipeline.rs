@@ -188,6 +188,8 @@ impl Pipeline {
             self.last_seq = None;
             self.counters.seq_resets += 1;
         }
+        // The reference point a frame must contain is the one in use (D's switch may move it).
+        self.rules.reference_point = self.controller.reference_point();
         if let Err(r) = validate(f, &self.rules, now_ns, self.last_seq) {
             self.count_reason(Reason::Frame(r));
             self.frame_status = StatusCode::InvalidFrame;

@@ -279,5 +279,18 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
             last = Some(pipe.tick(frame.stamp_ns, Some(&frame)));
         }
         assert_eq!(last.unwrap().reference_point as usize, want);
+        // After a switch the configured point may leave the view: frames stay usable.
+        let mut without_0 = current;
+        without_0.valid &= !1;
+        let next = u64::from(SWITCH_AFTER) + 1;
+        let frame = servod::frame::Frame {
+            seq: next + 1,
+            stamp_ns: 1_000_000_000 + next * 40_000_000,
+            count: 6,
+            points: without_0,
+        };
+        let status = pipe.tick(frame.stamp_ns, Some(&frame)).status;
+        let usable = !matches!(status, servod::status::StatusCode::InvalidFrame);
+        assert_eq!(usable, switch, "{status:?}");
     }
 }

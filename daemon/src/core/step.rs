@@ -150,6 +150,11 @@ impl Controller {
         &self.cfg
     }
 
+    /// The reference point in use: the configured one unless D's switch moved it.
+    pub fn reference_point(&self) -> usize {
+        self.reference
+    }
+
     /// Replaces gains and limits that may change at run time (reload), keeping the geometry.
     pub fn set_gain(&mut self, gain: Gain, visibility: Option<Visibility>) {
         self.cfg.gain = gain;
