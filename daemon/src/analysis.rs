@@ -120,20 +120,15 @@ struct Parts {
 fn parts(da: &Matrix3<f64>) -> Parts {
     let (ru, rv, b) = (da[(0, 0)], da[(1, 1)], da[(0, 1)]);
     let sigma = ru + rv - ((ru - rv).powi(2) + b * b).sqrt();
-    let a11 = Matrix2::new(ru, b, 0.0, rv).norm_spectral();
+    let a11 = spectral_norm(Matrix2::new(ru, b, 0.0, rv));
     let p0 = Vector2::new(da[(0, 2)], da[(1, 2)]).norm();
     let sigma2 = sigma + 1.0 - ((sigma - 1.0).powi(2) + p0 * p0).sqrt();
     Parts { sigma, a11, p0, sigma2 }
 }
 
-trait SpectralNorm {
-    fn norm_spectral(&self) -> f64;
-}
-
-impl SpectralNorm for Matrix2<f64> {
-    fn norm_spectral(&self) -> f64 {
-        self.svd(false, false).singular_values.max()
-    }
+/// ‖M‖₂, the spectral norm used throughout Section V.
+fn spectral_norm(m: Matrix2<f64>) -> f64 {
+    m.svd(false, false).singular_values.max()
 }
 
 /// Theorem 2 (35–38) made independent of the rotation axis by its worst case,
@@ -204,8 +199,8 @@ pub fn corollary_1(da: &Matrix3<f64>, gamma_bar: f64) -> Corollary1 {
     let p = parts(da);
     let (ru, rv, b) = (da[(0, 0)], da[(1, 1)], da[(0, 1)]);
     let d11 = Matrix2::new(ru, b, 0.0, rv);
-    let k1 = (Matrix2::identity() - d11).norm_spectral() + p.p0;
-    let k2 = Matrix2::new(p.a11, p.p0, 0.0, 1.0).norm_spectral();
+    let k1 = spectral_norm(Matrix2::identity() - d11) + p.p0;
+    let k2 = spectral_norm(Matrix2::new(p.a11, p.p0, 0.0, 1.0));
     let k2_printed = p.a11 + (1.0 + p.p0 * p.p0).sqrt();
     let (k3, k4) = (ru * ru + rv * rv, b * b);
     let sigma_prime = 0.5 * (k3 + k4 - ((k3 + k4).powi(2) - 4.0 * ru * ru * rv * rv).max(0.0).sqrt());

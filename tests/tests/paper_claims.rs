@@ -15,10 +15,7 @@ fn law(scheme: Scheme) -> LawChoice {
 }
 
 fn rate(rows: &[StudyRow], l: &LawChoice) -> f64 {
-    rows.iter()
-        .find(|r| r.law == *l)
-        .expect("law in the study")
-        .success_rate()
+    row(rows, l).success_rate()
 }
 
 fn row<'a>(rows: &'a [StudyRow], l: &LawChoice) -> &'a StudyRow {

@@ -144,6 +144,10 @@ fn law_choice(law: LawName, adaptive: bool, visibility: bool, switch_reference: 
     })
 }
 
+fn create_dir(dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))
+}
+
 fn write(path: &Path, text: &str) -> anyhow::Result<()> {
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
@@ -279,7 +283,7 @@ fn main() -> anyhow::Result<()> {
                 let s = study::load_scenario(scenario)?;
                 let run = study::run(&s, &law, &SimOptions::default(), 0)?;
                 let dir = out.join(name);
-                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                create_dir(&dir)?;
                 plots(&s, &law, &run, &dir)?;
                 println!("{name:22} {} on {scenario}: {}", law.label(), run.outcome.describe());
             }
@@ -298,7 +302,7 @@ fn main() -> anyhow::Result<()> {
                 if b.outcome.converged() && matches!(a.outcome, study::Outcome::LeftImage { .. }) {
                     for (name, law, run) in [("fig17-variant-d", with_d, b), ("fig17-variant-without-d", two_half, a)] {
                         let dir = out.join(name);
-                        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                        create_dir(&dir)?;
                         plots(&s, &law, &run, &dir)?;
                         println!(
                             "{name:22} {} on section-vii variant {k}: {}",
@@ -333,7 +337,7 @@ fn main() -> anyhow::Result<()> {
             }
             let law = law_choice(law, adaptive, visibility, switch_reference)?;
             let run = study::run(&s, &law, &SimOptions::default(), seed)?;
-            std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+            create_dir(&out)?;
             let files = plots(&s, &law, &run, &out)?;
             println!("{} on {scenario}: {}", law.label(), run.outcome.describe());
             for f in files {
@@ -385,7 +389,7 @@ fn main() -> anyhow::Result<()> {
             let table = study::table(&rows);
             print!("{table}");
             if let Some(dir) = out {
-                std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+                create_dir(&dir)?;
                 write(&dir.join("study.md"), &table)?;
                 write(&dir.join("study.csv"), &study::csv(&rows))?;
                 write(&dir.join("runs.csv"), &study::runs_csv(&rows))?;

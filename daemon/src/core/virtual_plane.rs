@@ -163,11 +163,6 @@ impl Structure {
         ((self.known >> i) & 1 == 1).then(|| self.sum[i] / self.weight[i])
     }
 
-    /// Off-plane points whose β is known.
-    pub fn known(&self) -> u64 {
-        self.known
-    }
-
     fn learn(&mut self, beta: &[f64; MAX_POINTS], mask: u64, weight: f64) {
         if !(weight > 0.0 && weight.is_finite()) {
             return;
@@ -196,14 +191,12 @@ fn observe_structure(
         return None;
     }
     let a = camera.matrix();
-    let m = |set: &PointSet, i: usize| {
-        let n = camera.normalize(set.xy[i]);
-        Vector3::new(n.x, n.y, 1.0)
-    };
+    // Normalized homogeneous points (eq. 4), once: the refinement evaluates them many times.
+    let views = Views::new(desired, current, usable, camera);
     let idx = || (0..current.len).filter(|&i| (usable >> i) & 1 == 1);
     // Depths (Z*, Z) of point i: Z m = Z* R m* + t, least squares.
     let depths = |r: &Matrix3<f64>, t: &Vector3<f64>, i: usize| -> Option<(f64, f64)> {
-        let (mc, ms) = (m(current, i), r * m(desired, i));
+        let (mc, ms) = (views.current[i], r * views.desired[i]);
         let (a11, a12, a22) = (ms.dot(&ms), -ms.dot(&mc), mc.dot(&mc));
         let (b1, b2) = (ms.dot(t), -mc.dot(t));
         let det = a11 * a22 - a12 * a12;
@@ -263,18 +256,18 @@ fn observe_structure(
         if 2 * in_front(&r0, &t0) < n_usable {
             continue;
         }
-        let (r, t, cost) = refine_motion(desired, current, usable, camera, r0, t0, 3);
+        let (r, t, cost) = refine_motion(&views, r0, t0, 3);
         if best.as_ref().is_none_or(|b| cost < b.0) {
             best = Some((cost, r, t));
         }
     }
     let (_, r, t) = best?;
-    let (r, t, _) = refine_motion(desired, current, usable, camera, r, t, 12);
+    let (r, t, _) = refine_motion(&views, r, t, 12);
     if in_front(&r, &t) < n_usable {
         return None;
     }
     // π through the three plane points, triangulated in the desired view (‖t‖ = 1).
-    let x_star = |i: usize| depths(&r, &t, i).map(|(zs, _)| m(desired, i) * zs);
+    let x_star = |i: usize| depths(&r, &t, i).map(|(zs, _)| views.desired[i] * zs);
     let (x0, x1, x2) = (x_star(plane[0])?, x_star(plane[1])?, x_star(plane[2])?);
     let mut n = (x1 - x0).cross(&(x2 - x0)).try_normalize(1e-300)?;
     let mut d = n.dot(&x0);
@@ -295,33 +288,48 @@ fn observe_structure(
     beta.iter().all(|b| b.is_finite()).then_some(beta)
 }
 
-/// Sum of squared Sampson distances (normalized coordinates) of the points of `usable` to
-/// the epipolar geometry of x = R x* + t.
-fn sampson_cost(
-    desired: &PointSet,
-    current: &PointSet,
+/// The normalized homogeneous points m = Â⁻¹p of both views, for the points of `usable`.
+struct Views {
+    desired: [Vector3<f64>; MAX_POINTS],
+    current: [Vector3<f64>; MAX_POINTS],
     usable: u64,
-    camera: &Intrinsics,
-    r: &Matrix3<f64>,
-    t: &Vector3<f64>,
-) -> f64 {
-    let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
-    let e = tx * r;
-    (0..current.len)
-        .filter(|&i| (usable >> i) & 1 == 1)
-        .map(|i| {
-            let (mc, ms) = (camera.normalize(current.xy[i]), camera.normalize(desired.xy[i]));
-            let (mc, ms) = (Vector3::new(mc.x, mc.y, 1.0), Vector3::new(ms.x, ms.y, 1.0));
+}
+
+impl Views {
+    fn new(desired: &PointSet, current: &PointSet, usable: u64, camera: &Intrinsics) -> Self {
+        let m = |set: &PointSet, i: usize| {
+            let n = camera.normalize(set.xy[i]);
+            Vector3::new(n.x, n.y, 1.0)
+        };
+        let mut v = Views {
+            desired: [Vector3::z(); MAX_POINTS],
+            current: [Vector3::z(); MAX_POINTS],
+            usable,
+        };
+        for i in (0..current.len.min(desired.len)).filter(|&i| (usable >> i) & 1 == 1) {
+            (v.desired[i], v.current[i]) = (m(desired, i), m(current, i));
+        }
+        v
+    }
+
+    /// Sampson distance of every point of `usable` to the epipolar geometry of
+    /// x = R x* + t (E = [t]× R), and their sum of squares.
+    fn sampson(&self, r: &Matrix3<f64>, t: &Vector3<f64>) -> ([f64; MAX_POINTS], f64) {
+        let e = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0) * r;
+        let mut out = [0.0; MAX_POINTS];
+        let mut cost = 0.0;
+        for i in (0..MAX_POINTS).filter(|&i| (self.usable >> i) & 1 == 1) {
+            let (mc, ms) = (self.current[i], self.desired[i]);
             let (l, lt) = (e * ms, e.transpose() * mc);
-            let d = l.x * l.x + l.y * l.y + lt.x * lt.x + lt.y * lt.y;
-            let num = mc.dot(&l);
+            let (num, d) = (mc.dot(&l), l.x * l.x + l.y * l.y + lt.x * lt.x + lt.y * lt.y);
+            out[i] = num / d.max(1e-300).sqrt();
+            // A point on the epipole has no Sampson distance: it does not count.
             if d > 1e-300 {
-                num * num / d
-            } else {
-                0.0
+                cost += num * num / d;
             }
-        })
-        .sum()
+        }
+        (out, cost)
+    }
 }
 
 /// Levenberg–Marquardt on the Sampson error over the five degrees of freedom of (R, t/‖t‖):
@@ -329,10 +337,7 @@ fn sampson_cost(
 /// plane. Derivatives by forward differences (five parameters: cheap, and no hand-derived
 /// Jacobian to get wrong). Returns the refined motion and its cost.
 fn refine_motion(
-    desired: &PointSet,
-    current: &PointSet,
-    usable: u64,
-    camera: &Intrinsics,
+    views: &Views,
     r0: Matrix3<f64>,
     t0: Vector3<f64>,
     iterations: u32,
@@ -345,38 +350,25 @@ fn refine_motion(
         let b2 = t.cross(&b1);
         (rot.matrix() * r, (t + b1 * d[3] + b2 * d[4]).normalize())
     };
-    let residuals = |r: &Matrix3<f64>, t: &Vector3<f64>, out: &mut [f64; MAX_POINTS]| {
-        let tx = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0);
-        let e = tx * r;
-        for i in (0..current.len).filter(|&i| (usable >> i) & 1 == 1) {
-            let (mc, ms) = (camera.normalize(current.xy[i]), camera.normalize(desired.xy[i]));
-            let (mc, ms) = (Vector3::new(mc.x, mc.y, 1.0), Vector3::new(ms.x, ms.y, 1.0));
-            let (l, lt) = (e * ms, e.transpose() * mc);
-            let d = (l.x * l.x + l.y * l.y + lt.x * lt.x + lt.y * lt.y).max(1e-300);
-            out[i] = mc.dot(&l) / d.sqrt();
-        }
-    };
     let (mut r, mut t) = (r0, t0.normalize());
-    let mut cost = sampson_cost(desired, current, usable, camera, &r, &t);
+    let mut cost = views.sampson(&r, &t).1;
     let mut mu = 1e-3;
     let h = 1e-8;
     for _ in 0..iterations {
-        let mut res = [0.0; MAX_POINTS];
-        residuals(&r, &t, &mut res);
+        let (res, _) = views.sampson(&r, &t);
         let mut jac = [[0.0; 5]; MAX_POINTS];
         for k in 0..5 {
             let mut d = [0.0; 5];
             d[k] = h;
             let (rp, tp) = apply(&r, &t, &d);
-            let mut a = [0.0; MAX_POINTS];
-            residuals(&rp, &tp, &mut a);
+            let (a, _) = views.sampson(&rp, &tp);
             for i in 0..MAX_POINTS {
                 jac[i][k] = (a[i] - res[i]) / h;
             }
         }
         let mut jtj = nalgebra::Matrix5::<f64>::zeros();
         let mut jtr = nalgebra::Vector5::<f64>::zeros();
-        for i in (0..current.len).filter(|&i| (usable >> i) & 1 == 1) {
+        for i in (0..MAX_POINTS).filter(|&i| (views.usable >> i) & 1 == 1) {
             let j = nalgebra::Vector5::from_row_slice(&jac[i]);
             jtj += j * j.transpose();
             jtr += j * res[i];
@@ -392,7 +384,7 @@ fn refine_motion(
                 continue;
             };
             let (r2, t2) = apply(&r, &t, &[step[0], step[1], step[2], step[3], step[4]]);
-            let c2 = sampson_cost(desired, current, usable, camera, &r2, &t2);
+            let c2 = views.sampson(&r2, &t2).1;
             if c2 < cost {
                 let done = cost - c2 < 1e-12 * cost;
                 (r, t, cost) = (r2, t2, c2);
