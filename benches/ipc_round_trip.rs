@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use servod::runtime::ports;
+use servod_ipc::ports;
 
 fn bench(c: &mut Criterion) {
     let prefix = format!("bench-ipc/{}", std::process::id());

@@ -10,9 +10,22 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use ipc_types::{FeatureFrame, RobotState, Status};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
-use servod::runtime::ports;
+use servod_ipc::ports;
 
 use crate::scenario::Scenario;
+
+/// A command that runs the role `name` (`servod`, `mock-robot`, `mock-tracker`): this very
+/// executable with `--role NAME` when it is a multi-call launcher
+/// ([`crate::roles::dispatch`]), else the sibling binary of that name.
+pub fn role_command(name: &str) -> Command {
+    if crate::roles::self_launch() {
+        let mut c = Command::new(std::env::current_exe().expect("current executable"));
+        c.args([crate::roles::ROLE_FLAG, name]);
+        c
+    } else {
+        Command::new(binary(name))
+    }
+}
 
 /// Where the binaries are: next to the running executable (tests run from `target/*/deps`).
 pub fn binary(name: &str) -> PathBuf {
@@ -116,7 +129,7 @@ impl Cell {
     }
 
     fn command(&self, role: Role) -> Command {
-        let mut c = Command::new(binary(role.name()));
+        let mut c = role_command(role.name());
         let s = &self.services;
         match role {
             Role::Servod => {
@@ -147,7 +160,7 @@ impl Cell {
             .stdout(Stdio::null())
             .stderr(log)
             .spawn()
-            .map_err(|e| anyhow::anyhow!("starting {}: {e} ({})", role.name(), binary(role.name()).display()))?;
+            .map_err(|e| anyhow::anyhow!("starting {}: {e}", role.name()))?;
         self.children[i] = Some(child);
         Ok(())
     }

@@ -5,6 +5,7 @@
 pub mod cell;
 pub mod latency;
 pub mod report;
+pub mod roles;
 pub mod scenario;
 pub mod sim;
 pub mod study;

@@ -4,7 +4,7 @@ use std::process::Command;
 use std::time::Duration;
 
 use ipc_types::FeatureFrame;
-use servod::runtime::ports;
+use servod_ipc::ports;
 
 #[test]
 fn mock_tracker_refuses_a_zero_frame_rate() {

@@ -11,12 +11,16 @@
 //! - [`pipeline`]: one cycle (validate → law → safety) shared by the live loop and replay.
 //! - [`replay`]: the offline CSV replay of DESIGN.md.
 //! - [`runtime`]: `servod run`: the real-time loop over iceoryx2, signals, reporter.
+//! - [`alloc`]: the process's global allocator, which accounts for the loop thread's allocations.
+//! - [`cli`]: the `servod` command line (the binary is a two-line wrapper over it).
 #![warn(missing_docs)]
 // `!(x > 0.0)` is how this crate rejects NaN together with out-of-range values: the
 // negated comparison is the point, not an accident.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+pub mod alloc;
 pub mod analysis;
+pub mod cli;
 pub mod config;
 pub mod core;
 pub mod frame;

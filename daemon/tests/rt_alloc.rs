@@ -1,7 +1,7 @@
 //! The accounting allocator itself: what the loop thread allocates is counted, small
 //! blocks come from the pool, and the pool hands out each slot once at a time.
 
-use servod::runtime::alloc::{rt_allocations, set_real_time_thread, ServodAllocator};
+use servod::alloc::{rt_allocations, set_real_time_thread, ServodAllocator};
 
 #[global_allocator]
 static A: ServodAllocator = ServodAllocator;

@@ -9,7 +9,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, RngCore, SeedableRng};
 use servod::frame::Frame;
 use servod::pipeline::Pipeline;
-use servod::runtime::ports::frame_from_wire;
+use servod::runtime::wire::frame_from_wire;
 use servod::status::StatusCode;
 use servod_clients::sim::{Camera, Imperfections};
 use servod_tests::{config, config_ron, random_scene, SIZE};

@@ -8,15 +8,19 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand};
+
+/// servod's allocator, for when this executable runs the `servod` role.
+#[global_allocator]
+static ALLOCATOR: servod::alloc::ServodAllocator = servod::alloc::ServodAllocator;
 use hdrhistogram::Histogram;
 use ipc_types::{FeatureFrame, Status, VelocityCommand};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use servod::runtime::ports;
-use servod::runtime::rt::now_ns;
-use servod_clients::cell::{binary, Cell, Monitor, Role};
+use servod_clients::cell::{role_command, Cell, Monitor, Role};
 use servod_clients::latency::{self, at_us, TABLE_PERCENTILES};
 use servod_clients::scenario::Scenario;
+use servod_ipc::clock::now_ns;
+use servod_ipc::ports;
 
 #[derive(Parser)]
 #[command(name = "servo-bench", about = "Latency, jitter and soak benchmarks for servod")]
@@ -78,6 +82,9 @@ enum Cmd {
 }
 
 fn main() -> ExitCode {
+    if let Some(code) = servod_clients::roles::dispatch() {
+        return code;
+    }
     match run(Args::parse()) {
         Ok(code) => code,
         Err(e) => {
@@ -282,7 +289,7 @@ fn latency_bench(
         None
     };
     let log = std::fs::File::create(out.join("servod.log"))?;
-    let mut servod = Command::new(binary("servod"))
+    let mut servod = role_command("servod")
         .args(["run", "--config"])
         .arg(&cfg_path)
         .arg("--histogram-log")

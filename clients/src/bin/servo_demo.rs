@@ -9,6 +9,11 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use clap::Parser;
+
+/// servod's allocator, for when this executable runs the `servod` role (it counts the
+/// loop thread's allocations that the summary reports).
+#[global_allocator]
+static ALLOCATOR: servod::alloc::ServodAllocator = servod::alloc::ServodAllocator;
 use servod_clients::cell::{Cell, Monitor, Role};
 use servod_clients::report;
 use servod_clients::scenario::Scenario;
@@ -47,6 +52,9 @@ struct Args {
 }
 
 fn main() -> ExitCode {
+    if let Some(code) = servod_clients::roles::dispatch() {
+        return code;
+    }
     match run(Args::parse()) {
         Ok(code) => code,
         Err(e) => {

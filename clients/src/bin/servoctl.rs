@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use clap::{Parser, Subcommand};
 use ipc_types::{services, FeatureFrame, Status};
-use servod::runtime::ports;
 use servod_clients::report;
+use servod_ipc::ports;
 
 #[derive(Parser)]
 #[command(name = "servoctl", about = "Inspect and teach a running servod")]

@@ -38,7 +38,7 @@ pub struct Snapshot {
     /// Heartbeat of the loop (cycles), for the watchdog pings.
     pub heartbeat: u64,
     /// What the loop thread allocated so far.
-    pub allocations: super::alloc::RtAllocations,
+    pub allocations: crate::alloc::RtAllocations,
 }
 
 /// One interval's histograms and the snapshot closing it.

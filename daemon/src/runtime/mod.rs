@@ -5,11 +5,10 @@
 //! the command publisher; the reporter thread owns the status publisher, prints, reloads
 //! the configuration and drops what the loop hands back. They share only atomics.
 
-pub mod alloc;
 pub mod metrics;
-pub mod ports;
 pub mod reporter;
 pub mod rt;
+pub mod wire;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU8, Ordering};
@@ -20,11 +19,13 @@ use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use ipc_types::{histogram, FeatureFrame, VelocityCommand};
 
+use crate::alloc;
 use crate::config::{self, Config, ConfigError};
 use crate::frame::Frame;
 use crate::pipeline::Pipeline;
 use metrics::{Exchange, Interval, Snapshot};
 use rt::{now_ns, sleep_until, RtState};
+use servod_ipc::ports;
 
 /// Why `servod run` could not start.
 #[derive(Debug, thiserror::Error)]
@@ -199,7 +200,7 @@ fn control_loop(
         let mut fresh = false;
         let mut published_ns = 0;
         while let Ok(Some(sample)) = frames.receive() {
-            ports::frame_from_wire(&sample, &mut frame);
+            wire::frame_from_wire(&sample, &mut frame);
             published_ns = sample.publish_stamp_ns;
             fresh = true;
         }
@@ -282,7 +283,7 @@ fn send(
     let now = now_ns();
     if let Ok(sample) = publisher.loan_uninit() {
         let _ = sample
-            .write_payload(ports::command_to_wire(cmd, seq, now, now + validity_ns))
+            .write_payload(wire::command_to_wire(cmd, seq, now, now + validity_ns))
             .send();
     }
 }

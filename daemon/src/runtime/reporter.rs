@@ -10,8 +10,10 @@ use hdrhistogram::serialization::V2DeflateSerializer;
 use hdrhistogram::Histogram;
 use ipc_types::{histogram, Status};
 
+use servod_ipc::ports;
+
 use super::metrics::{new_histogram, percentiles, Interval};
-use super::{ports, RunOptions, Shared, RELOAD_ACCEPTED, RELOAD_NONE, RELOAD_REFUSED};
+use super::{RunOptions, Shared, RELOAD_ACCEPTED, RELOAD_NONE, RELOAD_REFUSED};
 use crate::config::{self, Config};
 use crate::status::{Reason, StatusCode, REASON_COUNT};
 

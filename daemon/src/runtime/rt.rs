@@ -1,33 +1,7 @@
-//! Real-time plumbing: the monotonic clock, absolute sleeps, and the process set-up done
+//! Real-time plumbing: the process set-up done
 //! once before the first cycle (memory locking, stack prefault, CPU pinning, SCHED_FIFO).
 
-/// CLOCK_MONOTONIC now, ns.
-#[inline]
-pub fn now_ns() -> u64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-/// Sleeps until the absolute CLOCK_MONOTONIC time `deadline_ns` (TIMER_ABSTIME, so no
-/// drift), resuming after signals. `clock_nanosleep` returns its error number rather than
-/// setting errno.
-#[inline]
-pub fn sleep_until(deadline_ns: u64) {
-    let ts = libc::timespec {
-        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-    };
-    loop {
-        // SAFETY: `ts` is a valid timespec; the remaining-time pointer may be null with TIMER_ABSTIME.
-        let rc =
-            unsafe { libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut()) };
-        if rc != libc::EINTR {
-            return;
-        }
-    }
-}
+pub use servod_ipc::clock::{now_ns, sleep_until};
 
 /// What the real-time set-up achieved; each failure is a warning, not an error.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -94,19 +68,5 @@ pub fn set_fifo(priority: i32) -> Result<(), std::io::Error> {
         Ok(())
     } else {
         Err(std::io::Error::from_raw_os_error(rc))
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn sleep_until_does_not_return_before_the_deadline() {
-        let t = now_ns() + 2_000_000;
-        sleep_until(t);
-        assert!(now_ns() >= t);
-        // A deadline in the past returns at once.
-        sleep_until(1);
     }
 }

@@ -1,0 +1,42 @@
+//! The conversions between wire messages and the pipeline's types: plain copies, run in
+//! every cycle.
+
+use ipc_types::{screw_frame, FeatureFrame, VelocityCommand};
+use nalgebra::Vector2;
+
+use crate::core::{PointSet, MAX_POINTS};
+use crate::frame::Frame;
+use crate::pipeline::Command;
+
+/// Copies a wire frame into the pipeline's frame. Never fails: validation happens later.
+#[inline]
+pub fn frame_from_wire(w: &FeatureFrame, out: &mut Frame) {
+    out.seq = w.seq;
+    out.stamp_ns = w.capture_stamp_ns;
+    out.count = w.point_count as usize;
+    let len = out.count.min(MAX_POINTS);
+    let points: &mut PointSet = &mut out.points;
+    points.len = len;
+    points.valid = w.valid_mask;
+    for i in 0..len {
+        points.xy[i] = Vector2::new(w.points[i][0], w.points[i][1]);
+    }
+}
+
+/// The wire form of a command.
+#[inline]
+pub fn command_to_wire(c: &Command, seq: u64, stamp_ns: u64, valid_until_ns: u64) -> VelocityCommand {
+    let mut screw = [0.0; 6];
+    screw.copy_from_slice(c.screw.as_slice());
+    VelocityCommand {
+        seq,
+        frame_seq: c.frame_seq,
+        stamp_ns,
+        valid_until_ns,
+        screw,
+        error_norm: c.e_norm,
+        status: c.status as u8,
+        screw_frame: screw_frame::CAMERA,
+        reserved: [0; 6],
+    }
+}
