@@ -39,8 +39,7 @@ class VelocityCommand(ctypes.Structure):
         ("error_norm", ctypes.c_double),
         ("status", ctypes.c_uint8),
         ("screw_frame", ctypes.c_uint8),
-        ("reference_point", ctypes.c_uint8),
-        ("reserved", ctypes.c_uint8 * 5),
+        ("reserved", ctypes.c_uint8 * 6),
     ]
 
     @staticmethod
@@ -48,7 +47,23 @@ class VelocityCommand(ctypes.Structure):
         return "servod::VelocityCommand"
 
 
-STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped"]
+STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped", "stalled"]
+
+MIRRORS = [FeatureFrame, VelocityCommand]
+
+
+def layout():
+    """{type name: [(field, offset, size), ...]} — compared with the Rust layout by a test."""
+    return {
+        t.type_name(): [(name, getattr(t, name).offset, getattr(t, name).size) for name, _ in t._fields_]
+        for t in MIRRORS
+    }
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps(layout()))
 
 assert ctypes.sizeof(FeatureFrame) == 1064 and ctypes.alignment(FeatureFrame) == 8
 assert ctypes.sizeof(VelocityCommand) == 96 and ctypes.alignment(VelocityCommand) == 8

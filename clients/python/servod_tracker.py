@@ -92,6 +92,7 @@ def service(node, name, payload):
                 .subscriber_max_buffer_size(1)
                 .history_size(0)
                 .enable_safe_overflow(True)
+                .max_publishers(1)
                 .open_or_create()
             )
         except Exception:  # another process may be creating or cleaning it up

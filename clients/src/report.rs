@@ -71,6 +71,10 @@ pub fn full(s: &Status) -> String {
         }
     );
     out += &format!(
+        "publishers: frames {}, commands {} (each service admits exactly one)\n",
+        s.frame_publishers, s.command_publishers
+    );
+    out += &format!(
         "last: status {}, ‖e‖ {:.4e}, reference point {}, screw [{}]\n",
         status_name(s.last_status),
         s.error_norm,

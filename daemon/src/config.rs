@@ -186,6 +186,14 @@ struct RawSafety {
     max_linear_accel: Option<f64>,
     #[serde(default)]
     max_angular_accel: Option<f64>,
+    #[serde(default = "default_stall")]
+    stall_time_ms: Option<f64>,
+}
+
+/// 10 s: in a converging run ‖e‖ falls by 1 % far sooner (with λ = 0.1 in 0.1 s; see
+/// README, "Bus trust and safety", for the measured longest plateau).
+fn default_stall() -> Option<f64> {
+    Some(10_000.0)
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -439,6 +447,15 @@ impl Checker<'_> {
         }
     }
 
+    /// `v` in `(0, max]`; `why` says where the bound comes from.
+    fn up_to(&self, key: &str, v: f64, max: f64, unit: &str, why: &str) -> Result<f64, ConfigError> {
+        if v > 0.0 && v <= max {
+            Ok(v)
+        } else {
+            Err(self.fail(key, v, &format!("must be in (0, {max}] {unit} ({why})")))
+        }
+    }
+
     fn interval(&self, key: &str, (a, b): (f64, f64)) -> Result<(f64, f64), ConfigError> {
         if a.is_finite() && b.is_finite() && a < b {
             Ok((a, b))
@@ -446,6 +463,44 @@ impl Checker<'_> {
             Err(self.fail(key, (a, b), "must be a finite interval (min, max) with min < max"))
         }
     }
+}
+
+/// Largest gain λ, 1/s: a time constant of 10 ms, shorter than any camera period.
+const MAX_GAIN: f64 = 100.0;
+const GAIN_WHY: &str = "a time constant of 10 ms at the most, shorter than any camera period";
+const TIMEOUT_WHY: &str = "a watchdog slower than this does not guard anything";
+/// The unit's WatchdogSec (deploy/servod.service) is 2 s; servod pings at the report interval.
+pub const MAX_REPORT_INTERVAL_MS: f64 = 500.0;
+/// Desired points closer than this are the same point.
+const MIN_SEPARATION_PX: f64 = 1.0;
+
+/// Whether `c` lies within 1 px of the line through `a` and `b` (or `a`, `b` coincide).
+fn collinear(a: (f64, f64), b: (f64, f64), c: (f64, f64)) -> bool {
+    let cross = (b.0 - a.0) * (c.1 - a.1) - (b.1 - a.1) * (c.0 - a.0);
+    let base = (b.0 - a.0).hypot(b.1 - a.1);
+    !(cross.abs() > MIN_SEPARATION_PX * base)
+}
+
+/// Whether some four of the points have no three collinear (what a homography needs).
+fn has_general_quadruple(p: &[(f64, f64)]) -> bool {
+    let n = p.len();
+    // The target has at most 64 points: the search is small and runs once at load.
+    for i in 0..n {
+        for j in i + 1..n {
+            for k in j + 1..n {
+                if collinear(p[i], p[j], p[k]) {
+                    continue;
+                }
+                let ok = (k + 1..n).any(|l| {
+                    !collinear(p[i], p[j], p[l]) && !collinear(p[i], p[k], p[l]) && !collinear(p[j], p[k], p[l])
+                });
+                if ok {
+                    return true;
+                }
+            }
+        }
+    }
+    false
 }
 
 /// Parses and validates RON text; `path` is used in messages.
@@ -460,26 +515,45 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
 
     let cam = &raw.camera;
     let camera = Intrinsics {
-        fx: c.positive("camera.fx", cam.fx)?,
-        fy: c.positive("camera.fy", cam.fy)?,
+        fx: c.up_to("camera.fx", cam.fx, 1e6, "px", "a focal length in pixels")?,
+        fy: c.up_to("camera.fy", cam.fy, 1e6, "px", "a focal length in pixels")?,
         skew: c.finite("camera.skew", cam.skew)?,
         cx: c.finite("camera.cx", cam.cx)?,
         cy: c.finite("camera.cy", cam.cy)?,
     };
-    if cam.width == 0 {
-        return Err(c.fail("camera.width", cam.width, "must be > 0"));
+    if !(1..=100_000).contains(&cam.width) {
+        return Err(c.fail("camera.width", cam.width, "must be in [1, 100000] px"));
     }
-    if cam.height == 0 {
-        return Err(c.fail("camera.height", cam.height, "must be > 0"));
+    if !(1..=100_000).contains(&cam.height) {
+        return Err(c.fail("camera.height", cam.height, "must be in [1, 100000] px"));
     }
 
     let t = &raw.target;
     if !(4..=MAX_POINTS).contains(&t.desired.len()) {
         return Err(c.fail("target.desired", t.desired.len(), "needs between 4 and 64 points"));
     }
+    // OpenCV's pixel convention: the image covers [-0.5, width - 0.5] × [-0.5, height - 0.5].
+    let (w, h) = (cam.width as f64 - 0.5, cam.height as f64 - 0.5);
     for (i, p) in t.desired.iter().enumerate() {
         if !(p.0.is_finite() && p.1.is_finite()) {
             return Err(c.fail("target.desired", (i, p), "every desired point must be finite"));
+        }
+        if !((-0.5..=w).contains(&p.0) && (-0.5..=h).contains(&p.1)) {
+            return Err(c.fail(
+                "target.desired",
+                (i, p),
+                "every desired point must be inside the image (camera.width × camera.height)",
+            ));
+        }
+        if let Some(j) = t.desired[..i]
+            .iter()
+            .position(|q| (q.0 - p.0).hypot(q.1 - p.1) < MIN_SEPARATION_PX)
+        {
+            return Err(c.fail(
+                "target.desired",
+                (j, i, p),
+                "two desired points closer than 1 px: each point must be distinct",
+            ));
         }
     }
     if t.reference_point >= t.desired.len() {
@@ -519,12 +593,23 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
             ));
         }
         let [a, b, d] = pp.map(|i| t.desired[i]);
-        let area = (b.0 - a.0) * (d.1 - a.1) - (b.1 - a.1) * (d.0 - a.0);
-        if !(area.abs() > 1.0) {
+        if collinear(a, b, d) {
             return Err(c.fail(key, pp, "the three plane points are collinear in the desired image"));
         }
+    } else if !has_general_quadruple(&t.desired) {
+        return Err(c.fail(
+            "target.desired",
+            t.desired.len(),
+            "a planar target needs four desired points of which no three are collinear (a homography needs them)",
+        ));
     }
-    let d_star = c.positive("target.d_star", t.d_star)?;
+    let d_star = c.up_to(
+        "target.d_star",
+        t.d_star,
+        100.0,
+        "m",
+        "the desired distance to the plane",
+    )?;
     let normal_star_prior = match t.normal_star {
         None => None,
         Some(n) => {
@@ -540,17 +625,17 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
 
     let l = &raw.law;
     let gain = match l.gain {
-        RawGain::Constant(g) => Gain::Constant(c.positive("law.gain", g)?),
+        RawGain::Constant(g) => Gain::Constant(c.up_to("law.gain", g, MAX_GAIN, "1/s", GAIN_WHY)?),
         RawGain::Adaptive {
             at_zero,
             at_infinity,
             slope_at_zero,
         } => {
-            let g0 = c.positive("law.gain.at_zero", at_zero)?;
-            let gi = c.positive("law.gain.at_infinity", at_infinity)?;
+            let g0 = c.up_to("law.gain.at_zero", at_zero, MAX_GAIN, "1/s", GAIN_WHY)?;
+            let gi = c.up_to("law.gain.at_infinity", at_infinity, MAX_GAIN, "1/s", GAIN_WHY)?;
             let s = c.finite("law.gain.slope_at_zero", slope_at_zero)?;
-            if !(s >= 0.0) {
-                return Err(c.fail("law.gain.slope_at_zero", s, "must be >= 0"));
+            if !((0.0..=1e6).contains(&s)) {
+                return Err(c.fail("law.gain.slope_at_zero", s, "must be in [0, 1e6]"));
             }
             if !(g0 >= gi) {
                 return Err(c.fail(
@@ -578,12 +663,18 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
                 Some(b) => Some(c.interval("law.visibility.depth_bounds", b)?),
                 None => None,
             },
-            m: c.positive("law.visibility.m", v.m)?,
-            n: c.positive("law.visibility.n", v.n)?,
+            m: c.up_to("law.visibility.m", v.m, 100.0, "", "an exponent of eq. 54")?,
+            n: c.up_to("law.visibility.n", v.n, 100.0, "", "an exponent of eq. 54")?,
             switch_reference: v.switch_reference,
         }),
     };
-    let converged_tolerance = c.positive("law.converged_tolerance", l.converged_tolerance)?;
+    let converged_tolerance = c.up_to(
+        "law.converged_tolerance",
+        l.converged_tolerance,
+        1.0,
+        "",
+        "a norm of e, eq. 19",
+    )?;
     let h = l.homography;
     if !(1.0..=1e4).contains(&h.outlier_threshold_px) {
         return Err(c.fail(
@@ -608,22 +699,37 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
     };
 
     let s = &raw.safety;
-    let opt_pos = |key: &str, v: Option<f64>| -> Result<Option<f64>, ConfigError> {
-        match v {
-            None => Ok(None),
-            Some(x) => Ok(Some(c.positive(key, x)?)),
-        }
+    let opt = |key: &str, v: Option<f64>, max: f64, unit: &str, why: &str| -> Result<Option<f64>, ConfigError> {
+        v.map(|x| c.up_to(key, x, max, unit, why)).transpose()
     };
+    // Every time is bounded, so nanosecond sums in the loop cannot overflow.
     let ms_to_ns = |ms: f64| (ms * 1e6).round() as u64;
+    let lin = "faster than any arm servod drives (FR3: 3 m/s)";
+    let ang = "faster than any arm servod drives (FR3: 2.5 rad/s)";
+    let acc = "beyond any arm's Cartesian limits (FR3: 9 m/s², 17 rad/s²)";
     let safety = SafetyLimits {
-        frame_timeout_ns: ms_to_ns(c.positive("safety.frame_timeout_ms", s.frame_timeout_ms)?),
-        stop_time_ns: ms_to_ns(c.positive("safety.stop_time_ms", s.stop_time_ms)?),
-        max_linear: c.positive("safety.max_linear", s.max_linear)?,
-        max_angular: c.positive("safety.max_angular", s.max_angular)?,
-        max_linear_norm: opt_pos("safety.max_linear_norm", s.max_linear_norm)?,
-        max_angular_norm: opt_pos("safety.max_angular_norm", s.max_angular_norm)?,
-        max_linear_accel: opt_pos("safety.max_linear_accel", s.max_linear_accel)?,
-        max_angular_accel: opt_pos("safety.max_angular_accel", s.max_angular_accel)?,
+        frame_timeout_ns: ms_to_ns(c.up_to(
+            "safety.frame_timeout_ms",
+            s.frame_timeout_ms,
+            5_000.0,
+            "ms",
+            TIMEOUT_WHY,
+        )?),
+        stop_time_ns: ms_to_ns(c.up_to("safety.stop_time_ms", s.stop_time_ms, 5_000.0, "ms", TIMEOUT_WHY)?),
+        max_linear: c.up_to("safety.max_linear", s.max_linear, 5.0, "m/s", lin)?,
+        max_angular: c.up_to("safety.max_angular", s.max_angular, 5.0, "rad/s", ang)?,
+        max_linear_norm: opt("safety.max_linear_norm", s.max_linear_norm, 5.0, "m/s", lin)?,
+        max_angular_norm: opt("safety.max_angular_norm", s.max_angular_norm, 5.0, "rad/s", ang)?,
+        max_linear_accel: opt("safety.max_linear_accel", s.max_linear_accel, 100.0, "m/s²", acc)?,
+        max_angular_accel: opt("safety.max_angular_accel", s.max_angular_accel, 200.0, "rad/s²", acc)?,
+        stall_time_ns: opt(
+            "safety.stall_time_ms",
+            s.stall_time_ms,
+            600_000.0,
+            "ms",
+            "None turns the stall check off",
+        )?
+        .map(ms_to_ns),
     };
 
     let r = &raw.run;
@@ -641,9 +747,28 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         cpu: r.cpu,
         fifo_priority: r.fifo_priority,
         lock_memory: r.lock_memory,
-        command_validity_ns: ms_to_ns(c.positive("run.command_validity_ms", r.command_validity_ms)?),
-        report_interval_ns: ms_to_ns(c.positive("run.report_interval_ms", r.report_interval_ms)?),
+        command_validity_ns: ms_to_ns(c.up_to(
+            "run.command_validity_ms",
+            r.command_validity_ms,
+            1_000.0,
+            "ms",
+            "how long a robot may act on one command after servod stopped sending",
+        )?),
+        report_interval_ns: ms_to_ns(c.up_to(
+            "run.report_interval_ms",
+            r.report_interval_ms,
+            MAX_REPORT_INTERVAL_MS,
+            "ms",
+            "the reporter pings systemd's watchdog at this interval: a quarter of servod.service's WatchdogSec=2s at most",
+        )?),
     };
+    if run.command_validity_ns < run.period_ns {
+        return Err(c.fail(
+            "run.command_validity_ms",
+            r.command_validity_ms,
+            "must be at least one loop period (1000 / run.rate_hz ms), or the robot drops commands between cycles",
+        ));
+    }
     let sv = &raw.services;
     for (key, name) in [
         ("services.frames", &sv.frames),
@@ -653,6 +778,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         if name.is_empty() || name.len() > 200 {
             return Err(c.fail(key, name, "must be a non-empty service name of at most 200 bytes"));
         }
+    }
+    if sv.frames == sv.commands || sv.frames == sv.status || sv.commands == sv.status {
+        return Err(c.fail(
+            "services",
+            (&sv.frames, &sv.commands, &sv.status),
+            "the three services need three different names",
+        ));
     }
     let services = Services {
         frames: sv.frames.clone(),

@@ -4,7 +4,7 @@
 //! injected (`now_ns`), which is what makes replay deterministic.
 
 use crate::config::Config;
-use crate::core::{Controller, Screw, StepOutput};
+use crate::core::{Controller, PointSet, Screw, StepOutput};
 use crate::frame::{validate, Frame, FrameReject, FrameRules};
 use crate::safety::{limit_acceleration, ramp_factor, saturate, SafetyLimits};
 use crate::status::{Reason, StatusCode, REASON_COUNT};
@@ -29,7 +29,7 @@ pub struct Command {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Counters {
     /// Commands per [`StatusCode`].
-    pub status: [u64; 7],
+    pub status: [u64; StatusCode::ALL.len()],
     /// Rejections per [`Reason::index`].
     pub reasons: [u64; REASON_COUNT],
     /// Frames offered to the pipeline.
@@ -64,6 +64,42 @@ pub struct Pipeline {
     frame_seq: u64,
     last_output: Option<StepOutput>,
     counters: Counters,
+    /// Points of the last frame that refreshed the watchdog (for the frozen-input check).
+    last_points: Option<PointSet>,
+    stall: StallWatch,
+}
+
+/// Speeds under which a screw counts as "no motion commanded" for the stall check: the
+/// residual screw at the noise floor near the goal stays below them.
+const STALL_MIN_LINEAR: f64 = 1e-3; // m/s
+const STALL_MIN_ANGULAR: f64 = 5e-3; // rad/s
+/// ‖e‖ must fall by this fraction of its best value within the stall time.
+const STALL_MIN_DECREASE: f64 = 0.01;
+/// A stall is released when ‖e‖ moves by this fraction of its stalled value (the scene
+/// changed: the target or the robot was moved).
+const STALL_RELEASE: f64 = 0.05;
+
+/// The stall check's state: the best ‖e‖ while motion was commanded and when it was met.
+#[derive(Debug, Clone, Copy, Default)]
+struct StallWatch {
+    best: Option<(f64, u64)>,
+    /// ‖e‖ when the stall was declared, and when.
+    stalled: Option<(f64, u64)>,
+}
+
+/// Bit-for-bit the same valid points (a frozen camera repeats its last image exactly).
+fn same_points(a: &PointSet, b: &PointSet) -> bool {
+    let valid = a.valid;
+    a.len == b.len
+        && valid == b.valid
+        && (0..a.len).all(|i| {
+            (valid >> i) & 1 == 0
+                || (a.xy[i].x.to_bits() == b.xy[i].x.to_bits() && a.xy[i].y.to_bits() == b.xy[i].y.to_bits())
+        })
+}
+
+fn commands_motion(v: &Screw) -> bool {
+    v.fixed_rows::<3>(0).norm() > STALL_MIN_LINEAR || v.fixed_rows::<3>(3).norm() > STALL_MIN_ANGULAR
 }
 
 impl Pipeline {
@@ -93,6 +129,8 @@ impl Pipeline {
             frame_seq: 0,
             last_output: None,
             counters: Counters::default(),
+            last_points: None,
+            stall: StallWatch::default(),
         }
     }
 
@@ -131,7 +169,7 @@ impl Pipeline {
             self.take_frame(now_ns, f);
         }
         let (mut screw, mut status) = self.watchdog(now_ns);
-        if status != StatusCode::Stale {
+        if !matches!(status, StatusCode::Stale | StatusCode::Stalled) {
             let (s, hit) = saturate(&screw, &self.limits);
             let dt = self.last_sent_ns.map_or(self.period_ns, |t| now_ns.saturating_sub(t)) as f64 * 1e-9;
             let (s, limited) = limit_acceleration(&s, &self.last_sent, dt, &self.limits);
@@ -199,9 +237,22 @@ impl Pipeline {
             return;
         }
         if let Some(s) = self.last_seq {
-            self.counters.seq_gaps += f.seq - s - 1;
+            // A tracker that jumps far ahead must not overflow the counter.
+            self.counters.seq_gaps = self.counters.seq_gaps.saturating_add(f.seq - s - 1);
         }
         self.last_seq = Some(f.seq);
+        // Frozen input: the same points again while the screw moves the robot. Such a frame
+        // does not refresh the watchdog, so after the frame timeout the screw ramps to zero.
+        if self.held != Screw::zeros() && self.last_points.as_ref().is_some_and(|p| same_points(p, &f.points)) {
+            if self
+                .last_valid_stamp_ns
+                .is_some_and(|t| now_ns.saturating_sub(t) > self.limits.frame_timeout_ns)
+            {
+                self.count_reason(Reason::Frozen);
+            }
+            return;
+        }
+        self.last_points = Some(f.points);
         match self.controller.step(&f.points) {
             Ok(out) => {
                 self.held = out.screw;
@@ -215,6 +266,7 @@ impl Pipeline {
                 };
                 self.counters.frames_used += 1;
                 self.last_output = Some(out);
+                self.watch_for_stall(f.stamp_ns);
             }
             Err(e) => {
                 let r = Reason::Step(e);
@@ -224,11 +276,48 @@ impl Pipeline {
         }
     }
 
-    /// The screw before limits: held while fresh, ramped to zero after the frame timeout.
+    /// The stall check (safety.stall_time_ns) on a fresh ‖e‖ measured at `stamp_ns`.
+    fn watch_for_stall(&mut self, stamp_ns: u64) {
+        let Some(stall_time) = self.limits.stall_time_ns else {
+            return;
+        };
+        let e = self.e_norm;
+        if let Some((e_stalled, _)) = self.stall.stalled {
+            if (e - e_stalled).abs() > STALL_RELEASE * e_stalled {
+                self.stall = StallWatch::default();
+            } else {
+                self.count_reason(Reason::Stalled);
+                self.frame_status = StatusCode::Stalled;
+                return;
+            }
+        }
+        if !commands_motion(&self.held) {
+            self.stall.best = None;
+            return;
+        }
+        match self.stall.best {
+            Some((best, _)) if e < best * (1.0 - STALL_MIN_DECREASE) => self.stall.best = Some((e, stamp_ns)),
+            Some((_, since)) if stamp_ns.saturating_sub(since) > stall_time => {
+                self.stall.stalled = Some((e, stamp_ns));
+                self.count_reason(Reason::Stalled);
+                self.frame_status = StatusCode::Stalled;
+            }
+            Some(_) => {}
+            None => self.stall.best = Some((e, stamp_ns)),
+        }
+    }
+
+    /// The screw before limits: held while fresh, ramped to zero after the frame timeout or
+    /// once a stall was declared.
     fn watchdog(&mut self, now_ns: u64) -> (Screw, StatusCode) {
         let Some(t) = self.last_valid_stamp_ns else {
             return (Screw::zeros(), StatusCode::Stale);
         };
+        if let Some((_, since)) = self.stall.stalled {
+            let from = *self.ramp_from.get_or_insert(self.last_sent);
+            let k = ramp_factor(now_ns.saturating_sub(since), self.limits.stop_time_ns);
+            return (from * k, StatusCode::Stalled);
+        }
         let age = now_ns.saturating_sub(t);
         if age <= self.limits.frame_timeout_ns {
             self.ramp_from = None;

@@ -135,9 +135,21 @@ pub fn read_frames(path: &Path, points: usize) -> Result<Vec<Frame>, CsvError> {
 }
 
 /// Runs the frames through a fresh pipeline; one command per frame, at the frame's stamp.
+///
+/// The replay clock is the latest stamp seen so far (a recording has no other clock), so
+/// the live loop's rules apply as they would have: a row whose stamp lies further back than
+/// the frame timeout is `too_old`, a row with a repeated seq is refused, frozen points go
+/// stale. Only the future-stamp rule cannot fire, as no row is ahead of this clock.
 pub fn run(cfg: &Config, frames: &[Frame]) -> Vec<Command> {
     let mut p = Pipeline::new(cfg);
-    frames.iter().map(|f| p.tick(f.stamp_ns, Some(f))).collect()
+    let mut now = 0u64;
+    frames
+        .iter()
+        .map(|f| {
+            now = now.max(f.stamp_ns);
+            p.tick(now, Some(f))
+        })
+        .collect()
 }
 
 /// Writes COMMANDS.csv: `seq,vx,vy,vz,wx,wy,wz,status`, shortest round-trip f64 formatting.

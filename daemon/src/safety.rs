@@ -22,6 +22,8 @@ pub struct SafetyLimits {
     pub max_linear_accel: Option<f64>,
     /// Optional per-axis bound on the angular acceleration, rad/s².
     pub max_angular_accel: Option<f64>,
+    /// Motion commanded this long without ‖e‖ falling by 1 % ⇒ `stalled`, ns (None: off).
+    pub stall_time_ns: Option<u64>,
 }
 
 /// Largest k ∈ (0, 1] with |k·xᵢ| ≤ bound for the three components `x` of `v` from `start`.
@@ -46,8 +48,13 @@ fn norm_scale(v: &Screw, start: usize, bound: Option<f64>, k: f64) -> f64 {
 }
 
 /// Scales the whole screw by one factor so that every per-axis and norm bound holds: the
-/// direction of the 6-vector is kept. Returns the screw and whether it was scaled.
+/// direction of the 6-vector is kept. Returns the screw and whether it was scaled. A screw
+/// with a non-finite component has no direction to keep: it becomes zero (and counts as
+/// scaled), because `NaN > bound` is false and would otherwise pass every bound.
 pub fn saturate(v: &Screw, lim: &SafetyLimits) -> (Screw, bool) {
+    if !v.iter().all(|x| x.is_finite()) {
+        return (Screw::zeros(), true);
+    }
     let mut k = axis_scale(v, 0, lim.max_linear, 1.0);
     k = axis_scale(v, 3, lim.max_angular, k);
     k = norm_scale(v, 0, lim.max_linear_norm, k);
@@ -63,6 +70,10 @@ pub fn saturate(v: &Screw, lim: &SafetyLimits) -> (Screw, bool) {
 /// factor so that each axis respects its acceleration bound (the direction of the change is
 /// kept). Returns the screw and whether it was limited.
 pub fn limit_acceleration(v: &Screw, previous: &Screw, dt_s: f64, lim: &SafetyLimits) -> (Screw, bool) {
+    // Non-finite input is a caller's bug; it must still never reach the robot.
+    if !(v.iter().chain(previous.iter()).all(|x| x.is_finite()) && dt_s.is_finite()) {
+        return (Screw::zeros(), true);
+    }
     if lim.max_linear_accel.is_none() && lim.max_angular_accel.is_none() {
         return (*v, false);
     }
@@ -106,6 +117,7 @@ mod tests {
             max_angular_norm: None,
             max_linear_accel: Some(1.0),
             max_angular_accel: Some(2.0),
+            stall_time_ns: None,
         }
     }
 
@@ -154,6 +166,19 @@ mod tests {
             v = limit_acceleration(&target, &v, 0.001, &l).0;
         }
         assert!((v - target).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_non_finite_screw_saturates_to_zero() {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for axis in 0..6 {
+                let mut v = Screw::new(0.01, 0.0, 0.0, 0.0, 0.02, 0.0);
+                v[axis] = bad;
+                assert_eq!(saturate(&v, &limits()), (Screw::zeros(), true), "axis {axis} = {bad}");
+                let (a, _) = limit_acceleration(&v, &Screw::zeros(), 0.001, &limits());
+                assert_eq!(a, Screw::zeros());
+            }
+        }
     }
 
     #[test]

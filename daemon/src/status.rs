@@ -22,11 +22,14 @@ pub enum StatusCode {
     Degenerate = 5,
     /// Shutdown: zero screw.
     Stopped = 6,
+    /// Motion was commanded for `safety.stall_time_ms` while ‖e‖ did not decrease: the
+    /// screw is ramped to zero and held there until the error changes.
+    Stalled = 7,
 }
 
 impl StatusCode {
     /// Every code, in numeric order.
-    pub const ALL: [StatusCode; 7] = [
+    pub const ALL: [StatusCode; 8] = [
         StatusCode::Ok,
         StatusCode::Converged,
         StatusCode::Saturated,
@@ -34,6 +37,7 @@ impl StatusCode {
         StatusCode::InvalidFrame,
         StatusCode::Degenerate,
         StatusCode::Stopped,
+        StatusCode::Stalled,
     ];
 
     /// The name used in CSV and logs.
@@ -46,6 +50,7 @@ impl StatusCode {
             StatusCode::InvalidFrame => "invalid_frame",
             StatusCode::Degenerate => "degenerate",
             StatusCode::Stopped => "stopped",
+            StatusCode::Stalled => "stalled",
         }
     }
 
@@ -62,10 +67,24 @@ pub enum Reason {
     Frame(FrameReject),
     /// Rejected by the control core.
     Step(StepError),
+    /// The points were bit-identical to the previous frame's for longer than the frame
+    /// timeout while the screw was not zero: a frozen camera or tracker.
+    Frozen,
+    /// Motion commanded for the stall time without ‖e‖ decreasing.
+    Stalled,
 }
 
-/// Number of distinct [`Reason`] slots in [`Reason::index`].
-pub const REASON_COUNT: usize = 16;
+/// Number of distinct [`Reason`] slots in [`Reason::index`] (the wire's, tied at compile time).
+pub const REASON_COUNT: usize = ipc_types::REASON_COUNT;
+// The wire's status codes are these, value for value.
+const _: () = {
+    use ipc_types::status_code as w;
+    assert!(StatusCode::ALL.len() == w::COUNT);
+    assert!(StatusCode::Ok as u8 == w::OK && StatusCode::Converged as u8 == w::CONVERGED);
+    assert!(StatusCode::Saturated as u8 == w::SATURATED && StatusCode::Stale as u8 == w::STALE);
+    assert!(StatusCode::InvalidFrame as u8 == w::INVALID_FRAME && StatusCode::Degenerate as u8 == w::DEGENERATE);
+    assert!(StatusCode::Stopped as u8 == w::STOPPED && StatusCode::Stalled as u8 == w::STALLED);
+};
 
 impl Reason {
     /// Dense index for counters.
@@ -74,12 +93,15 @@ impl Reason {
         use crate::core::homography::HomographyError as H;
         match self {
             Reason::Frame(r) => r as usize,
+            // The core's own checks of the same conditions count under the same names.
             Reason::Step(
                 StepError::TooFewPoints | StepError::Plane(crate::core::virtual_plane::PlaneError::TooFewPoints),
-            ) => 8,
+            ) => FrameReject::TooFewPoints as usize,
+            Reason::Step(StepError::ReferencePointMissing) => FrameReject::ReferencePointMissing as usize,
+            Reason::Step(StepError::NonFiniteInput) => FrameReject::NonFinite as usize,
+            Reason::Frozen => 8,
+            Reason::Stalled => 9,
             Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::Degenerate)) => 11,
-            Reason::Step(StepError::ReferencePointMissing) => 9,
-            Reason::Step(StepError::NonFiniteInput) => 10,
             Reason::Step(StepError::Homography(H::TooFewPoints | H::Degenerate)) => 11,
             Reason::Step(StepError::Decomposition(D::Singular)) => 12,
             Reason::Step(StepError::Decomposition(D::NoAdmissibleSolution)) => 13,
@@ -99,9 +121,9 @@ impl Reason {
             "seq_not_increasing",
             "from_the_future",
             "too_old",
-            "step_too_few_points",
-            "step_reference_point_missing",
-            "step_non_finite_input",
+            "frozen",
+            "stalled",
+            "unused",
             "homography_degenerate",
             "decomposition_singular",
             "no_admissible_decomposition",
@@ -119,6 +141,8 @@ impl Reason {
                 StatusCode::InvalidFrame
             }
             Reason::Step(_) => StatusCode::Degenerate,
+            Reason::Frozen => StatusCode::Stale,
+            Reason::Stalled => StatusCode::Stalled,
         }
     }
 }

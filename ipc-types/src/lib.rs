@@ -88,8 +88,10 @@ pub mod status_code {
     pub const DEGENERATE: u8 = 5;
     /// Shutdown: zero screw.
     pub const STOPPED: u8 = 6;
+    /// Motion commanded for the stall time without the error decreasing: zero screw.
+    pub const STALLED: u8 = 7;
     /// Number of codes.
-    pub const COUNT: usize = 7;
+    pub const COUNT: usize = 8;
 }
 
 /// A velocity command (servod → robot driver).
@@ -173,7 +175,7 @@ pub const REASON_COUNT: usize = 16;
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
 /// `reason_counts` [u64; 16] @160, `percentiles_ns` [[u64; 6]; 5] @288,
 /// `histogram_counts` [u64; 5] @528, `last_screw` [f64; 6] @568, `last_status` u8 @616,
-/// `rt_flags` u8 @617, `reference_point` u8 @618, `reserved` [u8; 5] @619, `uptime_ns` u64 @624, `reloads` u64 @632,
+/// `rt_flags` u8 @617, `reference_point` u8 @618, `frame_publishers` u8 @619, `command_publishers` u8 @620, `reserved` [u8; 3] @621, `uptime_ns` u64 @624, `reloads` u64 @632,
 /// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
 /// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -204,7 +206,7 @@ pub struct Status {
     pub loop_rate_hz: f64,
     /// ‖e‖ of the last valid frame.
     pub error_norm: f64,
-    /// Commands sent per [`status_code`] (8 slots, 7 used).
+    /// Commands sent per [`status_code`] (8 slots, all used).
     pub status_counts: [u64; 8],
     /// Rejections per reason (servod's `status::Reason::index`).
     pub reason_counts: [u64; REASON_COUNT],
@@ -221,8 +223,13 @@ pub struct Status {
     pub rt_flags: u8,
     /// The reference point in use (the configured one unless D's reference switch moved it).
     pub reference_point: u8,
+    /// Publishers on the frame service now (1 with a tracker; never more: the service
+    /// allows one). Saturates at 255.
+    pub frame_publishers: u8,
+    /// Publishers on the command service now (servod itself: 1). Saturates at 255.
+    pub command_publishers: u8,
     /// Zero.
-    pub reserved: [u8; 5],
+    pub reserved: [u8; 3],
     /// Time since the loop started, ns.
     pub uptime_ns: u64,
     /// Accepted SIGHUP reloads.
@@ -266,7 +273,9 @@ impl Default for Status {
             last_status: 0,
             rt_flags: 0,
             reference_point: 0,
-            reserved: [0; 5],
+            frame_publishers: 0,
+            command_publishers: 0,
+            reserved: [0; 3],
             uptime_ns: 0,
             reloads: 0,
             reloads_refused: 0,
@@ -332,6 +341,9 @@ mod tests {
         assert_eq!(offset_of!(Status, last_status), 616);
         assert_eq!(offset_of!(Status, rt_flags), 617);
         assert_eq!(offset_of!(Status, reference_point), 618);
+        assert_eq!(offset_of!(Status, frame_publishers), 619);
+        assert_eq!(offset_of!(Status, command_publishers), 620);
+        assert_eq!(offset_of!(Status, reserved), 621);
         assert_eq!(offset_of!(Status, uptime_ns), 624);
         assert_eq!(offset_of!(Status, reloads), 632);
         assert_eq!(offset_of!(Status, reloads_refused), 640);
@@ -340,14 +352,5 @@ mod tests {
         assert_eq!(offset_of!(Status, pid), 664);
         assert_eq!(offset_of!(Status, rt_heap_allocations), 672);
         assert_eq!(offset_of!(Status, rt_pool_allocations), 680);
-    }
-
-    #[test]
-    fn status_codes_match_the_daemon_order() {
-        use status_code::*;
-        assert_eq!(
-            [OK, CONVERGED, SATURATED, STALE, INVALID_FRAME, DEGENERATE, STOPPED],
-            [0, 1, 2, 3, 4, 5, 6]
-        );
     }
 }

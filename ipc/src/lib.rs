@@ -4,5 +4,6 @@
 //! knows nothing of the control law and nothing of servod's runtime.
 #![warn(missing_docs)]
 
+pub mod bus;
 pub mod clock;
 pub mod ports;

@@ -185,3 +185,18 @@ pub fn config_ron(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, g
 pub fn config(text: &str) -> servod::config::Config {
     servod::config::parse(text, std::path::Path::new("test.ron")).unwrap_or_else(|e| panic!("{e}\n{text}"))
 }
+
+/// The Python interpreter of the project's virtual environment (`.venv` at the repository
+/// root, made by README's install step and by `.ci/run`); `$SERVOD_PYTHON` overrides it.
+pub fn python() -> std::path::PathBuf {
+    if let Some(p) = std::env::var_os("SERVOD_PYTHON") {
+        return p.into();
+    }
+    let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
+    assert!(
+        venv.exists(),
+        "no Python environment at {}: python3 -m venv .venv && .venv/bin/pip install -r clients/python/requirements.txt",
+        venv.display()
+    );
+    venv
+}

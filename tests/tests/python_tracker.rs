@@ -11,13 +11,13 @@ fn script() -> PathBuf {
 
 #[test]
 fn a_python_tracker_drives_servod_and_converges() {
-    let probe = Command::new("python3")
+    let probe = Command::new(servod_tests::python())
         .args(["-c", "import iceoryx2"])
         .output()
         .expect("python3 runs");
     assert!(
         probe.status.success(),
-        "the Python iceoryx2 package is missing: pip install iceoryx2==0.10.0 ({})",
+        "the Python iceoryx2 package is missing from the environment ({})",
         String::from_utf8_lossy(&probe.stderr)
     );
     let dir = tempfile::tempdir().unwrap();
@@ -28,7 +28,7 @@ fn a_python_tracker_drives_servod_and_converges() {
         format!("{prefix}/status"),
     );
     let cfg = dir.path().join("servod.ron");
-    let w = Command::new("python3")
+    let w = Command::new(servod_tests::python())
         .arg(script())
         .args([
             "--write-config",
@@ -49,7 +49,7 @@ fn a_python_tracker_drives_servod_and_converges() {
         .spawn()
         .unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let out = Command::new("python3")
+    let out = Command::new(servod_tests::python())
         .arg(script())
         .args(["--frames", &frames, "--commands", &commands, "--duration", "8"])
         .output()

@@ -103,6 +103,8 @@ fn wait_for<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'stati
 }
 
 fn run(args: Args) -> anyhow::Result<ExitCode> {
+    // servoctl acts as the cell's user; another user's node would leave files the cell cannot clean.
+    servod_ipc::bus::check_caller_owns(&servod_ipc::bus::root())?;
     match args.command {
         Cmd::Status { service, timeout_s } => {
             let s: Status = wait_for(&service, Duration::from_secs_f64(timeout_s))?;

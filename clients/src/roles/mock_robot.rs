@@ -5,6 +5,12 @@
 //! (decelerating at a bounded rate) when the newest command is past its `valid_until` or
 //! older than `--max-command-age-ms`. The camera sits on the effector at the hand-eye
 //! transform X·E, where E is the scenario's hand-eye error that servod does not know about.
+//!
+//! It trusts nothing it receives, with checks of its own (no code shared with servod's
+//! safety stage, so a bug there is not repeated here): a command is obeyed only when its
+//! numbers are finite, its seq is newer than the last obeyed one, its stamp is not in the
+//! future, `valid_until` is ahead but by no more than `--max-validity-ms`, and its frame is
+//! the camera's; the screw is then scaled into the arm's own limits.
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -17,7 +23,6 @@ use crate::sim::{adjoint, integrate};
 use clap::Parser;
 use ipc_types::{services, RobotState, VelocityCommand};
 use nalgebra::Vector6;
-use servod::safety::{limit_acceleration, saturate, SafetyLimits};
 use servod_ipc::clock::{now_ns, sleep_until};
 use servod_ipc::ports;
 
@@ -51,6 +56,9 @@ struct Args {
     /// Velocity limit of the arm, rad/s per axis.
     #[arg(long, default_value_t = 1.5)]
     max_angular: f64,
+    /// Refuse a command whose valid_until lies further ahead than this, ms.
+    #[arg(long, default_value_t = 200.0)]
+    max_validity_ms: f64,
     /// Write the camera trajectory (t, position, quaternion, twist) to this CSV.
     #[arg(long)]
     log: Option<PathBuf>,
@@ -116,19 +124,31 @@ fn run(args: Args) -> anyhow::Result<()> {
     // Camera = effector · X_true; servod's driver assumes X = identity.
     let x_true = scenario.hand_eye_error.isometry();
     let mut effector = scenario.initial.pose() * x_true.inverse();
-    let arm = SafetyLimits {
-        frame_timeout_ns: 0,
-        stop_time_ns: 0,
+    for (name, v) in [
+        ("--max-linear", args.max_linear),
+        ("--max-angular", args.max_angular),
+        ("--stop-decel-linear", args.stop_decel_linear),
+        ("--stop-decel-angular", args.stop_decel_angular),
+        ("--max-command-age-ms", args.max_command_age_ms),
+        ("--max-validity-ms", args.max_validity_ms),
+    ] {
+        anyhow::ensure!(v.is_finite() && v > 0.0 && v <= 1e4, "{name} must be in (0, 10000]");
+    }
+    let limits = ArmLimits {
         max_linear: args.max_linear,
         max_angular: args.max_angular,
-        max_linear_norm: None,
-        max_angular_norm: None,
-        max_linear_accel: Some(args.stop_decel_linear),
-        max_angular_accel: Some(args.stop_decel_angular),
+        decel_linear: args.stop_decel_linear,
+        decel_angular: args.stop_decel_angular,
     };
     let period = (1e9 / args.rate) as u64;
     let dt = period as f64 * 1e-9;
-    let max_age = (args.max_command_age_ms * 1e6) as u64;
+    let gate = Gate {
+        max_age_ns: (args.max_command_age_ms * 1e6) as u64,
+        max_validity_ns: (args.max_validity_ms * 1e6) as u64,
+        future_tolerance_ns: 1_000_000,
+    };
+    let mut refused = [0u64; Refusal::COUNT];
+    let mut last_obeyed_seq = 0u64;
     let start = now_ns();
     let end = args.duration_s.map(|d| start + (d * 1e9) as u64);
     let mut next = start + period;
@@ -142,11 +162,23 @@ fn run(args: Args) -> anyhow::Result<()> {
         next += period;
         let now = now_ns();
         while let Ok(Some(s)) = commands.receive() {
-            newest = Some(*s);
+            let c = *s;
+            // A new sample is judged once; a refused one leaves no command in force.
+            match gate.admit(&c, now, last_obeyed_seq) {
+                Ok(()) => {
+                    last_obeyed_seq = c.seq;
+                    newest = Some(c);
+                }
+                Err(r) => {
+                    refused[r as usize] += 1;
+                    newest = None;
+                }
+            }
         }
-        let valid = newest.filter(|c| now <= c.valid_until_ns && now.saturating_sub(c.stamp_ns) <= max_age);
+        // Expiry and age are judged every cycle.
+        let valid = newest.filter(|c| gate.still_valid(c, now));
         let target = match valid {
-            Some(c) => saturate(&Vector6::from_column_slice(&c.screw), &arm).0,
+            Some(c) => limits.scale_into(&Vector6::from_column_slice(&c.screw)),
             None => Vector6::zeros(),
         };
         if guarded_before && valid.is_none() {
@@ -157,7 +189,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         twist = if valid.is_some() {
             target
         } else {
-            limit_acceleration(&target, &twist, dt, &arm).0
+            limits.decelerate(&twist, dt)
         };
         // How long the arm keeps moving without a valid command.
         if valid.is_none() && twist.norm() > 0.0 {
@@ -211,5 +243,110 @@ fn run(args: Args) -> anyhow::Result<()> {
         "mock-robot: {seq} cycles; stopped on its own {self_stops} time(s); longest motion without a valid command {:.1} ms",
         longest_unguarded_ns as f64 / 1e6
     );
+    let counts: Vec<String> = Refusal::ALL
+        .iter()
+        .map(|r| format!("{}={}", r.name(), refused[*r as usize]))
+        .collect();
+    eprintln!("mock-robot: refused commands: {}", counts.join(" "));
     Ok(())
+}
+
+/// Why the robot refused a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Refusal {
+    NonFinite = 0,
+    SeqNotIncreasing,
+    FromTheFuture,
+    Expired,
+    TooFarAhead,
+    TooOld,
+    WrongFrame,
+}
+
+impl Refusal {
+    const COUNT: usize = 7;
+    const ALL: [Refusal; Self::COUNT] = [
+        Refusal::NonFinite,
+        Refusal::SeqNotIncreasing,
+        Refusal::FromTheFuture,
+        Refusal::Expired,
+        Refusal::TooFarAhead,
+        Refusal::TooOld,
+        Refusal::WrongFrame,
+    ];
+    fn name(self) -> &'static str {
+        match self {
+            Refusal::NonFinite => "non_finite",
+            Refusal::SeqNotIncreasing => "seq_not_increasing",
+            Refusal::FromTheFuture => "from_the_future",
+            Refusal::Expired => "expired",
+            Refusal::TooFarAhead => "valid_until_too_far_ahead",
+            Refusal::TooOld => "too_old",
+            Refusal::WrongFrame => "wrong_screw_frame",
+        }
+    }
+}
+
+/// The robot's own admission rules for a command.
+struct Gate {
+    max_age_ns: u64,
+    max_validity_ns: u64,
+    future_tolerance_ns: u64,
+}
+
+impl Gate {
+    fn admit(&self, c: &VelocityCommand, now: u64, last_seq: u64) -> Result<(), Refusal> {
+        if !c.screw.iter().all(|v| v.is_finite()) {
+            return Err(Refusal::NonFinite);
+        }
+        if c.screw_frame != ipc_types::screw_frame::CAMERA {
+            return Err(Refusal::WrongFrame);
+        }
+        if c.seq <= last_seq {
+            return Err(Refusal::SeqNotIncreasing);
+        }
+        if c.stamp_ns > now.saturating_add(self.future_tolerance_ns) {
+            return Err(Refusal::FromTheFuture);
+        }
+        if c.valid_until_ns.saturating_sub(now) > self.max_validity_ns {
+            return Err(Refusal::TooFarAhead);
+        }
+        if now > c.valid_until_ns {
+            return Err(Refusal::Expired);
+        }
+        if now.saturating_sub(c.stamp_ns) > self.max_age_ns {
+            return Err(Refusal::TooOld);
+        }
+        Ok(())
+    }
+
+    fn still_valid(&self, c: &VelocityCommand, now: u64) -> bool {
+        now <= c.valid_until_ns && now.saturating_sub(c.stamp_ns) <= self.max_age_ns
+    }
+}
+
+/// The arm's own limits (not servod's), per axis.
+struct ArmLimits {
+    max_linear: f64,
+    max_angular: f64,
+    decel_linear: f64,
+    decel_angular: f64,
+}
+
+impl ArmLimits {
+    /// One factor for the whole (finite) screw so that every axis is within its limit.
+    fn scale_into(&self, v: &Vector6<f64>) -> Vector6<f64> {
+        let over = (0..6)
+            .map(|i| v[i].abs() / if i < 3 { self.max_linear } else { self.max_angular })
+            .fold(1.0_f64, f64::max);
+        v / over
+    }
+
+    /// One step of a stop: each axis moves towards zero by at most its deceleration · dt.
+    fn decelerate(&self, v: &Vector6<f64>, dt: f64) -> Vector6<f64> {
+        Vector6::from_fn(|i, _| {
+            let step = dt * if i < 3 { self.decel_linear } else { self.decel_angular };
+            v[i].signum() * (v[i].abs() - step).max(0.0)
+        })
+    }
 }

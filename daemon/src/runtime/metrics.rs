@@ -35,6 +35,10 @@ pub struct Snapshot {
     pub now_ns: u64,
     /// Subscribers of the command service.
     pub command_subscribers: u64,
+    /// Publishers on the frame service.
+    pub frame_publishers: u64,
+    /// Publishers on the command service.
+    pub command_publishers: u64,
     /// Heartbeat of the loop (cycles), for the watchdog pings.
     pub heartbeat: u64,
     /// What the loop thread allocated so far.

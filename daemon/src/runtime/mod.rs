@@ -36,6 +36,9 @@ pub enum RunError {
     /// iceoryx2 set-up failed.
     #[error("{0}")]
     Ipc(#[from] ports::IpcError),
+    /// The iceoryx2 root, or something in it, belongs to another user.
+    #[error("{0}")]
+    BusOwner(#[from] servod_ipc::bus::BusOwnerError),
     /// Signal handlers could not be installed.
     #[error("installing signal handlers: {0}")]
     Signals(std::io::Error),
@@ -126,6 +129,7 @@ pub fn run(opts: &RunOptions) -> Result<(), RunError> {
     ] {
         signal_hook::flag::register(sig, Arc::clone(flag)).map_err(RunError::Signals)?;
     }
+    servod_ipc::bus::check_no_foreign_entries(&servod_ipc::bus::root())?;
     let removed = ports::clean_up_dead_nodes();
     if removed > 0 {
         eprintln!("servod: removed the stale resources of {removed} dead iceoryx2 node(s)");
@@ -236,6 +240,7 @@ fn control_loop(
         if cycles % hand_off_every == 0 {
             interval.snapshot = Some(snapshot(
                 &pipeline,
+                &frames_service,
                 &commands_service,
                 &cmd,
                 cycles,
@@ -259,6 +264,7 @@ fn control_loop(
     send(&commands, &stop, seq, cfg.run.command_validity_ns);
     interval.snapshot = Some(snapshot(
         &pipeline,
+        &frames_service,
         &commands_service,
         &stop,
         cycles,
@@ -283,14 +289,15 @@ fn send(
     let now = now_ns();
     if let Ok(sample) = publisher.loan_uninit() {
         let _ = sample
-            .write_payload(wire::command_to_wire(cmd, seq, now, now + validity_ns))
+            .write_payload(wire::command_to_wire(cmd, seq, now, now.saturating_add(validity_ns)))
             .send();
     }
 }
 
 fn snapshot(
     pipeline: &Pipeline,
-    commands: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, VelocityCommand, ()>,
+    frames: &ports::Service<FeatureFrame>,
+    commands: &ports::Service<VelocityCommand>,
     last: &crate::pipeline::Command,
     cycles: u64,
     overruns: u64,
@@ -304,7 +311,9 @@ fn snapshot(
         missed_slots,
         last: *last,
         now_ns: now,
-        command_subscribers: commands.dynamic_config().number_of_subscribers() as u64,
+        command_subscribers: ports::subscriber_count(commands) as u64,
+        frame_publishers: ports::publisher_count(frames) as u64,
+        command_publishers: ports::publisher_count(commands) as u64,
         heartbeat: cycles,
         allocations: alloc::rt_allocations(),
     }

@@ -155,6 +155,8 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.frames_used = snap.counters.frames_used;
         s.seq_gaps = snap.counters.seq_gaps;
         s.command_subscribers = snap.command_subscribers;
+        s.frame_publishers = snap.frame_publishers.min(255) as u8;
+        s.command_publishers = snap.command_publishers.min(255) as u8;
         s.error_norm = snap.last.e_norm;
         s.last_status = snap.last.status as u8;
         s.reference_point = snap.last.reference_point;
