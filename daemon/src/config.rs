@@ -471,8 +471,10 @@ const GAIN_WHY: &str = "a time constant of 10 ms at the most, shorter than any c
 const TIMEOUT_WHY: &str = "a watchdog slower than this does not guard anything";
 /// The unit's WatchdogSec (deploy/servod.service) is 2 s; servod pings at the report interval.
 pub const MAX_REPORT_INTERVAL_MS: f64 = 500.0;
-/// Desired points closer than this are the same point.
+/// A point within this distance of a line through two others is on it, px.
 const MIN_SEPARATION_PX: f64 = 1.0;
+/// Desired points closer than this are the same point, px.
+const MIN_DISTINCT_PX: f64 = 1e-3;
 
 /// Whether `c` lies within 1 px of the line through `a` and `b` (or `a`, `b` coincide).
 fn collinear(a: (f64, f64), b: (f64, f64), c: (f64, f64)) -> bool {
@@ -533,12 +535,13 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         return Err(c.fail("target.desired", t.desired.len(), "needs between 4 and 64 points"));
     }
     // OpenCV's pixel convention: the image covers [-0.5, width - 0.5] × [-0.5, height - 0.5].
-    let (w, h) = (cam.width as f64 - 0.5, cam.height as f64 - 0.5);
+    // (half a pixel more on each side is tolerated: a corner on the border).
+    let (w, h) = (cam.width as f64, cam.height as f64);
     for (i, p) in t.desired.iter().enumerate() {
         if !(p.0.is_finite() && p.1.is_finite()) {
             return Err(c.fail("target.desired", (i, p), "every desired point must be finite"));
         }
-        if !((-0.5..=w).contains(&p.0) && (-0.5..=h).contains(&p.1)) {
+        if !((-1.0..=w).contains(&p.0) && (-1.0..=h).contains(&p.1)) {
             return Err(c.fail(
                 "target.desired",
                 (i, p),
@@ -547,12 +550,12 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         }
         if let Some(j) = t.desired[..i]
             .iter()
-            .position(|q| (q.0 - p.0).hypot(q.1 - p.1) < MIN_SEPARATION_PX)
+            .position(|q| (q.0 - p.0).hypot(q.1 - p.1) < MIN_DISTINCT_PX)
         {
             return Err(c.fail(
                 "target.desired",
                 (j, i, p),
-                "two desired points closer than 1 px: each point must be distinct",
+                "two desired points closer than 0.001 px: each point must be distinct",
             ));
         }
     }
@@ -896,6 +899,115 @@ mod tests {
         let msg = e.to_string();
         assert!(msg.contains("safety.max_angular") && msg.contains("-0.8"), "{msg}");
         assert!(msg.starts_with(&format!("x.ron:{line}:")), "{msg}");
+    }
+
+    /// Replaces `from` (which must be in the example: a template change fails here, it
+    /// cannot silently test nothing) and returns the refusal's message.
+    fn refused(from: &str, to: &str) -> String {
+        assert!(EXAMPLE.contains(from), "{from:?} is not in the example");
+        let text = EXAMPLE.replace(from, to);
+        match parse(&text, Path::new("x.ron")) {
+            Ok(_) => panic!("accepted: {to}"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn every_time_gain_and_limit_is_bounded() {
+        // The values each once accepted (the watchdog off, wrapping ns sums, pings 5 s apart
+        // against WatchdogSec=2s, limits that limit nothing).
+        for (from, to, key) in [
+            (
+                "frame_timeout_ms: 100.0",
+                "frame_timeout_ms: 1e300",
+                "safety.frame_timeout_ms",
+            ),
+            ("stop_time_ms: 200.0", "stop_time_ms: 1e15", "safety.stop_time_ms"),
+            ("max_linear: 0.25", "max_linear: 1e308", "safety.max_linear"),
+            ("max_angular: 0.8", "max_angular: 1e3", "safety.max_angular"),
+            (
+                "max_linear_accel: None",
+                "max_linear_accel: Some(1e9)",
+                "safety.max_linear_accel",
+            ),
+            ("gain: Constant(0.1)", "gain: Constant(1e300)", "law.gain"),
+            (
+                "gain: Constant(0.1)",
+                "gain: Adaptive(at_zero: 1e300, at_infinity: 0.4, slope_at_zero: 30.0)",
+                "law.gain.at_zero",
+            ),
+            ("d_star: 0.5", "d_star: 1e9", "target.d_star"),
+            (
+                "lock_memory: true)",
+                "lock_memory: true, command_validity_ms: 1e300)",
+                "run.command_validity_ms",
+            ),
+            (
+                "lock_memory: true)",
+                "lock_memory: true, report_interval_ms: 5000.0)",
+                "run.report_interval_ms",
+            ),
+            (
+                "lock_memory: true)",
+                "lock_memory: true, command_validity_ms: 0.5)",
+                "run.command_validity_ms",
+            ),
+        ] {
+            let msg = refused(from, to);
+            assert!(msg.contains(key) && msg.contains("x.ron:"), "{to}: {msg}");
+        }
+    }
+
+    #[test]
+    fn desired_points_must_be_distinct_inside_the_image_and_not_collinear() {
+        let d = "desired: [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)]";
+        for (to, why) in [
+            (
+                "desired: [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 170.0)]",
+                "distinct",
+            ),
+            (
+                "desired: [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 170.0004)]",
+                "distinct",
+            ),
+            (
+                "desired: [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 481.5)]",
+                "inside the image",
+            ),
+            (
+                "desired: [(-3.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)]",
+                "inside the image",
+            ),
+            (
+                "desired: [(100.0, 100.0), (200.0, 200.0), (300.0, 300.0), (400.0, 400.0)]",
+                "collinear",
+            ),
+            // Three on one line and a fourth off it: no four in general position.
+            (
+                "desired: [(100.0, 100.0), (200.0, 100.0), (300.0, 100.0), (200.0, 300.0)]",
+                "collinear",
+            ),
+        ] {
+            let msg = refused(d, to);
+            assert!(msg.contains("target.desired") && msg.contains(why), "{to}: {msg}");
+        }
+        // A grid (three in a row on each side, as on a tag board) has general quadruples.
+        let grid = "desired: [(100.0, 100.0), (200.0, 100.0), (300.0, 100.0), (100.0, 300.0), (300.0, 300.0)]";
+        parse(&EXAMPLE.replace(d, grid), Path::new("x.ron")).unwrap();
+    }
+
+    #[test]
+    fn two_services_with_one_name_are_refused() {
+        let msg = refused("commands: \"robot/command\"", "commands: \"servo/frames\"");
+        assert!(msg.contains("services") && msg.contains("different names"), "{msg}");
+    }
+
+    #[test]
+    fn the_stall_check_is_on_by_default_and_can_be_turned_off() {
+        let c = parse(EXAMPLE, Path::new("x.ron")).unwrap();
+        assert_eq!(c.safety.stall_time_ns, Some(10_000_000_000));
+        let off = EXAMPLE.replace("stop_time_ms: 200.0,", "stop_time_ms: 200.0, stall_time_ms: None,");
+        assert_eq!(parse(&off, Path::new("x.ron")).unwrap().safety.stall_time_ns, None);
     }
 
     #[test]

@@ -64,8 +64,9 @@ pub struct Pipeline {
     frame_seq: u64,
     last_output: Option<StepOutput>,
     counters: Counters,
-    /// Points of the last frame that refreshed the watchdog (for the frozen-input check).
-    last_points: Option<PointSet>,
+    /// Points of the last valid frame and the stamp of the newest frame that repeated them
+    /// (for the frozen-input check).
+    last_points: Option<(PointSet, u64)>,
     stall: StallWatch,
 }
 
@@ -243,22 +244,33 @@ impl Pipeline {
         self.last_seq = Some(f.seq);
         // Frozen input: the same points again while the screw moves the robot. Such a frame
         // does not refresh the watchdog, so after the frame timeout the screw ramps to zero.
-        if self.held != Screw::zeros() && self.last_points.as_ref().is_some_and(|p| same_points(p, &f.points)) {
+        // A repetition counts only within a continuous stream: after a gap longer than the
+        // frame timeout the frame starts afresh.
+        let repeated = self.last_points.as_ref().is_some_and(|(p, t)| {
+            same_points(p, &f.points) && f.stamp_ns.saturating_sub(*t) <= self.limits.frame_timeout_ns
+        });
+        if let Some((_, t)) = self.last_points.as_mut() {
+            *t = f.stamp_ns;
+        }
+        let frozen = self.held != Screw::zeros() && repeated;
+        if frozen {
             if self
                 .last_valid_stamp_ns
                 .is_some_and(|t| now_ns.saturating_sub(t) > self.limits.frame_timeout_ns)
             {
                 self.count_reason(Reason::Frozen);
             }
-            return;
+        } else {
+            self.last_points = Some((f.points, f.stamp_ns));
         }
-        self.last_points = Some(f.points);
         match self.controller.step(&f.points) {
             Ok(out) => {
                 self.held = out.screw;
                 self.e_norm = out.e_norm;
                 self.reference_point = out.reference_point as u8; // < MAX_POINTS = 64
-                self.last_valid_stamp_ns = Some(f.stamp_ns);
+                if !frozen {
+                    self.last_valid_stamp_ns = Some(f.stamp_ns);
+                }
                 self.frame_status = if out.e_norm < self.tolerance {
                     StatusCode::Converged
                 } else {
@@ -266,7 +278,9 @@ impl Pipeline {
                 };
                 self.counters.frames_used += 1;
                 self.last_output = Some(out);
-                self.watch_for_stall(f.stamp_ns);
+                if !frozen {
+                    self.watch_for_stall(f.stamp_ns);
+                }
             }
             Err(e) => {
                 let r = Reason::Step(e);
@@ -299,6 +313,7 @@ impl Pipeline {
             Some((best, _)) if e < best * (1.0 - STALL_MIN_DECREASE) => self.stall.best = Some((e, stamp_ns)),
             Some((_, since)) if stamp_ns.saturating_sub(since) > stall_time => {
                 self.stall.stalled = Some((e, stamp_ns));
+                self.ramp_from = None; // the stop ramp starts from what is being sent now
                 self.count_reason(Reason::Stalled);
                 self.frame_status = StatusCode::Stalled;
             }
@@ -462,5 +477,92 @@ mod tests {
         p.tick(10, Some(&frame(1, 10)));
         let s = p.stop();
         assert_eq!((s.screw, s.status), (Screw::zeros(), StatusCode::Stopped));
+    }
+
+    /// `frame(seq, stamp)` with every coordinate moved by `du` px.
+    fn shifted(seq: u64, stamp_ns: u64, du: f64) -> Frame {
+        let mut f = frame(seq, stamp_ns);
+        for i in 0..4 {
+            f.points.xy[i].x += du;
+        }
+        f
+    }
+
+    #[test]
+    fn a_frozen_camera_goes_stale_within_timeout_and_stop_time() {
+        // The finding: 750 identical frames with fresh seq and stamps, 25 Hz for 30 s.
+        let cfg = config(&example());
+        let (timeout, stop) = (cfg.safety.frame_timeout_ns, cfg.safety.stop_time_ns);
+        let frames: Vec<Frame> = (0..750).map(|k| frame(k + 1, 10_000 * MS + k * 40 * MS)).collect();
+        let out = crate::replay::run(&cfg, &frames);
+        // Moving commands only until timeout + stop time (+ one frame period) after the first frame.
+        let limit = ((timeout + stop) / (40 * MS) + 1) as usize;
+        let moving = out.iter().filter(|c| c.screw != Screw::zeros()).count();
+        assert!(
+            moving > 0 && moving <= limit,
+            "{moving} moving commands, at most {limit}"
+        );
+        assert!(out[limit..]
+            .iter()
+            .all(|c| c.status == StatusCode::Stale && c.screw == Screw::zeros()));
+        let mut p = Pipeline::new(&cfg);
+        for f in &frames {
+            p.tick(f.stamp_ns, Some(f));
+        }
+        assert!(p.counters().reasons[Reason::Frozen.index()] > 700);
+        // The same stream with points that change (a live camera's noise) keeps servoing.
+        let live: Vec<Frame> = (0..100)
+            .map(|k| shifted(k + 1, 10_000 * MS + k * 40 * MS, 1e-6 * (k % 2) as f64))
+            .collect();
+        let out = crate::replay::run(&cfg, &live);
+        assert!(out
+            .iter()
+            .all(|c| c.status == StatusCode::Ok && c.screw != Screw::zeros()));
+    }
+
+    #[test]
+    fn motion_without_progress_stalls_then_resumes_when_the_error_changes() {
+        let text = example().replace(
+            "stop_time_ms: 200.0,",
+            "stop_time_ms: 200.0, stall_time_ms: Some(1000.0),",
+        );
+        assert_ne!(text, example());
+        let cfg = config(&text);
+        let mut p = Pipeline::new(&cfg);
+        let t0 = 10_000 * MS;
+        // The image jitters by 1e-6 px but the error does not fall: the robot is not moving.
+        let mut first_stalled = None;
+        let mut last = None;
+        for k in 0..75u64 {
+            let t = t0 + k * 40 * MS;
+            let c = p.tick(t, Some(&shifted(k + 1, t, 1e-6 * (k % 2) as f64)));
+            if c.status == StatusCode::Stalled && first_stalled.is_none() {
+                first_stalled = Some(t - t0);
+            }
+            last = Some((t, c));
+        }
+        let at = first_stalled.expect("never stalled");
+        // Declared once the stall time has passed (plus one frame), not before.
+        assert!(at > 1000 * MS && at <= 1000 * MS + 40 * MS, "stalled at {} ms", at / MS);
+        let (t, c) = last.unwrap();
+        assert_eq!((c.status, c.screw), (StatusCode::Stalled, Screw::zeros()));
+        assert!(p.counters().reasons[Reason::Stalled.index()] > 0);
+        // The target moved (the error changed by more than 5 %): servoing resumes.
+        let c = p.tick(t + 40 * MS, Some(&shifted(100, t + 40 * MS, 20.0)));
+        assert_eq!(c.status, StatusCode::Ok);
+        assert!(c.screw.norm() > 0.0);
+    }
+
+    #[test]
+    fn seq_gaps_saturate_instead_of_overflowing() {
+        let mut p = Pipeline::new(&config(&example()));
+        let t0 = 10_000 * MS;
+        p.tick(t0, Some(&frame(1, t0)));
+        p.tick(t0 + MS, Some(&shifted(u64::MAX, t0 + MS, 1.0)));
+        // After a timeout a new session may start at 1 again; a second huge jump would wrap.
+        let t1 = t0 + 1000 * MS;
+        p.tick(t1, Some(&frame(1, t1)));
+        p.tick(t1 + MS, Some(&shifted(u64::MAX, t1 + MS, 1.0)));
+        assert_eq!(p.counters().seq_gaps, u64::MAX);
     }
 }

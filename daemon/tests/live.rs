@@ -74,6 +74,7 @@ fn service<T: std::fmt::Debug + ZeroCopySend + 'static>(
             .subscriber_max_buffer_size(1)
             .history_size(0)
             .enable_safe_overflow(true)
+            .max_publishers(1) // servod's services admit one publisher
             .open_or_create()
         {
             Ok(s) => return s,
@@ -121,8 +122,11 @@ impl Peer {
             valid_mask: 0b1111,
             ..FeatureFrame::default()
         };
+        // A live camera's points differ from frame to frame (servod stops on a frozen
+        // stream): 1e-12 px of jitter keeps the same image.
+        let jitter = 1e-12 * (self.seq % 2) as f64;
         for (i, (u, v)) in DESIRED.iter().enumerate() {
-            f.points[i] = [u + du, v + dv];
+            f.points[i] = [u + du + jitter, v + dv];
         }
         f.capture_stamp_ns = now_ns();
         f.publish_stamp_ns = f.capture_stamp_ns;

@@ -169,7 +169,7 @@ pub fn config_ron(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, g
     camera: (fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?}, width: 640, height: 480),
     target: (desired: [{}], reference_point: 0, d_star: {:?}),
     law: (gain: {gain}, converged_tolerance: 1e-6, {extra_law}),
-    safety: (frame_timeout_ms: 100.0, stop_time_ms: 200.0, max_linear: 1e9, max_angular: 1e9),
+    safety: (frame_timeout_ms: 100.0, stop_time_ms: 200.0, max_linear: 5.0, max_angular: 5.0),
 )",
         camera.fx,
         camera.fy,

@@ -47,7 +47,7 @@ fn ten_thousand_cycles_allocate_nothing() {
         "visibility: Some((depth_bounds: Some((0.1, 3.0)))),",
     )
     .replace(
-        "max_linear: 1e9, max_angular: 1e9",
+        "max_linear: 5.0, max_angular: 5.0",
         "max_linear: 0.25, max_angular: 0.8, max_linear_accel: Some(2.0), max_angular_accel: Some(4.0)",
     );
     let cfg = config(&text);

@@ -41,7 +41,7 @@ fn servo_with(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f6
         law,
     )
     .replace(
-        "max_linear: 1e9, max_angular: 1e9",
+        "max_linear: 5.0, max_angular: 5.0",
         "max_linear: 0.25, max_angular: 0.8",
     );
     let cfg = config(&text);

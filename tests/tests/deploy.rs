@@ -123,3 +123,43 @@ fn the_shipped_configurations_load() {
     let path = iceoryx2::prelude::FilePath::new(d.join("iceoryx2.toml").to_str().unwrap().as_bytes()).unwrap();
     iceoryx2::config::Config::from_file(&path).expect("iceoryx2 0.10 accepts deploy/iceoryx2.toml");
 }
+
+#[test]
+fn the_report_interval_bound_keeps_watchdog_pings_well_inside_watchdog_sec() {
+    let unit = std::fs::read_to_string(deploy().join("servod.service")).unwrap();
+    let sec: f64 = unit
+        .lines()
+        .find_map(|l| l.strip_prefix("WatchdogSec="))
+        .and_then(|v| v.trim().trim_end_matches('s').parse().ok())
+        .expect("WatchdogSec=Ns in servod.service");
+    // The largest report interval check-config accepts still gives four pings per WatchdogSec.
+    assert!(
+        servod::config::MAX_REPORT_INTERVAL_MS * 4.0 <= sec * 1000.0,
+        "WatchdogSec={sec}s"
+    );
+}
+
+#[test]
+fn the_bus_lives_in_a_directory_only_the_cell_user_may_enter() {
+    use iceoryx2::prelude::SemanticString;
+    let d = deploy();
+    let path = iceoryx2::prelude::FilePath::new(d.join("iceoryx2.toml").to_str().unwrap().as_bytes()).unwrap();
+    let cfg = iceoryx2::config::Config::from_file(&path).unwrap();
+    let root = cfg.global.root_path().to_string();
+    assert!(root.starts_with("/run/servod/"), "root-path {root}");
+    assert_ne!(
+        cfg.global.prefix.to_string(),
+        "iox2_",
+        "the default prefix shares /dev/shm names with any user"
+    );
+    let tmpfiles = std::fs::read_to_string(d.join("servod-tmpfiles.conf")).unwrap();
+    for dir in ["/run/servod ", "/run/servod/iceoryx2 "] {
+        let line = tmpfiles
+            .lines()
+            .find(|l| l.starts_with(&format!("d {dir}")))
+            .unwrap_or_else(|| panic!("no tmpfiles line for {dir}"));
+        assert!(line.contains(" 0700 servod servod"), "{line}");
+    }
+    let unit = std::fs::read_to_string(d.join("servod.service")).unwrap();
+    assert!(unit.contains("ReadWritePaths=/dev/shm /run/servod"));
+}

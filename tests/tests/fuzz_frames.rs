@@ -84,7 +84,7 @@ fn a_million_arbitrary_frames_never_panic_and_never_give_a_bad_command() {
         "visibility: Some((depth_bounds: Some((0.1, 3.0)))),",
     )
     .replace(
-        "max_linear: 1e9, max_angular: 1e9",
+        "max_linear: 5.0, max_angular: 5.0",
         "max_linear: 0.25, max_angular: 0.8, max_linear_accel: Some(5.0)",
     );
     let cfg = config(&text);
@@ -136,7 +136,7 @@ fn a_million_arbitrary_frames_never_panic_and_never_give_a_bad_command() {
             assert!(
                 matches!(
                     cmd.status,
-                    StatusCode::InvalidFrame | StatusCode::Degenerate | StatusCode::Stale
+                    StatusCode::InvalidFrame | StatusCode::Degenerate | StatusCode::Stale | StatusCode::Stalled
                 ),
                 "frame {k}: rejected but status {:?}",
                 cmd.status

@@ -218,7 +218,7 @@ fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
         "reference_point: 0, plane_points: Some([0, 1, 2]),",
     )
     .replace(
-        "max_linear: 1e9, max_angular: 1e9",
+        "max_linear: 5.0, max_angular: 5.0",
         "max_linear: 0.25, max_angular: 0.8",
     );
     let mut pipe = Pipeline::new(&config(&text));
@@ -349,7 +349,7 @@ fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
         .unwrap()
         .replace(
             "max_linear: 0.25, max_angular: 0.8",
-            "max_linear: 100.0, max_angular: 100.0",
+            "max_linear: 5.0, max_angular: 5.0",
         )
         .replace("max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)", "");
     let dir = tempfile::tempdir().unwrap();

@@ -267,11 +267,15 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
         let mut pipe = servod::pipeline::Pipeline::new(&servod_tests::config(&text));
         let mut last = None;
         for k in 0..=u64::from(SWITCH_AFTER) {
+            // A live camera's points are never bit-identical from frame to frame (servod
+            // stops on a frozen stream): 1e-9 px of jitter.
+            let mut points = current;
+            points.xy[top].x += 1e-9 * (k % 2) as f64;
             let frame = servod::frame::Frame {
                 seq: k + 1,
                 stamp_ns: 1_000_000_000 + k * 40_000_000,
                 count: 6,
-                points: current,
+                points,
             };
             last = Some(pipe.tick(frame.stamp_ns, Some(&frame)));
         }

@@ -240,8 +240,7 @@ fn control_loop(
         if cycles % hand_off_every == 0 {
             interval.snapshot = Some(snapshot(
                 &pipeline,
-                &frames_service,
-                &commands_service,
+                (&frames_service, &commands_service),
                 &cmd,
                 cycles,
                 overruns,
@@ -264,8 +263,7 @@ fn control_loop(
     send(&commands, &stop, seq, cfg.run.command_validity_ns);
     interval.snapshot = Some(snapshot(
         &pipeline,
-        &frames_service,
-        &commands_service,
+        (&frames_service, &commands_service),
         &stop,
         cycles,
         overruns,
@@ -296,8 +294,7 @@ fn send(
 
 fn snapshot(
     pipeline: &Pipeline,
-    frames: &ports::Service<FeatureFrame>,
-    commands: &ports::Service<VelocityCommand>,
+    (frames, commands): (&ports::Service<FeatureFrame>, &ports::Service<VelocityCommand>),
     last: &crate::pipeline::Command,
     cycles: u64,
     overruns: u64,

@@ -161,7 +161,7 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.last_status = snap.last.status as u8;
         s.reference_point = snap.last.reference_point;
         s.last_screw.copy_from_slice(snap.last.screw.as_slice());
-        s.status_counts[..7].copy_from_slice(&snap.counters.status);
+        s.status_counts.copy_from_slice(&snap.counters.status);
         s.reason_counts.copy_from_slice(&snap.counters.reasons);
         s.rt_heap_allocations = snap.allocations.heap;
         s.rt_pool_allocations = snap.allocations.pool;

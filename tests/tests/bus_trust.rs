@@ -1,0 +1,231 @@
+//! Who may drive the robot, tried as an attacker of the same user would, over real
+//! processes and real shared memory: a second publisher on servod's command or frame
+//! service, a service pre-made to admit two publishers, and forged commands sent straight to
+//! the robot. The attacker here uses plain iceoryx2, not servod's helpers.
+
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use ipc_types::{screw_frame, FeatureFrame, RobotState, VelocityCommand};
+use servod_clients::cell::{Cell, Monitor, Role};
+use servod_clients::scenario::Scenario;
+use servod_ipc::clock::now_ns;
+use servod_ipc::ports;
+
+static N: AtomicU32 = AtomicU32::new(0);
+
+fn cell(dir: &std::path::Path) -> (Cell, Monitor) {
+    let prefix = format!("bus-trust/{}/{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst));
+    let scenario = Scenario::default_demo();
+    let cell = Cell::new(&scenario, dir, &prefix).unwrap();
+    let monitor = Monitor::new(&cell.services, scenario.target.len()).unwrap();
+    (cell, monitor)
+}
+
+fn until(m: &mut Monitor, limit: Duration, mut pred: impl FnMut(&Monitor) -> bool) -> bool {
+    let t0 = Instant::now();
+    while t0.elapsed() < limit {
+        m.poll();
+        if pred(m) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    false
+}
+
+/// What an attacker would write: the service with iceoryx2's defaults, then a publisher.
+fn rogue_publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(node: &Node<ipc::Service>, name: &str) -> bool {
+    let Ok(service) = node
+        .service_builder(&ServiceName::new(name).unwrap())
+        .publish_subscribe::<T>()
+        .open_or_create()
+    else {
+        return false;
+    };
+    service.publisher_builder().create().is_ok()
+}
+
+fn attacker() -> Node<ipc::Service> {
+    NodeBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .unwrap()
+}
+
+#[test]
+fn nobody_else_can_publish_on_servods_command_service() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cell, mut m) = cell(dir.path());
+    cell.start(Role::Servod).unwrap();
+    assert!(
+        until(&mut m, Duration::from_secs(10), |m| m.last_status.is_some()),
+        "servod never reported: {}",
+        cell.log(Role::Servod, 1)
+    );
+    let node = attacker();
+    assert!(
+        !rogue_publisher::<VelocityCommand>(&node, &cell.services.commands),
+        "a second command publisher was admitted"
+    );
+    // servod's own helper says why.
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&node, &cell.services.commands, Duration::from_secs(1)).unwrap();
+    let e = ports::publisher(&svc).unwrap_err();
+    assert!(matches!(e, ports::IpcError::PublisherTaken { .. }), "{e}");
+    // And servod reports one publisher on its command service.
+    assert!(until(&mut m, Duration::from_secs(5), |m| m
+        .last_status
+        .is_some_and(|s| s.command_publishers == 1)));
+}
+
+#[test]
+fn a_second_tracker_is_refused_while_the_first_lives_and_admitted_after_it_is_killed() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cell, mut m) = cell(dir.path());
+    cell.start(Role::Robot).unwrap();
+    cell.start(Role::Tracker).unwrap();
+    cell.start(Role::Servod).unwrap();
+    assert!(
+        until(&mut m, Duration::from_secs(10), |m| m
+            .last_status
+            .is_some_and(|s| s.frame_publishers == 1 && s.frames_used > 0)),
+        "no frames used: {}",
+        cell.log(Role::Servod, 1)
+    );
+    let node = attacker();
+    assert!(
+        !rogue_publisher::<FeatureFrame>(&node, &cell.services.frames),
+        "a second frame publisher was admitted while the tracker lives"
+    );
+    // kill -9 the tracker (reaped by signal()): its place is freed by dead-node cleanup.
+    cell.signal(Role::Tracker, libc::SIGKILL);
+    let svc =
+        ports::latest_value_service::<FeatureFrame>(&node, &cell.services.frames, Duration::from_secs(1)).unwrap();
+    let publisher = ports::publisher(&svc);
+    assert!(
+        publisher.is_ok(),
+        "a tracker restarted after kill -9 must get in: {:?}",
+        publisher.err()
+    );
+}
+
+#[test]
+fn servod_refuses_a_command_service_made_to_admit_two_publishers() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cell, _m) = cell(dir.path());
+    let node = attacker();
+    let _squatted = node
+        .service_builder(&ServiceName::new(&cell.services.commands).unwrap())
+        .publish_subscribe::<VelocityCommand>()
+        .subscriber_max_buffer_size(1)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .max_publishers(2)
+        .create()
+        .unwrap();
+    cell.start(Role::Servod).unwrap();
+    let t0 = Instant::now();
+    while cell.is_running(Role::Servod) && t0.elapsed() < Duration::from_secs(15) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        !cell.is_running(Role::Servod),
+        "servod started on a service anyone can publish on"
+    );
+    let log = cell.log(Role::Servod, 1);
+    assert!(log.contains("allows 2 publishers"), "{log}");
+}
+
+/// A forged command straight to mock-robot (the attacker is the only publisher: no servod).
+fn command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> VelocityCommand {
+    VelocityCommand {
+        seq,
+        frame_seq: 0,
+        stamp_ns,
+        valid_until_ns,
+        screw,
+        error_norm: 0.0,
+        status: 0,
+        screw_frame: screw_frame::CAMERA,
+        reserved: [0; 6],
+    }
+}
+
+fn moved(a: &RobotState, b: &RobotState) -> f64 {
+    (0..3)
+        .map(|i| (a.position[i] - b.position[i]).abs())
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn mock_robot_obeys_no_forged_expired_or_non_finite_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cell, mut m) = cell(dir.path());
+    cell.start(Role::Robot).unwrap();
+    assert!(until(&mut m, Duration::from_secs(10), |m| m.last_state.is_some()));
+    let start = m.last_state.unwrap();
+    let node = attacker();
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&node, &cell.services.commands, Duration::from_secs(3)).unwrap();
+    let tx = ports::publisher(&svc).unwrap();
+    let mut seq = 0;
+    let mut send_for = |ms: u64, make: &dyn Fn(u64, u64) -> VelocityCommand| {
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_millis(ms) {
+            seq += 1;
+            tx.send_copy(make(seq, now_ns())).unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    };
+    let fast = [0.2, 0.0, 0.0, 0.0, 0.0, 0.0];
+    // Stamp and valid_until at u64::MAX (the finding: 4.5 s of motion after the sender left).
+    send_for(300, &|s, _| command(s, u64::MAX, u64::MAX, fast));
+    // Valid until far ahead (1 h).
+    send_for(300, &|s, now| command(s, now, now + 3_600_000_000_000, fast));
+    // NaN and infinite screws with a good stamp.
+    send_for(300, &|s, now| {
+        command(s, now, now + 50_000_000, [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0])
+    });
+    send_for(300, &|s, now| {
+        command(s, now, now + 50_000_000, [0.0, 0.0, 0.0, 0.0, f64::INFINITY, 0.0])
+    });
+    // Already expired.
+    send_for(300, &|s, now| command(s, now - 10_000_000, now - 5_000_000, fast));
+    m.poll();
+    let after = m.last_state.unwrap();
+    assert!(after.seq > start.seq + 500, "the robot stopped publishing its state");
+    assert!(
+        after.position.iter().chain(&after.orientation).all(|v| v.is_finite()),
+        "{after:?}"
+    );
+    assert_eq!(moved(&start, &after), 0.0, "the robot moved on a forged command");
+    assert_eq!(after.last_command_seq, 0, "a forged command was obeyed");
+    // The same sender with an honest command does move it: the check above can fail.
+    send_for(300, &|s, now| {
+        command(s, now, now + 50_000_000, [0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    });
+    m.poll();
+    let honest = m.last_state.unwrap();
+    assert!(
+        moved(&after, &honest) > 0.005,
+        "an honest command did not move the robot"
+    );
+    cell.signal(Role::Robot, libc::SIGTERM);
+    let log = cell.log(Role::Robot, 1);
+    for reason in [
+        "from_the_future=",
+        "valid_until_too_far_ahead=",
+        "non_finite=",
+        "expired=",
+    ] {
+        let n: u64 = log
+            .split(reason)
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{reason} missing in {log}"));
+        assert!(n > 50, "{reason}{n} in {log}");
+    }
+}
