@@ -47,9 +47,26 @@ class VelocityCommand(ctypes.Structure):
         return "servod::VelocityCommand"
 
 
+class RobotState(ctypes.Structure):
+    """The robot's camera pose and twist (robot driver -> trackers, monitors); 128 bytes."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("stamp_ns", ctypes.c_uint64),
+        ("position", ctypes.c_double * 3),
+        ("orientation", ctypes.c_double * 4),
+        ("twist", ctypes.c_double * 6),
+        ("last_command_seq", ctypes.c_uint64),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "servod::RobotState"
+
+
 STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped", "stalled"]
 
-MIRRORS = [FeatureFrame, VelocityCommand]
+MIRRORS = [FeatureFrame, VelocityCommand, RobotState]
 
 
 def layout():
@@ -67,3 +84,4 @@ if __name__ == "__main__":
 
 assert ctypes.sizeof(FeatureFrame) == 1064 and ctypes.alignment(FeatureFrame) == 8
 assert ctypes.sizeof(VelocityCommand) == 96 and ctypes.alignment(VelocityCommand) == 8
+assert ctypes.sizeof(RobotState) == 128 and ctypes.alignment(RobotState) == 8

@@ -95,8 +95,25 @@ pub struct Cell {
     pub scenario_file: PathBuf,
     /// Extra arguments per role.
     pub extra: [Vec<String>; 3],
+    /// Which process plays the camera.
+    pub tracker: Tracker,
     children: [Option<Child>; 3],
     starts: [u32; 3],
+}
+
+/// Which process plays the camera.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Tracker {
+    /// mock-tracker: exact projections of the target points (plus the scenario's noise).
+    Mock,
+    /// servod-vision's `sim` source: the board rendered from the robot's camera pose and
+    /// detected, with these files.
+    Vision {
+        /// The board file.
+        board: PathBuf,
+        /// The sim description (JSON) in the cell's directory.
+        sim: PathBuf,
+    },
 }
 
 fn idx(r: Role) -> usize {
@@ -123,14 +140,41 @@ impl Cell {
             config,
             scenario_file,
             extra: Default::default(),
+            tracker: Tracker::Mock,
             children: [None, None, None],
             starts: [0; 3],
         })
     }
 
+    /// Plays the camera with servod-vision on `board` (the scenario's target must be the
+    /// board's corners: [`crate::vision::scenario`]), images blurred by `blur_px` with
+    /// `noise_grey` of noise.
+    pub fn use_vision(&mut self, board: &Path, blur_px: f64, noise_grey: f64) -> anyhow::Result<()> {
+        let scenario = Scenario::load(&self.scenario_file)?;
+        let sim = self.dir.join("vision-sim.json");
+        std::fs::write(&sim, crate::vision::sim_description(&scenario, blur_px, noise_grey))?;
+        self.tracker = Tracker::Vision {
+            board: board.to_path_buf(),
+            sim,
+        };
+        Ok(())
+    }
+
     fn command(&self, role: Role) -> Command {
-        let mut c = role_command(role.name());
         let s = &self.services;
+        if let (Role::Tracker, Tracker::Vision { board, sim }) = (role, &self.tracker) {
+            let mut c = Command::new(crate::vision::servod_vision());
+            c.args(["run", "--target"])
+                .arg(board)
+                .arg("--config")
+                .arg(&self.config)
+                .args(["--source", "sim", "--sim"])
+                .arg(sim)
+                .args(["--state", &s.state]);
+            c.args(&self.extra[idx(role)]);
+            return c;
+        }
+        let mut c = role_command(role.name());
         match role {
             Role::Servod => {
                 c.args(["run", "--config"]).arg(&self.config);

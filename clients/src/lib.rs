@@ -10,6 +10,7 @@ pub mod scenario;
 pub mod sim;
 pub mod study;
 pub mod svg;
+pub mod vision;
 
 /// A flag that SIGINT and SIGTERM set: the clients' way to stop cleanly (and leave no
 /// stale iceoryx2 resources behind).

@@ -4,7 +4,7 @@
 use std::mem::{offset_of, size_of_val};
 use std::process::Command;
 
-use ipc_types::{FeatureFrame, VelocityCommand};
+use ipc_types::{FeatureFrame, RobotState, VelocityCommand};
 
 macro_rules! fields {
     ($t:ty, $v:expr, $($f:ident),+) => {
@@ -83,4 +83,16 @@ fn python_mirrors_match_the_rust_layout_field_by_field() {
         reserved
     );
     assert_eq!(python_fields(&json, "servod::VelocityCommand"), rust_command);
+    let r = RobotState::default();
+    let rust_state = fields!(
+        RobotState,
+        r,
+        seq,
+        stamp_ns,
+        position,
+        orientation,
+        twist,
+        last_command_seq
+    );
+    assert_eq!(python_fields(&json, "servod::RobotState"), rust_state);
 }

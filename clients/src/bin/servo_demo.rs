@@ -46,6 +46,17 @@ struct Args {
     /// Table I displacement (virtual plane through marks 0, 1, 2).
     #[arg(long, conflicts_with = "scenario")]
     twelve_marks: bool,
+    /// Who plays the camera: `mock` (mock-tracker: exact projections plus noise) or `vision`
+    /// (servod-vision renders the printed board from the robot's pose and detects its tags;
+    /// needs the Python environment of README's install step).
+    #[arg(long, default_value = "mock", value_parser = ["mock", "vision"])]
+    tracker: String,
+    /// The board file for `--tracker vision`.
+    #[arg(long)]
+    board: Option<PathBuf>,
+    /// Hide a tag in the rendered images for a while: TAG_ID:START_S:DURATION_S (`--tracker vision`).
+    #[arg(long)]
+    occlude: Vec<String>,
     /// Print the built-in scenario (RON) and exit: a starting point for your own.
     #[arg(long)]
     print_scenario: bool,
@@ -65,9 +76,15 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<ExitCode> {
+    let vision = args.tracker == "vision";
+    let board_file = args
+        .board
+        .clone()
+        .unwrap_or_else(servod_clients::vision::shipped_board_file);
     let scenario = match &args.scenario {
         Some(p) => Scenario::load(p)?,
         None if args.twelve_marks => Scenario::twelve_marks_table_i(),
+        None if vision => servod_clients::vision::scenario(&servod_clients::vision::Board::load(&board_file)?),
         None => Scenario::default_demo(),
     };
     if args.print_scenario {
@@ -81,9 +98,17 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let dir = tempfile::Builder::new().prefix("servo-demo-").tempdir()?;
     let prefix = format!("servo-demo/{}", std::process::id());
     let mut cell = Cell::new(&scenario, dir.path(), &prefix)?;
+    if vision {
+        // Images with 0.5 px of blur and 1 grey level of noise, as a decent camera gives.
+        cell.use_vision(&board_file, 0.5, 1.0)?;
+        for o in &args.occlude {
+            cell.extra[Role::Tracker as usize].extend(["--occlude".to_string(), o.clone()]);
+        }
+    }
     println!("servo-demo: {}", scenario.description);
     println!(
-        "  processes: mock-robot, mock-tracker ({} Hz camera), servod (1 kHz) on services {prefix}/*",
+        "  processes: mock-robot, {} ({} Hz camera), servod (1 kHz) on services {prefix}/*",
+        if vision { "servod-vision" } else { "mock-tracker" },
         scenario.frame_rate_hz
     );
     let mut monitor = Monitor::new(&cell.services, scenario.target.len())?;

@@ -1,0 +1,419 @@
+#!/usr/bin/env python3
+"""servod-vision: camera images -> detected fiducial corners -> servod's FeatureFrames.
+
+  board    render the printable board of a target file
+  detect   every image of a directory -> servod's replay CSV
+  run      live: publish FeatureFrames from a camera, a video, images or the simulated cell
+  teach    detect in the current image and write the desired points into servod.ron
+  accuracy detection error against the ground truth of warped boards (a report, JSON)
+
+Exit codes: 0 success, 2 bad input (the message says what), 1 a run that ended in error.
+"""
+
+import argparse
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import sys
+import time
+
+import cv2
+import numpy as np
+
+from vision_board import Board, BoardError
+from vision_detect import Detector
+from vision_sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
+
+IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+
+
+class InputError(Exception):
+    """Bad input: exit code 2, nothing published or written."""
+
+
+def now_ns():
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+
+
+def read_grey(path):
+    img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise InputError(f"{path}: not a readable image")
+    return img
+
+
+def list_images(d):
+    if not os.path.isdir(d):
+        raise InputError(f"{d}: not a directory")
+    names = sorted(n for n in os.listdir(d) if n.lower().endswith(IMAGE_EXT))
+    if not names:
+        raise InputError(f"{d}: no images ({', '.join(IMAGE_EXT)})")
+    return [os.path.join(d, n) for n in names]
+
+
+# --- servod.ron: the few fields servod-vision needs ---------------------------------
+
+
+def read_config(path):
+    try:
+        text = open(path, encoding="utf-8").read()
+    except OSError as e:
+        raise InputError(f"{path}: {e.strerror}") from None
+    m = re.search(r"desired\s*:\s*\[([^\]]*)\]", text)
+    if not m:
+        raise InputError(f"{path}: no target.desired list")
+    count = len(re.findall(r"\(", m.group(1)))
+    services = re.search(r"services\s*:\s*\((.*?)\)", text, re.S)
+    frames = "servo/frames"
+    if services:
+        f = re.search(r"frames\s*:\s*\"([^\"]+)\"", services.group(1))
+        frames = f.group(1) if f else frames
+    return text, count, frames
+
+
+def check_count(board, count, path):
+    if count != 4 * len(board.tags):
+        raise InputError(
+            f"{path}: target.desired has {count} points but the board has {len(board.tags)} tags "
+            f"= {4 * len(board.tags)} corners (teach the goal with this board first)"
+        )
+
+
+# --- sources -----------------------------------------------------------------------
+
+
+class ImageSource:
+    def __init__(self, d, loop=True):
+        self.paths, self.i, self.loop = list_images(d), 0, loop
+
+    def grab(self):
+        if self.i >= len(self.paths):
+            if not self.loop:
+                return None, None
+            self.i = 0
+        stamp = now_ns()
+        img = read_grey(self.paths[self.i])
+        self.i += 1
+        return stamp, img
+
+
+class CaptureSource:
+    def __init__(self, spec, what):
+        self.cap = cv2.VideoCapture(spec, cv2.CAP_V4L2) if what == "v4l2" else cv2.VideoCapture(spec)
+        if not self.cap.isOpened():
+            raise InputError(f"cannot open {what} source {spec!r}")
+
+    def grab(self):
+        # The stamp is taken at grab, before decoding (DESIGN.md: a tracker stamps at capture).
+        if not self.cap.grab():
+            return None, None
+        stamp = now_ns()
+        ok, img = self.cap.retrieve()
+        if not ok:
+            return None, None
+        return stamp, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
+
+
+class SimSource:
+    """Renders the board from the simulated robot's camera pose (RobotState)."""
+
+    def __init__(self, board, sim_file, state_service, node, iox2, occlusions):
+        from servod_messages import RobotState
+
+        try:
+            spec = json.load(open(sim_file, encoding="utf-8"))
+            c = spec["camera"]
+            self.k = intrinsics(c["fx"], c["fy"], c.get("skew", 0.0), c["cx"], c["cy"])
+            self.size = (int(c["width"]), int(c["height"]))
+            self.board_to_world = np.array(spec["board_to_world"], dtype=np.float64).reshape(4, 4)
+            self.blur, self.noise = float(spec.get("blur_px", 0.0)), float(spec.get("noise_grey", 0.0))
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise InputError(f"{sim_file}: not a servod-vision sim description ({e})") from None
+        img, to_px = board.render(8.0)
+        self.renderer = Renderer(img, to_px, self.size)
+        self.board = board
+        self.rng = np.random.default_rng(7)
+        self.state = latest_value_service(node, iox2, state_service, RobotState).subscriber_builder().buffer_size(1).create()
+        self.pose = None
+        self.occlusions = occlusions
+        self.t0 = time.monotonic()
+
+    def grab(self):
+        deadline = time.monotonic() + 2.0
+        while True:
+            s = self.state.receive()
+            while s is not None:
+                st = s.payload().contents
+                self.pose = (quaternion_matrix(*st.orientation), np.array(st.position[:]))
+                s = self.state.receive()
+            if self.pose is not None:
+                break
+            if time.monotonic() > deadline:
+                raise InputError("no RobotState from the robot: is the robot (mock-robot) running?")
+            time.sleep(0.005)
+        stamp = now_ns()
+        h = plane_homography(self.k, self.pose[0], self.pose[1], self.board_to_world)
+        occluders = []
+        t = time.monotonic() - self.t0
+        for tag_id, start, dur in self.occlusions:
+            if start <= t < start + dur:
+                k = [i for i, (tid, _, _, _) in enumerate(self.board.tags) if tid == tag_id]
+                if k:
+                    # The tag's quadrilateral grown by 20 % about its centre (a hand over it).
+                    q = self.board.corners()[4 * k[0] : 4 * k[0] + 4]
+                    c = q.mean(axis=0)
+                    occluders.append(apply(h, c + 1.2 * (q - c)))
+        img = self.renderer.render(h, blur_px=self.blur, noise_grey=self.noise, occluders=occluders, rng=self.rng)
+        return stamp, img
+
+
+def latest_value_service(node, iox2, name, payload):
+    """servod's QoS: latest value, one publisher (DESIGN.md, "Data flow")."""
+    deadline = time.monotonic() + 5.0
+    while True:
+        try:
+            return (
+                node.service_builder(iox2.ServiceName.new(name))
+                .publish_subscribe(payload)
+                .subscriber_max_buffer_size(1)
+                .history_size(0)
+                .enable_safe_overflow(True)
+                .max_publishers(1)
+                .open_or_create()
+            )
+        except Exception:  # another process may be creating or cleaning it up
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.02)
+
+
+def parse_occlusions(items):
+    out = []
+    for it in items or []:
+        try:
+            tag, start, dur = it.split(":")
+            out.append((int(tag), float(start), float(dur)))
+        except ValueError:
+            raise InputError(f"--occlude {it!r}: expected TAG_ID:START_S:DURATION_S") from None
+    return out
+
+
+def open_source(spec, board, args, node=None, iox2=None):
+    kind, _, rest = spec.partition(":")
+    if kind == "v4l2":
+        try:
+            return CaptureSource(int(rest), "v4l2")
+        except ValueError:
+            raise InputError(f"--source {spec!r}: v4l2:N with a device number") from None
+    if kind == "video":
+        if not os.path.isfile(rest):
+            raise InputError(f"{rest}: no such video file")
+        return CaptureSource(rest, "video")
+    if kind == "images":
+        return ImageSource(rest)
+    if kind == "sim":
+        if not args.sim:
+            raise InputError("--source sim needs --sim FILE.json (written by servo-demo --tracker vision)")
+        return SimSource(board, args.sim, args.state, node, iox2, parse_occlusions(args.occlude))
+    raise InputError(f"--source {spec!r}: expected v4l2:N, video:FILE, images:DIR or sim")
+
+
+# --- subcommands -------------------------------------------------------------------
+
+
+def cmd_board(args):
+    board = Board.load(args.target)
+    img, _ = board.render(args.px_per_mm)
+    if not cv2.imwrite(args.out, img):
+        raise InputError(f"{args.out}: cannot write")
+    x0, y0, x1, y1 = board.extent()
+    print(
+        f"{args.out}: {img.shape[1]}×{img.shape[0]} px at {args.px_per_mm} px/mm "
+        f"({(x1 - x0) * 1000:.1f} × {(y1 - y0) * 1000:.1f} mm); print at 100 % and check one tag's side"
+    )
+
+
+def cmd_detect(args):
+    board = Board.load(args.target)
+    paths = list_images(args.images)
+    det = Detector(board)
+    if not (math.isfinite(args.fps) and args.fps > 0):
+        raise InputError("--fps must be positive")
+    rows = []
+    for k, p in enumerate(paths):
+        pts, _ = det.detect(read_grey(p))
+        stamp = 1_000_000_000 + round(k * 1e9 / args.fps)
+        rows.append(f"{k + 1},{stamp}," + ",".join("nan" if math.isnan(v) else repr(float(v)) for v in pts.ravel()))
+    header = "seq,stamp_ns," + ",".join(f"u{i},v{i}" for i in range(4 * len(board.tags)))
+    with open(args.frames_out, "w", encoding="utf-8") as f:
+        f.write(header + "\n" + "\n".join(rows) + "\n")
+    seen = sum(1 for r in rows if "nan" not in r)
+    print(f"{args.frames_out}: {len(rows)} frames, {seen} with every corner seen")
+
+
+def connect():
+    import iceoryx2 as iox2
+
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
+    return iox2, iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+
+
+def cmd_run(args):
+    from servod_messages import FeatureFrame
+
+    board = Board.load(args.target)
+    _, count, frames_service = read_config(args.config)
+    check_count(board, count, args.config)
+    iox2, node = connect()
+    source = open_source(args.source, board, args, node, iox2)
+    det = Detector(board)
+    publisher = latest_value_service(node, iox2, frames_service, FeatureFrame).publisher_builder().create()
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.append(1))
+    period = 1.0 / args.fps if args.fps else 0.0
+    seq, t0, last_print = 0, time.monotonic(), time.monotonic()
+    det_ms, tags_seen, frames_since = [], 0, 0
+    while not stop and (args.duration is None or time.monotonic() - t0 < args.duration):
+        started = time.monotonic()
+        stamp, img = source.grab()
+        if img is None:
+            break
+        t = time.perf_counter()
+        pts, mask = det.detect(img)
+        det_ms.append((time.perf_counter() - t) * 1e3)
+        seq += 1
+        f = FeatureFrame(seq=seq, point_count=4 * len(board.tags), valid_mask=mask)
+        f.capture_stamp_ns = stamp
+        for i in range(4 * len(board.tags)):
+            if (mask >> i) & 1:  # a corner not seen stays (0, 0) with its bit clear: never a guess
+                f.points[i][0], f.points[i][1] = float(pts[i, 0]), float(pts[i, 1])
+        f.publish_stamp_ns = now_ns()
+        publisher.loan_uninit().write_payload(f).send()
+        tags_seen += bin(mask).count("1") // 4
+        frames_since += 1
+        if time.monotonic() - last_print >= 1.0 and not args.quiet:
+            dt = time.monotonic() - last_print
+            print(
+                f"servod-vision: {frames_since / dt:5.1f} fps, {tags_seen / max(frames_since, 1):.1f}/{len(board.tags)} tags, "
+                f"detection {np.median(det_ms[-frames_since:]):.1f} ms",
+                file=sys.stderr,
+                flush=True,
+            )
+            last_print, tags_seen, frames_since = time.monotonic(), 0, 0
+        if period:
+            time.sleep(max(0.0, period - (time.monotonic() - started)))
+    if det_ms:
+        d = np.array(det_ms)
+        print(
+            json.dumps({"frames": seq, "detection_ms_p50": float(np.median(d)), "detection_ms_p99": float(np.percentile(d, 99))}),
+            flush=True,
+        )
+
+
+def cmd_teach(args):
+    board = Board.load(args.target)
+    text, count, _ = read_config(args.config)
+    iox2 = node = None
+    if args.source.startswith("sim"):
+        iox2, node = connect()
+    source = open_source(args.source, board, args, node, iox2)
+    det = Detector(board)
+    _, img = source.grab()
+    if img is None:
+        raise InputError(f"{args.source}: no image")
+    pts, mask = det.detect(img)
+    n = 4 * len(board.tags)
+    if mask != (1 << n) - 1:
+        missing = [tid for k, (tid, _, _, _) in enumerate(board.tags) if (mask >> (4 * k)) & 0xF != 0xF]
+        raise InputError(f"not every tag is seen (missing ids {missing}): nothing written")
+    desired = "desired: [" + ", ".join(f"({u!r}, {v!r})" for u, v in pts.tolist()) + "]"
+    new = re.sub(r"desired\s*:\s*\[[^\]]*\]", lambda _: desired, text, count=1)
+    shutil.copyfile(args.config, args.config + ".bak")
+    with open(args.config, "w", encoding="utf-8") as f:
+        f.write(new)
+    print(f"{args.config}: {n} desired points taught (previous file kept as {args.config}.bak)")
+
+
+def cmd_accuracy(args):
+    """Boards warped by known homographies; every corner's error against the truth."""
+    board = Board.load(args.target)
+    img, to_px = board.render(8.0)
+    w, h = 640, 480
+    renderer = Renderer(img, to_px, (w, h))
+    k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
+    rng = np.random.default_rng(args.seed)
+    ours, cv = Detector(board), Detector(board, refine_edges=False)
+    conditions = {"sharp": (0.0, 0.0), "blur 0.5 px": (0.5, 0.0), "blur 1 px": (1.0, 0.0), "noise 2 grey": (0.0, 2.0), "blur 1 px + noise 2": (1.0, 2.0)}
+    report = {}
+    per = max(1, args.images // len(conditions))
+    for name, (blur, noise) in conditions.items():
+        e_ours, e_cv, wrong, missed, made = [], [], 0, 0, 0
+        while made < per:
+            tilt, az, roll = math.radians(rng.uniform(0, 50)), rng.uniform(0, 2 * math.pi), rng.uniform(-math.pi, math.pi)
+            r_bc = cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0] @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
+            p = r_bc @ np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), -rng.uniform(0.45, 0.9)])
+            hom = plane_homography(k, r_bc, p, np.eye(4))
+            truth = apply(hom, board.corners())
+            if not (np.all(truth > 8) and np.all(truth[:, 0] < w - 8) and np.all(truth[:, 1] < h - 8)):
+                continue
+            made += 1
+            frame = renderer.render(hom, blur_px=blur, noise_grey=noise, rng=rng)
+            for det, errs in ((ours, e_ours), (cv, e_cv)):
+                pts, mask = det.detect(frame)
+                seen = [(mask >> i) & 1 for i in range(len(truth))]
+                if det is ours:
+                    missed += len(truth) - sum(seen)
+                for i, s in enumerate(seen):
+                    if s:
+                        d = np.hypot(*(truth - pts[i]).T)
+                        errs.append(float(d[i]))
+                        if det is ours and int(np.argmin(d)) != i:
+                            wrong += 1
+        stat = lambda e: {"rms_px": float(np.sqrt(np.mean(np.square(e)))), "max_px": float(np.max(e)), "corners": len(e)}
+        report[name] = {"images": made, "servod_vision": stat(e_ours), "cv2_aruco_subpix": stat(e_cv), "wrong_order": wrong, "missed_corners": missed}
+    print(json.dumps(report, indent=1))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="servod-vision", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("board", help="render the printable board")
+    b.add_argument("--target", required=True)
+    b.add_argument("--out", required=True)
+    b.add_argument("--px-per-mm", type=float, default=10.0)
+    d = sub.add_parser("detect", help="images -> servod replay CSV")
+    d.add_argument("--target", required=True)
+    d.add_argument("--images", required=True)
+    d.add_argument("--frames-out", required=True)
+    d.add_argument("--fps", type=float, default=25.0)
+    for name in ("run", "teach"):
+        r = sub.add_parser(name, help="publish FeatureFrames" if name == "run" else "write the desired points")
+        r.add_argument("--target", required=True)
+        r.add_argument("--config", required=True)
+        r.add_argument("--source", required=True, help="v4l2:N | video:FILE | images:DIR | sim")
+        r.add_argument("--sim", help="sim description (JSON: camera, board_to_world, blur_px, noise_grey)")
+        r.add_argument("--state", default="robot/state", help="RobotState service (sim source)")
+        r.add_argument("--occlude", action="append", metavar="TAG:START_S:DURATION_S", help="sim: hide a tag")
+        if name == "run":
+            r.add_argument("--fps", type=float, default=25.0, help="frame rate cap (0: as fast as the source)")
+            r.add_argument("--duration", type=float, help="stop after this many seconds")
+            r.add_argument("--quiet", action="store_true")
+    a = sub.add_parser("accuracy", help="detection error against warped boards' ground truth (JSON)")
+    a.add_argument("--target", required=True)
+    a.add_argument("--images", type=int, default=250)
+    a.add_argument("--seed", type=int, default=1)
+    args = p.parse_args(argv)
+    try:
+        {"board": cmd_board, "detect": cmd_detect, "run": cmd_run, "teach": cmd_teach, "accuracy": cmd_accuracy}[args.cmd](args)
+    except (InputError, BoardError) as e:
+        print(f"servod-vision: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,128 @@
+"""The fiducial target of servod-vision: a board file (DESIGN.md, "Fiducial targets"),
+its validation, the printable image, and the exact position of every corner.
+
+Board frame: x to the right and y down as seen in the board image, metres, z into the
+board. Tag k of the file gives points 4k ... 4k+3: its outer corners top-left, top-right,
+bottom-right, bottom-left as seen in the board image.
+"""
+
+import math
+import re
+
+import cv2
+import numpy as np
+
+# Tag families OpenCV's ArUco module reads, by the names a board file uses.
+FAMILIES = {
+    "tag36h11": cv2.aruco.DICT_APRILTAG_36h11,
+    "tag25h9": cv2.aruco.DICT_APRILTAG_25h9,
+    "tag16h5": cv2.aruco.DICT_APRILTAG_16h5,
+    "aruco4x4_50": cv2.aruco.DICT_4X4_50,
+    "aruco5x5_100": cv2.aruco.DICT_5X5_100,
+    "aruco6x6_250": cv2.aruco.DICT_6X6_250,
+}
+
+
+class BoardError(Exception):
+    """A board file that cannot be used, with the reason."""
+
+
+_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_TAG = re.compile(
+    rf"\(\s*id\s*:\s*(\d+)\s*,\s*center\s*:\s*\(\s*({_NUM})\s*,\s*({_NUM})\s*\)\s*,\s*side\s*:\s*({_NUM})\s*,?\s*\)"
+)
+
+
+class Board:
+    """Tags of one family on a plane."""
+
+    def __init__(self, family, tags, path="board"):
+        if family not in FAMILIES:
+            raise BoardError(f"{path}: unknown tag family {family!r}; known: {', '.join(sorted(FAMILIES))}")
+        self.family, self.path = family, path
+        self.dictionary = cv2.aruco.getPredefinedDictionary(FAMILIES[family])
+        self.cells = self.dictionary.markerSize + 2  # data bits and the black border
+        if not tags:
+            raise BoardError(f"{path}: no tags")
+        if 4 * len(tags) > 64:
+            raise BoardError(f"{path}: {len(tags)} tags give {4 * len(tags)} points; servod takes 64 at most")
+        seen = set()
+        for i, (tid, cx, cy, side) in enumerate(tags):
+            if tid in seen:
+                raise BoardError(f"{path}: tag {i}: id {tid} appears twice")
+            seen.add(tid)
+            if tid >= self.dictionary.bytesList.shape[0]:
+                raise BoardError(f"{path}: tag {i}: id {tid} is not in {family}")
+            if not (all(math.isfinite(v) for v in (cx, cy, side)) and 0.0 < side <= 10.0):
+                raise BoardError(f"{path}: tag {i}: centre and side must be finite, side in (0, 10] m")
+        # Tags must keep one cell of white between them (their quiet zones), or the
+        # detector and the edge fit see one tag's border inside the other's.
+        for i in range(len(tags)):
+            for j in range(i + 1, len(tags)):
+                a, b = tags[i], tags[j]
+                gap = max(a[3], b[3]) / self.cells
+                sep_x = abs(a[1] - b[1]) - (a[3] + b[3]) / 2
+                sep_y = abs(a[2] - b[2]) - (a[3] + b[3]) / 2
+                if max(sep_x, sep_y) < gap:
+                    raise BoardError(
+                        f"{path}: tags {i} (id {a[0]}) and {j} (id {b[0]}) overlap or are closer than one cell"
+                    )
+        self.tags = tags
+
+    @staticmethod
+    def load(path):
+        try:
+            text = open(path, encoding="utf-8").read()
+        except OSError as e:
+            raise BoardError(f"{path}: {e.strerror}") from None
+        text = re.sub(r"//[^\n]*", "", text)
+        fam = re.search(r"family\s*:\s*\"([^\"]*)\"", text)
+        if not fam:
+            raise BoardError(f'{path}: no family: "..." field')
+        body = re.search(r"tags\s*:\s*\[(.*)\]", text, re.S)
+        if not body:
+            raise BoardError(f"{path}: no tags: [...] field")
+        items = [m for m in _TAG.finditer(body.group(1))]
+        rest = _TAG.sub("", body.group(1)).replace(",", "").strip()
+        if rest:
+            raise BoardError(f"{path}: cannot read {rest[:40]!r} in tags (expected (id: N, center: (x, y), side: s))")
+        tags = [(int(m.group(1)), float(m.group(2)), float(m.group(3)), float(m.group(4))) for m in items]
+        return Board(fam.group(1), tags, path)
+
+    def corners(self):
+        """(4n, 2) array of the outer corners in the board frame, metres, in point order."""
+        out = []
+        for _, cx, cy, side in self.tags:
+            h = side / 2
+            out += [(cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h), (cx - h, cy + h)]
+        return np.array(out, dtype=np.float64)
+
+    def extent(self):
+        """(x0, y0, x1, y1): the tags' bounding box with a margin of 1.5 cells."""
+        c = self.corners()
+        m = 1.5 * max(t[3] for t in self.tags) / self.cells
+        return c[:, 0].min() - m, c[:, 1].min() - m, c[:, 0].max() + m, c[:, 1].max() + m
+
+    def render(self, px_per_mm):
+        """The board image (uint8, white ground) and the 3×3 map from board metres to its
+        pixel coordinates (OpenCV's convention: the centre of the top-left pixel is (0, 0))."""
+        if not (math.isfinite(px_per_mm) and 0.5 <= px_per_mm <= 100):
+            raise BoardError("--px-per-mm must be in [0.5, 100]")
+        s = px_per_mm * 1000.0
+        x0, y0, x1, y1 = self.extent()
+        w, h = int(math.ceil((x1 - x0) * s)), int(math.ceil((y1 - y0) * s))
+        img = np.full((h, w), 255, np.uint8)
+        to_px = np.array([[s, 0, -x0 * s - 0.5], [0, s, -y0 * s - 0.5], [0, 0, 1]])
+        for _, (tid, cx, cy, side) in zip(range(len(self.tags)), self.tags):
+            n = int(round(side * s))
+            if abs(side * s - n) > 1e-6 * n or n % self.cells:
+                raise BoardError(
+                    f"tag id {tid}: side {side} m is {side * s:g} px at {px_per_mm} px/mm; "
+                    f"it must be a whole multiple of {self.cells} px (choose another --px-per-mm)"
+                )
+            left, top = (cx - side / 2 - x0) * s, (cy - side / 2 - y0) * s
+            if abs(left - round(left)) > 1e-6 or abs(top - round(top)) > 1e-6:
+                raise BoardError(f"tag id {tid}: its corners do not fall on the pixel grid at {px_per_mm} px/mm")
+            marker = cv2.aruco.generateImageMarker(self.dictionary, tid, n, borderBits=1)
+            img[int(round(top)) : int(round(top)) + n, int(round(left)) : int(round(left)) + n] = marker
+        return img, to_px

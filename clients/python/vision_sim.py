@@ -1,0 +1,76 @@
+"""A camera looking at the board: the board image warped by the plane's homography, which
+is exact for a plane (image = K (R + t nᵀ/d) applied to the board), rendered at 4× and
+area-averaged down so that edges are integrated over each pixel as a sensor does, then
+blur, exposure and noise. Ground truth for the corners comes from the same homography.
+"""
+
+import math
+
+import cv2
+import numpy as np
+
+SUPERSAMPLE = 4
+
+
+def intrinsics(fx, fy, skew, cx, cy):
+    return np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def quaternion_matrix(x, y, z, w):
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    x, y, z, w = x / n, y / n, z / n, w / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def plane_homography(k, r_wc, p_wc, board_to_world):
+    """Board metres (x, y, 1) → image pixels, for a camera with pose (r_wc, p_wc)
+    (camera → world) and the board's pose in the world (4×4, board → world)."""
+    r_wb, p_wb = board_to_world[:3, :3], board_to_world[:3, 3]
+    r = r_wc.T @ r_wb  # board → camera
+    t = r_wc.T @ (p_wb - p_wc)
+    return k @ np.column_stack([r[:, 0], r[:, 1], t])
+
+
+def apply(h, pts):
+    q = np.column_stack([pts, np.ones(len(pts))]) @ h.T
+    return q[:, :2] / q[:, 2:3]
+
+
+class Renderer:
+    """Renders the board (its image at `px_per_mm` with the map `to_px`) into a camera."""
+
+    def __init__(self, board_img, to_px, size, background=110):
+        self.board_img, self.to_px, self.size = board_img, to_px, size
+        self.background = background
+
+    def render(self, h_board_to_img, blur_px=0.0, noise_grey=0.0, gain=1.0, offset=0.0, occluders=(), rng=None):
+        w, hgt = self.size
+        f = SUPERSAMPLE
+        # Low-res coordinate u ↔ high-res pixel f(u + 0.5) − 0.5 (the centres of an f×f block
+        # average to the low-res pixel's centre under INTER_AREA).
+        s = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
+        h = s @ h_board_to_img @ np.linalg.inv(self.to_px)
+        big = cv2.warpPerspective(
+            self.board_img,
+            h,
+            (w * f, hgt * f),
+            flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=self.background,
+        )
+        img = cv2.resize(big, (w, hgt), interpolation=cv2.INTER_AREA).astype(np.float32)
+        for poly in occluders:  # image polygons (n, 2), painted a flat grey
+            cv2.fillConvexPoly(img, np.round(np.asarray(poly)).astype(np.int32), 150.0)
+        if blur_px > 0:
+            img = cv2.GaussianBlur(img, (0, 0), blur_px)
+        img = img * gain + offset
+        if noise_grey > 0:
+            rng = rng or np.random.default_rng()
+            img = img + rng.normal(0.0, noise_grey, img.shape)
+        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
