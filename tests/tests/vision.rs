@@ -155,7 +155,7 @@ fn the_cell_converges_through_rendered_images_with_coarse_calibration() {
 fn a_hidden_tag_drops_out_of_the_mask_and_the_run_still_converges() {
     let dir = tempfile::tempdir().unwrap();
     // Tag id 1 (points 4-7) hidden from 1.5 s to 2.5 s after the tracker starts.
-    let (s, mut cell, mut m) = vision_cell(dir.path(), Some("1:1.5:1.0"));
+    let (s, cell, mut m) = vision_cell(dir.path(), Some("1:1.5:1.0"));
     let (mut hidden_frames, mut used_while_hidden) = (0u32, None::<(u64, u64)>);
     let ok = converge(&mut m, &s, Duration::from_secs(90), |m| {
         if let (Some(f), Some(st)) = (m.last_frame, m.last_status) {
