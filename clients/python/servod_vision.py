@@ -352,6 +352,7 @@ def cmd_accuracy(args):
     per = max(1, args.images // len(conditions))
     for name, (blur, noise) in conditions.items():
         e_ours, e_cv, wrong, missed, made = [], [], 0, 0, 0
+        ms = {id(ours): [], id(cv): []}
         while made < per:
             tilt, az, roll = math.radians(rng.uniform(0, 50)), rng.uniform(0, 2 * math.pi), rng.uniform(-math.pi, math.pi)
             r_bc = cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0] @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
@@ -363,7 +364,9 @@ def cmd_accuracy(args):
             made += 1
             frame = renderer.render(hom, blur_px=blur, noise_grey=noise, rng=rng)
             for det, errs in ((ours, e_ours), (cv, e_cv)):
+                t = time.perf_counter()
                 pts, mask = det.detect(frame)
+                ms[id(det)].append((time.perf_counter() - t) * 1e3)
                 seen = [(mask >> i) & 1 for i in range(len(truth))]
                 if det is ours:
                     missed += len(truth) - sum(seen)
@@ -373,8 +376,22 @@ def cmd_accuracy(args):
                         errs.append(float(d[i]))
                         if det is ours and int(np.argmin(d)) != i:
                             wrong += 1
-        stat = lambda e: {"rms_px": float(np.sqrt(np.mean(np.square(e)))), "max_px": float(np.max(e)), "corners": len(e)}
-        report[name] = {"images": made, "servod_vision": stat(e_ours), "cv2_aruco_subpix": stat(e_cv), "wrong_order": wrong, "missed_corners": missed}
+        def stat(e, t):
+            return {
+                "rms_px": float(np.sqrt(np.mean(np.square(e)))),
+                "max_px": float(np.max(e)),
+                "corners": len(e),
+                "detect_ms_p50": float(np.median(t)),
+                "detect_ms_p99": float(np.percentile(t, 99)),
+            }
+
+        report[name] = {
+            "images": made,
+            "servod_vision": stat(e_ours, ms[id(ours)]),
+            "cv2_aruco_subpix": stat(e_cv, ms[id(cv)]),
+            "wrong_order": wrong,
+            "missed_corners": missed,
+        }
     print(json.dumps(report, indent=1))
 
 
