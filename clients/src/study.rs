@@ -178,6 +178,9 @@ pub struct SimOptions {
     pub max_time_s: f64,
     /// A stall: the worst pixel error fell by less than 1 % over this long, s.
     pub stall_window_s: f64,
+    /// servod's own stall check (`safety.stall_time_ms`) at its default; `false` turns it
+    /// off, to show that it changes no run that would otherwise converge.
+    pub servod_stall_check: bool,
 }
 
 impl Default for SimOptions {
@@ -186,6 +189,7 @@ impl Default for SimOptions {
             converged_px: 0.5,
             max_time_s: 900.0,
             stall_window_s: 60.0,
+            servod_stall_check: true,
         }
     }
 }
@@ -286,7 +290,10 @@ pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -
             "max_linear: 0.5, max_angular: 1.0",
         )
         .replace("max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)", "");
-    let cfg = servod::config::parse(&text, std::path::Path::new("servo-sim.ron"))?;
+    let mut cfg = servod::config::parse(&text, std::path::Path::new("servo-sim.ron"))?;
+    if !opts.servod_stall_check {
+        cfg.safety.stall_time_ns = None;
+    }
     let mut pipe = Pipeline::new(&cfg);
     let world = scenario.world();
     let desired = scenario.desired_pixels();

@@ -74,15 +74,29 @@ pub struct Pipeline {
 /// residual screw at the noise floor near the goal stays below them.
 const STALL_MIN_LINEAR: f64 = 1e-3; // m/s
 const STALL_MIN_ANGULAR: f64 = 5e-3; // rad/s
-/// ‖e‖ must fall by this fraction of its best value within the stall time.
+/// ‖e‖ (smoothed) must fall by this fraction of its best value within the stall time.
 const STALL_MIN_DECREASE: f64 = 0.01;
+/// Time constant of the ‖e‖ smoothing the stall check judges, ns: single noisy frames
+/// neither make nor break progress.
+const STALL_SMOOTHING_NS: f64 = 500e6;
+/// ‖e‖ within this many times its own frame-to-frame spread is at the noise floor (near
+/// the goal, where it does not decrease by design): the stall check watches only above it.
+const STALL_FLOOR_SPREADS: f64 = 10.0;
+/// Speeds under which a repeated image is no evidence of a frozen camera: the image of a
+/// slower motion may not change by one bit between frames.
+const FROZEN_MIN_LINEAR: f64 = 1e-4; // m/s
+const FROZEN_MIN_ANGULAR: f64 = 1e-3; // rad/s
 /// A stall is released when ‖e‖ moves by this fraction of its stalled value (the scene
 /// changed: the target or the robot was moved).
 const STALL_RELEASE: f64 = 0.05;
 
-/// The stall check's state: the best ‖e‖ while motion was commanded and when it was met.
+/// The stall check's state: the smoothed ‖e‖, its best value while motion was commanded
+/// and when that was met.
 #[derive(Debug, Clone, Copy, Default)]
 struct StallWatch {
+    smoothed: Option<(f64, u64)>,
+    /// Smoothed |‖e‖ − smoothed ‖e‖|: the noise (and trend) of the measurement.
+    spread: f64,
     best: Option<(f64, u64)>,
     /// ‖e‖ when the stall was declared, and when.
     stalled: Option<(f64, u64)>,
@@ -99,8 +113,8 @@ fn same_points(a: &PointSet, b: &PointSet) -> bool {
         })
 }
 
-fn commands_motion(v: &Screw) -> bool {
-    v.fixed_rows::<3>(0).norm() > STALL_MIN_LINEAR || v.fixed_rows::<3>(3).norm() > STALL_MIN_ANGULAR
+fn faster_than(v: &Screw, linear: f64, angular: f64) -> bool {
+    v.fixed_rows::<3>(0).norm() > linear || v.fixed_rows::<3>(3).norm() > angular
 }
 
 impl Pipeline {
@@ -252,7 +266,7 @@ impl Pipeline {
         if let Some((_, t)) = self.last_points.as_mut() {
             *t = f.stamp_ns;
         }
-        let frozen = self.held != Screw::zeros() && repeated;
+        let frozen = repeated && faster_than(&self.held, FROZEN_MIN_LINEAR, FROZEN_MIN_ANGULAR);
         if frozen {
             if self
                 .last_valid_stamp_ns
@@ -295,9 +309,18 @@ impl Pipeline {
         let Some(stall_time) = self.limits.stall_time_ns else {
             return;
         };
-        let e = self.e_norm;
+        let e_now = self.e_norm;
+        let e = match self.stall.smoothed {
+            Some((s, t)) => {
+                let a = (stamp_ns.saturating_sub(t) as f64 / STALL_SMOOTHING_NS).min(1.0);
+                self.stall.spread += a * ((e_now - s).abs() - self.stall.spread);
+                s + a * (e_now - s)
+            }
+            None => e_now,
+        };
+        self.stall.smoothed = Some((e, stamp_ns));
         if let Some((e_stalled, _)) = self.stall.stalled {
-            if (e - e_stalled).abs() > STALL_RELEASE * e_stalled {
+            if (e_now - e_stalled).abs() > STALL_RELEASE * e_stalled {
                 self.stall = StallWatch::default();
             } else {
                 self.count_reason(Reason::Stalled);
@@ -305,14 +328,15 @@ impl Pipeline {
                 return;
             }
         }
-        if !commands_motion(&self.held) {
+        if !faster_than(&self.held, STALL_MIN_LINEAR, STALL_MIN_ANGULAR) || e < STALL_FLOOR_SPREADS * self.stall.spread
+        {
             self.stall.best = None;
             return;
         }
         match self.stall.best {
             Some((best, _)) if e < best * (1.0 - STALL_MIN_DECREASE) => self.stall.best = Some((e, stamp_ns)),
             Some((_, since)) if stamp_ns.saturating_sub(since) > stall_time => {
-                self.stall.stalled = Some((e, stamp_ns));
+                self.stall.stalled = Some((e_now, stamp_ns));
                 self.ramp_from = None; // the stop ramp starts from what is being sent now
                 self.count_reason(Reason::Stalled);
                 self.frame_status = StatusCode::Stalled;

@@ -2,6 +2,8 @@
 //! random camera from a desired and a current pose, with the exact quantities the paper's
 //! reconstruction should recover.
 
+pub mod paper;
+
 use nalgebra::{Isometry3, Matrix3, Point3, Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};

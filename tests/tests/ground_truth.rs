@@ -1,47 +1,10 @@
 //! The reconstruction and the law against the exact quantities of random planar scenes
 //! (random plane, poses and intrinsics; exact projection).
 
-use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 use proptest::prelude::*;
 use servod::core::decomposition::candidates;
-use servod::core::rotation::theta_u;
 use servod::frame::Frame;
-use servod_tests::{config, config_ron, random_scene, Scene};
-
-fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
-}
-
-fn sinc(x: f64) -> f64 {
-    if x.abs() < 1e-8 {
-        1.0
-    } else {
-        x.sin() / x
-    }
-}
-
-/// −λ L̂⁻¹ e with L̂ of eq. (21) built from eqs. (11), (16), (18) and inverted numerically:
-/// independent of servod's closed form, and checks the identity of eq. (24) on the way.
-fn eq23_from_truth(s: &Scene, d_hat: f64, lambda: f64) -> Vector6<f64> {
-    let (z, zs) = s.depths(0);
-    let rho1 = z / s.d_star;
-    let m = s.m(0);
-    let ms = s.m_star(0);
-    let tu = theta_u(&s.r.transpose());
-    let e = Vector6::new(m.x - ms.x, m.y - ms.y, (z / zs).ln(), tu.x, tu.y, tu.z);
-    let (x, y) = (m.x, m.y);
-    let l_v = Matrix3::new(-1.0, 0.0, x, 0.0, -1.0, y, 0.0, 0.0, -1.0) / rho1;
-    let l_vw = Matrix3::new(x * y, -(1.0 + x * x), y, 1.0 + y * y, -x * y, -x, -y, x, 0.0);
-    let th = tu.norm();
-    let u = if th > 0.0 { tu / th } else { Vector3::z() };
-    let ux = skew(&u);
-    let l_w = Matrix3::identity() - ux * (th / 2.0) + ux * ux * (1.0 - sinc(th) / sinc(th / 2.0).powi(2));
-    let mut l = Matrix6::zeros();
-    l.fixed_view_mut::<3, 3>(0, 0).copy_from(&(l_v / d_hat));
-    l.fixed_view_mut::<3, 3>(0, 3).copy_from(&l_vw);
-    l.fixed_view_mut::<3, 3>(3, 3).copy_from(&l_w);
-    -lambda * l.try_inverse().expect("L is regular in front of the plane") * e
-}
+use servod_tests::{config, config_ron, random_scene};
 
 fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     let s = random_scene(seed, n);
@@ -104,7 +67,7 @@ fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
         "seed {seed}: ρ1"
     );
     prop_assert!((out.task.rho2 - z / zs).abs() < 1e-9 * (z / zs), "seed {seed}: ρ2");
-    let want = eq23_from_truth(&s, d_hat, lambda);
+    let want = servod_tests::paper::eq23(&s, d_hat, lambda);
     let rel = (cmd.screw - want).norm() / want.norm();
     prop_assert!(
         rel < 1e-9,
@@ -116,7 +79,12 @@ fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 3000, ..ProptestConfig::default() })]
+    // A fixed seed: the same 3000 cases every run.
+    #![proptest_config(ProptestConfig {
+        cases: 3000,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(3),
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn random_planar_scenes_are_reconstructed_exactly_and_the_screw_is_eq_23(seed in any::<u64>(), n in 4usize..=16) {
@@ -147,4 +115,62 @@ fn zero_error_gives_a_zero_screw() {
         assert!(cmd.screw.norm() < 1e-12, "seed {seed}: {:?}", cmd.screw);
         assert_eq!(cmd.status, servod::status::StatusCode::Converged);
     }
+}
+
+/// Without a prior for n*, one frame: the solution servod selects against the true one.
+/// The two physically admissible decompositions can differ only in the plane's normal by a
+/// few degrees; servod then picks the one whose normal is nearer the desired optical axis.
+/// Judged against the truth: the selected R, t/d*, n* are the true ones to 1e-9 in most
+/// scenes, and wherever they are not, the true solution was among the admissible ones (a
+/// one-frame ambiguity, not a wrong computation).
+#[test]
+fn without_a_prior_the_selected_decomposition_is_judged_against_the_truth() {
+    let (mut right, mut ambiguous, total) = (0, 0, 500);
+    for seed in 0..total {
+        let s = random_scene(seed, 8);
+        let cfg = config(&config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.3)", ""));
+        let mut pipe = servod::pipeline::Pipeline::new(&cfg);
+        let frame = Frame {
+            seq: 1,
+            stamp_ns: 1_000_000_000,
+            count: 8,
+            points: s.current_px,
+        };
+        pipe.tick(frame.stamp_ns, Some(&frame));
+        let out = *pipe.last_output().expect("a valid frame gives an output");
+        let sol = out.selected.solution;
+        let off = (sol.r - s.r)
+            .norm()
+            .max((sol.t_over_d - s.t_over_d).norm())
+            .max((sol.n_star - s.n_star).norm());
+        if off < 1e-9 {
+            right += 1;
+        } else {
+            // The truth must be one of the candidates servod chose among.
+            let h = s.intrinsics.inverse_matrix()
+                * servod::core::homography::estimate(&s.desired_px, &s.current_px, &Default::default())
+                    .unwrap()
+                    .g
+                * s.intrinsics.matrix();
+            let c = candidates(&h).unwrap();
+            let truth_is_a_candidate = c.solutions[..c.count].iter().any(|k| {
+                (k.r - s.r)
+                    .norm()
+                    .max((k.t_over_d - s.t_over_d).norm())
+                    .max((k.n_star - s.n_star).norm())
+                    < 1e-9
+            });
+            assert!(
+                truth_is_a_candidate,
+                "seed {seed}: wrong selection and the truth was not a candidate"
+            );
+            ambiguous += 1;
+        }
+    }
+    eprintln!("without a prior: {right}/{total} exact, {ambiguous} one-frame ambiguities");
+    // Measured 491/500; a selection rule that ignores the optical axis or visibility drops below.
+    assert!(
+        right * 100 >= total * 95,
+        "only {right}/{total} selections are the true solution"
+    );
 }

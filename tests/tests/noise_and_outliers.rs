@@ -1,5 +1,5 @@
 //! Accuracy of the screw under pixel noise and gross outliers, against the exact screw of
-//! each scene and against a textbook homogeneous Hartley-normalized DLT as the baseline.
+//! each scene (eq. 23 at the true pose, from `servod_tests::paper`) and against a textbook homogeneous Hartley-normalized DLT as the baseline.
 
 use nalgebra::{DMatrix, Matrix3, Vector2, Vector3, Vector6};
 use rand::rngs::StdRng;
@@ -100,11 +100,8 @@ fn with_half_a_pixel_of_noise_the_screw_is_as_accurate_as_with_the_plain_dlt() {
     };
     for seed in 0..400 {
         let s = random_scene(1000 + seed, 8);
-        let truth = screw_from_g(
-            &s,
-            &estimate(&s.desired_px, &s.current_px, &full).unwrap().g,
-            &s.current_px,
-        );
+        // The truth: eq. 23 at the scene's true pose (the test support's own formulas).
+        let truth = servod_tests::paper::eq23(&s, s.d_star, LAMBDA);
         let cur = noisy(&s, &mut rng, 0.5);
         base.push(rel_err(
             &screw_from_g(&s, &reference_dlt(&s.desired_px, &cur), &cur),
@@ -134,11 +131,8 @@ fn two_gross_outliers_among_ten_points_stay_within_twice_the_clean_error() {
     let opts = HomographyOptions::default();
     for seed in 0..300 {
         let s = random_scene(5000 + seed, 10);
-        let truth = screw_from_g(
-            &s,
-            &estimate(&s.desired_px, &s.current_px, &opts).unwrap().g,
-            &s.current_px,
-        );
+        // The truth: eq. 23 at the scene's true pose (the test support's own formulas).
+        let truth = servod_tests::paper::eq23(&s, s.d_star, LAMBDA);
         let cur = noisy(&s, &mut rng, 0.5);
         clean.push(rel_err(
             &screw_from_g(&s, &estimate(&s.desired_px, &cur, &opts).unwrap().g, &cur),

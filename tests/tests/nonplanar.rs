@@ -22,11 +22,13 @@ fn nonplanar_config(s: &Scene, extra: &str) -> servod::config::Config {
     config(&text)
 }
 
-fn check(seed: u64, n: usize) -> Result<(), TestCaseError> {
+/// Checks one scene; `Ok(false)` when the scene has too little parallax to test the
+/// non-planar path (the callers count the scenes really checked and require a minimum).
+fn check(seed: u64, n: usize) -> Result<bool, TestCaseError> {
     let s = random_scene_with_relief(seed, n, 0.08);
     // Enough parallax for the epipolar geometry (else the fallback is exercised, below).
     if s.t_over_d.norm() * s.d_star < 0.05 {
-        return Ok(());
+        return Ok(false);
     }
     let cfg = nonplanar_config(&s, "");
     let mut ctl = Controller::new(cfg.controller);
@@ -35,7 +37,7 @@ fn check(seed: u64, n: usize) -> Result<(), TestCaseError> {
         .map_err(|e| TestCaseError::fail(format!("seed {seed}: {e}")))?;
     let plane = out.plane.expect("non-planar path");
     if plane.low_parallax {
-        return Ok(()); // the points happen to be explained by one homography
+        return Ok(false); // the points happen to be explained by one homography
     }
     let sol = out.selected.solution;
     let worst = (sol.r - s.r)
@@ -57,13 +59,18 @@ fn check(seed: u64, n: usize) -> Result<(), TestCaseError> {
     let (z, zs) = s.depths(0);
     prop_assert!((out.task.rho1 / (z / s.d_star) - 1.0).abs() < 1e-9, "seed {seed}: ρ1");
     prop_assert!((out.task.rho2 / (z / zs) - 1.0).abs() < 1e-9, "seed {seed}: ρ2");
-    Ok(())
+    Ok(true)
 }
 
 thread_local! { static WORST: std::cell::Cell<f64> = const { std::cell::Cell::new(0.0) }; }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 1000, ..ProptestConfig::default() })]
+    // A fixed seed: the same 1000 cases every run (a failure is reproducible as printed).
+    #![proptest_config(ProptestConfig {
+        cases: 1000,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(7),
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn random_non_planar_scenes_give_the_virtual_planes_exact_motion(seed in any::<u64>(), n in 8usize..=32) {
         check(seed, n)?;
@@ -72,12 +79,18 @@ proptest! {
 
 #[test]
 fn report_the_worst_error_over_a_thousand_scenes() {
+    let mut checked = 0;
     for seed in 0..1000 {
-        check(seed * 7919, 8 + (seed as usize % 25)).unwrap();
+        checked += check(seed * 7919, 8 + (seed as usize % 25)).unwrap() as u32;
     }
     eprintln!(
-        "worst max(|ΔR|, |Δt/d*|, |Δn*|) over 1000 non-planar scenes: {:e}",
+        "worst max(|ΔR|, |Δt/d*|, |Δn*|) over {checked} of 1000 non-planar scenes: {:e}",
         WORST.with(|w| w.get())
+    );
+    // A scene generator that lost its parallax would make every check vacuous.
+    assert!(
+        checked >= 800,
+        "only {checked} of 1000 scenes had the parallax to be checked"
     );
 }
 
@@ -251,35 +264,6 @@ fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
     assert!(err < tolerance_px, "final error {err} px");
 }
 
-#[test]
-#[ignore]
-fn explore_table_i_start() {
-    let k = Intrinsics {
-        fx: 800.0,
-        fy: 790.0,
-        skew: 0.0,
-        cx: 330.0,
-        cy: 245.0,
-    };
-    let world = twelve_marks();
-    let desired_pose = look_at(Point3::new(0.0, 0.0, -0.6), Point3::origin(), Vector3::y());
-    let tu = Vector3::new(28.1f64, -33.8, 96.1).map(f64::to_radians);
-    let cam = Camera::new(k, SIZE, Imperfections::NONE, 1);
-    for inv in [false, true] {
-        for m in [0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5] {
-            let t = Vector3::new(-0.11, 0.99, 0.10).normalize() * m;
-            let x = Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(tu));
-            let start = if inv {
-                desired_pose * x
-            } else {
-                desired_pose * x.inverse()
-            };
-            let px = cam.clone().render(&start, &world);
-            eprintln!("inv {inv} m {m}: visible {} / 12", px.count_valid());
-        }
-    }
-}
-
 /// The Table I start with the twelve marks: exact (true) intrinsics, so the only error
 /// source is the pixel noise.
 #[test]
@@ -380,7 +364,7 @@ fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
         csv.push('\n');
         // x = R x* + t: R of current ← desired; the law's θu is that of Rᵀ.
         let r = (pose.inverse() * goal).rotation.to_rotation_matrix().into_inner();
-        truths.push(servod::core::rotation::theta_u(&r.transpose()));
+        truths.push(servod_tests::paper::theta_u(&r.transpose()));
     }
     let frames = dir.path().join("frames.csv");
     std::fs::write(&frames, csv).unwrap();

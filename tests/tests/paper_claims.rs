@@ -295,3 +295,43 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
         assert_eq!(usable, switch, "{status:?}");
     }
 }
+
+/// servod's stall check (safety.stall_time_ms, default 10 s) changes no run that converges
+/// without it, over every law, every calibration of the study and its perturbations — D's
+/// slow phases near the border included: the same runs converge, in the same number of
+/// frames. Runs it does end are ones that were not converging.
+#[test]
+fn the_default_stall_check_changes_no_run_that_converges_without_it() {
+    let off = SimOptions {
+        servod_stall_check: false,
+        ..SimOptions::default()
+    };
+    let (mut compared, mut changed_non_converging) = (0, 0);
+    for (name, cal) in [
+        ("table-i-coarse", Calibration::Exact),
+        ("table-i-coarse", Calibration::Coarse),
+        ("table-i-coarse", Calibration::Bad),
+        ("section-vii", Calibration::SectionVii),
+    ] {
+        let base = load_scenario(name).unwrap();
+        let laws = LawChoice::all();
+        let with = study(&base, cal, &laws, 16, &SimOptions::default(), 2).unwrap();
+        let without = study(&base, cal, &laws, 16, &off, 2).unwrap();
+        for (a, b) in with.iter().zip(&without) {
+            for (k, (oa, ob)) in a.outcomes.iter().zip(&b.outcomes).enumerate() {
+                if let Outcome::Converged { .. } = ob {
+                    compared += 1;
+                    assert_eq!(
+                        oa, ob,
+                        "{name} {cal:?} {:?} variant {k}: the stall check changed a converging run",
+                        a.law
+                    );
+                } else if oa != ob {
+                    changed_non_converging += 1;
+                }
+            }
+        }
+    }
+    eprintln!("{compared} converging runs unchanged; {changed_non_converging} non-converging runs ended differently");
+    assert!(compared > 200, "only {compared} converging runs compared");
+}

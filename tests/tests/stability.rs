@@ -1,28 +1,17 @@
 //! The model behind `servod analyze` (eq. 32, ė = −λ Q(e) e) against the control core:
 //! the screw the controller computes from pixels, applied to the true interaction matrix
-//! of eq. (21), must give the task-function rate that Q predicts.
+//! of eq. (21), must give the task-function rate that Q predicts. The true e and L come from
+//! the test support's own formulas (`servod_tests::paper`, checked against finite
+//! differences of a true motion), never from servod's.
 
-use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
-use servod::analysis::{l_omega, q_matrix};
-use servod::core::control_law::l_v_omega;
-use servod::core::rotation::theta_u;
+use nalgebra::{Matrix3, Vector3, Vector6};
+use servod::analysis::q_matrix;
 use servod::frame::Frame;
-use servod_tests::{config, config_ron, random_scene, Scene};
+use servod_tests::{config, config_ron, paper, random_scene, Scene};
 
 /// The true e (eq. 19) and ė = L v for the screw v, with L of eq. (21) at the true state.
 fn true_rate(s: &Scene, v: &Vector6<f64>) -> (Vector6<f64>, Vector6<f64>) {
-    let (z, zs) = s.depths(0);
-    let (m, ms) = (s.m(0), s.m_star(0));
-    let tu = theta_u(&s.r.transpose());
-    let e = Vector6::new(m.x - ms.x, m.y - ms.y, (z / zs).ln(), tu.x, tu.y, tu.z);
-    let th = tu.norm();
-    let u = tu / th;
-    let l_v = Matrix3::new(-1.0, 0.0, m.x, 0.0, -1.0, m.y, 0.0, 0.0, -1.0) / z; // (1/d*) L_v = L_v/ (ρ₁ d*)
-    let mut l = Matrix6::zeros();
-    l.fixed_view_mut::<3, 3>(0, 0).copy_from(&l_v);
-    l.fixed_view_mut::<3, 3>(0, 3).copy_from(&l_v_omega(m));
-    l.fixed_view_mut::<3, 3>(3, 3).copy_from(&l_omega(&u, th));
-    (e, l * v)
+    (paper::task(s, 0), paper::interaction(s, 0, s.d_star) * v)
 }
 
 fn screw(s: &Scene, d_hat: f64, lambda: f64) -> Vector6<f64> {

@@ -267,11 +267,28 @@ mod tests {
         let c = candidates(&h).unwrap();
         let t_ref = Vector3::new(1.826751712278038, 1.264718492450820, 0.195080809998819);
         let n_ref = Vector3::new(0.244875830334816, 0.480857890778889, 0.841909446789566);
+        // OpenCV's expected rotation, row by row (the test's _R).
+        let r_ref = Matrix3::new(
+            0.43307983549125,
+            0.545749113549648,
+            -0.717356090899523,
+            -0.85630229674426,
+            0.497582023798831,
+            -0.138414255706431,
+            0.281404038139784,
+            0.67421809131173,
+            0.682818960388909,
+        );
         let best = c.solutions[..c.count]
             .iter()
-            .map(|s| (s.t_over_d - t_ref).norm().max((s.n_star - n_ref).norm()))
+            .map(|s| {
+                (s.r - r_ref)
+                    .norm()
+                    .max((s.t_over_d - t_ref).norm())
+                    .max((s.n_star - n_ref).norm())
+            })
             .fold(f64::INFINITY, f64::min);
-        eprintln!("OpenCV vector: max(|Δt|, |Δn|) = {best:e}");
+        eprintln!("OpenCV vector: max(|ΔR|, |Δt|, |Δn|) = {best:e}");
         assert!(best < 1e-6, "{best}");
     }
 
