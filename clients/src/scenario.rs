@@ -330,17 +330,15 @@ mod tests {
         assert!(cam.all_visible(&s.initial.pose(), &s.world()));
     }
 
+    // (That its start is the Table I displacement is checked on the shipped scenario files,
+    // tests/tests/paper_claims.rs; recovering it here would only recover the constructor's input.)
     #[test]
-    fn the_twelve_mark_scenario_starts_at_the_table_i_pose_with_every_mark_in_view() {
+    fn the_twelve_mark_scenario_gives_a_non_planar_config_and_starts_with_every_mark_in_view() {
         let s = Scenario::twelve_marks_table_i();
         let text = s.servod_config(("a/f", "a/c", "a/s")).unwrap();
         let cfg = servod::config::parse(&text, Path::new("twelve.ron")).unwrap();
         assert_eq!(cfg.controller.plane_points, Some([0, 1, 2]));
         assert!(s.true_camera(0).all_visible(&s.initial.pose(), &s.world()));
-        // The start pose is the Table I displacement from the desired pose.
-        let rel = s.initial.pose().inverse() * s.desired.pose();
-        let tu = rel.rotation.scaled_axis().map(f64::to_degrees);
-        assert!((tu - Vector3::new(28.1, -33.8, 96.1)).norm() < 1e-9, "{tu:?}");
     }
 
     #[test]

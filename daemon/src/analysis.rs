@@ -389,7 +389,11 @@ mod tests {
         // Paper, Example 1: γ̄ = 0.364 ⇒ 0.24 < d̂*/d* < 4.22.
         let (lo, hi) = d_star_ratio_interval(GAMMA_20);
         assert!((lo - 0.24).abs() < 0.005 && (hi - 4.22).abs() < 0.005, "{lo} {hi}");
-        assert_eq!(0.364f64, (20f64.to_radians().tan() * 1000.0).round() / 1000.0);
+        // The same through the tool's own path: a centred camera whose half-diagonal is
+        // f·tan 20° (466 × 350 px at f = 800) has servod's vision tangent γ̄ ≈ 0.364.
+        let k = intrinsics(800.0, 800.0, 0.0, 233.0, 175.0);
+        let (lo, hi) = d_star_ratio_interval(vision_tangent(&k, (466, 350)));
+        assert!((lo - 0.24).abs() < 0.005 && (hi - 4.22).abs() < 0.005, "{lo} {hi}");
     }
 
     #[test]

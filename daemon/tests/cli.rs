@@ -7,10 +7,10 @@ const CONFIG: &str = include_str!("../../deploy/servod.ron");
 const DESIRED: [(f64, f64); 4] = [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)];
 
 fn servod(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_servod"))
-        .args(args)
-        .output()
-        .expect("servod runs")
+    servod_testkit::output_within(
+        Command::new(env!("CARGO_BIN_EXE_servod")).args(args),
+        std::time::Duration::from_secs(60),
+    )
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
@@ -112,7 +112,7 @@ fn replay_formats_floats_for_an_exact_round_trip() {
         "servod.ron",
         &CONFIG.replace(
             "max_linear: 0.25, max_angular: 0.8",
-            "max_linear: 10.0, max_angular: 10.0",
+            "max_linear: 5.0, max_angular: 5.0",
         ),
     );
     let frames = write(dir.path(), "frames.csv", &frames_csv(&sequence()[..3]));
@@ -123,7 +123,10 @@ fn replay_formats_floats_for_an_exact_round_trip() {
         "--frames",
         frames.to_str().unwrap(),
     ]);
+    // Empty output must not pass: the replay succeeded and wrote a row per frame.
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(text.lines().count(), 1 + 3, "{text}");
     for l in text.lines().skip(1) {
         for v in l.split(',').skip(1).take(6) {
             let x: f64 = v.parse().unwrap();

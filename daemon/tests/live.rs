@@ -2,9 +2,10 @@
 //! frames and subscribes to the commands; servod runs as a child process.
 //! Every test uses its own service names; every wait has a deadline.
 
-use std::io::Read;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
+
+use servod_testkit::Guard;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
@@ -45,13 +46,14 @@ impl Cell {
         self.dir.path().join("servod.ron")
     }
 
-    fn start_servod(&self) -> Child {
-        Command::new(env!("CARGO_BIN_EXE_servod"))
-            .args(["run", "--config", self.config().to_str().unwrap()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("servod starts")
+    /// servod as a child that is killed if the test fails (the guard's drop).
+    fn start_servod(&self) -> Guard {
+        Guard::spawn(
+            Command::new(env!("CARGO_BIN_EXE_servod"))
+                .args(["run", "--config", self.config().to_str().unwrap()])
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped()),
+        )
     }
 }
 
@@ -162,22 +164,11 @@ impl Peer {
     }
 }
 
-fn stop(mut child: Child, sig: i32) -> (std::process::ExitStatus, String) {
-    unsafe { libc::kill(child.id() as i32, sig) };
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        if let Some(st) = child.try_wait().unwrap() {
-            let mut err = String::new();
-            child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-            return (st, err);
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("servod did not exit after signal {sig}");
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+/// Sends `sig` and waits (10 s at most) for servod to exit; its stderr.
+fn stop(child: Guard, sig: i32) -> (std::process::ExitStatus, String) {
+    child.signal(sig);
+    let out = child.output_within(Duration::from_secs(10));
+    (out.status, String::from_utf8_lossy(&out.stderr).into_owned())
 }
 
 fn finite(c: &VelocityCommand) -> bool {
@@ -202,28 +193,56 @@ fn commands_flow_at_the_configured_rate_with_increasing_seq() {
             |c| c.status == status_code::OK || c.status == status_code::SATURATED,
         )
         .expect("servod answers frames");
+    let status = service::<Status>(&peer.node, &cell.status)
+        .subscriber_builder()
+        .buffer_size(1)
+        .create()
+        .unwrap();
+    const PERIOD_NS: u64 = 2_000_000; // 500 Hz
     let t0 = Instant::now();
-    let mut last_seq = first.seq;
+    let mut last = first;
     let mut seen = 0;
     while t0.elapsed() < Duration::from_secs(2) {
         if t0.elapsed().as_millis().is_multiple_of(10) {
             peer.publish(20.0, 10.0);
         }
         if let Some(c) = peer.latest() {
-            assert!(c.seq > last_seq, "seq went from {last_seq} to {}", c.seq);
+            assert!(c.seq > last.seq, "seq went from {} to {}", last.seq, c.seq);
             assert!(finite(&c));
             assert!(c.valid_until_ns > c.stamp_ns);
-            last_seq = c.seq;
+            // By servod's own clock, never more commands than grid slots between two of them
+            // (each stamp lies within its slot: + 1).
+            let slots = (c.stamp_ns - last.stamp_ns) / PERIOD_NS + 1;
+            assert!(
+                c.seq - last.seq <= slots,
+                "{} commands in {slots} slots",
+                c.seq - last.seq
+            );
+            last = c;
             seen += 1;
         }
         std::thread::sleep(Duration::from_micros(200));
     }
-    let rate = (last_seq - first.seq) as f64 / t0.elapsed().as_secs_f64();
-    let (status, err) = stop(servod, libc::SIGTERM);
-    assert!(status.success(), "{err}");
-    eprintln!("command seq advanced at {rate:.0} Hz (configured 500 Hz); {seen} distinct commands seen");
-    // Overruns on a loaded VM skip slots: the rate can only fall short, never exceed.
-    assert!((250.0..=520.0).contains(&rate), "rate {rate}");
+    let mut st = None;
+    while let Ok(Some(s)) = status.receive() {
+        st = Some(*s);
+    }
+    let st = st.expect("Status arrives");
+    let (status_ok, err) = stop(servod, libc::SIGTERM);
+    assert!(status_ok.success(), "{err}");
+    // The grid identity of an absolute-deadline loop that skips and counts missed slots:
+    // every slot since the first wake-up was either a cycle or a missed slot.
+    let slots = st.uptime_ns / PERIOD_NS + 1;
+    let accounted = st.cycles + st.missed_slots;
+    eprintln!(
+        "{} cycles + {} missed slots over {} slots of 2 ms; {seen} commands seen",
+        st.cycles, st.missed_slots, slots
+    );
+    assert!(
+        accounted.abs_diff(slots) <= 2,
+        "{accounted} cycles + missed vs {slots} slots"
+    );
+    assert!(st.cycles > 500, "{st:?}");
 }
 
 #[test]
@@ -250,8 +269,11 @@ fn without_frames_the_screw_ramps_to_a_stale_zero_within_timeout_plus_stop_time(
     let (status, err) = stop(servod, libc::SIGTERM);
     assert!(status.success(), "{err}");
     eprintln!("stale zero {after:?} after the last frame (timeout 100 ms + stop 200 ms)");
-    assert!(after >= Duration::from_millis(250), "stopped too early: {after:?}");
-    assert!(after <= Duration::from_millis(300 + 300), "too slow: {after:?}");
+    // The claim: a stale zero exactly timeout + stop time (300 ms) after the last frame's
+    // stamp, which precedes this clock's start by microseconds (10 ms allowed), and at most
+    // one 1 ms cycle later; stated margin for scheduling on a loaded 2-core VM: 100 ms.
+    assert!(after >= Duration::from_millis(300 - 10), "stopped too early: {after:?}");
+    assert!(after <= Duration::from_millis(300 + 1 + 100), "too slow: {after:?}");
     assert_eq!(c.status, status_code::STALE);
 }
 
@@ -282,19 +304,37 @@ fn after_kill_9_a_restarted_servod_serves_again_without_manual_cleanup() {
     let cell = Cell::new(1000.0);
     let mut peer = Peer::new(&cell);
     let mut servod = cell.start_servod();
-    peer.wait_for(Duration::from_secs(10), |p| p.publish(10.0, 0.0), |c| c.seq > 10)
+    let (before, _) = peer
+        .wait_for(Duration::from_secs(10), |p| p.publish(10.0, 0.0), |c| c.seq > 300)
         .expect("running");
-    servod.kill().unwrap(); // SIGKILL
-    servod.wait().unwrap(); // reaped: its lock is gone
+    servod.signal(libc::SIGKILL);
+    servod.wait_within(Duration::from_secs(10)); // reaped: its lock is gone
+    let status = service::<Status>(&peer.node, &cell.status)
+        .subscriber_builder()
+        .buffer_size(1)
+        .create()
+        .unwrap();
     let servod = cell.start_servod();
+    let new_pid = u64::from(servod.id());
+    // Evidence from the new instance only: its seq starts again at 1 (below the killed
+    // instance's), it controls (not stale), and its Status carries its own pid.
     let (c, _) = peer
         .wait_for(
             Duration::from_secs(10),
             |p| p.publish(10.0, 0.0),
-            |c| c.seq < 1000 && c.status != status_code::STALE,
+            |c| c.seq < before.seq && c.status != status_code::STALE,
         )
         .expect("the new servod serves the same services");
     assert!(finite(&c));
+    let t0 = Instant::now();
+    let mut from_new = false;
+    while !from_new && t0.elapsed() < Duration::from_secs(5) {
+        while let Ok(Some(s)) = status.receive() {
+            from_new |= s.pid == new_pid && s.frames_used > 0;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(from_new, "no Status from the restarted servod (pid {new_pid})");
     let (status, err) = stop(servod, libc::SIGINT);
     assert!(status.success(), "{err}");
 }
@@ -308,10 +348,10 @@ fn a_bad_config_is_refused_before_anything_starts() {
         include_str!("../../deploy/servod.ron").replace("rate_hz: 1000.0", "rate_hz: -3.0"),
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_servod"))
-        .args(["run", "--config", p.to_str().unwrap()])
-        .output()
-        .unwrap();
+    let out = servod_testkit::output_within(
+        Command::new(env!("CARGO_BIN_EXE_servod")).args(["run", "--config", p.to_str().unwrap()]),
+        std::time::Duration::from_secs(120),
+    );
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("run.rate_hz"));
     let _ = Path::new("");

@@ -94,7 +94,11 @@ fn killing_the_tracker_brings_the_robot_to_rest_and_a_restart_resumes_and_conver
     cell.signal(Role::Tracker, libc::SIGKILL);
     let rest = until(&mut m, Duration::from_secs(5), |m| m.speed() == 0.0).expect("the robot comes to rest");
     eprintln!("robot at rest {rest:?} after the tracker died (frame timeout 150 ms + stop time 200 ms)");
-    assert!(rest <= Duration::from_millis(150 + 200 + 400), "{rest:?}");
+    // The claim: zero at frame timeout (150 ms) + stop time (200 ms) after the last frame,
+    // which is before the kill; the servod ramp (≤ 1.25 m/s², 4 rad/s²) stays inside its
+    // acceleration limits, so nothing slows it. Stated margin: 100 ms for the robot's and
+    // this monitor's cycles and scheduling on a loaded 2-core VM.
+    assert!(rest <= Duration::from_millis(150 + 200 + 100), "{rest:?}");
     assert_eq!(
         m.last_status.map(|s| s.last_status),
         Some(ipc_types::status_code::STALE)
@@ -111,9 +115,11 @@ fn killing_servod_stops_the_robot_on_its_own_and_a_restarted_servod_resumes() {
     until(&mut m, Duration::from_secs(30), |m| m.speed() > 0.01).expect("moving");
     cell.signal(Role::Servod, libc::SIGKILL);
     let rest = until(&mut m, Duration::from_secs(5), |m| m.speed() == 0.0).expect("the robot stops by itself");
-    // valid_until (50 ms) plus braking from ≤ 0.8 rad/s at 3 rad/s².
+    // The claim: the robot brakes once the last command's valid_until (50 ms) has passed,
+    // from at most servod's limits (0.25 m/s, 0.8 rad/s per axis) at its own deceleration
+    // (1 m/s², 3 rad/s²): max(250, 267) ms. Stated margin: 100 ms, as above.
     eprintln!("robot at rest {rest:?} after servod died");
-    assert!(rest <= Duration::from_millis(50 + 300 + 400), "{rest:?}");
+    assert!(rest <= Duration::from_millis(50 + 267 + 100), "{rest:?}");
     cell.start(Role::Servod).unwrap();
     converge(&mut m, &s, 0.5, Duration::from_secs(90))
         .unwrap_or_else(|| panic!("no convergence after restart:\n{}", cell.log(Role::Servod, 2)));

@@ -24,11 +24,10 @@ fn the_units_pass_systemd_analyze_verify() {
     let dir = tempfile::tempdir().unwrap();
     for unit in ["servod.service", "mock-robot.service", "mock-tracker.service"] {
         let p = staged_unit(dir.path(), unit);
-        let o = Command::new("systemd-analyze")
-            .arg("verify")
-            .arg(&p)
-            .output()
-            .expect("systemd-analyze is installed");
+        let o = servod_testkit::output_within(
+            Command::new("systemd-analyze").arg("verify").arg(&p),
+            std::time::Duration::from_secs(120),
+        );
         let err = String::from_utf8_lossy(&o.stderr);
         let relevant: Vec<&str> = err.lines().filter(|l| l.contains(unit)).collect();
         assert!(o.status.success() && relevant.is_empty(), "{unit}: {err}");
@@ -39,11 +38,12 @@ fn the_units_pass_systemd_analyze_verify() {
 fn servod_service_exposure_is_at_most_3() {
     let dir = tempfile::tempdir().unwrap();
     let p = staged_unit(dir.path(), "servod.service");
-    let o = Command::new("systemd-analyze")
-        .args(["security", "--offline=yes"])
-        .arg(&p)
-        .output()
-        .unwrap();
+    let o = servod_testkit::output_within(
+        Command::new("systemd-analyze")
+            .args(["security", "--offline=yes"])
+            .arg(&p),
+        std::time::Duration::from_secs(120),
+    );
     let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
     let line = text
         .lines()
@@ -78,12 +78,13 @@ fn install_sh_stages_every_file() {
     .filter(|b| !bin_dir.join(b).exists())
     .collect();
     assert!(missing.is_empty(), "binaries not built: {missing:?}");
-    let o = Command::new("bash")
-        .arg(deploy().join("install.sh"))
-        .env("DESTDIR", root.path())
-        .env("BIN_DIR", &bin_dir)
-        .output()
-        .unwrap();
+    let o = servod_testkit::output_within(
+        Command::new("bash")
+            .arg(deploy().join("install.sh"))
+            .env("DESTDIR", root.path())
+            .env("BIN_DIR", &bin_dir),
+        std::time::Duration::from_secs(120),
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for f in [
         "usr/local/bin/servod",
@@ -99,12 +100,13 @@ fn install_sh_stages_every_file() {
     }
     // A second run keeps the integrator's configuration.
     std::fs::write(root.path().join("etc/servod/servod.ron"), "// mine").unwrap();
-    let o = Command::new("bash")
-        .arg(deploy().join("install.sh"))
-        .env("DESTDIR", root.path())
-        .env("BIN_DIR", &bin_dir)
-        .output()
-        .unwrap();
+    let o = servod_testkit::output_within(
+        Command::new("bash")
+            .arg(deploy().join("install.sh"))
+            .env("DESTDIR", root.path())
+            .env("BIN_DIR", &bin_dir),
+        std::time::Duration::from_secs(120),
+    );
     assert!(o.status.success());
     assert_eq!(
         std::fs::read_to_string(root.path().join("etc/servod/servod.ron")).unwrap(),

@@ -368,16 +368,16 @@ fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
     }
     let frames = dir.path().join("frames.csv");
     std::fs::write(&frames, csv).unwrap();
-    let out = std::process::Command::new(servod_clients::cell::binary("servod"))
-        .args([
+    let out = servod_testkit::output_within(
+        std::process::Command::new(servod_clients::cell::binary("servod")).args([
             "replay",
             "--config",
             cfg_path.to_str().unwrap(),
             "--frames",
             frames.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+        ]),
+        std::time::Duration::from_secs(60),
+    );
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
     let mut lines = text.lines();

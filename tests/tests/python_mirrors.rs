@@ -14,10 +14,10 @@ macro_rules! fields {
 
 fn python_layout() -> String {
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../clients/python/servod_messages.py");
-    let out = Command::new(servod_tests::python())
-        .arg(&script)
-        .output()
-        .expect("python runs");
+    let out = servod_testkit::output_within(
+        Command::new(servod_tests::python()).arg(&script),
+        std::time::Duration::from_secs(120),
+    );
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     String::from_utf8(out.stdout).unwrap()
 }

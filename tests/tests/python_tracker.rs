@@ -3,7 +3,9 @@
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+use servod_testkit::{output_within, Guard};
 
 fn script() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../clients/python/servod_tracker.py")
@@ -11,10 +13,11 @@ fn script() -> PathBuf {
 
 #[test]
 fn a_python_tracker_drives_servod_and_converges() {
-    let probe = Command::new(servod_tests::python())
-        .args(["-c", "import iceoryx2"])
-        .output()
-        .expect("python3 runs");
+    let limit = Duration::from_secs(60);
+    let probe = output_within(
+        Command::new(servod_tests::python()).args(["-c", "import iceoryx2"]),
+        limit,
+    );
     assert!(
         probe.status.success(),
         "the Python iceoryx2 package is missing from the environment ({})",
@@ -28,9 +31,8 @@ fn a_python_tracker_drives_servod_and_converges() {
         format!("{prefix}/status"),
     );
     let cfg = dir.path().join("servod.ron");
-    let w = Command::new(servod_tests::python())
-        .arg(script())
-        .args([
+    let w = output_within(
+        Command::new(servod_tests::python()).arg(script()).args([
             "--write-config",
             cfg.to_str().unwrap(),
             "--frames",
@@ -39,29 +41,49 @@ fn a_python_tracker_drives_servod_and_converges() {
             &commands,
             "--status",
             &status,
-        ])
-        .status()
-        .unwrap();
-    assert!(w.success());
-    let mut servod = Command::new(servod_clients::cell::binary("servod"))
-        .args(["run", "--config", cfg.to_str().unwrap()])
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(300));
-    let out = Command::new(servod_tests::python())
-        .arg(script())
-        .args(["--frames", &frames, "--commands", &commands, "--duration", "8"])
-        .output()
-        .unwrap();
-    unsafe { libc::kill(servod.id() as i32, libc::SIGTERM) };
-    let st = servod.wait().unwrap();
+        ]),
+        limit,
+    );
+    assert!(w.status.success(), "{}", String::from_utf8_lossy(&w.stderr));
+    let servod = Guard::spawn(
+        Command::new(servod_clients::cell::binary("servod"))
+            .args(["run", "--config", cfg.to_str().unwrap()])
+            .stderr(Stdio::piped()),
+    );
+    // servod is up once it reports (an event, not a fixed sleep).
+    let node = servod_ipc::ports::node("python-test").unwrap();
+    let st = servod_ipc::ports::latest_subscriber(
+        &servod_ipc::ports::latest_value_service::<ipc_types::Status>(&node, &status, Duration::from_secs(3)).unwrap(),
+    )
+    .unwrap();
+    let t0 = Instant::now();
+    while st.receive().ok().flatten().is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(10), "servod never reported");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let out = output_within(
+        Command::new(servod_tests::python()).arg(script()).args([
+            "--frames",
+            &frames,
+            "--commands",
+            &commands,
+            "--duration",
+            "8",
+        ]),
+        limit,
+    );
+    servod.signal(libc::SIGTERM);
+    let servod_out = servod.output_within(Duration::from_secs(10));
     assert!(
         out.status.success(),
         "python tracker failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(st.success());
+    assert!(
+        servod_out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&servod_out.stderr)
+    );
     let text = String::from_utf8(out.stdout).unwrap();
     eprintln!("python tracker: {text}");
     let num = |key: &str| -> f64 {
@@ -75,5 +97,6 @@ fn a_python_tracker_drives_servod_and_converges() {
     assert!(num("frames_published") > 300.0);
     assert!(num("commands_received") > 300.0);
     let (e0, e1) = (num("initial_error_px"), num("final_error_px"));
-    assert!(e0 > 50.0 && e1 < 2.0, "error {e0} px → {e1} px");
+    // The same convergence bar as every other tracker's test: every point within 0.5 px.
+    assert!(e0 > 50.0 && e1 < 0.5, "error {e0} px → {e1} px");
 }

@@ -6,10 +6,19 @@ use std::process::Command;
 
 #[test]
 fn thirty_seconds_of_faults_are_all_survived() {
-    let out = Command::new(servod_clients::cell::binary("servo-bench"))
-        .args(["soak", "--duration", "30", "--fault-every", "3", "--seed", "7"])
-        .output()
-        .expect("servo-bench runs");
+    // 30 s of soak; the deadline leaves room for start-up and the final report.
+    let out = servod_testkit::output_within(
+        Command::new(servod_clients::cell::binary("servo-bench")).args([
+            "soak",
+            "--duration",
+            "30",
+            "--fault-every",
+            "3",
+            "--seed",
+            "7",
+        ]),
+        std::time::Duration::from_secs(120),
+    );
     let text = String::from_utf8_lossy(&out.stdout);
     eprintln!("{text}");
     let line = text

@@ -531,19 +531,29 @@ fn soak(duration: f64, seed: u64, fault_every: f64, out: Option<PathBuf>) -> any
                 "robot driver restart"
             }
         };
-        // Survived: within 5 s every process runs and servod is controlling again.
+        // Survived: within 5 s every process runs and servod is controlling again, shown
+        // only by evidence produced after the fault: two Status messages stamped after it,
+        // from the servod process running now (its pid), not stale, with frames used
+        // between them (so frames flow again). A dead instance's last Status proves nothing.
+        let fault_done_ns = now_ns();
         let ok = (|| {
             let t = Instant::now();
+            let mut first_used: Option<u64> = None;
             while t.elapsed() < Duration::from_secs(5) {
                 std::thread::sleep(Duration::from_millis(20));
                 monitor.poll();
                 let all = [Role::Servod, Role::Robot, Role::Tracker]
                     .iter()
                     .all(|r| cell.is_running(*r));
-                let controlling = monitor.last_status.is_some_and(|s| {
-                    s.last_status != ipc_types::status_code::STALE && s.stamp_ns + 500_000_000 > now_ns()
-                });
-                if all && controlling {
+                let pid = cell.pid(Role::Servod).map(u64::from);
+                let Some(s) = monitor
+                    .last_status
+                    .filter(|s| s.stamp_ns > fault_done_ns && Some(s.pid) == pid)
+                else {
+                    continue;
+                };
+                let base = *first_used.get_or_insert(s.frames_used);
+                if all && s.last_status != ipc_types::status_code::STALE && s.frames_used > base {
                     return true;
                 }
             }
@@ -563,12 +573,26 @@ fn soak(duration: f64, seed: u64, fault_every: f64, out: Option<PathBuf>) -> any
     monitor.poll();
     let rss_end = servod_pid(&cell).and_then(rss_kib);
     let exits = cell.stop_all();
-    let robot_logs: String = (1..=20).map(|n| cell.log(Role::Robot, n)).collect();
-    let longest_ms = robot_logs
-        .lines()
-        .filter_map(|l| l.split("longest motion without a valid command ").nth(1))
-        .filter_map(|r| r.split_whitespace().next()?.parse::<f64>().ok())
-        .fold(0.0, f64::max);
+    // Every robot instance must have reported its longest unguarded motion: a missing
+    // report is missing evidence, and fails the soak.
+    let mut longest_ms: Option<f64> = Some(0.0);
+    for n in 1.. {
+        if !cell.dir.join(format!("mock-robot.{n}.log")).exists() {
+            break;
+        }
+        let reported = cell
+            .log(Role::Robot, n)
+            .lines()
+            .filter_map(|l| l.split("longest motion without a valid command ").nth(1))
+            .find_map(|r| r.split_whitespace().next()?.parse::<f64>().ok());
+        longest_ms = match (longest_ms, reported) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            _ => {
+                failed.push(format!("robot instance {n} left no report of its unguarded motion"));
+                None
+            }
+        };
+    }
     cycles_done += last_cycles;
     overruns_done += last_overruns;
     println!("\nservo-bench soak: {:.1} s", t0.elapsed().as_secs_f64());
@@ -581,7 +605,10 @@ fn soak(duration: f64, seed: u64, fault_every: f64, out: Option<PathBuf>) -> any
             format!(", failed: {}", failed.join("; "))
         }
     );
-    println!("  longest robot motion without a valid command: {longest_ms:.1} ms (robot stop bound: 100 ms command age + braking)");
+    let longest = longest_ms.map_or("missing".to_string(), |v| format!("{v:.1}"));
+    println!(
+        "  longest robot motion without a valid command: {longest} ms (robot stop bound: 100 ms command age + braking)"
+    );
     let fmt = |v: Option<u64>| v.map_or("n/a".to_string(), |k| format!("{k} KiB"));
     println!(
         "  servod RSS: first instance {} → {}; last instance at end {}",
@@ -594,7 +621,7 @@ fn soak(duration: f64, seed: u64, fault_every: f64, out: Option<PathBuf>) -> any
         "  processes stopped cleanly: {}",
         exits.iter().all(|e| e.is_some_and(|s| s.success()))
     );
-    println!("SOAK-RESULT injected={injected} survived={survived} longest_unguarded_ms={longest_ms:.1} heap_allocations={heap_allocs} cycles={cycles_done}");
+    println!("SOAK-RESULT injected={injected} survived={survived} longest_unguarded_ms={longest} heap_allocations={heap_allocs} cycles={cycles_done}");
     if let Some(d) = out {
         println!("  logs kept in {}", d.display());
     }
