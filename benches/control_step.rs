@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use servod::core::control_law::two_and_a_half_d;
 use servod::core::{Controller, PointSet};
-use servod_tests::{config, config_ron, random_scene};
+use servod_tests::{config, config_file, constant, random_scene};
 
 fn noisy_frames(current: &PointSet, count: usize, seed: u64) -> Vec<PointSet> {
     let mut rng = StdRng::seed_from_u64(seed);
@@ -28,7 +28,7 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("control_step");
     for n in [4usize, 8, 16, 64] {
         let s = random_scene(42, n);
-        let cfg = config(&config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", ""));
+        let cfg = config(&config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5)));
         let mut ctl = Controller::new(cfg.controller);
         let frames = noisy_frames(&s.current_px, 64, n as u64);
         let mut k = 0;
@@ -42,14 +42,9 @@ fn bench(c: &mut Criterion) {
     // The 8-point step with a single Gauss–Newton iteration (law.homography.refine_iterations: 1).
     {
         let s = random_scene(42, 8);
-        let text = config_ron(
-            &s.desired_px,
-            &s.intrinsics,
-            s.d_star,
-            "Constant(0.5)",
-            "homography: (refine_iterations: 1),",
-        );
-        let mut ctl = Controller::new(config(&text).controller);
+        let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
+        file.law.homography.refine_iterations = 1;
+        let mut ctl = Controller::new(config(&file).controller);
         let frames = noisy_frames(&s.current_px, 64, 8);
         let mut k = 0;
         g.bench_function("full_1_iteration/8", |b| {
@@ -65,11 +60,9 @@ fn bench(c: &mut Criterion) {
     // refinement, triangulation) as the first 25 frames with parallax do.
     for n in [12usize, 32] {
         let s = servod_tests::random_scene_with_relief(42, n, 0.08);
-        let text = config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", "").replace(
-            "reference_point: 0,",
-            "reference_point: 0, plane_points: Some([0, 1, 2]),",
-        );
-        let mut ctl = Controller::new(config(&text).controller);
+        let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
+        file.target.plane_points = Some(vec![0, 1, 2]);
+        let mut ctl = Controller::new(config(&file).controller);
         let frames = noisy_frames(&s.current_px, 64, n as u64);
         let mut k = 0;
         let fresh = ctl.clone();

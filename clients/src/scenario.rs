@@ -6,6 +6,9 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
+use servod::config::{
+    CameraSection, ConfigFile, GainSection, LawSection, RunSection, SafetySection, ServicesSection, TargetSection,
+};
 use servod::core::{Intrinsics, PointSet};
 
 use crate::sim::{look_at, Camera, Imperfections};
@@ -262,56 +265,62 @@ impl Scenario {
         cam.render(&self.desired.pose(), &self.world())
     }
 
-    /// A servod configuration (RON) for this scenario, using `services` = (frames, commands, status).
+    /// A servod configuration (RON text) for this scenario, using `services` = (frames,
+    /// commands, status), with the demo's adaptive gain.
     pub fn servod_config(&self, services: (&str, &str, &str)) -> anyhow::Result<String> {
-        self.servod_config_with_law(
-            services,
-            "(gain: Adaptive(at_zero: 2.0, at_infinity: 0.4, slope_at_zero: 30.0), visibility: None, converged_tolerance: 1e-3)",
-        )
+        Ok(self.servod_config_file(services, Self::demo_law())?.to_ron())
     }
 
-    /// [`Self::servod_config`] with the `law` section given as RON text.
-    pub fn servod_config_with_law(&self, services: (&str, &str, &str), law: &str) -> anyhow::Result<String> {
+    /// The demo's law: adaptive λ from 2 to 0.4, no D, converged below ‖e‖ = 1e-3.
+    pub fn demo_law() -> LawSection {
+        LawSection {
+            converged_tolerance: 1e-3,
+            ..LawSection::with_gain(GainSection::Adaptive {
+                at_zero: 2.0,
+                at_infinity: 0.4,
+                slope_at_zero: 30.0,
+            })
+        }
+    }
+
+    /// The servod configuration of this scenario as a typed file, with the given `law`.
+    pub fn servod_config_file(&self, services: (&str, &str, &str), law: LawSection) -> anyhow::Result<ConfigFile> {
         let d = self.desired_pixels();
         anyhow::ensure!(
             d.count_valid() == self.target.len(),
             "a target point is not visible from the desired pose"
         );
-        let pts: Vec<String> = (0..d.len)
-            .map(|i| format!("({:?}, {:?})", d.xy[i].x, d.xy[i].y))
-            .collect();
         let c = &self.servod_camera;
-        Ok(format!(
-            "// Generated from a servod scenario: {desc}
-(
-    camera: (fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?}, width: {}, height: {}),
-    target: (desired: [{pts}], reference_point: {rp}, plane_points: {pp}, d_star: {ds:?}, normal_star: None),
-    law: {law},
-    safety: (frame_timeout_ms: 150.0, stop_time_ms: 200.0, max_linear: 0.25, max_angular: 0.8,
-             max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)),
-    run: (rate_hz: 1000.0, cpu: None, fifo_priority: None, lock_memory: true),
-    services: (frames: {f:?}, commands: {cm:?}, status: {st:?}),
-)
-",
-            c.fx,
-            c.fy,
-            c.skew,
-            c.cx,
-            c.cy,
-            c.width,
-            c.height,
-            desc = self.description.replace('\n', " "),
-            pts = pts.join(", "),
-            rp = self.reference_point,
-            pp = match &self.plane_points {
-                Some(v) => format!("Some({v:?})"),
-                None => "None".into(),
+        Ok(ConfigFile {
+            camera: CameraSection {
+                fx: c.fx,
+                fy: c.fy,
+                skew: c.skew,
+                cx: c.cx,
+                cy: c.cy,
+                width: c.width,
+                height: c.height,
             },
-            ds = self.d_star_guess,
-            f = services.0,
-            cm = services.1,
-            st = services.2,
-        ))
+            target: TargetSection {
+                desired: (0..d.len).map(|i| (d.xy[i].x, d.xy[i].y)).collect(),
+                reference_point: self.reference_point,
+                plane_points: self.plane_points.clone(),
+                d_star: self.d_star_guess,
+                normal_star: None,
+            },
+            law,
+            safety: SafetySection {
+                max_linear_accel: Some(2.0),
+                max_angular_accel: Some(6.0),
+                ..SafetySection::new(150.0, 200.0, 0.25, 0.8)
+            },
+            run: RunSection::default(),
+            services: ServicesSection {
+                frames: services.0.to_string(),
+                commands: services.1.to_string(),
+                status: services.2.to_string(),
+            },
+        })
     }
 }
 

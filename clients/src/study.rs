@@ -10,7 +10,7 @@
 use nalgebra::{Vector3, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use servod::config::Scheme;
+use servod::config::{GainSection, LawSection, SafetySection, Scheme, VisibilitySection};
 use servod::frame::Frame;
 use servod::pipeline::Pipeline;
 use servod::status::StatusCode;
@@ -147,25 +147,24 @@ impl LawChoice {
     }
 
     /// The `law` section of a servod configuration.
-    pub fn ron(&self) -> String {
-        let scheme = match self.scheme {
-            Scheme::PositionBased => "PositionBased",
-            Scheme::ImageBasedDesired => "ImageBasedDesired",
-            Scheme::ImageBasedCurrent => "ImageBasedCurrent",
-            Scheme::TwoAndAHalfD => "TwoAndAHalfD",
-        };
+    pub fn law(&self) -> LawSection {
         let gain = match self.gain {
-            GainChoice::Constant(l) => format!("Constant({l:?})"),
-            GainChoice::Adaptive(a, b, c) => {
-                format!("Adaptive(at_zero: {a:?}, at_infinity: {b:?}, slope_at_zero: {c:?})")
-            }
+            GainChoice::Constant(l) => GainSection::Constant(l),
+            GainChoice::Adaptive(a, b, c) => GainSection::Adaptive {
+                at_zero: a,
+                at_infinity: b,
+                slope_at_zero: c,
+            },
         };
-        let vis = match (self.visibility, self.switch_reference) {
-            (false, _) => "None",
-            (true, false) => "Some((m: 1.0, n: 2.0))",
-            (true, true) => "Some((m: 1.0, n: 2.0, switch_reference: true))",
-        };
-        format!("(scheme: {scheme}, gain: {gain}, visibility: {vis}, converged_tolerance: 1e-9)")
+        LawSection {
+            scheme: self.scheme,
+            visibility: self.visibility.then(|| VisibilitySection {
+                switch_reference: self.switch_reference,
+                ..VisibilitySection::default()
+            }),
+            converged_tolerance: 1e-9,
+            ..LawSection::with_gain(gain)
+        }
     }
 }
 
@@ -283,14 +282,13 @@ pub struct SimRun {
 
 /// Runs `law` on `scenario`: frames at the scenario's rate, one pipeline tick per frame.
 pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -> anyhow::Result<SimRun> {
-    let text = scenario.servod_config_with_law(("sim/frames", "sim/commands", "sim/status"), &law.ron())?;
-    let text = text
-        .replace(
-            "max_linear: 0.25, max_angular: 0.8",
-            "max_linear: 0.5, max_angular: 1.0",
-        )
-        .replace("max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)", "");
-    let mut cfg = servod::config::parse(&text, std::path::Path::new("servo-sim.ron"))?;
+    let mut file = scenario.servod_config_file(("sim/frames", "sim/commands", "sim/status"), law.law())?;
+    // The simulated arm's limits, and no acceleration limit (the paper's runs have none).
+    file.safety = SafetySection {
+        stall_time_ms: file.safety.stall_time_ms,
+        ..SafetySection::new(150.0, 200.0, 0.5, 1.0)
+    };
+    let mut cfg = file.validate()?;
     if !opts.servod_stall_check {
         cfg.safety.stall_time_ns = None;
     }
@@ -726,8 +724,9 @@ mod tests {
     fn every_law_gives_a_valid_configuration() {
         let s = Scenario::default_demo();
         for law in LawChoice::all() {
-            let text = s.servod_config_with_law(("a", "b", "c"), &law.ron()).unwrap();
-            servod::config::parse(&text, std::path::Path::new("x.ron")).unwrap_or_else(|e| panic!("{e}"));
+            let cfg = s.servod_config_file(("a", "b", "c"), law.law()).unwrap().validate();
+            let cfg = cfg.unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(cfg.scheme, law.scheme);
             assert!(!law.slug().is_empty() && !law.slug().contains(' '), "{}", law.slug());
         }
     }

@@ -371,17 +371,19 @@ impl Pipeline {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::ConfigFile;
     use crate::core::PointSet;
     use std::path::Path;
 
     const MS: u64 = 1_000_000;
 
-    fn config(text: &str) -> Config {
-        crate::config::parse(text, Path::new("t.ron")).unwrap()
+    fn config(file: &ConfigFile) -> Config {
+        file.validate().unwrap()
     }
 
-    fn example() -> String {
-        include_str!("../../deploy/servod.ron").to_string()
+    /// deploy/servod.ron, as a typed file the tests change.
+    fn example() -> ConfigFile {
+        ConfigFile::from_ron(include_str!("../../deploy/servod.ron"), Path::new("servod.ron")).unwrap()
     }
 
     /// The desired points shifted 20 px right and 10 px down: a plain translation of the image.
@@ -432,8 +434,9 @@ mod tests {
 
     #[test]
     fn resuming_after_a_timeout_goes_through_the_acceleration_limit() {
-        let text = example().replace("max_linear_accel: None", "max_linear_accel: Some(0.5)");
-        let mut p = Pipeline::new(&config(&text));
+        let mut file = example();
+        file.safety.max_linear_accel = Some(0.5);
+        let mut p = Pipeline::new(&config(&file));
         let t0 = 10_000 * MS;
         p.tick(t0, Some(&frame(1, t0)));
         p.tick(t0 + 400 * MS, None); // stopped
@@ -487,10 +490,14 @@ mod tests {
         let mut p = Pipeline::new(&cfg);
         let t0 = 10_000 * MS;
         let a = p.tick(t0, Some(&frame(1, t0)));
-        assert!(p.reload(&config(&example().replace("Constant(0.1)", "Constant(0.05)"))));
+        let mut slower = example();
+        slower.law.gain = crate::config::GainSection::Constant(0.05);
+        assert!(p.reload(&config(&slower)));
         let b = p.tick(t0 + MS, Some(&frame(2, t0 + MS)));
         assert!((b.screw - a.screw * 0.5).norm() < 1e-12);
-        assert!(!p.reload(&config(&example().replace("cx: 320.0", "cx: 321.0"))));
+        let mut moved = example();
+        moved.camera.cx = 321.0;
+        assert!(!p.reload(&config(&moved)));
         let c = p.tick(t0 + 2 * MS, Some(&frame(3, t0 + 2 * MS)));
         assert!((c.screw - b.screw).norm() < 1e-15, "refused reload changed nothing");
     }
@@ -546,12 +553,9 @@ mod tests {
 
     #[test]
     fn motion_without_progress_stalls_then_resumes_when_the_error_changes() {
-        let text = example().replace(
-            "stop_time_ms: 200.0,",
-            "stop_time_ms: 200.0, stall_time_ms: Some(1000.0),",
-        );
-        assert_ne!(text, example());
-        let cfg = config(&text);
+        let mut file = example();
+        file.safety.stall_time_ms = Some(1000.0);
+        let cfg = config(&file);
         let mut p = Pipeline::new(&cfg);
         let t0 = 10_000 * MS;
         // The image jitters by 1e-6 px but the error does not fall: the robot is not moving.

@@ -3,7 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use servod::config::ConfigFile;
+
 const CONFIG: &str = include_str!("../../deploy/servod.ron");
+
+/// deploy/servod.ron as a typed file the tests change.
+fn example() -> ConfigFile {
+    ConfigFile::from_ron(CONFIG, Path::new("servod.ron")).unwrap()
+}
 const DESIRED: [(f64, f64); 4] = [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)];
 
 fn servod(args: &[&str]) -> Output {
@@ -107,14 +114,11 @@ fn replay_writes_one_finite_command_per_frame_and_is_byte_for_byte_deterministic
 #[test]
 fn replay_formats_floats_for_an_exact_round_trip() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write(
-        dir.path(),
-        "servod.ron",
-        &CONFIG.replace(
-            "max_linear: 0.25, max_angular: 0.8",
-            "max_linear: 5.0, max_angular: 5.0",
-        ),
-    );
+    let cfg = write(dir.path(), "servod.ron", &{
+        let mut f = example();
+        (f.safety.max_linear, f.safety.max_angular) = (5.0, 5.0);
+        f.to_ron()
+    });
     let frames = write(dir.path(), "frames.csv", &frames_csv(&sequence()[..3]));
     let o = servod(&[
         "replay",
@@ -244,15 +248,14 @@ fn check_config_prints_the_validated_configuration_or_the_error() {
     assert!(o.status.success());
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("4 desired points") && text.contains("d*=0.5"), "{text}");
-    let bad = write(
-        dir.path(),
-        "bad.ron",
-        &CONFIG.replace("frame_timeout_ms: 100.0", "frame_timeout_ms: 0.0"),
-    );
+    let mut f = example();
+    f.safety.frame_timeout_ms = 0.0;
+    let bad_text = f.to_ron();
+    let bad = write(dir.path(), "bad.ron", &bad_text);
     let o = servod(&["check-config", "--config", bad.to_str().unwrap()]);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
-    let line = CONFIG.lines().position(|l| l.contains("frame_timeout_ms")).unwrap() + 1;
+    let line = bad_text.lines().position(|l| l.contains("frame_timeout_ms")).unwrap() + 1;
     assert!(
         err.contains(&format!("bad.ron:{line}:")) && err.contains("safety.frame_timeout_ms"),
         "{err}"

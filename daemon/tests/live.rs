@@ -5,7 +5,13 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 
+use servod::config::{ConfigFile, GainSection, ServicesSection};
 use servod_testkit::Guard;
+
+/// deploy/servod.ron as a typed file the tests change.
+fn example() -> ConfigFile {
+    ConfigFile::from_ron(include_str!("../../deploy/servod.ron"), Path::new("servod.ron")).unwrap()
+}
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
@@ -33,12 +39,14 @@ impl Cell {
             commands: format!("{prefix}/command"),
             status: format!("{prefix}/status"),
         };
-        let cfg = include_str!("../../deploy/servod.ron")
-            .replace("rate_hz: 1000.0", &format!("rate_hz: {rate_hz:?}"))
-            .replace("frames: \"servo/frames\"", &format!("frames: {:?}", cell.frames))
-            .replace("commands: \"robot/command\"", &format!("commands: {:?}", cell.commands))
-            .replace("status: \"servo/status\"", &format!("status: {:?}", cell.status));
-        std::fs::write(cell.config(), cfg).unwrap();
+        let mut cfg = example();
+        cfg.run.rate_hz = rate_hz;
+        cfg.services = ServicesSection {
+            frames: cell.frames.clone(),
+            commands: cell.commands.clone(),
+            status: cell.status.clone(),
+        };
+        std::fs::write(cell.config(), cfg.to_ron()).unwrap();
         cell
     }
 
@@ -343,11 +351,9 @@ fn after_kill_9_a_restarted_servod_serves_again_without_manual_cleanup() {
 fn a_bad_config_is_refused_before_anything_starts() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("bad.ron");
-    std::fs::write(
-        &p,
-        include_str!("../../deploy/servod.ron").replace("rate_hz: 1000.0", "rate_hz: -3.0"),
-    )
-    .unwrap();
+    let mut cfg = example();
+    cfg.run.rate_hz = -3.0;
+    std::fs::write(&p, cfg.to_ron()).unwrap();
     let out = servod_testkit::output_within(
         Command::new(env!("CARGO_BIN_EXE_servod")).args(["run", "--config", p.to_str().unwrap()]),
         std::time::Duration::from_secs(120),
@@ -423,8 +429,10 @@ fn sighup_reloads_gains_refuses_a_bad_file_and_sigusr1_prints_a_summary() {
         )
         .expect("running unsaturated");
     // Halve the gain: the same frame gives half the screw.
-    let text = std::fs::read_to_string(cell.config()).unwrap();
-    std::fs::write(cell.config(), text.replace("Constant(0.1)", "Constant(0.05)")).unwrap();
+    let mut cfg = ConfigFile::from_ron(&std::fs::read_to_string(cell.config()).unwrap(), &cell.config()).unwrap();
+    assert_eq!(cfg.law.gain, GainSection::Constant(0.1));
+    cfg.law.gain = GainSection::Constant(0.05);
+    std::fs::write(cell.config(), cfg.to_ron()).unwrap();
     unsafe { libc::kill(servod.id() as i32, libc::SIGHUP) };
     let ratio = |c: &VelocityCommand| c.screw[0] / before.screw[0];
     let (after, _) = peer

@@ -7,6 +7,9 @@ pub mod paper;
 use nalgebra::{Isometry3, Matrix3, Point3, Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use servod::config::{
+    CameraSection, ConfigFile, GainSection, LawSection, RunSection, SafetySection, ServicesSection, TargetSection,
+};
 use servod::core::{Intrinsics, PointSet};
 use servod_clients::sim::{look_at, Camera, Imperfections};
 
@@ -159,33 +162,56 @@ pub fn random_scene_with_relief(seed: u64, n: usize, relief: f64) -> Scene {
     }
 }
 
-/// A RON configuration for `scene` with the given Â, d̂* and gain (text, parsed by the tests
-/// through servod's own loader). Limits are wide so that only the law is seen.
-pub fn config_ron(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, gain: &str, extra_law: &str) -> String {
-    let pts: Vec<String> = desired_px
-        .valid_indices()
-        .map(|i| format!("({:?}, {:?})", desired_px.xy[i].x, desired_px.xy[i].y))
-        .collect();
-    format!(
-        "(
-    camera: (fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?}, width: 640, height: 480),
-    target: (desired: [{}], reference_point: 0, d_star: {:?}),
-    law: (gain: {gain}, converged_tolerance: 1e-6, {extra_law}),
-    safety: (frame_timeout_ms: 100.0, stop_time_ms: 200.0, max_linear: 5.0, max_angular: 5.0),
-)",
-        camera.fx,
-        camera.fy,
-        camera.skew,
-        camera.cx,
-        camera.cy,
-        pts.join(", "),
-        d_hat_star
-    )
+/// A servod configuration (typed, as the file is written) for a scene with the given Â,
+/// d̂* and gain. Limits are wide so that only the law is seen; tests change fields of it.
+pub fn config_file(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, gain: GainSection) -> ConfigFile {
+    ConfigFile {
+        camera: CameraSection {
+            fx: camera.fx,
+            fy: camera.fy,
+            skew: camera.skew,
+            cx: camera.cx,
+            cy: camera.cy,
+            width: 640,
+            height: 480,
+        },
+        target: TargetSection {
+            desired: desired_px
+                .valid_indices()
+                .map(|i| (desired_px.xy[i].x, desired_px.xy[i].y))
+                .collect(),
+            reference_point: 0,
+            plane_points: None,
+            d_star: d_hat_star,
+            normal_star: None,
+        },
+        law: LawSection {
+            converged_tolerance: 1e-6,
+            ..LawSection::with_gain(gain)
+        },
+        safety: SafetySection::new(100.0, 200.0, 5.0, 5.0),
+        run: RunSection::default(),
+        services: ServicesSection::default(),
+    }
 }
 
-/// Parses a configuration produced by [`config_ron`].
-pub fn config(text: &str) -> servod::config::Config {
-    servod::config::parse(text, std::path::Path::new("test.ron")).unwrap_or_else(|e| panic!("{e}\n{text}"))
+/// λ constant.
+pub fn constant(lambda: f64) -> GainSection {
+    GainSection::Constant(lambda)
+}
+
+/// The adaptive λ most tests use: 4 at zero, 0.4 at infinity, slope 30.
+pub fn adaptive() -> GainSection {
+    GainSection::Adaptive {
+        at_zero: 4.0,
+        at_infinity: 0.4,
+        slope_at_zero: 30.0,
+    }
+}
+
+/// Validates a configuration file (panics with the reason and the file).
+pub fn config(file: &ConfigFile) -> servod::config::Config {
+    file.validate().unwrap_or_else(|e| panic!("{e}\n{}", file.to_ron()))
 }
 
 /// The Python interpreter of the project's virtual environment (`.venv` at the repository

@@ -5,10 +5,11 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
+use servod::config::VisibilitySection;
 use servod::frame::Frame;
 use servod::pipeline::Pipeline;
 use servod_clients::sim::{Camera, Imperfections};
-use servod_tests::{config, config_ron, random_scene, SIZE};
+use servod_tests::{adaptive, config, config_file, constant, random_scene, SIZE};
 
 struct Counting;
 
@@ -39,18 +40,14 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn ten_thousand_cycles_allocate_nothing() {
     let s = random_scene(3, 12);
-    let text = config_ron(
-        &s.desired_px,
-        &s.intrinsics,
-        s.d_star,
-        "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
-        "visibility: Some((depth_bounds: Some((0.1, 3.0)))),",
-    )
-    .replace(
-        "max_linear: 5.0, max_angular: 5.0",
-        "max_linear: 0.25, max_angular: 0.8, max_linear_accel: Some(2.0), max_angular_accel: Some(4.0)",
-    );
-    let cfg = config(&text);
+    let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, adaptive());
+    file.law.visibility = Some(VisibilitySection {
+        depth_bounds: Some((0.1, 3.0)),
+        ..VisibilitySection::default()
+    });
+    (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
+    (file.safety.max_linear_accel, file.safety.max_angular_accel) = (Some(2.0), Some(4.0));
+    let cfg = config(&file);
     let mut pipe = Pipeline::new(&cfg);
     let mut cam = Camera::new(
         s.intrinsics,
@@ -104,11 +101,9 @@ fn ten_thousand_cycles_allocate_nothing() {
 
     // The non-planar path (virtual plane, fundamental matrix) as well.
     let s2 = servod_tests::random_scene_with_relief(5, 12, 0.08);
-    let text2 = config_ron(&s2.desired_px, &s2.intrinsics, s2.d_star, "Constant(0.5)", "").replace(
-        "reference_point: 0,",
-        "reference_point: 0, plane_points: Some([0, 1, 2]),",
-    );
-    let mut ctl = servod::core::Controller::new(config(&text2).controller);
+    let mut file2 = config_file(&s2.desired_px, &s2.intrinsics, s2.d_star, constant(0.5));
+    file2.target.plane_points = Some(vec![0, 1, 2]);
+    let mut ctl = servod::core::Controller::new(config(&file2).controller);
     let mut cam2 = Camera::new(
         s2.intrinsics,
         SIZE,

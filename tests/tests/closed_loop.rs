@@ -2,12 +2,13 @@
 //! 25 Hz, the pipeline at 1 kHz, the screw integrated on SE(3).
 
 use nalgebra::{Isometry3, Point3, Vector3};
+use servod::config::Scheme;
 use servod::core::Intrinsics;
 use servod::frame::Frame;
 use servod::pipeline::Pipeline;
 use servod::status::StatusCode;
 use servod_clients::sim::{integrate, look_at, planar_grid, Camera, Imperfections};
-use servod_tests::{config, config_ron, SIZE};
+use servod_tests::{adaptive, config, config_file, SIZE};
 
 const TRUE_K: Intrinsics = Intrinsics {
     fx: 812.0,
@@ -24,27 +25,26 @@ struct Run {
 }
 
 fn servo(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, seconds: f64) -> Run {
-    servo_with(k_hat, d_hat, start, noise_px, seconds, "")
+    servo_with(k_hat, d_hat, start, noise_px, seconds, Scheme::TwoAndAHalfD)
 }
 
-fn servo_with(k_hat: Intrinsics, d_hat: f64, start: Isometry3<f64>, noise_px: f64, seconds: f64, law: &str) -> Run {
+fn servo_with(
+    k_hat: Intrinsics,
+    d_hat: f64,
+    start: Isometry3<f64>,
+    noise_px: f64,
+    seconds: f64,
+    scheme: Scheme,
+) -> Run {
     let world = planar_grid(3, 0.2);
     let desired_pose = look_at(Point3::new(0.02, -0.01, -0.6), Point3::origin(), Vector3::y());
     let mut cam = Camera::new(TRUE_K, SIZE, Imperfections { noise_px, dropout: 0.0 }, 7);
     let desired_px = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0).render(&desired_pose, &world);
     assert_eq!(desired_px.count_valid(), 9);
-    let text = config_ron(
-        &desired_px,
-        &k_hat,
-        d_hat,
-        "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
-        law,
-    )
-    .replace(
-        "max_linear: 5.0, max_angular: 5.0",
-        "max_linear: 0.25, max_angular: 0.8",
-    );
-    let cfg = config(&text);
+    let mut file = config_file(&desired_px, &k_hat, d_hat, adaptive());
+    file.law.scheme = scheme;
+    (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
+    let cfg = config(&file);
     let mut pipe = Pipeline::new(&cfg);
     let mut pose = start;
     let dt_ns = 1_000_000u64;
@@ -138,13 +138,17 @@ fn near_start() -> Isometry3<f64> {
 #[test]
 fn the_2d_and_3d_laws_converge_from_a_small_displacement() {
     for scheme in [
-        "PositionBased",
-        "ImageBasedDesired",
-        "ImageBasedCurrent",
-        "TwoAndAHalfD",
+        Scheme::PositionBased,
+        Scheme::ImageBasedDesired,
+        Scheme::ImageBasedCurrent,
+        Scheme::TwoAndAHalfD,
     ] {
-        let r = servo_with(TRUE_K, 0.6, near_start(), 0.0, 30.0, &format!("scheme: {scheme},"));
-        assert!(r.final_px_error < 0.05, "{scheme}: final error {} px", r.final_px_error);
-        eprintln!("{scheme}: converged after {:?} s", r.converged_after_s);
+        let r = servo_with(TRUE_K, 0.6, near_start(), 0.0, 30.0, scheme);
+        assert!(
+            r.final_px_error < 0.05,
+            "{scheme:?}: final error {} px",
+            r.final_px_error
+        );
+        eprintln!("{scheme:?}: converged after {:?} s", r.converged_after_s);
     }
 }

@@ -7,12 +7,13 @@
 use ipc_types::FeatureFrame;
 use rand::rngs::StdRng;
 use rand::{Rng, RngCore, SeedableRng};
+use servod::config::VisibilitySection;
 use servod::frame::Frame;
 use servod::pipeline::Pipeline;
 use servod::runtime::wire::frame_from_wire;
 use servod::status::StatusCode;
 use servod_clients::sim::{Camera, Imperfections};
-use servod_tests::{config, config_ron, random_scene, SIZE};
+use servod_tests::{adaptive, config, config_file, random_scene, SIZE};
 
 const FRAMES: u64 = 1_000_000;
 
@@ -76,18 +77,14 @@ fn corrupt(rng: &mut StdRng, w: &mut FeatureFrame, seq: &mut u64, now: u64) {
 #[test]
 fn a_million_arbitrary_frames_never_panic_and_never_give_a_bad_command() {
     let s = random_scene(77, 8);
-    let text = config_ron(
-        &s.desired_px,
-        &s.intrinsics,
-        s.d_star,
-        "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
-        "visibility: Some((depth_bounds: Some((0.1, 3.0)))),",
-    )
-    .replace(
-        "max_linear: 5.0, max_angular: 5.0",
-        "max_linear: 0.25, max_angular: 0.8, max_linear_accel: Some(5.0)",
-    );
-    let cfg = config(&text);
+    let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, adaptive());
+    file.law.visibility = Some(VisibilitySection {
+        depth_bounds: Some((0.1, 3.0)),
+        ..VisibilitySection::default()
+    });
+    (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
+    file.safety.max_linear_accel = Some(5.0);
+    let cfg = config(&file);
     let mut pipe = Pipeline::new(&cfg);
     let mut cam = Camera::new(
         s.intrinsics,

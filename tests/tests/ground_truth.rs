@@ -4,7 +4,7 @@
 use proptest::prelude::*;
 use servod::core::decomposition::candidates;
 use servod::frame::Frame;
-use servod_tests::{config, config_ron, random_scene};
+use servod_tests::{config, config_file, constant, random_scene};
 
 fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     let s = random_scene(seed, n);
@@ -30,24 +30,10 @@ fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     // admissible solutions can have normals only a few degrees apart, so only a prior (or
     // history) can tell them apart; here the check is that the prior is honoured and that
     // everything downstream is exact.
-    let prior = s.n_star;
     let (d_hat, lambda) = (0.8 * s.d_star, 0.3);
-    let extra = "";
-    let mut text = config_ron(
-        &s.desired_px,
-        &s.intrinsics,
-        d_hat,
-        &format!("Constant({lambda:?})"),
-        extra,
-    );
-    text = text.replace(
-        "reference_point: 0,",
-        &format!(
-            "reference_point: 0, normal_star: Some(({:?}, {:?}, {:?})),",
-            prior.x, prior.y, prior.z
-        ),
-    );
-    let cfg = config(&text);
+    let mut file = config_file(&s.desired_px, &s.intrinsics, d_hat, constant(lambda));
+    file.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
+    let cfg = config(&file);
     let mut pipe = servod::pipeline::Pipeline::new(&cfg);
     let frame = Frame {
         seq: 1,
@@ -103,7 +89,7 @@ fn sixty_four_point_scenes_are_reconstructed_exactly() {
 fn zero_error_gives_a_zero_screw() {
     for seed in 0..200 {
         let s = random_scene(seed, 6);
-        let cfg = config(&config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", ""));
+        let cfg = config(&config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5)));
         let mut pipe = servod::pipeline::Pipeline::new(&cfg);
         let frame = Frame {
             seq: 1,
@@ -128,7 +114,7 @@ fn without_a_prior_the_selected_decomposition_is_judged_against_the_truth() {
     let (mut right, mut ambiguous, total) = (0, 0, 500);
     for seed in 0..total {
         let s = random_scene(seed, 8);
-        let cfg = config(&config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.3)", ""));
+        let cfg = config(&config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.3)));
         let mut pipe = servod::pipeline::Pipeline::new(&cfg);
         let frame = Frame {
             seq: 1,

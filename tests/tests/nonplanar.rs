@@ -4,22 +4,20 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
+use servod::config::Scheme;
 use servod::core::virtual_plane::{estimate_plane, PlaneError, Structure};
 use servod::core::{Controller, Intrinsics};
 use servod::frame::Frame;
 use servod::pipeline::Pipeline;
 use servod_clients::sim::{integrate, look_at, Camera, Imperfections};
-use servod_tests::{config, config_ron, random_scene_with_relief, Scene, SIZE};
+use servod_tests::{adaptive, config, config_file, constant, random_scene_with_relief, Scene, SIZE};
 
-fn nonplanar_config(s: &Scene, extra: &str) -> servod::config::Config {
-    let text = config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", extra).replace(
-        "reference_point: 0,",
-        &format!(
-            "reference_point: 0, plane_points: Some([0, 1, 2]), normal_star: Some(({:?}, {:?}, {:?})),",
-            s.n_star.x, s.n_star.y, s.n_star.z
-        ),
-    );
-    config(&text)
+fn nonplanar_config(s: &Scene, scheme: Scheme) -> servod::config::Config {
+    let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
+    file.target.plane_points = Some(vec![0, 1, 2]);
+    file.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
+    file.law.scheme = scheme;
+    config(&file)
 }
 
 /// Checks one scene; `Ok(false)` when the scene has too little parallax to test the
@@ -30,7 +28,7 @@ fn check(seed: u64, n: usize) -> Result<bool, TestCaseError> {
     if s.t_over_d.norm() * s.d_star < 0.05 {
         return Ok(false);
     }
-    let cfg = nonplanar_config(&s, "");
+    let cfg = nonplanar_config(&s, Scheme::TwoAndAHalfD);
     let mut ctl = Controller::new(cfg.controller);
     let out = ctl
         .step(&s.current_px)
@@ -119,7 +117,7 @@ fn without_translation_the_low_parallax_fallback_gives_the_exact_rotation() {
         )
         .unwrap();
         assert!(p.low_parallax, "seed {seed}");
-        let mut ctl = Controller::new(nonplanar_config(&s, "").controller);
+        let mut ctl = Controller::new(nonplanar_config(&s, Scheme::TwoAndAHalfD).controller);
         let out = ctl.step(&s.current_px).unwrap();
         assert!((out.selected.solution.r - truth).norm() < 1e-9, "seed {seed}");
         assert!(out.selected.solution.t_over_d.norm() < 1e-9);
@@ -219,22 +217,10 @@ fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
         cx: 320.0,
         cy: 240.0,
     };
-    let text = config_ron(
-        &s.desired_px,
-        &coarse,
-        0.5,
-        "Adaptive(at_zero: 4.0, at_infinity: 0.4, slope_at_zero: 30.0)",
-        "",
-    )
-    .replace(
-        "reference_point: 0,",
-        "reference_point: 0, plane_points: Some([0, 1, 2]),",
-    )
-    .replace(
-        "max_linear: 5.0, max_angular: 5.0",
-        "max_linear: 0.25, max_angular: 0.8",
-    );
-    let mut pipe = Pipeline::new(&config(&text));
+    let mut file = config_file(&s.desired_px, &coarse, 0.5, adaptive());
+    file.target.plane_points = Some(vec![0, 1, 2]);
+    (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
+    let mut pipe = Pipeline::new(&config(&file));
     let mut pose = start;
     let mut seq = 0;
     let mut always_visible = true;
@@ -279,11 +265,9 @@ fn the_first_frame_at_the_table_i_pose_is_estimated_within_the_noise() {
     let (desired_pose, start, current_from_desired) = table_i_poses();
     let truth = current_from_desired.rotation.to_rotation_matrix().into_inner();
     let desired_px = Camera::new(k, SIZE, Imperfections::NONE, 0).render(&desired_pose, &world);
-    let text = config_ron(&desired_px, &k, 0.6, "Constant(0.1)", "").replace(
-        "reference_point: 0,",
-        "reference_point: 0, plane_points: Some([0, 1, 2]),",
-    );
-    let cfg = config(&text);
+    let mut file = config_file(&desired_px, &k, 0.6, constant(0.1));
+    file.target.plane_points = Some(vec![0, 1, 2]);
+    let cfg = config(&file);
     let mut worst: f64 = 0.0;
     for seed in 0..40 {
         let mut cam = Camera::new(
@@ -325,17 +309,14 @@ fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
     use servod_clients::study::{variant, Calibration};
     let s = variant(&Scenario::twelve_marks_table_i(), Calibration::Exact, 0);
     let lambda = 0.3;
-    let text = s
-        .servod_config_with_law(
-            ("replay/f", "replay/c", "replay/s"),
-            &format!("(gain: Constant({lambda:?}), visibility: None, converged_tolerance: 1e-12)"),
-        )
-        .unwrap()
-        .replace(
-            "max_linear: 0.25, max_angular: 0.8",
-            "max_linear: 5.0, max_angular: 5.0",
-        )
-        .replace("max_linear_accel: Some(2.0), max_angular_accel: Some(6.0)", "");
+    let law = servod::config::LawSection {
+        converged_tolerance: 1e-12,
+        ..servod::config::LawSection::with_gain(constant(lambda))
+    };
+    let mut file = s.servod_config_file(("replay/f", "replay/c", "replay/s"), law).unwrap();
+    // Wide limits, no acceleration limit: only the law is seen.
+    file.safety = servod::config::SafetySection::new(150.0, 200.0, 5.0, 5.0);
+    let text = file.to_ron();
     let dir = tempfile::tempdir().unwrap();
     let cfg_path = dir.path().join("twelve.ron");
     std::fs::write(&cfg_path, &text).unwrap();
@@ -423,7 +404,7 @@ fn the_current_interaction_matrix_of_a_non_planar_target_uses_the_true_depths() 
             continue; // needs parallax to learn β from this one frame
         }
         let lambda = 0.5;
-        let mut ctl = Controller::new(nonplanar_config(&s, "scheme: ImageBasedCurrent,").controller);
+        let mut ctl = Controller::new(nonplanar_config(&s, Scheme::ImageBasedCurrent).controller);
         let Ok(out) = ctl.step(&s.current_px) else { continue };
         if !out.plane.is_some_and(|p| p.learned) {
             continue;

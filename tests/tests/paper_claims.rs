@@ -250,9 +250,12 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
         current.xy[i].y -= shift;
     }
     for (switch, want) in [(true, top), (false, 0)] {
-        let vis = format!("visibility: Some((switch_reference: {switch})),");
-        let text = servod_tests::config_ron(&s.desired_px, &s.intrinsics, s.d_star, "Constant(0.5)", &vis);
-        let mut ctl = Controller::new(servod_tests::config(&text).controller);
+        let mut file = servod_tests::config_file(&s.desired_px, &s.intrinsics, s.d_star, servod_tests::constant(0.5));
+        file.law.visibility = Some(servod::config::VisibilitySection {
+            switch_reference: switch,
+            ..Default::default()
+        });
+        let mut ctl = Controller::new(servod_tests::config(&file).controller);
         for k in 0..SWITCH_AFTER {
             let out = ctl.step(&current).unwrap();
             assert_eq!(out.reference_point, 0, "step {k}");
@@ -264,7 +267,7 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
             "switch_reference: {switch}"
         );
         // Through the pipeline, as the Status reports it.
-        let mut pipe = servod::pipeline::Pipeline::new(&servod_tests::config(&text));
+        let mut pipe = servod::pipeline::Pipeline::new(&servod_tests::config(&file));
         let mut last = None;
         for k in 0..=u64::from(SWITCH_AFTER) {
             // A live camera's points are never bit-identical from frame to frame (servod

@@ -7,7 +7,7 @@
 use nalgebra::{Matrix3, Vector3, Vector6};
 use servod::analysis::q_matrix;
 use servod::frame::Frame;
-use servod_tests::{config, config_ron, paper, random_scene, Scene};
+use servod_tests::{config, config_file, constant, paper, random_scene, Scene};
 
 /// The true e (eq. 19) and ė = L v for the screw v, with L of eq. (21) at the true state.
 fn true_rate(s: &Scene, v: &Vector6<f64>) -> (Vector6<f64>, Vector6<f64>) {
@@ -15,22 +15,9 @@ fn true_rate(s: &Scene, v: &Vector6<f64>) -> (Vector6<f64>, Vector6<f64>) {
 }
 
 fn screw(s: &Scene, d_hat: f64, lambda: f64) -> Vector6<f64> {
-    let prior = s.n_star;
-    let text = config_ron(
-        &s.desired_px,
-        &s.intrinsics,
-        d_hat,
-        &format!("Constant({lambda:?})"),
-        "",
-    )
-    .replace(
-        "reference_point: 0,",
-        &format!(
-            "reference_point: 0, normal_star: Some(({:?}, {:?}, {:?})),",
-            prior.x, prior.y, prior.z
-        ),
-    );
-    let mut pipe = servod::pipeline::Pipeline::new(&config(&text));
+    let mut file = config_file(&s.desired_px, &s.intrinsics, d_hat, constant(lambda));
+    file.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
+    let mut pipe = servod::pipeline::Pipeline::new(&config(&file));
     let frame = Frame {
         seq: 1,
         stamp_ns: 1_000_000_000,
@@ -75,7 +62,7 @@ fn the_image_part_of_the_task_function_is_delta_a11_times_the_true_one() {
         est.cy -= 8.0;
         let da = servod::analysis::delta_a(&est, &s.intrinsics);
         let mut pipe =
-            servod::pipeline::Pipeline::new(&config(&config_ron(&s.desired_px, &est, s.d_star, "Constant(0.4)", "")));
+            servod::pipeline::Pipeline::new(&config(&config_file(&s.desired_px, &est, s.d_star, constant(0.4))));
         let frame = Frame {
             seq: 1,
             stamp_ns: 1_000_000_000,

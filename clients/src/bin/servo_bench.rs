@@ -245,14 +245,12 @@ fn latency_bench(
         format!("{prefix}/command"),
         format!("{prefix}/status"),
     );
-    let mut cfg = scenario.servod_config((&services.0, &services.1, &services.2))?;
-    cfg = cfg.replace("rate_hz: 1000.0", &format!("rate_hz: {rate:?}"));
-    if let Some(p) = priority {
-        cfg = cfg.replace("fifo_priority: None", &format!("fifo_priority: Some({p})"));
-    }
-    if let Some(c) = cpu {
-        cfg = cfg.replace("cpu: None", &format!("cpu: Some({c})"));
-    }
+    let mut file = scenario.servod_config_file((&services.0, &services.1, &services.2), Scenario::demo_law())?;
+    file.run.rate_hz = rate;
+    file.run.fifo_priority = priority;
+    file.run.cpu = cpu;
+    file.validate()?; // refuse a bad rate or priority before anything starts
+    let cfg = file.to_ron();
     let cfg_path = out.join("servod.ron");
     std::fs::write(&cfg_path, cfg)?;
     let hlog = out.join("servod.hlog");

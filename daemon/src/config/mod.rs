@@ -3,273 +3,24 @@
 //! file, the line and column, the key, the value and the reason.
 
 use std::fmt;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use nalgebra::Vector3;
-use serde::Deserialize;
 
 use crate::core::control_law::Interaction;
 use crate::core::gain::Gain;
 use crate::core::homography::HomographyOptions;
+
+mod error;
+mod file;
+
 use crate::core::step::{ControllerConfig, Law};
 use crate::core::visibility_gain::Visibility;
 use crate::core::{Intrinsics, PointSet, MAX_POINTS};
 use crate::safety::SafetyLimits;
-
-// ---------------------------------------------------------------- raw (close to the file)
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawConfig {
-    camera: RawCamera,
-    target: RawTarget,
-    law: RawLaw,
-    safety: RawSafety,
-    #[serde(default)]
-    run: RawRun,
-    #[serde(default)]
-    services: RawServices,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawCamera {
-    fx: f64,
-    fy: f64,
-    #[serde(default)]
-    skew: f64,
-    cx: f64,
-    cy: f64,
-    width: u32,
-    height: u32,
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawTarget {
-    desired: Vec<(f64, f64)>,
-    reference_point: usize,
-    #[serde(default)]
-    plane_points: Option<Vec<usize>>,
-    d_star: f64,
-    #[serde(default)]
-    normal_star: Option<(f64, f64, f64)>,
-}
-
-/// Gain schedule as written in the file.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub enum RawGain {
-    /// λ constant.
-    Constant(f64),
-    /// Adaptive λ (see [`Gain::Adaptive`]).
-    Adaptive {
-        /// λ(0).
-        at_zero: f64,
-        /// λ(∞).
-        at_infinity: f64,
-        /// −dλ/dx at 0.
-        slope_at_zero: f64,
-    },
-}
-
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawVisibility {
-    #[serde(default)]
-    u_bounds: Option<(f64, f64)>,
-    #[serde(default)]
-    v_bounds: Option<(f64, f64)>,
-    #[serde(default)]
-    depth_bounds: Option<(f64, f64)>,
-    #[serde(default = "one")]
-    m: f64,
-    #[serde(default = "two")]
-    n: f64,
-    #[serde(default)]
-    switch_reference: bool,
-}
-
-fn one() -> f64 {
-    1.0
-}
-
-/// n of eq. (54) by default: with n = 1 the gains fall so early that D stalls the servo
-/// even with exact calibration (servo-sim's study: 33 % success on Table I against 100 %
-/// with n = 2).
-fn two() -> f64 {
-    2.0
-}
-
-/// Which law the daemon runs (an extension of DESIGN.md's `law` section).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
-pub enum Scheme {
-    /// 2½D visual servoing (the product).
-    #[default]
-    TwoAndAHalfD,
-    /// 2D servoing with L(s*, Z*).
-    ImageBasedDesired,
-    /// 2D servoing with L(s, Ẑ).
-    ImageBasedCurrent,
-    /// 3D servoing on the homography's R, t/d*.
-    PositionBased,
-}
-
-#[derive(Debug, Clone, Copy, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawHomography {
-    #[serde(default = "default_refine")]
-    refine_iterations: u32,
-    #[serde(default = "default_outlier")]
-    outlier_threshold_px: f64,
-    #[serde(default = "default_max_outliers")]
-    max_outliers: usize,
-    #[serde(default = "default_parallax")]
-    min_parallax_px: f64,
-}
-
-fn default_parallax() -> f64 {
-    0.5
-}
-
-fn default_refine() -> u32 {
-    HomographyOptions::default().refine_iterations
-}
-fn default_outlier() -> f64 {
-    HomographyOptions::default().outlier_threshold_px
-}
-fn default_max_outliers() -> usize {
-    HomographyOptions::default().max_outliers
-}
-
-impl Default for RawHomography {
-    fn default() -> Self {
-        Self {
-            refine_iterations: default_refine(),
-            outlier_threshold_px: default_outlier(),
-            max_outliers: default_max_outliers(),
-            min_parallax_px: default_parallax(),
-        }
-    }
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawLaw {
-    gain: RawGain,
-    #[serde(default)]
-    visibility: Option<RawVisibility>,
-    #[serde(default = "default_tolerance")]
-    converged_tolerance: f64,
-    #[serde(default)]
-    scheme: Scheme,
-    #[serde(default)]
-    homography: RawHomography,
-}
-
-fn default_tolerance() -> f64 {
-    1e-4
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawSafety {
-    frame_timeout_ms: f64,
-    stop_time_ms: f64,
-    max_linear: f64,
-    max_angular: f64,
-    #[serde(default)]
-    max_linear_norm: Option<f64>,
-    #[serde(default)]
-    max_angular_norm: Option<f64>,
-    #[serde(default)]
-    max_linear_accel: Option<f64>,
-    #[serde(default)]
-    max_angular_accel: Option<f64>,
-    #[serde(default = "default_stall")]
-    stall_time_ms: Option<f64>,
-}
-
-/// 10 s: in a converging run ‖e‖ falls by 1 % far sooner (with λ = 0.1 in 0.1 s; see
-/// README, "Bus trust and safety", for the measured longest plateau).
-fn default_stall() -> Option<f64> {
-    Some(10_000.0)
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRun {
-    #[serde(default = "default_rate")]
-    rate_hz: f64,
-    #[serde(default)]
-    cpu: Option<usize>,
-    #[serde(default)]
-    fifo_priority: Option<i32>,
-    #[serde(default = "yes")]
-    lock_memory: bool,
-    #[serde(default = "default_validity")]
-    command_validity_ms: f64,
-    #[serde(default = "default_report")]
-    report_interval_ms: f64,
-}
-
-fn default_validity() -> f64 {
-    50.0
-}
-fn default_report() -> f64 {
-    100.0
-}
-
-fn default_rate() -> f64 {
-    1000.0
-}
-fn yes() -> bool {
-    true
-}
-
-impl Default for RawRun {
-    fn default() -> Self {
-        Self {
-            rate_hz: default_rate(),
-            cpu: None,
-            fifo_priority: None,
-            lock_memory: true,
-            command_validity_ms: default_validity(),
-            report_interval_ms: default_report(),
-        }
-    }
-}
-
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawServices {
-    #[serde(default = "default_frames")]
-    frames: String,
-    #[serde(default = "default_commands")]
-    commands: String,
-    #[serde(default = "default_status")]
-    status: String,
-}
-
-fn default_frames() -> String {
-    "servo/frames".into()
-}
-fn default_commands() -> String {
-    "robot/command".into()
-}
-fn default_status() -> String {
-    "servo/status".into()
-}
-
-impl Default for RawServices {
-    fn default() -> Self {
-        Self {
-            frames: default_frames(),
-            commands: default_commands(),
-            status: default_status(),
-        }
-    }
-}
+use error::locate;
+pub use error::ConfigError;
+pub use file::*;
 
 // ---------------------------------------------------------------- validated
 
@@ -322,97 +73,6 @@ pub struct Config {
     pub services: Services,
     /// FNV-1a hash of the file's bytes, reported in Status.
     pub hash: u64,
-}
-
-/// A refused configuration.
-#[derive(Debug)]
-pub enum ConfigError {
-    /// The file could not be read.
-    Io {
-        /// File.
-        path: PathBuf,
-        /// Cause.
-        source: std::io::Error,
-    },
-    /// RON syntax or shape error.
-    Parse {
-        /// File.
-        path: PathBuf,
-        /// 1-based line.
-        line: usize,
-        /// 1-based column.
-        col: usize,
-        /// What the parser said.
-        message: String,
-    },
-    /// A value outside its domain.
-    Invalid {
-        /// File.
-        path: PathBuf,
-        /// Where the key is written, when it could be found.
-        position: Option<(usize, usize)>,
-        /// Dotted key (`safety.max_linear`).
-        key: String,
-        /// The value as read.
-        value: String,
-        /// Why it is refused.
-        reason: String,
-    },
-}
-
-impl fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            ConfigError::Io { path, source } => write!(f, "{}: {source}", path.display()),
-            ConfigError::Parse {
-                path,
-                line,
-                col,
-                message,
-            } => write!(f, "{}:{line}:{col}: {message}", path.display()),
-            ConfigError::Invalid {
-                path,
-                position,
-                key,
-                value,
-                reason,
-            } => {
-                match position {
-                    Some((l, c)) => write!(f, "{}:{l}:{c}: ", path.display())?,
-                    None => write!(f, "{}: ", path.display())?,
-                }
-                write!(f, "`{key}` = {value}: {reason}")
-            }
-        }
-    }
-}
-
-impl std::error::Error for ConfigError {}
-
-/// Position (1-based line, column) of a dotted key in RON text, found by searching each
-/// segment `name:` after the previous one. Best effort, for error messages only.
-fn locate(text: &str, key: &str) -> Option<(usize, usize)> {
-    let mut from = 0;
-    for seg in key.split('.') {
-        let seg = seg.split('[').next().unwrap_or(seg);
-        let mut hit = None;
-        let mut search = from;
-        while let Some(i) = text[search..].find(seg) {
-            let at = search + i;
-            let before_ok =
-                at == 0 || !text.as_bytes()[at - 1].is_ascii_alphanumeric() && text.as_bytes()[at - 1] != b'_';
-            let rest = text[at + seg.len()..].trim_start();
-            if before_ok && rest.starts_with(':') {
-                hit = Some(at);
-                break;
-            }
-            search = at + seg.len();
-        }
-        from = hit?;
-    }
-    let line = text[..from].matches('\n').count() + 1;
-    let col = from - text[..from].rfind('\n').map_or(0, |i| i + 1) + 1;
-    Some((line, col))
 }
 
 struct Checker<'a> {
@@ -507,12 +167,7 @@ fn has_general_quadruple(p: &[(f64, f64)]) -> bool {
 
 /// Parses and validates RON text; `path` is used in messages.
 pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
-    let raw: RawConfig = ron::from_str(text).map_err(|e| ConfigError::Parse {
-        path: path.to_path_buf(),
-        line: e.span.start.line,
-        col: e.span.start.col,
-        message: e.code.to_string(),
-    })?;
+    let raw = ConfigFile::from_ron(text, path)?;
     let c = Checker { path, text };
 
     let cam = &raw.camera;
@@ -628,8 +283,8 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
 
     let l = &raw.law;
     let gain = match l.gain {
-        RawGain::Constant(g) => Gain::Constant(c.up_to("law.gain", g, MAX_GAIN, "1/s", GAIN_WHY)?),
-        RawGain::Adaptive {
+        GainSection::Constant(g) => Gain::Constant(c.up_to("law.gain", g, MAX_GAIN, "1/s", GAIN_WHY)?),
+        GainSection::Adaptive {
             at_zero,
             at_infinity,
             slope_at_zero,
@@ -872,7 +527,16 @@ impl fmt::Display for Config {
 mod tests {
     use super::*;
 
-    pub(crate) const EXAMPLE: &str = include_str!("../../deploy/servod.ron");
+    pub(crate) const EXAMPLE: &str = include_str!("../../../deploy/servod.ron");
+
+    #[test]
+    fn the_file_round_trips_through_its_types() {
+        let f = ConfigFile::from_ron(EXAMPLE, Path::new("x.ron")).unwrap();
+        let again = ConfigFile::from_ron(&f.to_ron(), Path::new("y.ron")).unwrap();
+        assert_eq!(again, f);
+        let (a, b) = (parse(EXAMPLE, Path::new("x.ron")).unwrap(), f.validate().unwrap());
+        assert_eq!(Config { hash: 0, ..a }, Config { hash: 0, ..b });
+    }
 
     #[test]
     fn the_shipped_example_is_valid() {
@@ -884,6 +548,8 @@ mod tests {
 
     #[test]
     fn an_unknown_key_is_refused_with_its_position() {
+        // A misspelt key cannot be written through the typed file: this one test edits text.
+        assert!(EXAMPLE.contains("max_linear: 0.25"));
         let text = EXAMPLE.replace("max_linear: 0.25", "max_linaer: 0.25");
         let e = parse(&text, Path::new("x.ron")).unwrap_err();
         let msg = e.to_string();
@@ -891,114 +557,122 @@ mod tests {
         assert!(msg.contains("max_linaer"), "{msg}");
     }
 
-    #[test]
-    fn a_negative_limit_is_refused_naming_key_and_line() {
-        let text = EXAMPLE.replace("max_angular: 0.8", "max_angular: -0.8");
-        let e = parse(&text, Path::new("x.ron")).unwrap_err();
-        let line = text.lines().position(|l| l.contains("max_angular: -0.8")).unwrap() + 1;
-        let msg = e.to_string();
-        assert!(msg.contains("safety.max_angular") && msg.contains("-0.8"), "{msg}");
-        assert!(msg.starts_with(&format!("x.ron:{line}:")), "{msg}");
+    fn example() -> ConfigFile {
+        ConfigFile::from_ron(EXAMPLE, Path::new("servod.ron")).unwrap()
     }
 
-    /// Replaces `from` (which must be in the example: a template change fails here, it
-    /// cannot silently test nothing) and returns the refusal's message.
-    fn refused(from: &str, to: &str) -> String {
-        assert!(EXAMPLE.contains(from), "{from:?} is not in the example");
-        let text = EXAMPLE.replace(from, to);
+    /// The example changed by `edit`, written out and parsed as the file `x.ron`; the
+    /// refusal's message (a typed edit cannot silently miss its key, as a text patch can).
+    fn refused(edit: impl FnOnce(&mut ConfigFile)) -> (String, String) {
+        let mut f = example();
+        edit(&mut f);
+        let text = f.to_ron();
         match parse(&text, Path::new("x.ron")) {
-            Ok(_) => panic!("accepted: {to}"),
-            Err(e) => e.to_string(),
+            Ok(_) => panic!("accepted:\n{text}"),
+            Err(e) => (e.to_string(), text),
         }
+    }
+
+    #[test]
+    fn a_negative_limit_is_refused_naming_key_and_line() {
+        let (msg, text) = refused(|f| f.safety.max_angular = -0.8);
+        let line = text.lines().position(|l| l.contains("max_angular: -0.8")).unwrap() + 1;
+        assert!(msg.contains("safety.max_angular") && msg.contains("-0.8"), "{msg}");
+        assert!(msg.starts_with(&format!("x.ron:{line}:")), "{msg}");
     }
 
     #[test]
     fn every_time_gain_and_limit_is_bounded() {
         // The values each once accepted (the watchdog off, wrapping ns sums, pings 5 s apart
         // against WatchdogSec=2s, limits that limit nothing).
-        for (from, to, key) in [
+        type Edit = Box<dyn FnOnce(&mut ConfigFile)>;
+        let cases: Vec<(Edit, &str)> = vec![
             (
-                "frame_timeout_ms: 100.0",
-                "frame_timeout_ms: 1e300",
+                Box::new(|f| f.safety.frame_timeout_ms = 1e300),
                 "safety.frame_timeout_ms",
             ),
-            ("stop_time_ms: 200.0", "stop_time_ms: 1e15", "safety.stop_time_ms"),
-            ("max_linear: 0.25", "max_linear: 1e308", "safety.max_linear"),
-            ("max_angular: 0.8", "max_angular: 1e3", "safety.max_angular"),
+            (Box::new(|f| f.safety.stop_time_ms = 1e15), "safety.stop_time_ms"),
+            (Box::new(|f| f.safety.max_linear = 1e308), "safety.max_linear"),
+            (Box::new(|f| f.safety.max_angular = 1e3), "safety.max_angular"),
             (
-                "max_linear_accel: None",
-                "max_linear_accel: Some(1e9)",
+                Box::new(|f| f.safety.max_linear_accel = Some(1e9)),
                 "safety.max_linear_accel",
             ),
-            ("gain: Constant(0.1)", "gain: Constant(1e300)", "law.gain"),
+            (Box::new(|f| f.law.gain = GainSection::Constant(1e300)), "law.gain"),
             (
-                "gain: Constant(0.1)",
-                "gain: Adaptive(at_zero: 1e300, at_infinity: 0.4, slope_at_zero: 30.0)",
+                Box::new(|f| {
+                    f.law.gain = GainSection::Adaptive {
+                        at_zero: 1e300,
+                        at_infinity: 0.4,
+                        slope_at_zero: 30.0,
+                    }
+                }),
                 "law.gain.at_zero",
             ),
-            ("d_star: 0.5", "d_star: 1e9", "target.d_star"),
+            (Box::new(|f| f.target.d_star = 1e9), "target.d_star"),
             (
-                "lock_memory: true)",
-                "lock_memory: true, command_validity_ms: 1e300)",
+                Box::new(|f| f.run.command_validity_ms = 1e300),
                 "run.command_validity_ms",
             ),
             (
-                "lock_memory: true)",
-                "lock_memory: true, report_interval_ms: 5000.0)",
+                Box::new(|f| f.run.report_interval_ms = 5000.0),
                 "run.report_interval_ms",
             ),
-            (
-                "lock_memory: true)",
-                "lock_memory: true, command_validity_ms: 0.5)",
-                "run.command_validity_ms",
-            ),
-        ] {
-            let msg = refused(from, to);
-            assert!(msg.contains(key) && msg.contains("x.ron:"), "{to}: {msg}");
+            (Box::new(|f| f.run.command_validity_ms = 0.5), "run.command_validity_ms"),
+        ];
+        for (edit, key) in cases {
+            let (msg, _) = refused(edit);
+            assert!(msg.contains(key) && msg.contains("x.ron:"), "{key}: {msg}");
         }
     }
 
     #[test]
     fn desired_points_must_be_distinct_inside_the_image_and_not_collinear() {
-        let d = "desired: [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)]";
-        for (to, why) in [
+        for (points, why) in [
             (
-                "desired: [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 170.0)]",
+                vec![(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 170.0)],
                 "distinct",
             ),
             (
-                "desired: [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 170.0004)]",
+                vec![(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 170.0004)],
                 "distinct",
             ),
             (
-                "desired: [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 481.5)]",
+                vec![(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 481.5)],
                 "inside the image",
             ),
             (
-                "desired: [(-3.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)]",
+                vec![(-3.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)],
                 "inside the image",
             ),
             (
-                "desired: [(100.0, 100.0), (200.0, 200.0), (300.0, 300.0), (400.0, 400.0)]",
+                vec![(100.0, 100.0), (200.0, 200.0), (300.0, 300.0), (400.0, 400.0)],
                 "collinear",
             ),
             // Three on one line and a fourth off it: no four in general position.
             (
-                "desired: [(100.0, 100.0), (200.0, 100.0), (300.0, 100.0), (200.0, 300.0)]",
+                vec![(100.0, 100.0), (200.0, 100.0), (300.0, 100.0), (200.0, 300.0)],
                 "collinear",
             ),
         ] {
-            let msg = refused(d, to);
-            assert!(msg.contains("target.desired") && msg.contains(why), "{to}: {msg}");
+            let (msg, _) = refused(|f| f.target.desired = points.clone());
+            assert!(msg.contains("target.desired") && msg.contains(why), "{points:?}: {msg}");
         }
         // A grid (three in a row on each side, as on a tag board) has general quadruples.
-        let grid = "desired: [(100.0, 100.0), (200.0, 100.0), (300.0, 100.0), (100.0, 300.0), (300.0, 300.0)]";
-        parse(&EXAMPLE.replace(d, grid), Path::new("x.ron")).unwrap();
+        let mut f = example();
+        f.target.desired = vec![
+            (100.0, 100.0),
+            (200.0, 100.0),
+            (300.0, 100.0),
+            (100.0, 300.0),
+            (300.0, 300.0),
+        ];
+        f.validate().unwrap();
     }
 
     #[test]
     fn two_services_with_one_name_are_refused() {
-        let msg = refused("commands: \"robot/command\"", "commands: \"servo/frames\"");
+        let (msg, _) = refused(|f| f.services.commands = f.services.frames.clone());
         assert!(msg.contains("services") && msg.contains("different names"), "{msg}");
     }
 
@@ -1006,38 +680,31 @@ mod tests {
     fn the_stall_check_is_on_by_default_and_can_be_turned_off() {
         let c = parse(EXAMPLE, Path::new("x.ron")).unwrap();
         assert_eq!(c.safety.stall_time_ns, Some(10_000_000_000));
-        let off = EXAMPLE.replace("stop_time_ms: 200.0,", "stop_time_ms: 200.0, stall_time_ms: None,");
-        assert_eq!(parse(&off, Path::new("x.ron")).unwrap().safety.stall_time_ns, None);
+        let mut off = example();
+        off.safety.stall_time_ms = None;
+        assert_eq!(off.validate().unwrap().safety.stall_time_ns, None);
     }
 
     #[test]
     fn nan_values_fail_containment_checks() {
-        let text = EXAMPLE.replace("d_star: 0.5", "d_star: NaN");
-        assert!(parse(&text, Path::new("x.ron")).is_err());
+        let (msg, _) = refused(|f| f.target.d_star = f64::NAN);
+        assert!(msg.contains("target.d_star"), "{msg}");
     }
 
     #[test]
     fn plane_points_are_validated() {
         // The example has 4 points: a virtual plane needs 8.
-        let text = EXAMPLE.replace("plane_points: None", "plane_points: Some([0, 1, 2])");
-        let msg = parse(&text, Path::new("x.ron")).unwrap_err().to_string();
+        let (msg, _) = refused(|f| f.target.plane_points = Some(vec![0, 1, 2]));
         assert!(msg.contains("at least 8 points"), "{msg}");
-        let text = EXAMPLE.replace("plane_points: None", "plane_points: Some([0, 1])");
-        assert!(parse(&text, Path::new("x.ron"))
-            .unwrap_err()
-            .to_string()
-            .contains("exactly three"));
-        let text = EXAMPLE.replace("plane_points: None", "plane_points: Some([1, 2, 3])");
-        assert!(parse(&text, Path::new("x.ron"))
-            .unwrap_err()
-            .to_string()
-            .contains("reference point"));
+        let (msg, _) = refused(|f| f.target.plane_points = Some(vec![0, 1]));
+        assert!(msg.contains("exactly three"), "{msg}");
+        let (msg, _) = refused(|f| f.target.plane_points = Some(vec![1, 2, 3]));
+        assert!(msg.contains("reference point"), "{msg}");
     }
 
     #[test]
     fn reference_point_out_of_range_is_refused() {
-        let text = EXAMPLE.replace("reference_point: 0", "reference_point: 4");
-        let msg = parse(&text, Path::new("x.ron")).unwrap_err().to_string();
+        let (msg, _) = refused(|f| f.target.reference_point = 4);
         assert!(msg.contains("target.reference_point"), "{msg}");
     }
 }
