@@ -281,8 +281,19 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    let cli = match Cli::try_parse_from(args) {
-        Ok(c) => c,
+    run_with("servod", args, run)
+}
+
+/// Parses `args` as `P` and runs `body`, the way every binary of the project ends: clap's
+/// own message for bad arguments or `--help`, `NAME: error` and exit code 2 for a failure.
+pub fn run_with<P, I, T>(name: &str, args: I, body: impl FnOnce(P) -> anyhow::Result<ExitCode>) -> ExitCode
+where
+    P: Parser,
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let parsed = match P::try_parse_from(args) {
+        Ok(p) => p,
         Err(e) => {
             let _ = e.print();
             return if e.use_stderr() {
@@ -292,10 +303,10 @@ where
             };
         }
     };
-    match run(cli) {
+    match body(parsed) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("servod: {e:#}");
+            eprintln!("{name}: {e:#}");
             ExitCode::from(2)
         }
     }
