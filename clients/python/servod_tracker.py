@@ -15,6 +15,7 @@ import time
 
 import iceoryx2 as iox2
 
+from servod_bus import latest_value_service
 from servod_messages import FeatureFrame, VelocityCommand, STATUS_NAMES
 
 FX, FY, CX, CY = 800.0, 800.0, 320.0, 240.0
@@ -83,22 +84,7 @@ def write_config(path, frames, commands, status):
 
 
 def service(node, name, payload):
-    deadline = time.monotonic() + 5.0
-    while True:
-        try:
-            return (
-                node.service_builder(iox2.ServiceName.new(name))
-                .publish_subscribe(payload)
-                .subscriber_max_buffer_size(1)
-                .history_size(0)
-                .enable_safe_overflow(True)
-                .max_publishers(1)
-                .open_or_create()
-            )
-        except Exception:  # another process may be creating or cleaning it up
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.02)
+    return latest_value_service(node, name, payload)
 
 
 def pixel_error(cam):

@@ -23,6 +23,7 @@ import time
 import cv2
 import numpy as np
 
+from servod_bus import latest_value_service
 from vision_board import Board, BoardError
 from vision_detect import Detector
 from vision_sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
@@ -120,7 +121,7 @@ class CaptureSource:
 class SimSource:
     """Renders the board from the simulated robot's camera pose (RobotState)."""
 
-    def __init__(self, board, sim_file, state_service, node, iox2, occlusions):
+    def __init__(self, board, sim_file, state_service, node, occlusions):
         from servod_messages import RobotState
 
         try:
@@ -136,7 +137,7 @@ class SimSource:
         self.renderer = Renderer(img, to_px, self.size)
         self.board = board
         self.rng = np.random.default_rng(7)
-        self.state = latest_value_service(node, iox2, state_service, RobotState).subscriber_builder().buffer_size(1).create()
+        self.state = latest_value_service(node, state_service, RobotState).subscriber_builder().buffer_size(1).create()
         self.pose = None
         self.occlusions = occlusions
         self.t0 = time.monotonic()
@@ -170,26 +171,6 @@ class SimSource:
         return stamp, img
 
 
-def latest_value_service(node, iox2, name, payload):
-    """servod's QoS: latest value, one publisher (DESIGN.md, "Data flow")."""
-    deadline = time.monotonic() + 5.0
-    while True:
-        try:
-            return (
-                node.service_builder(iox2.ServiceName.new(name))
-                .publish_subscribe(payload)
-                .subscriber_max_buffer_size(1)
-                .history_size(0)
-                .enable_safe_overflow(True)
-                .max_publishers(1)
-                .open_or_create()
-            )
-        except Exception:  # another process may be creating or cleaning it up
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.02)
-
-
 def parse_occlusions(items):
     out = []
     for it in items or []:
@@ -201,7 +182,7 @@ def parse_occlusions(items):
     return out
 
 
-def open_source(spec, board, args, node=None, iox2=None):
+def open_source(spec, board, args, node=None):
     kind, _, rest = spec.partition(":")
     if kind == "v4l2":
         try:
@@ -217,7 +198,7 @@ def open_source(spec, board, args, node=None, iox2=None):
     if kind == "sim":
         if not args.sim:
             raise InputError("--source sim needs --sim FILE.json (written by servo-demo --tracker vision)")
-        return SimSource(board, args.sim, args.state, node, iox2, parse_occlusions(args.occlude))
+        return SimSource(board, args.sim, args.state, node, parse_occlusions(args.occlude))
     raise InputError(f"--source {spec!r}: expected v4l2:N, video:FILE, images:DIR or sim")
 
 
@@ -267,10 +248,10 @@ def cmd_run(args):
     board = Board.load(args.target)
     _, count, frames_service = read_config(args.config)
     check_count(board, count, args.config)
-    iox2, node = connect()
-    source = open_source(args.source, board, args, node, iox2)
+    _, node = connect()
+    source = open_source(args.source, board, args, node)
     det = Detector(board)
-    publisher = latest_value_service(node, iox2, frames_service, FeatureFrame).publisher_builder().create()
+    publisher = latest_value_service(node, frames_service, FeatureFrame).publisher_builder().create()
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(1))
@@ -317,10 +298,10 @@ def cmd_run(args):
 def cmd_teach(args):
     board = Board.load(args.target)
     text, count, _ = read_config(args.config)
-    iox2 = node = None
+    node = None
     if args.source.startswith("sim"):
-        iox2, node = connect()
-    source = open_source(args.source, board, args, node, iox2)
+        _, node = connect()
+    source = open_source(args.source, board, args, node)
     det = Detector(board)
     _, img = source.grab()
     if img is None:

@@ -7,45 +7,15 @@ use std::path::Path;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use servod::config::{
-    CameraSection, ConfigFile, GainSection, LawSection, RunSection, SafetySection, ServicesSection, TargetSection,
+    ConfigFile, GainSection, LawSection, RunSection, SafetySection, ServicesSection, TargetSection,
 };
-use servod::core::{Intrinsics, PointSet};
+use servod::core::PointSet;
 
 use crate::sim::{look_at, Camera, Imperfections};
 
-/// Pinhole camera as written in the file (pixels).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraSpec {
-    /// α_u.
-    pub fx: f64,
-    /// α_v.
-    pub fy: f64,
-    /// α_uv.
-    #[serde(default)]
-    pub skew: f64,
-    /// u0.
-    pub cx: f64,
-    /// v0.
-    pub cy: f64,
-    /// Image width, px.
-    pub width: u32,
-    /// Image height, px.
-    pub height: u32,
-}
-
-impl CameraSpec {
-    /// The intrinsics.
-    pub fn intrinsics(&self) -> Intrinsics {
-        Intrinsics {
-            fx: self.fx,
-            fy: self.fy,
-            skew: self.skew,
-            cx: self.cx,
-            cy: self.cy,
-        }
-    }
-}
+/// Pinhole camera as written in the file (pixels): the same section as servod's
+/// configuration file has, so a scenario's calibration is servod's `camera` as it is.
+pub use servod::config::CameraSection as CameraSpec;
 
 /// A camera placement: where it is, what it looks at, which way is up in the image.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -290,17 +260,8 @@ impl Scenario {
             d.count_valid() == self.target.len(),
             "a target point is not visible from the desired pose"
         );
-        let c = &self.servod_camera;
         Ok(ConfigFile {
-            camera: CameraSection {
-                fx: c.fx,
-                fy: c.fy,
-                skew: c.skew,
-                cx: c.cx,
-                cy: c.cy,
-                width: c.width,
-                height: c.height,
-            },
+            camera: self.servod_camera,
             target: TargetSection {
                 desired: (0..d.len).map(|i| (d.xy[i].x, d.xy[i].y)).collect(),
                 reference_point: self.reference_point,

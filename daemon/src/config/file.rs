@@ -22,7 +22,7 @@ pub struct ConfigFile {
     pub services: ServicesSection,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSection {
     pub fx: f64,
@@ -272,6 +272,19 @@ impl Default for ServicesSection {
             frames: default_frames(),
             commands: default_commands(),
             status: default_status(),
+        }
+    }
+}
+
+impl CameraSection {
+    /// The intrinsics Â (eq. 3) of this section.
+    pub fn intrinsics(&self) -> crate::core::Intrinsics {
+        crate::core::Intrinsics {
+            fx: self.fx,
+            fy: self.fy,
+            skew: self.skew,
+            cx: self.cx,
+            cy: self.cy,
         }
     }
 }

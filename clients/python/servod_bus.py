@@ -1,0 +1,27 @@
+"""servod's QoS for the Python clients: latest-value publish-subscribe services (buffer 1,
+no history, safe overflow) that admit one publisher (DESIGN.md, "Data flow")."""
+
+import time
+
+
+def latest_value_service(node, name, payload, patience_s=5.0):
+    """Opens or creates the service `name` for the ctypes `payload`, retrying while another
+    process creates or cleans it up."""
+    import iceoryx2 as iox2
+
+    deadline = time.monotonic() + patience_s
+    while True:
+        try:
+            return (
+                node.service_builder(iox2.ServiceName.new(name))
+                .publish_subscribe(payload)
+                .subscriber_max_buffer_size(1)
+                .history_size(0)
+                .enable_safe_overflow(True)
+                .max_publishers(1)
+                .open_or_create()
+            )
+        except Exception:  # another process may be creating or cleaning it up
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.02)
