@@ -6,9 +6,7 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
-use servod::config::{
-    ConfigFile, GainSection, LawSection, RunSection, SafetySection, ServicesSection, TargetSection,
-};
+use servod::config::{ConfigFile, GainSection, LawSection, RunSection, SafetySection, ServicesSection, TargetSection};
 use servod::core::PointSet;
 
 use crate::sim::{look_at, Camera, Imperfections};
