@@ -62,17 +62,28 @@ fn check(seed: u64, n: usize) -> Result<bool, TestCaseError> {
 
 thread_local! { static WORST: std::cell::Cell<f64> = const { std::cell::Cell::new(0.0) }; }
 
-proptest! {
+/// Proptest's runner driven by hand, so the cases really checked can be counted: a scene
+/// generator that lost its parallax would otherwise pass 1000 vacuous cases.
+#[test]
+fn random_non_planar_scenes_give_the_virtual_planes_exact_motion() {
     // A fixed seed: the same 1000 cases every run (a failure is reproducible as printed).
-    #![proptest_config(ProptestConfig {
+    let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig {
         cases: 1000,
         rng_seed: proptest::test_runner::RngSeed::Fixed(7),
         ..ProptestConfig::default()
-    })]
-    #[test]
-    fn random_non_planar_scenes_give_the_virtual_planes_exact_motion(seed in any::<u64>(), n in 8usize..=32) {
-        check(seed, n)?;
-    }
+    });
+    let checked = std::cell::Cell::new(0u32);
+    runner
+        .run(&(any::<u64>(), 8usize..=32), |(seed, n)| {
+            checked.set(checked.get() + check(seed, n)? as u32);
+            Ok(())
+        })
+        .unwrap();
+    assert!(
+        checked.get() >= 800,
+        "only {} of 1000 cases were checked",
+        checked.get()
+    );
 }
 
 #[test]
