@@ -228,3 +228,20 @@ pub fn python() -> std::path::PathBuf {
     );
     venv
 }
+
+/// A fresh pipeline on `cfg` given one frame of `points` (seq 1, stamped and processed at
+/// t = 1 s): the command it sends, and the pipeline (for its last output).
+pub fn first_frame(
+    cfg: &servod::config::Config,
+    points: &PointSet,
+) -> (servod::pipeline::Command, servod::pipeline::Pipeline) {
+    let mut pipe = servod::pipeline::Pipeline::new(cfg);
+    let frame = servod::frame::Frame {
+        seq: 1,
+        stamp_ns: 1_000_000_000,
+        count: points.len,
+        points: *points,
+    };
+    let cmd = pipe.tick(frame.stamp_ns, Some(&frame));
+    (cmd, pipe)
+}

@@ -3,8 +3,7 @@
 
 use proptest::prelude::*;
 use servod::core::decomposition::candidates;
-use servod::frame::Frame;
-use servod_tests::{config, config_file, constant, random_scene};
+use servod_tests::{config, config_file, constant, first_frame, random_scene};
 
 fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     let s = random_scene(seed, n);
@@ -34,14 +33,7 @@ fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     let mut file = config_file(&s.desired_px, &s.intrinsics, d_hat, constant(lambda));
     file.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
     let cfg = config(&file);
-    let mut pipe = servod::pipeline::Pipeline::new(&cfg);
-    let frame = Frame {
-        seq: 1,
-        stamp_ns: 1_000_000_000,
-        count: n,
-        points: s.current_px,
-    };
-    let cmd = pipe.tick(frame.stamp_ns, Some(&frame));
+    let (cmd, pipe) = first_frame(&cfg, &s.current_px);
     let out = *pipe.last_output().expect("a valid frame gives an output");
     let sol = out.selected.solution;
     prop_assert!((sol.r - s.r).norm() < 1e-9, "seed {seed}: R");
@@ -90,14 +82,7 @@ fn zero_error_gives_a_zero_screw() {
     for seed in 0..200 {
         let s = random_scene(seed, 6);
         let cfg = config(&config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5)));
-        let mut pipe = servod::pipeline::Pipeline::new(&cfg);
-        let frame = Frame {
-            seq: 1,
-            stamp_ns: 5,
-            count: 6,
-            points: s.desired_px,
-        };
-        let cmd = pipe.tick(5, Some(&frame));
+        let (cmd, _) = first_frame(&cfg, &s.desired_px);
         assert!(cmd.screw.norm() < 1e-12, "seed {seed}: {:?}", cmd.screw);
         assert_eq!(cmd.status, servod::status::StatusCode::Converged);
     }
@@ -115,14 +100,7 @@ fn without_a_prior_the_selected_decomposition_is_judged_against_the_truth() {
     for seed in 0..total {
         let s = random_scene(seed, 8);
         let cfg = config(&config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.3)));
-        let mut pipe = servod::pipeline::Pipeline::new(&cfg);
-        let frame = Frame {
-            seq: 1,
-            stamp_ns: 1_000_000_000,
-            count: 8,
-            points: s.current_px,
-        };
-        pipe.tick(frame.stamp_ns, Some(&frame));
+        let (_, pipe) = first_frame(&cfg, &s.current_px);
         let out = *pipe.last_output().expect("a valid frame gives an output");
         let sol = out.selected.solution;
         let off = (sol.r - s.r)

@@ -6,8 +6,7 @@
 
 use nalgebra::{Matrix3, Vector3, Vector6};
 use servod::analysis::q_matrix;
-use servod::frame::Frame;
-use servod_tests::{config, config_file, constant, paper, random_scene, Scene};
+use servod_tests::{config, config_file, constant, first_frame, paper, random_scene, Scene};
 
 /// The true e (eq. 19) and ė = L v for the screw v, with L of eq. (21) at the true state.
 fn true_rate(s: &Scene, v: &Vector6<f64>) -> (Vector6<f64>, Vector6<f64>) {
@@ -17,14 +16,7 @@ fn true_rate(s: &Scene, v: &Vector6<f64>) -> (Vector6<f64>, Vector6<f64>) {
 fn screw(s: &Scene, d_hat: f64, lambda: f64) -> Vector6<f64> {
     let mut file = config_file(&s.desired_px, &s.intrinsics, d_hat, constant(lambda));
     file.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
-    let mut pipe = servod::pipeline::Pipeline::new(&config(&file));
-    let frame = Frame {
-        seq: 1,
-        stamp_ns: 1_000_000_000,
-        count: s.world.len(),
-        points: s.current_px,
-    };
-    pipe.tick(frame.stamp_ns, Some(&frame)).screw
+    first_frame(&config(&file), &s.current_px).0.screw
 }
 
 #[test]
@@ -61,15 +53,10 @@ fn the_image_part_of_the_task_function_is_delta_a11_times_the_true_one() {
         est.cx += 15.0;
         est.cy -= 8.0;
         let da = servod::analysis::delta_a(&est, &s.intrinsics);
-        let mut pipe =
-            servod::pipeline::Pipeline::new(&config(&config_file(&s.desired_px, &est, s.d_star, constant(0.4))));
-        let frame = Frame {
-            seq: 1,
-            stamp_ns: 1_000_000_000,
-            count: 8,
-            points: s.current_px,
-        };
-        pipe.tick(frame.stamp_ns, Some(&frame));
+        let (_, pipe) = first_frame(
+            &config(&config_file(&s.desired_px, &est, s.d_star, constant(0.4))),
+            &s.current_px,
+        );
         let got = pipe.last_output().expect("a valid frame gives an output").task.e;
         let (e, _) = true_rate(&s, &Vector6::zeros());
         let want = da.fixed_view::<2, 2>(0, 0) * nalgebra::Vector2::new(e[0], e[1]);
