@@ -6,7 +6,9 @@ use std::path::Path;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
-use servod::config::{ConfigFile, GainSection, LawSection, RunSection, SafetySection, ServicesSection, TargetSection};
+use servod::config::{
+    ConfigFile, GainSection, LawSection, RobotSection, RunSection, SafetySection, ServicesSection, TargetSection,
+};
 use servod::core::PointSet;
 
 use crate::sim::{look_at, Camera, Imperfections};
@@ -279,6 +281,7 @@ impl Scenario {
                 commands: services.1.to_string(),
                 status: services.2.to_string(),
             },
+            robot: RobotSection::default(),
         })
     }
 }

@@ -68,8 +68,9 @@ impl Default for FeatureFrame {
 pub mod screw_frame {
     /// The current camera frame (the paper's v, eq. 23).
     pub const CAMERA: u8 = 0;
-    /// The end-effector frame (through the configured hand-eye transform).
-    pub const END_EFFECTOR: u8 = 1;
+    /// The flange's twist in the flange frame, Ad(ᶠT_c) of the camera's (servod's
+    /// `robot.camera_in_flange`).
+    pub const FLANGE: u8 = 1;
 }
 
 /// Status codes, as carried in [`VelocityCommand::status`] and counted in [`Status`].

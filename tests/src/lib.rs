@@ -8,7 +8,8 @@ use nalgebra::{Isometry3, Matrix3, Point3, Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use servod::config::{
-    CameraSection, ConfigFile, GainSection, LawSection, RunSection, SafetySection, ServicesSection, TargetSection,
+    CameraSection, ConfigFile, GainSection, LawSection, RobotSection, RunSection, SafetySection, ServicesSection,
+    TargetSection,
 };
 use servod::core::{Intrinsics, PointSet};
 use servod_clients::sim::{look_at, Camera, Imperfections};
@@ -192,6 +193,7 @@ pub fn config_file(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, 
         safety: SafetySection::new(100.0, 200.0, 5.0, 5.0),
         run: RunSection::default(),
         services: ServicesSection::default(),
+        robot: RobotSection::default(),
     }
 }
 

@@ -20,6 +20,28 @@ pub struct ConfigFile {
     pub run: RunSection,
     #[serde(default)]
     pub services: ServicesSection,
+    #[serde(default)]
+    pub robot: RobotSection,
+}
+
+/// What servod knows of the arm that carries the camera.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    /// ᶠT_c, the camera's pose in the flange frame (hand-eye calibration). When set, every
+    /// command carries the flange's twist in the flange frame (`screw_frame` 1).
+    #[serde(default)]
+    pub camera_in_flange: Option<HandEyeSection>,
+}
+
+/// A rigid transform as OpenCV's `calibrateHandEye` + `Rodrigues` give it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HandEyeSection {
+    /// Rotation vector θu, radians (ᶠR_c).
+    pub rotation: (f64, f64, f64),
+    /// The camera's origin in the flange frame, metres (ᶠt_c).
+    pub translation: (f64, f64, f64),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -9,6 +9,7 @@ use nalgebra::Vector3;
 
 use crate::core::control_law::Interaction;
 use crate::core::gain::Gain;
+use crate::core::hand_eye::HandEye;
 use crate::core::homography::HomographyOptions;
 
 mod error;
@@ -71,6 +72,8 @@ pub struct Config {
     pub run: RunConfig,
     /// Service names.
     pub services: Services,
+    /// ᶠT_c when configured: commands then carry the flange's twist (`screw_frame` 1).
+    pub hand_eye: Option<HandEye>,
     /// FNV-1a hash of the file's bytes, reported in Status.
     pub hash: u64,
 }
@@ -450,6 +453,32 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         status: sv.status.clone(),
     };
 
+    let hand_eye = match raw.robot.camera_in_flange {
+        None => None,
+        Some(he) => {
+            let key = "robot.camera_in_flange";
+            let (r, t) = (
+                Vector3::new(he.rotation.0, he.rotation.1, he.rotation.2),
+                Vector3::new(he.translation.0, he.translation.1, he.translation.2),
+            );
+            if !(r.iter().all(|x| x.is_finite()) && r.norm() <= std::f64::consts::PI + 1e-9) {
+                return Err(c.fail(
+                    &format!("{key}.rotation"),
+                    he.rotation,
+                    "must be a finite rotation vector θu with θ ≤ π (radians)",
+                ));
+            }
+            if !(t.iter().all(|x| x.is_finite()) && t.norm() <= 2.0) {
+                return Err(c.fail(
+                    &format!("{key}.translation"),
+                    he.translation,
+                    "must be finite and within 2 m of the flange (metres)",
+                ));
+            }
+            Some(HandEye::from_rotation_vector(r, t))
+        }
+    };
+
     let controller = ControllerConfig {
         camera,
         desired_px,
@@ -471,6 +500,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
         safety,
         run,
         services,
+        hand_eye,
         hash: fnv1a(text.as_bytes()),
     })
 }
@@ -519,6 +549,14 @@ impl fmt::Display for Config {
             "services: frames={:?} commands={:?} status={:?}",
             self.services.frames, self.services.commands, self.services.status
         )?;
+        match &self.hand_eye {
+            None => writeln!(f, "commands: the camera's twist (screw_frame 0)")?,
+            Some(h) => writeln!(
+                f,
+                "commands: the flange's twist (screw_frame 1), camera in flange at t={:?} m",
+                (h.translation.x, h.translation.y, h.translation.z)
+            )?,
+        }
         write!(f, "hash: {:016x}", self.hash)
     }
 }
@@ -544,6 +582,44 @@ mod tests {
         assert_eq!(c.controller.desired_px.len, 4);
         assert_eq!(c.safety.frame_timeout_ns, 100_000_000);
         assert_eq!(c.run.period_ns, 1_000_000);
+    }
+
+    #[test]
+    fn a_hand_eye_transform_is_checked_and_selects_the_flange_frame() {
+        let with = |rotation, translation| {
+            let mut f = example();
+            f.robot.camera_in_flange = Some(HandEyeSection { rotation, translation });
+            f
+        };
+        let c = with((0.0, 0.0, std::f64::consts::FRAC_PI_2), (0.0, 0.05, 0.1))
+            .validate()
+            .unwrap();
+        let h = c.hand_eye.expect("hand-eye kept");
+        // 90° about z: the camera's x axis is the flange's y axis.
+        assert!((h.rotation * Vector3::x() - Vector3::y()).norm() < 1e-12);
+        assert!(c.to_string().contains("screw_frame 1"));
+        assert!(example().validate().unwrap().hand_eye.is_none());
+        for (edit, key) in [
+            (
+                with((f64::NAN, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                "robot.camera_in_flange.rotation",
+            ),
+            (
+                with((4.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+                "robot.camera_in_flange.rotation",
+            ),
+            (
+                with((0.0, 0.0, 0.0), (0.0, 3.0, 0.0)),
+                "robot.camera_in_flange.translation",
+            ),
+            (
+                with((0.0, 0.0, 0.0), (0.0, f64::INFINITY, 0.0)),
+                "robot.camera_in_flange.translation",
+            ),
+        ] {
+            let msg = parse(&edit.to_ron(), Path::new("x.ron")).unwrap_err().to_string();
+            assert!(msg.contains(key), "{msg}");
+        }
     }
 
     #[test]

@@ -7,6 +7,7 @@ pub mod control_law;
 pub mod decomposition;
 pub mod eigen3;
 pub mod gain;
+pub mod hand_eye;
 pub mod homography;
 pub mod points;
 pub mod rotation;

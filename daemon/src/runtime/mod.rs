@@ -214,7 +214,7 @@ fn control_loop(
 
         // 5. Send; record compute time and frame age.
         seq += 1;
-        send(&commands, &cmd, seq, cfg.run.command_validity_ns);
+        send(&commands, &cmd, cfg.hand_eye.as_ref(), seq, cfg.run.command_validity_ns);
         let sent = now_ns();
         interval.record(histogram::COMPUTE, sent - wake);
         if fresh {
@@ -228,7 +228,8 @@ fn control_loop(
         // A reloaded configuration prepared by the reporter.
         if !shared.reload.load(Ordering::Relaxed).is_null() {
             if let Some(new) = Shared::take_ptr(&shared.reload) {
-                let ok = pipeline.reload(&new);
+                // The screw's frame is the robot's contract: a new hand-eye needs a restart.
+                let ok = new.hand_eye == cfg.hand_eye && pipeline.reload(&new);
                 shared
                     .reload_result
                     .store(if ok { RELOAD_ACCEPTED } else { RELOAD_REFUSED }, Ordering::Release);
@@ -260,7 +261,13 @@ fn control_loop(
     // Shutdown: one zero screw with status `stopped`, then the last statistics.
     let stop = pipeline.stop();
     seq += 1;
-    send(&commands, &stop, seq, cfg.run.command_validity_ns);
+    send(
+        &commands,
+        &stop,
+        cfg.hand_eye.as_ref(),
+        seq,
+        cfg.run.command_validity_ns,
+    );
     interval.snapshot = Some(snapshot(
         &pipeline,
         (&frames_service, &commands_service),
@@ -281,13 +288,20 @@ fn control_loop(
 fn send(
     publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, VelocityCommand, ()>,
     cmd: &crate::pipeline::Command,
+    hand_eye: Option<&crate::core::hand_eye::HandEye>,
     seq: u64,
     validity_ns: u64,
 ) {
     let now = now_ns();
     if let Ok(sample) = publisher.loan_uninit() {
         let _ = sample
-            .write_payload(wire::command_to_wire(cmd, seq, now, now.saturating_add(validity_ns)))
+            .write_payload(wire::command_to_wire(
+                cmd,
+                hand_eye,
+                seq,
+                now,
+                now.saturating_add(validity_ns),
+            ))
             .send();
     }
 }

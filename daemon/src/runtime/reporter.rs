@@ -95,7 +95,9 @@ pub(super) fn run(cfg: &Config, shared: &Shared, opts: &RunOptions) {
             }
             RELOAD_REFUSED => {
                 totals.status.reloads_refused += 1;
-                eprintln!("servod: reload refused: camera, target or law changed; restart servod to change them");
+                eprintln!(
+                    "servod: reload refused: camera, target, law or hand-eye changed; restart servod to change them"
+                );
             }
             _ => {}
         }

@@ -4,6 +4,7 @@
 use ipc_types::{screw_frame, FeatureFrame, VelocityCommand};
 use nalgebra::Vector2;
 
+use crate::core::hand_eye::HandEye;
 use crate::core::{PointSet, MAX_POINTS};
 use crate::frame::Frame;
 use crate::pipeline::Command;
@@ -23,11 +24,23 @@ pub fn frame_from_wire(w: &FeatureFrame, out: &mut Frame) {
     }
 }
 
-/// The wire form of a command.
+/// The wire form of a command: the camera's screw, or with a hand-eye transform the
+/// flange's (`screw_frame` 1). Limits and the NaN guard were applied to the camera's screw;
+/// the adjoint of a finite screw by a validated transform is finite.
 #[inline]
-pub fn command_to_wire(c: &Command, seq: u64, stamp_ns: u64, valid_until_ns: u64) -> VelocityCommand {
+pub fn command_to_wire(
+    c: &Command,
+    hand_eye: Option<&HandEye>,
+    seq: u64,
+    stamp_ns: u64,
+    valid_until_ns: u64,
+) -> VelocityCommand {
+    let (twist, frame) = match hand_eye {
+        None => (c.screw, screw_frame::CAMERA),
+        Some(h) => (h.flange_twist(&c.screw), screw_frame::FLANGE),
+    };
     let mut screw = [0.0; 6];
-    screw.copy_from_slice(c.screw.as_slice());
+    screw.copy_from_slice(twist.as_slice());
     VelocityCommand {
         seq,
         frame_seq: c.frame_seq,
@@ -36,7 +49,7 @@ pub fn command_to_wire(c: &Command, seq: u64, stamp_ns: u64, valid_until_ns: u64
         screw,
         error_norm: c.e_norm,
         status: c.status as u8,
-        screw_frame: screw_frame::CAMERA,
+        screw_frame: frame,
         reserved: [0; 6],
     }
 }
