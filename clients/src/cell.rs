@@ -97,6 +97,9 @@ pub struct Cell {
     pub extra: [Vec<String>; 3],
     /// Which process plays the camera.
     pub tracker: Tracker,
+    /// Which process drives the arm: mock-robot, or the Franka bridge with these arguments
+    /// ([`crate::franka::FrankaSetup::bridge_args`]).
+    pub franka: Option<Vec<String>>,
     children: [Option<Child>; 3],
     starts: [u32; 3],
 }
@@ -141,6 +144,7 @@ impl Cell {
             scenario_file,
             extra: Default::default(),
             tracker: Tracker::Mock,
+            franka: None,
             children: [None, None, None],
             starts: [0; 3],
         })
@@ -160,8 +164,47 @@ impl Cell {
         Ok(())
     }
 
+    /// Drives the arm with servod's Franka bridge against franka-sim (which the caller
+    /// starts: [`crate::franka::FrankaSim`]); servod gets the setup's hand-eye calibration.
+    pub fn use_franka(&mut self, setup: &crate::franka::FrankaSetup) -> anyhow::Result<()> {
+        let scenario = Scenario::load(&self.scenario_file)?;
+        let s = &self.services;
+        let file = setup.servod_config(&scenario, (&s.frames, &s.commands, &s.status))?;
+        std::fs::write(&self.config, file.to_ron())?;
+        self.franka = Some(setup.bridge_args());
+        Ok(())
+    }
+
+    /// The bridge's summary of its n-th run (1-based), written when it exits.
+    pub fn bridge_stats(&self, n: u32) -> PathBuf {
+        self.dir.join(format!("franka-bridge.{n}.json"))
+    }
+
+    fn label(&self, role: Role) -> &'static str {
+        match (role, &self.franka) {
+            (Role::Robot, Some(_)) => "franka-bridge",
+            _ => role.name(),
+        }
+    }
+
     fn command(&self, role: Role) -> Command {
         let s = &self.services;
+        if let (Role::Robot, Some(args)) = (role, &self.franka) {
+            let mut c = Command::new(crate::franka::servod_franka());
+            c.args([
+                "bridge",
+                "--commands",
+                &s.commands,
+                "--state",
+                &s.state,
+                "--recover",
+                "--stats",
+            ])
+            .arg(self.bridge_stats(self.starts[idx(role)]))
+            .args(args);
+            c.args(&self.extra[idx(role)]);
+            return c;
+        }
         if let (Role::Tracker, Tracker::Vision { board, sim }) = (role, &self.tracker) {
             let mut c = Command::new(crate::vision::servod_vision());
             c.args(["run", "--target"])
@@ -198,13 +241,13 @@ impl Cell {
     pub fn start(&mut self, role: Role) -> anyhow::Result<()> {
         let i = idx(role);
         self.starts[i] += 1;
-        let log = std::fs::File::create(self.dir.join(format!("{}.{}.log", role.name(), self.starts[i])))?;
+        let log = std::fs::File::create(self.dir.join(format!("{}.{}.log", self.label(role), self.starts[i])))?;
         let child = self
             .command(role)
             .stdout(Stdio::null())
             .stderr(log)
             .spawn()
-            .map_err(|e| anyhow::anyhow!("starting {}: {e}", role.name()))?;
+            .map_err(|e| anyhow::anyhow!("starting {}: {e}", self.label(role)))?;
         self.children[i] = Some(child);
         Ok(())
     }
@@ -240,7 +283,7 @@ impl Cell {
 
     /// The text of a role's n-th log (1-based).
     pub fn log(&self, role: Role, n: u32) -> String {
-        std::fs::read_to_string(self.dir.join(format!("{}.{n}.log", role.name()))).unwrap_or_default()
+        std::fs::read_to_string(self.dir.join(format!("{}.{n}.log", self.label(role)))).unwrap_or_default()
     }
 
     /// Stops every process with SIGTERM; returns their exit statuses (servod, robot, tracker).

@@ -3,6 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod cell;
+pub mod franka;
 pub mod latency;
 pub mod report;
 pub mod roles;

@@ -15,6 +15,7 @@ use clap::Parser;
 #[global_allocator]
 static ALLOCATOR: servod::alloc::ServodAllocator = servod::alloc::ServodAllocator;
 use servod_clients::cell::{Cell, Monitor, Role};
+use servod_clients::franka::{BridgeSummary, FrankaSetup, FrankaSim};
 use servod_clients::report;
 use servod_clients::scenario::Scenario;
 
@@ -30,9 +31,11 @@ struct Args {
     /// Give up after this many seconds.
     #[arg(long, default_value_t = 60.0)]
     timeout_s: f64,
-    /// Converged when every point is within this many pixels of its desired position for a second.
-    #[arg(long, default_value_t = 0.5)]
-    tolerance_px: f64,
+    /// Converged when every point is within this many pixels of its desired position for a
+    /// second (default 0.5; 1.5 with `--cell franka-sim`, whose simulated joints under-execute
+    /// mm/s velocities and leave about a pixel at the end).
+    #[arg(long)]
+    tolerance_px: Option<f64>,
     /// Where to write the image-trajectory plot.
     #[arg(long, default_value = "servo-demo.svg")]
     svg: PathBuf,
@@ -60,6 +63,14 @@ struct Args {
     /// Print the built-in scenario (RON) and exit: a starting point for your own.
     #[arg(long)]
     print_scenario: bool,
+    /// The arm: `mock` (mock-robot) or `franka-sim` (franka-sim, a simulated FR3 behind
+    /// libfranka's own protocol on 127.0.0.1, driven by servod's Franka bridge; the camera is
+    /// then servod-vision; needs README's `.venv-franka`).
+    #[arg(long, default_value = "mock", value_parser = ["mock", "franka-sim"])]
+    cell: String,
+    /// Where to write the flange's path (`--cell franka-sim`).
+    #[arg(long, default_value = "servo-demo-flange.svg")]
+    flange_svg: PathBuf,
 }
 
 fn main() -> ExitCode {
@@ -76,7 +87,9 @@ fn main() -> ExitCode {
 }
 
 fn run(args: Args) -> anyhow::Result<ExitCode> {
-    let vision = args.tracker == "vision";
+    let franka = args.cell == "franka-sim";
+    let tolerance_px = args.tolerance_px.unwrap_or(if franka { 1.5 } else { 0.5 });
+    let vision = args.tracker == "vision" || franka;
     let board_file = args
         .board
         .clone()
@@ -105,14 +118,36 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             cell.extra[Role::Tracker as usize].extend(["--occlude".to_string(), o.clone()]);
         }
     }
+    let setup = franka.then(|| FrankaSetup::for_scenario(&scenario));
+    let mut sim = None;
+    if let Some(setup) = &setup {
+        cell.use_franka(setup)?;
+    }
     println!("servo-demo: {}", scenario.description);
     println!(
-        "  processes: mock-robot, {} ({} Hz camera), servod (1 kHz) on services {prefix}/*",
+        "  processes: {}, {} ({} Hz camera), servod (1 kHz) on services {prefix}/*",
+        if franka {
+            "franka-sim (127.0.0.1:1337), the Franka bridge"
+        } else {
+            "mock-robot"
+        },
         if vision { "servod-vision" } else { "mock-tracker" },
         scenario.frame_rate_hz
     );
     let mut monitor = Monitor::new(&cell.services, scenario.target.len())?;
-    cell.start(Role::Robot)?;
+    if franka {
+        sim = Some(FrankaSim::start(dir.path(), Duration::from_secs(60))?);
+        cell.start(Role::Robot)?;
+        let moved = wait_for_start(&mut monitor, &scenario, Duration::from_secs(60));
+        anyhow::ensure!(
+            moved,
+            "the Franka bridge did not reach its start pose; see {}",
+            cell.dir.display()
+        );
+        println!("  the FR3 is at its start configuration; the camera is at the scenario's initial pose");
+    } else {
+        cell.start(Role::Robot)?;
+    }
     cell.start(Role::Tracker)?;
     cell.start(Role::Servod)?;
 
@@ -120,14 +155,19 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let (mut within_since, mut converged_at) = (None::<Instant>, None::<(f64, u64)>);
     let mut last_print = Instant::now() - Duration::from_secs(1);
     let mut initial_error = None;
+    let mut path = Vec::new();
     let outcome = loop {
         std::thread::sleep(Duration::from_millis(10));
         monitor.poll();
+        if let (Some(p), Some(setup)) = (monitor.camera_pose(), &setup) {
+            let flange = p * setup.true_hand_eye.inverse();
+            path.push((t0.elapsed().as_secs_f64(), flange.translation.vector));
+        }
         let err_px = monitor.pixel_error(&scenario);
         initial_error = initial_error.or(err_px);
         let now = Instant::now();
         match err_px {
-            Some(e) if e < args.tolerance_px => {
+            Some(e) if e < tolerance_px => {
                 let since = *within_since.get_or_insert(now);
                 if converged_at.is_none() {
                     converged_at = Some((
@@ -180,7 +220,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     if let Some((t, frames)) = converged_at.filter(|_| outcome == "converged") {
         println!(
             "  converged (every point within {} px) at t = {t:.1} s, after {frames} camera frames",
-            args.tolerance_px
+            tolerance_px
         );
     }
     println!(
@@ -203,8 +243,43 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             s.rt_heap_allocations
         );
     }
+    let mut franka_errors = 0;
+    if franka {
+        drop(sim.take());
+        match BridgeSummary::load(&cell.bridge_stats(1)) {
+            Ok(b) => {
+                franka_errors = b.error_count();
+                println!(
+                    "  Franka bridge: {} cycles at 1 kHz, own work per cycle p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; {} late cycles",
+                    b.cycles, b.callback_us_p50, b.callback_us_p99, b.callback_us_max, b.late_cycles
+                );
+                println!(
+                    "  Franka errors (reflexes, communication): {franka_errors} {:?}; commands obeyed {}, refused {:?}",
+                    b.franka_errors, b.accepted, b.refused
+                );
+            }
+            Err(e) => {
+                franka_errors = u64::MAX;
+                println!("  Franka bridge: no summary ({e})");
+            }
+        }
+    }
     let clean = exits.iter().all(|e| e.is_some_and(|s| s.success()));
     println!("  processes stopped cleanly: {}", if clean { "yes" } else { "no" });
+    if franka && !path.is_empty() {
+        let axis = |k: usize| -> Vec<(f64, f64)> { path.iter().map(|(t, p)| (*t, p[k] * 1000.0)).collect() };
+        let svg = servod_clients::svg::time_series(
+            "servo-demo: the flange's position in the scenario's world (mm)",
+            "time (s)",
+            &[
+                ("x".to_string(), axis(0)),
+                ("y".to_string(), axis(1)),
+                ("z".to_string(), axis(2)),
+            ],
+        );
+        std::fs::write(&args.flange_svg, svg)?;
+        println!("  flange path: {}", args.flange_svg.display());
+    }
     let desired: Vec<(f64, f64)> = {
         let d = scenario.desired_pixels();
         (0..d.len).map(|i| (d.xy[i].x, d.xy[i].y)).collect()
@@ -222,9 +297,27 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         let kept = dir.keep();
         println!("  configuration and logs kept in {}", kept.display());
     }
-    Ok(if outcome == "converged" {
+    Ok(if outcome == "converged" && franka_errors == 0 {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(1)
     })
+}
+
+/// Waits until the robot reports the camera at the scenario's initial pose (the bridge has
+/// moved the arm to its start configuration and anchored the world there).
+fn wait_for_start(monitor: &mut Monitor, scenario: &Scenario, patience: Duration) -> bool {
+    let want = scenario.initial.pose();
+    let deadline = Instant::now() + patience;
+    while Instant::now() < deadline {
+        monitor.poll();
+        if let Some(p) = monitor.camera_pose() {
+            let d = want.inverse() * p;
+            if d.translation.vector.norm() < 2e-3 && d.rotation.angle() < 0.5f64.to_radians() {
+                return true;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
 }
