@@ -20,9 +20,8 @@ use servod_ipc::ports;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
-/// Every point within this of its desired position for a second. The simulated joints'
-/// Coulomb friction (Menagerie's values) leaves a stick-slip of about a pixel at the end.
-const TOLERANCE_PX: f64 = 1.5;
+/// Every point within this of its desired position for a second (as for the other cells).
+const TOLERANCE_PX: f64 = 0.5;
 
 struct Run {
     cell: Cell,
@@ -103,20 +102,22 @@ fn position(m: &mut Monitor) -> Vector3<f64> {
     m.camera_pose().expect("robot state").translation.vector
 }
 
-/// Speed of the measured camera over the next `window`, m/s.
-fn speed(m: &mut Monitor, window: Duration) -> f64 {
-    let a = position(m);
-    std::thread::sleep(window);
-    (position(m) - a).norm() / window.as_secs_f64()
-}
-
-/// Seconds from now until the measured camera is at rest (< 1 mm/s over 100 ms).
+/// Seconds from now until the measured camera came to rest: the start of the first 100 ms
+/// over which it moved less than 0.1 mm (1 mm/s), sampled every 10 ms.
 fn time_to_rest(m: &mut Monitor, limit: Duration) -> Option<f64> {
     let t0 = Instant::now();
+    let mut track: Vec<(f64, Vector3<f64>)> = Vec::new();
     while t0.elapsed() < limit {
-        if speed(m, Duration::from_millis(100)) < 1e-3 {
-            return Some(t0.elapsed().as_secs_f64() - 0.1);
+        track.push((t0.elapsed().as_secs_f64(), position(m)));
+        let now = track.last().unwrap().0;
+        // The window: from the last sample at least 100 ms old to now.
+        if let Some(i) = track.iter().rposition(|(t, _)| *t <= now - 0.1) {
+            let (ts, ps) = track[i];
+            if track[i..].iter().all(|(_, p)| (p - ps).norm() < 1e-4) {
+                return Some(ts);
+            }
         }
+        std::thread::sleep(Duration::from_millis(10));
     }
     None
 }
@@ -142,7 +143,7 @@ fn the_cell_converges_from_30_cm_and_40_degrees_three_runs_of_three() {
     for run_no in 1..=3 {
         let dir = tempfile::tempdir().unwrap();
         let mut run = franka_cell(dir.path(), &format!("converge-{run_no}"), true);
-        let t = converge(&mut run, Duration::from_secs(120));
+        let t = converge(&mut run, Duration::from_secs(60));
         let summary = bridge_summary(&mut run);
         let logs = format!("{}\n{}", run.cell.log(Role::Robot, 1), run.cell.log(Role::Servod, 1));
         assert!(t.is_some(), "run {run_no} did not converge\n{logs}");
@@ -169,13 +170,15 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let mut run = franka_cell(dir.path(), "kill", true);
-    // The bridge's stop from speed v: v / a plus the jerk ramps (a / j) at either end, with
-    // its defaults a = 0.5 m/s², j = 5 m/s³ (1 rad/s², 10 rad/s³ for the rotation).
-    let stop_bound = |v: f64, w: f64| (v / 0.5).max(w / 1.0) + 2.0 * 0.1;
+    // The bridge's stop from speed v with its follower still accelerating at up to a: bring
+    // the acceleration to zero (a / j, gaining a² / 2j of speed), ramp to −a (a / j), brake,
+    // ramp back (a / j): at most 2a/j + (v + a²/2j) / a. Its defaults: a = 0.5 m/s²,
+    // j = 5 m/s³; 1 rad/s², 10 rad/s³ for the rotation (the same a/j of 0.1 s).
+    let stop_bound = |v: f64, w: f64| 0.2 + (v / 0.5 + 0.05).max(w / 1.0 + 0.05);
     for (role, before_robot_sees_it) in [(Role::Servod, 0.05), (Role::Tracker, 0.15 + 0.2)] {
-        // Mid-motion: wait until the camera moves at 20 mm/s or more.
+        // Mid-motion: wait until the bridge drives the camera at 50 mm/s or more.
         assert!(
-            until(&mut run.monitor, Duration::from_secs(30), |m| m.speed() > 0.02),
+            until(&mut run.monitor, Duration::from_secs(30), |m| m.speed() > 0.05),
             "{role:?}: the arm never moved"
         );
         // What the bridge is sending (its RobotState carries its own output).
@@ -186,9 +189,9 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
         );
         run.cell.signal(role, libc::SIGKILL);
         let rest = time_to_rest(&mut run.monitor, Duration::from_secs(10));
-        // + 0.5 s: franka-sim's joint servo settles after its command (measured 0.4-0.5 s
-        // from a few cm/s), and the 100 ms rest window.
-        let bound = before_robot_sees_it + stop_bound(v, w) + 0.5;
+        // + 0.3 s: the 100 ms rest window and franka-sim's joint servo settling after the
+        // last command.
+        let bound = before_robot_sees_it + stop_bound(v, w) + 0.3;
         assert!(
             rest.is_some_and(|t| t <= bound),
             "{role:?} killed at {v:.3} m/s: at rest after {rest:?} s, bound {bound:.2} s"
@@ -207,7 +210,7 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
             );
         }
     }
-    let t = converge(&mut run, Duration::from_secs(120));
+    let t = converge(&mut run, Duration::from_secs(60));
     let summary = bridge_summary(&mut run);
     assert!(
         t.is_some(),

@@ -4,11 +4,13 @@ carries (franka_sim/models/fr3.urdf), so the simulator runs offline ($FR3_MJCF).
 Where the numbers come from:
 - kinematics, link masses, centres of mass, inertia tensors, joint ranges and effort limits:
   the URDF (Franka's franka_description for the FR3), taken as written;
-- joint damping, armature (rotor inertia) and Coulomb friction: MuJoCo Menagerie's
-  `franka_fr3/fr3.xml` (joints 1-4: damping 0.21, armature 0.195, friction 1.137 N m;
-  joints 5-7: armature 0.074, friction 0.763 / 0.44 / 0.248 N m, same damping). Without them
-  the arm under franka-sim's torque servo is lightly damped and its joint accelerations ring
-  (seen: joint 7 at 57 rad/s with a bare URDF model);
+- joint damping and Coulomb friction: the URDF's <dynamics> (0.003 N m s/rad, 0.2 N m on
+  every joint), as in MuJoCo Menagerie's `franka_fr3_v2`, the model franka-sim is tuned for;
+- armature (rotor inertia) 0.195 kg m² on every joint: Menagerie's `franka_fr3_v2`. It
+  matters: franka-sim's Cartesian velocity servo is a pure velocity gain (200 N m s/rad on
+  the wrist) applied once per 1 ms step, stable only while gain · dt / inertia < 2. With the
+  older `franka_fr3` model's 0.074 on joints 5-7 it is 2.7: the wrist chattered and
+  executed 12 % of a 10 mrad/s rotation (measured), which left servoing a pixel short.
 - geometry: no collision or visual meshes; one capsule per link for looks only, with
   contacts off (contype = conaffinity = 0). franka-sim's self-collision reflex therefore
   never fires on this model: it reads `<prefix>linkN_collision` geoms, which it has none of.
@@ -22,16 +24,8 @@ import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-# Menagerie franka_fr3 (Apache-2.0) joint dynamics: (damping, armature, frictionloss).
-JOINT_DYNAMICS = {
-    1: (0.21, 0.195, 1.137),
-    2: (0.21, 0.195, 1.137),
-    3: (0.21, 0.195, 1.137),
-    4: (0.21, 0.195, 1.137),
-    5: (0.21, 0.074, 0.763),
-    6: (0.21, 0.074, 0.44),
-    7: (0.21, 0.074, 0.248),
-}
+# Menagerie franka_fr3_v2 (Apache-2.0): the armature of every joint, kg m².
+ARMATURE = 0.195
 PREFIX = "fr3_"
 
 
@@ -139,7 +133,10 @@ def build(urdf_path):
         )
         add_inertial(body, link)
         limit = joint.find("limit").attrib
-        damping, armature, friction = JOINT_DYNAMICS[index]
+        dynamics = joint.find("dynamics")
+        if dynamics is None:
+            raise ValueError(f"URDF joint{index} has no <dynamics> (damping, friction)")
+        damping, friction = dynamics.get("damping"), dynamics.get("friction")
         ET.SubElement(
             body,
             "joint",
@@ -148,9 +145,9 @@ def build(urdf_path):
             axis=fmt(numbers(joint.find("axis").get("xyz"))),
             range=f"{limit['lower']} {limit['upper']}",
             actuatorfrcrange=f"-{limit['effort']} {limit['effort']}",
-            damping=str(damping),
-            armature=str(armature),
-            frictionloss=str(friction),
+            damping=damping,
+            armature=str(ARMATURE),
+            frictionloss=friction,
         )
         parent = body
     # The flange (the URDF's fixed joint8, 0.107 m along link7's z), kept as a body so a

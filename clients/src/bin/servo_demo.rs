@@ -31,11 +31,9 @@ struct Args {
     /// Give up after this many seconds.
     #[arg(long, default_value_t = 60.0)]
     timeout_s: f64,
-    /// Converged when every point is within this many pixels of its desired position for a
-    /// second (default 0.5; 1.5 with `--cell franka-sim`, whose simulated joints under-execute
-    /// mm/s velocities and leave about a pixel at the end).
-    #[arg(long)]
-    tolerance_px: Option<f64>,
+    /// Converged when every point is within this many pixels of its desired position for a second.
+    #[arg(long, default_value_t = 0.5)]
+    tolerance_px: f64,
     /// Where to write the image-trajectory plot.
     #[arg(long, default_value = "servo-demo.svg")]
     svg: PathBuf,
@@ -88,7 +86,7 @@ fn main() -> ExitCode {
 
 fn run(args: Args) -> anyhow::Result<ExitCode> {
     let franka = args.cell == "franka-sim";
-    let tolerance_px = args.tolerance_px.unwrap_or(if franka { 1.5 } else { 0.5 });
+    let tolerance_px = args.tolerance_px;
     let vision = args.tracker == "vision" || franka;
     let board_file = args
         .board
