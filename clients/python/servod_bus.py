@@ -25,3 +25,19 @@ def latest_value_service(node, name, payload, patience_s=5.0):
             if time.monotonic() > deadline:
                 raise
             time.sleep(0.02)
+
+
+def frame_notifier(node, frames, patience_s=5.0):
+    """A notifier on the event `<frames>/arrived` that servod (with `run.trigger: Frame`)
+    waits on: notify it right after publishing a frame."""
+    import iceoryx2 as iox2
+
+    deadline = time.monotonic() + patience_s
+    while True:
+        try:
+            service = node.service_builder(iox2.ServiceName.new(frames + "/arrived")).event().open_or_create()
+            return service.notifier_builder().create()
+        except Exception:  # another process may be creating it
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.02)

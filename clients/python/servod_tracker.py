@@ -15,7 +15,7 @@ import time
 
 import iceoryx2 as iox2
 
-from servod_bus import latest_value_service
+from servod_bus import frame_notifier, latest_value_service
 from servod_messages import FeatureFrame, VelocityCommand, STATUS_NAMES
 
 FX, FY, CX, CY = 800.0, 800.0, 320.0, 240.0
@@ -96,6 +96,7 @@ def run(args):
     iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
     node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
     frames = service(node, args.frames, FeatureFrame).publisher_builder().create()
+    arrived = frame_notifier(node, args.frames)
     commands = service(node, args.commands, VelocityCommand).subscriber_builder().buffer_size(1).create()
     cam = facing(0.65, roll_deg=20.0, offset=(0.03, -0.02))
     initial = pixel_error(cam)
@@ -132,6 +133,7 @@ def run(args):
         sample = frames.loan_uninit()
         sample = sample.write_payload(f)
         sample.send()
+        arrived.notify()
         time.sleep(max(0.0, period - (time.monotonic() - now)))
     summary = {
         "frames_published": seq,

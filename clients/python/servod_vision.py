@@ -23,7 +23,7 @@ import time
 import cv2
 import numpy as np
 
-from servod_bus import latest_value_service
+from servod_bus import frame_notifier, latest_value_service
 from vision_board import Board, BoardError
 from vision_detect import Detector
 from vision_sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
@@ -252,6 +252,7 @@ def cmd_run(args):
     source = open_source(args.source, board, args, node)
     det = Detector(board)
     publisher = latest_value_service(node, frames_service, FeatureFrame).publisher_builder().create()
+    arrived = frame_notifier(node, frames_service)
     stop = []
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(1))
@@ -274,6 +275,7 @@ def cmd_run(args):
                 f.points[i][0], f.points[i][1] = float(pts[i, 0]), float(pts[i, 1])
         f.publish_stamp_ns = now_ns()
         publisher.loan_uninit().write_payload(f).send()
+        arrived.notify()
         tags_seen += bin(mask).count("1") // 4
         frames_since += 1
         if time.monotonic() - last_print >= 1.0 and not args.quiet:

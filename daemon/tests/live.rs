@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-use servod::config::{ConfigFile, GainSection, ServicesSection};
+use servod::config::{ConfigFile, GainSection, ServicesSection, Trigger};
 use servod_testkit::Guard;
 
 /// deploy/servod.ron as a typed file the tests change.
@@ -31,6 +31,10 @@ struct Cell {
 
 impl Cell {
     fn new(rate_hz: f64) -> Self {
+        Self::with(rate_hz, Trigger::Timer)
+    }
+
+    fn with(rate_hz: f64, trigger: Trigger) -> Self {
         let n = COUNTER.fetch_add(1, Ordering::SeqCst);
         let prefix = format!("servod-test/{}/{n}", std::process::id());
         let cell = Cell {
@@ -41,6 +45,10 @@ impl Cell {
         };
         let mut cfg = example();
         cfg.run.rate_hz = rate_hz;
+        cfg.run.trigger = trigger;
+        // At 10 Hz one period is 100 ms: commands must stay valid for two.
+        cfg.run.command_validity_ms = cfg.run.command_validity_ms.max(2000.0 / rate_hz);
+        cfg.safety.frame_timeout_ms = cfg.safety.frame_timeout_ms.max(3000.0 / rate_hz);
         cfg.services = ServicesSection {
             frames: cell.frames.clone(),
             commands: cell.commands.clone(),
@@ -365,8 +373,15 @@ fn a_bad_config_is_refused_before_anything_starts() {
 
 #[test]
 fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
-    let cell = Cell::new(2000.0);
+    for trigger in [Trigger::Timer, Trigger::Frame] {
+        no_heap_allocation_over_twelve_thousand_cycles(trigger);
+    }
+}
+
+fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger) {
+    let cell = Cell::with(2000.0, trigger);
     let mut peer = Peer::new(&cell);
+    let arrived = servod_ipc::ports::frame_notifier(&peer.node, &cell.frames, Duration::from_secs(5)).unwrap();
     let status = service::<Status>(&peer.node, &cell.status)
         .subscriber_builder()
         .buffer_size(1)
@@ -385,6 +400,7 @@ fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
         } else {
             peer.publish(25.0 * phase, 10.0 * phase);
         }
+        let _ = arrived.notify();
         while let Ok(Some(s)) = status.receive() {
             last = Some(*s);
         }
@@ -397,7 +413,7 @@ fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
     assert!(st.success(), "{err}");
     let s = last.expect("status arrives");
     eprintln!(
-        "{} cycles, {} frames used, {} rejected as invalid; loop-thread allocations: heap {}, pool {}",
+        "{trigger:?}: {} cycles, {} frames used, {} rejected as invalid; loop-thread allocations: heap {}, pool {}",
         s.cycles,
         s.frames_used,
         s.status_counts[status_code::INVALID_FRAME as usize],
@@ -407,13 +423,22 @@ fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
     assert!(s.cycles >= 12_000, "only {} cycles", s.cycles);
     assert!(s.rt_flags & (1 << 3) != 0, "allocation accounting not active");
     assert!(s.frames_used > 1000 && s.status_counts[status_code::INVALID_FRAME as usize] > 0);
-    assert_eq!(s.rt_heap_allocations, 0, "the loop allocated from the heap");
-    // iceoryx2's one Arc per loan, served by the pool.
-    assert!(
-        s.rt_pool_allocations >= s.cycles - 10 && s.rt_pool_allocations <= s.cycles + 10,
-        "{}",
-        s.rt_pool_allocations
+    assert_eq!(
+        s.rt_heap_allocations, 0,
+        "{trigger:?}: the loop allocated from the heap"
     );
+    // iceoryx2's one Arc per loan, served by the pool: one per tick, and with the frame
+    // trigger one more per frame answered at once.
+    let extra = if trigger == Trigger::Frame { s.frames_seen } else { 0 };
+    assert!(
+        s.rt_pool_allocations >= s.cycles - 10 && s.rt_pool_allocations <= s.cycles + extra + 10,
+        "{trigger:?}: {} pool allocations for {} cycles",
+        s.rt_pool_allocations,
+        s.cycles
+    );
+    if trigger == Trigger::Frame {
+        assert!(s.rt_pool_allocations > s.cycles + 1000, "no frame was answered at once");
+    }
 }
 
 #[test]
@@ -465,4 +490,86 @@ fn sighup_reloads_gains_refuses_a_bad_file_and_sigusr1_prints_a_summary() {
         2,
         "one on SIGUSR1, one at exit:\n{err}"
     );
+}
+
+/// For each frame (published every `gap`, announced on the frame event when `notify`), how
+/// long after its publication the first command answering it was sent, by servod's stamp.
+fn answer_delays(cell: &Cell, frames: usize, gap: Duration, notify: bool) -> Vec<Duration> {
+    let mut peer = Peer::new(cell);
+    let arrived = servod_ipc::ports::frame_notifier(&peer.node, &cell.frames, Duration::from_secs(5)).unwrap();
+    let servod = cell.start_servod();
+    // servod is up once it answers.
+    peer.wait_for(Duration::from_secs(10), |p| p.publish(5.0, 0.0), |c| c.frame_seq > 0)
+        .expect("servod answers");
+    let mut delays = Vec::new();
+    for k in 0..frames {
+        // Off any phase relation with servod's ticks.
+        std::thread::sleep(gap + Duration::from_micros(7_919 * (k as u64 % 11)));
+        peer.publish(5.0 + 0.01 * k as f64, 0.0);
+        let (seq, published) = (peer.seq, now_ns());
+        if notify {
+            arrived.notify().unwrap();
+        }
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(1) {
+            if let Some(c) = peer.latest() {
+                if c.frame_seq == seq {
+                    delays.push(Duration::from_nanos(c.stamp_ns.saturating_sub(published)));
+                    break;
+                }
+            }
+            std::thread::sleep(Duration::from_micros(200));
+        }
+    }
+    let (status, err) = stop(servod, libc::SIGTERM);
+    assert!(status.success(), "{err}");
+    assert_eq!(delays.len(), frames, "some frames were never answered");
+    delays.sort();
+    delays
+}
+
+#[test]
+fn with_the_frame_trigger_a_frame_is_answered_at_once_not_at_the_next_tick() {
+    // At 10 Hz a tick comes every 100 ms: on the timer a frame waits 50 ms on average.
+    let timer = answer_delays(&Cell::with(10.0, Trigger::Timer), 30, Duration::from_millis(20), true);
+    let frame = answer_delays(&Cell::with(10.0, Trigger::Frame), 30, Duration::from_millis(20), true);
+    eprintln!("answer delay medians: timer {:?}, frame {:?}", timer[15], frame[15]);
+    // Uniform over a 100 ms period, 30 frames: the median below 10 ms has a chance of ~1e-5.
+    assert!(timer[15] > Duration::from_millis(10), "timer: {timer:?}");
+    // The frame trigger: 27 of 30 answered within 10 ms (one process wake-up, not a period).
+    assert!(frame[26] < Duration::from_millis(10), "frame: {frame:?}");
+}
+
+#[test]
+fn with_the_frame_trigger_and_no_frames_the_watchdog_still_ramps_to_a_stale_zero() {
+    let cell = Cell::with(1000.0, Trigger::Frame);
+    let mut peer = Peer::new(&cell);
+    let arrived = servod_ipc::ports::frame_notifier(&peer.node, &cell.frames, Duration::from_secs(5)).unwrap();
+    let servod = cell.start_servod();
+    peer.wait_for(
+        Duration::from_secs(10),
+        |p| {
+            p.publish(30.0, -15.0);
+            let _ = arrived.notify();
+        },
+        |c| c.status != status_code::STALE && c.screw.iter().any(|v| *v != 0.0),
+    )
+    .expect("servod moves on frames");
+    // A notifier that announces nothing new: servod must not take it for a frame.
+    let (c, after) = peer
+        .wait_for(
+            Duration::from_secs(5),
+            |_| {
+                let _ = arrived.notify();
+            },
+            |c| c.status == status_code::STALE && c.screw == [0.0; 6],
+        )
+        .expect("stale zero without frames");
+    let (status, err) = stop(servod, libc::SIGTERM);
+    assert!(status.success(), "{err}");
+    assert!(
+        after >= Duration::from_millis(290) && after <= Duration::from_millis(401),
+        "{after:?}"
+    );
+    assert_eq!(c.status, status_code::STALE);
 }

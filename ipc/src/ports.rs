@@ -167,3 +167,39 @@ pub fn publisher_count<T: std::fmt::Debug + ZeroCopySend + 'static>(service: &Se
 pub fn subscriber_count<T: std::fmt::Debug + ZeroCopySend + 'static>(service: &Service<T>) -> usize {
     service.dynamic_config().number_of_subscribers()
 }
+
+/// An event service (wake-ups without payload).
+pub type EventService = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+/// The event a tracker notifies right after publishing a frame on `frames`, so that a
+/// servod with `run.trigger: Frame` computes at once instead of at its next tick.
+pub fn frame_event_name(frames: &str) -> String {
+    format!("{frames}/arrived")
+}
+
+/// Opens or creates the event service `name`, retrying for up to `patience`. Notifiers
+/// cannot send data: the worst a stranger's notifier can do is wake servod, which then
+/// finds no new frame and goes back to waiting.
+pub fn event_service(node: &Node<ipc::Service>, name: &str, patience: Duration) -> Result<EventService, IpcError> {
+    let service_name = ServiceName::new(name).map_err(|e| err(format!("service name {name:?}"), e))?;
+    let start = Instant::now();
+    loop {
+        match node.service_builder(&service_name).event().open_or_create() {
+            Ok(s) => return Ok(s),
+            Err(_) if start.elapsed() < patience => std::thread::sleep(Duration::from_millis(20)),
+            Err(e) => return Err(err(format!("opening event service {name:?}"), e)),
+        }
+    }
+}
+
+/// A frame publisher's notifier on the frame event of `frames` (see [`frame_event_name`]).
+pub fn frame_notifier(
+    node: &Node<ipc::Service>,
+    frames: &str,
+    patience: Duration,
+) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>, IpcError> {
+    event_service(node, &frame_event_name(frames), patience)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| err("creating a notifier", e))
+}

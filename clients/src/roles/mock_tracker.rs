@@ -91,6 +91,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         &args.frames,
         patience,
     )?)?;
+    // Announces each frame, for a servod with `run.trigger: Frame`.
+    let arrived = ports::frame_notifier(&node, &args.frames, patience)?;
     let end = args.duration_s.map(|d| now_ns() + (d * 1e9) as u64);
     let running = || !stop.load(Ordering::Relaxed) && end.is_none_or(|e| now_ns() < e);
 
@@ -116,6 +118,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             w.capture_stamp_ns = now_ns();
             w.publish_stamp_ns = w.capture_stamp_ns;
             frames.send_copy(w)?;
+            let _ = arrived.notify();
         }
         eprintln!("mock-tracker: played {} frames from {}", rows.len(), csv.display());
         return Ok(());
@@ -170,6 +173,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let mut w = pending.pop_front().expect("front exists");
             w.publish_stamp_ns = now_ns();
             frames.send_copy(w)?;
+            let _ = arrived.notify();
         }
     }
     eprintln!("mock-tracker: published {seq} frames ({corrupted} corrupted on purpose)");

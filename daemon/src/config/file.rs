@@ -238,6 +238,19 @@ pub struct RunSection {
     pub command_validity_ms: f64,
     #[serde(default = "default_report")]
     pub report_interval_ms: f64,
+    #[serde(default)]
+    pub trigger: Trigger,
+}
+
+/// What starts a control cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Trigger {
+    /// Every period, on absolute deadlines; a frame waits for the next tick (up to a period).
+    #[default]
+    Timer,
+    /// As soon as a tracker announces a frame (the event `<frames>/arrived`), and still
+    /// every period for the watchdog and the held screw.
+    Frame,
 }
 
 fn default_validity() -> f64 {
@@ -263,6 +276,7 @@ impl Default for RunSection {
             lock_memory: true,
             command_validity_ms: default_validity(),
             report_interval_ms: default_report(),
+            trigger: Trigger::Timer,
         }
     }
 }

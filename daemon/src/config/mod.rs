@@ -42,6 +42,8 @@ pub struct RunConfig {
     pub command_validity_ns: u64,
     /// How often the loop hands its histograms to the reporter, ns.
     pub report_interval_ns: u64,
+    /// What starts a cycle.
+    pub trigger: Trigger,
 }
 
 /// iceoryx2 service names.
@@ -422,6 +424,7 @@ pub fn parse(text: &str, path: &Path) -> Result<Config, ConfigError> {
             "ms",
             "the reporter pings systemd's watchdog at this interval: a quarter of servod.service's WatchdogSec=2s at most",
         )?),
+        trigger: r.trigger,
     };
     if run.command_validity_ns < run.period_ns {
         return Err(c.fail(

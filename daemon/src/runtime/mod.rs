@@ -20,11 +20,11 @@ use iceoryx2::prelude::*;
 use ipc_types::{histogram, FeatureFrame, VelocityCommand};
 
 use crate::alloc;
-use crate::config::{self, Config, ConfigError};
+use crate::config::{self, Config, ConfigError, Trigger};
 use crate::frame::Frame;
 use crate::pipeline::Pipeline;
 use metrics::{Exchange, Interval, Snapshot};
-use rt::{now_ns, sleep_until, RtState};
+use rt::{now_ns, sleep_until, wait_readable_until, RtState};
 use servod_ipc::ports;
 
 /// Why `servod run` could not start.
@@ -167,11 +167,35 @@ fn control_loop(
     let rt = real_time_setup(cfg);
     shared.rt_flags.store(rt.flags(), Ordering::Relaxed);
 
-    let mut pipeline = Pipeline::new(cfg);
-    let mut frame = Frame::default();
+    let mut cycle = Cycle {
+        frames: &frames,
+        commands: &commands,
+        cfg,
+        pipeline: Pipeline::new(cfg),
+        frame: Frame::default(),
+        seq: 0,
+    };
+    // `run.trigger: Frame`: the event trackers notify after publishing a frame.
+    let frame_event = match cfg.run.trigger {
+        Trigger::Timer => None,
+        Trigger::Frame => {
+            let listener = ports::event_service(&node, &ports::frame_event_name(&cfg.services.frames), patience)?
+                .listener_builder()
+                .create()
+                .map_err(|e| ports::IpcError::Iceoryx {
+                    what: "creating the frame-event listener".into(),
+                    detail: format!("{e:?}"),
+                })?;
+            // Waited on with ppoll: the listener's own timed wait ends up to a jiffy (4 ms
+            // measured) late, too coarse for the 1 kHz deadline.
+            // SAFETY: the descriptor stays open as long as the listener, which outlives the loop.
+            let fd = unsafe { listener.file_descriptor().native_handle() };
+            Some((listener, fd))
+        }
+    };
     let period = cfg.run.period_ns;
     let hand_off_every = (cfg.run.report_interval_ns / period).max(1);
-    let (mut cycles, mut overruns, mut missed, mut seq) = (0u64, 0u64, 0u64, 0u64);
+    let (mut cycles, mut overruns, mut missed) = (0u64, 0u64, 0u64);
     let start = now_ns();
     let end = duration.map(|d| start + d.as_nanos() as u64);
     let mut next = start + period;
@@ -180,6 +204,18 @@ fn control_loop(
     alloc::set_real_time_thread(true);
 
     loop {
+        // 0. Frame-triggered: until the deadline, answer each announced frame at once.
+        if let Some((listener, fd)) = &frame_event {
+            while wait_readable_until(*fd, next.saturating_sub(FRAME_WAIT_MARGIN_NS)) {
+                let mut woke = false;
+                let _ = listener.try_wait(|_| woke = true);
+                // A wake-up without a new frame (a stranger's notifier) sends nothing.
+                if let Some(published) = woke.then(|| cycle.drain()).flatten() {
+                    cycle.compute_and_send(now_ns(), Some(published), &mut interval);
+                }
+            }
+        }
+
         // 1. Sleep to the absolute deadline; measure the wake-up latency; skip missed slots.
         sleep_until(next);
         let wake = now_ns();
@@ -200,27 +236,9 @@ fn control_loop(
             next += skipped * period;
         }
 
-        // 2. Drain the frames, keep the newest (copied out of shared memory).
-        let mut fresh = false;
-        let mut published_ns = 0;
-        while let Ok(Some(sample)) = frames.receive() {
-            wire::frame_from_wire(&sample, &mut frame);
-            published_ns = sample.publish_stamp_ns;
-            fresh = true;
-        }
-
-        // 3–4. Law and safety (the same code as `servod replay`).
-        let cmd = pipeline.tick(wake, fresh.then_some(&frame));
-
-        // 5. Send; record compute time and frame age.
-        seq += 1;
-        send(&commands, &cmd, cfg.hand_eye.as_ref(), seq, cfg.run.command_validity_ns);
-        let sent = now_ns();
-        interval.record(histogram::COMPUTE, sent - wake);
-        if fresh {
-            interval.record(histogram::FRAME_AGE, sent.saturating_sub(frame.stamp_ns));
-            interval.record(histogram::PUBLISH_TO_SEND, sent.saturating_sub(published_ns));
-        }
+        // 2–5. Frames, law, safety, send (the watchdog runs on every tick).
+        let fresh = cycle.drain();
+        let cmd = cycle.compute_and_send(wake, fresh, &mut interval);
         cycles += 1;
         interval.cycles += 1;
         interval.span_ns.1 = wake;
@@ -229,7 +247,7 @@ fn control_loop(
         if !shared.reload.load(Ordering::Relaxed).is_null() {
             if let Some(new) = Shared::take_ptr(&shared.reload) {
                 // The screw's frame is the robot's contract: a new hand-eye needs a restart.
-                let ok = new.hand_eye == cfg.hand_eye && pipeline.reload(&new);
+                let ok = new.hand_eye == cfg.hand_eye && cycle.pipeline.reload(&new);
                 shared
                     .reload_result
                     .store(if ok { RELOAD_ACCEPTED } else { RELOAD_REFUSED }, Ordering::Release);
@@ -240,13 +258,13 @@ fn control_loop(
         // 6. Every interval, hand the histograms and counters to the reporter.
         if cycles % hand_off_every == 0 {
             interval.snapshot = Some(snapshot(
-                &pipeline,
+                &cycle.pipeline,
                 (&frames_service, &commands_service),
                 &cmd,
                 cycles,
                 overruns,
                 missed,
-                sent,
+                now_ns(),
             ));
             shared.exchange.hand_off(&mut interval);
         }
@@ -259,17 +277,17 @@ fn control_loop(
     alloc::set_real_time_thread(false);
 
     // Shutdown: one zero screw with status `stopped`, then the last statistics.
-    let stop = pipeline.stop();
-    seq += 1;
+    let stop = cycle.pipeline.stop();
+    cycle.seq += 1;
     send(
         &commands,
         &stop,
         cfg.hand_eye.as_ref(),
-        seq,
+        cycle.seq,
         cfg.run.command_validity_ns,
     );
     interval.snapshot = Some(snapshot(
-        &pipeline,
+        &cycle.pipeline,
         (&frames_service, &commands_service),
         &stop,
         cycles,
@@ -282,6 +300,64 @@ fn control_loop(
         std::thread::sleep(Duration::from_millis(2));
     }
     Ok(())
+}
+
+/// With `run.trigger: Frame`, the loop stops waiting for frames this long before each
+/// deadline and sleeps to the deadline with clock_nanosleep, whose wake-up is the more
+/// precise (measured with servo-bench: ppoll's timeout woke 30 µs later at the median).
+const FRAME_WAIT_MARGIN_NS: u64 = 50_000;
+
+/// Steps 2–5 of a cycle: the loop's ports, pipeline and frame buffer.
+struct Cycle<'a> {
+    frames: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, FeatureFrame, ()>,
+    commands: &'a iceoryx2::port::publisher::Publisher<ipc::Service, VelocityCommand, ()>,
+    cfg: &'a Config,
+    pipeline: Pipeline,
+    frame: Frame,
+    seq: u64,
+}
+
+impl Cycle<'_> {
+    /// Step 2: drains the frames into the buffer, keeping the newest; its publish stamp if
+    /// a new frame came.
+    #[inline]
+    fn drain(&mut self) -> Option<u64> {
+        let mut published = None;
+        while let Ok(Some(sample)) = self.frames.receive() {
+            wire::frame_from_wire(&sample, &mut self.frame);
+            published = Some(sample.publish_stamp_ns);
+        }
+        published
+    }
+
+    /// Steps 3–5 at `now`: the law and the safety (the same code as `servod replay`), the
+    /// command sent, compute time and frame age recorded. `published`: the new frame's
+    /// publish stamp, if one came.
+    #[inline]
+    fn compute_and_send(
+        &mut self,
+        now: u64,
+        published: Option<u64>,
+        interval: &mut Interval,
+    ) -> crate::pipeline::Command {
+        let cmd = self.pipeline.tick(now, published.is_some().then_some(&self.frame));
+        self.seq += 1;
+        let cfg = self.cfg;
+        send(
+            self.commands,
+            &cmd,
+            cfg.hand_eye.as_ref(),
+            self.seq,
+            cfg.run.command_validity_ns,
+        );
+        let sent = now_ns();
+        interval.record(histogram::COMPUTE, sent - now);
+        if let Some(p) = published {
+            interval.record(histogram::FRAME_AGE, sent.saturating_sub(self.frame.stamp_ns));
+            interval.record(histogram::PUBLISH_TO_SEND, sent.saturating_sub(p));
+        }
+        cmd
+    }
 }
 
 #[inline]
@@ -341,6 +417,9 @@ fn real_time_setup(cfg: &Config) -> RtState {
         }
     }
     rt::prefault_stack(512 * 1024);
+    if let Err(e) = rt::no_timer_slack() {
+        eprintln!("servod: warning: timer slack unchanged ({e}); wake-ups may be up to 50 µs late");
+    }
     if let Some(cpu) = cfg.run.cpu {
         match rt::pin_to(cpu) {
             Ok(()) => rt.pinned = true,

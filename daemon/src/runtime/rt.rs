@@ -1,7 +1,7 @@
 //! Real-time plumbing: the process set-up done
 //! once before the first cycle (memory locking, stack prefault, CPU pinning, SCHED_FIFO).
 
-pub use servod_ipc::clock::{now_ns, sleep_until};
+pub use servod_ipc::clock::{now_ns, sleep_until, wait_readable_until};
 
 /// What the real-time set-up achieved; each failure is a warning, not an error.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -58,6 +58,18 @@ pub fn pin_to(cpu: usize) -> Result<(), String> {
 }
 
 /// Switches the calling thread to SCHED_FIFO at `priority`.
+/// Timer slack of the calling thread to 1 ns. A SCHED_OTHER thread's timers may fire up to
+/// 50 µs late by default (the kernel groups wake-ups); SCHED_FIFO threads have none.
+pub fn no_timer_slack() -> Result<(), std::io::Error> {
+    // SAFETY: plain prctl with integer arguments.
+    if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong, 0, 0, 0) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// SCHED_FIFO at `priority` for the calling thread.
 pub fn set_fifo(priority: i32) -> Result<(), std::io::Error> {
     let param = libc::sched_param {
         sched_priority: priority,
