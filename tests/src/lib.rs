@@ -2,6 +2,7 @@
 //! random camera from a desired and a current pose, with the exact quantities the paper's
 //! reconstruction should recover.
 
+pub mod baselines;
 pub mod paper;
 
 use nalgebra::{Isometry3, Matrix3, Point3, Vector2, Vector3};
@@ -135,31 +136,101 @@ pub fn random_scene_with_relief(seed: u64, n: usize, relief: f64) -> Scene {
         if !(cam.all_visible(&desired_pose, &world) && cam.all_visible(&current_pose, &world)) {
             continue;
         }
-        let rel = current_pose.inverse() * desired_pose;
-        let r = rel.rotation.to_rotation_matrix().into_inner();
-        let t = rel.translation.vector;
-        let mut n_star = desired_pose.rotation.inverse() * Vector3::z();
-        let x0 = desired_pose.inverse_transform_point(&world[0]).coords;
-        let mut d_star = n_star.dot(&x0);
-        if d_star < 0.0 {
-            n_star = -n_star;
-            d_star = -d_star;
+        if let Some(scene) = scene_from(intrinsics, world, desired_pose, current_pose) {
+            return scene;
         }
-        let mut c = cam.clone();
-        let desired_px = c.render(&desired_pose, &world);
-        let current_px = c.render(&current_pose, &world);
-        return Scene {
-            intrinsics,
-            world,
-            desired_pose,
-            current_pose,
-            desired_px,
-            current_px,
-            r,
-            t_over_d: t / d_star,
-            n_star,
-            d_star,
+    }
+}
+
+/// The scene of a planar target (points 0, 1, 2 on π) seen from two poses, with its true
+/// R, t/d*, n*, d* and exact pixels; `None` when a point is out of either view.
+pub fn scene_from(
+    intrinsics: Intrinsics,
+    world: Vec<Point3<f64>>,
+    desired_pose: Isometry3<f64>,
+    current_pose: Isometry3<f64>,
+) -> Option<Scene> {
+    let cam = Camera::new(intrinsics, SIZE, Imperfections::NONE, 0);
+    if !(cam.all_visible(&desired_pose, &world) && cam.all_visible(&current_pose, &world)) {
+        return None;
+    }
+    let rel = current_pose.inverse() * desired_pose;
+    let r = rel.rotation.to_rotation_matrix().into_inner();
+    let t = rel.translation.vector;
+    // π through points 0, 1, 2 (world z = 0 for the planar families).
+    let (a, b, c) = (world[0], world[1], world[2]);
+    let mut n_world = (b - a).cross(&(c - a)).normalize();
+    if !n_world.iter().all(|v| v.is_finite()) {
+        n_world = Vector3::z();
+    }
+    let mut n_star = desired_pose.rotation.inverse() * n_world;
+    let x0 = desired_pose.inverse_transform_point(&world[0]).coords;
+    let mut d_star = n_star.dot(&x0);
+    if d_star < 0.0 {
+        n_star = -n_star;
+        d_star = -d_star;
+    }
+    let mut cam = cam;
+    let desired_px = cam.render(&desired_pose, &world);
+    let current_px = cam.render(&current_pose, &world);
+    Some(Scene {
+        intrinsics,
+        world,
+        desired_pose,
+        current_pose,
+        desired_px,
+        current_px,
+        r,
+        t_over_d: t / d_star,
+        n_star,
+        d_star,
+    })
+}
+
+/// The issue-15 family of planar scenes: focal 500–1000 px, square pixels, the plane
+/// tilted up to 30° from the desired optical axis, `n` points on a ring of 10–25 % of d*
+/// around the optical axis, the current pose the desired one moved by ~25° rms of rotation
+/// and ~0.1 d* rms of translation.
+pub fn ring_scene(seed: u64, n: usize) -> Scene {
+    use rand_distr::{Distribution, Normal};
+    let mut rng = StdRng::seed_from_u64(seed);
+    loop {
+        let f = rng.random_range(500.0..1000.0);
+        let intrinsics = Intrinsics {
+            fx: f,
+            fy: f,
+            skew: 0.0,
+            cx: 320.0,
+            cy: 240.0,
         };
+        let d_star = rng.random_range(0.4..0.8);
+        let radius = d_star * rng.random_range(0.10..0.25);
+        let phase = rng.random_range(0.0..std::f64::consts::TAU);
+        let world: Vec<Point3<f64>> = (0..n)
+            .map(|k| {
+                let a = phase + std::f64::consts::TAU * k as f64 / n as f64 + rng.random_range(-0.2..0.2);
+                Point3::new(radius * a.cos(), radius * a.sin(), 0.0)
+            })
+            .collect();
+        let tilt = rng.random_range(0.0..30f64.to_radians());
+        let az = rng.random_range(0.0..std::f64::consts::TAU);
+        let dist = d_star / tilt.cos();
+        let eye = Point3::new(
+            dist * tilt.sin() * az.cos(),
+            dist * tilt.sin() * az.sin(),
+            -dist * tilt.cos(),
+        );
+        let roll = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        let desired_pose = look_at(eye, Point3::origin(), Vector3::new(roll.cos(), roll.sin(), 0.0));
+        let rot = Normal::new(0.0, 25f64.to_radians() / 3f64.sqrt()).unwrap();
+        let tr = Normal::new(0.0, 0.1 * d_star / 3f64.sqrt()).unwrap();
+        let w = Vector3::new(rot.sample(&mut rng), rot.sample(&mut rng), rot.sample(&mut rng));
+        let t = Vector3::new(tr.sample(&mut rng), tr.sample(&mut rng), tr.sample(&mut rng));
+        let motion = Isometry3::from_parts(t.into(), nalgebra::UnitQuaternion::from_scaled_axis(w));
+        let current_pose = desired_pose * motion;
+        if let Some(s) = scene_from(intrinsics, world, desired_pose, current_pose) {
+            return s;
+        }
     }
 }
 

@@ -1,84 +1,21 @@
 //! Accuracy of the screw under pixel noise and gross outliers, against the exact screw of
-//! each scene (eq. 23 at the true pose, from `servod_tests::paper`) and against a textbook homogeneous Hartley-normalized DLT as the baseline.
+//! each scene (eq. 23 at the true pose, from `servod_tests::paper`) and against a textbook
+//! Hartley-normalized SVD DLT as the baseline (`servod_tests::baselines`; the study against
+//! the maximum-likelihood fit is `estimation.rs`).
 
-use nalgebra::{DMatrix, Matrix3, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix3, Vector2, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Normal};
-use servod::core::control_law::two_and_a_half_d;
-use servod::core::decomposition::{candidates, select};
 use servod::core::homography::{estimate, HomographyOptions};
-use servod::core::task_function::task_state;
 use servod::core::PointSet;
+use servod_tests::baselines::{self, median, noisy, svd_dlt};
 use servod_tests::{random_scene, Scene};
 
 const LAMBDA: f64 = 0.5;
 
 /// The 2½D screw that a given pixel homography G leads to (prior n* = truth, D = I).
 fn screw_from_g(s: &Scene, g: &Matrix3<f64>, current_px: &PointSet) -> Vector6<f64> {
-    let k = &s.intrinsics;
-    let h = k.inverse_matrix() * g * k.matrix();
-    let mut des = PointSet::default();
-    let mut cur = PointSet::default();
-    k.normalize_set(&s.desired_px, &mut des);
-    k.normalize_set(current_px, &mut cur);
-    let c = candidates(&h).expect("decomposable");
-    let sel = select(&c, &des, &cur, u64::MAX, Some(s.n_star), None).expect("admissible");
-    let m = h * des.homogeneous(0);
-    let t = task_state(&sel, m.xy() / m.z, des.xy[0]).expect("in front");
-    two_and_a_half_d(&t.e, t.m, t.rho1, s.d_star, LAMBDA, &Vector6::repeat(1.0))
-}
-
-/// Textbook DLT (Hartley & Zisserman Alg. 4.2): normalize, smallest right singular vector
-/// of the 2N×9 system, denormalize.
-fn reference_dlt(des: &PointSet, cur: &PointSet) -> Matrix3<f64> {
-    let norm = |p: &PointSet| {
-        let idx: Vec<usize> = p.valid_indices().collect();
-        let c = idx.iter().fold(Vector2::zeros(), |a, &i| a + p.xy[i]) / idx.len() as f64;
-        let d = idx.iter().map(|&i| (p.xy[i] - c).norm()).sum::<f64>() / idx.len() as f64;
-        let s = 2f64.sqrt() / d;
-        Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0)
-    };
-    let (td, tc) = (norm(des), norm(cur));
-    let idx: Vec<usize> = cur.valid_indices().collect();
-    let mut a = DMatrix::<f64>::zeros(2 * idx.len(), 9);
-    for (r, &i) in idx.iter().enumerate() {
-        let p = td * Vector3::new(des.xy[i].x, des.xy[i].y, 1.0);
-        let q = tc * Vector3::new(cur.xy[i].x, cur.xy[i].y, 1.0);
-        let (x, y, u, v) = (p.x, p.y, q.x, q.y);
-        let rows = [
-            [x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y, -u],
-            [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y, -v],
-        ];
-        for (k, row) in rows.iter().enumerate() {
-            for c in 0..9 {
-                a[(2 * r + k, c)] = row[c];
-            }
-        }
-    }
-    let svd = (a.transpose() * &a).symmetric_eigen();
-    let (imin, _) = svd
-        .eigenvalues
-        .iter()
-        .enumerate()
-        .fold((0, f64::INFINITY), |b, (i, &v)| if v < b.1 { (i, v) } else { b });
-    let h = svd.eigenvectors.column(imin);
-    let hn = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
-    tc.try_inverse().unwrap() * hn * td
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    v[v.len() / 2]
-}
-
-fn noisy(s: &Scene, rng: &mut StdRng, sigma: f64) -> PointSet {
-    let n = Normal::new(0.0, sigma).unwrap();
-    let mut p = s.current_px;
-    for i in 0..p.len {
-        p.xy[i] += Vector2::new(n.sample(rng), n.sample(rng));
-    }
-    p
+    baselines::screw_from_g(s, g, current_px, LAMBDA).expect("decomposable and admissible")
 }
 
 fn rel_err(v: &Vector6<f64>, truth: &Vector6<f64>) -> f64 {
@@ -103,10 +40,7 @@ fn with_half_a_pixel_of_noise_the_screw_is_as_accurate_as_with_the_plain_dlt() {
         // The truth: eq. 23 at the scene's true pose (the test support's own formulas).
         let truth = servod_tests::paper::eq23(&s, s.d_star, LAMBDA);
         let cur = noisy(&s, &mut rng, 0.5);
-        base.push(rel_err(
-            &screw_from_g(&s, &reference_dlt(&s.desired_px, &cur), &cur),
-            &truth,
-        ));
+        base.push(rel_err(&screw_from_g(&s, &svd_dlt(&s.desired_px, &cur), &cur), &truth));
         lin.push(rel_err(
             &screw_from_g(&s, &estimate(&s.desired_px, &cur, &linear_only).unwrap().g, &cur),
             &truth,
@@ -182,7 +116,7 @@ fn with_half_a_pixel_of_noise_refinement_brings_the_homography_closer_to_the_tru
     for seed in 0..400 {
         let s = random_scene(9000 + seed, 8);
         let cur = noisy(&s, &mut rng, 0.5);
-        base.push(transfer_error(&s, &reference_dlt(&s.desired_px, &cur)));
+        base.push(transfer_error(&s, &svd_dlt(&s.desired_px, &cur)));
         refined.push(transfer_error(&s, &estimate(&s.desired_px, &cur, &full).unwrap().g));
     }
     let (b, r) = (median(base), median(refined));
