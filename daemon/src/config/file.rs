@@ -122,8 +122,7 @@ fn one() -> f64 {
 }
 
 /// n of eq. (54) by default: with n = 1 the gains fall so early that D stalls the servo
-/// even with exact calibration (servo-sim's study: 33 % success on Table I against 100 %
-/// with n = 2).
+/// (README, "Reproducing the paper").
 fn two() -> f64 {
     2.0
 }

@@ -13,12 +13,8 @@
 //! desired view, which give π (through the three points) and every βᵢ. The β of successive
 //! frames are averaged with the squared parallax as weight.
 //!
-//! Why not the projective construction (G compatible with F through three points, H&Z
-//! Alg. 13.1, refined by plane + parallax maximum likelihood): for the paper's twelve-mark
-//! target at the Table I pose, with 0.2 px noise, it gave rotation errors of 0.2–2.3 rad on
-//! the first frame (20 noise draws): three close points leave G's projective part to the
-//! uncalibrated epipolar geometry, which noise moves a lot. The calibrated route uses Â,
-//! which the 2½D law needs anyway (eq. 5).
+//! The calibrated route (Â is needed by eq. 5 anyway) rather than the projective
+//! construction of H&Z Alg. 13.1: README, "Design notes", says why.
 //!
 //! Before anything is learned and without parallax, the homography fitted to all points is
 //! used (exact when t = 0).
