@@ -285,12 +285,17 @@ struct Fit {
     worst: f64,
 }
 
+/// A refinement step below this (relative to the parameters, normalized coordinates) is
+/// converged: the next would be of its square's order.
+const CONVERGED_STEP: f64 = 1e-4;
+
 /// Bounded Gauss–Newton on the transfer error. Each pass over the points both builds the
 /// next step and scores the current estimate, so a step that raised the cost is undone
 /// at the next pass (started from the linear estimate, GN near the optimum rarely needs it).
 fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit {
     let mut h = h0;
     let mut accepted: Option<Fit> = None;
+    let mut last_step = f64::INFINITY;
     for it in 0..iterations {
         let mut ne = NormalEquations::default();
         let (mut cost, mut worst) = (0.0, 0.0f64);
@@ -324,6 +329,15 @@ fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit
             return here;
         }
         h += delta;
+        last_step = delta.norm();
+    }
+    // A last step this small (Gauss–Newton converging quadratically) cannot have raised
+    // the cost: keep it without another pass over the points, with the scores of the
+    // estimate before it (what the outlier test reads differs by far less than a pixel).
+    if let Some(prev) = accepted {
+        if last_step < CONVERGED_STEP * (1.0 + h.norm()) {
+            return Fit { h, iterations, ..prev };
+        }
     }
     let (cost, worst) = evaluate(nz, &h, mask);
     match accepted {
