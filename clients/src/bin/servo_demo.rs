@@ -122,6 +122,12 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         cell.use_franka(setup)?;
     }
     println!("servo-demo: {}", scenario.description);
+    let displacement = scenario.initial.pose().inverse() * scenario.desired.pose();
+    println!(
+        "  displacement to the goal: {:.3} m, {:.1}°",
+        displacement.translation.vector.norm(),
+        displacement.rotation.angle().to_degrees()
+    );
     println!(
         "  processes: {}, {} ({} Hz camera), servod (1 kHz) on services {prefix}/*",
         if franka {
