@@ -2,7 +2,6 @@
 //! histogram, servod's HDR interval logs merged per tag, and a percentile plot.
 
 use std::collections::BTreeMap;
-use std::fmt::Write;
 
 use hdrhistogram::serialization::interval_log::{IntervalLogIterator, LogEntry};
 use hdrhistogram::serialization::Deserializer;
@@ -93,93 +92,65 @@ pub fn at_us(h: &Histogram<u64>, p: f64) -> f64 {
 }
 
 /// An HdrHistogram-style percentile plot (x: percentile on a log scale of 1/(1−p),
-/// y: latency on a log scale), one line per series.
+/// y: latency in µs on a log scale), one line per series, with a legend.
 pub fn percentile_plot(title: &str, series: &[(&str, &Histogram<u64>)]) -> String {
-    let (w, h, m) = (720.0, 420.0, 60.0);
-    let xmax = 6.0f64; // up to 99.9999 %
-    let ps: Vec<f64> = (0..=120)
-        .map(|i| 100.0 * (1.0 - 10f64.powf(-(i as f64) * xmax / 120.0)))
-        .collect();
-    let mut lo = f64::INFINITY;
-    let mut hi = 0.0f64;
+    use plotters::prelude::*;
+    const DECADES: f64 = 6.0; // up to 99.9999 %
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
     for (_, hg) in series {
         if !hg.is_empty() {
             lo = lo.min(hg.min().max(1) as f64 / 1e3);
             hi = hi.max(hg.max() as f64 / 1e3);
         }
     }
-    let (lo, hi) = (
-        10f64.powf(lo.max(1e-3).log10().floor()),
-        10f64.powf(hi.max(lo * 10.0).log10().ceil()),
-    );
-    let x = |p: f64| m + (-(1.0 - p / 100.0).max(1e-9).log10() / xmax).min(1.0) * w;
-    let y = |us: f64| m + h - ((us.max(lo).log10() - lo.log10()) / (hi.log10() - lo.log10())) * h;
-    let colors = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e"];
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{}" height="{}" font-family="sans-serif" font-size="12">"#,
-        w + 2.0 * m + 160.0,
-        h + 2.0 * m
-    );
-    let _ = write!(
-        s,
-        r##"<rect x="{m}" y="{m}" width="{w}" height="{h}" fill="#fafafa" stroke="#333"/><text x="{m}" y="{}">{}</text>"##,
-        m - 20.0,
-        title
-    );
-    for k in 0..=6 {
-        let p = 100.0 * (1.0 - 10f64.powi(-k));
-        let label = ["0%", "90%", "99%", "99.9%", "99.99%", "99.999%", "99.9999%"][k as usize];
-        let _ = write!(
-            s,
-            r##"<line x1="{0:.1}" y1="{m}" x2="{0:.1}" y2="{1}" stroke="#ddd"/><text x="{0:.1}" y="{2}" text-anchor="middle">{label}</text>"##,
-            x(p),
-            m + h,
-            m + h + 16.0
-        );
-    }
-    let mut d = lo;
-    while d <= hi * 1.0001 {
-        let _ = write!(
-            s,
-            r##"<line x1="{m}" y1="{0:.1}" x2="{1}" y2="{0:.1}" stroke="#ddd"/><text x="{2}" y="{0:.1}" text-anchor="end">{3} µs</text>"##,
-            y(d),
-            m + w,
-            m - 4.0,
-            d
-        );
-        d *= 10.0;
-    }
-    let _ = write!(
-        s,
-        r#"<text x="{}" y="{}" text-anchor="middle">percentile</text>"#,
-        m + w / 2.0,
-        m + h + 34.0
-    );
-    for (i, (name, hg)) in series.iter().enumerate() {
-        if hg.is_empty() {
-            continue;
+    let lo = 10f64.powf(lo.clamp(1e-3, 1e6).log10().floor());
+    let hi = 10f64.powf(hi.max(lo * 10.0).log10().ceil());
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (900, 480)).into_drawing_area();
+        let _ = root.fill(&WHITE);
+        if let Ok(mut chart) = ChartBuilder::on(&root)
+            .caption(title, ("sans-serif", 16))
+            .margin(10)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..DECADES, (lo..hi).log_scale())
+        {
+            let labels = ["0%", "90%", "99%", "99.9%", "99.99%", "99.999%", "99.9999%"];
+            let _ = chart
+                .configure_mesh()
+                .x_labels(7)
+                .x_label_formatter(&|k| labels.get(k.round() as usize).copied().unwrap_or("").to_string())
+                .x_desc("percentile")
+                .y_desc("latency (µs)")
+                .light_line_style(RGBColor(235, 235, 235))
+                .draw();
+            for (i, (name, hg)) in series.iter().enumerate() {
+                if hg.is_empty() {
+                    continue;
+                }
+                let c = crate::svg::color(i);
+                let pts: Vec<(f64, f64)> = (0..=120)
+                    .map(|k| {
+                        let x = k as f64 * DECADES / 120.0;
+                        (x, at_us(hg, 100.0 * (1.0 - 10f64.powf(-x))).max(lo))
+                    })
+                    .collect();
+                if let Ok(a) = chart.draw_series(LineSeries::new(pts, c.stroke_width(2))) {
+                    a.label(*name)
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+                }
+            }
+            let _ = chart
+                .configure_series_labels()
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .position(SeriesLabelPosition::UpperLeft)
+                .draw();
         }
-        let c = colors[i % colors.len()];
-        let pts: Vec<String> = ps
-            .iter()
-            .map(|p| format!("{:.1},{:.1}", x(*p), y(at_us(hg, *p))))
-            .collect();
-        let _ = write!(
-            s,
-            r#"<polyline fill="none" stroke="{c}" stroke-width="2" points="{}"/>"#,
-            pts.join(" ")
-        );
-        let _ = write!(
-            s,
-            r#"<text x="{}" y="{}" fill="{c}">{name}</text>"#,
-            m + w + 10.0,
-            m + 16.0 + 18.0 * i as f64
-        );
+        let _ = root.present();
     }
-    s.push_str("</svg>\n");
-    s
+    crate::svg::out_or_empty(out)
 }
 
 #[cfg(test)]
