@@ -137,3 +137,45 @@ pub(crate) fn out_or_empty(mut s: String) -> String {
     }
     s
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Whether the SVG has a text element reading `t` (plotters puts it on a line of its own).
+    fn has_text(svg: &str, t: &str) -> bool {
+        svg.contains(&format!(">\n{t}\n</text>"))
+    }
+
+    #[test]
+    fn the_plot_has_a_legend_entry_per_point_and_escapes_its_title() {
+        let svg = image_trajectories(
+            640.0,
+            480.0,
+            &[vec![(1.0, 2.0), (3.0, 4.0)], vec![(5.0, 6.0)]],
+            &[(3.0, 4.0), (5.0, 6.0)],
+            "a < b",
+        );
+        assert!(svg.starts_with("<svg") && svg.ends_with("</svg>\n"));
+        assert!(svg.contains("a &lt; b") && !svg.contains("a < b"), "title not escaped");
+        assert!(has_text(&svg, "point 0") && has_text(&svg, "point 1"), "legend missing");
+        assert!(
+            has_text(&svg, "u (px)") && has_text(&svg, "v (px)"),
+            "axis units missing"
+        );
+    }
+
+    #[test]
+    fn a_time_series_has_a_legend_entry_per_series_and_skips_non_finite_points() {
+        let svg = time_series(
+            "e",
+            "iterations",
+            &[
+                ("x".into(), vec![(0.0, 1.0), (1.0, 0.5), (2.0, f64::NAN)]),
+                ("y".into(), vec![(0.0, -1.0), (2.0, 0.0)]),
+            ],
+        );
+        assert!(has_text(&svg, "x") && has_text(&svg, "y") && has_text(&svg, "iterations"));
+        assert!(!svg.contains("NaN") && !svg.contains("inf"));
+    }
+}
