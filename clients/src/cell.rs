@@ -396,6 +396,19 @@ impl Monitor {
         )
     }
 
+    /// Polls until `pred` holds (every 2 ms), up to `limit`; how long it took.
+    pub fn wait_until(&mut self, limit: Duration, mut pred: impl FnMut(&Monitor) -> bool) -> Option<Duration> {
+        let t0 = Instant::now();
+        while t0.elapsed() < limit {
+            self.poll();
+            if pred(self) {
+                return Some(t0.elapsed());
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        None
+    }
+
     /// Norm of the robot's current camera twist.
     pub fn speed(&self) -> f64 {
         self.last_state

@@ -129,24 +129,15 @@ pub fn percentile_plot(title: &str, series: &[(&str, &Histogram<u64>)]) -> Strin
                 if hg.is_empty() {
                     continue;
                 }
-                let c = crate::svg::color(i);
                 let pts: Vec<(f64, f64)> = (0..=120)
                     .map(|k| {
                         let x = k as f64 * DECADES / 120.0;
                         (x, at_us(hg, 100.0 * (1.0 - 10f64.powf(-x))).max(lo))
                     })
                     .collect();
-                if let Ok(a) = chart.draw_series(LineSeries::new(pts, c.stroke_width(2))) {
-                    a.label(*name)
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
-                }
+                crate::svg::labelled_line(&mut chart, pts, i, name);
             }
-            let _ = chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperLeft)
-                .draw();
+            crate::svg::legend(&mut chart, SeriesLabelPosition::UpperLeft);
         }
         let _ = root.present();
     }

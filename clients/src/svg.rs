@@ -48,23 +48,16 @@ pub fn image_trajectories(
                     .copied()
                     .filter(|p| p.0.is_finite() && p.1.is_finite())
                     .collect();
-                if let Ok(a) = chart.draw_series(LineSeries::new(points.iter().copied(), c.stroke_width(2))) {
-                    a.label(format!("point {i}"))
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
-                }
-                if let Some(&p) = points.first() {
+                let start = points.first().copied();
+                labelled_line(&mut chart, points, i, &format!("point {i}"));
+                if let Some(p) = start {
                     let _ = chart.draw_series(std::iter::once(Circle::new(p, 3, c.filled())));
                 }
             }
             for (i, &p) in desired.iter().enumerate() {
                 let _ = chart.draw_series(std::iter::once(Cross::new(p, 6, color(i).stroke_width(2))));
             }
-            let _ = chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperRight)
-                .draw();
+            legend(&mut chart, SeriesLabelPosition::UpperRight);
         }
         let _ = root.present();
     }
@@ -111,23 +104,46 @@ pub fn time_series(title: &str, x_label: &str, series: &[(String, Vec<(f64, f64)
                 BLACK.mix(0.4).stroke_width(1),
             ));
             for (i, (name, pts)) in series.iter().enumerate() {
-                let c = color(i);
-                let points: Vec<(f64, f64)> = pts.iter().filter(finite).copied().collect();
-                if let Ok(a) = chart.draw_series(LineSeries::new(points, c.stroke_width(2))) {
-                    a.label(name.as_str())
-                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
-                }
+                labelled_line(&mut chart, pts.iter().filter(finite).copied().collect(), i, name);
             }
-            let _ = chart
-                .configure_series_labels()
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .position(SeriesLabelPosition::UpperRight)
-                .draw();
+            legend(&mut chart, SeriesLabelPosition::UpperRight);
         }
         let _ = root.present();
     }
     out_or_empty(out)
+}
+
+/// Series `i`'s line through `points`, with its legend entry `name`.
+pub(crate) fn labelled_line<X, Y>(
+    chart: &mut ChartContext<'_, SVGBackend<'_>, Cartesian2d<X, Y>>,
+    points: Vec<(f64, f64)>,
+    i: usize,
+    name: &str,
+) where
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    let c = color(i);
+    if let Ok(a) = chart.draw_series(LineSeries::new(points, c.stroke_width(2))) {
+        a.label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+    }
+}
+
+/// The legend of the chart's labelled series, boxed, at `position`.
+pub(crate) fn legend<'a, 'b: 'a, X, Y>(
+    chart: &mut ChartContext<'a, SVGBackend<'b>, Cartesian2d<X, Y>>,
+    position: SeriesLabelPosition,
+) where
+    X: Ranged<ValueType = f64>,
+    Y: Ranged<ValueType = f64>,
+{
+    let _ = chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(position)
+        .draw();
 }
 
 /// plotters' SVG ends without a newline; files end with one.

@@ -318,3 +318,50 @@ pub fn first_frame(
     let cmd = pipe.tick(frame.stamp_ns, Some(&frame));
     (cmd, pipe)
 }
+
+/// A velocity command as a test sender writes it straight onto a robot's command service.
+pub fn forged_command(
+    seq: u64,
+    stamp_ns: u64,
+    valid_until_ns: u64,
+    screw: [f64; 6],
+    frame: u8,
+) -> ipc_types::VelocityCommand {
+    ipc_types::VelocityCommand {
+        seq,
+        frame_seq: 0,
+        stamp_ns,
+        valid_until_ns,
+        screw,
+        error_norm: 0.0,
+        status: 0,
+        screw_frame: frame,
+        reserved: [0; 6],
+    }
+}
+
+/// A test's sender of commands: `send_for` publishes `make(seq, now)` every 2 ms, its seq
+/// counting up across calls.
+pub struct Sender<'a> {
+    tx: &'a iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, ipc_types::VelocityCommand, ()>,
+    seq: u64,
+}
+
+impl<'a> Sender<'a> {
+    /// Sends on `tx`, from seq 1.
+    pub fn new(
+        tx: &'a iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, ipc_types::VelocityCommand, ()>,
+    ) -> Self {
+        Self { tx, seq: 0 }
+    }
+
+    /// Sends for `ms` milliseconds.
+    pub fn send_for(&mut self, ms: u64, make: &dyn Fn(u64, u64) -> ipc_types::VelocityCommand) {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < std::time::Duration::from_millis(ms) {
+            self.seq += 1;
+            self.tx.send_copy(make(self.seq, servod_ipc::clock::now_ns())).unwrap();
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+}

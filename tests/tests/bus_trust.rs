@@ -10,7 +10,6 @@ use iceoryx2::prelude::*;
 use ipc_types::{screw_frame, FeatureFrame, RobotState, VelocityCommand};
 use servod_clients::cell::{Cell, Monitor, Role};
 use servod_clients::scenario::Scenario;
-use servod_ipc::clock::now_ns;
 use servod_ipc::ports;
 
 static N: AtomicU32 = AtomicU32::new(0);
@@ -23,16 +22,8 @@ fn cell(dir: &std::path::Path) -> (Cell, Monitor) {
     (cell, monitor)
 }
 
-fn until(m: &mut Monitor, limit: Duration, mut pred: impl FnMut(&Monitor) -> bool) -> bool {
-    let t0 = Instant::now();
-    while t0.elapsed() < limit {
-        m.poll();
-        if pred(m) {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    false
+fn until(m: &mut Monitor, limit: Duration, pred: impl FnMut(&Monitor) -> bool) -> bool {
+    m.wait_until(limit, pred).is_some()
 }
 
 /// What an attacker would write: the service with iceoryx2's defaults, then a publisher.
@@ -140,17 +131,7 @@ fn servod_refuses_a_command_service_made_to_admit_two_publishers() {
 
 /// A forged command straight to mock-robot (the attacker is the only publisher: no servod).
 fn command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> VelocityCommand {
-    VelocityCommand {
-        seq,
-        frame_seq: 0,
-        stamp_ns,
-        valid_until_ns,
-        screw,
-        error_norm: 0.0,
-        status: 0,
-        screw_frame: screw_frame::CAMERA,
-        reserved: [0; 6],
-    }
+    servod_tests::forged_command(seq, stamp_ns, valid_until_ns, screw, screw_frame::CAMERA)
 }
 
 fn moved(a: &RobotState, b: &RobotState) -> f64 {
@@ -170,15 +151,8 @@ fn mock_robot_obeys_no_forged_expired_or_non_finite_command() {
     let svc =
         ports::latest_value_service::<VelocityCommand>(&node, &cell.services.commands, Duration::from_secs(3)).unwrap();
     let tx = ports::publisher(&svc).unwrap();
-    let mut seq = 0;
-    let mut send_for = |ms: u64, make: &dyn Fn(u64, u64) -> VelocityCommand| {
-        let t0 = Instant::now();
-        while t0.elapsed() < Duration::from_millis(ms) {
-            seq += 1;
-            tx.send_copy(make(seq, now_ns())).unwrap();
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    };
+    let mut sender = servod_tests::Sender::new(&tx);
+    let mut send_for = |ms: u64, make: &dyn Fn(u64, u64) -> VelocityCommand| sender.send_for(ms, make);
     let fast = [0.2, 0.0, 0.0, 0.0, 0.0, 0.0];
     // Stamp and valid_until at u64::MAX (the finding: 4.5 s of motion after the sender left).
     send_for(300, &|s, _| command(s, u64::MAX, u64::MAX, fast));

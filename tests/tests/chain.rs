@@ -28,16 +28,8 @@ fn start_all(cell: &mut Cell) {
 }
 
 /// Waits until `pred` holds, polling the monitor; returns how long it took.
-fn until(m: &mut Monitor, limit: Duration, mut pred: impl FnMut(&Monitor) -> bool) -> Option<Duration> {
-    let t0 = Instant::now();
-    while t0.elapsed() < limit {
-        m.poll();
-        if pred(m) {
-            return Some(t0.elapsed());
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
-    None
+fn until(m: &mut Monitor, limit: Duration, pred: impl FnMut(&Monitor) -> bool) -> Option<Duration> {
+    m.wait_until(limit, pred)
 }
 
 /// Converged: every point within `tol` px of its desired position for a full second.

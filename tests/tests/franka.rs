@@ -15,7 +15,6 @@ use servod_clients::cell::{Cell, Monitor, Role};
 use servod_clients::franka::{BridgeSummary, FrankaSetup, FrankaSim};
 use servod_clients::scenario::Scenario;
 use servod_clients::vision;
-use servod_ipc::clock::now_ns;
 use servod_ipc::ports;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
@@ -64,16 +63,8 @@ fn franka_cell(dir: &std::path::Path, name: &str, servo: bool) -> Run {
     }
 }
 
-fn until(m: &mut Monitor, limit: Duration, mut pred: impl FnMut(&Monitor) -> bool) -> bool {
-    let t0 = Instant::now();
-    while t0.elapsed() < limit {
-        m.poll();
-        if pred(m) {
-            return true;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    false
+fn until(m: &mut Monitor, limit: Duration, pred: impl FnMut(&Monitor) -> bool) -> bool {
+    m.wait_until(limit, pred).is_some()
 }
 
 /// Seconds until every point stayed within the tolerance for 1 s, or None.
@@ -222,17 +213,7 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
 }
 
 fn command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> VelocityCommand {
-    VelocityCommand {
-        seq,
-        frame_seq: 0,
-        stamp_ns,
-        valid_until_ns,
-        screw,
-        error_norm: 0.0,
-        status: 0,
-        screw_frame: screw_frame::FLANGE,
-        reserved: [0; 6],
-    }
+    servod_tests::forged_command(seq, stamp_ns, valid_until_ns, screw, screw_frame::FLANGE)
 }
 
 #[test]
@@ -245,15 +226,8 @@ fn the_bridge_obeys_no_bad_command_and_follows_a_step_within_frankas_limits() {
         ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
             .unwrap();
     let tx = ports::publisher(&svc).unwrap();
-    let mut seq = 0;
-    let mut send_for = |ms: u64, make: &dyn Fn(u64, u64) -> VelocityCommand| {
-        let t0 = Instant::now();
-        while t0.elapsed() < Duration::from_millis(ms) {
-            seq += 1;
-            tx.send_copy(make(seq, now_ns())).unwrap();
-            std::thread::sleep(Duration::from_millis(2));
-        }
-    };
+    let mut sender = servod_tests::Sender::new(&tx);
+    let mut send_for = |ms: u64, make: &dyn Fn(u64, u64) -> VelocityCommand| sender.send_for(ms, make);
     let step = [0.0, 0.0, 0.2, 0.0, 0.0, 0.0];
     let start = position(&mut run.monitor);
     send_for(400, &|s, now| {

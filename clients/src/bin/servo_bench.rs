@@ -295,7 +295,8 @@ fn latency_bench(
     )?;
 
     // 3. Report.
-    for (name, p) in [("timer", &timer), ("frame", &frame)] {
+    let modes = [("timer", &timer), ("frame", &frame)];
+    for (name, p) in modes {
         let st = &p.status;
         println!(
             "\n  {name}: servod {} cycles, {} overruns ({} slots skipped), loop-thread heap allocations {}; frames answered {} of {}",
@@ -318,7 +319,7 @@ fn latency_bench(
         println!("{line}");
         csv += &format!("{c},{}\n", h.len());
     };
-    for (name, p) in [("timer", &timer), ("frame", &frame)] {
+    for (name, p) in modes {
         row(&format!("{name}: servod wake-up latency"), &p.wake);
         if let Some(ct) = &p.cyclictest {
             row(&format!("{name}: cyclictest latency (same run)"), &ct.hist);
@@ -328,7 +329,7 @@ fn latency_bench(
         row(&format!("{name}: frame publish → command received"), &p.received);
     }
     row("iceoryx2 ping-pong one-way", &floor);
-    for (name, p) in [("timer", &timer), ("frame", &frame)] {
+    for (name, p) in modes {
         if let Some(ct) = &p.cyclictest {
             let mut ratio = format!("  {:<42}", format!("{name}: wake-up servod / cyclictest"));
             for q in TABLE_PERCENTILES {
@@ -350,7 +351,7 @@ fn latency_bench(
     }
     std::fs::write(out.join("summary.csv"), csv)?;
     let mut series: Vec<(String, &Histogram<u64>)> = Vec::new();
-    for (name, p) in [("timer", &timer), ("frame", &frame)] {
+    for (name, p) in modes {
         series.push((format!("{name}: servod wake-up"), &p.wake));
         if let Some(ct) = &p.cyclictest {
             series.push((format!("{name}: cyclictest"), &ct.hist));
