@@ -12,7 +12,7 @@ use ipc_types::{FeatureFrame, RobotState, Status};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use servod_ipc::ports;
 
-use crate::scenario::Scenario;
+use servod_sim::scenario::Scenario;
 
 /// A command that runs the role `name` (`servod`, `mock-robot`, `mock-tracker`): this very
 /// executable with `--role NAME` when it is a multi-call launcher
@@ -383,7 +383,7 @@ impl Monitor {
     pub fn pixel_error(&self, scenario: &Scenario) -> Option<f64> {
         let pose = self.camera_pose()?;
         let mut cam = scenario.true_camera(0);
-        cam.imperfections = crate::sim::Imperfections::NONE;
+        cam.imperfections = servod_sim::world::Imperfections::NONE;
         let now = cam.render(&pose, &scenario.world());
         let want = scenario.desired_pixels();
         if now.count_valid() != scenario.target.len() {

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use servod::config::{ConfigFile, HandEyeSection};
 
-use crate::scenario::Scenario;
+use servod_sim::scenario::Scenario;
 
 /// libfranka connects to this port, always.
 pub const FRANKA_PORT: u16 = 1337;

@@ -1,16 +1,15 @@
-//! Shared pieces of servod's client processes: the simulated robot and camera that the
-//! mock clients, the demo and the closed-loop tests are built on.
+//! servod's client processes, on its public library and the bus only (servod is a
+//! dependency without its `runtime` feature): the mock robot and tracker ([`roles`]), the
+//! cell that starts them with servod ([`cell`]), the vision tracker and the Franka bridge
+//! ([`vision`], [`franka`]), servo-demo ([`demo`]) and servo-bench ([`bench`]).
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod cell;
+pub mod demo;
 pub mod franka;
-pub mod latency;
 pub mod report;
 pub mod roles;
-pub mod scenario;
-pub mod sim;
-pub mod study;
-pub mod svg;
 pub mod vision;
 
 /// A flag that SIGINT and SIGTERM set: the clients' way to stop cleanly (and leave no

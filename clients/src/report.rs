@@ -1,7 +1,7 @@
 //! Human-readable views of servod's `Status` (for servoctl and the demo).
 
-use ipc_types::{histogram, status_code, Status};
-use servod::status::{Reason, StatusCode, REASON_COUNT};
+use ipc_types::{histogram, rt_flags, status_code, Status};
+use servod::cycle::status::{Reason, StatusCode, REASON_COUNT};
 
 const HIST_NAMES: [&str; histogram::COUNT] = ["wake-up latency", "compute", "frame age", "publish→send", "period"];
 
@@ -50,9 +50,9 @@ pub fn full(s: &Status) -> String {
         s.pid,
         s.uptime_ns as f64 / 1e9,
         s.config_hash,
-        s.rt_flags & 1 != 0,
-        s.rt_flags & 2 != 0,
-        s.rt_flags & 4 != 0
+        s.rt_flags & rt_flags::FIFO != 0,
+        s.rt_flags & rt_flags::MEMORY_LOCKED != 0,
+        s.rt_flags & rt_flags::PINNED != 0
     );
     out += &format!(
         "loop: {} cycles at {:.1} Hz, {} overruns ({} slots skipped; {} in the last interval)\n",
@@ -101,7 +101,7 @@ pub fn full(s: &Status) -> String {
             reasons.join(" ")
         }
     );
-    if s.rt_flags & 8 != 0 {
+    if s.rt_flags & rt_flags::ALLOCATIONS_COUNTED != 0 {
         out += &format!(
             "loop-thread allocations: heap {}, pool {}\n",
             s.rt_heap_allocations, s.rt_pool_allocations

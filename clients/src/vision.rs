@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use crate::scenario::Scenario;
+use servod_sim::scenario::Scenario;
 
 /// One tag of a board file: id, centre (board frame: x right, y down, metres) and side.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]

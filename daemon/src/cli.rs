@@ -122,7 +122,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                     anyhow::ensure!(deg > 0.0 && deg < 90.0, "--vision-angle must be in (0, 90) degrees");
                     deg.to_radians().tan()
                 }
-                None => crate::analysis::vision_tangent(&cfg.controller.camera, cfg.image_size),
+                None => crate::offline::analysis::vision_tangent(&cfg.controller.camera, cfg.image_size),
             };
             let report = analyze_report(&cfg, &truth, gamma, d_star_true, samples.max(1));
             print!("{}", report.text);
@@ -136,11 +136,11 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Replay { config, frames, out } => {
             let cfg = crate::config::load(&config)?;
-            let frames = crate::replay::read_frames(&frames, cfg.controller.desired_px.len)?;
-            let commands = crate::replay::run(&cfg, &frames);
+            let frames = crate::offline::replay::read_frames(&frames, cfg.controller.desired_px.len)?;
+            let commands = crate::offline::replay::run(&cfg, &frames);
             // Everything is computed before anything is written: a failure leaves no partial file.
             let mut buf = Vec::with_capacity(frames.len() * 160);
-            crate::replay::write_commands(&mut buf, &frames, &commands)?;
+            crate::offline::replay::write_commands(&mut buf, &frames, &commands)?;
             match out {
                 Some(p) => std::fs::write(&p, &buf).with_context(|| format!("writing {}", p.display()))?,
                 None => std::io::stdout().lock().write_all(&buf)?,
@@ -163,7 +163,7 @@ fn analyze_report(
     d_star_true: Option<f64>,
     samples: usize,
 ) -> AnalyzeReport {
-    use crate::analysis as a;
+    use crate::offline::analysis as a;
     use std::fmt::Write as _;
     let mut t = String::new();
     let est = &cfg.controller.camera;

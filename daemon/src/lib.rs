@@ -4,28 +4,27 @@
 //! Layers, from the inside out:
 //! - [`core`]: the control law as pure, allocation-free functions of
 //!   (state, frame, configuration). No clock, no IPC, no logging.
-//! - [`analysis`]: stability bounds of the paper's Section V (eq. 51 so far).
 //! - [`config`]: the RON configuration, parsed then validated into typed units.
-//! - [`frame`]: validation of an incoming frame of tracked points.
-//! - [`safety`]: watchdog, direction-preserving saturation, acceleration limit, NaN guard.
-//! - [`pipeline`]: one cycle (validate → law → safety) shared by the live loop and replay.
-//! - [`replay`]: the offline CSV replay of DESIGN.md.
-//! - [`runtime`]: `servod run`: the real-time loop over iceoryx2, signals, reporter.
+//! - [`cycle`]: one cycle — frame validation, law, safety, status, wire conversion —
+//!   shared by the live loop and the replay.
+//! - [`offline`]: the CSV replay of DESIGN.md and the stability bounds of Section V.
 //! - [`alloc`]: the process's global allocator, which accounts for the loop thread's allocations.
-//! - [`cli`]: the `servod` command line (the binary is a two-line wrapper over it).
+//! - `runtime` (feature `runtime`, default): `servod run`, the real-time loop over iceoryx2,
+//!   signals, reporter; and `cli`, the `servod` command line (the binary wraps it).
+//!
+//! Clients and the simulator depend on this crate with `default-features = false`: they
+//! see the law and its configuration, never the daemon's runtime.
 #![warn(missing_docs)]
 // `!(x > 0.0)` is how this crate rejects NaN together with out-of-range values: the
 // negated comparison is the point, not an accident.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod alloc;
-pub mod analysis;
+#[cfg(feature = "runtime")]
 pub mod cli;
 pub mod config;
 pub mod core;
-pub mod frame;
-pub mod pipeline;
-pub mod replay;
+pub mod cycle;
+pub mod offline;
+#[cfg(feature = "runtime")]
 pub mod runtime;
-pub mod safety;
-pub mod status;

@@ -168,6 +168,18 @@ pub mod histogram {
 /// Number of frame-rejection and step-failure reasons counted in [`Status::reason_counts`].
 pub const REASON_COUNT: usize = 16;
 
+/// The bits of [`Status::rt_flags`].
+pub mod rt_flags {
+    /// The loop thread runs under SCHED_FIFO.
+    pub const FIFO: u8 = 1 << 0;
+    /// mlockall succeeded.
+    pub const MEMORY_LOCKED: u8 = 1 << 1;
+    /// The loop thread is pinned to its configured core.
+    pub const PINNED: u8 = 1 << 2;
+    /// The loop thread's allocations are being counted (servod's allocator is installed).
+    pub const ALLOCATIONS_COUNTED: u8 = 1 << 3;
+}
+
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
 /// Layout (size 688, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
@@ -219,8 +231,7 @@ pub struct Status {
     pub last_screw: [f64; 6],
     /// Status of the last command.
     pub last_status: u8,
-    /// Bit 0: SCHED_FIFO active; bit 1: memory locked; bit 2: pinned to a core;
-    /// bit 3: the loop thread's allocations are being counted.
+    /// The [`rt_flags`] bits: SCHED_FIFO, memory locked, pinned, allocations counted.
     pub rt_flags: u8,
     /// The reference point in use (the configured one unless D's reference switch moved it).
     pub reference_point: u8,

@@ -13,7 +13,7 @@ use servod::config::{
     TargetSection,
 };
 use servod::core::{Intrinsics, PointSet};
-use servod_clients::sim::{look_at, Camera, Imperfections};
+use servod_sim::world::{look_at, Camera, Imperfections};
 
 /// Image size used by every scene, px.
 pub const SIZE: (f64, f64) = (640.0, 480.0);
@@ -307,9 +307,9 @@ pub fn python() -> std::path::PathBuf {
 pub fn first_frame(
     cfg: &servod::config::Config,
     points: &PointSet,
-) -> (servod::pipeline::Command, servod::pipeline::Pipeline) {
-    let mut pipe = servod::pipeline::Pipeline::new(cfg);
-    let frame = servod::frame::Frame {
+) -> (servod::cycle::pipeline::Command, servod::cycle::pipeline::Pipeline) {
+    let mut pipe = servod::cycle::pipeline::Pipeline::new(cfg);
+    let frame = servod::cycle::frame::Frame {
         seq: 1,
         stamp_ns: 1_000_000_000,
         count: points.len,

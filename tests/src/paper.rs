@@ -8,11 +8,6 @@ use nalgebra::{Matrix3, Matrix6, Rotation3, Vector2, Vector3, Vector6};
 
 use crate::Scene;
 
-/// [w]×.
-pub fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
-}
-
 fn sinc(x: f64) -> f64 {
     if x.abs() < 1e-8 {
         1.0
@@ -38,7 +33,7 @@ pub fn l_v_omega(m: Vector2<f64>) -> Matrix3<f64> {
 /// finite-difference test below shows (it fails with the printed sign). The law's screw does
 /// not depend on that sign (L_ω u = u for either, so L_ω⁻¹ θu = θu).
 pub fn l_omega(u: &Vector3<f64>, theta: f64) -> Matrix3<f64> {
-    let ux = skew(u);
+    let ux = u.cross_matrix();
     Matrix3::identity() + ux * (theta / 2.0) + ux * ux * (1.0 - sinc(theta) / sinc(theta / 2.0).powi(2))
 }
 

@@ -6,9 +6,9 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use servod::config::VisibilitySection;
-use servod::frame::Frame;
-use servod::pipeline::Pipeline;
-use servod_clients::sim::{Camera, Imperfections};
+use servod::cycle::frame::Frame;
+use servod::cycle::pipeline::Pipeline;
+use servod_sim::world::{Camera, Imperfections};
 use servod_tests::{adaptive, config, config_file, constant, random_scene, SIZE};
 
 struct Counting;
@@ -94,7 +94,7 @@ fn ten_thousand_cycles_allocate_nothing() {
     assert!(checksum.is_finite());
     let c = pipe.counters();
     assert!(
-        c.frames_used > 5000 && c.status[servod::status::StatusCode::Stale as usize] > 0,
+        c.frames_used > 5000 && c.status[servod::cycle::status::StatusCode::Stale as usize] > 0,
         "{c:?}"
     );
     assert_eq!(n, 0, "{n} allocations in 10 000 cycles");

@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use ipc_types::{screw_frame, FeatureFrame, RobotState, VelocityCommand};
 use servod_clients::cell::{Cell, Monitor, Role};
-use servod_clients::scenario::Scenario;
 use servod_ipc::ports;
+use servod_sim::scenario::Scenario;
 
 static N: AtomicU32 = AtomicU32::new(0);
 

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use servod_clients::cell::{Cell, Monitor, Role};
-use servod_clients::scenario::Scenario;
+use servod_sim::scenario::Scenario;
 
 static N: AtomicU32 = AtomicU32::new(0);
 

@@ -4,10 +4,9 @@
 use nalgebra::{Isometry3, Point3, Vector3};
 use servod::config::Scheme;
 use servod::core::Intrinsics;
-use servod::frame::Frame;
-use servod::pipeline::Pipeline;
-use servod::status::StatusCode;
-use servod_clients::sim::{integrate, look_at, planar_grid, Camera, Imperfections};
+use servod::cycle::status::StatusCode;
+use servod_sim::engine::ClosedLoop;
+use servod_sim::world::{look_at, planar_grid, Camera, Imperfections};
 use servod_tests::{adaptive, config, config_file, SIZE};
 
 const TRUE_K: Intrinsics = Intrinsics {
@@ -38,43 +37,29 @@ fn servo_with(
 ) -> Run {
     let world = planar_grid(3, 0.2);
     let desired_pose = look_at(Point3::new(0.02, -0.01, -0.6), Point3::origin(), Vector3::y());
-    let mut cam = Camera::new(TRUE_K, SIZE, Imperfections { noise_px, dropout: 0.0 }, 7);
+    let cam = Camera::new(TRUE_K, SIZE, Imperfections { noise_px, dropout: 0.0 }, 7);
     let desired_px = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0).render(&desired_pose, &world);
     assert_eq!(desired_px.count_valid(), 9);
     let mut file = config_file(&desired_px, &k_hat, d_hat, adaptive());
     file.law.scheme = scheme;
     (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
-    let cfg = config(&file);
-    let mut pipe = Pipeline::new(&cfg);
-    let mut pose = start;
-    let dt_ns = 1_000_000u64;
-    let mut frame_seq = 0;
+    let mut sim = ClosedLoop::new(&config(&file), cam, world.clone(), start, 1e-3, 40);
     let mut run = Run {
         converged_after_s: None,
         final_px_error: f64::INFINITY,
         always_visible: true,
     };
-    let steps = (seconds * 1000.0) as u64;
-    for k in 0..steps {
-        let now = 1_000_000_000 + k * dt_ns;
-        let frame = (k % 40 == 0).then(|| {
-            frame_seq += 1;
-            let pts = cam.render(&pose, &world);
-            run.always_visible &= pts.count_valid() == world.len();
-            Frame {
-                seq: frame_seq,
-                stamp_ns: now,
-                count: world.len(),
-                points: pts,
-            }
-        });
-        let cmd = pipe.tick(now, frame.as_ref());
-        assert!(cmd.screw.iter().all(|v| v.is_finite()));
-        if cmd.status == StatusCode::Converged && run.converged_after_s.is_none() {
-            run.converged_after_s = Some(k as f64 * 1e-3);
+    for _ in 0..(seconds * 1000.0) as u64 {
+        let tick = sim.tick();
+        if let Some(f) = &tick.frame {
+            run.always_visible &= f.points.count_valid() == world.len();
         }
-        pose = integrate(&pose, &cmd.screw, 1e-3);
+        assert!(tick.command.screw.iter().all(|v| v.is_finite()));
+        if tick.command.status == StatusCode::Converged && run.converged_after_s.is_none() {
+            run.converged_after_s = Some(tick.t_s);
+        }
     }
+    let pose = sim.pose;
     let exact = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0).render(&pose, &world);
     run.final_px_error = (0..world.len())
         .map(|i| (exact.xy[i] - desired_px.xy[i]).norm())

@@ -119,7 +119,7 @@ fn install_sh_stages_every_file() {
 fn the_shipped_configurations_load() {
     let d = deploy();
     servod::config::load(&d.join("servod.ron")).unwrap();
-    let s = servod_clients::scenario::Scenario::load(&d.join("scenario.ron")).unwrap();
+    let s = servod_sim::scenario::Scenario::load(&d.join("scenario.ron")).unwrap();
     s.servod_config(("a", "b", "c")).unwrap();
     use iceoryx2::prelude::SemanticString;
     let path = iceoryx2::prelude::FilePath::new(d.join("iceoryx2.toml").to_str().unwrap().as_bytes()).unwrap();

@@ -13,9 +13,9 @@ use ipc_types::{screw_frame, VelocityCommand};
 use nalgebra::Vector3;
 use servod_clients::cell::{Cell, Monitor, Role};
 use servod_clients::franka::{BridgeSummary, FrankaSetup, FrankaSim};
-use servod_clients::scenario::Scenario;
 use servod_clients::vision;
 use servod_ipc::ports;
+use servod_sim::scenario::Scenario;
 
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 

@@ -8,11 +8,11 @@ use ipc_types::FeatureFrame;
 use rand::rngs::StdRng;
 use rand::{Rng, RngCore, SeedableRng};
 use servod::config::VisibilitySection;
-use servod::frame::Frame;
-use servod::pipeline::Pipeline;
-use servod::runtime::wire::frame_from_wire;
-use servod::status::StatusCode;
-use servod_clients::sim::{Camera, Imperfections};
+use servod::cycle::frame::Frame;
+use servod::cycle::pipeline::Pipeline;
+use servod::cycle::status::StatusCode;
+use servod::cycle::wire::frame_from_wire;
+use servod_sim::world::{Camera, Imperfections};
 use servod_tests::{adaptive, config, config_file, random_scene, SIZE};
 
 const FRAMES: u64 = 1_000_000;
@@ -146,6 +146,10 @@ fn a_million_arbitrary_frames_never_panic_and_never_give_a_bad_command() {
     // Every corruption class was met and counted.
     assert!(c.frames_used > FRAMES / 4, "{c:?}");
     for (i, n) in c.reasons.iter().enumerate().take(8) {
-        assert!(*n > 0, "reason {} never seen", servod::status::Reason::name_of(i));
+        assert!(
+            *n > 0,
+            "reason {} never seen",
+            servod::cycle::status::Reason::name_of(i)
+        );
     }
 }

@@ -84,7 +84,7 @@ fn zero_error_gives_a_zero_screw() {
         let cfg = config(&config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5)));
         let (cmd, _) = first_frame(&cfg, &s.desired_px);
         assert!(cmd.screw.norm() < 1e-12, "seed {seed}: {:?}", cmd.screw);
-        assert_eq!(cmd.status, servod::status::StatusCode::Converged);
+        assert_eq!(cmd.status, servod::cycle::status::StatusCode::Converged);
     }
 }
 

@@ -7,9 +7,8 @@ use proptest::prelude::*;
 use servod::config::Scheme;
 use servod::core::virtual_plane::{estimate_plane, PlaneError, Structure};
 use servod::core::{Controller, Intrinsics};
-use servod::frame::Frame;
-use servod::pipeline::Pipeline;
-use servod_clients::sim::{integrate, look_at, Camera, Imperfections};
+use servod_sim::engine::ClosedLoop;
+use servod_sim::world::{look_at, Camera, Imperfections};
 use servod_tests::{adaptive, config, config_file, constant, random_scene_with_relief, Scene, SIZE};
 
 fn nonplanar_config(s: &Scene, scheme: Scheme) -> servod::config::Config {
@@ -231,26 +230,14 @@ fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
     let mut file = config_file(&s.desired_px, &coarse, 0.5, adaptive());
     file.target.plane_points = Some(vec![0, 1, 2]);
     (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
-    let mut pipe = Pipeline::new(&config(&file));
-    let mut pose = start;
-    let mut seq = 0;
+    let mut sim = ClosedLoop::new(&config(&file), cam, world.clone(), start, 1e-3, 40);
     let mut always_visible = true;
-    for step in 0..60_000u64 {
-        let now = 1_000_000_000 + step * 1_000_000;
-        let frame = (step % 40 == 0).then(|| {
-            seq += 1;
-            let pts = cam.render(&pose, &world);
-            always_visible &= pts.count_valid() == world.len();
-            Frame {
-                seq,
-                stamp_ns: now,
-                count: world.len(),
-                points: pts,
-            }
-        });
-        let cmd = pipe.tick(now, frame.as_ref());
-        pose = integrate(&pose, &cmd.screw, 1e-3);
+    for _ in 0..60_000u64 {
+        if let Some(f) = sim.tick().frame {
+            always_visible &= f.points.count_valid() == world.len();
+        }
     }
+    let (pose, pipe) = (sim.pose, &sim.pipeline);
     let end = exact.clone().render(&pose, &world);
     let err = (0..world.len())
         .map(|i| (end.xy[i] - s.desired_px.xy[i]).norm())
@@ -316,8 +303,8 @@ fn with_pixel_noise_the_closed_loop_on_twelve_marks_converges_to_within_the_nois
 /// (the 2½D law's eq. 23, second row), which only holds if π's homography was right.
 #[test]
 fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
-    use servod_clients::scenario::Scenario;
-    use servod_clients::study::{variant, Calibration};
+    use servod_sim::scenario::Scenario;
+    use servod_sim::study::{variant, Calibration};
     let s = variant(&Scenario::twelve_marks_table_i(), Calibration::Exact, 0);
     let lambda = 0.3;
     let law = servod::config::LawSection {

@@ -5,8 +5,8 @@
 //! (error directions and reference points); see the README for the full table.
 
 use servod::config::Scheme;
-use servod_clients::scenario::Scenario;
-use servod_clients::study::{
+use servod_sim::scenario::Scenario;
+use servod_sim::study::{
     load_scenario, run, study, variant, Calibration, LawChoice, Outcome, SimOptions, StudyRow, ADAPTIVE,
 };
 
@@ -267,14 +267,14 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
             "switch_reference: {switch}"
         );
         // Through the pipeline, as the Status reports it.
-        let mut pipe = servod::pipeline::Pipeline::new(&servod_tests::config(&file));
+        let mut pipe = servod::cycle::pipeline::Pipeline::new(&servod_tests::config(&file));
         let mut last = None;
         for k in 0..=u64::from(SWITCH_AFTER) {
             // A live camera's points are never bit-identical from frame to frame (servod
             // stops on a frozen stream): 1e-9 px of jitter.
             let mut points = current;
             points.xy[top].x += 1e-9 * (k % 2) as f64;
-            let frame = servod::frame::Frame {
+            let frame = servod::cycle::frame::Frame {
                 seq: k + 1,
                 stamp_ns: 1_000_000_000 + k * 40_000_000,
                 count: 6,
@@ -287,14 +287,14 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
         let mut without_0 = current;
         without_0.valid &= !1;
         let next = u64::from(SWITCH_AFTER) + 1;
-        let frame = servod::frame::Frame {
+        let frame = servod::cycle::frame::Frame {
             seq: next + 1,
             stamp_ns: 1_000_000_000 + next * 40_000_000,
             count: 6,
             points: without_0,
         };
         let status = pipe.tick(frame.stamp_ns, Some(&frame)).status;
-        let usable = !matches!(status, servod::status::StatusCode::InvalidFrame);
+        let usable = !matches!(status, servod::cycle::status::StatusCode::InvalidFrame);
         assert_eq!(usable, switch, "{status:?}");
     }
 }

@@ -5,7 +5,7 @@
 //! differences of a true motion), never from servod's.
 
 use nalgebra::{Matrix3, Vector3, Vector6};
-use servod::analysis::q_matrix;
+use servod::offline::analysis::q_matrix;
 use servod_tests::{config, config_file, constant, first_frame, paper, random_scene, Scene};
 
 /// The true e (eq. 19) and ė = L v for the screw v, with L of eq. (21) at the true state.
@@ -52,7 +52,7 @@ fn the_image_part_of_the_task_function_is_delta_a11_times_the_true_one() {
         est.skew += 3.0;
         est.cx += 15.0;
         est.cy -= 8.0;
-        let da = servod::analysis::delta_a(&est, &s.intrinsics);
+        let da = servod::offline::analysis::delta_a(&est, &s.intrinsics);
         let (_, pipe) = first_frame(
             &config(&config_file(&s.desired_px, &est, s.d_star, constant(0.4))),
             &s.current_px,

@@ -9,8 +9,8 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use servod_clients::cell::{Cell, Monitor, Role};
-use servod_clients::scenario::Scenario;
 use servod_clients::vision::{self, Board};
+use servod_sim::scenario::Scenario;
 
 static N: AtomicU32 = AtomicU32::new(0);
 
@@ -301,7 +301,7 @@ fn teach_writes_the_detected_corners_of_the_current_view_and_keeps_a_backup() {
     let taught = servod::config::load(&cell.config).unwrap();
     // The truth: the initial view's exact projection (the robot has not moved).
     let mut cam = scenario.true_camera(0);
-    cam.imperfections = servod_clients::sim::Imperfections::NONE;
+    cam.imperfections = servod_sim::world::Imperfections::NONE;
     let want = cam.render(&scenario.initial.pose(), &scenario.world());
     for i in 0..16 {
         let d = (taught.controller.desired_px.xy[i] - want.xy[i]).norm();

@@ -18,13 +18,13 @@ use std::process::ExitCode;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use crate::scenario::Scenario;
-use crate::sim::{adjoint, integrate};
 use clap::Parser;
 use ipc_types::{services, RobotState, VelocityCommand};
 use nalgebra::Vector6;
 use servod_ipc::clock::{now_ns, sleep_until};
 use servod_ipc::ports;
+use servod_sim::scenario::Scenario;
+use servod_sim::world::{adjoint, integrate};
 
 #[derive(Parser)]
 #[command(name = "mock-robot", about = "Simulated velocity-controlled arm for servod")]
@@ -68,12 +68,8 @@ struct Args {
 }
 
 /// Runs `mock-robot` on `args` (the first one is the program name).
-pub fn main<I, T>(args: I) -> ExitCode
-where
-    I: IntoIterator<Item = T>,
-    T: Into<std::ffi::OsString> + Clone,
-{
-    servod::cli::run_with("mock-robot", args, |a| run(a).map(|()| ExitCode::SUCCESS))
+pub fn main(args: Vec<std::ffi::OsString>) -> ExitCode {
+    super::run_with("mock-robot", args, run)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

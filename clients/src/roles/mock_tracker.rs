@@ -10,13 +10,14 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use crate::cell::camera_pose;
-use crate::scenario::Scenario;
 use clap::Parser;
 use ipc_types::{services, FeatureFrame, RobotState, MAX_POINTS};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+use servod::cycle::wire::frame_to_wire;
 use servod_ipc::clock::{now_ns, sleep_until};
 use servod_ipc::ports;
+use servod_sim::scenario::Scenario;
 
 #[derive(Parser)]
 #[command(name = "mock-tracker", about = "Simulated camera and point tracker for servod")]
@@ -57,12 +58,8 @@ struct Args {
 }
 
 /// Runs `mock-tracker` on `args` (the first one is the program name).
-pub fn main<I, T>(args: I) -> ExitCode
-where
-    I: IntoIterator<Item = T>,
-    T: Into<std::ffi::OsString> + Clone,
-{
-    servod::cli::run_with("mock-tracker", args, |a| run(a).map(|()| ExitCode::SUCCESS))
+pub fn main(args: Vec<std::ffi::OsString>) -> ExitCode {
+    super::run_with("mock-tracker", args, run)
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -97,7 +94,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let running = || !stop.load(Ordering::Relaxed) && end.is_none_or(|e| now_ns() < e);
 
     if let Some(csv) = &args.from_csv {
-        let rows = servod::replay::read_frames(csv, scenario.target.len())?;
+        let rows = servod::offline::replay::read_frames(csv, scenario.target.len())?;
         let t0 = now_ns();
         let first = rows.first().map_or(0, |f| f.stamp_ns);
         for (k, f) in rows.iter().enumerate() {
@@ -106,15 +103,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             let at = t0 + f.stamp_ns.saturating_sub(first);
             sleep_until(at);
-            let mut w = FeatureFrame {
-                seq: k as u64 + 1,
-                point_count: f.count as u32,
-                valid_mask: f.points.valid,
-                ..FeatureFrame::default()
-            };
-            for i in 0..f.points.len {
-                w.points[i] = [f.points.xy[i].x, f.points.xy[i].y];
-            }
+            let mut w = frame_to_wire(k as u64 + 1, f.count, &f.points);
             w.capture_stamp_ns = now_ns();
             w.publish_stamp_ns = w.capture_stamp_ns;
             frames.send_copy(w)?;
@@ -148,16 +137,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             if let Some(state) = pose {
                 let pts = camera.render(&camera_pose(&state), &world);
                 seq += 1;
-                let mut w = FeatureFrame {
-                    seq,
-                    capture_stamp_ns: now,
-                    point_count: world.len() as u32,
-                    valid_mask: pts.valid,
-                    ..FeatureFrame::default()
-                };
-                for i in 0..pts.len {
-                    w.points[i] = [pts.xy[i].x, pts.xy[i].y];
-                }
+                let mut w = frame_to_wire(seq, world.len(), &pts);
+                w.capture_stamp_ns = now;
                 if args.bad_frames > 0.0 && rng.random::<f64>() < args.bad_frames {
                     corrupted += 1;
                     match rng.random_range(0..3) {

@@ -22,11 +22,15 @@ pub fn self_launch() -> bool {
     SELF_LAUNCH.load(Ordering::Relaxed)
 }
 
+/// An entry point of a role: its command line (argv[0] first) to its exit code.
+pub type Entry = fn(Vec<OsString>) -> ExitCode;
+
 /// Call first in a multi-call binary's `main`. When the command line is `--role NAME ARGS…`
 /// this runs that role and returns its exit code; otherwise it marks the process as a
-/// launcher of itself and returns `None`. `servod` is one of the roles: its entry point is
-/// servod's own command line, so the controller that runs is the one users deploy.
-pub fn dispatch() -> Option<ExitCode> {
+/// launcher of itself and returns `None`. `servod` is one of the roles: the launcher passes
+/// servod's own command line as `servod`, so the controller that runs is the one users
+/// deploy, and this crate never links servod's runtime itself.
+pub fn dispatch(servod: Entry) -> Option<ExitCode> {
     let mut args: Vec<OsString> = std::env::args_os().collect();
     if args.get(1).is_none_or(|a| a != ROLE_FLAG) {
         SELF_LAUNCH.store(true, Ordering::Relaxed);
@@ -40,7 +44,7 @@ pub fn dispatch() -> Option<ExitCode> {
     args.drain(0..2);
     args[0] = OsString::from(&role);
     Some(match role.as_str() {
-        "servod" => servod::cli::main(args),
+        "servod" => servod(args),
         "mock-robot" => mock_robot::main(args),
         "mock-tracker" => mock_tracker::main(args),
         other => {
@@ -48,4 +52,26 @@ pub fn dispatch() -> Option<ExitCode> {
             ExitCode::from(2)
         }
     })
+}
+
+/// Parses a role's command line and runs it: clap's own exit for `--help` and usage errors,
+/// `NAME: error` and exit 2 for a failure.
+pub fn run_with<P: clap::Parser>(
+    name: &str,
+    args: Vec<OsString>,
+    body: impl FnOnce(P) -> anyhow::Result<()>,
+) -> ExitCode {
+    match P::try_parse_from(args) {
+        Err(e) => {
+            let _ = e.print();
+            ExitCode::from(if e.use_stderr() { 2 } else { 0 })
+        }
+        Ok(parsed) => body(parsed).map_or_else(
+            |e| {
+                eprintln!("{name}: {e:#}");
+                ExitCode::from(2)
+            },
+            |()| ExitCode::SUCCESS,
+        ),
+    }
 }

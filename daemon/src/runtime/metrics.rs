@@ -8,7 +8,7 @@ use std::sync::atomic::{AtomicPtr, Ordering};
 use hdrhistogram::Histogram;
 use ipc_types::histogram;
 
-use crate::pipeline::{Command, Counters};
+use crate::cycle::pipeline::{Command, Counters};
 
 /// Highest value a histogram holds, ns (10 s); larger values are clamped.
 pub const HIGHEST_NS: u64 = 10_000_000_000;

@@ -8,7 +8,6 @@
 pub mod metrics;
 pub mod reporter;
 pub mod rt;
-pub mod wire;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU8, Ordering};
@@ -21,8 +20,9 @@ use ipc_types::{histogram, FeatureFrame, VelocityCommand};
 
 use crate::alloc;
 use crate::config::{self, Config, ConfigError, Trigger};
-use crate::frame::Frame;
-use crate::pipeline::Pipeline;
+use crate::cycle::frame::Frame;
+use crate::cycle::pipeline::Pipeline;
+use crate::cycle::wire;
 use metrics::{Exchange, Interval, Snapshot};
 use rt::{now_ns, sleep_until, wait_readable_until, RtState};
 use servod_ipc::ports;
@@ -339,7 +339,7 @@ impl Cycle<'_> {
         now: u64,
         published: Option<u64>,
         interval: &mut Interval,
-    ) -> crate::pipeline::Command {
+    ) -> crate::cycle::pipeline::Command {
         let cmd = self.pipeline.tick(now, published.is_some().then_some(&self.frame));
         self.seq += 1;
         let cfg = self.cfg;
@@ -363,7 +363,7 @@ impl Cycle<'_> {
 #[inline]
 fn send(
     publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, VelocityCommand, ()>,
-    cmd: &crate::pipeline::Command,
+    cmd: &crate::cycle::pipeline::Command,
     hand_eye: Option<&crate::core::hand_eye::HandEye>,
     seq: u64,
     validity_ns: u64,
@@ -385,7 +385,7 @@ fn send(
 fn snapshot(
     pipeline: &Pipeline,
     (frames, commands): (&ports::Service<FeatureFrame>, &ports::Service<VelocityCommand>),
-    last: &crate::pipeline::Command,
+    last: &crate::cycle::pipeline::Command,
     cycles: u64,
     overruns: u64,
     missed_slots: u64,

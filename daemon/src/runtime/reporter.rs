@@ -15,7 +15,7 @@ use servod_ipc::ports;
 use super::metrics::{new_histogram, percentiles, Interval};
 use super::{RunOptions, Shared, RELOAD_ACCEPTED, RELOAD_NONE, RELOAD_REFUSED};
 use crate::config::{self, Config};
-use crate::status::{Reason, StatusCode, REASON_COUNT};
+use crate::cycle::status::{Reason, StatusCode, REASON_COUNT};
 
 const NAMES: [&str; histogram::COUNT] = ["wake-up latency", "compute", "frame age", "publish→send", "period"];
 /// Tags of the histograms in the HDR interval log.
@@ -168,7 +168,7 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.rt_heap_allocations = snap.allocations.heap;
         s.rt_pool_allocations = snap.allocations.pool;
         if snap.allocations.accounting {
-            s.rt_flags |= 1 << 3;
+            s.rt_flags |= ipc_types::rt_flags::ALLOCATIONS_COUNTED;
         }
     }
 }
@@ -240,7 +240,7 @@ fn print_summary(t: &Totals) {
     if !reasons.is_empty() {
         eprintln!("  rejected: {}", reasons.join(" "));
     }
-    if s.rt_flags & (1 << 3) != 0 {
+    if s.rt_flags & ipc_types::rt_flags::ALLOCATIONS_COUNTED != 0 {
         eprintln!(
             "  loop-thread allocations: {} from the heap, {} from the preallocated pool",
             s.rt_heap_allocations, s.rt_pool_allocations

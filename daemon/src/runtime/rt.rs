@@ -17,7 +17,14 @@ pub struct RtState {
 impl RtState {
     /// Bit field as in `Status::rt_flags`.
     pub fn flags(&self) -> u8 {
-        self.fifo as u8 | (self.memory_locked as u8) << 1 | (self.pinned as u8) << 2
+        use ipc_types::rt_flags::{FIFO, MEMORY_LOCKED, PINNED};
+        [
+            (self.fifo, FIFO),
+            (self.memory_locked, MEMORY_LOCKED),
+            (self.pinned, PINNED),
+        ]
+        .iter()
+        .fold(0, |f, &(on, bit)| if on { f | bit } else { f })
     }
 }
 

@@ -225,11 +225,6 @@ pub fn corollary_1(da: &Matrix3<f64>, gamma_bar: f64) -> Corollary1 {
     }
 }
 
-/// [u]×.
-fn skew(u: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -u.z, u.y, u.z, 0.0, -u.x, -u.y, u.x, 0.0)
-}
-
 fn sinc(x: f64) -> f64 {
     if x.abs() < 1e-8 {
         1.0 - x * x / 6.0
@@ -240,13 +235,13 @@ fn sinc(x: f64) -> f64 {
 
 /// L_ω(u, θ) of eq. (11).
 pub fn l_omega(u: &Vector3<f64>, theta: f64) -> Matrix3<f64> {
-    let s = skew(u);
+    let s = u.cross_matrix();
     Matrix3::identity() - s * (theta / 2.0) + s * s * (1.0 - sinc(theta) / sinc(theta / 2.0).powi(2))
 }
 
 /// L_ω⁻¹(u, θ), the matrix of eq. (24).
 pub fn l_omega_inverse(u: &Vector3<f64>, theta: f64) -> Matrix3<f64> {
-    let s = skew(u);
+    let s = u.cross_matrix();
     Matrix3::identity() + s * (theta / 2.0 * sinc(theta / 2.0).powi(2)) + s * s * (1.0 - sinc(theta))
 }
 

@@ -114,7 +114,7 @@ pub fn time_series(title: &str, x_label: &str, series: &[(String, Vec<(f64, f64)
 }
 
 /// Series `i`'s line through `points`, with its legend entry `name`.
-pub(crate) fn labelled_line<X, Y>(
+pub fn labelled_line<X, Y>(
     chart: &mut ChartContext<'_, SVGBackend<'_>, Cartesian2d<X, Y>>,
     points: Vec<(f64, f64)>,
     i: usize,
@@ -131,7 +131,7 @@ pub(crate) fn labelled_line<X, Y>(
 }
 
 /// The legend of the chart's labelled series, boxed, at `position`.
-pub(crate) fn legend<'a, 'b: 'a, X, Y>(
+pub fn legend<'a, 'b: 'a, X, Y>(
     chart: &mut ChartContext<'a, SVGBackend<'b>, Cartesian2d<X, Y>>,
     position: SeriesLabelPosition,
 ) where
@@ -147,7 +147,7 @@ pub(crate) fn legend<'a, 'b: 'a, X, Y>(
 }
 
 /// plotters' SVG ends without a newline; files end with one.
-pub(crate) fn out_or_empty(mut s: String) -> String {
+pub fn out_or_empty(mut s: String) -> String {
     if !s.ends_with('\n') {
         s.push('\n');
     }

@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 
 use crate::config::Config;
 use crate::core::PointSet;
-use crate::frame::Frame;
-use crate::pipeline::{Command, Pipeline};
+use crate::cycle::frame::Frame;
+use crate::cycle::pipeline::{Command, Pipeline};
 
 /// A refused frames file: which file, where, and why.
 #[derive(Debug)]

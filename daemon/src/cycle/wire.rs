@@ -6,8 +6,11 @@ use nalgebra::Vector2;
 
 use crate::core::hand_eye::HandEye;
 use crate::core::{PointSet, MAX_POINTS};
-use crate::frame::Frame;
-use crate::pipeline::Command;
+use crate::cycle::frame::Frame;
+use crate::cycle::pipeline::Command;
+
+// The core's point capacity is the wire's: a frame fits a PointSet and back.
+const _: () = assert!(MAX_POINTS == ipc_types::MAX_POINTS);
 
 /// Copies a wire frame into the pipeline's frame. Never fails: validation happens later.
 #[inline]
@@ -22,6 +25,21 @@ pub fn frame_from_wire(w: &FeatureFrame, out: &mut Frame) {
     for i in 0..len {
         points.xy[i] = Vector2::new(w.points[i][0], w.points[i][1]);
     }
+}
+
+/// The wire form of `points` as frame `seq` (stamps left for the publisher to set):
+/// `count` is the target's point count, the points beyond `points.len` stay zero.
+pub fn frame_to_wire(seq: u64, count: usize, points: &PointSet) -> FeatureFrame {
+    let mut w = FeatureFrame {
+        seq,
+        point_count: count as u32,
+        valid_mask: points.valid,
+        ..FeatureFrame::default()
+    };
+    for (out, p) in w.points.iter_mut().zip(&points.xy[..points.len]) {
+        *out = [p.x, p.y];
+    }
+    w
 }
 
 /// The wire form of a command: the camera's screw, or with a hand-eye transform the

@@ -11,7 +11,7 @@ use servod::config::{
 };
 use servod::core::PointSet;
 
-use crate::sim::{look_at, Camera, Imperfections};
+use crate::world::{look_at, Camera, Imperfections};
 
 /// Pinhole camera as written in the file (pixels): the same section as servod's
 /// configuration file has, so a scenario's calibration is servod's `camera` as it is.

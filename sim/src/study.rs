@@ -1,31 +1,17 @@
-//! servo-sim's engine: the paper's experiments (Sections VI and VII) replayed offline with
-//! servod's own pipeline, and the convergence-domain study over calibration errors.
-//!
-//! One run: the true camera renders the target at the scenario's frame rate; servod's
-//! [`Pipeline`] turns each frame into a screw, which the robot executes through its
-//! hand-eye calibration (the camera really moves by Ad_{O⁻¹} ξ for a hand-eye error O);
-//! the pose is integrated on SE(3) over the frame period. As in the paper's experiments,
-//! a run stops as soon as a target point leaves the image.
+//! The paper's experiments (Sections VI and VII) replayed offline, and the
+//! convergence-domain study over calibration errors. One run is the [`ClosedLoop`] at the
+//! scenario's frame rate, one tick per frame, the robot executing each screw through its
+//! hand-eye calibration; as in the paper, a run stops as soon as a point leaves the image.
 
 use nalgebra::{Vector3, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use servod::config::{GainSection, LawSection, SafetySection, Scheme, VisibilitySection};
-use servod::frame::Frame;
-use servod::pipeline::Pipeline;
-use servod::status::StatusCode;
+use servod::cycle::status::StatusCode;
 
+use crate::engine::ClosedLoop;
 use crate::scenario::{CameraSpec, Offset, Scenario};
-use crate::sim::{adjoint, integrate, Imperfections};
-
-/// λ as servo-sim varies it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum GainChoice {
-    /// Constant λ, 1/s.
-    Constant(f64),
-    /// servod's adaptive λ(‖e‖): (λ(0), λ(∞), −λ'(0)).
-    Adaptive(f64, f64, f64),
-}
+use crate::world::Imperfections;
 
 /// One control law of the comparison.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,7 +19,7 @@ pub struct LawChoice {
     /// 3D, 2D (two interaction matrices) or 2½D.
     pub scheme: Scheme,
     /// λ.
-    pub gain: GainChoice,
+    pub gain: GainSection,
     /// D of eq. (52) on (2½D only): image bounds from the image size, servod's default shape
     /// m = 1, n = 2 (see the README for m = n = 1).
     pub visibility: bool,
@@ -44,14 +30,18 @@ pub struct LawChoice {
 /// The default constant λ: slow, as in the paper's first experiments.
 pub const LAMBDA: f64 = 0.1;
 /// The default adaptive λ: 0.1 far from the goal, 0.5 at it.
-pub const ADAPTIVE: GainChoice = GainChoice::Adaptive(0.5, 0.1, 2.0);
+pub const ADAPTIVE: GainSection = GainSection::Adaptive {
+    at_zero: 0.5,
+    at_infinity: 0.1,
+    slope_at_zero: 2.0,
+};
 
 impl LawChoice {
     /// A law with constant λ = [`LAMBDA`] and D = I.
     pub const fn new(scheme: Scheme) -> Self {
         LawChoice {
             scheme,
-            gain: GainChoice::Constant(LAMBDA),
+            gain: GainSection::Constant(LAMBDA),
             visibility: false,
             switch_reference: false,
         }
@@ -113,8 +103,8 @@ impl LawChoice {
             Scheme::TwoAndAHalfD => "2½D",
         };
         let gain = match self.gain {
-            GainChoice::Constant(_) => "λ const",
-            GainChoice::Adaptive(..) => "λ adaptive",
+            GainSection::Constant(_) => "λ const",
+            GainSection::Adaptive { .. } => "λ adaptive",
         };
         let d = match (self.visibility, self.switch_reference) {
             (false, _) => "",
@@ -148,14 +138,7 @@ impl LawChoice {
 
     /// The `law` section of a servod configuration.
     pub fn law(&self) -> LawSection {
-        let gain = match self.gain {
-            GainChoice::Constant(l) => GainSection::Constant(l),
-            GainChoice::Adaptive(a, b, c) => GainSection::Adaptive {
-                at_zero: a,
-                at_infinity: b,
-                slope_at_zero: c,
-            },
-        };
+        let gain = self.gain;
         LawSection {
             scheme: self.scheme,
             visibility: self.visibility.then(|| VisibilitySection {
@@ -292,18 +275,24 @@ pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -
     if !opts.servod_stall_check {
         cfg.safety.stall_time_ns = None;
     }
-    let mut pipe = Pipeline::new(&cfg);
     let world = scenario.world();
     let desired = scenario.desired_pixels();
-    let mut camera = scenario.true_camera(seed);
     let mut exact = scenario.true_camera(seed);
     exact.imperfections = Imperfections::NONE;
     let (w, h) = (scenario.camera.width as f64, scenario.camera.height as f64);
-    let hand_eye_inv = scenario.hand_eye_error.isometry().inverse();
     let dt = 1.0 / scenario.frame_rate_hz;
+    // One tick per frame, the robot executing each screw through its (wrong) hand-eye.
+    let mut sim = ClosedLoop::new(
+        &cfg,
+        scenario.true_camera(seed),
+        world.clone(),
+        scenario.initial.pose(),
+        dt,
+        1,
+    )
+    .with_hand_eye_error(scenario.hand_eye_error.isometry());
     let max_iter = (opts.max_time_s / dt).ceil() as usize;
     let window = (opts.stall_window_s / dt).ceil() as usize;
-    let mut pose = scenario.initial.pose();
     let mut trace: Vec<Sample> = Vec::new();
     let mut worst: Vec<f64> = Vec::new();
     let mut refused = 0usize;
@@ -312,7 +301,7 @@ pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -
         // Where the points really are (noise-free): the paper stops as soon as one leaves.
         let mut pixels = Vec::with_capacity(world.len());
         for (i, p) in world.iter().enumerate() {
-            match exact.project(&pose, p) {
+            match exact.project(&sim.pose, p) {
                 Some((px, _)) if (0.0..=w).contains(&px.x) && (0.0..=h).contains(&px.y) => {
                     pixels.push((px.x, px.y));
                 }
@@ -343,14 +332,7 @@ pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -
                 trace,
             });
         }
-        let now = 1_000_000_000 + (k as f64 * dt * 1e9) as u64;
-        let frame = Frame {
-            seq: k as u64 + 1,
-            stamp_ns: now,
-            count: world.len(),
-            points: camera.render(&pose, &world),
-        };
-        let cmd = pipe.tick(now, Some(&frame));
+        let cmd = sim.tick().command;
         if matches!(cmd.status, StatusCode::InvalidFrame | StatusCode::Degenerate) {
             refused += 1;
             if refused as f64 * dt >= 1.0 {
@@ -365,7 +347,7 @@ pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -
         } else {
             refused = 0;
         }
-        let (e, gains) = pipe.last_output().map_or(([f64::NAN; 6], [1.0; 3]), |o| {
+        let (e, gains) = sim.pipeline.last_output().map_or(([f64::NAN; 6], [1.0; 3]), |o| {
             let mut e = [0.0; 6];
             e.copy_from_slice(o.task.e.as_slice());
             (e, [o.factors.f_u, o.factors.f_v, o.factors.f_w])
@@ -394,9 +376,6 @@ pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -
                 trace,
             });
         }
-        // The robot executes the screw through its (wrong) hand-eye transform.
-        let camera_twist = adjoint(&hand_eye_inv, &cmd.screw);
-        pose = integrate(&pose, &camera_twist, dt);
     }
     Ok(SimRun {
         outcome: Outcome::TimedOut {
@@ -623,7 +602,7 @@ fn study_one(
     Ok(row)
 }
 
-/// The scenario files shipped with servo-sim (`clients/scenarios/`), by name.
+/// The scenario files shipped with servo-sim (`sim/scenarios/`), by name.
 pub const BUILTIN_SCENARIOS: [(&str, &str); 4] = [
     ("table-i-exact", include_str!("../scenarios/table_i_exact.ron")),
     ("table-i-coarse", include_str!("../scenarios/table_i_coarse.ron")),

@@ -2,7 +2,7 @@
 //! behind `invalid_frame` and `degenerate`.
 
 use crate::core::StepError;
-use crate::frame::FrameReject;
+use crate::cycle::frame::FrameReject;
 
 /// The status of one command.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

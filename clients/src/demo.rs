@@ -12,12 +12,10 @@ use clap::Parser;
 
 /// servod's allocator, for when this executable runs the `servod` role (it counts the
 /// loop thread's allocations that the summary reports).
-#[global_allocator]
-static ALLOCATOR: servod::alloc::ServodAllocator = servod::alloc::ServodAllocator;
-use servod_clients::cell::{Cell, Monitor, Role};
-use servod_clients::franka::{BridgeSummary, FrankaSetup, FrankaSim};
-use servod_clients::report;
-use servod_clients::scenario::Scenario;
+use crate::cell::{Cell, Monitor, Role};
+use crate::franka::{BridgeSummary, FrankaSetup, FrankaSim};
+use crate::report;
+use servod_sim::scenario::Scenario;
 
 #[derive(Parser)]
 #[command(
@@ -71,10 +69,8 @@ struct Args {
     flange_svg: PathBuf,
 }
 
-fn main() -> ExitCode {
-    if let Some(code) = servod_clients::roles::dispatch() {
-        return code;
-    }
+/// servo-demo's command line (after [`crate::roles::dispatch`] found no role to play).
+pub fn main() -> ExitCode {
     match run(Args::parse()) {
         Ok(code) => code,
         Err(e) => {
@@ -88,14 +84,11 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let franka = args.cell == "franka-sim";
     let tolerance_px = args.tolerance_px;
     let vision = args.tracker == "vision" || franka;
-    let board_file = args
-        .board
-        .clone()
-        .unwrap_or_else(servod_clients::vision::shipped_board_file);
+    let board_file = args.board.clone().unwrap_or_else(crate::vision::shipped_board_file);
     let scenario = match &args.scenario {
         Some(p) => Scenario::load(p)?,
         None if args.twelve_marks => Scenario::twelve_marks_table_i(),
-        None if vision => servod_clients::vision::scenario(&servod_clients::vision::Board::load(&board_file)?),
+        None if vision => crate::vision::scenario(&crate::vision::Board::load(&board_file)?),
         None => Scenario::default_demo(),
     };
     if args.print_scenario {
@@ -105,7 +98,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::SUCCESS);
     }
-    let stop = servod_clients::stop_flag()?;
+    let stop = crate::stop_flag()?;
     let dir = tempfile::Builder::new().prefix("servo-demo-").tempdir()?;
     let prefix = format!("servo-demo/{}", std::process::id());
     let mut cell = Cell::new(&scenario, dir.path(), &prefix)?;
@@ -272,7 +265,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     println!("  processes stopped cleanly: {}", if clean { "yes" } else { "no" });
     if franka && !path.is_empty() {
         let axis = |k: usize| -> Vec<(f64, f64)> { path.iter().map(|(t, p)| (*t, p[k] * 1000.0)).collect() };
-        let svg = servod_clients::svg::time_series(
+        let svg = servod_sim::svg::time_series(
             "servo-demo: the flange's position in the scenario's world (mm)",
             "time (s)",
             &[
@@ -288,7 +281,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         let d = scenario.desired_pixels();
         (0..d.len).map(|i| (d.xy[i].x, d.xy[i].y)).collect()
     };
-    let svg = servod_clients::svg::image_trajectories(
+    let svg = servod_sim::svg::image_trajectories(
         scenario.camera.width as f64,
         scenario.camera.height as f64,
         &monitor.tracks,

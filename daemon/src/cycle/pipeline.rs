@@ -5,9 +5,9 @@
 
 use crate::config::Config;
 use crate::core::{Controller, PointSet, Screw, StepOutput};
-use crate::frame::{validate, Frame, FrameReject, FrameRules};
-use crate::safety::{limit_acceleration, ramp_factor, saturate, SafetyLimits};
-use crate::status::{Reason, StatusCode, REASON_COUNT};
+use crate::cycle::frame::{validate, Frame, FrameReject, FrameRules};
+use crate::cycle::safety::{limit_acceleration, ramp_factor, saturate, SafetyLimits};
+use crate::cycle::status::{Reason, StatusCode, REASON_COUNT};
 
 /// What the cycle sends.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -383,7 +383,7 @@ mod tests {
 
     /// deploy/servod.ron, as a typed file the tests change.
     fn example() -> ConfigFile {
-        ConfigFile::from_ron(include_str!("../../deploy/servod.ron"), Path::new("servod.ron")).unwrap()
+        ConfigFile::from_ron(include_str!("../../../deploy/servod.ron"), Path::new("servod.ron")).unwrap()
     }
 
     /// The desired points shifted 20 px right and 10 px down: a plain translation of the image.
@@ -525,7 +525,7 @@ mod tests {
         let cfg = config(&example());
         let (timeout, stop) = (cfg.safety.frame_timeout_ns, cfg.safety.stop_time_ns);
         let frames: Vec<Frame> = (0..750).map(|k| frame(k + 1, 10_000 * MS + k * 40 * MS)).collect();
-        let out = crate::replay::run(&cfg, &frames);
+        let out = crate::offline::replay::run(&cfg, &frames);
         // Moving commands only until timeout + stop time (+ one frame period) after the first frame.
         let limit = ((timeout + stop) / (40 * MS) + 1) as usize;
         let moving = out.iter().filter(|c| c.screw != Screw::zeros()).count();
@@ -545,7 +545,7 @@ mod tests {
         let live: Vec<Frame> = (0..100)
             .map(|k| shifted(k + 1, 10_000 * MS + k * 40 * MS, 1e-6 * (k % 2) as f64))
             .collect();
-        let out = crate::replay::run(&cfg, &live);
+        let out = crate::offline::replay::run(&cfg, &live);
         assert!(out
             .iter()
             .all(|c| c.status == StatusCode::Ok && c.screw != Screw::zeros()));

@@ -8,18 +8,13 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use servod::core::{Intrinsics, PointSet, MAX_POINTS};
 
-/// [ω]×.
-pub fn skew(w: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
-}
-
 /// The SE(3) exponential of the twist ξ = (v, ω) (v linear, ω angular, body frame):
 /// R = exp([ω]×), t = V v with V = I + (1 − cos θ)/θ² [ω]× + (θ − sin θ)/θ³ [ω]×².
 pub fn se3_exp(xi: &Vector6<f64>) -> Isometry3<f64> {
     let v = Vector3::new(xi[0], xi[1], xi[2]);
     let w = Vector3::new(xi[3], xi[4], xi[5]);
     let th = w.norm();
-    let k = skew(&w);
+    let k = w.cross_matrix();
     let (a, b) = if th < 1e-6 {
         // Taylor series of (1 − cos θ)/θ² and (θ − sin θ)/θ³.
         (0.5 - th * th / 24.0, 1.0 / 6.0 - th * th / 120.0)

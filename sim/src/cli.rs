@@ -1,18 +1,18 @@
-//! servo-sim: the paper's experiments offline, with servod's own control core and no IPC.
-//!
-//! `servo-sim run` plays one law on one scenario and writes the paper-style plots;
-//! `servo-sim study` runs every law over many calibration-error directions and prints the
-//! success rates.
+//! The `servo-sim` command line: the paper's experiments offline, with servod's own control
+//! core and no IPC. `run` plays one law on one scenario and writes the paper-style plots;
+//! `study` runs every law over many calibration-error directions and prints the success
+//! rates; `figures` writes the paper's figures.
 
 use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
+use crate::study::{
+    self, Calibration, LawChoice, SimOptions, SimRun, ADAPTIVE, BUILTIN_SCENARIOS, DEFAULT_PLAN, LAMBDA,
+};
+use crate::svg;
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 use servod::config::Scheme;
-use servod_clients::study::{
-    self, Calibration, GainChoice, LawChoice, SimOptions, SimRun, ADAPTIVE, BUILTIN_SCENARIOS, DEFAULT_PLAN, LAMBDA,
-};
-use servod_clients::svg;
 
 #[derive(Parser)]
 #[command(
@@ -137,7 +137,7 @@ fn law_choice(law: LawName, adaptive: bool, visibility: bool, switch_reference: 
         gain: if adaptive {
             ADAPTIVE
         } else {
-            GainChoice::Constant(LAMBDA)
+            servod::config::GainSection::Constant(LAMBDA)
         },
         visibility,
         switch_reference,
@@ -155,7 +155,7 @@ fn write(path: &Path, text: &str) -> anyhow::Result<()> {
 /// The paper-style figures of one run: image trajectories (Figs. 11, 12f), e (12a-b), the
 /// screw (12c-d) and, with D, its gains (17e).
 fn plots(
-    scenario: &servod_clients::scenario::Scenario,
+    scenario: &crate::scenario::Scenario,
     law: &LawChoice,
     run: &SimRun,
     out: &Path,
@@ -247,79 +247,16 @@ fn first_line(s: &str) -> &str {
     s.lines().next().unwrap_or(s)
 }
 
-fn main() -> anyhow::Result<()> {
+/// servo-sim's entry point: 0 on success, 1 when `run`'s law did not converge, 2 on an error.
+pub fn main() -> ExitCode {
     // Piped into `head`: end quietly like other command-line tools, not with a panic.
     // SAFETY: restoring the default disposition of SIGPIPE before any thread exists.
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    match Cli::parse().command {
-        Command::Figures { out } => {
-            let two_half = LawChoice::new(Scheme::TwoAndAHalfD);
-            let figures = [
-                ("fig11a-3d", "table-i-coarse", LawChoice::new(Scheme::PositionBased)),
-                ("fig11b-2d", "table-i-coarse", LawChoice::new(Scheme::ImageBasedDesired)),
-                ("fig12-coarse", "table-i-coarse", two_half),
-                ("fig13-bad", "table-i-bad", two_half),
-                (
-                    "fig14-bad-adaptive",
-                    "table-i-bad",
-                    LawChoice {
-                        gain: ADAPTIVE,
-                        ..two_half
-                    },
-                ),
-                (
-                    "fig17-section-vii-d",
-                    "section-vii",
-                    LawChoice {
-                        visibility: true,
-                        ..two_half
-                    },
-                ),
-                ("section-vii-without-d", "section-vii", two_half),
-            ];
-            for (name, scenario, law) in figures {
-                let s = study::load_scenario(scenario)?;
-                let run = study::run(&s, &law, &SimOptions::default(), 0)?;
-                let dir = out.join(name);
-                create_dir(&dir)?;
-                plots(&s, &law, &run, &dir)?;
-                println!("{name:22} {} on {scenario}: {}", law.label(), run.outcome.describe());
-            }
-            // Fig. 17's point: an error pattern where D = I loses the target and D converges.
-            let vii = study::load_scenario("section-vii")?;
-            let with_d = LawChoice {
-                visibility: true,
-                ..two_half
-            };
-            for k in 0..64 {
-                let s = study::variant(&vii, Calibration::SectionVii, k);
-                let (a, b) = (
-                    study::run(&s, &two_half, &SimOptions::default(), 0)?,
-                    study::run(&s, &with_d, &SimOptions::default(), 0)?,
-                );
-                if b.outcome.converged() && matches!(a.outcome, study::Outcome::LeftImage { .. }) {
-                    for (name, law, run) in [("fig17-variant-d", with_d, b), ("fig17-variant-without-d", two_half, a)] {
-                        let dir = out.join(name);
-                        create_dir(&dir)?;
-                        plots(&s, &law, &run, &dir)?;
-                        println!(
-                            "{name:22} {} on section-vii variant {k}: {}",
-                            law.label(),
-                            run.outcome.describe()
-                        );
-                    }
-                    break;
-                }
-            }
-        }
-        Command::Scenarios => {
-            for (name, text) in BUILTIN_SCENARIOS {
-                let s: servod_clients::scenario::Scenario = ron::from_str(text)?;
-                println!("{name:16} {}", first_line(&s.description));
-            }
-        }
+    let result = match Cli::parse().command {
+        Command::Figures { out } => figures(&out).map(|()| ExitCode::SUCCESS),
+        Command::Scenarios => scenarios().map(|()| ExitCode::SUCCESS),
         Command::Run {
             scenario,
             law,
@@ -329,72 +266,170 @@ fn main() -> anyhow::Result<()> {
             noise,
             seed,
             out,
-        } => {
-            let mut s = study::load_scenario(&scenario)?;
-            if let Some(n) = noise {
-                anyhow::ensure!(n >= 0.0 && n.is_finite(), "--noise must be a finite σ ≥ 0");
-                s.noise_px = n;
-            }
-            let law = law_choice(law, adaptive, visibility, switch_reference)?;
-            let run = study::run(&s, &law, &SimOptions::default(), seed)?;
-            create_dir(&out)?;
-            let files = plots(&s, &law, &run, &out)?;
-            println!("{} on {scenario}: {}", law.label(), run.outcome.describe());
-            for f in files {
-                println!("  wrote {}", f.display());
-            }
-            if !run.outcome.converged() {
-                std::process::exit(1);
-            }
-        }
+        } => run(
+            &scenario,
+            law_choice(law, adaptive, visibility, switch_reference),
+            noise,
+            seed,
+            &out,
+        ),
         Command::Study {
             cases,
             variants,
             noise,
             jobs,
             out,
-        } => {
-            let plan: Vec<(String, Calibration)> = if cases.is_empty() {
-                DEFAULT_PLAN.iter().map(|(s, c)| (s.to_string(), *c)).collect()
-            } else {
-                cases
-                    .iter()
-                    .map(|c| {
-                        let (s, cal) = c
-                            .rsplit_once(':')
-                            .with_context(|| format!("--case {c}: expected SCENARIO:CALIBRATION"))?;
-                        let cal = Calibration::parse(cal)
-                            .with_context(|| format!("--case {c}: calibration is exact, coarse, bad or section-vii"))?;
-                        Ok((s.to_string(), cal))
-                    })
-                    .collect::<anyhow::Result<_>>()?
-            };
-            anyhow::ensure!(variants > 0, "--variants must be at least 1");
-            let mut rows = Vec::new();
-            for (name, cal) in &plan {
-                let mut base = study::load_scenario(name)?;
-                if let Some(n) = noise {
-                    base.noise_px = n;
-                }
-                let t0 = std::time::Instant::now();
-                let r = study::study(&base, *cal, &LawChoice::all(), variants, &SimOptions::default(), jobs)?;
-                eprintln!(
-                    "{name} / {}: {} runs in {:.1} s",
-                    cal.name(),
-                    variants * r.len(),
-                    t0.elapsed().as_secs_f64()
-                );
-                rows.extend(r);
-            }
-            let table = study::table(&rows);
-            print!("{table}");
-            if let Some(dir) = out {
+        } => run_study(&cases, variants, noise, jobs, out.as_deref()).map(|()| ExitCode::SUCCESS),
+    };
+    result.unwrap_or_else(|e| {
+        eprintln!("servo-sim: {e:#}");
+        ExitCode::from(2)
+    })
+}
+
+fn figures(out: &Path) -> anyhow::Result<()> {
+    let two_half = LawChoice::new(Scheme::TwoAndAHalfD);
+    let figures = [
+        ("fig11a-3d", "table-i-coarse", LawChoice::new(Scheme::PositionBased)),
+        ("fig11b-2d", "table-i-coarse", LawChoice::new(Scheme::ImageBasedDesired)),
+        ("fig12-coarse", "table-i-coarse", two_half),
+        ("fig13-bad", "table-i-bad", two_half),
+        (
+            "fig14-bad-adaptive",
+            "table-i-bad",
+            LawChoice {
+                gain: ADAPTIVE,
+                ..two_half
+            },
+        ),
+        (
+            "fig17-section-vii-d",
+            "section-vii",
+            LawChoice {
+                visibility: true,
+                ..two_half
+            },
+        ),
+        ("section-vii-without-d", "section-vii", two_half),
+    ];
+    for (name, scenario, law) in figures {
+        let s = study::load_scenario(scenario)?;
+        let run = study::run(&s, &law, &SimOptions::default(), 0)?;
+        let dir = out.join(name);
+        create_dir(&dir)?;
+        plots(&s, &law, &run, &dir)?;
+        println!("{name:22} {} on {scenario}: {}", law.label(), run.outcome.describe());
+    }
+    // Fig. 17's point: an error pattern where D = I loses the target and D converges.
+    let vii = study::load_scenario("section-vii")?;
+    let with_d = LawChoice {
+        visibility: true,
+        ..two_half
+    };
+    for k in 0..64 {
+        let s = study::variant(&vii, Calibration::SectionVii, k);
+        let (a, b) = (
+            study::run(&s, &two_half, &SimOptions::default(), 0)?,
+            study::run(&s, &with_d, &SimOptions::default(), 0)?,
+        );
+        if b.outcome.converged() && matches!(a.outcome, study::Outcome::LeftImage { .. }) {
+            for (name, law, run) in [("fig17-variant-d", with_d, b), ("fig17-variant-without-d", two_half, a)] {
+                let dir = out.join(name);
                 create_dir(&dir)?;
-                write(&dir.join("study.md"), &table)?;
-                write(&dir.join("study.csv"), &study::csv(&rows))?;
-                write(&dir.join("runs.csv"), &study::runs_csv(&rows))?;
+                plots(&s, &law, &run, &dir)?;
+                println!(
+                    "{name:22} {} on section-vii variant {k}: {}",
+                    law.label(),
+                    run.outcome.describe()
+                );
             }
+            break;
         }
+    }
+    Ok(())
+}
+
+fn scenarios() -> anyhow::Result<()> {
+    for (name, text) in BUILTIN_SCENARIOS {
+        let s: crate::scenario::Scenario = ron::from_str(text)?;
+        println!("{name:16} {}", first_line(&s.description));
+    }
+    Ok(())
+}
+
+fn run(
+    scenario: &str,
+    law: anyhow::Result<LawChoice>,
+    noise: Option<f64>,
+    seed: u64,
+    out: &Path,
+) -> anyhow::Result<ExitCode> {
+    let mut s = study::load_scenario(scenario)?;
+    if let Some(n) = noise {
+        anyhow::ensure!(n >= 0.0 && n.is_finite(), "--noise must be a finite σ ≥ 0");
+        s.noise_px = n;
+    }
+    let law = law?;
+    let run = study::run(&s, &law, &SimOptions::default(), seed)?;
+    create_dir(out)?;
+    let files = plots(&s, &law, &run, out)?;
+    println!("{} on {scenario}: {}", law.label(), run.outcome.describe());
+    for f in files {
+        println!("  wrote {}", f.display());
+    }
+    Ok(if run.outcome.converged() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn run_study(
+    cases: &[String],
+    variants: usize,
+    noise: Option<f64>,
+    jobs: usize,
+    out: Option<&Path>,
+) -> anyhow::Result<()> {
+    let plan: Vec<(String, Calibration)> = if cases.is_empty() {
+        DEFAULT_PLAN.iter().map(|(s, c)| (s.to_string(), *c)).collect()
+    } else {
+        cases
+            .iter()
+            .map(|c| {
+                let (s, cal) = c
+                    .rsplit_once(':')
+                    .with_context(|| format!("--case {c}: expected SCENARIO:CALIBRATION"))?;
+                let cal = Calibration::parse(cal)
+                    .with_context(|| format!("--case {c}: calibration is exact, coarse, bad or section-vii"))?;
+                Ok((s.to_string(), cal))
+            })
+            .collect::<anyhow::Result<_>>()?
+    };
+    anyhow::ensure!(variants > 0, "--variants must be at least 1");
+    let mut rows = Vec::new();
+    for (name, cal) in &plan {
+        let mut base = study::load_scenario(name)?;
+        if let Some(n) = noise {
+            base.noise_px = n;
+        }
+        let t0 = std::time::Instant::now();
+        let r = study::study(&base, *cal, &LawChoice::all(), variants, &SimOptions::default(), jobs)?;
+        eprintln!(
+            "{name} / {}: {} runs in {:.1} s",
+            cal.name(),
+            variants * r.len(),
+            t0.elapsed().as_secs_f64()
+        );
+        rows.extend(r);
+    }
+    let table = study::table(&rows);
+    print!("{table}");
+    if let Some(dir) = out {
+        create_dir(dir)?;
+        write(&dir.join("study.md"), &table)?;
+        write(&dir.join("study.csv"), &study::csv(&rows))?;
+        write(&dir.join("runs.csv"), &study::runs_csv(&rows))?;
     }
     Ok(())
 }

@@ -135,13 +135,13 @@ pub fn percentile_plot(title: &str, series: &[(&str, &Histogram<u64>)]) -> Strin
                         (x, at_us(hg, 100.0 * (1.0 - 10f64.powf(-x))).max(lo))
                     })
                     .collect();
-                crate::svg::labelled_line(&mut chart, pts, i, name);
+                servod_sim::svg::labelled_line(&mut chart, pts, i, name);
             }
-            crate::svg::legend(&mut chart, SeriesLabelPosition::UpperLeft);
+            servod_sim::svg::legend(&mut chart, SeriesLabelPosition::UpperLeft);
         }
         let _ = root.present();
     }
-    crate::svg::out_or_empty(out)
+    servod_sim::svg::out_or_empty(out)
 }
 
 #[cfg(test)]

@@ -1,0 +1,104 @@
+//! servo-bench: latency and jitter benchmarking of servod against cyclictest and a raw
+//! iceoryx2 ping-pong (`latency`), and a fault-injecting soak of the whole chain (`soak`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+pub mod figures;
+mod latency;
+mod ping_pong;
+mod soak;
+
+#[derive(Parser)]
+#[command(name = "servo-bench", about = "Latency, jitter and soak benchmarks for servod")]
+struct Args {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// servod's loop latency beside cyclictest and the iceoryx2 floor, in one run.
+    Latency {
+        /// servod loop rate, Hz (cyclictest runs at the same interval).
+        #[arg(long, default_value_t = 1000.0)]
+        rate: f64,
+        /// Seconds of measurement.
+        #[arg(long, default_value_t = 10.0)]
+        duration: f64,
+        /// SCHED_FIFO priority for servod and cyclictest (none: default scheduler).
+        #[arg(long)]
+        priority: Option<i32>,
+        /// Pin servod (and cyclictest) to this core.
+        #[arg(long)]
+        cpu: Option<usize>,
+        /// Frames per second published to servod.
+        #[arg(long, default_value_t = 200.0)]
+        frame_rate: f64,
+        /// Round trips of the raw iceoryx2 ping-pong.
+        #[arg(long, default_value_t = 20_000)]
+        pings: u64,
+        /// Skip cyclictest even if installed.
+        #[arg(long)]
+        no_cyclictest: bool,
+        /// Output directory (HDR logs, SVG plot, summary CSV, raw cyclictest output).
+        #[arg(long, default_value = "servo-bench-out")]
+        out: PathBuf,
+    },
+    /// Echo side of the ping-pong (started by `latency`).
+    Pong {
+        /// Service prefix.
+        #[arg(long)]
+        prefix: String,
+    },
+    /// Runs the chain at 1 kHz with faults injected at random times; stops by itself.
+    Soak {
+        /// Seconds.
+        #[arg(long, default_value_t = 60.0)]
+        duration: f64,
+        /// Random seed for the fault schedule.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Mean seconds between faults.
+        #[arg(long, default_value_t = 5.0)]
+        fault_every: f64,
+        /// Keep the logs here (default: a temporary directory, removed).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+}
+
+/// servo-bench's command line (after [`crate::roles::dispatch`] found no role to play).
+pub fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("servo-bench: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(args: Args) -> anyhow::Result<ExitCode> {
+    match args.command {
+        Cmd::Pong { prefix } => ping_pong::pong(&prefix),
+        Cmd::Latency {
+            rate,
+            duration,
+            priority,
+            cpu,
+            frame_rate,
+            pings,
+            no_cyclictest,
+            out,
+        } => latency::latency_bench(rate, duration, priority, cpu, frame_rate, pings, !no_cyclictest, &out),
+        Cmd::Soak {
+            duration,
+            seed,
+            fault_every,
+            out,
+        } => soak::soak(duration, seed, fault_every, out),
+    }
+}

@@ -1,0 +1,10 @@
+//! One control cycle, shared by the live loop and the offline replay: a frame is validated
+//! ([`frame`]), the law runs and the safety layer shapes its screw ([`pipeline`],
+//! [`safety`]), the outcome is a status ([`status`]); [`wire`] converts between the bus
+//! types of `ipc-types` and these.
+
+pub mod frame;
+pub mod pipeline;
+pub mod safety;
+pub mod status;
+pub mod wire;
