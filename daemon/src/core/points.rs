@@ -5,6 +5,28 @@ use nalgebra::{Vector2, Vector3};
 /// Largest number of target points a frame can carry (DESIGN.md, `FeatureFrame`).
 pub const MAX_POINTS: usize = 64;
 
+/// Largest pixel coordinate magnitude accepted.
+pub const MAX_COORDINATE_PX: f64 = 1e6;
+
+/// Why a set of current points cannot be used: the one check of a frame's points, which
+/// the live pipeline runs on every frame and [`crate::core::Controller::step`] runs again
+/// for callers of the library that bring their own points.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum PointsError {
+    /// A point marked valid has a NaN or infinite coordinate.
+    #[error("non-finite coordinate in a valid point")]
+    NonFinite,
+    /// A coordinate is absurdly far outside any image (|x| > 1e6 px).
+    #[error("coordinate out of range")]
+    OutOfRange,
+    /// Fewer than 4 valid points.
+    #[error("fewer than 4 valid points")]
+    TooFewPoints,
+    /// The reference point is not among the valid points.
+    #[error("reference point not seen")]
+    ReferencePointMissing,
+}
+
 /// Up to [`MAX_POINTS`] 2D points; point `i` is meaningful only when bit `i` of `valid` is set.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PointSet {
@@ -50,6 +72,28 @@ impl PointSet {
         (self.valid & mask_of_len(self.len)).count_ones() as usize
     }
 
+    /// Whether the valid points can be used with `reference` as the reference point: every
+    /// valid coordinate finite and within [`MAX_COORDINATE_PX`], at least 4 valid points,
+    /// the reference point among them.
+    pub fn check(&self, reference: usize) -> Result<(), PointsError> {
+        for i in self.valid_indices() {
+            let p = self.xy[i];
+            if !(p.x.is_finite() && p.y.is_finite()) {
+                return Err(PointsError::NonFinite);
+            }
+            if !(p.x.abs() <= MAX_COORDINATE_PX && p.y.abs() <= MAX_COORDINATE_PX) {
+                return Err(PointsError::OutOfRange);
+            }
+        }
+        if self.count_valid() < 4 {
+            return Err(PointsError::TooFewPoints);
+        }
+        if !self.is_valid(reference) {
+            return Err(PointsError::ReferencePointMissing);
+        }
+        Ok(())
+    }
+
     /// Point `i` in homogeneous form `(x, y, 1)`.
     #[inline]
     pub fn homogeneous(&self, i: usize) -> Vector3<f64> {
@@ -69,5 +113,42 @@ pub fn mask_of_len(len: usize) -> u64 {
         u64::MAX
     } else {
         (1u64 << len) - 1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn five() -> PointSet {
+        PointSet::from_slice(&[
+            [10.0, 10.0],
+            [200.0, 15.0],
+            [190.0, 180.0],
+            [20.0, 170.0],
+            [100.0, 90.0],
+        ])
+    }
+
+    #[test]
+    fn the_point_check_names_each_fault_and_ignores_points_not_seen() {
+        assert_eq!(five().check(4), Ok(()));
+        let mut p = five();
+        p.xy[1].y = f64::NAN;
+        assert_eq!(p.check(0), Err(PointsError::NonFinite));
+        // The same NaN in a point marked unseen is not looked at.
+        p.valid &= !(1 << 1);
+        assert_eq!(p.check(0), Ok(()));
+        let mut p = five();
+        p.xy[2].x = -2e6;
+        assert_eq!(p.check(0), Err(PointsError::OutOfRange));
+        let mut p = five();
+        p.valid = 0b00111;
+        assert_eq!(p.check(0), Err(PointsError::TooFewPoints));
+        let mut p = five();
+        p.valid = 0b01111;
+        assert_eq!(p.check(4), Err(PointsError::ReferencePointMissing));
+        // A reference index beyond the set is never valid.
+        assert_eq!(five().check(7), Err(PointsError::ReferencePointMissing));
     }
 }

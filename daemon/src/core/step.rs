@@ -8,7 +8,7 @@ use super::control_law::{image_based, position_based, two_and_a_half_d, Interact
 use super::decomposition::{candidates, select, DecompositionError, Selected};
 use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
-use super::points::{PointSet, MAX_POINTS};
+use super::points::{PointSet, PointsError, MAX_POINTS};
 use super::task_function::{task_state, TaskError, TaskState};
 use super::virtual_plane::{estimate_plane, PlaneError, PlaneFit, Structure};
 use super::visibility_gain::{Visibility, VisibilityFactors};
@@ -57,15 +57,10 @@ pub struct ControllerConfig {
 /// Why a frame gave no command. Each variant is a distinct, countable reason.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum StepError {
-    /// Fewer than 4 valid points.
-    #[error("fewer than 4 valid points")]
-    TooFewPoints,
-    /// The reference point is not in the frame.
-    #[error("reference point not seen")]
-    ReferencePointMissing,
-    /// A valid point has a non-finite coordinate.
-    #[error("non-finite point coordinate")]
-    NonFiniteInput,
+    /// The current points cannot be used (non-finite, out of range, too few, no
+    /// reference point).
+    #[error("{0}")]
+    Points(#[from] PointsError),
     /// Homography estimation failed.
     #[error("homography: {0}")]
     Homography(#[from] HomographyError),
@@ -172,18 +167,8 @@ impl Controller {
     /// One step from the current pixel points.
     pub fn step(&mut self, current_px: &PointSet) -> Result<StepOutput, StepError> {
         let cfg = &self.cfg;
-        let n = current_px.len.min(cfg.desired_px.len);
-        if (0..n).any(|i| current_px.is_valid(i) && !(current_px.xy[i].x.is_finite() && current_px.xy[i].y.is_finite()))
-        {
-            return Err(StepError::NonFiniteInput);
-        }
-        if current_px.count_valid() < 4 {
-            return Err(StepError::TooFewPoints);
-        }
         let k = self.reference;
-        if !current_px.is_valid(k) {
-            return Err(StepError::ReferencePointMissing);
-        }
+        current_px.check(k)?;
         // G (eq. 5 numerator) from pixels — of the target's plane, or of the virtual plane
         // through three points (Section IV-A) — then H = Â⁻¹ G Â.
         let (fit, plane, visibility_mask) = match cfg.plane_points {

@@ -1,6 +1,6 @@
 //! A frame of tracked points as the loop sees it, and its validation (DESIGN.md, cycle step 2).
 
-use crate::core::points::mask_of_len;
+use crate::core::points::PointsError;
 use crate::core::PointSet;
 
 /// One frame from the tracker, already copied out of shared memory or a CSV row.
@@ -46,8 +46,16 @@ pub enum FrameReject {
     TooOld = 7,
 }
 
-/// Largest pixel coordinate magnitude accepted.
-pub const MAX_COORDINATE_PX: f64 = 1e6;
+impl From<PointsError> for FrameReject {
+    fn from(e: PointsError) -> Self {
+        match e {
+            PointsError::NonFinite => FrameReject::NonFinite,
+            PointsError::OutOfRange => FrameReject::OutOfRange,
+            PointsError::TooFewPoints => FrameReject::TooFewPoints,
+            PointsError::ReferencePointMissing => FrameReject::ReferencePointMissing,
+        }
+    }
+}
 
 /// What validation checks a frame against.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -76,23 +84,6 @@ pub fn validate(f: &Frame, rules: &FrameRules, now_ns: u64, last_seq: Option<u64
     if now_ns.saturating_sub(f.stamp_ns) > rules.max_age_ns {
         return Err(FrameReject::TooOld);
     }
-    let valid = f.points.valid & mask_of_len(f.points.len);
-    for i in 0..f.points.len {
-        if (valid >> i) & 1 == 1 {
-            let p = f.points.xy[i];
-            if !(p.x.is_finite() && p.y.is_finite()) {
-                return Err(FrameReject::NonFinite);
-            }
-            if !(p.x.abs() <= MAX_COORDINATE_PX && p.y.abs() <= MAX_COORDINATE_PX) {
-                return Err(FrameReject::OutOfRange);
-            }
-        }
-    }
-    if valid.count_ones() < 4 {
-        return Err(FrameReject::TooFewPoints);
-    }
-    if (valid >> rules.reference_point) & 1 == 0 {
-        return Err(FrameReject::ReferencePointMissing);
-    }
+    f.points.check(rules.reference_point)?;
     Ok(())
 }

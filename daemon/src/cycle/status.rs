@@ -94,11 +94,10 @@ impl Reason {
         match self {
             Reason::Frame(r) => r as usize,
             // The core's own checks of the same conditions count under the same names.
-            Reason::Step(
-                StepError::TooFewPoints | StepError::Plane(crate::core::virtual_plane::PlaneError::TooFewPoints),
-            ) => FrameReject::TooFewPoints as usize,
-            Reason::Step(StepError::ReferencePointMissing) => FrameReject::ReferencePointMissing as usize,
-            Reason::Step(StepError::NonFiniteInput) => FrameReject::NonFinite as usize,
+            Reason::Step(StepError::Points(p)) => FrameReject::from(p) as usize,
+            Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::TooFewPoints)) => {
+                FrameReject::TooFewPoints as usize
+            }
             Reason::Frozen => 8,
             Reason::Stalled => 9,
             Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::Degenerate)) => 11,
@@ -136,10 +135,7 @@ impl Reason {
     /// The status a command carries for this reason.
     pub fn status(self) -> StatusCode {
         match self {
-            Reason::Frame(_)
-            | Reason::Step(StepError::TooFewPoints | StepError::ReferencePointMissing | StepError::NonFiniteInput) => {
-                StatusCode::InvalidFrame
-            }
+            Reason::Frame(_) | Reason::Step(StepError::Points(_)) => StatusCode::InvalidFrame,
             Reason::Step(_) => StatusCode::Degenerate,
             Reason::Frozen => StatusCode::Stale,
             Reason::Stalled => StatusCode::Stalled,
