@@ -234,6 +234,68 @@ pub fn ring_scene(seed: u64, n: usize) -> Scene {
     }
 }
 
+/// The issue-15 family of non-planar targets: twelve points on a ring of 10–20 % of d*,
+/// points 0, 1, 2 on π spanning a 60° arc, the nine others within ±5 cm of π; π tilted up
+/// to 11° from the desired optical axis; the start pose the desired one turned by 15–35°
+/// and moved by 8–20 cm. Returns the intrinsics, the world points (π is z = 0), the desired
+/// and the start pose; every point in view of both.
+pub fn relief_ring(seed: u64) -> (Intrinsics, Vec<Point3<f64>>, Isometry3<f64>, Isometry3<f64>) {
+    use std::f64::consts::TAU;
+    let mut rng = StdRng::seed_from_u64(seed);
+    loop {
+        let f = rng.random_range(500.0..1000.0);
+        let intrinsics = Intrinsics {
+            fx: f,
+            fy: f,
+            skew: 0.0,
+            cx: 320.0,
+            cy: 240.0,
+        };
+        let d_star = rng.random_range(0.4..0.8);
+        let radius = d_star * rng.random_range(0.10..0.20);
+        let phase = rng.random_range(0.0..TAU);
+        let world: Vec<Point3<f64>> = (0..12)
+            .map(|k| {
+                // 0, 1, 2 at 0°, 30°, 60°; the nine others spread over the remaining 300°.
+                let a = if k < 3 {
+                    phase + (30.0 * k as f64).to_radians()
+                } else {
+                    phase + (60.0 + 300.0 * (k - 2) as f64 / 10.0).to_radians() + rng.random_range(-0.1..0.1)
+                };
+                let z = if k < 3 { 0.0 } else { rng.random_range(-0.05..0.05) };
+                Point3::new(radius * a.cos(), radius * a.sin(), z)
+            })
+            .collect();
+        let tilt = rng.random_range(0.0..11f64.to_radians());
+        let az = rng.random_range(0.0..TAU);
+        let dist = d_star / tilt.cos();
+        let eye = Point3::new(
+            dist * tilt.sin() * az.cos(),
+            dist * tilt.sin() * az.sin(),
+            -dist * tilt.cos(),
+        );
+        let roll = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        let desired_pose = look_at(eye, Point3::origin(), Vector3::new(roll.cos(), roll.sin(), 0.0));
+        let unit = |rng: &mut StdRng| loop {
+            let v = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
+            if (0.1..=1.0).contains(&v.norm()) {
+                return v.normalize();
+            }
+        };
+        let w = unit(&mut rng) * rng.random_range(15f64..35.0).to_radians();
+        let t = unit(&mut rng) * rng.random_range(0.08..0.20);
+        let start = desired_pose * Isometry3::from_parts(t.into(), nalgebra::UnitQuaternion::from_scaled_axis(w));
+        let cam = Camera::new(intrinsics, SIZE, Imperfections::NONE, 0);
+        if cam.all_visible(&desired_pose, &world) && cam.all_visible(&start, &world) {
+            return (intrinsics, world, desired_pose, start);
+        }
+    }
+}
+
 /// A servod configuration (typed, as the file is written) for a scene with the given Â,
 /// d̂* and gain. Limits are wide so that only the law is seen; tests change fields of it.
 pub fn config_file(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, gain: GainSection) -> ConfigFile {

@@ -46,9 +46,10 @@ pub struct ControllerConfig {
     pub homography: HomographyOptions,
     /// Non-planar target: the three desired points defining the virtual plane π.
     pub plane_points: Option<[usize; 3]>,
-    /// Non-planar target: the target's structure is learned from frames whose all-points
-    /// homography leaves more than 4× this RMS (px); before anything is learned and below
-    /// this, one homography for all points is used.
+    /// Non-planar target: the noise floor, px. The structure is learned from frames whose
+    /// all-points homography leaves more than this RMS, and refuted when it leaves more on
+    /// later frames; before anything is learned and below this, one homography for all
+    /// points is used.
     pub min_parallax_px: f64,
     /// The law.
     pub law: Law,
@@ -145,6 +146,11 @@ impl Controller {
         &self.cfg
     }
 
+    /// Non-planar target: the structure learned so far.
+    pub fn structure(&self) -> &Structure {
+        &self.structure
+    }
+
     /// The reference point in use: the configured one unless D's switch moved it.
     pub fn reference_point(&self) -> usize {
         self.reference
@@ -203,12 +209,17 @@ impl Controller {
         cfg.camera.normalize_set(current_px, current);
         // Decomposition (eq. 6) and solution choice, over the homography's inliers.
         let cands = candidates(&h)?;
+        // A non-planar target's learned π tells the two solutions apart; else the prior.
+        let prior = plane
+            .filter(|p| !p.low_parallax)
+            .and_then(|_| self.structure.normal_star())
+            .or(cfg.normal_star_prior);
         let selected = select(
             &cands,
             &self.desired_norm,
             current,
             visibility_mask,
-            cfg.normal_star_prior,
+            prior,
             self.previous_n_star,
         )?;
         // Eqs. (7)–(9), (14), (19).

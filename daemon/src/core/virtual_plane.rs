@@ -38,6 +38,8 @@ pub struct PlaneFit {
     pub parallax_rms_px: f64,
     /// RMS transfer residual of the model used, px.
     pub residual_px: f64,
+    /// Whether this frame refuted the structure learned before (it was dropped).
+    pub refuted: bool,
 }
 
 /// Why no plane homography could be estimated.
@@ -133,12 +135,44 @@ pub struct Structure {
     known: u64,
     /// Frames learned from.
     frames: u32,
+    /// Weighted sum of π's normal n* in the desired frame, as triangulated.
+    normal_sum: Vector3<f64>,
+    /// Consecutive frames the learned model left more than the tolerance unexplained.
+    strikes: u32,
+    /// Times a learned structure was refuted by later frames and dropped.
+    refutations: u32,
 }
 
 /// Frames the structure is learned from; the first frames of a run, far from the goal,
 /// carry the most parallax and dominate the weighted mean anyway, and each costs a
 /// multi-start refinement (tens of µs).
 pub const LEARNING_FRAMES: u32 = 25;
+
+/// A learned structure whose model leaves more than [`REFUTE_FRACTION`] of the tolerance
+/// (`min_parallax_px`) on this many frames in a row is refuted: dropped and learned anew.
+pub const REFUTE_AFTER: u32 = 3;
+
+/// See [`REFUTE_AFTER`]. A true structure leaves the noise (~0.2 px RMS at 0.2 px); 0.6,
+/// 0.75 and 1 were tried on the tests' family at 0.2 px (6, 6 and 9 of 500 wrong).
+pub const REFUTE_FRACTION: f64 = 0.75;
+
+/// ... and more than this fraction of what one homography leaves: a model that explains
+/// the points far better than one homography is kept (a coarse Â never fits exactly).
+pub const RELATIVE_REFUTE: f64 = 0.2;
+
+/// A frame teaches the structure only when its best motion leaves a Sampson RMS below this
+/// fraction of the tolerance ...
+const ACCEPT_FRACTION: f64 = 0.5;
+
+/// ... or below this fraction of the all-points homography's RMS. The trade measured on
+/// the tests (0.2 px family: wrong structures of 500; Table I under bad calibration: 3D
+/// and 2D L(s,Ẑ) success of 64): 0.10 → 7, 0.19/0.59; 0.15 → 8, 0.20/0.66; 0.25 → 11,
+/// 0.28/0.72 (before the self-checks 0.31/0.75; 2½D 0.39 throughout).
+const RELATIVE_ACCEPT: f64 = 0.25;
+
+/// With nothing learned, a frame whose all-points RMS exceeds this many times
+/// `min_parallax_px` is refused (one homography would be far off); below, it is used.
+const REFUSE_PARALLAX_FACTOR: f64 = 4.0;
 
 impl Structure {
     /// Nothing learned yet.
@@ -147,7 +181,28 @@ impl Structure {
         weight: [0.0; MAX_POINTS],
         known: 0,
         frames: 0,
+        normal_sum: Vector3::new(0.0, 0.0, 0.0),
+        strikes: 0,
+        refutations: 0,
     };
+
+    /// Times a learned structure was refuted by later frames and relearned.
+    pub fn refutations(&self) -> u32 {
+        self.refutations
+    }
+
+    /// π's normal n* in the desired frame, as learned (it tells the decomposition's two
+    /// solutions apart).
+    pub fn normal_star(&self) -> Option<Vector3<f64>> {
+        (self.known != 0)
+            .then(|| self.normal_sum.try_normalize(1e-300))
+            .flatten()
+    }
+
+    /// Whether any β is known.
+    pub fn known(&self) -> bool {
+        self.known != 0
+    }
 
     /// Whether more frames are wanted.
     pub fn learning(&self) -> bool {
@@ -159,10 +214,11 @@ impl Structure {
         ((self.known >> i) & 1 == 1).then(|| self.sum[i] / self.weight[i])
     }
 
-    fn learn(&mut self, beta: &[f64; MAX_POINTS], mask: u64, weight: f64) {
+    fn learn(&mut self, beta: &[f64; MAX_POINTS], normal_star: &Vector3<f64>, mask: u64, weight: f64) {
         if !(weight > 0.0 && weight.is_finite()) {
             return;
         }
+        self.normal_sum += weight * normal_star;
         for i in (0..MAX_POINTS).filter(|&i| (mask >> i) & 1 == 1) {
             self.sum[i] += weight * beta[i];
             self.weight[i] += weight;
@@ -172,17 +228,27 @@ impl Structure {
     }
 }
 
+/// Two motions differ when their rotations differ by more than this, or their translation
+/// directions by more than this angle, rad (1°).
+const DISTINCT_RAD: f64 = 0.017_453_292_519_943_295;
+
+/// A distinct motion within 2× the best one's Sampson RMS plus this fraction of the
+/// tolerance makes a frame ambiguous.
+const AMBIGUOUS: f64 = 0.05;
+
 /// β of every point of `usable` from one frame with parallax (see the module notes), in
-/// normalized coordinates through Â. `None` when the epipolar geometry is degenerate or
-/// the points do not lie in front of both views.
+/// normalized coordinates through Â. `None` when the epipolar geometry is degenerate, the
+/// points do not all lie in front of both views, the best motion leaves a Sampson RMS
+/// above `tolerance_px`, or a distinct motion explains the points about as well.
 fn observe_structure(
     desired: &PointSet,
     current: &PointSet,
     usable: u64,
     plane: [usize; 3],
     camera: &Intrinsics,
-    all_points_g: &Matrix3<f64>,
-) -> Option<[f64; MAX_POINTS]> {
+    all_points: &HomographyFit,
+    tolerance_px: f64,
+) -> Option<([f64; MAX_POINTS], Vector3<f64>)> {
     if usable.count_ones() < 8 {
         return None;
     }
@@ -229,7 +295,7 @@ fn observe_structure(
             }
         }
     }
-    let h = camera.inverse_matrix() * all_points_g * a;
+    let h = camera.inverse_matrix() * all_points.g * a;
     if let Ok(c) = super::decomposition::candidates(&h) {
         for sol in &c.solutions[..c.count] {
             if let Some(t) = sol.t_over_d.try_normalize(1e-12) {
@@ -247,20 +313,47 @@ fn observe_structure(
             .count()
     };
     let n_usable = usable.count_ones() as usize;
-    let mut best: Option<(f64, Matrix3<f64>, Vector3<f64>)> = None;
+    // Every start that puts all points in front, refined a little; then the best one to
+    // convergence, and the best *other* motion too: when a distinct motion explains the
+    // points about as well, the frame cannot tell them apart and teaches nothing.
+    let mut refined = [(f64::INFINITY, Matrix3::identity(), Vector3::z()); 8];
+    let mut n_refined = 0;
     for &(r0, t0) in &starts[..count] {
         if 2 * in_front(&r0, &t0) < n_usable {
             continue;
         }
         let (r, t, cost) = refine_motion(&views, r0, t0, 3);
-        if best.as_ref().is_none_or(|b| cost < b.0) {
-            best = Some((cost, r, t));
-        }
+        refined[n_refined] = (cost, r, t);
+        n_refined += 1;
     }
-    let (_, r, t) = best?;
-    let (r, t, _) = refine_motion(&views, r, t, 12);
+    let refined = &mut refined[..n_refined];
+    refined.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+    let &(_, r, t) = refined.first()?;
+    let (r, t, cost) = refine_motion(&views, r, t, 12);
     if in_front(&r, &t) < n_usable {
         return None;
+    }
+    // Sampson distances are in normalized coordinates: × f for pixels.
+    let rms_px = |cost: f64| (cost / n_usable as f64).sqrt() * camera.fx.abs();
+    let best_px = rms_px(cost);
+    // No motion explains the points to within the noise, nor far better than one
+    // homography does: a local minimum (a miscalibrated Â leaves a residual of its own, so
+    // the second bound keeps the learner working under coarse calibration).
+    if !(best_px <= ACCEPT_FRACTION * tolerance_px || best_px <= RELATIVE_ACCEPT * all_points.rms_px) {
+        return None;
+    }
+    let distinct = |r2: &Matrix3<f64>, t2: &Vector3<f64>| {
+        let angle = super::rotation::theta_u(&(r.transpose() * r2)).norm();
+        angle > DISTINCT_RAD || t.dot(t2) < DISTINCT_RAD.cos()
+    };
+    if let Some(&(_, r2, t2)) = refined.iter().find(|c| distinct(&c.1, &c.2)) {
+        let (r2, t2, cost2) = refine_motion(&views, r2, t2, 12);
+        if distinct(&r2, &t2)
+            && in_front(&r2, &t2) == n_usable
+            && rms_px(cost2) <= 2.0 * best_px + AMBIGUOUS * tolerance_px
+        {
+            return None;
+        }
     }
     // π through the three plane points, triangulated in the desired view (‖t‖ = 1).
     let x_star = |i: usize| depths(&r, &t, i).map(|(zs, _)| views.desired[i] * zs);
@@ -281,7 +374,7 @@ fn observe_structure(
             beta[i] = (d - n.dot(&x)) / x.z;
         }
     }
-    beta.iter().all(|b| b.is_finite()).then_some(beta)
+    beta.iter().all(|b| b.is_finite()).then_some((beta, n))
 }
 
 /// The normalized homogeneous points m = Â⁻¹p of both views, for the points of `usable`.
@@ -456,9 +549,11 @@ fn plane_from_structure(
     (out.iter().all(|v| v.is_finite()) && rms_px.is_finite()).then_some((out, rms_px))
 }
 
-/// Learning needs this many times `min_parallax_px` of all-points RMS, for a well
-/// conditioned essential matrix.
-const LEARN_PARALLAX_FACTOR: f64 = 4.0;
+/// Learning is tried once the all-points RMS exceeds this many times `min_parallax_px`: as
+/// soon as one homography no longer explains the points. Whether the frame's epipolar
+/// geometry is good enough is decided by its own checks (Sampson RMS, ambiguity), and a
+/// structure learned wrongly is refuted by the frames that follow.
+const LEARN_PARALLAX_FACTOR: f64 = 1.0;
 
 /// Estimates the homography of the plane through desired points `plane` (pixels), learning
 /// the target's [`Structure`] from frames with ample parallax and using it once known.
@@ -484,10 +579,32 @@ pub fn estimate_plane(
     let fit: HomographyFit = estimate(desired, current, &all)?;
     let plane_mask = plane.iter().fold(0u64, |m, &i| m | 1 << i);
     let off_plane = usable & !plane_mask;
+    // What the points may leave unexplained: the noise floor the configuration sets.
+    let tolerance_px = min_parallax_px;
+    // The learned model on a new frame, before it teaches anything: a structure that keeps
+    // failing to explain the points is wrong (an ambiguous or noisy frame taught it).
+    let mut refuted = false;
+    if structure.known != 0 {
+        match plane_from_structure(desired, current, usable, plane_mask, structure) {
+            Some((_, residual))
+                if !(residual > REFUTE_FRACTION * tolerance_px && residual > RELATIVE_REFUTE * fit.rms_px) =>
+            {
+                structure.strikes = 0
+            }
+            _ => structure.strikes += 1,
+        }
+        if structure.strikes >= REFUTE_AFTER {
+            *structure = Structure {
+                refutations: structure.refutations + 1,
+                ..Structure::UNKNOWN
+            };
+            refuted = true;
+        }
+    }
     let mut learned = false;
     if structure.learning() && fit.rms_px > LEARN_PARALLAX_FACTOR * min_parallax_px {
-        if let Some(beta) = observe_structure(desired, current, usable, plane, camera, &fit.g) {
-            structure.learn(&beta, off_plane, fit.rms_px * fit.rms_px);
+        if let Some((beta, n)) = observe_structure(desired, current, usable, plane, camera, &fit, tolerance_px) {
+            structure.learn(&beta, &n, off_plane, fit.rms_px * fit.rms_px);
             learned = true;
         }
     }
@@ -498,12 +615,13 @@ pub fn estimate_plane(
             learned,
             parallax_rms_px: fit.rms_px,
             residual_px,
+            refuted,
         });
     }
     if usable.count_ones() < 8 {
         return Err(PlaneError::TooFewPoints);
     }
-    if structure.known == 0 && fit.rms_px > LEARN_PARALLAX_FACTOR * min_parallax_px {
+    if structure.known == 0 && fit.rms_px > REFUSE_PARALLAX_FACTOR * min_parallax_px {
         // Ample parallax, yet nothing could be learned: degenerate epipolar geometry.
         return Err(PlaneError::Degenerate);
     }
@@ -513,5 +631,6 @@ pub fn estimate_plane(
         learned,
         parallax_rms_px: fit.rms_px,
         residual_px: fit.rms_px,
+        refuted,
     })
 }

@@ -279,6 +279,9 @@ impl Pipeline {
         }
         match self.controller.step(&f.points) {
             Ok(out) => {
+                if out.plane.is_some_and(|p| p.refuted) {
+                    self.count_reason(Reason::StructureRefuted);
+                }
                 self.held = out.screw;
                 self.e_norm = out.e_norm;
                 self.reference_point = out.reference_point as u8; // < MAX_POINTS = 64

@@ -72,6 +72,9 @@ pub enum Reason {
     Frozen,
     /// Motion commanded for the stall time without ‖e‖ decreasing.
     Stalled,
+    /// A non-planar target's learned structure failed to explain the points on
+    /// consecutive frames and was dropped to be learned anew (counted; the frame is used).
+    StructureRefuted,
 }
 
 /// Number of distinct [`Reason`] slots in [`Reason::index`] (the wire's, tied at compile time).
@@ -100,6 +103,7 @@ impl Reason {
             }
             Reason::Frozen => 8,
             Reason::Stalled => 9,
+            Reason::StructureRefuted => 10,
             Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::Degenerate)) => 11,
             Reason::Step(StepError::Homography(H::TooFewPoints | H::Degenerate)) => 11,
             Reason::Step(StepError::Decomposition(D::Singular)) => 12,
@@ -122,7 +126,7 @@ impl Reason {
             "too_old",
             "frozen",
             "stalled",
-            "unused",
+            "structure_refuted",
             "homography_degenerate",
             "decomposition_singular",
             "no_admissible_decomposition",
@@ -139,6 +143,8 @@ impl Reason {
             Reason::Step(_) => StatusCode::Degenerate,
             Reason::Frozen => StatusCode::Stale,
             Reason::Stalled => StatusCode::Stalled,
+            // Not a rejection: the frame goes on with the structure learned anew.
+            Reason::StructureRefuted => StatusCode::Ok,
         }
     }
 }
