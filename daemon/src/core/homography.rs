@@ -156,7 +156,8 @@ fn to_matrix(h: &V8) -> Matrix3<f64> {
     Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0)
 }
 
-/// Transfers a normalized desired point through ĥ; `None` when it maps to infinity.
+/// Transfers a normalized desired point through ĥ: the image and 1/w, its inverse
+/// projective depth; `None` when it maps to infinity.
 #[inline]
 fn transfer(h: &V8, p: &Vector2<f64>) -> Option<(Vector2<f64>, f64)> {
     let w = h[6] * p.x + h[7] * p.y + 1.0;
@@ -166,7 +167,7 @@ fn transfer(h: &V8, p: &Vector2<f64>) -> Option<(Vector2<f64>, f64)> {
     let iw = 1.0 / w;
     let u = (h[0] * p.x + h[1] * p.y + h[2]) * iw;
     let v = (h[3] * p.x + h[4] * p.y + h[5]) * iw;
-    Some((Vector2::new(u, v), w))
+    Some((Vector2::new(u, v), iw))
 }
 
 /// The 8×8 normal equations of the DLT / Gauss–Newton system, kept in block form.
@@ -174,41 +175,89 @@ fn transfer(h: &V8, p: &Vector2<f64>) -> Option<(Vector2<f64>, f64)> {
 /// Each correspondence contributes the rows (1/w)·[pᵀ, 0, −u qᵀ] and (1/w)·[0, pᵀ, −v qᵀ]
 /// with p = (x, y, 1), q = (x, y): the two 3-column blocks share the same Gram matrix M,
 /// so the system is solved through the 2×2 Schur complement of diag(M, M) instead of a
-/// dense 8×8 factorization.
+/// dense 8×8 factorization. Every block is a weighted sum of the same few monomials of
+/// (x, y), so a point adds only those sums (27 of them), and the blocks are assembled once
+/// in [`NormalEquations::solve`].
 #[derive(Default)]
 struct NormalEquations {
-    m: Matrix3<f64>,
-    cu: SMatrix<f64, 3, 2>,
-    cv: SMatrix<f64, 3, 2>,
-    e: Matrix2<f64>,
-    ba: Vector3<f64>,
-    bb: Vector3<f64>,
-    bc: Vector2<f64>,
+    /// Σ ω·(xx, xy, yy, x, y, 1), ω = 1/w²: M.
+    m: [f64; 6],
+    /// Σ ω·u·(xx, xy, yy, x, y): −C_u.
+    cu: [f64; 5],
+    /// Σ ω·v·(xx, xy, yy, x, y): −C_v.
+    cv: [f64; 5],
+    /// Σ ω·(u² + v²)·(xx, xy, yy): E.
+    e: [f64; 3],
+    /// Σ (bu/w)·(x, y, 1), Σ (bv/w)·(x, y, 1).
+    ba: [f64; 3],
+    bb: [f64; 3],
+    /// Σ ((u bu + v bv)/w)·(x, y): −b_c.
+    bc: [f64; 2],
 }
 
 impl NormalEquations {
     /// Adds one correspondence: desired point `p`, predicted (or measured) image (u, v),
-    /// projective depth `w`, and right-hand sides (bu, bv).
+    /// inverse projective depth `iw` = 1/w, and right-hand sides (bu, bv).
     #[inline]
-    fn add(&mut self, p: &Vector2<f64>, u: f64, v: f64, w: f64, bu: f64, bv: f64) {
-        let iw = 1.0 / w;
+    fn add(&mut self, p: &Vector2<f64>, u: f64, v: f64, iw: f64, bu: f64, bv: f64) {
         let om = iw * iw;
-        let ph = Vector3::new(p.x, p.y, 1.0);
-        let pp = ph * ph.transpose() * om;
-        self.m += pp;
-        let pq = pp.fixed_view::<3, 2>(0, 0);
-        self.cu -= pq * u;
-        self.cv -= pq * v;
-        self.e += pp.fixed_view::<2, 2>(0, 0) * (u * u + v * v);
-        self.ba += ph * (iw * bu);
-        self.bb += ph * (iw * bv);
-        self.bc -= p * (iw * (u * bu + v * bv));
+        let (x, y) = (p.x, p.y);
+        let mono = [x * x, x * y, y * y, x, y];
+        let (ou, ov, oe) = (om * u, om * v, om * (u * u + v * v));
+        for (k, &t) in mono.iter().enumerate() {
+            self.m[k] += om * t;
+            self.cu[k] += ou * t;
+            self.cv[k] += ov * t;
+        }
+        self.m[5] += om;
+        for (e, &t) in self.e.iter_mut().zip(&mono) {
+            *e += oe * t;
+        }
+        let (ia, ib) = (iw * bu, iw * bv);
+        let ic = iw * (u * bu + v * bv);
+        self.ba[0] += ia * x;
+        self.ba[1] += ia * y;
+        self.ba[2] += ia;
+        self.bb[0] += ib * x;
+        self.bb[1] += ib * y;
+        self.bb[2] += ib;
+        self.bc[0] += ic * x;
+        self.bc[1] += ic * y;
+    }
+
+    /// The blocks: M, C_u, C_v, E and the right-hand sides.
+    #[allow(clippy::type_complexity)]
+    fn blocks(
+        &self,
+    ) -> (
+        Matrix3<f64>,
+        SMatrix<f64, 3, 2>,
+        SMatrix<f64, 3, 2>,
+        Matrix2<f64>,
+        Vector3<f64>,
+        Vector3<f64>,
+        Vector2<f64>,
+    ) {
+        let [xx, xy, yy, x, y, one] = self.m;
+        let m = Matrix3::new(xx, xy, x, xy, yy, y, x, y, one);
+        let c = |s: &[f64; 5]| SMatrix::<f64, 3, 2>::new(-s[0], -s[1], -s[1], -s[2], -s[3], -s[4]);
+        let e = Matrix2::new(self.e[0], self.e[1], self.e[1], self.e[2]);
+        (
+            m,
+            c(&self.cu),
+            c(&self.cv),
+            e,
+            Vector3::from(self.ba),
+            Vector3::from(self.bb),
+            -Vector2::from(self.bc),
+        )
     }
 
     /// Solves for (h₁ … h₈); returns them with the condition estimate
     /// max(cond M, cond S) (S the Schur complement; cond M as ‖M‖_F‖M⁻¹‖_F).
     fn solve(&self) -> Result<(V8, f64), HomographyError> {
-        let m = &self.m;
+        let (m, cu, cv, e, ba, bb, bc) = self.blocks();
+        let m = &m;
         // M⁻¹ by cofactors: M is a symmetric 3×3 Gram matrix.
         let c00 = m[(1, 1)] * m[(2, 2)] - m[(1, 2)] * m[(1, 2)];
         let c01 = m[(0, 2)] * m[(1, 2)] - m[(0, 1)] * m[(2, 2)];
@@ -222,10 +271,10 @@ impl NormalEquations {
         }
         let mi = Matrix3::new(c00, c01, c02, c01, c11, c12, c02, c12, c22) / det;
         let cond_m = m.norm() * mi.norm();
-        let (mi_cu, mi_cv) = (mi * self.cu, mi * self.cv);
-        let (mi_ba, mi_bb) = (mi * self.ba, mi * self.bb);
-        let s = self.e - self.cu.transpose() * mi_cu - self.cv.transpose() * mi_cv;
-        let r = self.bc - self.cu.transpose() * mi_ba - self.cv.transpose() * mi_bb;
+        let (mi_cu, mi_cv) = (mi * cu, mi * cv);
+        let (mi_ba, mi_bb) = (mi * ba, mi * bb);
+        let s = e - cu.transpose() * mi_cu - cv.transpose() * mi_cv;
+        let r = bc - cu.transpose() * mi_ba - cv.transpose() * mi_bb;
         // 2×2 symmetric: eigenvalues in closed form for the condition, inverse by cofactors.
         let (a, b, d) = (s[(0, 0)], 0.5 * (s[(0, 1)] + s[(1, 0)]), s[(1, 1)]);
         let half_tr = 0.5 * (a + d);
@@ -301,7 +350,7 @@ fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit
         let (mut cost, mut worst) = (0.0, 0.0f64);
         for i in Bits(mask) {
             let (p, q) = nz.pair(i);
-            let Some((m, w)) = transfer(&h, &p) else {
+            let Some((m, iw)) = transfer(&h, &p) else {
                 cost = f64::INFINITY;
                 break;
             };
@@ -309,7 +358,7 @@ fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit
             let e = r.norm_squared();
             cost += e;
             worst = worst.max(e);
-            ne.add(&p, m.x, m.y, w, r.x, r.y);
+            ne.add(&p, m.x, m.y, iw, r.x, r.y);
         }
         if let Some(prev) = accepted {
             if !(cost <= prev.cost) {

@@ -584,8 +584,10 @@ pub fn estimate_plane(
     // The learned model on a new frame, before it teaches anything: a structure that keeps
     // failing to explain the points is wrong (an ambiguous or noisy frame taught it).
     let mut refuted = false;
+    let mut model = None;
     if structure.known != 0 {
-        match plane_from_structure(desired, current, usable, plane_mask, structure) {
+        model = plane_from_structure(desired, current, usable, plane_mask, structure);
+        match model {
             Some((_, residual))
                 if !(residual > REFUTE_FRACTION * tolerance_px && residual > RELATIVE_REFUTE * fit.rms_px) =>
             {
@@ -599,6 +601,7 @@ pub fn estimate_plane(
                 ..Structure::UNKNOWN
             };
             refuted = true;
+            model = None;
         }
     }
     let mut learned = false;
@@ -606,9 +609,11 @@ pub fn estimate_plane(
         if let Some((beta, n)) = observe_structure(desired, current, usable, plane, camera, &fit, tolerance_px) {
             structure.learn(&beta, &n, off_plane, fit.rms_px * fit.rms_px);
             learned = true;
+            // The structure changed: its model on this frame is fitted anew.
+            model = plane_from_structure(desired, current, usable, plane_mask, structure);
         }
     }
-    if let Some((g, residual_px)) = plane_from_structure(desired, current, usable, plane_mask, structure) {
+    if let Some((g, residual_px)) = model {
         return Ok(PlaneFit {
             g,
             low_parallax: false,
