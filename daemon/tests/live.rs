@@ -35,6 +35,11 @@ impl Cell {
     }
 
     fn with(rate_hz: f64, trigger: Trigger) -> Self {
+        Self::with_spin(rate_hz, trigger, 0.0)
+    }
+
+    /// With `run.spin_us` (frame trigger only).
+    fn with_spin(rate_hz: f64, trigger: Trigger, spin_us: f64) -> Self {
         let n = COUNTER.fetch_add(1, Ordering::SeqCst);
         let prefix = format!("servod-test/{}/{n}", std::process::id());
         let cell = Cell {
@@ -46,6 +51,7 @@ impl Cell {
         let mut cfg = example();
         cfg.run.rate_hz = rate_hz;
         cfg.run.trigger = trigger;
+        cfg.run.spin_us = spin_us;
         // At 10 Hz one period is 100 ms: commands must stay valid for two.
         cfg.run.command_validity_ms = cfg.run.command_validity_ms.max(2000.0 / rate_hz);
         cfg.safety.frame_timeout_ms = cfg.safety.frame_timeout_ms.max(3000.0 / rate_hz);
@@ -373,13 +379,13 @@ fn a_bad_config_is_refused_before_anything_starts() {
 
 #[test]
 fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
-    for trigger in [Trigger::Timer, Trigger::Frame] {
-        no_heap_allocation_over_twelve_thousand_cycles(trigger);
+    for (trigger, spin_us) in [(Trigger::Timer, 0.0), (Trigger::Frame, 0.0), (Trigger::Frame, 100.0)] {
+        no_heap_allocation_over_twelve_thousand_cycles(trigger, spin_us);
     }
 }
 
-fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger) {
-    let cell = Cell::with(2000.0, trigger);
+fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger, spin_us: f64) {
+    let cell = Cell::with_spin(2000.0, trigger, spin_us);
     let mut peer = Peer::new(&cell);
     let arrived = servod_ipc::ports::frame_notifier(&peer.node, &cell.frames, Duration::from_secs(5)).unwrap();
     let status = service::<Status>(&peer.node, &cell.status)
@@ -413,7 +419,7 @@ fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger) {
     assert!(st.success(), "{err}");
     let s = last.expect("status arrives");
     eprintln!(
-        "{trigger:?}: {} cycles, {} frames used, {} rejected as invalid; loop-thread allocations: heap {}, pool {}",
+        "{trigger:?}, spin {spin_us} µs: {} cycles, {} frames used, {} rejected as invalid; loop-thread allocations: heap {}, pool {}",
         s.cycles,
         s.frames_used,
         s.status_counts[status_code::INVALID_FRAME as usize],
@@ -437,7 +443,12 @@ fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger) {
         s.cycles
     );
     if trigger == Trigger::Frame {
-        assert!(s.rt_pool_allocations > s.cycles + 1000, "no frame was answered at once");
+        // A spin window cut short by the tick leaves its frame to the tick: fewer at once.
+        let at_once = if spin_us == 0.0 { 1000 } else { 500 };
+        assert!(
+            s.rt_pool_allocations > s.cycles + at_once,
+            "no frame was answered at once"
+        );
     }
 }
 
@@ -533,7 +544,18 @@ fn with_the_frame_trigger_a_frame_is_answered_at_once_not_at_the_next_tick() {
     // At 10 Hz a tick comes every 100 ms: on the timer a frame waits 50 ms on average.
     let timer = answer_delays(&Cell::with(10.0, Trigger::Timer), 30, Duration::from_millis(20), true);
     let frame = answer_delays(&Cell::with(10.0, Trigger::Frame), 30, Duration::from_millis(20), true);
-    eprintln!("answer delay medians: timer {:?}, frame {:?}", timer[15], frame[15]);
+    // With a spin phase (frames every ~20 ms: it busy-waits 2 ms around each expected one).
+    let spin = answer_delays(
+        &Cell::with_spin(10.0, Trigger::Frame, 2000.0),
+        30,
+        Duration::from_millis(20),
+        true,
+    );
+    eprintln!(
+        "answer delay medians: timer {:?}, frame {:?}, frame + spin {:?}",
+        timer[15], frame[15], spin[15]
+    );
+    assert!(spin[26] < Duration::from_millis(10), "frame + spin: {spin:?}");
     // Uniform over a 100 ms period, 30 frames: the median below 10 ms has a chance of ~1e-5.
     assert!(timer[15] > Duration::from_millis(10), "timer: {timer:?}");
     // The frame trigger: 27 of 30 answered within 10 ms (one process wake-up, not a period).

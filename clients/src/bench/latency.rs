@@ -30,15 +30,17 @@ pub(super) fn wait_exit(child: &mut Child, limit: Duration) -> Option<std::proce
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-/// What `servo-bench latency` measures, for one run of servod.
-struct Settings {
-    rate: f64,
-    duration: f64,
-    priority: Option<i32>,
-    cpu: Option<usize>,
-    frame_rate: f64,
-    cyclictest: bool,
+/// What `servo-bench latency` measures.
+pub(super) struct Settings {
+    pub rate: f64,
+    pub duration: f64,
+    pub priority: Option<i32>,
+    pub cpu: Option<usize>,
+    pub frame_rate: f64,
+    /// Run cyclictest beside servod (when it is installed).
+    pub cyclictest: bool,
+    /// The third run's `run.spin_us` (0: no third run).
+    pub spin_us: f64,
 }
 
 /// One phase: servod in one trigger mode with frames, cyclictest beside it.
@@ -50,19 +52,12 @@ struct Phase {
     cyclictest: Option<latency::Cyclictest>,
     status: Status,
     frames: (usize, usize),
+    /// servod's CPU time (user + system) over its run, s.
+    cpu_s: f64,
 }
 
-#[allow(clippy::too_many_arguments)]
-pub(super) fn latency_bench(
-    rate: f64,
-    duration: f64,
-    priority: Option<i32>,
-    cpu: Option<usize>,
-    frame_rate: f64,
-    pings: u64,
-    with_cyclictest: bool,
-    out: &Path,
-) -> anyhow::Result<ExitCode> {
+pub(super) fn latency_bench(mut settings: Settings, pings: u64, out: &Path) -> anyhow::Result<ExitCode> {
+    let (rate, duration) = (settings.rate, settings.duration);
     anyhow::ensure!((1.0..=20_000.0).contains(&rate), "--rate must be in [1, 20000] Hz");
     anyhow::ensure!(
         duration > 0.0 && duration <= 3600.0,
@@ -71,50 +66,58 @@ pub(super) fn latency_bench(
     std::fs::create_dir_all(out)?;
     let prefix = format!("servo-bench/{}", std::process::id());
     println!(
-        "servo-bench latency: {rate} Hz for {duration} s per trigger mode (timer, then frame), priority {priority:?}, cpu {cpu:?}"
+        "servo-bench latency: {rate} Hz for {duration} s per trigger mode (timer, frame{}), priority {:?}, cpu {:?}",
+        if settings.spin_us > 0.0 {
+            format!(", frame + {} µs spin", settings.spin_us)
+        } else {
+            String::new()
+        },
+        settings.priority,
+        settings.cpu
     );
-    let cyclictest = with_cyclictest
+    settings.cyclictest = settings.cyclictest
         && Command::new("cyclictest")
             .arg("--help")
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .status()
             .is_ok();
-    if !cyclictest {
+    if !settings.cyclictest {
         println!("  cyclictest not found (Debian package rt-tests): servod's figures only");
     }
-    let settings = Settings {
-        rate,
-        duration,
-        priority,
-        cpu,
-        frame_rate,
-        cyclictest,
-    };
 
     // 1. The IPC floor, alone on the machine.
     let floor = super::ping_pong::ping_pong(&format!("{prefix}/pingpong"), pings)?;
     // 2. servod in each trigger mode, cyclictest beside each.
-    let timer = phase(
-        &settings,
-        Trigger::Timer,
-        &format!("{prefix}/timer"),
-        &out.join("timer"),
-    )?;
-    let frame = phase(
-        &settings,
-        Trigger::Frame,
-        &format!("{prefix}/frame"),
-        &out.join("frame"),
-    )?;
+    let mut runs = vec![("timer", Trigger::Timer, 0.0), ("frame", Trigger::Frame, 0.0)];
+    if settings.spin_us > 0.0 {
+        runs.push(("frame+spin", Trigger::Frame, settings.spin_us));
+    }
+    let mut phases = Vec::new();
+    for (name, trigger, spin_us) in runs {
+        let p = phase(
+            &settings,
+            trigger,
+            spin_us,
+            &format!("{prefix}/{name}"),
+            &out.join(name),
+        )?;
+        phases.push((name, p));
+    }
 
     // 3. Report.
-    let modes = [("timer", &timer), ("frame", &frame)];
-    for (name, p) in modes {
+    let modes: Vec<(&str, &Phase)> = phases.iter().map(|(n, p)| (*n, p)).collect();
+    for &(name, p) in &modes {
         let st = &p.status;
         println!(
-            "\n  {name}: servod {} cycles, {} overruns ({} slots skipped), loop-thread heap allocations {}; frames answered {} of {}",
-            st.cycles, st.overruns, st.missed_slots, st.rt_heap_allocations, p.frames.0, p.frames.1
+            "\n  {name}: servod {} cycles, {} overruns ({} slots skipped), loop-thread heap allocations {}; frames answered {} of {}; CPU {:.1} % of a core",
+            st.cycles,
+            st.overruns,
+            st.missed_slots,
+            st.rt_heap_allocations,
+            p.frames.0,
+            p.frames.1,
+            100.0 * p.cpu_s / duration
         );
     }
     let mut header = format!("\n  {:<42}", "µs");
@@ -133,7 +136,7 @@ pub(super) fn latency_bench(
         println!("{line}");
         csv += &format!("{c},{}\n", h.len());
     };
-    for (name, p) in modes {
+    for &(name, p) in &modes {
         row(&format!("{name}: servod wake-up latency"), &p.wake);
         if let Some(ct) = &p.cyclictest {
             row(&format!("{name}: cyclictest latency (same run)"), &ct.hist);
@@ -143,7 +146,7 @@ pub(super) fn latency_bench(
         row(&format!("{name}: frame publish → command received"), &p.received);
     }
     row("iceoryx2 ping-pong one-way", &floor);
-    for (name, p) in modes {
+    for &(name, p) in &modes {
         if let Some(ct) = &p.cyclictest {
             let mut ratio = format!("  {:<42}", format!("{name}: wake-up servod / cyclictest"));
             for q in TABLE_PERCENTILES {
@@ -165,7 +168,7 @@ pub(super) fn latency_bench(
     }
     std::fs::write(out.join("summary.csv"), csv)?;
     let mut series: Vec<(String, &Histogram<u64>)> = Vec::new();
-    for (name, p) in modes {
+    for &(name, p) in &modes {
         series.push((format!("{name}: servod wake-up"), &p.wake));
         if let Some(ct) = &p.cyclictest {
             series.push((format!("{name}: cyclictest"), &ct.hist));
@@ -175,21 +178,22 @@ pub(super) fn latency_bench(
     series.push(("iceoryx2 one-way".to_string(), &floor));
     let named: Vec<(&str, &Histogram<u64>)> = series.iter().map(|(n, h)| (n.as_str(), *h)).collect();
     let svg = latency::percentile_plot(
-        &format!("servod at {rate} Hz, timer- and frame-triggered, vs cyclictest, {duration} s each"),
+        &format!("servod at {rate} Hz by trigger, vs cyclictest, {duration} s each"),
         &named,
     );
     std::fs::write(out.join("latency.svg"), svg)?;
     println!(
-        "  written: {}/{{summary.csv, latency.svg}}, {}/{{timer,frame}}/{{servod.hlog, cyclictest.txt, servod.log}}",
+        "  written: {}/{{summary.csv, latency.svg}}, {}/{{{}}}/{{servod.hlog, cyclictest.txt, servod.log}}",
         out.display(),
-        out.display()
+        out.display(),
+        modes.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(",")
     );
     Ok(ExitCode::SUCCESS)
 }
 
 /// servod with `trigger`, fed frames at the frame rate (each announced on the frame event),
 /// with cyclictest beside it at the loop's interval.
-fn phase(s: &Settings, trigger: Trigger, prefix: &str, out: &Path) -> anyhow::Result<Phase> {
+fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path) -> anyhow::Result<Phase> {
     std::fs::create_dir_all(out)?;
     let scenario = Scenario::default_demo();
     let services = (
@@ -202,6 +206,7 @@ fn phase(s: &Settings, trigger: Trigger, prefix: &str, out: &Path) -> anyhow::Re
     file.run.fifo_priority = s.priority;
     file.run.cpu = s.cpu;
     file.run.trigger = trigger;
+    file.run.spin_us = spin_us;
     file.validate()?; // refuse a bad rate or priority before anything starts
     let cfg_path = out.join("servod.ron");
     std::fs::write(&cfg_path, file.to_ron())?;
@@ -243,9 +248,13 @@ fn phase(s: &Settings, trigger: Trigger, prefix: &str, out: &Path) -> anyhow::Re
         .spawn()?;
 
     // Frames at the frame rate; commands answering them timed here, in another process.
-    // "received" includes this loop's polling (a 20 µs sleep, ~70 µs with the default timer
-    // slack; polling faster takes the CPU servod needs on a 2-core machine); "sent" is
-    // servod's own send stamp, on the same clock.
+    // "received" includes this loop's polling (a 20 µs sleep, made exact by a 1 ns timer
+    // slack — the default 50 µs slack made it ~70 µs; polling without sleeping takes the CPU
+    // servod needs on a 2-core machine); "sent" is servod's own send stamp, same clock.
+    // SAFETY: prctl on the calling thread with an integer argument.
+    unsafe {
+        libc::prctl(libc::PR_SET_TIMERSLACK, 1u64);
+    }
     let desired = scenario.desired_pixels();
     let mut stamps: Vec<u64> = Vec::with_capacity((s.frame_rate * duration * 1.5) as usize + 16);
     let mut answered: Vec<bool> = Vec::with_capacity(stamps.capacity());
@@ -256,10 +265,12 @@ fn phase(s: &Settings, trigger: Trigger, prefix: &str, out: &Path) -> anyhow::Re
     while t0.elapsed() < Duration::from_secs_f64(duration + 0.5) {
         if Instant::now() >= next_frame && t0.elapsed() < Duration::from_secs_f64(duration - 0.2) {
             let seq = stamps.len() as u64 + 1;
-            // Frames at every phase of servod's period (a golden-ratio sequence), as a camera
-            // that is not synchronised with servod would send them.
-            let phase = ((seq as f64 * 0.618_033_988_75).fract() - 0.5) / s.rate;
-            next_frame = t0 + Duration::from_secs_f64((seq as f64 / s.frame_rate + phase).max(0.0));
+            // A regular camera that is not synchronised with servod: the frame period is a
+            // little longer than 1 / frame_rate, so the frames' phase in servod's period sweeps
+            // it 7 times over the run (a period that is a multiple of servod's would fix the
+            // phase, and with it the timer mode's median).
+            let drift = 7.0 / (s.rate * s.frame_rate * duration);
+            next_frame = t0 + Duration::from_secs_f64(seq as f64 * (1.0 / s.frame_rate + drift));
             let k = seq as f64 * 0.01;
             let mut moved = desired;
             moved
@@ -288,7 +299,7 @@ fn phase(s: &Settings, trigger: Trigger, prefix: &str, out: &Path) -> anyhow::Re
         }
         std::thread::sleep(Duration::from_micros(20));
     }
-    let servod_exit = wait_exit(&mut servod, Duration::from_secs(10));
+    let (servod_exit, cpu_s) = wait_with_cpu(&mut servod, Duration::from_secs(10));
     while let Ok(Some(st)) = status.receive() {
         last_status = Some(*st);
     }
@@ -315,5 +326,33 @@ fn phase(s: &Settings, trigger: Trigger, prefix: &str, out: &Path) -> anyhow::Re
         cyclictest,
         status: last_status.unwrap_or_default(),
         frames: (answered.iter().filter(|a| **a).count(), stamps.len()),
+        cpu_s,
     })
+}
+
+/// Reaps `child` (killed past `limit`) with the CPU time it used, user + system, s.
+fn wait_with_cpu(child: &mut Child, limit: Duration) -> (Option<std::process::ExitStatus>, f64) {
+    use std::os::unix::process::ExitStatusExt;
+    let pid = child.id() as libc::pid_t;
+    let t0 = Instant::now();
+    loop {
+        let mut status = 0;
+        // SAFETY: plain syscall on our own child; `usage` is written by the kernel.
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        let r = unsafe { libc::wait4(pid, &mut status, libc::WNOHANG, &mut usage) };
+        if r == pid {
+            let secs = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+            return (
+                Some(std::process::ExitStatus::from_raw(status)),
+                secs(usage.ru_utime) + secs(usage.ru_stime),
+            );
+        }
+        if r < 0 {
+            return (None, f64::NAN);
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }

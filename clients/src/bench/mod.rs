@@ -43,6 +43,9 @@ enum Cmd {
         /// Skip cyclictest even if installed.
         #[arg(long)]
         no_cyclictest: bool,
+        /// A third run, frame-triggered with `run.spin_us` at this value (µs; 0: no third run).
+        #[arg(long, default_value_t = 100.0)]
+        spin_us: f64,
         /// Output directory (HDR logs, SVG plot, summary CSV, raw cyclictest output).
         #[arg(long, default_value = "servo-bench-out")]
         out: PathBuf,
@@ -92,8 +95,21 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             frame_rate,
             pings,
             no_cyclictest,
+            spin_us,
             out,
-        } => latency::latency_bench(rate, duration, priority, cpu, frame_rate, pings, !no_cyclictest, &out),
+        } => latency::latency_bench(
+            latency::Settings {
+                rate,
+                duration,
+                priority,
+                cpu,
+                frame_rate,
+                cyclictest: !no_cyclictest,
+                spin_us,
+            },
+            pings,
+            &out,
+        ),
         Cmd::Soak {
             duration,
             seed,

@@ -239,6 +239,10 @@ pub struct RunSection {
     pub report_interval_ms: f64,
     #[serde(default)]
     pub trigger: Trigger,
+    /// With `trigger: Frame`: busy-wait this long (µs) on each side of the next frame's
+    /// expected arrival instead of sleeping, for the shortest answer; 0 turns it off.
+    #[serde(default)]
+    pub spin_us: f64,
 }
 
 /// What starts a control cycle.
@@ -276,6 +280,7 @@ impl Default for RunSection {
             command_validity_ms: default_validity(),
             report_interval_ms: default_report(),
             trigger: Trigger::Timer,
+            spin_us: 0.0,
         }
     }
 }

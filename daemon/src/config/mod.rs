@@ -38,6 +38,8 @@ pub struct RunConfig {
     pub report_interval_ns: u64,
     /// What starts a cycle.
     pub trigger: Trigger,
+    /// Half-width of the busy-wait around the next expected frame, ns (0: off).
+    pub spin_ns: u64,
 }
 
 /// iceoryx2 service names.
@@ -152,6 +154,21 @@ mod tests {
         assert_eq!(c.controller.desired_px.len, 4);
         assert_eq!(c.safety.frame_timeout_ns, 100_000_000);
         assert_eq!(c.run.period_ns, 1_000_000);
+    }
+
+    #[test]
+    fn a_spin_phase_needs_the_frame_trigger_and_a_bounded_width() {
+        let mut f = example();
+        f.run.spin_us = 100.0;
+        let e = f.validate().unwrap_err().to_string();
+        assert!(e.contains("run.spin_us") && e.contains("Frame"), "{e}");
+        f.run.trigger = Trigger::Frame;
+        assert_eq!(f.validate().unwrap().run.spin_ns, 100_000);
+        for bad in [-1.0, 5001.0, f64::NAN] {
+            f.run.spin_us = bad;
+            let e = f.validate().unwrap_err().to_string();
+            assert!(e.contains("run.spin_us") && e.contains("[0, 5000]"), "{bad}: {e}");
+        }
     }
 
     #[test]

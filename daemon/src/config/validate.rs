@@ -432,6 +432,7 @@ fn run(c: &Checker, r: &RunSection) -> Result<RunConfig, ConfigError> {
             "the reporter pings systemd's watchdog at this interval: a quarter of servod.service's WatchdogSec=2s at most",
         )?),
         trigger: r.trigger,
+        spin_ns: ms_to_ns(spin_us(c, r)? / 1000.0),
     };
     if run.command_validity_ns < run.period_ns {
         return Err(c.fail(
@@ -441,6 +442,19 @@ fn run(c: &Checker, r: &RunSection) -> Result<RunConfig, ConfigError> {
         ));
     }
     Ok(run)
+}
+
+/// `run.spin_us`: in [0, 5000] µs, and only with the frame trigger (the timer has nothing
+/// to wait for).
+fn spin_us(c: &Checker, r: &RunSection) -> Result<f64, ConfigError> {
+    let v = r.spin_us;
+    if !(0.0..=5000.0).contains(&v) {
+        return Err(c.fail("run.spin_us", v, "must be in [0, 5000] µs"));
+    }
+    if v > 0.0 && r.trigger != Trigger::Frame {
+        return Err(c.fail("run.spin_us", v, "needs run.trigger: Frame (it waits for frames)"));
+    }
+    Ok(v)
 }
 
 fn services(c: &Checker, sv: &ServicesSection) -> Result<Services, ConfigError> {

@@ -203,15 +203,36 @@ fn control_loop(
     shared.loop_started.store(true, Ordering::Release);
     alloc::set_real_time_thread(true);
 
+    let mut pace = FramePace::default();
     loop {
-        // 0. Frame-triggered: until the deadline, answer each announced frame at once.
+        // 0. Frame-triggered: until the deadline, answer each announced frame at once
+        //    (with `spin_us`, busy-waiting around the frame's expected arrival).
         if let Some((listener, fd)) = &frame_event {
-            while wait_readable_until(*fd, next.saturating_sub(FRAME_WAIT_MARGIN_NS)) {
-                let mut woke = false;
-                let _ = listener.try_wait(|_| woke = true);
+            let wait_end = next.saturating_sub(FRAME_WAIT_MARGIN_NS);
+            loop {
+                let spin = pace.spin_window(cfg.run.spin_ns).filter(|&(from, _)| from < wait_end);
+                let readable = wait_readable_until(*fd, spin.map_or(wait_end, |(from, _)| from));
+                let arrived = if readable {
+                    let mut woke = false;
+                    let _ = listener.try_wait(|_| woke = true);
+                    woke
+                } else if let Some((_, to)) = spin {
+                    pace.spun();
+                    // Shared memory only: a new sample shows without a system call.
+                    let to = to.min(wait_end);
+                    while !frames.has_samples().unwrap_or(false) && now_ns() < to {
+                        std::hint::spin_loop();
+                    }
+                    let _ = listener.try_wait(|_| {});
+                    true
+                } else {
+                    break;
+                };
                 // A wake-up without a new frame (a stranger's notifier) sends nothing.
-                if let Some(published) = woke.then(|| cycle.drain()).flatten() {
-                    cycle.compute_and_send(now_ns(), Some(published), &mut interval);
+                if let Some(published) = arrived.then(|| cycle.drain()).flatten() {
+                    let now = now_ns();
+                    pace.published(published);
+                    cycle.compute_and_send(now, Some(published), &mut interval);
                 }
             }
         }
@@ -238,6 +259,9 @@ fn control_loop(
 
         // 2–5. Frames, law, safety, send (the watchdog runs on every tick).
         let fresh = cycle.drain();
+        if let Some(published) = fresh {
+            pace.published(published);
+        }
         let cmd = cycle.compute_and_send(wake, fresh, &mut interval);
         cycles += 1;
         interval.cycles += 1;
@@ -306,6 +330,42 @@ fn control_loop(
 /// deadline and sleeps to the deadline with clock_nanosleep, whose wake-up is the more
 /// precise (measured with servo-bench: ppoll's timeout woke 30 µs later at the median).
 const FRAME_WAIT_MARGIN_NS: u64 = 50_000;
+
+/// When the next frame is expected, for the spin phase: the last frame's publish stamp (the
+/// tracker's CLOCK_MONOTONIC, whichever path took the frame) plus a running mean of the
+/// frame period (frames closer than 100 µs or further than 1 s apart are not counted).
+#[derive(Default)]
+struct FramePace {
+    last: Option<u64>,
+    period: Option<u64>,
+    /// The window around the current expectation has been spun already.
+    spun: bool,
+}
+
+impl FramePace {
+    fn published(&mut self, now: u64) {
+        if let Some(gap) = self
+            .last
+            .map(|l| now.saturating_sub(l))
+            .filter(|g| (100_000..1_000_000_000).contains(g))
+        {
+            // A mean over ~8 frames: follows a changed camera rate within a few frames.
+            self.period = Some(self.period.map_or(gap, |p| p - p / 8 + gap / 8));
+        }
+        self.last = Some(now);
+        self.spun = false;
+    }
+
+    fn spun(&mut self) {
+        self.spun = true;
+    }
+
+    /// [from, to] to busy-wait in, `spin_ns` on each side of the expected arrival.
+    fn spin_window(&self, spin_ns: u64) -> Option<(u64, u64)> {
+        let expected = self.last? + self.period?;
+        (spin_ns > 0 && !self.spun).then(|| (expected.saturating_sub(spin_ns), expected + spin_ns))
+    }
+}
 
 /// Steps 2–5 of a cycle: the loop's ports, pipeline and frame buffer.
 struct Cycle<'a> {
