@@ -187,6 +187,33 @@ pub fn scene_from(
     })
 }
 
+/// A camera with square pixels, focal 500–1000 px, centred in the 640×480 image.
+fn square_intrinsics(rng: &mut StdRng) -> Intrinsics {
+    let f = rng.random_range(500.0..1000.0);
+    Intrinsics {
+        fx: f,
+        fy: f,
+        skew: 0.0,
+        cx: 320.0,
+        cy: 240.0,
+    }
+}
+
+/// A view of the plane z = 0 from distance `d_star` along a normal tilted up to `max_tilt`
+/// from the optical axis, looking at the origin, rolled at random.
+fn tilted_view(rng: &mut StdRng, d_star: f64, max_tilt: f64) -> Isometry3<f64> {
+    let tilt = rng.random_range(0.0..max_tilt);
+    let az = rng.random_range(0.0..std::f64::consts::TAU);
+    let dist = d_star / tilt.cos();
+    let eye = Point3::new(
+        dist * tilt.sin() * az.cos(),
+        dist * tilt.sin() * az.sin(),
+        -dist * tilt.cos(),
+    );
+    let roll = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+    look_at(eye, Point3::origin(), Vector3::new(roll.cos(), roll.sin(), 0.0))
+}
+
 /// The issue-15 family of planar scenes: focal 500–1000 px, square pixels, the plane
 /// tilted up to 30° from the desired optical axis, `n` points on a ring of 10–25 % of d*
 /// around the optical axis, the current pose the desired one moved by ~25° rms of rotation
@@ -195,14 +222,7 @@ pub fn ring_scene(seed: u64, n: usize) -> Scene {
     use rand_distr::{Distribution, Normal};
     let mut rng = StdRng::seed_from_u64(seed);
     loop {
-        let f = rng.random_range(500.0..1000.0);
-        let intrinsics = Intrinsics {
-            fx: f,
-            fy: f,
-            skew: 0.0,
-            cx: 320.0,
-            cy: 240.0,
-        };
+        let intrinsics = square_intrinsics(&mut rng);
         let d_star = rng.random_range(0.4..0.8);
         let radius = d_star * rng.random_range(0.10..0.25);
         let phase = rng.random_range(0.0..std::f64::consts::TAU);
@@ -212,16 +232,7 @@ pub fn ring_scene(seed: u64, n: usize) -> Scene {
                 Point3::new(radius * a.cos(), radius * a.sin(), 0.0)
             })
             .collect();
-        let tilt = rng.random_range(0.0..30f64.to_radians());
-        let az = rng.random_range(0.0..std::f64::consts::TAU);
-        let dist = d_star / tilt.cos();
-        let eye = Point3::new(
-            dist * tilt.sin() * az.cos(),
-            dist * tilt.sin() * az.sin(),
-            -dist * tilt.cos(),
-        );
-        let roll = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-        let desired_pose = look_at(eye, Point3::origin(), Vector3::new(roll.cos(), roll.sin(), 0.0));
+        let desired_pose = tilted_view(&mut rng, d_star, 30f64.to_radians());
         let rot = Normal::new(0.0, 25f64.to_radians() / 3f64.sqrt()).unwrap();
         let tr = Normal::new(0.0, 0.1 * d_star / 3f64.sqrt()).unwrap();
         let w = Vector3::new(rot.sample(&mut rng), rot.sample(&mut rng), rot.sample(&mut rng));
@@ -243,14 +254,7 @@ pub fn relief_ring(seed: u64) -> (Intrinsics, Vec<Point3<f64>>, Isometry3<f64>, 
     use std::f64::consts::TAU;
     let mut rng = StdRng::seed_from_u64(seed);
     loop {
-        let f = rng.random_range(500.0..1000.0);
-        let intrinsics = Intrinsics {
-            fx: f,
-            fy: f,
-            skew: 0.0,
-            cx: 320.0,
-            cy: 240.0,
-        };
+        let intrinsics = square_intrinsics(&mut rng);
         let d_star = rng.random_range(0.4..0.8);
         let radius = d_star * rng.random_range(0.10..0.20);
         let phase = rng.random_range(0.0..TAU);
@@ -266,16 +270,7 @@ pub fn relief_ring(seed: u64) -> (Intrinsics, Vec<Point3<f64>>, Isometry3<f64>, 
                 Point3::new(radius * a.cos(), radius * a.sin(), z)
             })
             .collect();
-        let tilt = rng.random_range(0.0..11f64.to_radians());
-        let az = rng.random_range(0.0..TAU);
-        let dist = d_star / tilt.cos();
-        let eye = Point3::new(
-            dist * tilt.sin() * az.cos(),
-            dist * tilt.sin() * az.sin(),
-            -dist * tilt.cos(),
-        );
-        let roll = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-        let desired_pose = look_at(eye, Point3::origin(), Vector3::new(roll.cos(), roll.sin(), 0.0));
+        let desired_pose = tilted_view(&mut rng, d_star, 11f64.to_radians());
         let unit = |rng: &mut StdRng| loop {
             let v = Vector3::new(
                 rng.random_range(-1.0..1.0),
