@@ -1,7 +1,8 @@
 //! servod's client processes, on its public library and the bus only (servod is a
 //! dependency without its `runtime` feature): the mock robot and tracker ([`roles`]), the
 //! cell that starts them with servod ([`cell`]), the vision tracker and the Franka bridge
-//! ([`vision`], [`franka`]), servo-demo ([`demo`]) and servo-bench ([`bench`]).
+//! ([`vision`], [`franka`]), servo-demo ([`demo`]), servo-bench ([`bench`]) and servoctl
+//! ([`servoctl`]); the binaries are thin wrappers over these.
 #![warn(missing_docs)]
 
 pub mod bench;
@@ -10,6 +11,7 @@ pub mod demo;
 pub mod franka;
 pub mod report;
 pub mod roles;
+pub mod servoctl;
 pub mod vision;
 
 /// A flag that SIGINT and SIGTERM set: the clients' way to stop cleanly (and leave no
