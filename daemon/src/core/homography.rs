@@ -254,8 +254,20 @@ impl NormalEquations {
     }
 
     /// Solves for (h₁ … h₈); returns them with the condition estimate
-    /// max(cond M, cond S) (S the Schur complement; cond M as ‖M‖_F‖M⁻¹‖_F).
+    /// max(cond M, cond S) (S the Schur complement; cond M as ‖M‖_F‖M⁻¹‖_F), which must stay
+    /// below [`MAX_CONDITIONING`].
     fn solve(&self) -> Result<(V8, f64), HomographyError> {
+        self.solve_checked(true)
+    }
+
+    /// A Gauss–Newton step near an estimate whose linear system passed [`Self::solve`]'s
+    /// conditioning test: only positive definiteness is checked (the condition estimate,
+    /// three square roots, is NaN), and a step that raised the cost is undone anyway.
+    fn step(&self) -> Result<V8, HomographyError> {
+        self.solve_checked(false).map(|(x, _)| x)
+    }
+
+    fn solve_checked(&self, conditioning: bool) -> Result<(V8, f64), HomographyError> {
         let (m, cu, cv, e, ba, bb, bc) = self.blocks();
         let m = &m;
         // M⁻¹ by cofactors: M is a symmetric 3×3 Gram matrix.
@@ -270,21 +282,29 @@ impl NormalEquations {
             return Err(HomographyError::Degenerate);
         }
         let mi = Matrix3::new(c00, c01, c02, c01, c11, c12, c02, c12, c22) / det;
-        let cond_m = m.norm() * mi.norm();
         let (mi_cu, mi_cv) = (mi * cu, mi * cv);
         let (mi_ba, mi_bb) = (mi * ba, mi * bb);
         let s = e - cu.transpose() * mi_cu - cv.transpose() * mi_cv;
         let r = bc - cu.transpose() * mi_ba - cv.transpose() * mi_bb;
         // 2×2 symmetric: eigenvalues in closed form for the condition, inverse by cofactors.
         let (a, b, d) = (s[(0, 0)], 0.5 * (s[(0, 1)] + s[(1, 0)]), s[(1, 1)]);
-        let half_tr = 0.5 * (a + d);
-        let rad = (0.25 * (a - d) * (a - d) + b * b).sqrt();
-        let (l_max, l_min) = (half_tr + rad, half_tr - rad);
-        let cond = cond_m.max(l_max / l_min);
-        if !(l_min > 0.0 && cond < MAX_CONDITIONING) {
-            return Err(HomographyError::Degenerate);
-        }
         let det_s = a * d - b * b;
+        let cond = if conditioning {
+            let half_tr = 0.5 * (a + d);
+            let rad = (0.25 * (a - d) * (a - d) + b * b).sqrt();
+            let (l_max, l_min) = (half_tr + rad, half_tr - rad);
+            let cond = (m.norm() * mi.norm()).max(l_max / l_min);
+            if !(l_min > 0.0 && cond < MAX_CONDITIONING) {
+                return Err(HomographyError::Degenerate);
+            }
+            cond
+        } else {
+            // S is positive definite ⇔ a > 0 and det S > 0.
+            if !(a > 0.0 && det_s > 0.0) {
+                return Err(HomographyError::Degenerate);
+            }
+            f64::NAN
+        };
         let hc = Vector2::new(d * r.x - b * r.y, a * r.y - b * r.x) / det_s;
         let ha = mi_ba - mi_cu * hc;
         let hb = mi_bb - mi_cv * hc;
@@ -373,7 +393,7 @@ fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit
             worst,
         };
         accepted = Some(here);
-        let Ok((delta, _)) = ne.solve() else { return here };
+        let Ok(delta) = ne.step() else { return here };
         if delta.norm() < 1e-12 * (1.0 + h.norm()) {
             return here;
         }
