@@ -35,11 +35,11 @@ impl Cell {
     }
 
     fn with(rate_hz: f64, trigger: Trigger) -> Self {
-        Self::with_spin(rate_hz, trigger, 0.0)
+        Self::with_spin(rate_hz, trigger, 0.0, false)
     }
 
-    /// With `run.spin_us` (frame trigger only).
-    fn with_spin(rate_hz: f64, trigger: Trigger, spin_us: f64) -> Self {
+    /// With `run.spin_us` (frame trigger only) and `run.notify_commands`.
+    fn with_spin(rate_hz: f64, trigger: Trigger, spin_us: f64, notify_commands: bool) -> Self {
         let n = COUNTER.fetch_add(1, Ordering::SeqCst);
         let prefix = format!("servod-test/{}/{n}", std::process::id());
         let cell = Cell {
@@ -52,6 +52,7 @@ impl Cell {
         cfg.run.rate_hz = rate_hz;
         cfg.run.trigger = trigger;
         cfg.run.spin_us = spin_us;
+        cfg.run.notify_commands = notify_commands;
         // At 10 Hz one period is 100 ms: commands must stay valid for two.
         cfg.run.command_validity_ms = cfg.run.command_validity_ms.max(2000.0 / rate_hz);
         cfg.safety.frame_timeout_ms = cfg.safety.frame_timeout_ms.max(3000.0 / rate_hz);
@@ -384,8 +385,11 @@ fn twelve_thousand_cycles_of_the_real_loop_make_no_heap_allocation() {
     }
 }
 
+/// The third mode also notifies `<commands>/sent` after every command (`run.notify_commands`):
+/// a listener here must be woken for them, and the loop must still not allocate.
 fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger, spin_us: f64) {
-    let cell = Cell::with_spin(2000.0, trigger, spin_us);
+    let notify = spin_us > 0.0;
+    let cell = Cell::with_spin(2000.0, trigger, spin_us, notify);
     let mut peer = Peer::new(&cell);
     let arrived = servod_ipc::ports::frame_notifier(&peer.node, &cell.frames, Duration::from_secs(5)).unwrap();
     let status = service::<Status>(&peer.node, &cell.status)
@@ -393,6 +397,16 @@ fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger, spin_us: f64
         .buffer_size(1)
         .create()
         .unwrap();
+    let sent = servod_ipc::ports::event_service(
+        &peer.node,
+        &servod_ipc::ports::command_event_name(&cell.commands),
+        Duration::from_secs(5),
+    )
+    .unwrap()
+    .listener_builder()
+    .create()
+    .unwrap();
+    let mut notified = 0u64;
     let servod = cell.start_servod();
     let t0 = Instant::now();
     let mut last: Option<Status> = None;
@@ -410,6 +424,7 @@ fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger, spin_us: f64
         while let Ok(Some(s)) = status.receive() {
             last = Some(*s);
         }
+        let _ = sent.try_wait(|_| notified += 1);
         if last.is_some_and(|s| s.cycles >= 12_000) {
             break;
         }
@@ -427,6 +442,12 @@ fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger, spin_us: f64
         s.rt_pool_allocations
     );
     assert!(s.cycles >= 12_000, "only {} cycles", s.cycles);
+    // Notifications coalesce while nobody waits: at least one per 2 ms poll here.
+    if notify {
+        assert!(notified > 1000, "{notified} command notifications");
+    } else {
+        assert_eq!(notified, 0, "notified without run.notify_commands");
+    }
     assert!(s.rt_flags & (1 << 3) != 0, "allocation accounting not active");
     assert!(s.frames_used > 1000 && s.status_counts[status_code::INVALID_FRAME as usize] > 0);
     assert_eq!(
@@ -546,7 +567,7 @@ fn with_the_frame_trigger_a_frame_is_answered_at_once_not_at_the_next_tick() {
     let frame = answer_delays(&Cell::with(10.0, Trigger::Frame), 30, Duration::from_millis(20), true);
     // With a spin phase (frames every ~20 ms: it busy-waits 2 ms around each expected one).
     let spin = answer_delays(
-        &Cell::with_spin(10.0, Trigger::Frame, 2000.0),
+        &Cell::with_spin(10.0, Trigger::Frame, 2000.0, false),
         30,
         Duration::from_millis(20),
         true,

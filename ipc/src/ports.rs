@@ -198,7 +198,22 @@ pub fn frame_notifier(
     frames: &str,
     patience: Duration,
 ) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>, IpcError> {
-    event_service(node, &frame_event_name(frames), patience)?
+    notifier(node, &frame_event_name(frames), patience)
+}
+
+/// The event servod notifies after each command it sends on `commands` (with
+/// `run.notify_commands`), for a robot driver that waits instead of polling.
+pub fn command_event_name(commands: &str) -> String {
+    format!("{commands}/sent")
+}
+
+/// A notifier on the event service `name`.
+pub fn notifier(
+    node: &Node<ipc::Service>,
+    name: &str,
+    patience: Duration,
+) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>, IpcError> {
+    event_service(node, name, patience)?
         .notifier_builder()
         .create()
         .map_err(|e| err("creating a notifier", e))

@@ -207,6 +207,8 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
     file.run.cpu = s.cpu;
     file.run.trigger = trigger;
     file.run.spin_us = spin_us;
+    // servo-bench waits on servod's command event like an event-driven robot driver.
+    file.run.notify_commands = true;
     file.validate()?; // refuse a bad rate or priority before anything starts
     let cfg_path = out.join("servod.ron");
     std::fs::write(&cfg_path, file.to_ron())?;
@@ -217,6 +219,12 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
     let arrived = ports::frame_notifier(&node, &services.0, p)?;
     let commands = ports::latest_subscriber(&ports::latest_value_service::<VelocityCommand>(&node, &services.1, p)?)?;
     let status = ports::latest_subscriber(&ports::latest_value_service::<Status>(&node, &services.2, p)?)?;
+    let sent_event = ports::event_service(&node, &ports::command_event_name(&services.1), p)?
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("creating the command-event listener: {e:?}"))?;
+    // SAFETY: the descriptor stays open as long as the listener, which outlives the loop.
+    let sent_fd = unsafe { iceoryx2::prelude::FileDescriptorBased::file_descriptor(&sent_event).native_handle() };
     let duration = s.duration;
 
     let mut ct_child = if s.cyclictest {
@@ -247,10 +255,11 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
         .stderr(log)
         .spawn()?;
 
-    // Frames at the frame rate; commands answering them timed here, in another process.
-    // "received" includes this loop's polling (a 20 µs sleep, made exact by a 1 ns timer
-    // slack — the default 50 µs slack made it ~70 µs; polling without sleeping takes the CPU
-    // servod needs on a 2-core machine); "sent" is servod's own send stamp, same clock.
+    // Frames at the frame rate; commands answering them timed here, in another process that
+    // waits on servod's command event (`run.notify_commands`) with ppoll between frames, as an
+    // event-driven robot driver would: "received" is one wake-up of this process after the
+    // send; "sent" is servod's own send stamp, same clock. A 1 ns timer slack keeps the
+    // waits' deadlines (the frames' times) exact.
     // SAFETY: prctl on the calling thread with an integer argument.
     unsafe {
         libc::prctl(libc::PR_SET_TIMERSLACK, 1u64);
@@ -297,7 +306,13 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
         while let Ok(Some(st)) = status.receive() {
             last_status = Some(*st);
         }
-        std::thread::sleep(Duration::from_micros(20));
+        // Until the next frame is due (or 1 ms), or servod announces a command.
+        let until = next_frame
+            .saturating_duration_since(Instant::now())
+            .min(Duration::from_millis(1));
+        if servod_ipc::clock::wait_readable_until(sent_fd, now_ns() + until.as_nanos() as u64) {
+            let _ = sent_event.try_wait(|_| {});
+        }
     }
     let (servod_exit, cpu_s) = wait_with_cpu(&mut servod, Duration::from_secs(10));
     while let Ok(Some(st)) = status.receive() {

@@ -243,6 +243,10 @@ pub struct RunSection {
     /// expected arrival instead of sleeping, for the shortest answer; 0 turns it off.
     #[serde(default)]
     pub spin_us: f64,
+    /// Notify the event `<services.commands>/sent` after each command, for a robot driver
+    /// that waits on it instead of polling (one system call per command).
+    #[serde(default)]
+    pub notify_commands: bool,
 }
 
 /// What starts a control cycle.
@@ -281,6 +285,7 @@ impl Default for RunSection {
             report_interval_ms: default_report(),
             trigger: Trigger::Timer,
             spin_us: 0.0,
+            notify_commands: false,
         }
     }
 }

@@ -40,6 +40,8 @@ pub struct RunConfig {
     pub trigger: Trigger,
     /// Half-width of the busy-wait around the next expected frame, ns (0: off).
     pub spin_ns: u64,
+    /// Notify `<commands>/sent` after each command.
+    pub notify_commands: bool,
 }
 
 /// iceoryx2 service names.

@@ -433,6 +433,7 @@ fn run(c: &Checker, r: &RunSection) -> Result<RunConfig, ConfigError> {
         )?),
         trigger: r.trigger,
         spin_ns: ms_to_ns(spin_us(c, r)? / 1000.0),
+        notify_commands: r.notify_commands,
     };
     if run.command_validity_ns < run.period_ns {
         return Err(c.fail(

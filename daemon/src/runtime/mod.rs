@@ -167,6 +167,15 @@ fn control_loop(
     let rt = real_time_setup(cfg);
     shared.rt_flags.store(rt.flags(), Ordering::Relaxed);
 
+    let sent = if cfg.run.notify_commands {
+        Some(ports::notifier(
+            &node,
+            &ports::command_event_name(&cfg.services.commands),
+            patience,
+        )?)
+    } else {
+        None
+    };
     let mut cycle = Cycle {
         frames: &frames,
         commands: &commands,
@@ -174,6 +183,7 @@ fn control_loop(
         pipeline: Pipeline::new(cfg),
         frame: Frame::default(),
         seq: 0,
+        sent,
     };
     // `run.trigger: Frame`: the event trackers notify after publishing a frame.
     let frame_event = match cfg.run.trigger {
@@ -375,6 +385,8 @@ struct Cycle<'a> {
     pipeline: Pipeline,
     frame: Frame,
     seq: u64,
+    /// `run.notify_commands`: the notifier of `<commands>/sent`.
+    sent: Option<iceoryx2::port::notifier::Notifier<ipc::Service>>,
 }
 
 impl Cycle<'_> {
@@ -411,6 +423,9 @@ impl Cycle<'_> {
             cfg.run.command_validity_ns,
         );
         let sent = now_ns();
+        if let Some(n) = &self.sent {
+            let _ = n.notify();
+        }
         interval.record(histogram::COMPUTE, sent - now);
         if let Some(p) = published {
             interval.record(histogram::FRAME_AGE, sent.saturating_sub(self.frame.stamp_ns));
