@@ -71,13 +71,7 @@ struct Args {
 
 /// servo-demo's command line (after [`crate::roles::dispatch`] found no role to play).
 pub fn main() -> ExitCode {
-    match run(Args::parse()) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("servo-demo: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    crate::run_cli("servo-demo", std::env::args_os(), run)
 }
 
 fn run(args: Args) -> anyhow::Result<ExitCode> {

@@ -23,3 +23,22 @@ pub fn stop_flag() -> std::io::Result<std::sync::Arc<std::sync::atomic::AtomicBo
     }
     Ok(stop)
 }
+
+/// Parses a client's command line (argv[0] first) and runs `body`: clap's own output and
+/// exit code (0 for `--help`, 2 for a usage error), `NAME: error` and 2 for a failure.
+pub fn run_cli<P: clap::Parser>(
+    name: &str,
+    args: impl IntoIterator<Item = std::ffi::OsString>,
+    body: impl FnOnce(P) -> anyhow::Result<std::process::ExitCode>,
+) -> std::process::ExitCode {
+    match P::try_parse_from(args) {
+        Err(e) => {
+            let _ = e.print();
+            std::process::ExitCode::from(if e.use_stderr() { 2 } else { 0 })
+        }
+        Ok(parsed) => body(parsed).unwrap_or_else(|e| {
+            eprintln!("{name}: {e:#}");
+            std::process::ExitCode::from(2)
+        }),
+    }
+}

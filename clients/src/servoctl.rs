@@ -67,13 +67,7 @@ enum Cmd {
 
 /// servoctl's entry point: its exit code (2 on an error, with the reason on stderr).
 pub fn main() -> ExitCode {
-    match run(Args::parse()) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("servoctl: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    crate::run_cli("servoctl", std::env::args_os(), run)
 }
 
 fn wait_for<T: Copy + std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(

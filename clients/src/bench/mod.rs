@@ -75,13 +75,7 @@ enum Cmd {
 
 /// servo-bench's command line (after [`crate::roles::dispatch`] found no role to play).
 pub fn main() -> ExitCode {
-    match run(Args::parse()) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("servo-bench: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    crate::run_cli("servo-bench", std::env::args_os(), run)
 }
 
 fn run(args: Args) -> anyhow::Result<ExitCode> {

@@ -69,7 +69,7 @@ struct Args {
 
 /// Runs `mock-robot` on `args` (the first one is the program name).
 pub fn main(args: Vec<std::ffi::OsString>) -> ExitCode {
-    super::run_with("mock-robot", args, run)
+    crate::run_cli("mock-robot", args, |a| run(a).map(|()| ExitCode::SUCCESS))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

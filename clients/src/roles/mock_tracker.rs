@@ -59,7 +59,7 @@ struct Args {
 
 /// Runs `mock-tracker` on `args` (the first one is the program name).
 pub fn main(args: Vec<std::ffi::OsString>) -> ExitCode {
-    super::run_with("mock-tracker", args, run)
+    crate::run_cli("mock-tracker", args, |a| run(a).map(|()| ExitCode::SUCCESS))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

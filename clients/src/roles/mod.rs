@@ -53,25 +53,3 @@ pub fn dispatch(servod: Entry) -> Option<ExitCode> {
         }
     })
 }
-
-/// Parses a role's command line and runs it: clap's own exit for `--help` and usage errors,
-/// `NAME: error` and exit 2 for a failure.
-pub fn run_with<P: clap::Parser>(
-    name: &str,
-    args: Vec<OsString>,
-    body: impl FnOnce(P) -> anyhow::Result<()>,
-) -> ExitCode {
-    match P::try_parse_from(args) {
-        Err(e) => {
-            let _ = e.print();
-            ExitCode::from(if e.use_stderr() { 2 } else { 0 })
-        }
-        Ok(parsed) => body(parsed).map_or_else(
-            |e| {
-                eprintln!("{name}: {e:#}");
-                ExitCode::from(2)
-            },
-            |()| ExitCode::SUCCESS,
-        ),
-    }
-}
