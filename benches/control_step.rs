@@ -1,5 +1,8 @@
 //! Criterion group `control_step`: the whole step from pixels (`full/N`, N = 4, 8, 16, 64,
 //! with 0.5 px noise so the refinement does real work) and the law alone from e (`law`).
+//! The step's result is kept where it was returned and only its address escapes, as the
+//! pipeline reads a few fields of it in place (a copy of the 0.5 kB output per call, e.g.
+//! through `Result::ok`, would be the benchmark's own cost).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nalgebra::{Vector2, Vector6};
@@ -35,7 +38,7 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("full", n), &n, |b, _| {
             b.iter(|| {
                 k = (k + 1) & 63;
-                std::hint::black_box(ctl.step(std::hint::black_box(&frames[k])).ok())
+                std::hint::black_box(&ctl.step(std::hint::black_box(&frames[k])));
             })
         });
     }
@@ -50,7 +53,7 @@ fn bench(c: &mut Criterion) {
         g.bench_function("full_1_iteration/8", |b| {
             b.iter(|| {
                 k = (k + 1) & 63;
-                std::hint::black_box(ctl.step(std::hint::black_box(&frames[k])).ok())
+                std::hint::black_box(&ctl.step(std::hint::black_box(&frames[k])));
             })
         });
     }
@@ -69,14 +72,14 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("nonplanar", n), &n, |b, _| {
             b.iter(|| {
                 k = (k + 1) & 63;
-                std::hint::black_box(ctl.step(std::hint::black_box(&frames[k])).ok())
+                std::hint::black_box(&ctl.step(std::hint::black_box(&frames[k])));
             })
         });
         g.bench_with_input(BenchmarkId::new("nonplanar_learning", n), &n, |b, _| {
             b.iter(|| {
                 k = (k + 1) & 63;
                 let mut c = fresh.clone();
-                std::hint::black_box(c.step(std::hint::black_box(&frames[k])).ok())
+                std::hint::black_box(&c.step(std::hint::black_box(&frames[k])));
             })
         });
     }

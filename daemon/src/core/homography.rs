@@ -213,6 +213,21 @@ impl NormalEquations {
         for (e, &t) in self.e.iter_mut().zip(&mono) {
             *e += oe * t;
         }
+        self.add_rhs(p, u, v, iw, bu, bv);
+    }
+
+    /// Solves for (h₁ … h₈); returns them with the condition estimate
+    /// max(cond M, cond S) (S the Schur complement; cond M as ‖M‖_F‖M⁻¹‖_F), which must stay
+    /// below [`MAX_CONDITIONING`].
+    fn solve(&self) -> Result<(V8, f64), HomographyError> {
+        let (f, cond) = self.factor(true)?;
+        Ok((f.apply(self)?, cond))
+    }
+
+    /// The right-hand sides only: what a chord step (the matrix of an earlier pass) needs.
+    #[inline]
+    fn add_rhs(&mut self, p: &Vector2<f64>, u: f64, v: f64, iw: f64, bu: f64, bv: f64) {
+        let (x, y) = (p.x, p.y);
         let (ia, ib) = (iw * bu, iw * bv);
         let ic = iw * (u * bu + v * bv);
         self.ba[0] += ia * x;
@@ -225,50 +240,14 @@ impl NormalEquations {
         self.bc[1] += ic * y;
     }
 
-    /// The blocks: M, C_u, C_v, E and the right-hand sides.
-    #[allow(clippy::type_complexity)]
-    fn blocks(
-        &self,
-    ) -> (
-        Matrix3<f64>,
-        SMatrix<f64, 3, 2>,
-        SMatrix<f64, 3, 2>,
-        Matrix2<f64>,
-        Vector3<f64>,
-        Vector3<f64>,
-        Vector2<f64>,
-    ) {
-        let [xx, xy, yy, x, y, one] = self.m;
-        let m = Matrix3::new(xx, xy, x, xy, yy, y, x, y, one);
-        let c = |s: &[f64; 5]| SMatrix::<f64, 3, 2>::new(-s[0], -s[1], -s[1], -s[2], -s[3], -s[4]);
-        let e = Matrix2::new(self.e[0], self.e[1], self.e[1], self.e[2]);
-        (
-            m,
-            c(&self.cu),
-            c(&self.cv),
-            e,
-            Vector3::from(self.ba),
-            Vector3::from(self.bb),
-            -Vector2::from(self.bc),
-        )
-    }
-
-    /// Solves for (h₁ … h₈); returns them with the condition estimate
-    /// max(cond M, cond S) (S the Schur complement; cond M as ‖M‖_F‖M⁻¹‖_F), which must stay
-    /// below [`MAX_CONDITIONING`].
-    fn solve(&self) -> Result<(V8, f64), HomographyError> {
-        self.solve_checked(true)
-    }
-
-    /// A Gauss–Newton step near an estimate whose linear system passed [`Self::solve`]'s
-    /// conditioning test: only positive definiteness is checked (the condition estimate,
-    /// three square roots, is NaN), and a step that raised the cost is undone anyway.
-    fn step(&self) -> Result<V8, HomographyError> {
-        self.solve_checked(false).map(|(x, _)| x)
-    }
-
-    fn solve_checked(&self, conditioning: bool) -> Result<(V8, f64), HomographyError> {
-        let (m, cu, cv, e, ba, bb, bc) = self.blocks();
+    /// Factors the matrix through the Schur complement. With `conditioning`, also the
+    /// condition estimate (three square roots) and its test; without, only positive
+    /// definiteness is checked (for a Gauss–Newton step near an estimate whose linear
+    /// system passed the test; a step that raised the cost is undone anyway) and the
+    /// estimate is NaN.
+    #[inline(always)]
+    fn factor(&self, conditioning: bool) -> Result<(Factor, f64), HomographyError> {
+        let (m, cu, cv, e) = self.matrix_blocks();
         let m = &m;
         // M⁻¹ by cofactors: M is a symmetric 3×3 Gram matrix.
         let c00 = m[(1, 1)] * m[(2, 2)] - m[(1, 2)] * m[(1, 2)];
@@ -283,9 +262,7 @@ impl NormalEquations {
         }
         let mi = Matrix3::new(c00, c01, c02, c01, c11, c12, c02, c12, c22) / det;
         let (mi_cu, mi_cv) = (mi * cu, mi * cv);
-        let (mi_ba, mi_bb) = (mi * ba, mi * bb);
         let s = e - cu.transpose() * mi_cu - cv.transpose() * mi_cv;
-        let r = bc - cu.transpose() * mi_ba - cv.transpose() * mi_bb;
         // 2×2 symmetric: eigenvalues in closed form for the condition, inverse by cofactors.
         let (a, b, d) = (s[(0, 0)], 0.5 * (s[(0, 1)] + s[(1, 0)]), s[(1, 1)]);
         let det_s = a * d - b * b;
@@ -305,12 +282,55 @@ impl NormalEquations {
             }
             f64::NAN
         };
-        let hc = Vector2::new(d * r.x - b * r.y, a * r.y - b * r.x) / det_s;
-        let ha = mi_ba - mi_cu * hc;
-        let hb = mi_bb - mi_cv * hc;
+        let s_inv = Matrix2::new(d, -b, -b, a) / det_s;
+        Ok((
+            Factor {
+                mi,
+                cu,
+                cv,
+                mi_cu,
+                mi_cv,
+                s_inv,
+            },
+            cond,
+        ))
+    }
+
+    /// The matrix blocks M, C_u, C_v, E.
+    #[inline(always)]
+    fn matrix_blocks(&self) -> (Matrix3<f64>, SMatrix<f64, 3, 2>, SMatrix<f64, 3, 2>, Matrix2<f64>) {
+        let [xx, xy, yy, x, y, one] = self.m;
+        let m = Matrix3::new(xx, xy, x, xy, yy, y, x, y, one);
+        let c = |s: &[f64; 5]| SMatrix::<f64, 3, 2>::new(-s[0], -s[1], -s[1], -s[2], -s[3], -s[4]);
+        let e = Matrix2::new(self.e[0], self.e[1], self.e[1], self.e[2]);
+        (m, c(&self.cu), c(&self.cv), e)
+    }
+}
+
+/// The normal matrix factored (M⁻¹, the Schur complement's inverse and the products that
+/// share them), to solve for any right-hand side.
+struct Factor {
+    mi: Matrix3<f64>,
+    cu: SMatrix<f64, 3, 2>,
+    cv: SMatrix<f64, 3, 2>,
+    mi_cu: SMatrix<f64, 3, 2>,
+    mi_cv: SMatrix<f64, 3, 2>,
+    s_inv: Matrix2<f64>,
+}
+
+impl Factor {
+    /// Solves with the right-hand sides accumulated in `ne`.
+    #[inline(always)]
+    fn apply(&self, ne: &NormalEquations) -> Result<V8, HomographyError> {
+        let (ba, bb, bc) = (Vector3::from(ne.ba), Vector3::from(ne.bb), -Vector2::from(ne.bc));
+        let (mi_ba, mi_bb) = (self.mi * ba, self.mi * bb);
+        let r = bc - self.cu.transpose() * mi_ba - self.cv.transpose() * mi_bb;
+        let hc = self.s_inv * r;
+        let ha = mi_ba - self.mi_cu * hc;
+        let hb = mi_bb - self.mi_cv * hc;
         let x = V8::from_column_slice(&[ha.x, ha.y, ha.z, hb.x, hb.y, hb.z, hc.x, hc.y]);
         if x.iter().all(|v| v.is_finite()) {
-            Ok((x, cond))
+            Ok(x)
         } else {
             Err(HomographyError::Degenerate)
         }
@@ -361,10 +381,19 @@ const CONVERGED_STEP: f64 = 1e-4;
 /// Bounded Gauss–Newton on the transfer error. Each pass over the points both builds the
 /// next step and scores the current estimate, so a step that raised the cost is undone
 /// at the next pass (started from the linear estimate, GN near the optimum rarely needs it).
+///
+/// The first iteration is a full Gauss–Newton step at the linear estimate h₀; the later
+/// ones keep its factored normal matrix J₀ᵀJ₀ and take only the gradient Jᵀr at the
+/// current estimate (a frozen-Hessian step: same fixed point, the true optimum, where Jᵀr
+/// vanishes). From an h₀ this close to the optimum it contracts the error by a factor of
+/// the order of ‖h − h₀‖, for a fraction of a full step's cost (no 27-term matrix sums,
+/// no factorization). The residuals are not zero at the optimum (noise), so a chord step
+/// with J₀ᵀr would stop short of it.
 fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit {
     let mut h = h0;
     let mut accepted: Option<Fit> = None;
     let mut last_step = f64::INFINITY;
+    let mut factor: Option<Factor> = None;
     for it in 0..iterations {
         let mut ne = NormalEquations::default();
         let (mut cost, mut worst) = (0.0, 0.0f64);
@@ -378,7 +407,11 @@ fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit
             let e = r.norm_squared();
             cost += e;
             worst = worst.max(e);
-            ne.add(&p, m.x, m.y, iw, r.x, r.y);
+            if factor.is_none() {
+                ne.add(&p, m.x, m.y, iw, r.x, r.y);
+            } else {
+                ne.add_rhs(&p, m.x, m.y, iw, r.x, r.y);
+            }
         }
         if let Some(prev) = accepted {
             if !(cost <= prev.cost) {
@@ -393,16 +426,22 @@ fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit
             worst,
         };
         accepted = Some(here);
-        let Ok(delta) = ne.step() else { return here };
+        if factor.is_none() {
+            let Ok((f, _)) = ne.factor(false) else { return here };
+            factor = Some(f);
+        }
+        let Some(Ok(delta)) = factor.as_ref().map(|f| f.apply(&ne)) else {
+            return here;
+        };
         if delta.norm() < 1e-12 * (1.0 + h.norm()) {
             return here;
         }
         h += delta;
         last_step = delta.norm();
     }
-    // A last step this small (Gauss–Newton converging quadratically) cannot have raised
-    // the cost: keep it without another pass over the points, with the scores of the
-    // estimate before it (what the outlier test reads differs by far less than a pixel).
+    // A last step this small (converging) cannot have raised the cost: keep it without
+    // another pass over the points, with the scores of the estimate before it (what the
+    // outlier test reads differs by far less than a pixel).
     if let Some(prev) = accepted {
         if last_step < CONVERGED_STEP * (1.0 + h.norm()) {
             return Fit { h, iterations, ..prev };
