@@ -41,8 +41,11 @@ fn closed_form(a: &Matrix3<f64>) -> Option<(Vector3<f64>, Matrix3<f64>)> {
     let (c00, c11, c22, c01, c02, c12) = (b00 * ip, b11 * ip, b22 * ip, a01 * ip, a02 * ip, a12 * ip);
     let det = c00 * (c11 * c22 - c12 * c12) - c01 * (c01 * c22 - c12 * c02) + c02 * (c01 * c12 - c11 * c02);
     let phi = (0.5 * det).clamp(-1.0, 1.0).acos() / 3.0;
-    let l1 = q + 2.0 * p * phi.cos();
-    let l3 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    // cos(φ + 2π/3) = −½ cos φ − (√3/2) sin φ, with sin φ ≥ 0 for φ ∈ [0, π/3]: one square
+    // root instead of a second cosine.
+    let (c, s) = (phi.cos(), phi.sin());
+    let l1 = q + 2.0 * p * c;
+    let l3 = q - p * (c + 3f64.sqrt() * s);
     let l2 = 3.0 * q - l1 - l3;
     if !((l1 - l2) > MIN_RELATIVE_GAP * scale && (l2 - l3) > MIN_RELATIVE_GAP * scale) {
         return None;
