@@ -5,7 +5,7 @@
 
 use nalgebra::{Matrix3, Vector6};
 use rand::rngs::StdRng;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use servod::core::homography::{estimate, HomographyOptions};
 use servod_tests::baselines::{ml_fit, noisy, svd_dlt};
 use servod_tests::{random_scene, ring_scene, Scene};
@@ -27,11 +27,19 @@ fn ring(seed: u64) -> Scene {
     ring_scene(100_000 + seed, 8)
 }
 
+fn ring16(seed: u64) -> Scene {
+    ring_scene(300_000 + seed, 16)
+}
+
 fn spread(seed: u64) -> Scene {
     random_scene(200_000 + seed, 8)
 }
 
-const CONDITIONS: [Condition; 4] = [
+/// Scenes per condition. Median ratios between estimators move by ±1.5 % from one
+/// 500-scene sample to the next on the ring family; 4000 resolve them to about ±0.6 %.
+const SCENES: u64 = 4000;
+
+const CONDITIONS: [Condition; 6] = [
     Condition {
         name: "ring of 10-25 % of d*, 8 points",
         make: ring,
@@ -40,6 +48,16 @@ const CONDITIONS: [Condition; 4] = [
     Condition {
         name: "ring of 10-25 % of d*, 8 points",
         make: ring,
+        sigma: 1.0,
+    },
+    Condition {
+        name: "ring of 10-25 % of d*, 16 points",
+        make: ring16,
+        sigma: 0.5,
+    },
+    Condition {
+        name: "ring of 10-25 % of d*, 16 points",
+        make: ring16,
         sigma: 1.0,
     },
     Condition {
@@ -118,14 +136,20 @@ fn relative(v: &Vector6<f64>, truth: &Vector6<f64>) -> f64 {
 
 /// servod's default refinement (two Gauss–Newton iterations from its linear estimate) ends
 /// at the maximum-likelihood homography: a cost within 1e-6 of the converged LM fit's
-/// and the same screw to 1e-4 (a thousandth of the noise-induced error), in every scene.
+/// and the same screw to 1e-4 of its norm or to a thousandth of the ML screw's own error,
+/// in every scene. (In 4 of the 4000 1-px ring scenes the two costs agree to 1e-9 and the
+/// screws still differ by 2e-5 to 1e-4: the cost is that flat along the plane's tilt.)
 #[test]
 fn servods_refined_homography_is_the_maximum_likelihood_fit() {
     for c in &CONDITIONS {
-        let rows = rows(c, 500);
+        let rows = rows(c, SCENES);
         let same = rows
             .iter()
-            .filter(|r| r.cost_servod <= r.cost_ml * (1.0 + 1e-6) && (r.servod - r.ml).norm() <= 1e-4 * r.ml.norm())
+            .filter(|r| {
+                let gap = (r.servod - r.ml).norm();
+                r.cost_servod <= r.cost_ml * (1.0 + 1e-6)
+                    && (gap <= 1e-4 * r.ml.norm() || gap <= 1e-3 * (r.ml - r.truth).norm())
+            })
             .count();
         let mut gaps: Vec<f64> = rows.iter().map(|r| (r.servod - r.ml).norm() / r.ml.norm()).collect();
         gaps.sort_by(|a, b| a.partial_cmp(b).unwrap());
@@ -149,38 +173,63 @@ fn servods_refined_homography_is_the_maximum_likelihood_fit() {
     }
 }
 
-/// Median relative screw error against eq. 23 at the true pose, per condition: servod within
-/// 1 % of the ML fit, and not more than 2 % worse than the SVD DLT. The ML fit is not the
-/// best screw estimator everywhere: on the ring family it is 0.5-1.7 % worse than the DLT
-/// (the transfer error is nearly flat along the directions that decide the plane's tilt;
-/// DLT and ML costs differ by < 0.1 % where their screws differ by several per cent).
+/// Median relative screw error against eq. 23 at the true pose, per condition, with a paired
+/// bootstrap 95 % interval of each ratio of medians: servod within 1 % of the ML fit, and
+/// never worse than the SVD DLT — not beyond the sampling interval (its lower end ≤ 1) and
+/// by at most 1 % at the point. On these families the ML fit and the DLT are equally good
+/// screw estimators within ±0.6 %: over 500 scenes the ring family's ML/DLT ratio had
+/// come out 1.0055 and 1.0166, over 4000 (these) it is 1.0027 and 0.9966, each interval
+/// holding 1. Where the cost is flat (the plane's tilt, a small ring), the noise decides.
 #[test]
 fn the_screw_error_under_noise_against_the_truth_and_the_two_baselines() {
     for c in &CONDITIONS {
-        let rows = rows(c, 500);
-        let med = |f: &dyn Fn(&Row) -> f64| {
-            let mut v: Vec<f64> = rows.iter().map(f).collect();
-            v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-            v[v.len() / 2]
-        };
-        let d = med(&|r| relative(&r.dlt, &r.truth));
-        let m = med(&|r| relative(&r.ml, &r.truth));
-        let o = med(&|r| relative(&r.servod, &r.truth));
+        let rows = rows(c, SCENES);
+        let err =
+            |f: fn(&Row) -> &Vector6<f64>| -> Vec<f64> { rows.iter().map(|r| relative(f(r), &r.truth)).collect() };
+        let (d, m, o) = (err(|r| &r.dlt), err(|r| &r.ml), err(|r| &r.servod));
+        let (o_m, o_m_lo, o_m_hi) = ratio_of_medians(&o, &m);
+        let (o_d, o_d_lo, o_d_hi) = ratio_of_medians(&o, &d);
+        let (m_d, m_d_lo, m_d_hi) = ratio_of_medians(&m, &d);
         eprintln!(
-            "{} σ={}: median relative screw error DLT {d:.5}, ML {m:.5}, servod {o:.5}; servod/ML {:.4}, servod/DLT {:.4}, ML/DLT {:.4}",
+            "{} σ={}: median relative screw error DLT {:.5}, ML {:.5}, servod {:.5}; servod/ML {o_m:.4} ({o_m_lo:.4}–{o_m_hi:.4}), servod/DLT {o_d:.4} ({o_d_lo:.4}–{o_d_hi:.4}), ML/DLT {m_d:.4} ({m_d_lo:.4}–{m_d_hi:.4})",
             c.name,
             c.sigma,
-            o / m,
-            o / d,
-            m / d
+            median(&d),
+            median(&m),
+            median(&o),
         );
+        assert!((o_m - 1.0).abs() <= 0.01, "{} σ={}: servod/ML {o_m}", c.name, c.sigma);
         assert!(
-            (o / m - 1.0).abs() <= 0.01,
-            "{} σ={}: servod/ML {}",
+            o_d <= 1.01 && o_d_lo <= 1.0,
+            "{} σ={}: servod/DLT {o_d} ({o_d_lo}–{o_d_hi})",
             c.name,
-            c.sigma,
-            o / m
+            c.sigma
         );
-        assert!(o <= 1.02 * d, "{} σ={}: servod/DLT {}", c.name, c.sigma, o / d);
     }
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut w = v.to_vec();
+    let k = w.len() / 2;
+    *w.select_nth_unstable_by(k, f64::total_cmp).1
+}
+
+/// median(a) / median(b) over paired samples, and the 2.5 % and 97.5 % points of its
+/// bootstrap distribution (400 resamples of the scenes).
+fn ratio_of_medians(a: &[f64], b: &[f64]) -> (f64, f64, f64) {
+    let mut rng = StdRng::seed_from_u64(1);
+    let n = a.len();
+    let (mut ra, mut rb) = (vec![0.0; n], vec![0.0; n]);
+    let mut ratios: Vec<f64> = (0..400)
+        .map(|_| {
+            for k in 0..n {
+                let i = rng.random_range(0..n);
+                ra[k] = a[i];
+                rb[k] = b[i];
+            }
+            median(&ra) / median(&rb)
+        })
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    (median(a) / median(b), ratios[10], ratios[389])
 }
