@@ -15,6 +15,11 @@ pub fn now_ns() -> u64 {
 /// setting errno.
 #[inline]
 pub fn sleep_until(deadline_ns: u64) {
+    // Not even a system call for a deadline already past: clock_nanosleep on one still
+    // sleeps until a timer interrupt (28 µs at the median in this VM, against 0.1 µs).
+    if now_ns() >= deadline_ns {
+        return;
+    }
     let ts = libc::timespec {
         tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
         tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,

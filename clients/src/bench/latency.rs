@@ -48,6 +48,10 @@ struct Phase {
     wake: Histogram<u64>,
     compute: Histogram<u64>,
     sent: Histogram<u64>,
+    /// Odd frames: read by polling from the moment the frame is published, so the time at
+    /// which the command is there to be read, with no wake-up of the reader.
+    polled: Histogram<u64>,
+    /// Even frames: read by a reader asleep on servod's command event (one wake-up).
     received: Histogram<u64>,
     cyclictest: Option<latency::Cyclictest>,
     status: Status,
@@ -143,7 +147,8 @@ pub(super) fn latency_bench(mut settings: Settings, pings: u64, out: &Path) -> a
         }
         row(&format!("{name}: servod compute (wake → sent)"), &p.compute);
         row(&format!("{name}: frame publish → command sent"), &p.sent);
-        row(&format!("{name}: frame publish → command received"), &p.received);
+        row(&format!("{name}: frame publish → command read, polling"), &p.polled);
+        row(&format!("{name}: frame publish → command received, event"), &p.received);
     }
     row("iceoryx2 ping-pong one-way", &floor);
     for &(name, p) in &modes {
@@ -153,11 +158,13 @@ pub(super) fn latency_bench(mut settings: Settings, pings: u64, out: &Path) -> a
                 ratio += &format!(" {:>9.2}", at_us(&p.wake, q) / at_us(&ct.hist, q));
             }
             println!("{ratio}");
-            let mut diff = format!("  {:<42}", format!("{name}: publish→received − cyclictest, µs"));
-            for q in TABLE_PERCENTILES {
-                diff += &format!(" {:>9.1}", at_us(&p.received, q) - at_us(&ct.hist, q));
+            for (what, h) in [("read, polling", &p.polled), ("received, event", &p.received)] {
+                let mut diff = format!("  {:<42}", format!("{name}: {what} − cyclictest, µs"));
+                for q in TABLE_PERCENTILES {
+                    diff += &format!(" {:>9.1}", at_us(h, q) - at_us(&ct.hist, q));
+                }
+                println!("{diff}");
             }
-            println!("{diff}");
             println!(
                 "  {name}: cyclictest {} samples, {} beyond its 20 ms histogram, max {} µs",
                 ct.hist.len(),
@@ -173,7 +180,8 @@ pub(super) fn latency_bench(mut settings: Settings, pings: u64, out: &Path) -> a
         if let Some(ct) = &p.cyclictest {
             series.push((format!("{name}: cyclictest"), &ct.hist));
         }
-        series.push((format!("{name}: publish → command received"), &p.received));
+        series.push((format!("{name}: publish → command read, polling"), &p.polled));
+        series.push((format!("{name}: publish → command received, event"), &p.received));
     }
     series.push(("iceoryx2 one-way".to_string(), &floor));
     let named: Vec<(&str, &Histogram<u64>)> = series.iter().map(|(n, h)| (n.as_str(), *h)).collect();
@@ -255,19 +263,28 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
         .stderr(log)
         .spawn()?;
 
-    // Frames at the frame rate; commands answering them timed here, in another process that
-    // waits on servod's command event (`run.notify_commands`) with ppoll between frames, as an
-    // event-driven robot driver would: "received" is one wake-up of this process after the
-    // send; "sent" is servod's own send stamp, same clock. A 1 ns timer slack keeps the
-    // waits' deadlines (the frames' times) exact.
+    // Frames at the frame rate; commands answering them timed here, in another process, by
+    // two readers taking turns frame by frame in the same run: after an odd frame this thread
+    // polls the command subscriber until the answer is there ("read, polling": when a robot
+    // driver could have it, with no wake-up of its own); after an even one it sleeps on
+    // servod's command event (`run.notify_commands`) with ppoll, as an event-driven driver
+    // would ("received, event": one more wake-up, of this process). "sent" is servod's own
+    // send stamp, same clock. A 1 ns timer slack keeps the waits' deadlines exact.
     // SAFETY: prctl on the calling thread with an integer argument.
     unsafe {
         libc::prctl(libc::PR_SET_TIMERSLACK, 1u64);
     }
+    // With --priority, this thread (camera and driver in one) runs SCHED_FIFO one level below
+    // servod, as a tracker's publisher and a robot driver would: else any ordinary process
+    // may preempt it between a frame's stamp and its notification, or delay its wake-up on
+    // the command, and the figures would time the machine's other load.
+    let _fifo = s.priority.map(|p| FifoGuard::enter((p - 1).max(1)));
     let desired = scenario.desired_pixels();
     let mut stamps: Vec<u64> = Vec::with_capacity((s.frame_rate * duration * 1.5) as usize + 16);
     let mut answered: Vec<bool> = Vec::with_capacity(stamps.capacity());
-    let (mut received, mut sent) = (latency::histogram(), latency::histogram());
+    let (mut received, mut polled, mut sent) = (latency::histogram(), latency::histogram(), latency::histogram());
+    // Polling for an answer ends at the latest this long after the frame.
+    let poll_limit_ns = 2_000_000u64;
     let mut last_status = None;
     let t0 = Instant::now();
     let mut next_frame = Instant::now();
@@ -294,14 +311,23 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
             let _ = frames.send_copy(f);
             let _ = arrived.notify();
         }
-        while let Ok(Some(c)) = commands.receive() {
-            let now = now_ns();
-            let i = c.frame_seq as usize;
-            if i >= 1 && i <= stamps.len() && !answered[i - 1] {
-                answered[i - 1] = true;
-                received.saturating_record(now.saturating_sub(stamps[i - 1]).max(1));
-                sent.saturating_record(c.stamp_ns.saturating_sub(stamps[i - 1]).max(1));
+        let newest = stamps.len();
+        let polling = newest % 2 == 1 && !answered[newest - 1];
+        loop {
+            while let Ok(Some(c)) = commands.receive() {
+                let now = now_ns();
+                let i = c.frame_seq as usize;
+                if i >= 1 && i <= stamps.len() && !answered[i - 1] {
+                    answered[i - 1] = true;
+                    let h = if i % 2 == 1 { &mut polled } else { &mut received };
+                    h.saturating_record(now.saturating_sub(stamps[i - 1]).max(1));
+                    sent.saturating_record(c.stamp_ns.saturating_sub(stamps[i - 1]).max(1));
+                }
             }
+            if !polling || answered[newest - 1] || now_ns() > stamps[newest - 1] + poll_limit_ns {
+                break;
+            }
+            std::hint::spin_loop();
         }
         while let Ok(Some(st)) = status.receive() {
             last_status = Some(*st);
@@ -337,12 +363,40 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
         wake: hists.remove("wakeup").unwrap_or_else(latency::histogram),
         compute: hists.remove("compute").unwrap_or_else(latency::histogram),
         sent,
+        polled,
         received,
         cyclictest,
         status: last_status.unwrap_or_default(),
         frames: (answered.iter().filter(|a| **a).count(), stamps.len()),
         cpu_s,
     })
+}
+
+/// SCHED_FIFO for the calling thread while alive; the default scheduler again on drop.
+struct FifoGuard(bool);
+
+impl FifoGuard {
+    fn enter(priority: i32) -> Self {
+        let param = libc::sched_param {
+            sched_priority: priority,
+        };
+        // SAFETY: plain call on the calling thread with a valid parameter block.
+        let ok = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) } == 0;
+        if !ok {
+            eprintln!("servo-bench: warning: SCHED_FIFO {priority} refused for the frame/command thread");
+        }
+        Self(ok)
+    }
+}
+
+impl Drop for FifoGuard {
+    fn drop(&mut self) {
+        if self.0 {
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as in `enter`.
+            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param) };
+        }
+    }
 }
 
 /// Reaps `child` (killed past `limit`) with the CPU time it used, user + system, s.

@@ -336,10 +336,12 @@ fn control_loop(
     Ok(())
 }
 
-/// With `run.trigger: Frame`, the loop stops waiting for frames this long before each
-/// deadline and sleeps to the deadline with clock_nanosleep, whose wake-up is the more
-/// precise (measured with servo-bench: ppoll's timeout woke 30 µs later at the median).
-const FRAME_WAIT_MARGIN_NS: u64 = 50_000;
+/// With `run.trigger: Frame`, the loop's ppoll for frames ends this long before each
+/// deadline. None: a frame in a margin would wait for the tick (with 50 µs, publish → sent
+/// p99 was cyclictest's + 20–37 µs), and ppoll's timeout is as precise as clock_nanosleep's
+/// (same p50/p99 measured at SCHED_FIFO), provided nothing sleeps again on a deadline
+/// already past ([`sleep_until`] returns at once there).
+const FRAME_WAIT_MARGIN_NS: u64 = 0;
 
 /// When the next frame is expected, for the spin phase: the last frame's publish stamp (the
 /// tracker's CLOCK_MONOTONIC, whichever path took the frame) plus a running mean of the
