@@ -28,11 +28,14 @@ for u in servod.service mock-robot.service mock-tracker.service; do
     install -D -m 0644 "$here/$u" "$DESTDIR/etc/systemd/system/$u"
 done
 install -D -m 0644 "$here/servod-tmpfiles.conf" "$DESTDIR/etc/tmpfiles.d/servod.conf"
+install -D -m 0644 "$here/60-servod-cpu-dma-latency.rules" "$DESTDIR/etc/udev/rules.d/60-servod-cpu-dma-latency.rules"
 install -D -m 0644 "$root/README.md" "$DESTDIR$PREFIX/share/doc/servod/README.md"
 
 if [ -z "$DESTDIR" ]; then
     id -u servod >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin servod
     systemd-tmpfiles --create /etc/tmpfiles.d/servod.conf
     systemctl daemon-reload
+    # Apply the PM QoS device's group now, not only at the next boot.
+    udevadm control --reload 2>/dev/null && udevadm trigger --name-match=cpu_dma_latency 2>/dev/null || true
     echo "installed; start with: systemctl enable --now servod (tracker and driver must run as user servod)"
 fi

@@ -46,13 +46,14 @@ pub fn stats_table(s: &Status) -> String {
 /// Everything in a Status, as text.
 pub fn full(s: &Status) -> String {
     let mut out = format!(
-        "servod pid {}  up {:.1} s  config {:016x}  rt: fifo={} mlock={} pinned={}\n",
+        "servod pid {}  up {:.1} s  config {:016x}  rt: fifo={} mlock={} pinned={} idle-limited={}\n",
         s.pid,
         s.uptime_ns as f64 / 1e9,
         s.config_hash,
         s.rt_flags & rt_flags::FIFO != 0,
         s.rt_flags & rt_flags::MEMORY_LOCKED != 0,
-        s.rt_flags & rt_flags::PINNED != 0
+        s.rt_flags & rt_flags::PINNED != 0,
+        s.rt_flags & rt_flags::IDLE_LIMITED != 0
     );
     out += &format!(
         "loop: {} cycles at {:.1} Hz, {} overruns ({} slots skipped; {} in the last interval)\n",

@@ -616,3 +616,63 @@ fn with_the_frame_trigger_and_no_frames_the_watchdog_still_ramps_to_a_stale_zero
     );
     assert_eq!(c.status, status_code::STALE);
 }
+
+/// The aggregate PM QoS CPU latency limit now in force, µs (reading the device gives it).
+fn cpu_dma_latency_now() -> Option<i32> {
+    use std::io::Read;
+    let mut b = [0u8; 4];
+    std::fs::File::open("/dev/cpu_dma_latency")
+        .ok()?
+        .read_exact(&mut b)
+        .ok()?;
+    Some(i32::from_ne_bytes(b))
+}
+
+/// `run.cpu_dma_latency_us`: the kernel's limit is servod's value while servod runs, Status
+/// says so, and the limit is gone when servod has exited (the request dies with its file).
+#[test]
+fn the_cpu_idle_latency_request_holds_while_servod_runs_and_ends_with_it() {
+    const LIMIT: u32 = 321;
+    let writable = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+        .is_ok();
+    let Some(before) = cpu_dma_latency_now().filter(|&v| writable && v > LIMIT as i32) else {
+        eprintln!("skipped: /dev/cpu_dma_latency not writable here, or a lower limit is already held");
+        return;
+    };
+    let cell = Cell::new(500.0);
+    let mut cfg = ConfigFile::from_ron(&std::fs::read_to_string(cell.config()).unwrap(), &cell.config()).unwrap();
+    cfg.run.cpu_dma_latency_us = Some(LIMIT);
+    std::fs::write(cell.config(), cfg.to_ron()).unwrap();
+    let peer = Peer::new(&cell);
+    let status = service::<Status>(&peer.node, &cell.status)
+        .subscriber_builder()
+        .buffer_size(1)
+        .create()
+        .unwrap();
+    let servod = cell.start_servod();
+    let t0 = Instant::now();
+    let mut flags = None;
+    while t0.elapsed() < Duration::from_secs(20) && flags.is_none() {
+        if let Ok(Some(s)) = status.receive() {
+            flags = Some(s.rt_flags);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let during = cpu_dma_latency_now();
+    let (st, err) = stop(servod, libc::SIGTERM);
+    assert!(st.success(), "{err}");
+    let after = cpu_dma_latency_now();
+    eprintln!("cpu_dma_latency: before {before} µs, while servod runs {during:?}, after {after:?}");
+    let flags = flags.expect("a status arrives");
+    assert!(
+        flags & ipc_types::rt_flags::IDLE_LIMITED != 0,
+        "Status does not report the request: {err}"
+    );
+    assert_eq!(during, Some(LIMIT as i32));
+    assert!(
+        after.is_some_and(|v| v > LIMIT as i32),
+        "the request outlived servod: {after:?}"
+    );
+}

@@ -178,6 +178,8 @@ pub mod rt_flags {
     pub const PINNED: u8 = 1 << 2;
     /// The loop thread's allocations are being counted (servod's allocator is installed).
     pub const ALLOCATIONS_COUNTED: u8 = 1 << 3;
+    /// A PM QoS request limits the CPUs' idle-state exit latency (`run.cpu_dma_latency_us`).
+    pub const IDLE_LIMITED: u8 = 1 << 4;
 }
 
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
@@ -231,7 +233,8 @@ pub struct Status {
     pub last_screw: [f64; 6],
     /// Status of the last command.
     pub last_status: u8,
-    /// The [`rt_flags`] bits: SCHED_FIFO, memory locked, pinned, allocations counted.
+    /// The [`rt_flags`] bits: SCHED_FIFO, memory locked, pinned, allocations counted, idle
+    /// latency limited.
     pub rt_flags: u8,
     /// The reference point in use (the configured one unless D's reference switch moved it).
     pub reference_point: u8,

@@ -95,6 +95,7 @@ fn install_sh_stages_every_file() {
         "etc/systemd/system/servod.service",
         "etc/systemd/system/mock-robot.service",
         "etc/tmpfiles.d/servod.conf",
+        "etc/udev/rules.d/60-servod-cpu-dma-latency.rules",
     ] {
         assert!(root.path().join(f).exists(), "{f} not installed");
     }
@@ -164,4 +165,30 @@ fn the_bus_lives_in_a_directory_only_the_cell_user_may_enter() {
     }
     let unit = std::fs::read_to_string(d.join("servod.service")).unwrap();
     assert!(unit.contains("ReadWritePaths=/dev/shm /run/servod"));
+}
+
+/// servod.ron's `run.cpu_dma_latency_us` needs the device inside the unit's private /dev,
+/// allowed by its device policy, and writable for the servod group (the udev rule).
+#[test]
+fn the_unit_and_the_udev_rule_let_servod_hold_a_cpu_idle_latency_request() {
+    let unit = std::fs::read_to_string(deploy().join("servod.service")).unwrap();
+    let lines: Vec<&str> = unit.lines().map(str::trim).collect();
+    for want in [
+        "PrivateDevices=yes",
+        "BindPaths=-/dev/cpu_dma_latency",
+        "DeviceAllow=/dev/cpu_dma_latency rw",
+        "Group=servod",
+    ] {
+        assert!(lines.contains(&want), "servod.service lacks {want}");
+    }
+    let rule = std::fs::read_to_string(deploy().join("60-servod-cpu-dma-latency.rules")).unwrap();
+    let rule: Vec<&str> = rule
+        .lines()
+        .filter(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
+        .collect();
+    assert_eq!(rule.len(), 1, "{rule:?}");
+    let keys: Vec<&str> = rule[0].split(',').map(str::trim).collect();
+    for want in [r#"KERNEL=="cpu_dma_latency""#, r#"GROUP="servod""#, r#"MODE="0660""#] {
+        assert!(keys.contains(&want), "the rule lacks {want}: {}", rule[0]);
+    }
 }

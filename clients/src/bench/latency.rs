@@ -41,6 +41,8 @@ pub(super) struct Settings {
     pub cyclictest: bool,
     /// The third run's `run.spin_us` (0: no third run).
     pub spin_us: f64,
+    /// servod's `run.cpu_dma_latency_us`.
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 /// One phase: servod in one trigger mode with frames, cyclictest beside it.
@@ -79,6 +81,9 @@ pub(super) fn latency_bench(mut settings: Settings, pings: u64, out: &Path) -> a
         settings.priority,
         settings.cpu
     );
+    if let Some(us) = settings.cpu_dma_latency_us {
+        println!("  servod holds a CPU idle-latency limit of {us} µs (run.cpu_dma_latency_us)");
+    }
     settings.cyclictest = settings.cyclictest
         && Command::new("cyclictest")
             .arg("--help")
@@ -215,6 +220,7 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
     file.run.cpu = s.cpu;
     file.run.trigger = trigger;
     file.run.spin_us = spin_us;
+    file.run.cpu_dma_latency_us = s.cpu_dma_latency_us;
     // servo-bench waits on servod's command event like an event-driven robot driver.
     file.run.notify_commands = true;
     file.validate()?; // refuse a bad rate or priority before anything starts

@@ -46,6 +46,10 @@ enum Cmd {
         /// A third run, frame-triggered with `run.spin_us` at this value (µs; 0: no third run).
         #[arg(long, default_value_t = 100.0)]
         spin_us: f64,
+        /// servod's `run.cpu_dma_latency_us` (none: servod leaves it; cyclictest, when it
+        /// runs, holds 0 itself, which then applies to the whole machine).
+        #[arg(long)]
+        cpu_dma_latency_us: Option<u32>,
         /// Output directory (HDR logs, SVG plot, summary CSV, raw cyclictest output).
         #[arg(long, default_value = "servo-bench-out")]
         out: PathBuf,
@@ -90,6 +94,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             pings,
             no_cyclictest,
             spin_us,
+            cpu_dma_latency_us,
             out,
         } => latency::latency_bench(
             latency::Settings {
@@ -100,6 +105,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 frame_rate,
                 cyclictest: !no_cyclictest,
                 spin_us,
+                cpu_dma_latency_us,
             },
             pings,
             &out,

@@ -247,6 +247,11 @@ pub struct RunSection {
     /// that waits on it instead of polling (one system call per command).
     #[serde(default)]
     pub notify_commands: bool,
+    /// Hold a PM QoS request on `/dev/cpu_dma_latency` for servod's life: no CPU idle
+    /// state whose exit takes longer than this (µs) is entered (0: the CPUs poll instead of
+    /// halting, as cyclictest asks by default). None leaves the system's setting.
+    #[serde(default)]
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 /// What starts a control cycle.
@@ -286,6 +291,7 @@ impl Default for RunSection {
             trigger: Trigger::Timer,
             spin_us: 0.0,
             notify_commands: false,
+            cpu_dma_latency_us: None,
         }
     }
 }

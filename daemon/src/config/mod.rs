@@ -42,6 +42,8 @@ pub struct RunConfig {
     pub spin_ns: u64,
     /// Notify `<commands>/sent` after each command.
     pub notify_commands: bool,
+    /// PM QoS limit on CPU idle-state exit latency held while servod runs, µs.
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 /// iceoryx2 service names.
@@ -156,6 +158,16 @@ mod tests {
         assert_eq!(c.controller.desired_px.len, 4);
         assert_eq!(c.safety.frame_timeout_ns, 100_000_000);
         assert_eq!(c.run.period_ns, 1_000_000);
+    }
+
+    #[test]
+    fn a_cpu_idle_latency_request_is_bounded() {
+        let mut f = example();
+        f.run.cpu_dma_latency_us = Some(0);
+        assert_eq!(f.validate().unwrap().run.cpu_dma_latency_us, Some(0));
+        f.run.cpu_dma_latency_us = Some(100_001);
+        let e = f.validate().unwrap_err().to_string();
+        assert!(e.contains("run.cpu_dma_latency_us") && e.contains("100000"), "{e}");
     }
 
     #[test]

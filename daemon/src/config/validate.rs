@@ -434,6 +434,16 @@ fn run(c: &Checker, r: &RunSection) -> Result<RunConfig, ConfigError> {
         trigger: r.trigger,
         spin_ns: ms_to_ns(spin_us(c, r)? / 1000.0),
         notify_commands: r.notify_commands,
+        cpu_dma_latency_us: match r.cpu_dma_latency_us {
+            Some(us) if us > 100_000 => {
+                return Err(c.fail(
+                    "run.cpu_dma_latency_us",
+                    us,
+                    "must be at most 100000 µs (larger requests limit nothing)",
+                ))
+            }
+            other => other,
+        },
     };
     if run.command_validity_ns < run.period_ns {
         return Err(c.fail(

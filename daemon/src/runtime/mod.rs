@@ -511,5 +511,13 @@ fn real_time_setup(cfg: &Config) -> RtState {
             }
         }
     }
+    if let Some(us) = cfg.run.cpu_dma_latency_us {
+        match rt::limit_cpu_idle_latency(us) {
+            Ok(f) => rt.idle_request = Some(f),
+            Err(e) => eprintln!(
+                "servod: warning: /dev/cpu_dma_latency refused ({e}); idle CPUs may take longer to wake (deploy/60-servod-cpu-dma-latency.rules gives the servod group access)"
+            ),
+        }
+    }
     rt
 }

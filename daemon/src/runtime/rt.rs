@@ -1,10 +1,10 @@
-//! Real-time plumbing: the process set-up done
-//! once before the first cycle (memory locking, stack prefault, CPU pinning, SCHED_FIFO).
+//! Real-time plumbing: the process set-up done once before the first cycle (memory locking,
+//! stack prefault, CPU pinning, SCHED_FIFO, the CPU idle-latency request).
 
 pub use servod_ipc::clock::{now_ns, sleep_until, wait_readable_until};
 
 /// What the real-time set-up achieved; each failure is a warning, not an error.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Default)]
 pub struct RtState {
     /// mlockall succeeded.
     pub memory_locked: bool,
@@ -12,16 +12,19 @@ pub struct RtState {
     pub pinned: bool,
     /// SCHED_FIFO in force.
     pub fifo: bool,
+    /// The open PM QoS request (`/dev/cpu_dma_latency`); it holds while the file is open.
+    pub idle_request: Option<std::fs::File>,
 }
 
 impl RtState {
     /// Bit field as in `Status::rt_flags`.
     pub fn flags(&self) -> u8 {
-        use ipc_types::rt_flags::{FIFO, MEMORY_LOCKED, PINNED};
+        use ipc_types::rt_flags::{FIFO, IDLE_LIMITED, MEMORY_LOCKED, PINNED};
         [
             (self.fifo, FIFO),
             (self.memory_locked, MEMORY_LOCKED),
             (self.pinned, PINNED),
+            (self.idle_request.is_some(), IDLE_LIMITED),
         ]
         .iter()
         .fold(0, |f, &(on, bit)| if on { f | bit } else { f })
@@ -88,4 +91,16 @@ pub fn set_fifo(priority: i32) -> Result<(), std::io::Error> {
     } else {
         Err(std::io::Error::from_raw_os_error(rc))
     }
+}
+
+/// Asks the kernel (PM QoS) to keep every CPU out of idle states whose exit takes longer
+/// than `us`, for as long as the returned file stays open. In a VM with the haltpoll idle
+/// driver, 0 makes an idle vCPU poll instead of halting: a timer wake-up measured 20.6 /
+/// 33 µs p50 / p99 with it against 38 / 135 µs without (clock_nanosleep at SCHED_FIFO).
+pub fn limit_cpu_idle_latency(us: u32) -> Result<std::fs::File, std::io::Error> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new().write(true).open("/dev/cpu_dma_latency")?;
+    // The device takes the limit as a binary 32-bit integer.
+    f.write_all(&(us as i32).to_ne_bytes())?;
+    Ok(f)
 }
