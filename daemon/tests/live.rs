@@ -53,6 +53,8 @@ impl Cell {
         cfg.run.trigger = trigger;
         cfg.run.spin_us = spin_us;
         cfg.run.notify_commands = notify_commands;
+        // The shipped file asks for a CPU idle-latency limit; only the test of it does here.
+        cfg.run.cpu_dma_latency_us = None;
         // At 10 Hz one period is 100 ms: commands must stay valid for two.
         cfg.run.command_validity_ms = cfg.run.command_validity_ms.max(2000.0 / rate_hz);
         cfg.safety.frame_timeout_ms = cfg.safety.frame_timeout_ms.max(3000.0 / rate_hz);

@@ -191,6 +191,21 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
             "{role:?} killed at {v:.3} m/s, {w:.3} rad/s: the arm was at rest {:.2} s later (bound {bound:.2} s)",
             rest.unwrap()
         );
+        if role == Role::Servod {
+            // The bridge ends its motion by itself once no valid command came for its idle
+            // time and its follower is at rest; a servod restarted before that would only
+            // continue the motion (the arm measured at rest can precede the follower's own
+            // rest by a few tens of ms).
+            let t0 = std::time::Instant::now();
+            while !run.cell.log(Role::Robot, 1).contains("motion 1 finished") && t0.elapsed() < Duration::from_secs(5) {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+            assert!(
+                run.cell.log(Role::Robot, 1).contains("motion 1 finished"),
+                "the bridge did not end its motion without servod\n{}",
+                run.cell.log(Role::Robot, 1)
+            );
+        }
         run.cell.start(role).unwrap();
         if role == Role::Servod {
             // Enough progress to know the cell works again; the full convergence follows

@@ -428,6 +428,7 @@ class Bridge:
             self.timing.cycles += 1
             cycle += 1
             if finishing:
+                print(f"franka bridge: motion {self.motions} finished at rest", file=sys.stderr, flush=True)
                 return
 
     def idle(self):

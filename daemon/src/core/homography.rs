@@ -6,7 +6,8 @@
 //! 2. linear estimate with g₃₃ = 1 (8 unknowns, normal equations, Cholesky) — safe here
 //!    because g₃₃ is the image of the desired points' centroid, which is visible;
 //! 3. bounded Gauss–Newton refinement of the transfer error in the current image
-//!    (the geometric error in pixels, the desired points being taught once and exact);
+//!    (the geometric error in pixels, the desired points being taught once and exact):
+//!    one full step, then steps with the first step's factored normal matrix;
 //! 4. when the fit leaves a residual above the outlier threshold and N ≥ 6, deterministic
 //!    elimination: remove the point whose omission best explains the others, refit, repeat.
 //!
@@ -21,7 +22,8 @@ type V8 = SVector<f64, 8>;
 /// Tuning of the estimator.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct HomographyOptions {
-    /// Upper bound on Gauss–Newton iterations (0 = plain normalized DLT).
+    /// Upper bound on refinement iterations (0 = plain normalized DLT): the first a full
+    /// Gauss–Newton step, the others with its normal matrix and a fresh gradient.
     pub refine_iterations: u32,
     /// A point whose transfer error exceeds this many pixels is an outlier candidate.
     pub outlier_threshold_px: f64,

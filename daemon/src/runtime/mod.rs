@@ -218,7 +218,12 @@ fn control_loop(
         // 0. Frame-triggered: until the deadline, answer each announced frame at once
         //    (with `spin_us`, busy-waiting around the frame's expected arrival).
         if let Some((listener, fd)) = &frame_event {
-            let wait_end = next.saturating_sub(FRAME_WAIT_MARGIN_NS);
+            // ppoll right up to the deadline: a frame is answered wherever it falls in the
+            // period. (A 50 µs margin slept out with clock_nanosleep made frames in it wait
+            // for the tick: publish → sent p99 was cyclictest's + 20–37 µs. ppoll's timeout
+            // is as precise as clock_nanosleep's, provided nothing sleeps again on a deadline
+            // already past: `sleep_until` returns at once there.)
+            let wait_end = next;
             loop {
                 let spin = pace.spin_window(cfg.run.spin_ns).filter(|&(from, _)| from < wait_end);
                 let readable = wait_readable_until(*fd, spin.map_or(wait_end, |(from, _)| from));
@@ -335,13 +340,6 @@ fn control_loop(
     }
     Ok(())
 }
-
-/// With `run.trigger: Frame`, the loop's ppoll for frames ends this long before each
-/// deadline. None: a frame in a margin would wait for the tick (with 50 µs, publish → sent
-/// p99 was cyclictest's + 20–37 µs), and ppoll's timeout is as precise as clock_nanosleep's
-/// (same p50/p99 measured at SCHED_FIFO), provided nothing sleeps again on a deadline
-/// already past ([`sleep_until`] returns at once there).
-const FRAME_WAIT_MARGIN_NS: u64 = 0;
 
 /// When the next frame is expected, for the spin phase: the last frame's publish stamp (the
 /// tracker's CLOCK_MONOTONIC, whichever path took the frame) plus a running mean of the
