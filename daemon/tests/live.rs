@@ -118,6 +118,15 @@ fn now_ns() -> u64 {
 }
 
 impl Peer {
+    /// A subscriber to servod's Status (the newest one).
+    fn status(&self, cell: &Cell) -> iceoryx2::port::subscriber::Subscriber<ipc::Service, Status, ()> {
+        service::<Status>(&self.node, &cell.status)
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .unwrap()
+    }
+
     fn new(cell: &Cell) -> Self {
         let node = NodeBuilder::new()
             .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -218,11 +227,7 @@ fn commands_flow_at_the_configured_rate_with_increasing_seq() {
             |c| c.status == status_code::OK || c.status == status_code::SATURATED,
         )
         .expect("servod answers frames");
-    let status = service::<Status>(&peer.node, &cell.status)
-        .subscriber_builder()
-        .buffer_size(1)
-        .create()
-        .unwrap();
+    let status = peer.status(&cell);
     const PERIOD_NS: u64 = 2_000_000; // 500 Hz
     let t0 = Instant::now();
     let mut last = first;
@@ -334,11 +339,7 @@ fn after_kill_9_a_restarted_servod_serves_again_without_manual_cleanup() {
         .expect("running");
     servod.signal(libc::SIGKILL);
     servod.wait_within(Duration::from_secs(10)); // reaped: its lock is gone
-    let status = service::<Status>(&peer.node, &cell.status)
-        .subscriber_builder()
-        .buffer_size(1)
-        .create()
-        .unwrap();
+    let status = peer.status(&cell);
     let servod = cell.start_servod();
     let new_pid = u64::from(servod.id());
     // Evidence from the new instance only: its seq starts again at 1 (below the killed
@@ -394,11 +395,7 @@ fn no_heap_allocation_over_twelve_thousand_cycles(trigger: Trigger, spin_us: f64
     let cell = Cell::with_spin(2000.0, trigger, spin_us, notify);
     let mut peer = Peer::new(&cell);
     let arrived = servod_ipc::ports::frame_notifier(&peer.node, &cell.frames, Duration::from_secs(5)).unwrap();
-    let status = service::<Status>(&peer.node, &cell.status)
-        .subscriber_builder()
-        .buffer_size(1)
-        .create()
-        .unwrap();
+    let status = peer.status(&cell);
     let sent = servod_ipc::ports::event_service(
         &peer.node,
         &servod_ipc::ports::command_event_name(&cell.commands),
@@ -648,11 +645,7 @@ fn the_cpu_idle_latency_request_holds_while_servod_runs_and_ends_with_it() {
     cfg.run.cpu_dma_latency_us = Some(LIMIT);
     std::fs::write(cell.config(), cfg.to_ron()).unwrap();
     let peer = Peer::new(&cell);
-    let status = service::<Status>(&peer.node, &cell.status)
-        .subscriber_builder()
-        .buffer_size(1)
-        .create()
-        .unwrap();
+    let status = peer.status(&cell);
     let servod = cell.start_servod();
     let t0 = Instant::now();
     let mut flags = None;
