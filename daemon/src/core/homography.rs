@@ -226,7 +226,7 @@ impl NormalEquations {
         Ok((f.apply(self)?, cond))
     }
 
-    /// The right-hand sides only: what a chord step (the matrix of an earlier pass) needs.
+    /// The right-hand sides only: what a step with an earlier pass's factored matrix needs.
     #[inline]
     fn add_rhs(&mut self, p: &Vector2<f64>, u: f64, v: f64, iw: f64, bu: f64, bv: f64) {
         let (x, y) = (p.x, p.y);
@@ -246,7 +246,8 @@ impl NormalEquations {
     /// condition estimate (three square roots) and its test; without, only positive
     /// definiteness is checked (for a Gauss–Newton step near an estimate whose linear
     /// system passed the test; a step that raised the cost is undone anyway) and the
-    /// estimate is NaN.
+    /// estimate is NaN. Inlined: returned through memory, the factor made the linear
+    /// solve 48 ns slower (criterion `control_step_parts/homography_8_iterations/0`).
     #[inline(always)]
     fn factor(&self, conditioning: bool) -> Result<(Factor, f64), HomographyError> {
         let (m, cu, cv, e) = self.matrix_blocks();
