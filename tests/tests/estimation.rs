@@ -209,9 +209,7 @@ fn the_screw_error_under_noise_against_the_truth_and_the_two_baselines() {
 }
 
 fn median(v: &[f64]) -> f64 {
-    let mut w = v.to_vec();
-    let k = w.len() / 2;
-    *w.select_nth_unstable_by(k, f64::total_cmp).1
+    servod_tests::baselines::median(v.to_vec())
 }
 
 /// median(a) / median(b) over paired samples, and the 2.5 % and 97.5 % points of its
