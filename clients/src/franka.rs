@@ -71,12 +71,17 @@ impl FrankaSetup {
 
     /// The bridge's arguments (`servod-franka bridge …`) besides services and stats.
     pub fn bridge_args(&self) -> Vec<String> {
-        let h = hand_eye_section(&self.true_hand_eye);
-        let (r, t) = (h.rotation, h.translation);
         let join = |v: &[f64]| v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(" ");
+        let pose = |h: &Isometry3<f64>| {
+            let HandEyeSection { rotation: r, translation: t } = hand_eye_section(h);
+            join(&[r.0, r.1, r.2, t.0, t.1, t.2])
+        };
         vec![
+            // The calibration converts commands; the true mount renders the camera.
             "--camera-in-flange".into(),
-            join(&[r.0, r.1, r.2, t.0, t.1, t.2]),
+            pose(&self.assumed_hand_eye),
+            "--simulated-camera-in-flange".into(),
+            pose(&self.true_hand_eye),
             "--start-q".into(),
             join(&self.start_q),
             "--anchor".into(),

@@ -1,50 +1,52 @@
-"""servod's Franka bridge: servod's VelocityCommands (the flange's twist, screw_frame 1) to
-libfranka's Cartesian velocity interface, through pylibfranka, at the robot's 1 kHz.
+"""servod's Franka bridge: servod's VelocityCommands to libfranka's Cartesian velocity
+interface (O_dP_EE, the end effector's twist in the base frame), through pylibfranka, at
+the robot's 1 kHz.
 
-Each control cycle: take the newest command off the bus without blocking, check it with
-the bridge's own rules (nothing here comes from servod's safety code), turn the flange's
-twist into O_dP_EE with the measured O_T_EE, and pass it through a jerk-limited follower so
-that a step of the screw never reaches the robot as a step. Without a valid command the
-follower brings the arm smoothly to rest and the motion is finished; a new valid command
-starts a new one. The arm's state goes back on the bus as RobotState (the camera's pose,
-for the simulated camera and for monitors).
+Each control cycle: take every command that arrived, judge each with the bridge's own gate
+(gate.py: limits on the end effector's twist after every conversion), rotate the one in
+force into the base frame with the measured pose, and pass it through the jerk-limited
+follower (follower.py), whose output never leaves the configured limits. A refused or
+expired command, a dead relay, or a non-finite measured pose means a zero target: the
+follower brings the arm to rest and the motion is finished. The arm's state goes back on the
+bus as RobotState (the camera's pose, for the simulated camera and for monitors).
 """
 
-import ctypes
 import math
+import os
 import re
+import signal
 import sys
 import time
+from typing import Optional
 
 import numpy as np
 
-from servod_messages import RobotState, VelocityCommand
+from follower import PERIOD_S, JerkLimitedFollower
+from gate import Gate, Verdict, cross
+from bridge_mailbox import RelayGone
+from servod_messages import RobotState
 
 # Franka's Cartesian limits (libfranka's documentation, "Limits for Franka Research 3"):
 # translation 3.0 m/s, 9 m/s², 4500 m/s³; rotation 2.5 rad/s, 17 rad/s², 8500 rad/s³.
 FRANKA_LIMITS = {"v": 3.0, "a": 9.0, "j": 4500.0, "w": 2.5, "alpha": 17.0, "jerk_w": 8500.0}
 
-REASONS = (
-    "non_finite",
-    "old_seq",
-    "future_stamp",
-    "expired",
-    "validity_too_long",
-    "over_limit",
-    "wrong_frame",
-)
-SCREW_FRAME_CAMERA, SCREW_FRAME_FLANGE = 0, 1
+#: Errors the bridge recovers from by itself when asked to (--recover): the link, not the
+#: arm's surroundings. Anything else (a reflex, a limit) waits for the operator.
+RECOVERABLE_BY_DEFAULT = ("communication_constraints_violation",)
+
+#: Exit codes beyond 0 (done), 1 (the robot aborted a motion), 2 (bad input, no robot).
+EXIT_FAULT, EXIT_RELAY_GONE = 3, 4
 
 
-def now_ns():
+def now_ns() -> int:
     return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
 
 
-def matrix_from_column_major(values):
+def matrix_from_column_major(values) -> np.ndarray:
     return np.array(values, dtype=np.float64).reshape(4, 4).T
 
 
-def rigid_inverse(t):
+def rigid_inverse(t: np.ndarray) -> np.ndarray:
     """The inverse of a rigid transform (no LAPACK call in the 1 kHz loop)."""
     out = np.eye(4)
     r = t[:3, :3].T
@@ -53,7 +55,8 @@ def rigid_inverse(t):
     return out
 
 
-def rotation_vector_matrix(r):
+def rotation_vector_matrix(r) -> np.ndarray:
+    """Rodrigues' formula: the rotation of angle ‖r‖ about r/‖r‖."""
     r = np.asarray(r, dtype=np.float64)
     theta = float(np.linalg.norm(r))
     if theta < 1e-12:
@@ -63,14 +66,14 @@ def rotation_vector_matrix(r):
     return np.eye(3) + math.sin(theta) * kx + (1.0 - math.cos(theta)) * kx @ kx
 
 
-def transform(rotation_vector, translation):
+def transform(rotation_vector, translation) -> np.ndarray:
     t = np.eye(4)
     t[:3, :3] = rotation_vector_matrix(rotation_vector)
     t[:3, 3] = translation
     return t
 
 
-def quaternion_xyzw(r):
+def quaternion_xyzw(r: np.ndarray):
     """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
     tr = np.trace(r)
     if tr > 0.0:
@@ -86,255 +89,148 @@ def quaternion_xyzw(r):
     return tuple(q)
 
 
-class Slot:
-    """One message in shared memory between two processes, behind a sequence lock: the
-    writer makes the counter odd, writes, makes it even; a reader retries until it copied
-    under one even value. Neither side ever waits for the other."""
-
-    HEADER = 8
-
-    def __init__(self, buf, offset, kind):
-        self.buf, self.offset, self.kind = buf, offset, kind
-        self.size = ctypes.sizeof(kind)
-        self.counter = ctypes.c_uint64.from_buffer(buf, offset)
-        self.last_read = 0
-
-    @staticmethod
-    def span(kind):
-        return Slot.HEADER + ctypes.sizeof(kind)
-
-    def write(self, msg):
-        self.counter.value += 1
-        start = self.offset + self.HEADER
-        self.buf[start : start + self.size] = bytes(msg)
-        self.counter.value += 1
-
-    def read_new(self):
-        """The message if it changed since the last read, else None."""
-        for _ in range(100):
-            before = self.counter.value
-            if before == self.last_read:
-                return None
-            if before & 1:
-                continue
-            start = self.offset + self.HEADER
-            data = bytes(self.buf[start : start + self.size])
-            if self.counter.value == before:
-                self.last_read = before
-                return self.kind.from_buffer_copy(data)
-        return None
-
-
-class Mailbox:
-    """The bridge's two slots in one shared-memory block: the newest command (relay →
-    control process) and the newest state (control process → relay)."""
-
-    def __init__(self, shm):
-        self.shm = shm
-        self.command = Slot(shm.buf, 0, VelocityCommand)
-        self.state = Slot(shm.buf, Slot.span(VelocityCommand), RobotState)
-
-    @staticmethod
-    def size():
-        return Slot.span(VelocityCommand) + Slot.span(RobotState)
-
-    def take_command(self):
-        return self.command.read_new()
-
-    def release(self):
-        """Drops the views into the block so that it can be closed."""
-        self.command.counter = self.state.counter = None
-
-    def put_state(self, msg):
-        self.state.write(msg)
-
-
-def relay(shm_name, commands, state, parent_pid):
-    """The bridge's bus process: iceoryx2 ↔ the mailbox. Kept out of the 1 kHz control
-    process because a port's connection update (a subscriber leaving, a publisher killed)
-    can take tens of milliseconds, and the robot aborts after 20 missed cycles. Its own
-    stalls only delay commands, which then expire by their valid_until."""
-    import os
-    from multiprocessing import shared_memory
-
-    import iceoryx2 as iox2
-
-    from servod_bus import latest_value_service
-
-    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
-    shm = shared_memory.SharedMemory(name=shm_name)
-    box = Mailbox(shm)
-    node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
-    sub = latest_value_service(node, commands, VelocityCommand).subscriber_builder().buffer_size(1).create()
-    pub = latest_value_service(node, state, RobotState).publisher_builder().create()
-    while os.getppid() == parent_pid:
-        sample = sub.receive()
-        newest = None
-        while sample is not None:
-            newest = VelocityCommand.from_buffer_copy(sample.payload().contents)
-            sample = sub.receive()
-        if newest is not None:
-            box.command.write(newest)
-        st = box.state.read_new()
-        if st is not None:
-            pub.loan_uninit().write_payload(st).send()
-        time.sleep(0.0005)
-
-
-class Gate:
-    """The bridge's own checks of a VelocityCommand; counts every refusal by reason."""
-
-    def __init__(self, max_linear, max_angular, max_validity_ns, max_future_ns=1_000_000, hand_eye=None):
-        self.max_linear, self.max_angular = max_linear, max_angular
-        self.max_validity_ns, self.max_future_ns = max_validity_ns, max_future_ns
-        self.hand_eye = hand_eye  # ᶠT_c, only to accept camera-frame screws
-        self.last_seq = 0
-        self.refused = {r: 0 for r in REASONS}
-        self.accepted = 0
-
-    def check(self, c, now, in_force):
-        """The flange twist in the flange frame (6 floats) if `c` may be obeyed, else None.
-        `in_force`: whether an earlier command still holds; only then must seq increase (a
-        restarted servod counts from 1 again, and an old command is refused by its
-        valid_until anyway)."""
-        screw = [c.screw[i] for i in range(6)]
-        reason = None
-        if not all(math.isfinite(x) for x in screw):
-            reason = "non_finite"
-        elif in_force and c.seq <= self.last_seq:
-            reason = "old_seq"
-        elif c.stamp_ns > now + self.max_future_ns:
-            reason = "future_stamp"
-        elif c.valid_until_ns <= now:
-            reason = "expired"
-        elif c.valid_until_ns - now > self.max_validity_ns:
-            reason = "validity_too_long"
-        elif c.screw_frame not in (SCREW_FRAME_FLANGE, SCREW_FRAME_CAMERA) or (
-            c.screw_frame == SCREW_FRAME_CAMERA and self.hand_eye is None
-        ):
-            reason = "wrong_frame"
-        elif math.hypot(*screw[:3]) > self.max_linear or math.hypot(*screw[3:]) > self.max_angular:
-            reason = "over_limit"
-        if reason is not None:
-            self.refused[reason] += 1
-            return None
-        self.last_seq = c.seq
-        self.accepted += 1
-        if c.screw_frame == SCREW_FRAME_CAMERA:
-            r, t = self.hand_eye[:3, :3], self.hand_eye[:3, 3]
-            w = r @ np.array(screw[3:])
-            v = r @ np.array(screw[:3]) + np.cross(t, w)
-            return [*v, *w]
-        return screw
-
-
-class JerkLimitedFollower:
-    """Follows a target velocity (a 3-vector) with bounded acceleration and jerk.
-
-    The acceleration is steered towards the value that would still let it fall to zero
-    (at the jerk limit) exactly when the velocity reaches the target, a·|a|/(2J) = error;
-    its change per cycle is at most J·dt, so the commanded velocity is C² up to the jerk.
-    """
-
-    def __init__(self, accel, jerk):
-        self.accel, self.jerk = accel, jerk
-        self.v = np.zeros(3)
-        self.a = np.zeros(3)
-
-    def step(self, target, dt):
-        error = np.asarray(target) - self.v
-        e = float(np.linalg.norm(error))
-        if e < 1e-12:
-            wanted = np.zeros(3)
-        else:
-            # The largest acceleration that can still be taken back to zero before
-            # overshooting, along the error's direction; the last cycle's term keeps it from
-            # chattering around the target.
-            speed = min(math.sqrt(2.0 * self.jerk * e), self.accel, e / dt)
-            wanted = error / e * speed
-        delta = wanted - self.a
-        d = float(np.linalg.norm(delta))
-        limit = self.jerk * dt
-        if d > limit:
-            delta *= limit / d
-        self.a = self.a + delta
-        self.v = self.v + self.a * dt
-        return self.v
-
-    def at_rest(self):
-        return float(np.linalg.norm(self.v)) < 1e-6 and float(np.linalg.norm(self.a)) < 1e-4
-
-
 class Timing:
-    """Durations of the bridge's own work per cycle and the cycles the robot saw late."""
+    """Durations of the bridge's own work per cycle (a fixed 1 µs histogram up to 20 ms, so
+    memory does not grow with the run) and the cycles the robot saw late."""
+
+    BINS = 20_000
 
     def __init__(self):
-        self.durations_us = []
+        self.histogram = np.zeros(self.BINS + 1, dtype=np.int64)
+        self.max_us = 0.0
         self.cycles = 0
         self.late = 0  # robot time advanced by more than one period between two reads
         self.missed = 0  # periods the robot had to extrapolate
         self.min_success_rate = 1.0
 
-    def summary(self):
-        d = np.array(self.durations_us) if self.durations_us else np.zeros(1)
+    def record(self, us: float) -> None:
+        self.histogram[min(int(us), self.BINS)] += 1
+        self.max_us = max(self.max_us, us)
+        self.cycles += 1
+
+    def success_rate(self, rate) -> None:
+        if rate is not None and math.isfinite(rate):
+            self.min_success_rate = min(self.min_success_rate, float(rate))
+
+    def percentile(self, p: float) -> float:
+        total = int(self.histogram.sum())
+        if total == 0:
+            return 0.0
+        return float(np.searchsorted(np.cumsum(self.histogram), math.ceil(total * p / 100.0)))
+
+    def summary(self) -> dict:
         return {
             "cycles": self.cycles,
             "late_cycles": self.late,
             "missed_periods": self.missed,
-            "callback_us_p50": float(np.percentile(d, 50)),
-            "callback_us_p99": float(np.percentile(d, 99)),
-            "callback_us_max": float(d.max()),
+            "callback_us_p50": self.percentile(50),
+            "callback_us_p99": self.percentile(99),
+            "callback_us_max": self.max_us,
             "min_command_success_rate": self.min_success_rate,
         }
 
 
-def franka_error_names(exc):
+class CycleLog:
+    """What the bridge did in each control cycle, in a buffer allocated at start (nothing
+    grows in the loop); written as CSV at exit. Full after `capacity` cycles."""
+
+    COLUMNS = (
+        "t_s,seq,refused,target_vx,target_vy,target_vz,target_wx,target_wy,target_wz,"
+        "sent_vx,sent_vy,sent_vz,sent_wx,sent_wy,sent_wz,ee_x,ee_y,ee_z,ee_qx,ee_qy,ee_qz,ee_qw"
+    )
+
+    def __init__(self, capacity: int):
+        self.rows = np.zeros((capacity, len(self.COLUMNS.split(","))))
+        self.n = 0
+
+    def add(self, t_s, seq, refused, target, sent, o_t_ee) -> None:
+        if self.n == len(self.rows):
+            return
+        row = self.rows[self.n]
+        row[0], row[1], row[2] = t_s, seq, refused
+        row[3:9] = target
+        row[9:15] = sent
+        row[15:18] = o_t_ee[:3, 3]
+        row[18:22] = quaternion_xyzw(o_t_ee[:3, :3]) if np.all(np.isfinite(o_t_ee)) else np.nan
+        self.n += 1
+
+    def write(self, path) -> None:
+        np.savetxt(path, self.rows[: self.n], delimiter=",", header=self.COLUMNS, comments="", fmt="%.17g")
+
+
+def franka_error_names(exc) -> list:
     """The reflex / error names in a libfranka ControlException's message."""
-    found = re.findall(r'"([a-z_]+)"', str(exc))
+    found = re.findall(r'"([a-z_A-Z]+)"', str(exc))
     return found or ["unknown:" + str(exc)[:80]]
 
 
 class Bridge:
     def __init__(self, args, robot, pf, bus):
         self.args, self.robot, self.pf, self.bus = args, robot, pf, bus
+        # ᶠT_c as calibrated: converts camera-frame screws.
         self.hand_eye = transform(args.camera_in_flange[:3], args.camera_in_flange[3:]) if args.camera_in_flange else None
+        # ᶠT_c of the camera that RobotState reports (a simulated camera's true mount).
+        shown = args.simulated_camera_in_flange or args.camera_in_flange
+        self.state_hand_eye = transform(shown[:3], shown[3:]) if shown else np.eye(4)
         self.gate = Gate(
-            args.max_linear,
-            args.max_angular,
-            int(args.max_validity_ms * 1e6),
+            max_linear=args.max_linear,
+            max_angular=args.max_angular,
+            max_validity_ns=int(args.max_validity_ms * 1e6),
+            max_age_ns=int(args.max_command_age_ms * 1e6),
             hand_eye=self.hand_eye,
         )
-        self.linear = JerkLimitedFollower(args.linear_accel, args.linear_jerk)
-        self.angular = JerkLimitedFollower(args.angular_accel, args.angular_jerk)
         self.timing = Timing()
-        self.errors = {}
+        self.log = CycleLog(int(args.log_s * 1000)) if args.log else None
+        self.errors: dict = {}
         self.recoveries = 0
+        self.acknowledged = 0
         self.motions = 0
         self.world_from_base = np.eye(4)
-        self.held = None  # (flange twist, valid_until_ns, seq)
+        self.lever = np.zeros(3)  # F_T_EE's translation, m (the end effector on the flange)
+        self.held: Optional[Verdict] = None
         self.state_seq = 0
         self.max_speed = [0.0, 0.0]  # the largest |v|, |ω| ever sent to the robot
+        self.fault: Optional[str] = None
+        self.faults: dict = {}
         self.running = True
+        self.ack = False  # the operator's acknowledgement (SIGUSR1)
+        self.t_robot = 0.0
+        self.new_followers()
+
+    def new_followers(self) -> None:
+        a = self.args
+        self.linear = JerkLimitedFollower(a.max_linear, a.linear_accel, a.linear_jerk)
+        self.angular = JerkLimitedFollower(a.max_angular, a.angular_accel, a.angular_jerk)
+
+    def set_fault(self, what: str) -> None:
+        self.faults[what] = self.faults.get(what, 0) + 1
+        if self.fault is None:
+            self.fault = what
+            print(f"franka bridge: fault: {what}; stopping the arm", file=sys.stderr, flush=True)
 
     # -- the bus ---------------------------------------------------------------------
-    def take_command(self, now):
-        newest = self.bus.take_command()
-        if newest is not None:
-            twist = self.gate.check(newest, now, self.valid_command(now))
-            if twist is not None:
-                self.held = (twist, newest.valid_until_ns, newest.seq)
+    def take_commands(self, now: int) -> None:
+        """Judges every command that arrived; a refused one leaves no command in force."""
+        arrived = []
+        if self.fault != "relay_gone":
+            try:
+                arrived = self.bus.commands()
+            except RelayGone:
+                self.set_fault("relay_gone")
+        for publisher, c in arrived:
+            self.held = self.gate.check(c, publisher, now, self.lever)
+        if self.held is not None and not self.gate.still_valid(self.held, now):
+            self.held = None
 
-    def valid_command(self, now):
-        return self.held is not None and self.held[1] > now
-
-    def publish_state(self, state, twist_base):
-        o_t_ee = matrix_from_column_major(state.O_T_EE)
+    def publish_state(self, state, o_t_ee: np.ndarray, twist_base) -> None:
+        if self.fault == "relay_gone":
+            return
         f_t_ee = matrix_from_column_major(state.F_T_EE)
         o_t_f = o_t_ee @ rigid_inverse(f_t_ee)
-        camera = o_t_f @ (self.hand_eye if self.hand_eye is not None else np.eye(4))
+        camera = o_t_f @ self.state_hand_eye
         world = self.world_from_base @ camera
         v_ee, w = np.asarray(twist_base[:3]), np.asarray(twist_base[3:])
-        v_cam = v_ee + np.cross(w, camera[:3, 3] - o_t_ee[:3, 3])
+        v_cam = v_ee + cross(w, camera[:3, 3] - o_t_ee[:3, 3])
         r = camera[:3, :3].T
         body = [*(r @ v_cam), *(r @ w)]
         msg = RobotState()
@@ -344,8 +240,21 @@ class Bridge:
         msg.position[:] = [float(x) for x in world[:3, 3]]
         msg.orientation[:] = [float(x) for x in quaternion_xyzw(world[:3, :3])]
         msg.twist[:] = [float(x) for x in body]
-        msg.last_command_seq = self.held[2] if self.held else 0
-        self.bus.put_state(msg)
+        msg.last_command_seq = self.held.seq if self.held else 0
+        try:
+            self.bus.put_state(msg)
+        except RelayGone:
+            self.set_fault("relay_gone")
+
+    def measured(self, state):
+        """(O_T_EE, F_T_EE), or None (and a fault) when the robot reported a non-finite pose."""
+        o_t_ee = matrix_from_column_major(state.O_T_EE)
+        f_t_ee = matrix_from_column_major(state.F_T_EE)
+        if not (math.isfinite(sum(state.O_T_EE)) and math.isfinite(sum(state.F_T_EE))):
+            self.set_fault("non_finite_state")
+            return None
+        self.lever = f_t_ee[:3, 3].copy()
+        return o_t_ee, f_t_ee
 
     # -- motions ---------------------------------------------------------------------
     def move_to_joints(self, q_goal, speed=0.4):
@@ -368,82 +277,133 @@ class Bridge:
             if tau >= 1.0:
                 return state
 
-    def anchor(self, camera_in_world):
+    def anchor(self, camera_in_world: np.ndarray) -> None:
         """Defines the world frame so that the camera is at `camera_in_world` now."""
         state = self.robot.read_once()
         o_t_f = matrix_from_column_major(state.O_T_EE) @ rigid_inverse(matrix_from_column_major(state.F_T_EE))
-        camera = o_t_f @ (self.hand_eye if self.hand_eye is not None else np.eye(4))
+        camera = o_t_f @ self.state_hand_eye
         self.world_from_base = camera_in_world @ rigid_inverse(camera)
 
-    def servo(self):
-        """One Cartesian velocity motion: until no valid command came for `idle_s` and the
-        arm is at rest, then `motion_finished`."""
+    def target(self, o_t_ee: np.ndarray, f_t_ee: np.ndarray):
+        """The end effector's twist in the base frame for the command in force."""
+        r_of = (o_t_ee @ rigid_inverse(f_t_ee))[:3, :3]
+        return r_of @ self.held.v, r_of @ self.held.w
+
+    def servo(self) -> None:
+        """One Cartesian velocity motion: until no valid command came for `idle_s` (or a
+        fault) and the arm is at rest, then `motion_finished`."""
         pf, a = self.pf, self.args
         ctl = self.robot.start_cartesian_velocity_control(pf.ControllerMode.JointImpedance)
         self.motions += 1
-        self.linear = JerkLimitedFollower(a.linear_accel, a.linear_jerk)
-        self.angular = JerkLimitedFollower(a.angular_accel, a.angular_jerk)
+        self.new_followers()
         last_valid = time.monotonic()
-        finishing = False
         publish_every = max(1, int(round(1000.0 / a.state_rate_hz)))
         cycle = 0
+        zero = np.zeros(3)
         while True:
             state, period = ctl.readOnce()
             t0 = time.perf_counter()
-            dt_robot = period.to_sec()
-            if cycle > 0 and dt_robot > 0.0015:
+            periods = max(1, int(round(period.to_sec() / PERIOD_S))) if cycle > 0 else 1
+            if periods > 1:
                 self.timing.late += 1
-                self.timing.missed += int(round(dt_robot * 1000.0)) - 1
-            self.timing.min_success_rate = min(self.timing.min_success_rate, state.control_command_success_rate or 1.0)
+                self.timing.missed += periods - 1
+            self.t_robot += periods * PERIOD_S
+            if cycle >= 100:  # libfranka's rate is over the last 100 cycles
+                self.timing.success_rate(state.control_command_success_rate)
             now = now_ns()
-            self.take_command(now)
-            o_t_ee = matrix_from_column_major(state.O_T_EE)
-            if self.valid_command(now) and self.running and not finishing:
+            pose = self.measured(state)
+            self.take_commands(now)
+            target_v, target_w = zero, zero
+            if self.held is not None and pose is not None and self.running and self.fault is None:
                 last_valid = time.monotonic()
-                twist = self.held[0]
-                o_t_f = o_t_ee @ rigid_inverse(matrix_from_column_major(state.F_T_EE))
-                w = o_t_f[:3, :3] @ np.array(twist[3:])
-                v_f = o_t_f[:3, :3] @ np.array(twist[:3])
-                # O_dP_EE is the EE point's velocity: the flange's plus ω × (EE − flange).
-                v = v_f + np.cross(w, o_t_ee[:3, 3] - o_t_f[:3, 3])
-                target_v, target_w = v, w
-            else:
-                target_v, target_w = np.zeros(3), np.zeros(3)
-            dt = 0.001 * max(1, int(round(dt_robot * 1000.0))) if cycle > 0 else 0.001
-            out_v = self.linear.step(target_v, dt)
-            out_w = self.angular.step(target_w, dt)
+                target_v, target_w = self.target(*pose)
+            for _ in range(periods):
+                out_v = self.linear.step(target_v)
+                out_w = self.angular.step(target_w)
             out = [float(x) for x in (*out_v, *out_w)]
-            self.max_speed[0] = max(self.max_speed[0], float(np.linalg.norm(out_v)))
-            self.max_speed[1] = max(self.max_speed[1], float(np.linalg.norm(out_w)))
+            self.max_speed[0] = max(self.max_speed[0], math.hypot(*out_v))
+            self.max_speed[1] = max(self.max_speed[1], math.hypot(*out_w))
             cmd = pf.CartesianVelocities(out)
-            idle = time.monotonic() - last_valid > a.idle_s or not self.running
-            if idle and self.linear.at_rest() and self.angular.at_rest():
+            stopping = time.monotonic() - last_valid > a.idle_s or not self.running or self.fault is not None
+            finishing = stopping and self.linear.at_rest() and self.angular.at_rest()
+            if finishing:
                 cmd = pf.CartesianVelocities([0.0] * 6)
                 cmd.motion_finished = True
-                finishing = True
             ctl.writeOnce(cmd)
-            if cycle % publish_every == 0:
-                self.publish_state(state, out)
-            self.timing.durations_us.append((time.perf_counter() - t0) * 1e6)
-            self.timing.cycles += 1
+            o_t_ee = pose[0] if pose is not None else matrix_from_column_major(state.O_T_EE)
+            if self.log is not None:
+                target = [*target_v, *target_w]
+                self.log.add(self.t_robot, self.held.seq if self.held else 0, sum(self.gate.refused.values()),
+                             target, out, o_t_ee)
+            if cycle % publish_every == 0 and pose is not None:
+                self.publish_state(state, o_t_ee, out)
+            self.timing.record((time.perf_counter() - t0) * 1e6)
             cycle += 1
             if finishing:
                 print(f"franka bridge: motion {self.motions} finished at rest", file=sys.stderr, flush=True)
                 return
 
-    def idle(self):
+    def idle(self) -> bool:
         """Between motions: publish the state and wait for a valid command."""
-        while self.running:
+        while self.running and self.fault is None:
             state = self.robot.read_once()
             now = now_ns()
-            self.take_command(now)
-            self.publish_state(state, [0.0] * 6)
-            if self.valid_command(now):
-                return True
+            pose = self.measured(state)
+            self.take_commands(now)
+            if pose is not None:
+                self.publish_state(state, pose[0], [0.0] * 6)
+                if self.held is not None:
+                    return True
             time.sleep(0.002)
         return False
 
-    def run(self):
+    def wait_for_operator(self, names) -> bool:
+        """After an error the bridge may not recover from by itself: hold still, obey
+        nothing, until the operator acknowledges (SIGUSR1). False if stopped instead."""
+        print(
+            f"franka bridge: {', '.join(names)}: waiting for the operator's acknowledgement "
+            f"before recovering (kill -USR1 {os.getpid()})",
+            file=sys.stderr,
+            flush=True,
+        )
+        self.ack = False
+        while self.running and not self.ack:
+            try:
+                state = self.robot.read_once()
+                pose = self.measured(state)
+                if pose is not None:
+                    self.publish_state(state, pose[0], [0.0] * 6)
+            except self.pf.FrankaException:
+                pass
+            try:
+                self.bus.commands()  # commands from before the acknowledgement are dropped
+            except RelayGone:
+                self.set_fault("relay_gone")
+            self.held = None
+            if self.fault is not None:
+                return False
+            time.sleep(0.01)
+        if not self.ack:
+            return False
+        self.acknowledged += 1
+        print("franka bridge: acknowledged by the operator", file=sys.stderr, flush=True)
+        return True
+
+    def recover(self, names) -> bool:
+        """Error recovery after an aborted motion, by the rules of --recover and
+        --auto-recover; False when the bridge is to exit instead."""
+        if not self.args.recover:
+            return False
+        automatic = set(RECOVERABLE_BY_DEFAULT) | set(self.args.auto_recover or [])
+        if not all(n in automatic for n in names) and not self.wait_for_operator(names):
+            return False
+        self.robot.automatic_error_recovery()
+        self.recoveries += 1
+        self.held = None
+        print("franka bridge: error recovery done", file=sys.stderr, flush=True)
+        return True
+
+    def run(self) -> int:
         while self.running:
             if not self.idle():
                 break
@@ -455,21 +415,37 @@ class Bridge:
                     self.errors[n] = self.errors.get(n, 0) + 1
                 print(f"franka bridge: motion aborted by the robot: {', '.join(names)}", file=sys.stderr, flush=True)
                 self.held = None
-                if not self.args.recover:
-                    return 1
-                self.robot.automatic_error_recovery()
-                self.recoveries += 1
-                print("franka bridge: automatic error recovery done", file=sys.stderr, flush=True)
-        return 0
+                if not self.recover(names):
+                    return 1 if self.fault is None else self.exit_code()
+            if self.fault is not None:
+                break
+        return self.exit_code()
 
-    def summary(self):
+    def exit_code(self) -> int:
+        if self.fault == "relay_gone":
+            return EXIT_RELAY_GONE
+        return EXIT_FAULT if self.fault is not None else 0
+
+    def summary(self) -> dict:
         return {
             "motions": self.motions,
             "accepted": self.gate.accepted,
             "refused": self.gate.refused,
             "franka_errors": self.errors,
             "recoveries": self.recoveries,
+            "acknowledged": self.acknowledged,
+            "faults": self.faults,
             "max_linear_sent": self.max_speed[0],
             "max_angular_sent": self.max_speed[1],
+            "non_finite_targets": self.linear.non_finite_targets + self.angular.non_finite_targets,
             **self.timing.summary(),
         }
+
+
+def install_acknowledgement(bridge: Bridge) -> None:
+    """SIGUSR1: the operator acknowledges an error (see Bridge.wait_for_operator)."""
+
+    def ack(_sig, _frame):
+        bridge.ack = True
+
+    signal.signal(signal.SIGUSR1, ack)

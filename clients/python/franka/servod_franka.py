@@ -4,12 +4,14 @@
   servod-franka model  OUT.xml                the simplified FR3 model the sim uses
   servod-franka bridge [--robot 127.0.0.1] …  servod's commands → the robot (franka_bridge.py)
 
-Exit codes: 0 done, 1 the robot aborted a motion (and --recover was not given), 2 bad input
-or no robot.
+Exit codes: 0 done, 1 the robot aborted a motion (and --recover did not recover it), 2 bad
+input, no robot or a bus it may not use, 3 a fault (the robot reported a non-finite pose),
+4 the relay (the bridge's bus process) died. On 3 and 4 the arm was brought to rest first.
 """
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
@@ -32,8 +34,34 @@ def floats(n, name):
             values = [float(x) for x in text.replace(",", " ").split()]
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name}: not numbers: {text!r}") from None
-        if len(values) != n or not all(abs(v) < 1e6 for v in values):
+        if len(values) != n or not all(math.isfinite(v) and abs(v) < 1e6 for v in values):
             raise argparse.ArgumentTypeError(f"{name}: needs {n} finite numbers, got {text!r}")
+        return values
+
+    return parse
+
+
+#: servod's own bounds on a hand-eye transform (daemon config: |t| ≤ 2 m, θ ≤ π).
+MAX_HAND_EYE_M = 2.0
+#: The end effector's offset from the flange that the bridge accepts, m.
+MAX_END_EFFECTOR_M = 0.5
+
+
+def pose(name, max_translation_m):
+    """'rx ry rz tx ty tz': a rotation vector (rad, angle ≤ π) and a translation (m) whose
+    length is at most `max_translation_m`."""
+    six = floats(6, name)
+
+    def parse(text):
+        values = six(text)
+        angle = math.sqrt(sum(x * x for x in values[:3]))
+        length = math.sqrt(sum(x * x for x in values[3:]))
+        if angle > math.pi + 1e-9:
+            raise argparse.ArgumentTypeError(f"{name}: rotation angle {angle:.3f} rad is beyond π")
+        if length > max_translation_m:
+            raise argparse.ArgumentTypeError(
+                f"{name}: translation {length:g} m is longer than {max_translation_m:g} m (metres, not millimetres?)"
+            )
         return values
 
     return parse
@@ -82,40 +110,43 @@ def run_sim(args):
 
 def run_bridge(args):
     import gc
-    import multiprocessing as mp
-    from multiprocessing import shared_memory
+    import subprocess
 
     import pylibfranka as pf
 
-    from franka_bridge import Mailbox, relay
+    from bridge_mailbox import Mailbox, pair
 
-    shm = shared_memory.SharedMemory(create=True, size=Mailbox.size())
-    bus = ctx_process = None
+    mine, theirs = pair()
+    relay = subprocess.Popen(
+        [sys.executable, str(HERE / "servod_franka.py"), "relay", "--fd", str(theirs.fileno()),
+         "--commands", args.commands, "--state", args.state],
+        pass_fds=[theirs.fileno()],
+    )
+    theirs.close()
+    bus = Mailbox(mine)
     try:
-        bus = Mailbox(shm)
-        ctx_process = mp.get_context("spawn").Process(
-            target=relay, args=(shm.name, args.commands, args.state, os.getpid()), daemon=True
-        )
-        ctx_process.start()
+        why = bus.wait_ready(10.0)
+        if why is not None:
+            print(f"franka bridge: cannot start: {why}", file=sys.stderr, flush=True)
+            return 2
         # No collector pauses in the 1 kHz loop: what it allocates has no reference cycles.
         gc.collect()
         gc.freeze()
         gc.disable()
         return drive(args, pf, bus)
     finally:
-        if ctx_process is not None:
-            ctx_process.terminate()
-            ctx_process.join(2.0)
-        if bus is not None:
-            bus.release()
-        shm.close()
-        shm.unlink()
+        mine.close()  # the relay reads end-of-file and exits
+        try:
+            relay.wait(2.0)
+        except subprocess.TimeoutExpired:
+            relay.kill()
+            relay.wait()
 
 
 def drive(args, pf, bus):
     import numpy as np
 
-    from franka_bridge import Bridge
+    from franka_bridge import Bridge, install_acknowledgement, transform
 
     deadline = time.monotonic() + args.connect_timeout_s
     while True:
@@ -134,8 +165,16 @@ def drive(args, pf, bus):
 
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGINT, stop)
+    install_acknowledgement(bridge)
     code = 0
     try:
+        if args.end_effector:
+            ne_t_ee = transform(args.end_effector[:3], args.end_effector[3:])
+            robot.set_EE([float(x) for x in ne_t_ee.T.reshape(16)])
+        for _ in range(20):  # the first states may predate the change
+            f_t_ee = np.array(robot.read_once().F_T_EE).reshape(4, 4).T
+        print(f"franka bridge: end effector {f_t_ee[:3, 3].round(4).tolist()} m from the flange", file=sys.stderr,
+              flush=True)
         if args.start_q:
             bridge.move_to_joints(args.start_q)
         if args.anchor:
@@ -149,6 +188,8 @@ def drive(args, pf, bus):
     print(f"franka bridge: summary {line}", file=sys.stderr, flush=True)
     if args.stats:
         Path(args.stats).write_text(line + "\n")
+    if bridge.log is not None:
+        bridge.log.write(args.log)
     return code
 
 
@@ -163,26 +204,48 @@ def main(argv=None):
     b.add_argument("--robot", default="127.0.0.1", help="the robot's (or franka-sim's) address")
     b.add_argument("--commands", default="robot/command")
     b.add_argument("--state", default="robot/state")
-    b.add_argument("--camera-in-flange", type=floats(6, "--camera-in-flange"), default=None,
-                   help="'rx ry rz tx ty tz': the camera's true pose in the flange frame (rad, m); "
-                        "RobotState then carries the camera's pose, else the flange's")
+    b.add_argument("--camera-in-flange", type=pose("--camera-in-flange", MAX_HAND_EYE_M), default=None,
+                   metavar="'RX RY RZ TX TY TZ'",
+                   help="the hand-eye calibration ᶠT_c: rotation vector in rad (angle ≤ π), translation in "
+                        f"metres (≤ {MAX_HAND_EYE_M:g} m); converts camera-frame screws, and RobotState then "
+                        "carries the camera's pose, else the flange's")
+    b.add_argument("--simulated-camera-in-flange", type=pose("--simulated-camera-in-flange", MAX_HAND_EYE_M),
+                   default=None, metavar="'RX RY RZ TX TY TZ'",
+                   help="simulated cells: where the rendered camera truly sits (rad, m); RobotState reports "
+                        "this camera; commands are still converted with --camera-in-flange")
+    b.add_argument("--end-effector", type=pose("--end-effector", MAX_END_EFFECTOR_M), default=None,
+                   metavar="'RX RY RZ TX TY TZ'",
+                   help="NE_T_EE set on the robot at start (rad, m); the limits hold at this point")
     b.add_argument("--start-q", type=floats(7, "--start-q"), default=None,
                    help="move to these joint angles (rad) first")
     b.add_argument("--anchor", type=floats(16, "--anchor"), default=None,
                    help="row-major 4×4: the camera's pose in the world at the start (simulated cells)")
-    b.add_argument("--max-linear", type=float, default=0.5, help="refuse commands faster than this, m/s")
-    b.add_argument("--max-angular", type=float, default=1.0, help="refuse commands faster than this, rad/s")
+    b.add_argument("--max-linear", type=float, default=0.5,
+                   help="the end effector's speed limit, m/s: commands above it are refused, nothing sent exceeds it")
+    b.add_argument("--max-angular", type=float, default=1.0, help="the same for the rotation, rad/s")
     b.add_argument("--max-validity-ms", type=float, default=200.0,
-                   help="refuse commands valid for longer than this ahead")
+                   help="refuse commands valid for longer than this ahead, ms (at most 1000)")
+    b.add_argument("--max-command-age-ms", type=float, default=100.0,
+                   help="refuse, and stop obeying, commands stamped longer ago than this, ms (at most 1000)")
     b.add_argument("--linear-accel", type=float, default=0.5, help="m/s²")
     b.add_argument("--linear-jerk", type=float, default=5.0, help="m/s³")
     b.add_argument("--angular-accel", type=float, default=1.0, help="rad/s²")
     b.add_argument("--angular-jerk", type=float, default=10.0, help="rad/s³")
     b.add_argument("--idle-s", type=float, default=0.2, help="no valid command this long: stop the motion")
     b.add_argument("--state-rate-hz", type=float, default=250.0)
-    b.add_argument("--recover", action="store_true", help="automatic error recovery after a reflex")
+    b.add_argument("--recover", action="store_true",
+                   help="after an aborted motion: recover by itself from communication errors; after any other "
+                        "error (a reflex, a limit) wait for the operator's acknowledgement (SIGUSR1)")
+    b.add_argument("--auto-recover", action="append", default=[], metavar="ERROR",
+                   help="with --recover: also recover from this libfranka error without the operator (repeatable)")
     b.add_argument("--stats", default=None, help="write the summary (JSON) here at exit")
+    b.add_argument("--log", default=None, help="write every control cycle (CSV) here at exit")
+    b.add_argument("--log-s", type=float, default=120.0, help="cycles kept in --log, seconds of the first motions")
     b.add_argument("--connect-timeout-s", type=float, default=20.0)
+    relay = sub.add_parser("relay", help="the bridge's bus process (started by the bridge)")
+    relay.add_argument("--fd", type=int, required=True)
+    relay.add_argument("--commands", required=True)
+    relay.add_argument("--state", required=True)
     args = parser.parse_args(argv)
     if args.what == "model":
         import fr3_mjcf
@@ -190,8 +253,17 @@ def main(argv=None):
         return fr3_mjcf.main([str(args.out)])
     if args.what == "sim":
         return run_sim(args)
+    if args.what == "relay":
+        from bridge_mailbox import relay as run_relay
+
+        return run_relay(args.fd, args.commands, args.state)
+    if args.max_validity_ms > 1000.0 or args.max_command_age_ms > 1000.0:
+        parser.error("--max-validity-ms and --max-command-age-ms must be at most 1000 (servod's own validity cap)")
+    if args.log_s > 3600.0:
+        parser.error("--log-s must be at most 3600")
     lim = (args.max_linear, args.max_angular, args.linear_accel, args.linear_jerk, args.angular_accel,
-           args.angular_jerk, args.max_validity_ms, args.idle_s, args.state_rate_hz)
+           args.angular_jerk, args.max_validity_ms, args.max_command_age_ms, args.idle_s, args.state_rate_hz,
+           args.log_s)
     if not all(0.0 < x < 1e5 for x in lim):
         parser.error("limits, times and rates must be positive and finite")
     from franka_bridge import FRANKA_LIMITS

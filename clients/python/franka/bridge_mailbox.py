@@ -1,0 +1,182 @@
+"""The bridge's two processes and the mailbox between them.
+
+The relay process holds the iceoryx2 ports; the 1 kHz control process holds the robot.
+They are apart because a port's connection update (a subscriber leaving, a publisher
+killed) can take tens of milliseconds, and the robot aborts after 20 missed cycles.
+
+The mailbox is a Unix SOCK_SEQPACKET socket pair: every message is copied into the kernel
+by one send(2) and out by one recv(2), whole or not at all. That makes a torn message
+impossible on any CPU, weakly ordered ones included: the kernel's socket buffer is the
+synchronization (its lock and the system calls order the memory accesses), and Python
+has no memory fences with which a shared-memory sequence lock could be made correct on
+aarch64. Both ends are non-blocking: a full buffer drops the newest state (latest-value
+semantics; the relay only forwards), an empty one reads as "nothing new". When either
+process dies the other reads end-of-file: the control process then stops the arm.
+
+Messages: one kind byte, then
+  b"C" + publisher id (16 bytes, little endian) + VelocityCommand   relay → control
+  b"S" + RobotState                                                  control → relay
+  b"R"                                                               relay ready
+  b"E" + UTF-8 reason                                                relay cannot start
+"""
+
+import ctypes
+import os
+import socket
+import sys
+import time
+from typing import Optional
+
+from servod_messages import RobotState, VelocityCommand
+
+KIND_COMMAND, KIND_STATE, KIND_READY, KIND_ERROR = b"C", b"S", b"R", b"E"
+ID_BYTES = 16
+MAX_MESSAGE = 1 + ID_BYTES + 1024
+COMMAND_MESSAGE = 1 + ID_BYTES + ctypes.sizeof(VelocityCommand)
+
+
+class RelayGone(Exception):
+    """The other end of the mailbox closed: its process died or exited."""
+
+
+def pair():
+    """The two ends (control's, relay's)."""
+    return socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+
+
+class Mailbox:
+    """One end of the mailbox, non-blocking."""
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        sock.setblocking(False)
+        self.dropped = 0
+
+    def send(self, kind: bytes, body: bytes = b"") -> bool:
+        try:
+            self.sock.send(kind + body)
+            return True
+        except BlockingIOError:
+            self.dropped += 1
+            return False
+        except OSError as e:  # the peer closed
+            raise RelayGone(str(e)) from None
+
+    def receive(self) -> Optional[bytes]:
+        """The next whole message, or None when there is none now; RelayGone at the end."""
+        try:
+            data = self.sock.recv(MAX_MESSAGE)
+        except BlockingIOError:
+            return None
+        except OSError as e:
+            raise RelayGone(str(e)) from None
+        if not data:
+            raise RelayGone("end of file")
+        return data
+
+    # -- the control side ------------------------------------------------------------
+    def commands(self):
+        """Every command that arrived since the last call, oldest first: (publisher, cmd)."""
+        out = []
+        while True:
+            try:
+                m = self.receive()
+            except RelayGone:
+                if not out:
+                    raise
+                return out  # the end again at the next call
+            if m is None:
+                return out
+            if m[:1] == KIND_COMMAND and len(m) == COMMAND_MESSAGE:
+                publisher = int.from_bytes(m[1 : 1 + ID_BYTES], "little")
+                out.append((publisher, VelocityCommand.from_buffer_copy(m, 1 + ID_BYTES)))
+
+    def put_state(self, msg: RobotState) -> None:
+        self.send(KIND_STATE, bytes(msg))
+
+    def wait_ready(self, timeout_s: float) -> Optional[str]:
+        """None once the relay said it is ready, else why it is not."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                m = self.receive()
+            except RelayGone:
+                return "the relay exited before it was ready"
+            if m is None:
+                time.sleep(0.005)
+            elif m[:1] == KIND_READY:
+                return None
+            elif m[:1] == KIND_ERROR:
+                return m[1:].decode("utf-8", "replace")
+        return f"the relay was not ready within {timeout_s} s"
+
+
+def publisher_id(sample) -> int:
+    """iceoryx2's id of the publisher that sent `sample`."""
+    return int(sample.header.publisher_id.value)
+
+
+def open_relay_ports(node, commands: str, state: str):
+    """The relay's subscriber and publisher; refuses a command service that admits more
+    than one publisher (opening only checks that it admits at least one)."""
+    from servod_bus import latest_value_service
+
+    command_service = latest_value_service(node, commands, VelocityCommand)
+    allowed = command_service.static_config.max_publishers
+    if allowed != 1:
+        raise RuntimeError(
+            f"service {commands!r} admits {allowed} publishers; servod's command service admits exactly one "
+            "(another program created it: stop that program, or use other service names)"
+        )
+    sub = command_service.subscriber_builder().buffer_size(1).create()
+    pub = latest_value_service(node, state, RobotState).publisher_builder().create()
+    return sub, pub
+
+
+def relay(fd: int, commands: str, state: str) -> int:
+    """The relay process: iceoryx2 ↔ the mailbox, until the control process goes away."""
+    import iceoryx2 as iox2
+
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
+    box = Mailbox(socket.socket(fileno=fd))
+    try:
+        node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+        sub, pub = open_relay_ports(node, commands, state)
+    except Exception as e:
+        box.send(KIND_ERROR, str(e).encode())
+        print(f"franka relay: {e}", file=sys.stderr, flush=True)
+        return 2
+    box.send(KIND_READY)
+    try:
+        while True:
+            sample = sub.receive()
+            while sample is not None:
+                body = publisher_id(sample).to_bytes(ID_BYTES, "little") + bytes(
+                    VelocityCommand.from_buffer_copy(sample.payload().contents)
+                )
+                box.send(KIND_COMMAND, body)
+                sample = sub.receive()
+            newest = None
+            m = box.receive()
+            while m is not None:
+                if m[:1] == KIND_STATE:
+                    newest = m
+                m = box.receive()
+            if newest is not None:
+                pub.loan_uninit().write_payload(RobotState.from_buffer_copy(newest, 1)).send()
+            time.sleep(0.0005)
+    except RelayGone:
+        return 0
+
+
+def main(argv=None) -> int:
+    """`franka relay --fd N --commands NAME --state NAME`, started by the bridge."""
+    import argparse
+
+    p = argparse.ArgumentParser(prog="servod-franka relay")
+    p.add_argument("--fd", type=int, required=True)
+    p.add_argument("--commands", required=True)
+    p.add_argument("--state", required=True)
+    a = p.parse_args(argv)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    return relay(a.fd, a.commands, a.state)

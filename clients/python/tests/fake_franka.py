@@ -1,0 +1,134 @@
+"""A stand-in for pylibfranka for the bridge's unit tests: a robot whose end effector
+integrates exactly the Cartesian velocity it is sent (O_dP_EE) at 1 kHz, and a scripted
+mailbox. What the bridge does with the robot's own interface is tested against franka-sim
+by the workspace's process tests; this is for the logic between."""
+
+import math
+import types
+
+import numpy as np
+
+
+class ControlException(Exception):
+    pass
+
+
+class FrankaException(Exception):
+    pass
+
+
+class CartesianVelocities:
+    def __init__(self, values):
+        self.values = [float(x) for x in values]
+        self.motion_finished = False
+
+
+class JointPositions:
+    def __init__(self, values):
+        self.values = list(values)
+        self.motion_finished = False
+
+
+ControllerMode = types.SimpleNamespace(JointImpedance=0)
+
+
+class _Period:
+    def __init__(self, s):
+        self.s = s
+
+    def to_sec(self):
+        return self.s
+
+
+def _rotation(w, dt):
+    theta = math.sqrt(sum(x * x for x in w)) * dt
+    if theta < 1e-15:
+        return np.eye(3)
+    k = np.asarray(w) * dt / theta
+    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(theta) * kx + (1.0 - math.cos(theta)) * kx @ kx
+
+
+class FakeRobot:
+    """The end effector at `o_t_ee` (4×4), on a flange offset by `f_t_ee`."""
+
+    def __init__(self, o_t_ee=None, f_t_ee=None, on_cycle=None):
+        self.o_t_ee = np.eye(4) if o_t_ee is None else np.array(o_t_ee, dtype=float)
+        self.f_t_ee = np.eye(4) if f_t_ee is None else np.array(f_t_ee, dtype=float)
+        self.sent = []  # every CartesianVelocities written
+        self.on_cycle = on_cycle  # called with the cycle number before each read
+        self.cycle = 0
+        self.recoveries = 0
+        self.poison = None  # a cycle from which the reported pose is NaN
+
+    def state(self):
+        o = self.o_t_ee.copy()
+        if self.poison is not None and self.cycle >= self.poison:
+            o[:] = math.nan
+        return types.SimpleNamespace(
+            O_T_EE=list(o.T.reshape(16)),
+            F_T_EE=list(self.f_t_ee.T.reshape(16)),
+            q=[0.0] * 7,
+            control_command_success_rate=1.0,
+        )
+
+    def read_once(self):
+        return self.state()
+
+    def automatic_error_recovery(self):
+        self.recoveries += 1
+
+    def start_cartesian_velocity_control(self, _mode):
+        return _Control(self)
+
+
+class _Control:
+    def __init__(self, robot):
+        self.robot = robot
+
+    def readOnce(self):  # noqa: N802 (pylibfranka's name)
+        r = self.robot
+        if r.on_cycle is not None:
+            r.on_cycle(r.cycle)
+        return r.state(), _Period(0.001)
+
+    def writeOnce(self, cmd):  # noqa: N802
+        r = self.robot
+        r.sent.append(list(cmd.values))
+        v, w = np.array(cmd.values[:3]), np.array(cmd.values[3:])
+        r.o_t_ee[:3, 3] += v * 0.001
+        r.o_t_ee[:3, :3] = _rotation(w, 0.001) @ r.o_t_ee[:3, :3]
+        r.cycle += 1
+
+
+pf = types.SimpleNamespace(
+    ControlException=ControlException,
+    FrankaException=FrankaException,
+    CartesianVelocities=CartesianVelocities,
+    JointPositions=JointPositions,
+    ControllerMode=ControllerMode,
+)
+
+
+class ScriptedBus:
+    """The control end of the mailbox, fed by the test."""
+
+    def __init__(self):
+        self.pending = []
+        self.states = []
+        self.gone = False
+
+    def commands(self):
+        from bridge_mailbox import RelayGone
+
+        if self.gone:
+            raise RelayGone("test")
+        out, self.pending = self.pending, []
+        return out
+
+    def put_state(self, msg):
+        from bridge_mailbox import RelayGone
+
+        if self.gone:
+            raise RelayGone("test")
+        self.states.append(msg)

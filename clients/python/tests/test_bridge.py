@@ -1,0 +1,239 @@
+"""The bridge's control logic on a stand-in robot (fake_franka.py) that integrates what it
+is sent: a refused command, a dead relay or a non-finite pose stops the arm through the
+follower; a reflex waits for the operator; the bounds hold on what is sent."""
+
+import math
+import types
+
+import numpy as np
+import pytest
+
+from fake_franka import ControlException, FakeRobot, ScriptedBus, pf
+from franka_bridge import EXIT_FAULT, EXIT_RELAY_GONE, Bridge, now_ns
+from servod_messages import VelocityCommand
+
+LIMITS = dict(max_linear=0.5, max_angular=1.0, linear_accel=0.5, linear_jerk=5.0, angular_accel=1.0, angular_jerk=10.0)
+
+
+def args(**kw):
+    a = dict(
+        camera_in_flange=None, simulated_camera_in_flange=None, max_validity_ms=200.0, max_command_age_ms=100.0,
+        log="unused", log_s=30.0, idle_s=0.05, state_rate_hz=250.0, recover=False, auto_recover=[], **LIMITS,
+    )
+    a.update(kw)
+    return types.SimpleNamespace(**a)
+
+
+class Sender:
+    """servod, as the bridge's mailbox delivers it: one command per robot cycle."""
+
+    def __init__(self, bus, publisher=7):
+        self.bus, self.publisher, self.seq = bus, publisher, 0
+
+    def send(self, screw, frame=1):
+        c = VelocityCommand()
+        n = now_ns()
+        self.seq += 1
+        c.seq, c.stamp_ns, c.valid_until_ns = self.seq, n, n + 50_000_000
+        c.screw[:] = list(screw)
+        c.screw_frame = frame
+        self.bus.pending.append((self.publisher, c))
+
+
+def sent(robot):
+    return np.array(robot.sent)
+
+
+def time_to_rest_bound(v, a_lim, j_lim):
+    """From speed v with the acceleration anywhere in its bound: unwind it (a/j, gaining at
+    most a²/2j), reach −a (a/j), brake, unwind (a/j)."""
+    return 2 * a_lim / j_lim + (v + a_lim**2 / (2 * j_lim)) / a_lim + a_lim / j_lim
+
+
+def test_a_nan_after_a_moving_command_zeroes_the_target_at_once_and_the_arm_rests_within_the_bound():
+    bus = ScriptedBus()
+    s = Sender(bus)
+    nan_at = 1500
+
+    def script(cycle):
+        if cycle < nan_at:
+            s.send((0.0, 0.3, 0.0, 0.0, 0.0, 0.5))
+        elif cycle == nan_at:
+            s.send((math.nan, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+    robot = FakeRobot(on_cycle=script)
+    b = Bridge(args(), robot, pf, bus)
+    s.send((0.0, 0.3, 0.0, 0.0, 0.0, 0.5))
+    b.take_commands(now_ns())
+    b.servo()
+    log = b.log.rows[: b.log.n]
+    assert np.abs(log[nan_at - 1, 3:9]).max() > 0.1, "it was moving"
+    assert np.all(log[nan_at:, 3:9] == 0.0), "the target is zero from the cycle the NaN arrived"
+    out = sent(robot)
+    v0 = np.linalg.norm(out[nan_at - 1, :3])
+    w0 = np.linalg.norm(out[nan_at - 1, 3:])
+    speed = np.linalg.norm(out, axis=1)
+    rest = nan_at + int(np.nonzero(speed[nan_at:] < 1e-6)[0][0])
+    bound = max(time_to_rest_bound(v0, 0.5, 5.0), time_to_rest_bound(w0, 1.0, 10.0))
+    assert (rest - nan_at) * 1e-3 <= bound, ((rest - nan_at) * 1e-3, bound)
+    assert b.gate.refused["non_finite"] == 1
+    assert np.all(np.isfinite(out))
+
+
+def test_a_refused_command_stops_the_arm_instead_of_leaving_the_previous_one_in_force():
+    for bad in [(0.0, 0.0, 2.0, 0, 0, 0), (0.0, 0.0, 0.2, 0, 0, 0, "frame 9")]:
+        bus = ScriptedBus()
+        s = Sender(bus)
+
+        def script(cycle, bad=bad):
+            if cycle < 800:
+                s.send((0.0, 0.0, 0.2, 0.0, 0.0, 0.0))
+            elif cycle == 800:
+                s.send(bad[:6], frame=9 if len(bad) > 6 else 1)
+
+        robot = FakeRobot(on_cycle=script)
+        b = Bridge(args(), robot, pf, bus)
+        s.send((0.0, 0.0, 0.2, 0.0, 0.0, 0.0))
+        b.take_commands(now_ns())
+        b.servo()
+        log = b.log.rows[: b.log.n]
+        assert np.all(log[800:, 3:9] == 0.0)
+        assert sum(b.gate.refused.values()) == 1
+
+
+def test_what_is_sent_never_exceeds_the_limits_with_a_hand_eye_and_an_end_effector_lever():
+    rng = np.random.default_rng(3)
+    bus = ScriptedBus()
+    s = Sender(bus)
+    screws = []
+
+    def script(cycle):
+        if cycle < 6000:
+            if cycle % 300 == 0:
+                screws.append(np.concatenate([rng.uniform(-0.35, 0.35, 3), rng.uniform(-0.7, 0.7, 3)]))
+            s.send(screws[-1], frame=0)
+
+    f_t_ee = np.eye(4)
+    f_t_ee[:3, 3] = (0.0, 0.0, 0.1)
+    robot = FakeRobot(f_t_ee=f_t_ee, on_cycle=script)
+    b = Bridge(args(camera_in_flange=[0.2, -0.1, 0.3, 0.2, 0.0, 0.0], idle_s=5.0), robot, pf, bus)
+    s.send(np.zeros(6), frame=0)
+    b.take_commands(now_ns())
+    b.lever = f_t_ee[:3, 3]
+    b.servo()
+    out = sent(robot)
+    assert b.gate.accepted > 2000 and b.gate.refused["over_limit"] > 300, b.gate
+    v = np.vstack([np.zeros((2, 6)), out])
+    acc = np.diff(v, axis=0) / 1e-3
+    jerk = np.diff(acc, axis=0) / 1e-3
+    for cols, (vl, al, jl) in (((0, 3), (0.5, 0.5, 5.0)), ((3, 6), (1.0, 1.0, 10.0))):
+        i, j = cols
+        assert np.linalg.norm(v[:, i:j], axis=1).max() <= vl * 1.001
+        assert np.linalg.norm(acc[:, i:j], axis=1).max() <= al * 1.001
+        assert np.linalg.norm(jerk[:, i:j], axis=1).max() <= jl * 1.001
+    assert np.linalg.norm(out[:, :3], axis=1).max() > 0.3, "it did move near the limit"
+
+
+def test_a_dead_relay_stops_the_arm_and_the_bridge_exits_non_zero():
+    bus = ScriptedBus()
+    s = Sender(bus)
+
+    def script(cycle):
+        if cycle < 1000:
+            s.send((0.2, 0.0, 0.0, 0.0, 0.0, 0.0))
+        elif cycle == 1000:
+            bus.gone = True
+
+    robot = FakeRobot(on_cycle=script)
+    b = Bridge(args(), robot, pf, bus)
+    s.send((0.2, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert b.run() == EXIT_RELAY_GONE
+    out = sent(robot)
+    assert np.linalg.norm(out[999, :3]) > 0.15 and np.allclose(out[-1], 0.0)
+    assert b.faults == {"relay_gone": 1}
+
+
+def test_a_non_finite_measured_pose_stops_the_arm_and_is_reported_as_a_fault():
+    bus = ScriptedBus()
+    s = Sender(bus)
+    robot = FakeRobot(on_cycle=lambda cycle: s.send((0.2, 0.0, 0.0, 0.0, 0.0, 0.3)))
+    robot.poison = 700
+    b = Bridge(args(), robot, pf, bus)
+    s.send((0.2, 0.0, 0.0, 0.0, 0.0, 0.3))
+    assert b.run() == EXIT_FAULT
+    out = sent(robot)
+    assert np.all(np.isfinite(out)) and np.allclose(out[-1], 0.0)
+    assert np.linalg.norm(out[699, :3]) > 0.1
+    assert b.faults.get("non_finite_state", 0) >= 1
+
+
+class AbortingRobot(FakeRobot):
+    """Aborts the first motion with `error` after 300 cycles."""
+
+    def __init__(self, error, **kw):
+        super().__init__(**kw)
+        self.error, self.motions = error, 0
+
+    def start_cartesian_velocity_control(self, mode):
+        self.motions += 1
+        ctl = super().start_cartesian_velocity_control(mode)
+        if self.motions == 1:
+            write = ctl.writeOnce
+
+            def aborting(cmd):
+                if self.cycle == 300:
+                    raise ControlException(f'libfranka: Move command aborted: motion aborted by reflex! ["{self.error}"]')
+                write(cmd)
+
+            ctl.writeOnce = aborting
+        return ctl
+
+
+@pytest.mark.parametrize(
+    "error, auto, waits",
+    [
+        ("joint_velocity_violation", [], True),
+        ("cartesian_reflex", [], True),
+        ("communication_constraints_violation", [], False),
+        ("joint_velocity_violation", ["joint_velocity_violation"], False),
+    ],
+)
+def test_after_a_reflex_no_motion_follows_until_the_operator_acknowledges(error, auto, waits):
+    bus = ScriptedBus()
+    s = Sender(bus)
+    polls = []
+
+    def script(cycle):
+        s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+        if robot.motions == 2 and cycle > 1000:
+            b.running = False  # the second motion ran: the test is over
+
+    robot = AbortingRobot(error, on_cycle=script)
+    b = Bridge(args(recover=True, auto_recover=auto), robot, pf, bus)
+
+    def read_once():
+        polls.append(robot.motions)
+        s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))  # servod keeps sending
+        if len(polls) == 50:
+            b.ack = True  # the operator, at last
+        return robot.state()
+
+    robot.read_once = read_once
+    s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+    b.run()
+    assert b.errors == {error: 1}
+    if waits:
+        # 50 polls of the robot while waiting, all without a new motion; then the second one.
+        assert polls[1:50] == [1] * 49 and robot.motions == 2 and b.acknowledged == 1
+    else:
+        assert robot.motions == 2 and b.acknowledged == 0 and polls.count(1) <= 2
+    assert robot.recoveries == 1
+
+
+def test_without_recover_a_reflex_ends_the_bridge():
+    bus = ScriptedBus()
+    s = Sender(bus)
+    robot = AbortingRobot("joint_velocity_violation", on_cycle=lambda cycle: s.send((0.1, 0, 0, 0, 0, 0)))
+    b = Bridge(args(), robot, pf, bus)
+    s.send((0.1, 0, 0, 0, 0, 0))
+    assert b.run() == 1 and robot.recoveries == 0

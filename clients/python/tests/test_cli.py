@@ -1,0 +1,61 @@
+"""servod-franka bridge as a process, like a user: what it refuses at start (exit 2, with
+the reason), before it ever connects to a robot."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ENTRY = Path(__file__).resolve().parent.parent / "franka" / "servod_franka.py"
+
+
+def bridge(*extra, timeout=30):
+    return subprocess.run(
+        [sys.executable, str(ENTRY), "bridge", "--connect-timeout-s", "0.5", *extra],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.mark.parametrize(
+    "argv, reason",
+    [
+        (["--max-validity-ms", "5000"], "at most 1000"),
+        (["--max-command-age-ms", "1500"], "at most 1000"),
+        (["--camera-in-flange", "0 0 0 50 0 0"], "longer than 2 m"),
+        (["--camera-in-flange", "0 0 4 0 0 0.05"], "beyond π"),
+        (["--simulated-camera-in-flange", "0 0 0 0 0 3"], "longer than 2 m"),
+        (["--end-effector", "0 0 0 0 0 0.9"], "longer than 0.5 m"),
+        (["--camera-in-flange", "0 0 nan 0 0 0"], "finite"),
+        (["--max-linear", "4"], "Franka's own"),
+    ],
+)
+def test_a_bad_setting_is_refused_at_start_with_the_reason(argv, reason):
+    r = bridge(*argv)
+    assert r.returncode == 2, r.stderr
+    assert reason in r.stderr, r.stderr
+
+
+def test_a_command_service_that_admits_two_publishers_is_refused():
+    import iceoryx2 as iox2
+
+    from servod_messages import VelocityCommand
+
+    name = f"pytest-franka/{os.getpid()}/command"
+    node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+    service = (
+        node.service_builder(iox2.ServiceName.new(name))
+        .publish_subscribe(VelocityCommand)
+        .subscriber_max_buffer_size(1)
+        .history_size(0)
+        .enable_safe_overflow(True)
+        .max_publishers(2)
+        .create()
+    )
+    r = bridge("--commands", name, "--state", name + "-state")
+    assert r.returncode == 2, r.stderr
+    assert "admits 2 publishers" in r.stderr, r.stderr
+    del service
