@@ -73,7 +73,10 @@ impl FrankaSetup {
     pub fn bridge_args(&self) -> Vec<String> {
         let join = |v: &[f64]| v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(" ");
         let pose = |h: &Isometry3<f64>| {
-            let HandEyeSection { rotation: r, translation: t } = hand_eye_section(h);
+            let HandEyeSection {
+                rotation: r,
+                translation: t,
+            } = hand_eye_section(h);
             join(&[r.0, r.1, r.2, t.0, t.1, t.2])
         };
         vec![

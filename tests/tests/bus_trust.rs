@@ -203,3 +203,51 @@ fn mock_robot_obeys_no_forged_expired_or_non_finite_command() {
         assert!(n > 50, "{reason}{n} in {log}");
     }
 }
+
+/// A stranger who got the command service's one publisher place while servod was down and
+/// sent seq = u64::MAX cannot lock a restarted servod out: the restarted servod is a new
+/// publisher, judged without the stranger's seq, and the stranger is never obeyed again.
+#[test]
+fn a_strangers_seq_of_u64_max_does_not_lock_out_a_restarted_servod_at_mock_robot() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cell, mut m) = cell(dir.path());
+    cell.start(Role::Robot).unwrap();
+    assert!(until(&mut m, Duration::from_secs(10), |m| m.last_state.is_some()));
+    let node = attacker();
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&node, &cell.services.commands, Duration::from_secs(3)).unwrap();
+    let slow = [0.02, 0.0, 0.0, 0.0, 0.0, 0.0];
+    {
+        let stranger = ports::publisher(&svc).unwrap();
+        let now = servod_ipc::clock::now_ns();
+        stranger
+            .send_copy(command(u64::MAX, now, now + 150_000_000, slow))
+            .unwrap();
+        let obeyed = until(&mut m, Duration::from_millis(140), |m| {
+            m.last_state.is_some_and(|st| st.last_command_seq == u64::MAX)
+        });
+        assert!(
+            obeyed,
+            "the stranger was not obeyed at all: the test would prove nothing"
+        );
+    }
+    // The stranger is gone; a servod (re)starts from seq 1.
+    let restarted = ports::publisher(&svc).unwrap();
+    let mut sender = servod_tests::Sender::new(&restarted);
+    let before = {
+        m.poll();
+        m.last_state.unwrap()
+    };
+    sender.send_for(500, &|s, now| command(s, now, now + 50_000_000, slow));
+    m.poll();
+    let after = m.last_state.unwrap();
+    assert!(
+        after.last_command_seq > 0 && after.last_command_seq < 1000,
+        "the restarted servod's seq {} is not the one obeyed",
+        after.last_command_seq
+    );
+    assert!(
+        moved(&before, &after) > 0.005,
+        "the restarted servod did not move the robot"
+    );
+}

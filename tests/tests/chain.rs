@@ -135,3 +135,74 @@ fn with_the_robot_gone_servod_keeps_running_and_reports_that_nobody_listens() {
     .expect("servod reports zero command subscribers and keeps cycling");
     assert!(cell.is_running(Role::Servod));
 }
+
+/// A restarted servod counts its seq from 1 again; mock-robot tells it apart by its iceoryx2
+/// publisher id and obeys it at once, not only once the new seq passes the old one (which,
+/// after 20 s at 1 kHz, would be another 20 s of standing still and then a jump).
+#[test]
+fn mock_robot_obeys_a_servod_restarted_after_20_s_within_a_second_and_never_jumps() {
+    use servod::config::{GainSection, LawSection};
+    let dir = tempfile::tempdir().unwrap();
+    let (s, mut cell, mut m) = cell(dir.path());
+    // A slow gain, so that servod still moves the arm when it is killed and after its restart.
+    let sv = &cell.services;
+    let file = s
+        .servod_config_file(
+            (&sv.frames, &sv.commands, &sv.status),
+            LawSection::with_gain(GainSection::Constant(0.05)),
+        )
+        .unwrap();
+    std::fs::write(&cell.config, file.to_ron()).unwrap();
+    let log = dir.path().join("mock-robot.csv");
+    cell.extra[Role::Robot as usize] = vec!["--log".into(), log.display().to_string()];
+    start_all(&mut cell);
+    std::thread::sleep(Duration::from_secs(20));
+    m.poll();
+    let old_seq = m.last_state.expect("robot state").last_command_seq;
+    assert!(old_seq > 5_000, "servod ran for 20 s but the robot obeys seq {old_seq}");
+    cell.signal(Role::Servod, libc::SIGKILL);
+    until(&mut m, Duration::from_secs(5), |m| m.speed() == 0.0).expect("the robot stops by itself");
+    cell.start(Role::Servod).unwrap();
+    let obeyed = until(&mut m, Duration::from_secs(10), |m| {
+        m.last_state
+            .is_some_and(|st| st.last_command_seq > 0 && st.last_command_seq < old_seq && m.speed() > 0.0)
+    });
+    assert!(
+        obeyed.is_some_and(|t| t <= Duration::from_secs(1)),
+        "the restarted servod was obeyed after {obeyed:?} (old seq {old_seq})\n{}",
+        cell.log(Role::Robot, 1)
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    cell.signal(Role::Robot, libc::SIGTERM);
+    // The arm's own acceleration limits (mock-robot's defaults, 4 m/s², 12 rad/s² per axis)
+    // hold on every cycle of the executed twist, before and after the restart.
+    let text = std::fs::read_to_string(&log).unwrap();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    assert!(rows.len() > 20_000, "{} cycles logged", rows.len());
+    let (mut worst_linear, mut worst_angular) = (0.0f64, 0.0f64);
+    for pair in rows.windows(2) {
+        for i in 0..6 {
+            let jump = (pair[1][16 + i] - pair[0][16 + i]).abs();
+            if i < 3 {
+                worst_linear = worst_linear.max(jump);
+            } else {
+                worst_angular = worst_angular.max(jump);
+            }
+        }
+    }
+    // Per 1 ms cycle: 4 mm/s and 12 mrad/s.
+    assert!(
+        worst_linear <= 4.0e-3 * (1.0 + 1e-9),
+        "a jump of {worst_linear} m/s in one cycle"
+    );
+    assert!(
+        worst_angular <= 12.0e-3 * (1.0 + 1e-9),
+        "a jump of {worst_angular} rad/s in one cycle"
+    );
+    let obeyed_rows = rows.iter().filter(|r| r[14] == 1.0 && r[15] < old_seq as f64).count();
+    assert!(obeyed_rows > 1000, "{obeyed_rows} cycles obeyed the new servod");
+}

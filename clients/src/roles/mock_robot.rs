@@ -8,9 +8,14 @@
 //!
 //! It trusts nothing it receives, with checks of its own (no code shared with servod's
 //! safety stage, so a bug there is not repeated here): a command is obeyed only when its
-//! numbers are finite, its seq is newer than the last obeyed one, its stamp is not in the
-//! future, `valid_until` is ahead but by no more than `--max-validity-ms`, and its frame is
-//! the camera's; the screw is then scaled into the arm's own limits.
+//! numbers are finite, its seq is newer than the last obeyed one of the same publisher, its
+//! stamp is not in the future, `valid_until` is ahead but by no more than
+//! `--max-validity-ms`, and its frame is the camera's; the screw is then scaled into the
+//! arm's own limits, and followed no faster than the arm's own acceleration limits.
+//!
+//! Publishers are told apart by iceoryx2's publisher id: a restarted servod is a new
+//! publisher and counts from 1 again, so it is judged without the old seq, and the
+//! publisher before it is retired (never obeyed again).
 
 use std::io::Write;
 use std::path::PathBuf;
@@ -59,6 +64,12 @@ struct Args {
     /// Refuse a command whose valid_until lies further ahead than this, ms.
     #[arg(long, default_value_t = 200.0)]
     max_validity_ms: f64,
+    /// The arm's acceleration limit while following commands, m/s² per axis.
+    #[arg(long, default_value_t = 4.0)]
+    max_accel_linear: f64,
+    /// The same for the rotation, rad/s² per axis.
+    #[arg(long, default_value_t = 12.0)]
+    max_accel_angular: f64,
     /// Write the camera trajectory (t, position, quaternion, twist) to this CSV.
     #[arg(long)]
     log: Option<PathBuf>,
@@ -94,7 +105,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut log = match &args.log {
         Some(p) => {
             let mut f = std::io::BufWriter::new(std::fs::File::create(p)?);
-            writeln!(f, "t_s,x,y,z,qx,qy,qz,qw,vx,vy,vz,wx,wy,wz,commanded")?;
+            writeln!(
+                f,
+                "t_s,x,y,z,qx,qy,qz,qw,vx,vy,vz,wx,wy,wz,commanded,seq,effector_vx,effector_vy,effector_vz,effector_wx,effector_wy,effector_wz"
+            )?;
             Some(f)
         }
         None => None,
@@ -110,6 +124,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         ("--stop-decel-angular", args.stop_decel_angular),
         ("--max-command-age-ms", args.max_command_age_ms),
         ("--max-validity-ms", args.max_validity_ms),
+        ("--max-accel-linear", args.max_accel_linear),
+        ("--max-accel-angular", args.max_accel_angular),
     ] {
         anyhow::ensure!(v.is_finite() && v > 0.0 && v <= 1e4, "{name} must be in (0, 10000]");
     }
@@ -118,7 +134,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         max_angular: args.max_angular,
         decel_linear: args.stop_decel_linear,
         decel_angular: args.stop_decel_angular,
+        accel_linear: args.max_accel_linear,
+        accel_angular: args.max_accel_angular,
     };
+    if let Some(d) = args.duration_s {
+        anyhow::ensure!(d.is_finite() && d > 0.0, "--duration-s must be positive and finite");
+    }
     let period = (1e9 / args.rate) as u64;
     let dt = period as f64 * 1e-9;
     let gate = Gate {
@@ -127,9 +148,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         future_tolerance_ns: 1_000_000,
     };
     let mut refused = [0u64; Refusal::COUNT];
-    let mut last_obeyed_seq = 0u64;
+    let mut owner = Owner::default();
     let start = now_ns();
-    let end = args.duration_s.map(|d| start + (d * 1e9) as u64);
+    // `as` saturates; the sum must not wrap either.
+    let end = args.duration_s.map(|d| start.saturating_add((d * 1e9) as u64));
     let mut next = start + period;
     let mut newest: Option<VelocityCommand> = None;
     let mut twist = Vector6::zeros(); // effector twist being executed
@@ -142,10 +164,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         let now = now_ns();
         while let Ok(Some(s)) = commands.receive() {
             let c = *s;
+            let publisher = s.header().publisher_id().value();
             // A new sample is judged once; a refused one leaves no command in force.
-            match gate.admit(&c, now, last_obeyed_seq) {
+            match gate.admit(&c, now, &owner, publisher) {
                 Ok(()) => {
-                    last_obeyed_seq = c.seq;
+                    owner.obeyed(publisher, c.seq);
                     newest = Some(c);
                 }
                 Err(r) => {
@@ -164,9 +187,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             self_stops += 1;
         }
         guarded_before = valid.is_some();
-        // Commands are followed at once; stopping on its own is bounded by the deceleration.
+        // Commands are followed within the arm's acceleration limits; stopping on its own
+        // is bounded by its (gentler) stop deceleration.
         twist = if valid.is_some() {
-            target
+            limits.approach(&twist, &target, dt)
         } else {
             limits.decelerate(&twist, dt)
         };
@@ -197,7 +221,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             let p = camera.translation.vector;
             writeln!(
                 f,
-                "{t},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+                "{t},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 p.x,
                 p.y,
                 p.z,
@@ -211,7 +235,14 @@ fn run(args: Args) -> anyhow::Result<()> {
                 camera_twist[3],
                 camera_twist[4],
                 camera_twist[5],
-                valid.is_some() as u8
+                valid.is_some() as u8,
+                valid.map_or(0, |c| c.seq),
+                twist[0],
+                twist[1],
+                twist[2],
+                twist[3],
+                twist[4],
+                twist[5]
             )?;
         }
     }
@@ -240,10 +271,11 @@ enum Refusal {
     TooFarAhead,
     TooOld,
     WrongFrame,
+    RetiredPublisher,
 }
 
 impl Refusal {
-    const COUNT: usize = 7;
+    const COUNT: usize = 8;
     const ALL: [Refusal; Self::COUNT] = [
         Refusal::NonFinite,
         Refusal::SeqNotIncreasing,
@@ -252,6 +284,7 @@ impl Refusal {
         Refusal::TooFarAhead,
         Refusal::TooOld,
         Refusal::WrongFrame,
+        Refusal::RetiredPublisher,
     ];
     fn name(self) -> &'static str {
         match self {
@@ -262,6 +295,7 @@ impl Refusal {
             Refusal::TooFarAhead => "valid_until_too_far_ahead",
             Refusal::TooOld => "too_old",
             Refusal::WrongFrame => "wrong_screw_frame",
+            Refusal::RetiredPublisher => "retired_publisher",
         }
     }
 }
@@ -273,15 +307,52 @@ struct Gate {
     future_tolerance_ns: u64,
 }
 
+/// Who sends the commands being obeyed, by iceoryx2's publisher id.
+#[derive(Default)]
+struct Owner {
+    current: Option<u128>,
+    last_seq: u64,
+    /// Publishers replaced by a newer one, the most recent `RETIRED` of them.
+    retired: [Option<u128>; Owner::RETIRED],
+    next: usize,
+}
+
+impl Owner {
+    const RETIRED: usize = 16;
+
+    fn is_retired(&self, publisher: u128) -> bool {
+        self.retired.contains(&Some(publisher))
+    }
+
+    /// The last seq obeyed from `publisher`, if it is the one being obeyed.
+    fn last_seq_of(&self, publisher: u128) -> Option<u64> {
+        (self.current == Some(publisher)).then_some(self.last_seq)
+    }
+
+    fn obeyed(&mut self, publisher: u128, seq: u64) {
+        if self.current != Some(publisher) {
+            if let Some(old) = self.current {
+                self.retired[self.next] = Some(old);
+                self.next = (self.next + 1) % Self::RETIRED;
+            }
+            self.current = Some(publisher);
+        }
+        self.last_seq = seq;
+    }
+}
+
 impl Gate {
-    fn admit(&self, c: &VelocityCommand, now: u64, last_seq: u64) -> Result<(), Refusal> {
+    fn admit(&self, c: &VelocityCommand, now: u64, owner: &Owner, publisher: u128) -> Result<(), Refusal> {
         if !c.screw.iter().all(|v| v.is_finite()) {
             return Err(Refusal::NonFinite);
         }
         if c.screw_frame != ipc_types::screw_frame::CAMERA {
             return Err(Refusal::WrongFrame);
         }
-        if c.seq <= last_seq {
+        if owner.is_retired(publisher) {
+            return Err(Refusal::RetiredPublisher);
+        }
+        if owner.last_seq_of(publisher).is_some_and(|last| c.seq <= last) {
             return Err(Refusal::SeqNotIncreasing);
         }
         if c.stamp_ns > now.saturating_add(self.future_tolerance_ns) {
@@ -310,6 +381,8 @@ struct ArmLimits {
     max_angular: f64,
     decel_linear: f64,
     decel_angular: f64,
+    accel_linear: f64,
+    accel_angular: f64,
 }
 
 impl ArmLimits {
@@ -319,6 +392,14 @@ impl ArmLimits {
             .map(|i| v[i].abs() / if i < 3 { self.max_linear } else { self.max_angular })
             .fold(1.0_f64, f64::max);
         v / over
+    }
+
+    /// One step towards `target`: each axis changes by at most its acceleration · dt.
+    fn approach(&self, v: &Vector6<f64>, target: &Vector6<f64>, dt: f64) -> Vector6<f64> {
+        Vector6::from_fn(|i, _| {
+            let step = dt * if i < 3 { self.accel_linear } else { self.accel_angular };
+            v[i] + (target[i] - v[i]).clamp(-step, step)
+        })
     }
 
     /// One step of a stop: each axis moves towards zero by at most its deceleration · dt.
