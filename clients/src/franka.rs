@@ -188,8 +188,14 @@ pub struct BridgeSummary {
     pub refused: std::collections::BTreeMap<String, u64>,
     /// Errors the robot reported (reflexes, communication), per name.
     pub franka_errors: std::collections::BTreeMap<String, u64>,
-    /// Automatic error recoveries.
+    /// Error recoveries run.
     pub recoveries: u64,
+    /// Errors the operator acknowledged (SIGUSR1) before a recovery.
+    #[serde(default)]
+    pub acknowledged: u64,
+    /// Faults of the bridge's own (a dead relay, a non-finite pose), per kind.
+    #[serde(default)]
+    pub faults: std::collections::BTreeMap<String, u64>,
     /// Control cycles run.
     pub cycles: u64,
     /// Cycles after which the robot's clock had moved on by more than one period.

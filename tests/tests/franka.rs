@@ -10,7 +10,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use ipc_types::{screw_frame, VelocityCommand};
-use nalgebra::Vector3;
+use nalgebra::{UnitQuaternion, Vector3};
 use servod_clients::cell::{Cell, Monitor, Role};
 use servod_clients::franka::{BridgeSummary, FrankaSetup, FrankaSim};
 use servod_clients::vision;
@@ -32,12 +32,19 @@ struct Run {
 /// The demo's cell (the demo's displacement, coarse calibration) with the bridge at its start
 /// pose; servod and the tracker are started by the caller when `servo` is false.
 fn franka_cell(dir: &std::path::Path, name: &str, servo: bool) -> Run {
+    bridge_cell(dir, name, servo, &[])
+}
+
+/// The same, with `bridge_extra` appended to the bridge's arguments (a repeated option
+/// overrides the setup's).
+fn bridge_cell(dir: &std::path::Path, name: &str, servo: bool, bridge_extra: &[String]) -> Run {
     let board = vision::Board::load(&vision::shipped_board_file()).unwrap();
     let scenario = vision::scenario(&board);
     let prefix = format!("franka-test/{}/{name}", std::process::id());
     let mut cell = Cell::new(&scenario, dir, &prefix).unwrap();
     cell.use_vision(&vision::shipped_board_file(), 0.5, 1.0).unwrap();
     cell.use_franka(&FrankaSetup::for_scenario(&scenario)).unwrap();
+    cell.extra[Role::Robot as usize] = bridge_extra.to_vec();
     let mut monitor = Monitor::new(&cell.services, scenario.target.len()).unwrap();
     let sim = FrankaSim::start(dir, Duration::from_secs(60)).unwrap();
     cell.start(Role::Robot).unwrap();
@@ -291,4 +298,377 @@ fn the_bridge_obeys_no_bad_command_and_follows_a_step_within_frankas_limits() {
     // The follower's discrete steps overshoot a step's target by 0.13 % (measured).
     assert!(summary.max_linear_sent <= 0.2 * 1.005, "{summary:?}");
     assert!(summary.accepted > 300, "{summary:?}");
+}
+
+/// The bridge's per-cycle log (`--log`): one row a control cycle.
+struct CycleLog {
+    rows: Vec<Vec<f64>>,
+}
+
+impl CycleLog {
+    const T: usize = 0;
+    const REFUSED: usize = 2;
+    const TARGET: usize = 3;
+    const SENT: usize = 9;
+    const EE_POSITION: usize = 15;
+    const EE_QUATERNION: usize = 18;
+    const WALL: usize = 22;
+
+    fn load(path: &std::path::Path) -> Self {
+        let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let mut lines = text.lines();
+        assert!(lines.next().unwrap().starts_with("t_s,seq,refused,target_vx"));
+        let rows = lines
+            .map(|l| l.split(',').map(|x| x.parse::<f64>().unwrap()).collect::<Vec<_>>())
+            .collect::<Vec<_>>();
+        assert!(rows.iter().all(|r| r.len() == 23));
+        Self { rows }
+    }
+
+    fn norm(r: &[f64], at: usize) -> f64 {
+        (r[at] * r[at] + r[at + 1] * r[at + 1] + r[at + 2] * r[at + 2]).sqrt()
+    }
+
+    fn quaternion(r: &[f64]) -> UnitQuaternion<f64> {
+        let q = &r[Self::EE_QUATERNION..Self::EE_QUATERNION + 4];
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[3], q[0], q[1], q[2]))
+    }
+
+    /// The largest (speed, angular speed) of the measured end effector by finite differences
+    /// of its poses over windows of at least `window_s` of the bridge's clock (the
+    /// simulator's physics paces itself to that clock, not to the periods it reports).
+    fn measured_speeds(&self, window_s: f64) -> (f64, f64) {
+        let (mut v, mut w) = (0.0f64, 0.0f64);
+        let mut j = 0;
+        for (i, a) in self.rows.iter().enumerate() {
+            j = j.max(i);
+            while j < self.rows.len() && self.rows[j][Self::WALL] - a[Self::WALL] < window_s {
+                j += 1;
+            }
+            let Some(b) = self.rows.get(j) else { break };
+            let dt = b[Self::WALL] - a[Self::WALL];
+            if dt > 2.0 * window_s {
+                continue; // between two motions
+            }
+            let d = Vector3::new(
+                b[Self::EE_POSITION] - a[Self::EE_POSITION],
+                b[Self::EE_POSITION + 1] - a[Self::EE_POSITION + 1],
+                b[Self::EE_POSITION + 2] - a[Self::EE_POSITION + 2],
+            );
+            v = v.max(d.norm() / dt);
+            w = w.max(Self::quaternion(a).angle_to(&Self::quaternion(b)) / dt);
+        }
+        (v, w)
+    }
+
+    /// The largest |v|, |ω| sent, and the largest change of each per cycle (acceleration × 1 ms).
+    fn sent_extremes(&self) -> [f64; 4] {
+        let mut out = [0.0f64; 4];
+        let zero = vec![0.0; 23];
+        let mut previous = &zero;
+        for r in &self.rows {
+            out[0] = out[0].max(Self::norm(r, Self::SENT));
+            out[1] = out[1].max(Self::norm(r, Self::SENT + 3));
+            let dv: Vec<f64> = (0..6).map(|i| r[Self::SENT + i] - previous[Self::SENT + i]).collect();
+            out[2] = out[2].max(Self::norm(&dv, 0) / 1e-3);
+            out[3] = out[3].max(Self::norm(&dv, 3) / 1e-3);
+            previous = r;
+        }
+        out
+    }
+}
+
+/// The bridge's stop bound from speed v (its follower: acceleration a, jerk j), s: unwind the
+/// acceleration (a/j, gaining at most a²/2j), reach −a (a/j), brake, unwind (a/j).
+fn follower_stop_bound(v: f64, a: f64, j: f64) -> f64 {
+    3.0 * a / j + (v + a * a / (2.0 * j)) / a
+}
+
+fn camera_command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> VelocityCommand {
+    servod_tests::forged_command(seq, stamp_ns, valid_until_ns, screw, screw_frame::CAMERA)
+}
+
+#[test]
+fn what_the_bridge_sends_never_exceeds_its_limits_with_a_20_cm_hand_eye_and_a_10_cm_end_effector() {
+    use rand::{Rng, SeedableRng};
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("bridge-cycles.csv");
+    let (max_v, max_w) = (0.15, 0.4);
+    let extra: Vec<String> = [
+        "--camera-in-flange",
+        "0.3 -0.2 0.4 0.2 0.0 0.0", // 0.2 m and 31° from the flange: commands convert with it
+        "--end-effector",
+        "0.0 0.0 0.6 0.0 0.0 0.1", // the end effector 0.1 m beyond the flange, turned 34°
+        "--max-linear",
+        "0.15",
+        "--max-angular",
+        "0.4",
+        "--log",
+        log.to_str().unwrap(),
+    ]
+    .map(String::from)
+    .to_vec();
+    let mut run = bridge_cell(dir.path(), "limits", false, &extra);
+    assert!(run
+        .cell
+        .log(Role::Robot, 1)
+        .contains("end effector [0.0, 0.0, 0.1] m from the flange"));
+    let node = ports::node("franka-test-sender").unwrap();
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
+            .unwrap();
+    let ms = 1_000_000;
+    {
+        // A stranger takes the publisher place first and sends seq = u64::MAX.
+        let stranger = ports::publisher(&svc).unwrap();
+        let now = servod_ipc::clock::now_ns();
+        stranger
+            .send_copy(camera_command(u64::MAX, now, now + 50 * ms, [0.0; 6]))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // Then a (restarted) servod, from seq 1: random camera screws, some of which the lever
+    // arms take beyond the limits; alternating signs keep the arm near its start.
+    let tx = ports::publisher(&svc).unwrap();
+    let mut sender = servod_tests::Sender::new(&tx);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(28);
+    for k in 0..16 {
+        let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+        let mut screw = [0.0; 6];
+        for (i, x) in screw.iter_mut().enumerate() {
+            *x = sign * rng.random_range(-1.0..1.0) * if i < 3 { 0.1 } else { 0.3 };
+        }
+        if k == 0 {
+            screw = [0.02, 0.0, 0.0, 0.0, 0.0, 0.05]; // honest, to see who is obeyed
+        }
+        sender.send_for(300, &|s, now| camera_command(s, now, now + 50 * ms, screw));
+        if k == 0 {
+            run.monitor.poll();
+            let obeyed = run.monitor.last_state.unwrap().last_command_seq;
+            assert!(
+                obeyed > 0 && obeyed < 1000,
+                "the restarted sender is locked out: obeyed seq {obeyed}"
+            );
+        }
+    }
+    // A moving command, then NaN: the target must be zero from that cycle on.
+    sender.send_for(600, &|s, now| {
+        camera_command(s, now, now + 50 * ms, [0.0, 0.05, 0.0, 0.0, 0.0, 0.25])
+    });
+    sender.send_for(300, &|s, now| {
+        camera_command(s, now, now + 50 * ms, [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0])
+    });
+    std::thread::sleep(Duration::from_millis(1500));
+    let summary = bridge_summary(&mut run);
+    let cycles = CycleLog::load(&log);
+    let robot_log = run.cell.log(Role::Robot, 1);
+    assert_eq!(
+        summary.error_count(),
+        0,
+        "Franka errors {:?}\n{robot_log}",
+        summary.franka_errors
+    );
+    let over = summary.refused.get("over_limit").copied().unwrap_or(0);
+    assert!(summary.accepted > 1000 && over > 100, "{summary:?}");
+    // What was sent, at 1 kHz, by the bridge's own log.
+    let [v, w, a, alpha] = cycles.sent_extremes();
+    eprintln!("sent: |v| ≤ {v:.4} m/s, |ω| ≤ {w:.4} rad/s, |a| ≤ {a:.3} m/s², |α| ≤ {alpha:.3} rad/s²");
+    assert!(v <= max_v * 1.001 && w <= max_w * 1.001, "{v} m/s, {w} rad/s");
+    assert!(v > 0.6 * max_v, "the screws never came near the limit: {v}");
+    assert!(a <= 0.5 * 1.001 && alpha <= 1.0 * 1.001, "{a} m/s², {alpha} rad/s²");
+    // Independently: the end effector's measured poses, differenced over 50 ms of the
+    // bridge's clock. franka-sim's joint servo follows with a small lag and overshoot of
+    // its own, and its physics runs apart from the cycle it reports, hence the 5 %.
+    let (mv, mw) = cycles.measured_speeds(0.05);
+    eprintln!("measured end effector: |v| ≤ {mv:.4} m/s, |ω| ≤ {mw:.4} rad/s");
+    assert!(
+        mv <= max_v * 1.05 && mw <= max_w * 1.05,
+        "measured {mv} m/s, {mw} rad/s"
+    );
+    assert!(mv > 0.5 * max_v, "the measured path barely moved: {mv}");
+    // The NaN: the last cycle with a target is followed by the refusal's cycle, target zero.
+    let rows = &cycles.rows;
+    let last_moving = rows
+        .iter()
+        .rposition(|r| (0..6).any(|i| r[CycleLog::TARGET + i] != 0.0))
+        .unwrap();
+    let nan_row = &rows[last_moving + 1];
+    assert!(
+        nan_row[CycleLog::REFUSED] > rows[last_moving][CycleLog::REFUSED],
+        "the target fell to zero without a refusal (by expiry?)"
+    );
+    let v0 = CycleLog::norm(&rows[last_moving], CycleLog::SENT);
+    let w0 = CycleLog::norm(&rows[last_moving], CycleLog::SENT + 3);
+    let bound = follower_stop_bound(v0, 0.5, 5.0).max(follower_stop_bound(w0, 1.0, 10.0));
+    let at_rest = rows[last_moving..]
+        .iter()
+        .position(|r| CycleLog::norm(r, CycleLog::SENT) < 1e-9 && CycleLog::norm(r, CycleLog::SENT + 3) < 1e-9)
+        .expect("never at rest after the NaN");
+    eprintln!(
+        "NaN at {v0:.3} m/s, {w0:.3} rad/s: sent zero after {} ms (bound {:.0} ms)",
+        at_rest,
+        bound * 1e3
+    );
+    assert!(at_rest as f64 * 1e-3 <= bound, "{at_rest} ms, bound {bound} s");
+}
+
+/// The relay process (the bridge's iceoryx2 side) of the bridge with process id `bridge`.
+fn relay_of(bridge: u32) -> Option<i32> {
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<i32>() else {
+            continue;
+        };
+        let stat = std::fs::read_to_string(e.path().join("stat")).unwrap_or_default();
+        let ppid = stat
+            .rsplit(')')
+            .next()
+            .and_then(|r| r.split_whitespace().nth(1))
+            .and_then(|p| p.parse::<u32>().ok());
+        let cmdline = std::fs::read_to_string(e.path().join("cmdline")).unwrap_or_default();
+        if ppid == Some(bridge) && cmdline.contains("relay") {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[test]
+fn killing_the_bridges_relay_mid_motion_rests_the_arm_and_the_bridge_exits_non_zero_saying_so() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("bridge-cycles.csv");
+    let extra = vec!["--log".to_string(), log.display().to_string()];
+    let mut run = bridge_cell(dir.path(), "relay", false, &extra);
+    let relay = relay_of(run.cell.pid(Role::Robot).unwrap()).expect("the bridge's relay process");
+    let node = ports::node("franka-test-sender").unwrap();
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
+            .unwrap();
+    let tx = ports::publisher(&svc).unwrap();
+    let t0 = Instant::now();
+    let mut seq = 0;
+    let mut killed = false;
+    // servod keeps sending throughout: only the relay's death can stop the arm.
+    while t0.elapsed() < Duration::from_secs(3) {
+        seq += 1;
+        let now = servod_ipc::clock::now_ns();
+        tx.send_copy(command(seq, now, now + 50_000_000, [0.0, 0.15, 0.0, 0.0, 0.0, 0.0]))
+            .unwrap();
+        if !killed && t0.elapsed() > Duration::from_millis(1200) {
+            // SAFETY: kill(2) on the relay's pid.
+            unsafe { libc::kill(relay, libc::SIGKILL) };
+            killed = true;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while run.cell.is_running(Role::Robot) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = run.cell.signal(Role::Robot, libc::SIGTERM).expect("an exit status");
+    let robot_log = run.cell.log(Role::Robot, 1);
+    assert_eq!(status.code(), Some(4), "{status:?}\n{robot_log}");
+    assert!(robot_log.contains("fault: relay_gone; stopping the arm"), "{robot_log}");
+    let cycles = CycleLog::load(&log);
+    let rows = &cycles.rows;
+    let fastest = rows
+        .iter()
+        .map(|r| CycleLog::norm(r, CycleLog::SENT))
+        .fold(0.0, f64::max);
+    assert!(fastest > 0.14, "the arm was not moving when the relay died: {fastest}");
+    // From the last cycle with a target: zero sent within the follower's stop bound, and the
+    // measured end effector still after it.
+    let last_moving = rows
+        .iter()
+        .rposition(|r| (0..6).any(|i| r[CycleLog::TARGET + i] != 0.0))
+        .unwrap();
+    let v0 = CycleLog::norm(&rows[last_moving], CycleLog::SENT);
+    let rest = rows[last_moving..]
+        .iter()
+        .position(|r| CycleLog::norm(r, CycleLog::SENT) < 1e-9)
+        .expect("never at rest");
+    let bound = follower_stop_bound(v0, 0.5, 5.0);
+    assert!(rest as f64 * 1e-3 <= bound, "{rest} ms, bound {bound} s");
+    let last = rows.last().unwrap();
+    let settled = &rows[(last_moving + rest).min(rows.len() - 1)];
+    let drift = (0..3)
+        .map(|i| (last[CycleLog::EE_POSITION + i] - settled[CycleLog::EE_POSITION + i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(
+        drift < 2e-3,
+        "the end effector moved {drift} m after the bridge sent zero"
+    );
+    eprintln!(
+        "relay killed at {v0:.3} m/s: zero sent after {rest} ms (bound {:.0} ms)",
+        bound * 1e3
+    );
+}
+
+#[test]
+fn after_a_reflex_the_bridge_obeys_nothing_until_the_operator_acknowledges() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    // The cell runs the bridge with --recover.
+    let mut run = bridge_cell(dir.path(), "reflex", false, &[]);
+    let node = ports::node("franka-test-sender").unwrap();
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
+            .unwrap();
+    let tx = ports::publisher(&svc).unwrap();
+    let mut sender = servod_tests::Sender::new(&tx);
+    let ms = 1_000_000;
+    // Turning the flange about its own axis at 1 rad/s drives joint 7 into its limit: the
+    // robot's safety controller aborts the motion (a reflex; franka-sim's contacts are off,
+    // so this is the reflex it can give).
+    let waiting = "waiting for the operator's acknowledgement";
+    let t0 = Instant::now();
+    while !run.cell.log(Role::Robot, 1).contains(waiting) && t0.elapsed() < Duration::from_secs(15) {
+        sender.send_for(100, &|s, now| {
+            command(s, now, now + 50 * ms, [0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
+        });
+    }
+    assert!(
+        run.cell.log(Role::Robot, 1).contains(waiting),
+        "{}",
+        run.cell.log(Role::Robot, 1)
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let rotation = |m: &mut Monitor| {
+        m.poll();
+        m.camera_pose().expect("robot state").rotation
+    };
+    let before = rotation(&mut run.monitor);
+    // Honest commands away from the limit: nothing moves before the acknowledgement.
+    sender.send_for(2000, &|s, now| {
+        command(s, now, now + 50 * ms, [0.0, 0.0, 0.0, 0.0, 0.0, -0.5])
+    });
+    let unacknowledged = before.angle_to(&rotation(&mut run.monitor));
+    assert!(
+        unacknowledged < 1e-3,
+        "the arm turned {unacknowledged} rad before the acknowledgement"
+    );
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(run.cell.pid(Role::Robot).unwrap() as i32, libc::SIGUSR1) };
+    let t1 = Instant::now();
+    while !run.cell.log(Role::Robot, 1).contains("error recovery done") && t1.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    sender.send_for(1500, &|s, now| {
+        command(s, now, now + 50 * ms, [0.0, 0.0, 0.0, 0.0, 0.0, -0.5])
+    });
+    let acknowledged = before.angle_to(&rotation(&mut run.monitor));
+    let summary = bridge_summary(&mut run);
+    let log = run.cell.log(Role::Robot, 1);
+    assert!(
+        acknowledged > 0.2,
+        "the arm turned only {acknowledged} rad after the acknowledgement\n{log}"
+    );
+    assert_eq!(summary.error_count(), 1, "{summary:?}");
+    assert_eq!((summary.recoveries, summary.acknowledged), (1, 1), "{summary:?}");
+    eprintln!(
+        "reflex {:?}: {unacknowledged:.5} rad before the acknowledgement, {acknowledged:.3} rad after",
+        summary.franka_errors
+    );
 }

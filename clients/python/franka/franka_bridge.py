@@ -132,18 +132,23 @@ class Timing:
 
 class CycleLog:
     """What the bridge did in each control cycle, in a buffer allocated at start (nothing
-    grows in the loop); written as CSV at exit. Full after `capacity` cycles."""
+    grows in the loop); written as CSV at exit. Full after `capacity` cycles.
+
+    t_s is the robot's time (its periods, 1 ms each); wall_s the bridge's clock when the
+    state arrived (CLOCK_MONOTONIC). On a real robot the two advance together; a simulator
+    whose physics runs apart from its protocol's cycle (franka-sim) can move the arm for
+    longer than the periods it reports, which only wall_s shows."""
 
     COLUMNS = (
         "t_s,seq,refused,target_vx,target_vy,target_vz,target_wx,target_wy,target_wz,"
-        "sent_vx,sent_vy,sent_vz,sent_wx,sent_wy,sent_wz,ee_x,ee_y,ee_z,ee_qx,ee_qy,ee_qz,ee_qw"
+        "sent_vx,sent_vy,sent_vz,sent_wx,sent_wy,sent_wz,ee_x,ee_y,ee_z,ee_qx,ee_qy,ee_qz,ee_qw,wall_s"
     )
 
     def __init__(self, capacity: int):
         self.rows = np.zeros((capacity, len(self.COLUMNS.split(","))))
         self.n = 0
 
-    def add(self, t_s, seq, refused, target, sent, o_t_ee) -> None:
+    def add(self, t_s, seq, refused, target, sent, o_t_ee, wall_ns) -> None:
         if self.n == len(self.rows):
             return
         row = self.rows[self.n]
@@ -152,6 +157,7 @@ class CycleLog:
         row[9:15] = sent
         row[15:18] = o_t_ee[:3, 3]
         row[18:22] = quaternion_xyzw(o_t_ee[:3, :3]) if np.all(np.isfinite(o_t_ee)) else np.nan
+        row[22] = wall_ns * 1e-9
         self.n += 1
 
     def write(self, path) -> None:
@@ -334,7 +340,7 @@ class Bridge:
             if self.log is not None:
                 target = [*target_v, *target_w]
                 self.log.add(self.t_robot, self.held.seq if self.held else 0, sum(self.gate.refused.values()),
-                             target, out, o_t_ee)
+                             target, out, o_t_ee, now)
             if cycle % publish_every == 0 and pose is not None:
                 self.publish_state(state, o_t_ee, out)
             self.timing.record((time.perf_counter() - t0) * 1e6)
