@@ -306,7 +306,6 @@ struct CycleLog {
 }
 
 impl CycleLog {
-    const T: usize = 0;
     const REFUSED: usize = 2;
     const TARGET: usize = 3;
     const SENT: usize = 9;
