@@ -193,13 +193,17 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         if t0.elapsed().as_secs_f64() > args.timeout_s {
             break "time limit";
         }
-        for role in [Role::Servod, Role::Robot, Role::Tracker] {
-            if !cell.is_running(role) {
-                break;
-            }
-        }
-        if !cell.is_running(Role::Servod) {
-            break "servod exited";
+        // A process that died ends the demo, and says which (its log says why).
+        if let Some(role) = [Role::Servod, Role::Robot, Role::Tracker]
+            .into_iter()
+            .find(|r| !cell.is_running(*r))
+        {
+            break match role {
+                Role::Servod => "servod exited",
+                Role::Robot if franka => "the Franka bridge exited",
+                Role::Robot => "mock-robot exited",
+                Role::Tracker => "the tracker exited",
+            };
         }
     };
     monitor.poll();
@@ -257,6 +261,19 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let clean = exits.iter().all(|e| e.is_some_and(|s| s.success()));
     println!("  processes stopped cleanly: {}", if clean { "yes" } else { "no" });
+    for ((name, role), exit) in [("servod", Role::Servod), ("tracker", Role::Tracker), ("robot driver", Role::Robot)]
+        .iter()
+        .zip(&exits)
+    {
+        if let Some(e) = exit.filter(|e| !e.success()) {
+            let log = cell.log(*role, 1);
+            let tail: Vec<&str> = log.lines().rev().take(3).collect();
+            println!("    {name}: {e}; its last words:");
+            for line in tail.iter().rev() {
+                println!("      {line}");
+            }
+        }
+    }
     if franka && !path.is_empty() {
         let axis = |k: usize| -> Vec<(f64, f64)> { path.iter().map(|(t, p)| (*t, p[k] * 1000.0)).collect() };
         let svg = servod_sim::svg::time_series(
