@@ -261,9 +261,13 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     }
     let clean = exits.iter().all(|e| e.is_some_and(|s| s.success()));
     println!("  processes stopped cleanly: {}", if clean { "yes" } else { "no" });
-    for ((name, role), exit) in [("servod", Role::Servod), ("tracker", Role::Tracker), ("robot driver", Role::Robot)]
-        .iter()
-        .zip(&exits)
+    for ((name, role), exit) in [
+        ("servod", Role::Servod),
+        ("tracker", Role::Tracker),
+        ("robot driver", Role::Robot),
+    ]
+    .iter()
+    .zip(&exits)
     {
         if let Some(e) = exit.filter(|e| !e.success()) {
             let log = cell.log(*role, 1);

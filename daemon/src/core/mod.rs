@@ -6,6 +6,7 @@ pub mod camera;
 pub mod control_law;
 pub mod decomposition;
 pub mod eigen3;
+pub mod fixed_normal;
 pub mod gain;
 pub mod hand_eye;
 pub mod homography;

@@ -1,0 +1,267 @@
+//! The Euclidean homography with the plane's normal held fixed: H = R + t_{d*} n*ᵀ
+//! (paper eq. 6) with n* a constant of the run, fitted over R and t_{d*} only — six
+//! degrees of freedom instead of the projective homography's eight.
+//!
+//! Why: the target is static and the desired view fixed, so n* (π's normal in the desired
+//! frame) is the same on every frame of a run (DESIGN.md, "What a run knows"). Estimating
+//! it again from each frame spends two degrees of freedom on the noise of that frame.
+//!
+//! Method: Gauss–Newton on the transfer error in the current image, in pixels — the error
+//! homography.rs minimizes, now over the constrained model. With m*ᵢ the desired
+//! normalized points, x_i = R m*ᵢ + t_{d*} wᵢ (wᵢ = n*ᵀm*ᵢ, so that x_i ∝ H m*ᵢ) and
+//! p̂ᵢ = A π(x_i) (eqs. 3–4). R is updated on the left, R ← exp([δθ]×) R, so
+//! ∂x/∂δθ = −[R m*ᵢ]×, and ∂x/∂t_{d*} = wᵢ I. Seeded from a decomposition of the
+//! unconstrained estimate (decomposition.rs), a few steps converge.
+//!
+//! Everything is on fixed-size stack storage.
+
+use nalgebra::{Matrix2x3, Matrix3, Matrix6, Rotation3, Vector2, Vector3, Vector6};
+
+use super::camera::Intrinsics;
+use super::points::PointSet;
+
+/// (R, t_{d*}) of H = R + t_{d*} n*ᵀ for a fixed n*, and the fit's figures.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FixedNormalFit {
+    /// Rotation with x = R x* + t.
+    pub r: Matrix3<f64>,
+    /// t / d*, in the current frame.
+    pub t_over_d: Vector3<f64>,
+    /// The sum of squared transfer errors over the fitted points, px².
+    pub cost_px2: f64,
+    /// Gauss–Newton steps taken.
+    pub iterations: u32,
+}
+
+impl FixedNormalFit {
+    /// H = R + t_{d*} n*ᵀ.
+    pub fn h(&self, n_star: &Vector3<f64>) -> Matrix3<f64> {
+        self.r + self.t_over_d * n_star.transpose()
+    }
+}
+
+/// A step below this (in radians and units of t_{d*}) ends the iteration.
+const CONVERGED_STEP: f64 = 1e-12;
+
+/// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal
+/// equations (JᵀJ, Jᵀr) at (r, t); None if a point falls behind the camera.
+fn evaluate(
+    camera: &Intrinsics,
+    desired: &PointSet,
+    current_px: &PointSet,
+    mask: u64,
+    n_star: &Vector3<f64>,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    mut normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>,
+) -> Option<f64> {
+    // ∂p/∂(x/z, y/z): the 2×2 upper part of A.
+    let a2 = nalgebra::Matrix2::new(camera.fx, camera.skew, 0.0, camera.fy);
+    let mut cost = 0.0;
+    for i in 0..desired.len.min(current_px.len) {
+        if (mask >> i) & 1 == 0 {
+            continue;
+        }
+        let ms = desired.homogeneous(i);
+        let w = n_star.dot(&ms);
+        let rm = r * ms;
+        let x = rm + t * w;
+        if !(x.z > 0.0) {
+            return None;
+        }
+        let iz = 1.0 / x.z;
+        let (u, v) = (x.x * iz, x.y * iz);
+        let p = camera.project_normalized(Vector2::new(u, v));
+        let res = current_px.xy[i] - p;
+        cost += res.norm_squared();
+        if let Some((jtj, jtr)) = normal.as_mut() {
+            // ∂p/∂x = A₂ · [[1/z, 0, −u/z], [0, 1/z, −v/z]].
+            let dpdx = a2 * Matrix2x3::new(iz, 0.0, -u * iz, 0.0, iz, -v * iz);
+            // ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I.
+            let d_theta = -(dpdx * rm.cross_matrix());
+            let d_t = dpdx * w;
+            let mut j = nalgebra::Matrix2x6::zeros();
+            j.fixed_view_mut::<2, 3>(0, 0).copy_from(&d_theta);
+            j.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_t);
+            **jtj += j.transpose() * j;
+            **jtr += j.transpose() * res;
+        }
+    }
+    cost.is_finite().then_some(cost)
+}
+
+/// Fits (R, t_{d*}) with n* fixed over the points of `mask`, from the seed (r0, t0), in at
+/// most `iterations` Gauss–Newton steps; a step that does not lower the cost is not taken.
+/// `desired` holds the desired points in normalized coordinates, `current_px` the current
+/// ones in pixels. None when the seed puts a point behind the camera or the normal
+/// equations are singular (fewer than three points in general position).
+#[allow(clippy::too_many_arguments)] // the fit's inputs, each once
+pub fn fit_fixed_normal(
+    camera: &Intrinsics,
+    desired: &PointSet,
+    current_px: &PointSet,
+    mask: u64,
+    n_star: &Vector3<f64>,
+    r0: &Matrix3<f64>,
+    t0: &Vector3<f64>,
+    iterations: u32,
+) -> Option<FixedNormalFit> {
+    // Three points give six equations for the six unknowns.
+    if (mask & current_px.valid & desired.valid).count_ones() < 3 {
+        return None;
+    }
+    let (mut r, mut t) = (*r0, *t0);
+    let mut jtj = Matrix6::zeros();
+    let mut jtr = Vector6::zeros();
+    let mut cost = evaluate(
+        camera,
+        desired,
+        current_px,
+        mask,
+        n_star,
+        &r,
+        &t,
+        Some((&mut jtj, &mut jtr)),
+    )?;
+    let mut taken = 0;
+    for _ in 0..iterations {
+        let delta = jtj.cholesky()?.solve(&jtr);
+        if !delta.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let r_next = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])).into_inner() * r;
+        let t_next = t + Vector3::new(delta[3], delta[4], delta[5]);
+        let converged = delta.norm() < CONVERGED_STEP;
+        jtj.fill(0.0);
+        jtr.fill(0.0);
+        match evaluate(
+            camera,
+            desired,
+            current_px,
+            mask,
+            n_star,
+            &r_next,
+            &t_next,
+            Some((&mut jtj, &mut jtr)),
+        ) {
+            Some(c) if c <= cost => {
+                (r, t, cost) = (r_next, t_next, c);
+                taken += 1;
+            }
+            _ => break,
+        }
+        if converged {
+            break;
+        }
+    }
+    Some(FixedNormalFit {
+        r,
+        t_over_d: t,
+        cost_px2: cost,
+        iterations: taken,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const K: Intrinsics = Intrinsics {
+        fx: 800.0,
+        fy: 780.0,
+        skew: 1.5,
+        cx: 320.0,
+        cy: 240.0,
+    };
+
+    /// A tilted plane seen from a desired and a current pose, its points in both images.
+    fn scene(noise: f64) -> (PointSet, PointSet, Matrix3<f64>, Vector3<f64>, Vector3<f64>) {
+        let n_star = Vector3::new(0.2, -0.3, 1.0).normalize();
+        let d_star = 0.6;
+        // Points on n*ᵀx* = d*: pick (x, y) on a grid, solve for z.
+        let mut desired = PointSet::default();
+        let mut current = PointSet::default();
+        let r = Rotation3::from_scaled_axis(Vector3::new(0.1, -0.25, 0.3)).into_inner();
+        let t = Vector3::new(0.05, -0.08, 0.12);
+        let mut k = 0;
+        for (i, (x, y)) in [
+            (-0.1, -0.08),
+            (0.1, -0.07),
+            (0.09, 0.1),
+            (-0.11, 0.09),
+            (0.0, 0.02),
+            (0.04, -0.05),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let z = (d_star - n_star.x * x - n_star.y * y) / n_star.z;
+            let xs = Vector3::new(x, y, z);
+            let xc = r * xs + t;
+            let jitter = noise * (((i * 7 + 3) % 5) as f64 - 2.0) / 2.0;
+            desired.xy[k] = K.normalize(K.project(&xs));
+            current.xy[k] = K.project(&xc) + Vector2::new(jitter, -jitter);
+            k += 1;
+        }
+        desired.len = k;
+        current.len = k;
+        desired.valid = (1 << k) - 1;
+        current.valid = desired.valid;
+        (desired, current, r, t / d_star, n_star)
+    }
+
+    #[test]
+    fn exact_points_give_the_true_rotation_and_translation_from_a_rough_seed() {
+        let (des, cur, r, t, n) = scene(0.0);
+        let r0 = Rotation3::from_scaled_axis(Vector3::new(0.03, 0.02, -0.04)).into_inner() * r;
+        let t0 = t + Vector3::new(0.02, -0.01, 0.03);
+        let f = fit_fixed_normal(&K, &des, &cur, des.valid, &n, &r0, &t0, 10).unwrap();
+        assert!((f.r - r).norm() < 1e-10, "{}", (f.r - r).norm());
+        assert!((f.t_over_d - t).norm() < 1e-10);
+        assert!(f.cost_px2 < 1e-16);
+    }
+
+    #[test]
+    fn the_fitted_homography_is_euclidean_with_the_given_normal() {
+        let (des, cur, _, _, n) = scene(0.5);
+        let f = fit_fixed_normal(
+            &K,
+            &des,
+            &cur,
+            des.valid,
+            &n,
+            &Matrix3::identity(),
+            &Vector3::zeros(),
+            10,
+        )
+        .unwrap();
+        let h = f.h(&n);
+        // H − R = t n*ᵀ has rank one along n*: (H − R) v = 0 for v ⟂ n*.
+        let v = n.cross(&Vector3::x()).normalize();
+        assert!(((h - f.r) * v).norm() < 1e-12);
+        assert!((f.r.transpose() * f.r - Matrix3::identity()).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_wrong_normal_fits_worse_than_the_true_one() {
+        let (des, cur, r, t, n) = scene(0.0);
+        let tilted = Rotation3::from_scaled_axis(Vector3::new(0.17, 0.0, 0.0)) * n;
+        let good = fit_fixed_normal(&K, &des, &cur, des.valid, &n, &r, &t, 10).unwrap();
+        let bad = fit_fixed_normal(&K, &des, &cur, des.valid, &tilted, &r, &t, 10).unwrap();
+        // 10° on a target spanning ±0.1 m at 0.6 m costs a quarter of a pixel RMS.
+        assert!(
+            bad.cost_px2 > 0.1 && good.cost_px2 < 1e-16,
+            "{} {}",
+            bad.cost_px2,
+            good.cost_px2
+        );
+    }
+
+    #[test]
+    fn too_few_points_or_a_seed_behind_the_camera_give_none() {
+        let (des, cur, r, t, n) = scene(0.0);
+        assert!(fit_fixed_normal(&K, &des, &cur, 0b11, &n, &r, &t, 3).is_none());
+        let behind = t - Vector3::new(0.0, 0.0, 10.0);
+        assert!(fit_fixed_normal(&K, &des, &cur, des.valid, &n, &r, &behind, 3).is_none());
+    }
+}
