@@ -42,6 +42,22 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // The 8-point step with n* given (target.normal_star): the 8-dof fit, its decomposition,
+    // then the fit with n* fixed (core/fixed_normal.rs).
+    {
+        let s = random_scene(42, 8);
+        let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
+        file.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
+        let mut ctl = Controller::new(config(&file).controller);
+        let frames = noisy_frames(&s.current_px, 64, 8);
+        let mut k = 0;
+        g.bench_function("full_fixed_normal/8", |b| {
+            b.iter(|| {
+                k = (k + 1) & 63;
+                std::hint::black_box(&ctl.step(std::hint::black_box(&frames[k])));
+            })
+        });
+    }
     // The 8-point step with a single Gauss–Newton iteration (law.homography.refine_iterations: 1).
     {
         let s = random_scene(42, 8);

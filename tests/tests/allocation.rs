@@ -47,6 +47,8 @@ fn ten_thousand_cycles_allocate_nothing() {
     });
     (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
     (file.safety.max_linear_accel, file.safety.max_angular_accel) = (Some(2.0), Some(4.0));
+    // n* given: every frame also takes the fit with n* held fixed.
+    file.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
     let cfg = config(&file);
     let mut pipe = Pipeline::new(&cfg);
     let mut cam = Camera::new(

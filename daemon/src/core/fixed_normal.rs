@@ -43,123 +43,108 @@ impl FixedNormalFit {
 /// A step below this (in radians and units of t_{d*}) ends the iteration.
 const CONVERGED_STEP: f64 = 1e-12;
 
-/// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal
-/// equations (JᵀJ, Jᵀr) at (r, t); None if a point falls behind the camera.
-fn evaluate(
-    camera: &Intrinsics,
-    desired: &PointSet,
-    current_px: &PointSet,
-    mask: u64,
-    n_star: &Vector3<f64>,
-    r: &Matrix3<f64>,
-    t: &Vector3<f64>,
-    mut normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>,
-) -> Option<f64> {
-    // ∂p/∂(x/z, y/z): the 2×2 upper part of A.
-    let a2 = nalgebra::Matrix2::new(camera.fx, camera.skew, 0.0, camera.fy);
-    let mut cost = 0.0;
-    for i in 0..desired.len.min(current_px.len) {
-        if (mask >> i) & 1 == 0 {
-            continue;
-        }
-        let ms = desired.homogeneous(i);
-        let w = n_star.dot(&ms);
-        let rm = r * ms;
-        let x = rm + t * w;
-        if !(x.z > 0.0) {
-            return None;
-        }
-        let iz = 1.0 / x.z;
-        let (u, v) = (x.x * iz, x.y * iz);
-        let p = camera.project_normalized(Vector2::new(u, v));
-        let res = current_px.xy[i] - p;
-        cost += res.norm_squared();
-        if let Some((jtj, jtr)) = normal.as_mut() {
-            // ∂p/∂x = A₂ · [[1/z, 0, −u/z], [0, 1/z, −v/z]].
-            let dpdx = a2 * Matrix2x3::new(iz, 0.0, -u * iz, 0.0, iz, -v * iz);
-            // ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I.
-            let d_theta = -(dpdx * rm.cross_matrix());
-            let d_t = dpdx * w;
-            let mut j = nalgebra::Matrix2x6::zeros();
-            j.fixed_view_mut::<2, 3>(0, 0).copy_from(&d_theta);
-            j.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_t);
-            **jtj += j.transpose() * j;
-            **jtr += j.transpose() * res;
-        }
-    }
-    cost.is_finite().then_some(cost)
+/// The points and the fixed normal of one fit.
+#[derive(Debug, Clone, Copy)]
+pub struct FixedNormal<'a> {
+    /// Â.
+    pub camera: &'a Intrinsics,
+    /// The desired points, normalized coordinates (m*ᵢ).
+    pub desired: &'a PointSet,
+    /// The current points, pixels.
+    pub current_px: &'a PointSet,
+    /// The points to fit (bit i ⇔ point i).
+    pub mask: u64,
+    /// n*, unit, in the desired frame.
+    pub n_star: Vector3<f64>,
 }
 
-/// Fits (R, t_{d*}) with n* fixed over the points of `mask`, from the seed (r0, t0), in at
-/// most `iterations` Gauss–Newton steps; a step that does not lower the cost is not taken.
-/// `desired` holds the desired points in normalized coordinates, `current_px` the current
-/// ones in pixels. None when the seed puts a point behind the camera or the normal
-/// equations are singular (fewer than three points in general position).
-#[allow(clippy::too_many_arguments)] // the fit's inputs, each once
-pub fn fit_fixed_normal(
-    camera: &Intrinsics,
-    desired: &PointSet,
-    current_px: &PointSet,
-    mask: u64,
-    n_star: &Vector3<f64>,
-    r0: &Matrix3<f64>,
-    t0: &Vector3<f64>,
-    iterations: u32,
-) -> Option<FixedNormalFit> {
-    // Three points give six equations for the six unknowns.
-    if (mask & current_px.valid & desired.valid).count_ones() < 3 {
-        return None;
+impl FixedNormal<'_> {
+    /// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal
+    /// equations (JᵀJ, Jᵀr) at (r, t); None if a point falls behind the camera.
+    fn evaluate(
+        &self,
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+        mut normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>,
+    ) -> Option<f64> {
+        let (camera, desired, current_px) = (self.camera, self.desired, self.current_px);
+        // ∂p/∂(x/z, y/z): the 2×2 upper part of A.
+        let a2 = nalgebra::Matrix2::new(camera.fx, camera.skew, 0.0, camera.fy);
+        let mut cost = 0.0;
+        for i in 0..desired.len.min(current_px.len) {
+            if (self.mask >> i) & 1 == 0 {
+                continue;
+            }
+            let ms = desired.homogeneous(i);
+            let w = self.n_star.dot(&ms);
+            let rm = r * ms;
+            let x = rm + t * w;
+            if !(x.z > 0.0) {
+                return None;
+            }
+            let iz = 1.0 / x.z;
+            let (u, v) = (x.x * iz, x.y * iz);
+            let p = camera.project_normalized(Vector2::new(u, v));
+            let res = current_px.xy[i] - p;
+            cost += res.norm_squared();
+            if let Some((jtj, jtr)) = normal.as_mut() {
+                // ∂p/∂x = A₂ · [[1/z, 0, −u/z], [0, 1/z, −v/z]].
+                let dpdx = a2 * Matrix2x3::new(iz, 0.0, -u * iz, 0.0, iz, -v * iz);
+                // ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I.
+                let d_theta = -(dpdx * rm.cross_matrix());
+                let d_t = dpdx * w;
+                let mut j = nalgebra::Matrix2x6::zeros();
+                j.fixed_view_mut::<2, 3>(0, 0).copy_from(&d_theta);
+                j.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_t);
+                **jtj += j.transpose() * j;
+                **jtr += j.transpose() * res;
+            }
+        }
+        cost.is_finite().then_some(cost)
     }
-    let (mut r, mut t) = (*r0, *t0);
-    let mut jtj = Matrix6::zeros();
-    let mut jtr = Vector6::zeros();
-    let mut cost = evaluate(
-        camera,
-        desired,
-        current_px,
-        mask,
-        n_star,
-        &r,
-        &t,
-        Some((&mut jtj, &mut jtr)),
-    )?;
-    let mut taken = 0;
-    for _ in 0..iterations {
-        let delta = jtj.cholesky()?.solve(&jtr);
-        if !delta.iter().all(|v| v.is_finite()) {
+
+    /// Fits (R, t_{d*}) from the seed (r0, t0) in at most `iterations` Gauss–Newton steps;
+    /// a step that does not lower the cost is not taken. None when the seed puts a point
+    /// behind the camera or the normal equations are singular (fewer than three points in
+    /// general position).
+    pub fn fit(&self, r0: &Matrix3<f64>, t0: &Vector3<f64>, iterations: u32) -> Option<FixedNormalFit> {
+        // Three points give six equations for the six unknowns.
+        if (self.mask & self.current_px.valid & self.desired.valid).count_ones() < 3 {
             return None;
         }
-        let r_next = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])).into_inner() * r;
-        let t_next = t + Vector3::new(delta[3], delta[4], delta[5]);
-        let converged = delta.norm() < CONVERGED_STEP;
-        jtj.fill(0.0);
-        jtr.fill(0.0);
-        match evaluate(
-            camera,
-            desired,
-            current_px,
-            mask,
-            n_star,
-            &r_next,
-            &t_next,
-            Some((&mut jtj, &mut jtr)),
-        ) {
-            Some(c) if c <= cost => {
-                (r, t, cost) = (r_next, t_next, c);
-                taken += 1;
+        let (mut r, mut t) = (*r0, *t0);
+        let mut jtj = Matrix6::zeros();
+        let mut jtr = Vector6::zeros();
+        let mut cost = self.evaluate(&r, &t, Some((&mut jtj, &mut jtr)))?;
+        let mut taken = 0;
+        for _ in 0..iterations {
+            let delta = jtj.cholesky()?.solve(&jtr);
+            if !delta.iter().all(|v| v.is_finite()) {
+                return None;
             }
-            _ => break,
+            let r_next = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])).into_inner() * r;
+            let t_next = t + Vector3::new(delta[3], delta[4], delta[5]);
+            let converged = delta.norm() < CONVERGED_STEP;
+            jtj.fill(0.0);
+            jtr.fill(0.0);
+            match self.evaluate(&r_next, &t_next, Some((&mut jtj, &mut jtr))) {
+                Some(c) if c <= cost => {
+                    (r, t, cost) = (r_next, t_next, c);
+                    taken += 1;
+                }
+                _ => break,
+            }
+            if converged {
+                break;
+            }
         }
-        if converged {
-            break;
-        }
+        Some(FixedNormalFit {
+            r,
+            t_over_d: t,
+            cost_px2: cost,
+            iterations: taken,
+        })
     }
-    Some(FixedNormalFit {
-        r,
-        t_over_d: t,
-        cost_px2: cost,
-        iterations: taken,
-    })
 }
 
 #[cfg(test)]
@@ -173,6 +158,16 @@ mod tests {
         cx: 320.0,
         cy: 240.0,
     };
+
+    fn problem<'a>(des: &'a PointSet, cur: &'a PointSet, mask: u64, n_star: Vector3<f64>) -> FixedNormal<'a> {
+        FixedNormal {
+            camera: &K,
+            desired: des,
+            current_px: cur,
+            mask,
+            n_star,
+        }
+    }
 
     /// A tilted plane seen from a desired and a current pose, its points in both images.
     fn scene(noise: f64) -> (PointSet, PointSet, Matrix3<f64>, Vector3<f64>, Vector3<f64>) {
@@ -215,7 +210,7 @@ mod tests {
         let (des, cur, r, t, n) = scene(0.0);
         let r0 = Rotation3::from_scaled_axis(Vector3::new(0.03, 0.02, -0.04)).into_inner() * r;
         let t0 = t + Vector3::new(0.02, -0.01, 0.03);
-        let f = fit_fixed_normal(&K, &des, &cur, des.valid, &n, &r0, &t0, 10).unwrap();
+        let f = problem(&des, &cur, des.valid, n).fit(&r0, &t0, 10).unwrap();
         assert!((f.r - r).norm() < 1e-10, "{}", (f.r - r).norm());
         assert!((f.t_over_d - t).norm() < 1e-10);
         assert!(f.cost_px2 < 1e-16);
@@ -224,17 +219,9 @@ mod tests {
     #[test]
     fn the_fitted_homography_is_euclidean_with_the_given_normal() {
         let (des, cur, _, _, n) = scene(0.5);
-        let f = fit_fixed_normal(
-            &K,
-            &des,
-            &cur,
-            des.valid,
-            &n,
-            &Matrix3::identity(),
-            &Vector3::zeros(),
-            10,
-        )
-        .unwrap();
+        let f = problem(&des, &cur, des.valid, n)
+            .fit(&Matrix3::identity(), &Vector3::zeros(), 10)
+            .unwrap();
         let h = f.h(&n);
         // H − R = t n*ᵀ has rank one along n*: (H − R) v = 0 for v ⟂ n*.
         let v = n.cross(&Vector3::x()).normalize();
@@ -246,8 +233,8 @@ mod tests {
     fn a_wrong_normal_fits_worse_than_the_true_one() {
         let (des, cur, r, t, n) = scene(0.0);
         let tilted = Rotation3::from_scaled_axis(Vector3::new(0.17, 0.0, 0.0)) * n;
-        let good = fit_fixed_normal(&K, &des, &cur, des.valid, &n, &r, &t, 10).unwrap();
-        let bad = fit_fixed_normal(&K, &des, &cur, des.valid, &tilted, &r, &t, 10).unwrap();
+        let good = problem(&des, &cur, des.valid, n).fit(&r, &t, 10).unwrap();
+        let bad = problem(&des, &cur, des.valid, tilted).fit(&r, &t, 10).unwrap();
         // 10° on a target spanning ±0.1 m at 0.6 m costs a quarter of a pixel RMS.
         assert!(
             bad.cost_px2 > 0.1 && good.cost_px2 < 1e-16,
@@ -260,8 +247,8 @@ mod tests {
     #[test]
     fn too_few_points_or_a_seed_behind_the_camera_give_none() {
         let (des, cur, r, t, n) = scene(0.0);
-        assert!(fit_fixed_normal(&K, &des, &cur, 0b11, &n, &r, &t, 3).is_none());
+        assert!(problem(&des, &cur, 0b11, n).fit(&r, &t, 3).is_none());
         let behind = t - Vector3::new(0.0, 0.0, 10.0);
-        assert!(fit_fixed_normal(&K, &des, &cur, des.valid, &n, &r, &behind, 3).is_none());
+        assert!(problem(&des, &cur, des.valid, n).fit(&r, &behind, 3).is_none());
     }
 }

@@ -5,7 +5,8 @@ use nalgebra::Vector3;
 
 use super::camera::Intrinsics;
 use super::control_law::{image_based, position_based, two_and_a_half_d, Interaction};
-use super::decomposition::{candidates, select, DecompositionError, Selected};
+use super::decomposition::{candidates, select, DecompositionError, Selected, Solution};
+use super::fixed_normal::FixedNormal;
 use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
 use super::points::{PointSet, PointsError, MAX_POINTS};
@@ -114,8 +115,75 @@ pub struct Controller {
     structure: Structure,
     /// The reference point in use (the configured one unless D's switch moved it).
     reference: usize,
+    /// Evidence against the prior n* (a CUSUM of the fit's excess cost), see [`NormalPrior`].
+    prior: NormalPrior,
     /// Consecutive steps with D's f_u·f_v below [`SWITCH_BELOW`].
     damped_steps: u32,
+}
+
+/// Gauss–Newton steps of the fit with n* held fixed, from the decomposition's seed. Two
+/// give the estimation study's screw errors within 0.5 % of three's; one is not enough (the
+/// unconverged cost then counts as evidence against a true prior).
+pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
+
+/// The prior n*'s standing: whether it constrains the fit, and the evidence against it.
+///
+/// Each frame compares the fit with n* fixed (6 dof) against the unconstrained one (8): with
+/// the right n* their cost difference over the noise variance is χ²(2), of mean 2. The
+/// noise variance is the unconstrained fits' residual pooled over the run's frames (a
+/// tracker's noise is a property of the tracker; one frame's 2N − 8 degrees of freedom make
+/// too noisy an estimate), with a floor of [`NOISE_FLOOR_PX`] so that exact data cannot
+/// refute a prior by rounding, and evidence counts only once [`PRIOR_MIN_DOF`] are pooled.
+/// The evidence is a one-sided CUSUM of the statistic (capped at [`PRIOR_STATISTIC_CAP`])
+/// less [`PRIOR_DRIFT`]; past [`PRIOR_REFUTED_AT`] the prior is refuted for the rest of the run
+/// (until a reset) and the unconstrained fit is used.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct NormalPrior {
+    /// The last step used the fit with n* fixed.
+    pub in_use: bool,
+    /// The CUSUM of the evidence against the prior.
+    pub evidence: f64,
+    /// The prior stopped fitting: no longer used.
+    pub refuted: bool,
+    /// Σ of the unconstrained fits' costs (px²) and of their degrees of freedom.
+    pooled: (f64, f64),
+}
+
+/// Per-frame allowance of the CUSUM: above the χ²(2) mean of 2.
+pub const PRIOR_DRIFT: f64 = 3.0;
+/// The CUSUM level that refutes the prior.
+pub const PRIOR_REFUTED_AT: f64 = 20.0;
+/// Degrees of freedom of the pooled noise estimate before any evidence counts (four frames
+/// of eight points).
+pub const PRIOR_MIN_DOF: f64 = 32.0;
+/// The most one frame can add to the evidence: no single frame refutes a prior.
+pub const PRIOR_STATISTIC_CAP: f64 = 15.0;
+/// The least noise standard deviation assumed, px.
+pub const NOISE_FLOOR_PX: f64 = 0.05;
+
+impl NormalPrior {
+    /// Adds one frame's evidence: the constrained fit's cost (px²) against the
+    /// unconstrained fit's RMS (px) over `n` points.
+    fn judge(&mut self, constrained_cost_px2: f64, unconstrained_rms_px: f64, n: u32) {
+        let n = n as f64;
+        let unconstrained_cost = unconstrained_rms_px * unconstrained_rms_px * n;
+        if unconstrained_cost.is_finite() && n > 4.0 {
+            self.pooled.0 += unconstrained_cost;
+            self.pooled.1 += 2.0 * n - 8.0;
+        }
+        self.in_use = false;
+        if self.pooled.1 < PRIOR_MIN_DOF {
+            return; // too little seen yet to know the noise
+        }
+        let variance = (self.pooled.0 / self.pooled.1).max(NOISE_FLOOR_PX * NOISE_FLOOR_PX);
+        let statistic = ((constrained_cost_px2 - unconstrained_cost) / variance).clamp(0.0, PRIOR_STATISTIC_CAP);
+        if statistic.is_finite() {
+            self.evidence = (self.evidence + statistic - PRIOR_DRIFT).max(0.0);
+        }
+        if self.evidence > PRIOR_REFUTED_AT {
+            self.refuted = true;
+        }
+    }
 }
 
 /// D's reference switch: f_u·f_v below this for [`SWITCH_AFTER`] steps (1 s of a 25 Hz
@@ -137,6 +205,7 @@ impl Controller {
             structure: Structure::UNKNOWN,
             reference: cfg.reference_point,
             damped_steps: 0,
+            prior: NormalPrior::default(),
             cfg,
         }
     }
@@ -168,6 +237,13 @@ impl Controller {
         self.structure = Structure::UNKNOWN;
         self.reference = self.cfg.reference_point;
         self.damped_steps = 0;
+        self.prior = NormalPrior::default();
+    }
+
+    /// Where the n* that constrains the planar homography comes from, and the evidence
+    /// against it.
+    pub fn normal_prior(&self) -> NormalPrior {
+        self.prior
     }
 
     /// One step from the current pixel points.
@@ -214,7 +290,8 @@ impl Controller {
             .filter(|p| !p.low_parallax)
             .and_then(|_| self.structure.normal_star())
             .or(cfg.normal_star_prior);
-        let selected = select(
+        let prior = prior.filter(|_| !self.prior.refuted);
+        let mut selected = select(
             &cands,
             &self.desired_norm,
             current,
@@ -222,6 +299,33 @@ impl Controller {
             prior,
             self.previous_n_star,
         )?;
+        let mut h = cands.h;
+        self.prior.in_use = false;
+        // A planar target's n* is a constant of the run: given it, fit R and t/d* only
+        // (fixed_normal.rs), seeded from the decomposition the prior selected.
+        if let (None, Some(n_star), false) = (cfg.plane_points, prior, selected.pure_rotation) {
+            let problem = FixedNormal {
+                camera: &cfg.camera,
+                desired: &self.desired_norm,
+                current_px,
+                mask: fit.inliers,
+                n_star,
+            };
+            let seed = &selected.solution;
+            if let Some(f) = problem.fit(&seed.r, &seed.t_over_d, FIXED_NORMAL_ITERATIONS) {
+                self.prior.judge(f.cost_px2, fit.rms_px, fit.inliers.count_ones());
+                if !self.prior.refuted {
+                    h = f.h(&n_star);
+                    selected.solution = Solution {
+                        r: f.r,
+                        t_over_d: f.t_over_d,
+                        n_star,
+                    };
+                    selected.r = h.determinant(); // eq. (7): d/d* = det(R + t n*ᵀ)
+                    self.prior.in_use = true;
+                }
+            }
+        }
         // Eqs. (7)–(9), (14), (19).
         // Planar target: the reference point's current image is taken from the fitted
         // homography, H m*: every point lies on π, so this is its least-squares position
@@ -229,7 +333,7 @@ impl Controller {
         // plane's homography may be the all-points fit (nothing learned yet), which does not
         // map the reference point exactly, so there the measurement is used.
         let m_ref = if plane.is_none() {
-            let m_fit = cands.h * self.desired_norm.homogeneous(k); // sign fixed by det H > 0
+            let m_fit = h * self.desired_norm.homogeneous(k); // sign fixed by det H > 0
             if !(m_fit.z > 0.0) {
                 return Err(StepError::Task(TaskError::BehindPlane));
             }

@@ -1,0 +1,160 @@
+//! n* as a constant of the run: with `target.normal_star` given, servod fits each frame's
+//! homography as R + t n*ᵀ with n* fixed. Its screw under pixel noise against the truth
+//! (eq. 23 at each scene's true pose, `paper.rs`), beside servod's one-frame estimate (the
+//! 8-dof fit) and the textbook SVD DLT; and a prior that is wrong is refuted along a path.
+
+use nalgebra::{Rotation3, Vector3, Vector6};
+use rand::rngs::StdRng;
+use rand::SeedableRng;
+use rand_distr::Distribution;
+use servod::config::ConfigFile;
+use servod::core::homography::{estimate, HomographyOptions};
+use servod::core::{Controller, PointSet};
+use servod_tests::baselines::{median, noisy, screw_from_g, svd_dlt};
+use servod_tests::{config, config_file, constant, random_scene, ring_scene, Scene};
+
+const LAMBDA: f64 = 0.5;
+const SCENES: u64 = 2000;
+
+fn file_for(s: &Scene, normal_star: Option<Vector3<f64>>) -> ConfigFile {
+    let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(LAMBDA));
+    file.target.normal_star = normal_star.map(|n| (n.x, n.y, n.z));
+    file
+}
+
+fn relative(v: &Vector6<f64>, truth: &Vector6<f64>) -> f64 {
+    (v - truth).norm() / truth.norm()
+}
+
+struct Errors {
+    fixed: Vec<f64>,
+    one_frame: Vec<f64>,
+    dlt: Vec<f64>,
+}
+
+fn study(make: fn(u64) -> Scene, sigma: f64) -> Errors {
+    let mut rng = StdRng::seed_from_u64(22);
+    let opts = HomographyOptions::default();
+    let mut e = Errors {
+        fixed: vec![],
+        one_frame: vec![],
+        dlt: vec![],
+    };
+    for seed in 0..SCENES {
+        let s = make(seed);
+        let cur = noisy(&s, &mut rng, sigma);
+        let truth = servod_tests::paper::eq23(&s, s.d_star, LAMBDA);
+        let mut ctl = Controller::new(config(&file_for(&s, Some(s.n_star))).controller);
+        let (Ok(out), Ok(fit)) = (ctl.step(&cur), estimate(&s.desired_px, &cur, &opts)) else {
+            continue;
+        };
+        let (Some(one), Some(dlt)) = (
+            screw_from_g(&s, &fit.g, &cur, LAMBDA),
+            screw_from_g(&s, &svd_dlt(&s.desired_px, &cur), &cur, LAMBDA),
+        ) else {
+            continue;
+        };
+        assert!(
+            ctl.normal_prior().in_use,
+            "the fit with n* fixed was not used: {:?}",
+            ctl.normal_prior()
+        );
+        e.fixed.push(relative(&out.screw, &truth));
+        e.one_frame.push(relative(&one, &truth));
+        e.dlt.push(relative(&dlt, &truth));
+    }
+    assert!(e.fixed.len() as u64 >= SCENES * 98 / 100, "{} scenes", e.fixed.len());
+    e
+}
+
+#[test]
+fn with_n_star_given_the_screw_error_is_at_most_half_the_one_frame_estimates_and_the_dlts() {
+    let families: [(&str, fn(u64) -> Scene); 3] = [
+        ("ring of 10-25 % of d*, 8 points", |k| ring_scene(100_000 + k, 8)),
+        ("ring of 10-25 % of d*, 16 points", |k| ring_scene(300_000 + k, 16)),
+        ("spread quadrilateral, 8 points", |k| random_scene(200_000 + k, 8)),
+    ];
+    for (name, make) in families {
+        for sigma in [0.5, 1.0] {
+            let e = study(make, sigma);
+            let (f, o, d) = (
+                median(e.fixed.clone()),
+                median(e.one_frame.clone()),
+                median(e.dlt.clone()),
+            );
+            eprintln!(
+                "{name} σ={sigma}: median relative screw error n* fixed {f:.5}, one-frame {o:.5}, DLT {d:.5}: ×{:.3} and ×{:.3}",
+                f / o,
+                f / d
+            );
+            assert!(
+                f <= 0.5 * o && f <= 0.5 * d,
+                "{name} σ={sigma}: {f} against {o} and {d}"
+            );
+        }
+    }
+}
+
+/// Frame k of `frames` along the first half of the straight path (lerp of the translation,
+/// slerp of the rotation) from the scene's start towards its goal, where the displacement is
+/// large enough to show n*: the scene there, with its exact truth.
+fn along_path(s: &Scene, k: usize, frames: usize) -> Option<Scene> {
+    let pose = s
+        .current_pose
+        .lerp_slerp(&s.desired_pose, 0.5 * k as f64 / frames as f64);
+    servod_tests::scene_from(s.intrinsics, s.world.clone(), s.desired_pose, pose)
+}
+
+/// The prior's evidence along 25-frame paths (0.5 px): the true n* must stay (no false
+/// refutation), a 10° wrong one is refuted where the frames show it, and where they do not,
+/// holding the wrong n* must be no worse than having no prior at all.
+#[test]
+fn a_prior_ten_degrees_off_is_refuted_where_the_frames_show_it_and_the_right_one_is_kept() {
+    const FRAMES: usize = 25;
+    let mut rng = StdRng::seed_from_u64(5);
+    let noise = rand_distr::Normal::new(0.0, 0.5).unwrap();
+    let (mut refuted, mut kept, mut paths) = (0, 0, 0);
+    let (mut wrong_errors, mut none_errors) = (vec![], vec![]);
+    for seed in 0..200 {
+        let s = ring_scene(500_000 + seed, 8);
+        let axis = nalgebra::Unit::new_normalize(s.n_star.cross(&Vector3::x()));
+        let wrong = Rotation3::from_axis_angle(&axis, 10f64.to_radians()) * s.n_star;
+        let mut bad = Controller::new(config(&file_for(&s, Some(wrong))).controller);
+        let mut good = Controller::new(config(&file_for(&s, Some(s.n_star))).controller);
+        let mut none = Controller::new(config(&file_for(&s, None)).controller);
+        let Some(frames) = (0..FRAMES)
+            .map(|k| along_path(&s, k, FRAMES))
+            .collect::<Option<Vec<_>>>()
+        else {
+            continue;
+        };
+        for (k, f) in frames.iter().enumerate() {
+            let mut cur = f.current_px;
+            for i in 0..cur.len {
+                cur.xy[i] += nalgebra::Vector2::new(noise.sample(&mut rng), noise.sample(&mut rng));
+            }
+            let truth = servod_tests::paper::eq23(f, f.d_star, LAMBDA);
+            let (b, _, n) = (bad.step(&cur), good.step(&cur), none.step(&cur));
+            if let (Ok(b), Ok(n), true) = (b, n, k >= FRAMES - 10) {
+                wrong_errors.push(relative(&b.screw, &truth));
+                none_errors.push(relative(&n.screw, &truth));
+            }
+        }
+        paths += 1;
+        refuted += bad.normal_prior().refuted as u32;
+        kept += !good.normal_prior().refuted as u32;
+    }
+    let (w, n) = (median(wrong_errors), median(none_errors));
+    eprintln!(
+        "10° off: refuted in {refuted} of {paths} paths of {FRAMES} frames; the true n* kept in {kept}; \
+         median screw error over the last 10 frames with the wrong prior {w:.5}, without a prior {n:.5}"
+    );
+    assert!(paths >= 150, "{paths} paths");
+    assert!(
+        kept as f64 >= 0.99 * paths as f64,
+        "the true n* refuted in {} of {paths}",
+        paths - kept
+    );
+    assert!(refuted as f64 >= 0.4 * paths as f64, "{refuted} of {paths}");
+    assert!(w <= 1.05 * n, "with the wrong prior {w}, without {n}");
+}
