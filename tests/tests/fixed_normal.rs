@@ -9,7 +9,7 @@ use rand::SeedableRng;
 use rand_distr::Distribution;
 use servod::config::ConfigFile;
 use servod::core::homography::{estimate, HomographyOptions};
-use servod::core::{Controller, PointSet};
+use servod::core::Controller;
 use servod_tests::baselines::{median, noisy, screw_from_g, svd_dlt};
 use servod_tests::{config, config_file, constant, random_scene, ring_scene, Scene};
 
@@ -25,6 +25,9 @@ fn file_for(s: &Scene, normal_star: Option<Vector3<f64>>) -> ConfigFile {
 fn relative(v: &Vector6<f64>, truth: &Vector6<f64>) -> f64 {
     (v - truth).norm() / truth.norm()
 }
+
+/// A scene family: its name and its scene of a seed.
+type Family = (&'static str, fn(u64) -> Scene);
 
 struct Errors {
     fixed: Vec<f64>,
@@ -69,7 +72,7 @@ fn study(make: fn(u64) -> Scene, sigma: f64) -> Errors {
 
 #[test]
 fn with_n_star_given_the_screw_error_is_at_most_half_the_one_frame_estimates_and_the_dlts() {
-    let families: [(&str, fn(u64) -> Scene); 3] = [
+    let families: [Family; 3] = [
         ("ring of 10-25 % of d*, 8 points", |k| ring_scene(100_000 + k, 8)),
         ("ring of 10-25 % of d*, 16 points", |k| ring_scene(300_000 + k, 16)),
         ("spread quadrilateral, 8 points", |k| random_scene(200_000 + k, 8)),
