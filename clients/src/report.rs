@@ -76,10 +76,13 @@ pub fn full(s: &Status) -> String {
         s.frame_publishers, s.command_publishers
     );
     out += &format!(
-        "last: status {}, ‖e‖ {:.4e}, reference point {}, screw [{}]\n",
+        "last: status {}, ‖e‖ {:.4e}, reference point {}, n* from {}, screw [{}]\n",
         status_name(s.last_status),
         s.error_norm,
         s.reference_point,
+        ipc_types::normal_star_source::NAMES
+            .get(s.normal_star_source as usize)
+            .unwrap_or(&"?"),
         s.last_screw
             .iter()
             .map(|v| format!("{v:+.4}"))

@@ -168,6 +168,18 @@ pub mod histogram {
 /// Number of frame-rejection and step-failure reasons counted in [`Status::reason_counts`].
 pub const REASON_COUNT: usize = 16;
 
+/// The values of [`Status::normal_star_source`].
+pub mod normal_star_source {
+    /// No n* constrains the fit (none configured, or a non-planar target).
+    pub const NONE: u8 = 0;
+    /// The configured `target.normal_star` constrains every frame's fit.
+    pub const PRIOR: u8 = 1;
+    /// The configured n* stopped fitting and was refuted: the fit is unconstrained.
+    pub const PRIOR_REFUTED: u8 = 2;
+    /// Names, by value.
+    pub const NAMES: [&str; 3] = ["none", "prior", "prior refuted"];
+}
+
 /// The bits of [`Status::rt_flags`].
 pub mod rt_flags {
     /// The loop thread runs under SCHED_FIFO.
@@ -190,7 +202,7 @@ pub mod rt_flags {
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
 /// `reason_counts` [u64; 16] @160, `percentiles_ns` [[u64; 6]; 5] @288,
 /// `histogram_counts` [u64; 5] @528, `last_screw` [f64; 6] @568, `last_status` u8 @616,
-/// `rt_flags` u8 @617, `reference_point` u8 @618, `frame_publishers` u8 @619, `command_publishers` u8 @620, `reserved` [u8; 3] @621, `uptime_ns` u64 @624, `reloads` u64 @632,
+/// `rt_flags` u8 @617, `reference_point` u8 @618, `frame_publishers` u8 @619, `command_publishers` u8 @620, `normal_star_source` u8 @621, `reserved` [u8; 2] @622, `uptime_ns` u64 @624, `reloads` u64 @632,
 /// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
 /// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -243,8 +255,11 @@ pub struct Status {
     pub frame_publishers: u8,
     /// Publishers on the command service now (servod itself: 1). Saturates at 255.
     pub command_publishers: u8,
+    /// Where the n* that constrains a planar target's homography comes from: one of
+    /// [`normal_star_source`].
+    pub normal_star_source: u8,
     /// Zero.
-    pub reserved: [u8; 3],
+    pub reserved: [u8; 2],
     /// Time since the loop started, ns.
     pub uptime_ns: u64,
     /// Accepted SIGHUP reloads.
@@ -290,7 +305,8 @@ impl Default for Status {
             reference_point: 0,
             frame_publishers: 0,
             command_publishers: 0,
-            reserved: [0; 3],
+            normal_star_source: 0,
+            reserved: [0; 2],
             uptime_ns: 0,
             reloads: 0,
             reloads_refused: 0,
@@ -358,7 +374,8 @@ mod tests {
         assert_eq!(offset_of!(Status, reference_point), 618);
         assert_eq!(offset_of!(Status, frame_publishers), 619);
         assert_eq!(offset_of!(Status, command_publishers), 620);
-        assert_eq!(offset_of!(Status, reserved), 621);
+        assert_eq!(offset_of!(Status, normal_star_source), 621);
+        assert_eq!(offset_of!(Status, reserved), 622);
         assert_eq!(offset_of!(Status, uptime_ns), 624);
         assert_eq!(offset_of!(Status, reloads), 632);
         assert_eq!(offset_of!(Status, reloads_refused), 640);

@@ -161,3 +161,14 @@ fn a_prior_ten_degrees_off_is_refuted_where_the_frames_show_it_and_the_right_one
     assert!(refuted as f64 >= 0.4 * paths as f64, "{refuted} of {paths}");
     assert!(w <= 1.05 * n, "with the wrong prior {w}, without {n}");
 }
+
+/// What servod reports (Status's `normal_star_source`) comes from the command the pipeline
+/// makes: with n* given it constrained the fit; without, nothing did.
+#[test]
+fn the_pipelines_command_says_whether_n_star_constrained_the_fit() {
+    let s = ring_scene(7, 8);
+    let (with, _) = servod_tests::first_frame(&config(&file_for(&s, Some(s.n_star))), &s.current_px);
+    let (without, _) = servod_tests::first_frame(&config(&file_for(&s, None)), &s.current_px);
+    assert!(with.normal_prior.in_use && !with.normal_prior.refuted);
+    assert!(!without.normal_prior.in_use);
+}

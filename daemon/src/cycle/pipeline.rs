@@ -4,6 +4,7 @@
 //! injected (`now_ns`), which is what makes replay deterministic.
 
 use crate::config::Config;
+use crate::core::step::NormalPrior;
 use crate::core::{Controller, PointSet, Screw, StepOutput};
 use crate::cycle::frame::{validate, Frame, FrameReject, FrameRules};
 use crate::cycle::safety::{limit_acceleration, ramp_factor, saturate, SafetyLimits};
@@ -23,6 +24,8 @@ pub struct Command {
     pub reference_point: u8,
     /// seq of the newest frame seen (0 before any).
     pub frame_seq: u64,
+    /// The standing of a configured n* (whether it constrained the last fit, refuted).
+    pub normal_prior: NormalPrior,
 }
 
 /// Counters reported in Status.
@@ -209,6 +212,7 @@ impl Pipeline {
             e_norm: self.e_norm,
             reference_point: self.reference_point,
             frame_seq: self.frame_seq,
+            normal_prior: self.controller.normal_prior(),
         }
     }
 
@@ -222,6 +226,7 @@ impl Pipeline {
             e_norm: self.e_norm,
             reference_point: self.reference_point,
             frame_seq: self.frame_seq,
+            normal_prior: self.controller.normal_prior(),
         }
     }
 

@@ -162,6 +162,17 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.error_norm = snap.last.e_norm;
         s.last_status = snap.last.status as u8;
         s.reference_point = snap.last.reference_point;
+        s.normal_star_source = {
+            use ipc_types::normal_star_source::{NONE, PRIOR, PRIOR_REFUTED};
+            let p = snap.last.normal_prior;
+            if p.refuted {
+                PRIOR_REFUTED
+            } else if p.in_use {
+                PRIOR
+            } else {
+                NONE
+            }
+        };
         s.last_screw.copy_from_slice(snap.last.screw.as_slice());
         s.status_counts.copy_from_slice(&snap.counters.status);
         s.reason_counts.copy_from_slice(&snap.counters.reasons);
