@@ -238,15 +238,27 @@ fn command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> Vel
     servod_tests::forged_command(seq, stamp_ns, valid_until_ns, screw, screw_frame::FLANGE)
 }
 
+/// The cell's command service, opened by the test (as servod would send on it), with the
+/// node that holds it.
+fn command_service(
+    run: &Run,
+) -> (
+    iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    ports::Service<VelocityCommand>,
+) {
+    let node = ports::node("franka-test-sender").unwrap();
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
+            .unwrap();
+    (node, svc)
+}
+
 #[test]
 fn the_bridge_obeys_no_bad_command_and_follows_a_step_within_frankas_limits() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     let mut run = franka_cell(dir.path(), "bad", false);
-    let node = ports::node("franka-test-sender").unwrap();
-    let svc =
-        ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
-            .unwrap();
+    let (_node, svc) = command_service(&run);
     let tx = ports::publisher(&svc).unwrap();
     let mut sender = servod_tests::Sender::new(&tx);
     let mut send_for = |ms: u64, make: &dyn Fn(u64, u64) -> VelocityCommand| sender.send_for(ms, make);
@@ -306,6 +318,7 @@ struct CycleLog {
 }
 
 impl CycleLog {
+    const T: usize = 0;
     const REFUSED: usize = 2;
     const TARGET: usize = 3;
     const SENT: usize = 9;
@@ -360,7 +373,9 @@ impl CycleLog {
         (v, w)
     }
 
-    /// The largest |v|, |ω| sent, and the largest change of each per cycle (acceleration × 1 ms).
+    /// The largest |v|, |ω| sent, and the largest |Δv|/Δt, |Δω|/Δt between two cycles, Δt the
+    /// robot's time between them (a period it missed makes it 2 ms or more), as the robot
+    /// differences what it receives.
     fn sent_extremes(&self) -> [f64; 4] {
         let mut out = [0.0f64; 4];
         let zero = vec![0.0; 23];
@@ -368,9 +383,14 @@ impl CycleLog {
         for r in &self.rows {
             out[0] = out[0].max(Self::norm(r, Self::SENT));
             out[1] = out[1].max(Self::norm(r, Self::SENT + 3));
+            let dt = if previous[Self::T] > 0.0 {
+                r[Self::T] - previous[Self::T]
+            } else {
+                1e-3
+            };
             let dv: Vec<f64> = (0..6).map(|i| r[Self::SENT + i] - previous[Self::SENT + i]).collect();
-            out[2] = out[2].max(Self::norm(&dv, 0) / 1e-3);
-            out[3] = out[3].max(Self::norm(&dv, 3) / 1e-3);
+            out[2] = out[2].max(Self::norm(&dv, 0) / dt);
+            out[3] = out[3].max(Self::norm(&dv, 3) / dt);
             previous = r;
         }
         out
@@ -413,10 +433,7 @@ fn what_the_bridge_sends_never_exceeds_its_limits_with_a_20_cm_hand_eye_and_a_10
         .cell
         .log(Role::Robot, 1)
         .contains("end effector [0.0, 0.0, 0.1] m from the flange"));
-    let node = ports::node("franka-test-sender").unwrap();
-    let svc =
-        ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
-            .unwrap();
+    let (_node, svc) = command_service(&run);
     let ms = 1_000_000;
     {
         // A stranger takes the publisher place first and sends seq = u64::MAX.
@@ -540,10 +557,7 @@ fn killing_the_bridges_relay_mid_motion_rests_the_arm_and_the_bridge_exits_non_z
     let extra = vec!["--log".to_string(), log.display().to_string()];
     let mut run = bridge_cell(dir.path(), "relay", false, &extra);
     let relay = relay_of(run.cell.pid(Role::Robot).unwrap()).expect("the bridge's relay process");
-    let node = ports::node("franka-test-sender").unwrap();
-    let svc =
-        ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
-            .unwrap();
+    let (_node, svc) = command_service(&run);
     let tx = ports::publisher(&svc).unwrap();
     let t0 = Instant::now();
     let mut seq = 0;
@@ -611,10 +625,7 @@ fn after_a_reflex_the_bridge_obeys_nothing_until_the_operator_acknowledges() {
     let dir = tempfile::tempdir().unwrap();
     // The cell runs the bridge with --recover.
     let mut run = bridge_cell(dir.path(), "reflex", false, &[]);
-    let node = ports::node("franka-test-sender").unwrap();
-    let svc =
-        ports::latest_value_service::<VelocityCommand>(&node, &run.cell.services.commands, Duration::from_secs(3))
-            .unwrap();
+    let (_node, svc) = command_service(&run);
     let tx = ports::publisher(&svc).unwrap();
     let mut sender = servod_tests::Sender::new(&tx);
     let ms = 1_000_000;
