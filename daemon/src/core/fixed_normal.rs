@@ -117,7 +117,7 @@ impl FixedNormal<'_> {
         let mut jtr = Vector6::zeros();
         let mut cost = self.evaluate(&r, &t, Some((&mut jtj, &mut jtr)))?;
         let mut taken = 0;
-        for _ in 0..iterations {
+        for k in 0..iterations {
             let delta = jtj.cholesky()?.solve(&jtr);
             if !delta.iter().all(|v| v.is_finite()) {
                 return None;
@@ -127,7 +127,9 @@ impl FixedNormal<'_> {
             let converged = delta.norm() < CONVERGED_STEP;
             jtj.fill(0.0);
             jtr.fill(0.0);
-            match self.evaluate(&r_next, &t_next, Some((&mut jtj, &mut jtr))) {
+            // The last step's normal equations would not be used: its cost is enough.
+            let normal = (k + 1 < iterations).then_some((&mut jtj, &mut jtr));
+            match self.evaluate(&r_next, &t_next, normal) {
                 Some(c) if c <= cost => {
                     (r, t, cost) = (r_next, t_next, c);
                     taken += 1;
