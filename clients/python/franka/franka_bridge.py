@@ -379,7 +379,7 @@ class Bridge:
                 pose = self.measured(state)
                 if pose is not None:
                     self.publish_state(state, pose[0], [0.0] * 6)
-            except self.pf.FrankaException:
+            except RuntimeError:  # pylibfranka's exceptions are RuntimeErrors
                 pass
             try:
                 self.bus.commands()  # commands from before the acknowledgement are dropped
@@ -403,7 +403,11 @@ class Bridge:
         automatic = set(RECOVERABLE_BY_DEFAULT) | set(self.args.auto_recover or [])
         if not all(n in automatic for n in names) and not self.wait_for_operator(names):
             return False
-        self.robot.automatic_error_recovery()
+        try:
+            self.robot.automatic_error_recovery()
+        except RuntimeError as e:  # pylibfranka's exceptions are RuntimeErrors
+            print(f"franka bridge: error recovery failed: {e}", file=sys.stderr, flush=True)
+            return False
         self.recoveries += 1
         self.held = None
         print("franka bridge: error recovery done", file=sys.stderr, flush=True)

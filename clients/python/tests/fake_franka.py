@@ -9,11 +9,7 @@ import types
 import numpy as np
 
 
-class ControlException(Exception):
-    pass
-
-
-class FrankaException(Exception):
+class ControlException(RuntimeError):  # as pylibfranka's: its exceptions are RuntimeErrors
     pass
 
 
@@ -103,7 +99,6 @@ class _Control:
 
 pf = types.SimpleNamespace(
     ControlException=ControlException,
-    FrankaException=FrankaException,
     CartesianVelocities=CartesianVelocities,
     JointPositions=JointPositions,
     ControllerMode=ControllerMode,

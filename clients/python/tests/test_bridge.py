@@ -237,3 +237,17 @@ def test_without_recover_a_reflex_ends_the_bridge():
     b = Bridge(args(), robot, pf, bus)
     s.send((0.1, 0, 0, 0, 0, 0))
     assert b.run() == 1 and robot.recoveries == 0
+
+
+def test_a_recovery_the_robot_refuses_ends_the_bridge_instead_of_crashing_it():
+    bus = ScriptedBus()
+    s = Sender(bus)
+    robot = AbortingRobot("communication_constraints_violation", on_cycle=lambda cycle: s.send((0.1, 0, 0, 0, 0, 0)))
+
+    def refuse():
+        raise RuntimeError("libfranka: automatic error recovery failed")  # as pylibfranka raises
+
+    robot.automatic_error_recovery = refuse
+    b = Bridge(args(recover=True), robot, pf, bus)
+    s.send((0.1, 0, 0, 0, 0, 0))
+    assert b.run() == 1 and b.recoveries == 0

@@ -79,7 +79,7 @@ def test_a_new_publisher_may_start_again_from_seq_1_and_the_old_one_is_never_obe
     assert g.check(command(seq=3), 222, NOW, LEVER) is not None
 
 
-def test_the_issue_example_camera_screw_passes_its_own_norm_but_not_the_flange_limit():
+def test_a_camera_screw_within_its_own_norm_is_refused_when_the_flange_moves_faster():
     # ᶠT_c a pure 0.2 m translation along x; the camera screw (0, 0.5, 0, 0, 0, −1) has
     # |v| = 0.5 m/s, but the flange moves at v + t × ω = (0, 0.7, 0).
     hand_eye = transform((0, 0, 0), (0.2, 0, 0))
