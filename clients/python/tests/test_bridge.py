@@ -40,6 +40,17 @@ class Sender:
         self.bus.pending.append((self.publisher, c))
 
 
+def one_motion(sender, robot, first, frame=1, **kw):
+    """A bridge on `robot` that holds `first` (sent by `sender` before the motion starts),
+    through one motion; returns the bridge."""
+    b = Bridge(args(**kw), robot, pf, sender.bus)
+    sender.send(first, frame=frame)
+    b.take_commands(now_ns())
+    b.lever = robot.f_t_ee[:3, 3].copy()
+    b.servo()
+    return b
+
+
 def sent(robot):
     return np.array(robot.sent)
 
@@ -62,10 +73,7 @@ def test_a_nan_after_a_moving_command_zeroes_the_target_at_once_and_the_arm_rest
             s.send((math.nan, 0.0, 0.0, 0.0, 0.0, 0.0))
 
     robot = FakeRobot(on_cycle=script)
-    b = Bridge(args(), robot, pf, bus)
-    s.send((0.0, 0.3, 0.0, 0.0, 0.0, 0.5))
-    b.take_commands(now_ns())
-    b.servo()
+    b = one_motion(s, robot, (0.0, 0.3, 0.0, 0.0, 0.0, 0.5))
     log = b.log.rows[: b.log.n]
     assert np.abs(log[nan_at - 1, 3:9]).max() > 0.1, "it was moving"
     assert np.all(log[nan_at:, 3:9] == 0.0), "the target is zero from the cycle the NaN arrived"
@@ -92,10 +100,7 @@ def test_a_refused_command_stops_the_arm_instead_of_leaving_the_previous_one_in_
                 s.send(bad[:6], frame=9 if len(bad) > 6 else 1)
 
         robot = FakeRobot(on_cycle=script)
-        b = Bridge(args(), robot, pf, bus)
-        s.send((0.0, 0.0, 0.2, 0.0, 0.0, 0.0))
-        b.take_commands(now_ns())
-        b.servo()
+        b = one_motion(s, robot, (0.0, 0.0, 0.2, 0.0, 0.0, 0.0))
         log = b.log.rows[: b.log.n]
         assert np.all(log[800:, 3:9] == 0.0)
         assert sum(b.gate.refused.values()) == 1
@@ -116,11 +121,7 @@ def test_what_is_sent_never_exceeds_the_limits_with_a_hand_eye_and_an_end_effect
     f_t_ee = np.eye(4)
     f_t_ee[:3, 3] = (0.0, 0.0, 0.1)
     robot = FakeRobot(f_t_ee=f_t_ee, on_cycle=script)
-    b = Bridge(args(camera_in_flange=[0.2, -0.1, 0.3, 0.2, 0.0, 0.0], idle_s=5.0), robot, pf, bus)
-    s.send(np.zeros(6), frame=0)
-    b.take_commands(now_ns())
-    b.lever = f_t_ee[:3, 3]
-    b.servo()
+    b = one_motion(s, robot, np.zeros(6), frame=0, camera_in_flange=[0.2, -0.1, 0.3, 0.2, 0.0, 0.0], idle_s=5.0)
     out = sent(robot)
     assert b.gate.accepted > 2000 and b.gate.refused["over_limit"] > 300, b.gate
     v = np.vstack([np.zeros((2, 6)), out])

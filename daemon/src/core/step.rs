@@ -171,7 +171,6 @@ impl NormalPrior {
             self.pooled.0 += unconstrained_cost;
             self.pooled.1 += 2.0 * n - 8.0;
         }
-        self.in_use = false;
         if self.pooled.1 < PRIOR_MIN_DOF {
             return; // too little seen yet to know the noise
         }
