@@ -60,6 +60,16 @@ impl Services {
             state: format!("{prefix}/robot-state"),
         }
     }
+
+    /// The names as servod's configuration section.
+    pub fn section(&self) -> servod::config::ServicesSection {
+        servod::config::ServicesSection {
+            frames: self.frames.clone(),
+            commands: self.commands.clone(),
+            status: self.status.clone(),
+            robot_state: self.state.clone(),
+        }
+    }
 }
 
 /// One of the cell's processes.
@@ -128,10 +138,7 @@ impl Cell {
     pub fn new(scenario: &Scenario, dir: &Path, prefix: &str) -> anyhow::Result<Self> {
         let services = Services::under(prefix);
         let config = dir.join("servod.ron");
-        std::fs::write(
-            &config,
-            scenario.servod_config((&services.frames, &services.commands, &services.status))?,
-        )?;
+        std::fs::write(&config, scenario.servod_config(services.section())?)?;
         let scenario_file = dir.join("scenario.ron");
         std::fs::write(
             &scenario_file,
@@ -169,7 +176,7 @@ impl Cell {
     pub fn use_franka(&mut self, setup: &crate::franka::FrankaSetup) -> anyhow::Result<()> {
         let scenario = Scenario::load(&self.scenario_file)?;
         let s = &self.services;
-        let file = setup.servod_config(&scenario, (&s.frames, &s.commands, &s.status))?;
+        let file = setup.servod_config(&scenario, s.section())?;
         std::fs::write(&self.config, file.to_ron())?;
         self.franka = Some(setup.bridge_args());
         Ok(())

@@ -116,9 +116,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         displacement.rotation.angle().to_degrees()
     );
     let s = &cell.services;
-    let safety = scenario
-        .servod_config_file((&s.frames, &s.commands, &s.status), Scenario::demo_law())?
-        .safety;
+    let safety = scenario.servod_config_file(s.section(), Scenario::demo_law())?.safety;
     let fastest = fastest_move(&displacement, &safety);
     println!(
         "  the fastest move servod's limits allow: {:.2} s ({:.2} s for the translation, {:.2} s for the rotation, rest to rest)",
@@ -249,6 +247,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             "  faults: {rejected} frames rejected, loop-thread heap allocations {}",
             s.rt_heap_allocations
         );
+        print!("  {}", report::compensation_line(&s));
     }
     let mut franka_errors = 0;
     if franka {

@@ -63,7 +63,7 @@ impl FrankaSetup {
     }
 
     /// servod's configuration for the scenario, with the assumed hand-eye transform.
-    pub fn servod_config(&self, s: &Scenario, services: (&str, &str, &str)) -> anyhow::Result<ConfigFile> {
+    pub fn servod_config(&self, s: &Scenario, services: servod::config::ServicesSection) -> anyhow::Result<ConfigFile> {
         let mut file = s.servod_config_file(services, Scenario::demo_law())?;
         file.robot.camera_in_flange = Some(hand_eye_section(&self.assumed_hand_eye));
         Ok(file)

@@ -89,6 +89,7 @@ pub fn full(s: &Status) -> String {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    out += &compensation_line(s);
     let codes: Vec<String> = (0..status_code::COUNT)
         .map(|i| format!("{}={}", status_name(i as u8), s.status_counts[i]))
         .collect();
@@ -114,4 +115,33 @@ pub fn full(s: &Status) -> String {
     out += &format!("reloads: {} accepted, {} refused\n", s.reloads, s.reloads_refused);
     out += &stats_table(s);
     out
+}
+
+/// How the last command's frame was brought to now, and what robot states were refused.
+pub fn compensation_line(s: &Status) -> String {
+    use ipc_types::{compensation_source, robot_reject};
+    let source = compensation_source::NAMES
+        .get(s.compensation_source as usize)
+        .unwrap_or(&"?");
+    let refused: Vec<String> = (0..robot_reject::NAMES.len())
+        .filter(|&i| s.robot_rejects[i] > 0)
+        .map(|i| format!("{}={}", robot_reject::NAMES[i], s.robot_rejects[i]))
+        .collect();
+    let last = match s.last_robot_reject {
+        0 => String::new(),
+        k => format!(
+            ", last refused: {}",
+            robot_reject::NAMES.get(k as usize - 1).unwrap_or(&"?")
+        ),
+    };
+    format!(
+        "frame age compensated: {source}, {:.1} ms; robot states used {}, refused {}{last}\n",
+        s.compensated_age_ns as f64 / 1e6,
+        s.robot_states_used,
+        if refused.is_empty() {
+            "none".to_string()
+        } else {
+            refused.join(" ")
+        },
+    )
 }

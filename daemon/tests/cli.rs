@@ -142,7 +142,10 @@ fn replay_formats_floats_for_an_exact_round_trip() {
 #[test]
 fn a_frame_with_too_few_points_holds_the_last_screw_and_says_invalid_frame() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write(dir.path(), "servod.ron", CONFIG);
+    // Held as it was computed: no frame-age compensation (which would bring it to now).
+    let mut file = example();
+    file.robot.compensation = servod::config::Compensation::Off;
+    let cfg = write(dir.path(), "servod.ron", &file.to_ron());
     let mut rows = sequence()[..3].to_vec();
     let mut bad = rows[2].clone();
     bad.0 = 4;

@@ -62,7 +62,11 @@ impl Cell {
             frames: cell.frames.clone(),
             commands: cell.commands.clone(),
             status: cell.status.clone(),
+            robot_state: format!("{}/robot-state", cell.frames),
         };
+        // The loop's mechanics, with each frame's screw held as computed (the frame-age
+        // compensation has its own tests).
+        cfg.robot.compensation = servod::config::Compensation::Off;
         std::fs::write(cell.config(), cfg.to_ron()).unwrap();
         cell
     }

@@ -147,6 +147,36 @@ pub struct RobotState {
     pub last_command_seq: u64,
 }
 
+/// Values of [`Status::compensation_source`]: how a frame was brought to now.
+pub mod compensation_source {
+    /// Not compensated (configured off, or a law without a task state).
+    pub const OFF: u8 = 0;
+    /// With the camera's motion measured by the robot.
+    pub const ROBOT_STATE: u8 = 1;
+    /// With servod's own commanded screws (no fresh robot state).
+    pub const COMMANDS: u8 = 2;
+    /// Wanted, but no history covered the frame's capture: used as taken.
+    pub const UNAVAILABLE: u8 = 3;
+    /// Names, by value.
+    pub const NAMES: [&str; 4] = ["off", "robot state", "commands", "unavailable"];
+}
+
+/// Slots of [`Status::robot_rejects`]: why servod refused a robot state.
+pub mod robot_reject {
+    /// Slots (one spare).
+    pub const COUNT: usize = 8;
+    /// Names of the slots in use.
+    pub const NAMES: [&str; 7] = [
+        "non_finite",
+        "not_unit",
+        "not_increasing",
+        "from_the_future",
+        "jump",
+        "second_publisher",
+        "too_fast",
+    ];
+}
+
 /// Indices of the histograms summarized in [`Status::percentiles_ns`].
 pub mod histogram {
     /// Wake-up latency: actual wake time − deadline.
@@ -196,15 +226,16 @@ pub mod rt_flags {
 
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
-/// Layout (size 688, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// Layout (size 768, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
 /// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
 /// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
 /// `reason_counts` [u64; 16] @160, `percentiles_ns` [[u64; 6]; 5] @288,
 /// `histogram_counts` [u64; 5] @528, `last_screw` [f64; 6] @568, `last_status` u8 @616,
-/// `rt_flags` u8 @617, `reference_point` u8 @618, `frame_publishers` u8 @619, `command_publishers` u8 @620, `normal_star_source` u8 @621, `reserved` [u8; 2] @622, `uptime_ns` u64 @624, `reloads` u64 @632,
+/// `rt_flags` u8 @617, `reference_point` u8 @618, `frame_publishers` u8 @619, `command_publishers` u8 @620, `normal_star_source` u8 @621, `compensation_source` u8 @622, `last_robot_reject` u8 @623, `uptime_ns` u64 @624, `reloads` u64 @632,
 /// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
-/// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680.
+/// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680,
+/// `compensated_age_ns` u64 @688, `robot_states_used` u64 @696, `robot_rejects` [u64; 8] @704.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]
@@ -258,8 +289,12 @@ pub struct Status {
     /// Where the n* that constrains a planar target's homography comes from: one of
     /// [`normal_star_source`].
     pub normal_star_source: u8,
-    /// Zero.
-    pub reserved: [u8; 2],
+    /// How the last command's frame was brought from its capture to now: one of
+    /// [`compensation_source`].
+    pub compensation_source: u8,
+    /// The last reason a robot state was refused: 0 none yet, else 1 + its slot in
+    /// [`robot_reject`].
+    pub last_robot_reject: u8,
     /// Time since the loop started, ns.
     pub uptime_ns: u64,
     /// Accepted SIGHUP reloads.
@@ -277,6 +312,12 @@ pub struct Status {
     /// Allocations of the loop thread served by servod's preallocated pool (iceoryx2's
     /// per-loan `Arc`).
     pub rt_pool_allocations: u64,
+    /// The frame age the last command's compensation covered, ns (0 when none).
+    pub compensated_age_ns: u64,
+    /// Robot states accepted for the compensation.
+    pub robot_states_used: u64,
+    /// Robot states refused, per [`robot_reject`] slot.
+    pub robot_rejects: [u64; robot_reject::COUNT],
 }
 
 impl Default for Status {
@@ -306,7 +347,8 @@ impl Default for Status {
             frame_publishers: 0,
             command_publishers: 0,
             normal_star_source: 0,
-            reserved: [0; 2],
+            compensation_source: 0,
+            last_robot_reject: 0,
             uptime_ns: 0,
             reloads: 0,
             reloads_refused: 0,
@@ -315,6 +357,9 @@ impl Default for Status {
             pid: 0,
             rt_heap_allocations: 0,
             rt_pool_allocations: 0,
+            compensated_age_ns: 0,
+            robot_states_used: 0,
+            robot_rejects: [0; robot_reject::COUNT],
         }
     }
 }
@@ -360,7 +405,7 @@ mod tests {
 
     #[test]
     fn status_layout_is_as_documented() {
-        assert_eq!((size_of::<Status>(), align_of::<Status>()), (688, 8));
+        assert_eq!((size_of::<Status>(), align_of::<Status>()), (768, 8));
         assert_eq!(offset_of!(Status, command_subscribers), 72);
         assert_eq!(offset_of!(Status, loop_rate_hz), 80);
         assert_eq!(offset_of!(Status, error_norm), 88);
@@ -375,7 +420,8 @@ mod tests {
         assert_eq!(offset_of!(Status, frame_publishers), 619);
         assert_eq!(offset_of!(Status, command_publishers), 620);
         assert_eq!(offset_of!(Status, normal_star_source), 621);
-        assert_eq!(offset_of!(Status, reserved), 622);
+        assert_eq!(offset_of!(Status, compensation_source), 622);
+        assert_eq!(offset_of!(Status, last_robot_reject), 623);
         assert_eq!(offset_of!(Status, uptime_ns), 624);
         assert_eq!(offset_of!(Status, reloads), 632);
         assert_eq!(offset_of!(Status, reloads_refused), 640);
@@ -384,5 +430,8 @@ mod tests {
         assert_eq!(offset_of!(Status, pid), 664);
         assert_eq!(offset_of!(Status, rt_heap_allocations), 672);
         assert_eq!(offset_of!(Status, rt_pool_allocations), 680);
+        assert_eq!(offset_of!(Status, compensated_age_ns), 688);
+        assert_eq!(offset_of!(Status, robot_states_used), 696);
+        assert_eq!(offset_of!(Status, robot_rejects), 704);
     }
 }

@@ -2,10 +2,15 @@
 //! `frame_every` ticks, servod's cycle ([`Pipeline::tick`]) turns it into a screw, and the
 //! robot moves the camera by that screw for one tick. servo-sim's study and the closed-loop
 //! tests all run this one loop; the live cell runs the same pieces in separate processes.
+//! A frame may reach servod some ticks after its capture (a real camera's exposure,
+//! transfer and detection), and the robot may report the camera's pose every tick.
 
-use nalgebra::{Isometry3, Point3};
+use std::collections::VecDeque;
+
+use nalgebra::{Isometry3, Point3, Vector6};
 use servod::config::Config;
 use servod::cycle::frame::Frame;
+use servod::cycle::motion::RobotSample;
 use servod::cycle::pipeline::{Command, Pipeline};
 
 use crate::world::{adjoint, integrate, Camera};
@@ -31,6 +36,14 @@ pub struct ClosedLoop {
     hand_eye_inv: Isometry3<f64>,
     ticks: u64,
     frames: u64,
+    /// Ticks from a frame's capture to its delivery to servod.
+    latency_ticks: u64,
+    /// Frames captured, not yet delivered.
+    in_flight: VecDeque<Frame>,
+    /// The robot reports the camera's pose to servod every tick.
+    robot_state: bool,
+    /// The twist the robot executed last tick, in the camera frame it believes in.
+    twist: Vector6<f64>,
 }
 
 /// What one tick did.
@@ -38,7 +51,7 @@ pub struct ClosedLoop {
 pub struct Tick {
     /// Simulated time of the tick, s from the start.
     pub t_s: f64,
-    /// The frame rendered at this tick, if one was due.
+    /// The frame delivered to servod at this tick (captured `latency` ticks before), if any.
     pub frame: Option<Frame>,
     /// The command servod sent (the robot executed its screw).
     pub command: Command,
@@ -66,7 +79,24 @@ impl ClosedLoop {
             hand_eye_inv: Isometry3::identity(),
             ticks: 0,
             frames: 0,
+            latency_ticks: 0,
+            in_flight: VecDeque::new(),
+            robot_state: false,
+            twist: Vector6::zeros(),
         }
+    }
+
+    /// Each frame reaches servod `ticks` ticks after its capture (stamped at the capture).
+    pub fn with_latency(mut self, ticks: u64) -> Self {
+        self.latency_ticks = ticks;
+        self
+    }
+
+    /// The robot reports the camera's true pose and twist to servod every tick, as the
+    /// Franka bridge and mock-robot publish robot state.
+    pub fn with_robot_state(mut self) -> Self {
+        self.robot_state = true;
+        self
     }
 
     /// The robot executes every screw through a hand-eye transform that is off by `error`
@@ -86,20 +116,43 @@ impl ClosedLoop {
         T0_NS + self.ticks * self.tick_ns
     }
 
-    /// One tick: render (when a frame is due), run the cycle, move the camera.
+    /// One tick: render (when a frame is due), deliver the frame whose latency has passed,
+    /// report the robot's state, run the cycle, move the camera.
     pub fn tick(&mut self) -> Tick {
         let now = self.now_ns();
-        let frame = self.ticks.is_multiple_of(self.frame_every).then(|| {
+        if self.ticks.is_multiple_of(self.frame_every) {
             self.frames += 1;
-            Frame {
+            let f = Frame {
                 seq: self.frames,
                 stamp_ns: now,
                 count: self.world.len(),
                 points: self.camera.render(&self.pose, &self.world),
-            }
-        });
+            };
+            self.in_flight.push_back(f);
+        }
+        let due = self.latency_ticks * self.tick_ns;
+        let mut frame = None;
+        while self.in_flight.front().is_some_and(|f| f.stamp_ns + due <= now) {
+            frame = self.in_flight.pop_front(); // a newer one supersedes it, as on the bus
+        }
+        if self.robot_state {
+            // The robot reports where it believes the camera is: the true camera moved
+            // back by the hand-eye error (true = believed · error).
+            let believed = self.pose * self.hand_eye_inv;
+            let (t, q) = (believed.translation.vector, believed.rotation);
+            let sample = RobotSample {
+                publisher: 1,
+                seq: self.ticks + 1,
+                stamp_ns: now,
+                position: [t.x, t.y, t.z],
+                orientation: [q.i, q.j, q.k, q.w],
+                twist: self.twist.into(),
+            };
+            let _ = self.pipeline.observe_robot(now, &sample);
+        }
         let command = self.pipeline.tick(now, frame.as_ref());
         let camera_twist = adjoint(&self.hand_eye_inv, &command.screw);
+        self.twist = command.screw; // the believed camera's twist is the one commanded
         self.pose = integrate(&self.pose, &camera_twist, self.tick_s);
         let t_s = self.ticks as f64 * self.tick_s;
         self.ticks += 1;
@@ -119,7 +172,10 @@ mod tests {
     fn frames_come_every_n_ticks_and_the_camera_moves_by_the_screw() {
         let s: Scenario = ron::from_str(crate::study::BUILTIN_SCENARIOS[0].1).unwrap();
         let file = s
-            .servod_config_file(("t/f", "t/c", "t/s"), LawChoice::new(Scheme::TwoAndAHalfD).law())
+            .servod_config_file(
+                servod::config::ServicesSection::under("t"),
+                LawChoice::new(Scheme::TwoAndAHalfD).law(),
+            )
             .unwrap();
         let mut cam = s.true_camera(0);
         cam.imperfections = Imperfections::NONE;

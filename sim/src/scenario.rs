@@ -237,7 +237,7 @@ impl Scenario {
 
     /// A servod configuration (RON text) for this scenario, using `services` = (frames,
     /// commands, status), with the demo's adaptive gain.
-    pub fn servod_config(&self, services: (&str, &str, &str)) -> anyhow::Result<String> {
+    pub fn servod_config(&self, services: ServicesSection) -> anyhow::Result<String> {
         Ok(self.servod_config_file(services, Self::demo_law())?.to_ron())
     }
 
@@ -254,7 +254,7 @@ impl Scenario {
     }
 
     /// The servod configuration of this scenario as a typed file, with the given `law`.
-    pub fn servod_config_file(&self, services: (&str, &str, &str), law: LawSection) -> anyhow::Result<ConfigFile> {
+    pub fn servod_config_file(&self, services: ServicesSection, law: LawSection) -> anyhow::Result<ConfigFile> {
         let d = self.desired_pixels();
         anyhow::ensure!(
             d.count_valid() == self.target.len(),
@@ -276,11 +276,7 @@ impl Scenario {
                 ..SafetySection::new(150.0, 200.0, 0.25, 0.8)
             },
             run: RunSection::default(),
-            services: ServicesSection {
-                frames: services.0.to_string(),
-                commands: services.1.to_string(),
-                status: services.2.to_string(),
-            },
+            services,
             robot: RobotSection::default(),
         })
     }
@@ -293,7 +289,7 @@ mod tests {
     #[test]
     fn the_default_scenario_gives_a_valid_servod_config() {
         let s = Scenario::default_demo();
-        let text = s.servod_config(("a/f", "a/c", "a/s")).unwrap();
+        let text = s.servod_config(ServicesSection::under("a")).unwrap();
         let cfg = servod::config::parse(&text, Path::new("demo.ron")).unwrap();
         assert_eq!(cfg.controller.desired_px.len, 6);
         // The initial view sees every point too.
@@ -306,7 +302,7 @@ mod tests {
     #[test]
     fn the_twelve_mark_scenario_gives_a_non_planar_config_and_starts_with_every_mark_in_view() {
         let s = Scenario::twelve_marks_table_i();
-        let text = s.servod_config(("a/f", "a/c", "a/s")).unwrap();
+        let text = s.servod_config(ServicesSection::under("a")).unwrap();
         let cfg = servod::config::parse(&text, Path::new("twelve.ron")).unwrap();
         assert_eq!(cfg.controller.plane_points, Some([0, 1, 2]));
         assert!(s.true_camera(0).all_visible(&s.initial.pose(), &s.world()));

@@ -7,6 +7,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
 use servod::config::VisibilitySection;
 use servod::cycle::frame::Frame;
+use servod::cycle::motion::RobotSample;
 use servod::cycle::pipeline::Pipeline;
 use servod_sim::world::{Camera, Imperfections};
 use servod_tests::{adaptive, config, config_file, constant, random_scene, SIZE};
@@ -83,12 +84,39 @@ fn ten_thousand_cycles_allocate_nothing() {
             points,
         });
     }
+    // Robot states for the frame-age compensation: the camera's pose each cycle, a few of
+    // them non-finite, jumping, or gone for a while (the commands then stand in).
+    let states: Vec<_> = frames
+        .iter()
+        .map(|f| {
+            let (t, q) = (s.current_pose.translation.vector, s.current_pose.rotation);
+            let mut r = RobotSample {
+                publisher: 3,
+                seq: f.seq,
+                stamp_ns: f.stamp_ns,
+                position: [t.x, t.y, t.z],
+                orientation: [q.i, q.j, q.k, q.w],
+                twist: [0.0; 6],
+            };
+            match f.seq % 500 {
+                7 => r.position[0] = f64::NAN,
+                11 => r.position[2] += 0.3,
+                _ => {}
+            }
+            r
+        })
+        .collect();
     let mut checksum = 0.0;
+    let mut sources = [0u32; 4];
     COUNTING.store(true, Ordering::SeqCst);
     for (k, f) in frames.iter().enumerate() {
         // every 1000 cycles, a 300 ms gap in the frames exercises the watchdog ramp.
         let frame = if k % 1000 > 700 { None } else { Some(f) };
+        if k % 1000 < 400 || k % 1000 > 450 {
+            let _ = pipe.observe_robot(f.stamp_ns, &states[k]);
+        }
         let cmd = pipe.tick(f.stamp_ns, frame);
+        sources[cmd.compensation.0 as usize] += 1;
         checksum += cmd.screw.sum();
     }
     COUNTING.store(false, Ordering::SeqCst);
@@ -100,6 +128,8 @@ fn ten_thousand_cycles_allocate_nothing() {
         "{c:?}"
     );
     assert_eq!(n, 0, "{n} allocations in 10 000 cycles");
+    // Both sources of the compensation ran (1: robot state, 2: commands).
+    assert!(sources[1] > 1000 && sources[2] > 10, "{sources:?}");
 
     // The non-planar path (virtual plane, fundamental matrix) as well.
     let s2 = servod_tests::random_scene_with_relief(5, 12, 0.08);

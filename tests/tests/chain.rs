@@ -54,6 +54,10 @@ fn the_chain_converges_from_the_default_scenario_to_within_half_a_pixel() {
     eprintln!("converged to 0.5 px in {t:?}");
     let st = m.last_status.unwrap();
     assert_eq!(st.rt_heap_allocations, 0);
+    // mock-robot's state brought each frame to now, and none of its states was refused.
+    assert_eq!(st.compensation_source, ipc_types::compensation_source::ROBOT_STATE);
+    assert!(st.robot_states_used > 1000, "{}", st.robot_states_used);
+    assert_eq!(st.robot_rejects, [0; ipc_types::robot_reject::COUNT]);
     let exits = cell.stop_all();
     assert!(exits.iter().all(|e| e.is_some_and(|e| e.success())), "{exits:?}");
 }
@@ -147,10 +151,7 @@ fn mock_robot_obeys_a_servod_restarted_after_20_s_within_a_second_and_never_jump
     // A slow gain, so that servod still moves the arm when it is killed and after its restart.
     let sv = &cell.services;
     let file = s
-        .servod_config_file(
-            (&sv.frames, &sv.commands, &sv.status),
-            LawSection::with_gain(GainSection::Constant(0.05)),
-        )
+        .servod_config_file(sv.section(), LawSection::with_gain(GainSection::Constant(0.05)))
         .unwrap();
     std::fs::write(&cell.config, file.to_ron()).unwrap();
     let log = dir.path().join("mock-robot.csv");

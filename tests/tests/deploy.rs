@@ -121,7 +121,7 @@ fn the_shipped_configurations_load() {
     let d = deploy();
     servod::config::load(&d.join("servod.ron")).unwrap();
     let s = servod_sim::scenario::Scenario::load(&d.join("scenario.ron")).unwrap();
-    s.servod_config(("a", "b", "c")).unwrap();
+    s.servod_config(servod::config::ServicesSection::under("a")).unwrap();
     use iceoryx2::prelude::SemanticString;
     let path = iceoryx2::prelude::FilePath::new(d.join("iceoryx2.toml").to_str().unwrap().as_bytes()).unwrap();
     iceoryx2::config::Config::from_file(&path).expect("iceoryx2 0.10 accepts deploy/iceoryx2.toml");

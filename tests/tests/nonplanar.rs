@@ -311,7 +311,9 @@ fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
         converged_tolerance: 1e-12,
         ..servod::config::LawSection::with_gain(constant(lambda))
     };
-    let mut file = s.servod_config_file(("replay/f", "replay/c", "replay/s"), law).unwrap();
+    let mut file = s
+        .servod_config_file(servod::config::ServicesSection::under("replay"), law)
+        .unwrap();
     // Wide limits, no acceleration limit: only the law is seen.
     file.safety = servod::config::SafetySection::new(150.0, 200.0, 5.0, 5.0);
     let text = file.to_ron();

@@ -243,7 +243,9 @@ print(json.dumps(truth))
     let cfg = dir.path().join("servod.ron");
     std::fs::write(
         &cfg,
-        vision::scenario(&board).servod_config(("a/f", "a/c", "a/s")).unwrap(),
+        vision::scenario(&board)
+            .servod_config(servod::config::ServicesSection::under("a"))
+            .unwrap(),
     )
     .unwrap();
     let replay = Command::new(servod_clients::cell::binary("servod"))
@@ -384,7 +386,10 @@ fn bad_input_is_refused_with_a_clear_error_and_nothing_is_written_or_published()
         d,
         "servod.ron",
         &vision::scenario(&board)
-            .servod_config((&frames, "vision-bad/c", "vision-bad/s"))
+            .servod_config(servod::config::ServicesSection {
+                frames: frames.clone(),
+                ..servod::config::ServicesSection::under("vision-bad")
+            })
             .unwrap(),
     );
     let out = servod_vision(&[

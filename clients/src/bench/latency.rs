@@ -209,12 +209,8 @@ pub(super) fn latency_bench(mut settings: Settings, pings: u64, out: &Path) -> a
 fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path) -> anyhow::Result<Phase> {
     std::fs::create_dir_all(out)?;
     let scenario = Scenario::default_demo();
-    let services = (
-        format!("{prefix}/frames"),
-        format!("{prefix}/command"),
-        format!("{prefix}/status"),
-    );
-    let mut file = scenario.servod_config_file((&services.0, &services.1, &services.2), Scenario::demo_law())?;
+    let services = servod::config::ServicesSection::under(prefix);
+    let mut file = scenario.servod_config_file(services.clone(), Scenario::demo_law())?;
     file.run.rate_hz = s.rate;
     file.run.fifo_priority = s.priority;
     file.run.cpu = s.cpu;
@@ -229,11 +225,19 @@ fn phase(s: &Settings, trigger: Trigger, spin_us: f64, prefix: &str, out: &Path)
     let hlog = out.join("servod.hlog");
     let node = ports::node("servo-bench")?;
     let p = Duration::from_secs(3);
-    let frames = ports::publisher(&ports::latest_value_service::<FeatureFrame>(&node, &services.0, p)?)?;
-    let arrived = ports::frame_notifier(&node, &services.0, p)?;
-    let commands = ports::latest_subscriber(&ports::latest_value_service::<VelocityCommand>(&node, &services.1, p)?)?;
-    let status = ports::latest_subscriber(&ports::latest_value_service::<Status>(&node, &services.2, p)?)?;
-    let sent_event = ports::event_service(&node, &ports::command_event_name(&services.1), p)?
+    let frames = ports::publisher(&ports::latest_value_service::<FeatureFrame>(
+        &node,
+        &services.frames,
+        p,
+    )?)?;
+    let arrived = ports::frame_notifier(&node, &services.frames, p)?;
+    let commands = ports::latest_subscriber(&ports::latest_value_service::<VelocityCommand>(
+        &node,
+        &services.commands,
+        p,
+    )?)?;
+    let status = ports::latest_subscriber(&ports::latest_value_service::<Status>(&node, &services.status, p)?)?;
+    let sent_event = ports::event_service(&node, &ports::command_event_name(&services.commands), p)?
         .listener_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("creating the command-event listener: {e:?}"))?;

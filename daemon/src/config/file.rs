@@ -25,13 +25,46 @@ pub struct ConfigFile {
 }
 
 /// What servod knows of the arm that carries the camera.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobotSection {
     /// ᶠT_c, the camera's pose in the flange frame (hand-eye calibration). When set, every
     /// command carries the flange's twist in the flange frame (`screw_frame` 1).
     #[serde(default)]
     pub camera_in_flange: Option<HandEyeSection>,
+    /// How a frame's age is compensated (DESIGN.md, "What a run knows").
+    #[serde(default)]
+    pub compensation: Compensation,
+    /// A robot state older than this is not fresh (the commanded screws stand in), ms.
+    #[serde(default = "default_state_timeout")]
+    pub state_timeout_ms: f64,
+}
+
+fn default_state_timeout() -> f64 {
+    20.0
+}
+
+impl Default for RobotSection {
+    fn default() -> Self {
+        Self {
+            camera_in_flange: None,
+            compensation: Compensation::default(),
+            state_timeout_ms: default_state_timeout(),
+        }
+    }
+}
+
+/// How the loop brings a frame from its capture to now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Compensation {
+    /// With the camera's motion measured by the robot (robot state) while it is fresh, with
+    /// servod's own commanded screws otherwise.
+    #[default]
+    Auto,
+    /// With the commanded screws only (a robot that publishes no state).
+    Commands,
+    /// Not at all: the frame steers as if taken now.
+    Off,
 }
 
 /// A rigid transform as OpenCV's `calibrateHandEye` + `Rodrigues` give it.
@@ -305,6 +338,8 @@ pub struct ServicesSection {
     pub commands: String,
     #[serde(default = "default_status")]
     pub status: String,
+    #[serde(default = "default_robot_state")]
+    pub robot_state: String,
 }
 
 fn default_frames() -> String {
@@ -316,6 +351,21 @@ fn default_commands() -> String {
 fn default_status() -> String {
     "servo/status".into()
 }
+fn default_robot_state() -> String {
+    "robot/state".into()
+}
+
+impl ServicesSection {
+    /// The four names under `prefix`: `<prefix>/frames`, `/command`, `/status`, `/robot-state`.
+    pub fn under(prefix: &str) -> Self {
+        Self {
+            frames: format!("{prefix}/frames"),
+            commands: format!("{prefix}/command"),
+            status: format!("{prefix}/status"),
+            robot_state: format!("{prefix}/robot-state"),
+        }
+    }
+}
 
 impl Default for ServicesSection {
     fn default() -> Self {
@@ -323,6 +373,7 @@ impl Default for ServicesSection {
             frames: default_frames(),
             commands: default_commands(),
             status: default_status(),
+            robot_state: default_robot_state(),
         }
     }
 }

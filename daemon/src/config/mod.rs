@@ -55,6 +55,17 @@ pub struct Services {
     pub commands: String,
     /// Status out.
     pub status: String,
+    /// Robot state in (the camera's measured pose).
+    pub robot_state: String,
+}
+
+/// Frame-age compensation, validated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CompensationConfig {
+    /// The mode as configured.
+    pub mode: file::Compensation,
+    /// The rules robot states are checked against.
+    pub rules: crate::cycle::motion::MotionRules,
 }
 
 /// A validated configuration.
@@ -76,6 +87,8 @@ pub struct Config {
     pub services: Services,
     /// ᶠT_c when configured: commands then carry the flange's twist (`screw_frame` 1).
     pub hand_eye: Option<HandEye>,
+    /// Frame-age compensation.
+    pub compensation: CompensationConfig,
     /// FNV-1a hash of the file's bytes, reported in Status.
     pub hash: u64,
 }
@@ -121,8 +134,14 @@ impl fmt::Display for Config {
         writeln!(f, "run: {:?}", self.run)?;
         writeln!(
             f,
-            "services: frames={:?} commands={:?} status={:?}",
-            self.services.frames, self.services.commands, self.services.status
+            "services: frames={:?} commands={:?} status={:?} robot_state={:?}",
+            self.services.frames, self.services.commands, self.services.status, self.services.robot_state
+        )?;
+        writeln!(
+            f,
+            "compensation: {:?}, robot state fresh for {} ms",
+            self.compensation.mode,
+            self.compensation.rules.state_timeout_ns as f64 / 1e6
         )?;
         match &self.hand_eye {
             None => writeln!(f, "commands: the camera's twist (screw_frame 0)")?,

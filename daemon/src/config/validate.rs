@@ -15,6 +15,7 @@ use crate::core::homography::HomographyOptions;
 use crate::core::step::{ControllerConfig, Law};
 use crate::core::visibility_gain::Visibility;
 use crate::core::{Intrinsics, PointSet, MAX_POINTS};
+use crate::cycle::motion::MotionRules;
 use crate::cycle::safety::SafetyLimits;
 
 /// The file's sections validated, in the order of the file.
@@ -45,6 +46,7 @@ pub(super) fn validate(raw: &ConfigFile, text: &str, path: &Path) -> Result<Conf
         run: run(&c, &raw.run)?,
         services: services(&c, &raw.services)?,
         hand_eye: hand_eye(&c, &raw.robot)?,
+        compensation: compensation(&c, &raw.robot, &raw.safety)?,
         hash: fnv1a(text.as_bytes()),
     })
 }
@@ -473,22 +475,21 @@ fn services(c: &Checker, sv: &ServicesSection) -> Result<Services, ConfigError> 
         ("services.frames", &sv.frames),
         ("services.commands", &sv.commands),
         ("services.status", &sv.status),
+        ("services.robot_state", &sv.robot_state),
     ] {
         if name.is_empty() || name.len() > 200 {
             return Err(c.fail(key, name, "must be a non-empty service name of at most 200 bytes"));
         }
     }
-    if sv.frames == sv.commands || sv.frames == sv.status || sv.commands == sv.status {
-        return Err(c.fail(
-            "services",
-            (&sv.frames, &sv.commands, &sv.status),
-            "the three services need three different names",
-        ));
+    let names = [&sv.frames, &sv.commands, &sv.status, &sv.robot_state];
+    if (0..4).any(|i| (i + 1..4).any(|j| names[i] == names[j])) {
+        return Err(c.fail("services", names, "the four services need four different names"));
     }
     Ok(Services {
         frames: sv.frames.clone(),
         commands: sv.commands.clone(),
         status: sv.status.clone(),
+        robot_state: sv.robot_state.clone(),
     })
 }
 
@@ -517,6 +518,30 @@ fn hand_eye(c: &Checker, robot: &RobotSection) -> Result<Option<HandEye>, Config
             }
             Some(HandEye::from_rotation_vector(r, t))
         }
+    })
+}
+
+/// `robot.compensation` and `robot.state_timeout_ms`. Robot states are refused beyond the
+/// speeds servod's own limits allow (the norm of the per-axis bounds, or the norm bounds),
+/// with a factor of two for a driver's own motion: a camera faster than that is a
+/// corrupted state, not a motion servod commanded.
+fn compensation(c: &Checker, robot: &RobotSection, safety: &SafetySection) -> Result<CompensationConfig, ConfigError> {
+    let timeout = c.up_to(
+        "robot.state_timeout_ms",
+        robot.state_timeout_ms,
+        100.0,
+        "ms",
+        "a robot state older than this does not describe the camera's motion now",
+    )?;
+    let linear = safety.max_linear_norm.unwrap_or(safety.max_linear * 3f64.sqrt());
+    let angular = safety.max_angular_norm.unwrap_or(safety.max_angular * 3f64.sqrt());
+    Ok(CompensationConfig {
+        mode: robot.compensation,
+        rules: MotionRules {
+            state_timeout_ns: ms_to_ns(timeout),
+            future_tolerance_ns: 1_000_000,
+            max_speed: (2.0 * linear, 2.0 * angular),
+        },
     })
 }
 

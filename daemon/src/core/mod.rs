@@ -11,6 +11,7 @@ pub mod gain;
 pub mod hand_eye;
 pub mod homography;
 pub mod points;
+pub mod propagation;
 pub mod rotation;
 pub mod step;
 pub mod task_function;

@@ -245,6 +245,19 @@ impl Controller {
         self.prior
     }
 
+    /// The 2½D law (eq. 23 with D of eq. 52) on a task state other than a frame's own: the
+    /// frame's, brought to now (propagation.rs), with the frame's D. `None` for the 2D and
+    /// 3D laws, whose inputs are not a task state, or for a non-finite result.
+    pub fn law_at(&self, task: &TaskState, factors: &VisibilityFactors) -> Option<Screw> {
+        if self.cfg.law != Law::TwoAndAHalfD {
+            return None;
+        }
+        let lambda = self.cfg.gain.value(task.e.norm());
+        let d = factors.diagonal();
+        let screw = two_and_a_half_d(&task.e, task.m, task.rho1, self.cfg.d_hat_star, lambda, &d);
+        screw.iter().all(|v| v.is_finite()).then_some(screw)
+    }
+
     /// One step from the current pixel points.
     pub fn step(&mut self, current_px: &PointSet) -> Result<StepOutput, StepError> {
         let cfg = &self.cfg;

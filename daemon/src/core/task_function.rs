@@ -19,6 +19,8 @@ pub struct TaskState {
     pub rho1: f64,
     /// ρ₂ = Z/Z* of the reference point (eq. 9).
     pub rho2: f64,
+    /// n = R n*, the plane's unit normal in the current frame.
+    pub normal: Vector3<f64>,
 }
 
 /// Why the task function cannot be formed.
@@ -44,5 +46,12 @@ pub fn task_state(sel: &Selected, m: Vector2<f64>, m_star: Vector2<f64>) -> Resu
     // d(θu)/dt = L_ω ω with L_ω ≈ I near θ = 0 (eq. 10); see decomposition.rs.
     let tu = theta_u(&s.r.transpose());
     let e = Vector6::new(m.x - m_star.x, m.y - m_star.y, rho2.ln(), tu.x, tu.y, tu.z);
-    Ok(TaskState { e, m, r, rho1, rho2 })
+    Ok(TaskState {
+        e,
+        m,
+        r,
+        rho1,
+        rho2,
+        normal: n,
+    })
 }

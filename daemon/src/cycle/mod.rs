@@ -4,6 +4,7 @@
 //! types of `ipc-types` and these.
 
 pub mod frame;
+pub mod motion;
 pub mod pipeline;
 pub mod safety;
 pub mod status;

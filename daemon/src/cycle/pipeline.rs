@@ -3,10 +3,12 @@
 //! The live loop and `servod replay` both drive this type, so they cannot fork; time is
 //! injected (`now_ns`), which is what makes replay deterministic.
 
-use crate::config::Config;
+use crate::config::{Compensation, Config};
+use crate::core::propagation::propagate;
 use crate::core::step::NormalPrior;
-use crate::core::{Controller, PointSet, Screw, StepOutput};
+use crate::core::{Controller, Law, PointSet, Screw, StepOutput};
 use crate::cycle::frame::{validate, Frame, FrameReject, FrameRules};
+use crate::cycle::motion::{CameraMotion, MotionCounters, MotionSource, RobotReject, RobotSample};
 use crate::cycle::safety::{limit_acceleration, ramp_factor, saturate, SafetyLimits};
 use crate::cycle::status::{Reason, StatusCode, REASON_COUNT};
 
@@ -26,6 +28,8 @@ pub struct Command {
     pub frame_seq: u64,
     /// The standing of a configured n* (whether it constrained the last fit, refuted).
     pub normal_prior: NormalPrior,
+    /// How the frame was brought to now, and its age then, ns.
+    pub compensation: (MotionSource, u64),
 }
 
 /// Counters reported in Status.
@@ -71,6 +75,13 @@ pub struct Pipeline {
     /// (for the frozen-input check).
     last_points: Option<(PointSet, u64)>,
     stall: StallWatch,
+    /// The camera's measured and commanded motion, for the frame-age compensation.
+    motion: CameraMotion,
+    compensation: Compensation,
+    /// Capture stamp of the frame behind `last_output`.
+    steered_from: Option<u64>,
+    /// This cycle's compensation: where the displacement came from, the age it covered.
+    compensated: (MotionSource, u64),
 }
 
 /// Speeds under which a screw counts as "no motion commanded" for the stall check: the
@@ -149,7 +160,29 @@ impl Pipeline {
             counters: Counters::default(),
             last_points: None,
             stall: StallWatch::default(),
+            motion: CameraMotion::new(cfg.compensation.rules),
+            // Only the 2½D law's inputs form a task state that can be propagated.
+            compensation: match cfg.controller.law {
+                Law::TwoAndAHalfD => cfg.compensation.mode,
+                _ => Compensation::Off,
+            },
+            steered_from: None,
+            compensated: (MotionSource::Off, 0),
         }
+    }
+
+    /// Takes in a robot state (the camera's measured pose), checked by servod's own rules;
+    /// ignored unless the compensation uses robot states.
+    pub fn observe_robot(&mut self, now_ns: u64, sample: &RobotSample) -> Result<(), RobotReject> {
+        if self.compensation != Compensation::Auto {
+            return Ok(());
+        }
+        self.motion.observe(now_ns, sample)
+    }
+
+    /// Robot states used and refused.
+    pub fn motion_counters(&self) -> &MotionCounters {
+        self.motion.counters()
     }
 
     /// Counters since start.
@@ -183,6 +216,7 @@ impl Pipeline {
 
     /// Processes the newest frame (if any) and returns the command for `now_ns`.
     pub fn tick(&mut self, now_ns: u64, frame: Option<&Frame>) -> Command {
+        self.compensated = (MotionSource::Off, 0);
         if let Some(f) = frame {
             self.take_frame(now_ns, f);
         }
@@ -205,6 +239,7 @@ impl Pipeline {
         }
         self.last_sent = screw;
         self.last_sent_ns = Some(now_ns);
+        self.motion.commanded(now_ns, &screw);
         self.counters.status[status as usize] += 1;
         Command {
             screw,
@@ -213,12 +248,41 @@ impl Pipeline {
             reference_point: self.reference_point,
             frame_seq: self.frame_seq,
             normal_prior: self.controller.normal_prior(),
+            compensation: self.compensated,
+        }
+    }
+
+    /// The held frame's screw brought to `now_ns` (core/propagation.rs): the frame's task
+    /// state moved through the camera's displacement since its capture, then the law. `None`
+    /// (the frame steers as taken) when off, or when no history covers the capture.
+    fn compensate(&mut self, now_ns: u64) -> Option<Screw> {
+        self.compensated = (MotionSource::Off, 0);
+        if self.compensation == Compensation::Off {
+            return None;
+        }
+        let (out, from) = (self.last_output.as_ref()?, self.steered_from?);
+        let age = now_ns.saturating_sub(from);
+        let d_hat_star = self.controller.config().d_hat_star;
+        let moved = self.motion.displacement(from, now_ns).and_then(|(d, source)| {
+            let task = propagate(&out.task, &d, d_hat_star).ok()?;
+            Some((self.controller.law_at(&task, &out.factors)?, source))
+        });
+        match moved {
+            Some((screw, source)) => {
+                self.compensated = (source, age);
+                Some(screw)
+            }
+            None => {
+                self.compensated = (MotionSource::Unavailable, age);
+                None
+            }
         }
     }
 
     /// The command sent at shutdown.
     pub fn stop(&mut self) -> Command {
         self.last_sent = Screw::zeros();
+        self.motion.forget_commands();
         self.counters.status[StatusCode::Stopped as usize] += 1;
         Command {
             screw: Screw::zeros(),
@@ -227,6 +291,7 @@ impl Pipeline {
             reference_point: self.reference_point,
             frame_seq: self.frame_seq,
             normal_prior: self.controller.normal_prior(),
+            compensation: (MotionSource::Off, 0),
         }
     }
 
@@ -300,6 +365,7 @@ impl Pipeline {
                 };
                 self.counters.frames_used += 1;
                 self.last_output = Some(out);
+                self.steered_from = Some(f.stamp_ns);
                 if !frozen {
                     self.watch_for_stall(f.stamp_ns);
                 }
@@ -368,7 +434,8 @@ impl Pipeline {
         let age = now_ns.saturating_sub(t);
         if age <= self.limits.frame_timeout_ns {
             self.ramp_from = None;
-            return (self.held, self.frame_status);
+            let screw = self.compensate(now_ns).unwrap_or(self.held);
+            return (screw, self.frame_status);
         }
         let from = *self.ramp_from.get_or_insert(self.last_sent);
         let k = ramp_factor(age - self.limits.frame_timeout_ns, self.limits.stop_time_ns);
@@ -408,7 +475,10 @@ mod tests {
 
     #[test]
     fn watchdog_ramps_to_zero_within_the_stop_time_then_holds_zero() {
-        let cfg = config(&example());
+        // The watchdog alone: the held screw is not brought to now (compensation has its own tests).
+        let mut f = example();
+        f.robot.compensation = crate::config::Compensation::Off;
+        let cfg = config(&f);
         let mut p = Pipeline::new(&cfg);
         let t0 = 10_000 * MS;
         let first = p.tick(t0, Some(&frame(1, t0)));

@@ -1,12 +1,13 @@
 //! The conversions between wire messages and the pipeline's types: plain copies, run in
 //! every cycle.
 
-use ipc_types::{screw_frame, FeatureFrame, VelocityCommand};
+use ipc_types::{screw_frame, FeatureFrame, RobotState, VelocityCommand};
 use nalgebra::Vector2;
 
 use crate::core::hand_eye::HandEye;
 use crate::core::{PointSet, MAX_POINTS};
 use crate::cycle::frame::Frame;
+use crate::cycle::motion::RobotSample;
 use crate::cycle::pipeline::Command;
 
 // The core's point capacity is the wire's: a frame fits a PointSet and back.
@@ -24,6 +25,20 @@ pub fn frame_from_wire(w: &FeatureFrame, out: &mut Frame) {
     points.valid = w.valid_mask;
     for i in 0..len {
         points.xy[i] = Vector2::new(w.points[i][0], w.points[i][1]);
+    }
+}
+
+/// Copies a robot state from `publisher` (its iceoryx2 id). Never fails: the pipeline
+/// checks it.
+#[inline]
+pub fn robot_from_wire(w: &RobotState, publisher: u128) -> RobotSample {
+    RobotSample {
+        publisher,
+        seq: w.seq,
+        stamp_ns: w.stamp_ns,
+        position: w.position,
+        orientation: w.orientation,
+        twist: w.twist,
     }
 }
 

@@ -23,6 +23,8 @@ pub fn new_histogram() -> Histogram<u64> {
 pub struct Snapshot {
     /// Pipeline counters since start.
     pub counters: Counters,
+    /// Robot states used and refused since start.
+    pub motion: crate::cycle::motion::MotionCounters,
     /// Cycles since start.
     pub cycles: u64,
     /// Overruns since start.

@@ -16,7 +16,7 @@ use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use ipc_types::{histogram, FeatureFrame, VelocityCommand};
+use ipc_types::{histogram, FeatureFrame, RobotState, VelocityCommand};
 
 use crate::alloc;
 use crate::config::{self, Config, ConfigError, Trigger};
@@ -159,10 +159,13 @@ fn control_loop(
     let patience = Duration::from_secs(3);
     let frames_service = ports::latest_value_service::<FeatureFrame>(&node, &cfg.services.frames, patience)?;
     let commands_service = ports::latest_value_service::<VelocityCommand>(&node, &cfg.services.commands, patience)?;
+    let states_service = ports::latest_value_service::<RobotState>(&node, &cfg.services.robot_state, patience)?;
     let frames = ports::latest_subscriber(&frames_service)?;
     let commands = ports::publisher(&commands_service)?;
+    let states = ports::latest_subscriber(&states_service)?;
     let _ = frames.update_connections();
     let _ = commands.update_connections();
+    let _ = states.update_connections();
 
     let rt = real_time_setup(cfg);
     shared.rt_flags.store(rt.flags(), Ordering::Relaxed);
@@ -178,6 +181,7 @@ fn control_loop(
     };
     let mut cycle = Cycle {
         frames: &frames,
+        states: &states,
         commands: &commands,
         cfg,
         pipeline: Pipeline::new(cfg),
@@ -380,6 +384,7 @@ impl FramePace {
 /// Steps 2–5 of a cycle: the loop's ports, pipeline and frame buffer.
 struct Cycle<'a> {
     frames: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, FeatureFrame, ()>,
+    states: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, RobotState, ()>,
     commands: &'a iceoryx2::port::publisher::Publisher<ipc::Service, VelocityCommand, ()>,
     cfg: &'a Config,
     pipeline: Pipeline,
@@ -412,6 +417,11 @@ impl Cycle<'_> {
         published: Option<u64>,
         interval: &mut Interval,
     ) -> crate::cycle::pipeline::Command {
+        // The camera's measured pose (latest value: at most one new state per cycle).
+        while let Ok(Some(s)) = self.states.receive() {
+            let sample = wire::robot_from_wire(&s, s.header().publisher_id().value());
+            let _ = self.pipeline.observe_robot(now, &sample);
+        }
         let cmd = self.pipeline.tick(now, published.is_some().then_some(&self.frame));
         self.seq += 1;
         let cfg = self.cfg;
@@ -468,6 +478,7 @@ fn snapshot(
 ) -> Snapshot {
     Snapshot {
         counters: *pipeline.counters(),
+        motion: *pipeline.motion_counters(),
         cycles,
         overruns,
         missed_slots,

@@ -173,6 +173,11 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
                 NONE
             }
         };
+        s.compensation_source = snap.last.compensation.0 as u8;
+        s.compensated_age_ns = snap.last.compensation.1;
+        s.robot_states_used = snap.motion.states_used;
+        s.robot_rejects[..snap.motion.rejected.len()].copy_from_slice(&snap.motion.rejected);
+        s.last_robot_reject = snap.motion.last_reject.map_or(0, |r| r as u8 + 1);
         s.last_screw.copy_from_slice(snap.last.screw.as_slice());
         s.status_counts.copy_from_slice(&snap.counters.status);
         s.reason_counts.copy_from_slice(&snap.counters.reasons);

@@ -162,7 +162,10 @@ mod tests {
     fn every_law_gives_a_valid_configuration() {
         let s = Scenario::default_demo();
         for law in LawChoice::all() {
-            let cfg = s.servod_config_file(("a", "b", "c"), law.law()).unwrap().validate();
+            let cfg = s
+                .servod_config_file(servod::config::ServicesSection::under("a"), law.law())
+                .unwrap()
+                .validate();
             let cfg = cfg.unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(cfg.scheme, law.scheme);
             assert!(!law.slug().is_empty() && !law.slug().contains(' '), "{}", law.slug());

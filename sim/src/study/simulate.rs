@@ -1,7 +1,7 @@
 //! One run of a law on a scenario, and how it ended.
 
 use nalgebra::Vector6;
-use servod::config::SafetySection;
+use servod::config::{SafetySection, ServicesSection};
 use servod::cycle::status::StatusCode;
 
 use super::*;
@@ -123,7 +123,7 @@ pub struct SimRun {
 
 /// Runs `law` on `scenario`: frames at the scenario's rate, one pipeline tick per frame.
 pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -> anyhow::Result<SimRun> {
-    let mut file = scenario.servod_config_file(("sim/frames", "sim/commands", "sim/status"), law.law())?;
+    let mut file = scenario.servod_config_file(ServicesSection::under("sim"), law.law())?;
     // The simulated arm's limits, and no acceleration limit (the paper's runs have none).
     file.safety = SafetySection {
         stall_time_ms: file.safety.stall_time_ms,

@@ -1,0 +1,281 @@
+//! Frame-age compensation (issue "Steer by what the run knows", DESIGN.md "What a run
+//! knows"): a frame is old when it is used, and servod brings it to now with the camera's
+//! measured motion, or with its own commanded screws where no robot state is fresh.
+//!
+//! The truth is eq. (23) at the camera's true pose *now* (tests/src/paper.rs), never
+//! servod's own estimate; the frames are rendered exactly, so the only difference left is
+//! the frame's age.
+
+use nalgebra::{Isometry3, Vector6};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use servod::config::Compensation;
+use servod::cycle::frame::Frame;
+use servod::cycle::motion::{MotionSource, RobotSample};
+use servod::cycle::pipeline::Pipeline;
+use servod_sim::world::{integrate, Camera, Imperfections};
+use servod_tests::{config, config_file, constant, paper, random_scene, Scene, SIZE};
+
+const MS: u64 = 1_000_000;
+const T0: u64 = 10_000 * MS;
+const LAMBDA: f64 = 0.5;
+
+/// The scene seen from `pose` (camera → world) instead of its current pose.
+fn seen_from(s: &Scene, pose: Isometry3<f64>) -> Scene {
+    let mut moved = s.clone();
+    moved.current_pose = pose;
+    moved.r = (pose.inverse() * s.desired_pose)
+        .rotation
+        .to_rotation_matrix()
+        .into_inner();
+    moved
+}
+
+fn frame(s: &Scene, pose: &Isometry3<f64>, stamp_ns: u64) -> Frame {
+    let points = Camera::new(s.intrinsics, SIZE, Imperfections::NONE, 0).render(pose, &s.world);
+    Frame {
+        seq: 1,
+        stamp_ns,
+        count: s.world.len(),
+        points,
+    }
+}
+
+fn robot(seq: u64, stamp_ns: u64, pose: &Isometry3<f64>, twist: &Vector6<f64>) -> RobotSample {
+    let (t, q) = (pose.translation.vector, pose.rotation);
+    RobotSample {
+        publisher: 7,
+        seq,
+        stamp_ns,
+        position: [t.x, t.y, t.z],
+        orientation: [q.i, q.j, q.k, q.w],
+        twist: (*twist).into(),
+    }
+}
+
+fn pipeline(s: &Scene, mode: Compensation) -> Pipeline {
+    let mut f = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(LAMBDA));
+    f.robot.compensation = mode;
+    // Without it a few scenes' decompositions are ambiguous at the capture already.
+    f.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
+    Pipeline::new(&config(&f))
+}
+
+fn relative_error(got: &Vector6<f64>, want: &Vector6<f64>) -> f64 {
+    (got - want).norm() / want.norm()
+}
+
+/// A random camera twist of up to 0.2 m/s and 0.6 rad/s (servod's default limits allow
+/// 0.25 and 0.8 per axis).
+fn random_twist(rng: &mut StdRng) -> Vector6<f64> {
+    let mut v = Vector6::from_fn(|_, _| rng.random_range(-1.0..1.0));
+    let (lin, ang) = (v.fixed_rows::<3>(0).norm(), v.fixed_rows::<3>(3).norm());
+    v.fixed_rows_mut::<3>(0).scale_mut(rng.random_range(0.05..0.2) / lin);
+    v.fixed_rows_mut::<3>(3).scale_mut(rng.random_range(0.1..0.6) / ang);
+    v
+}
+
+/// The camera moves at a constant twist while the robot reports its pose every
+/// millisecond; the frame captured at T0 is used until T0 + `age`. Returns the commands at
+/// T0 + age from a compensating pipeline and from one that is not, and the truth then.
+fn old_frame(
+    s: &Scene,
+    v: &Vector6<f64>,
+    age_ms: u64,
+    states_until_ms: u64,
+) -> (Vector6<f64>, MotionSource, Vector6<f64>, Vector6<f64>) {
+    let pose_at = |t_ms: i64| integrate(&s.current_pose, v, t_ms as f64 * 1e-3);
+    let mut on = pipeline(s, Compensation::Auto);
+    let mut off = pipeline(s, Compensation::Off);
+    let mut last = (Vector6::zeros(), MotionSource::Off, Vector6::zeros());
+    // 100 ms of robot states before the capture, then the capture, then the frame's age.
+    for k in -100..=age_ms as i64 {
+        let now = (T0 as i64 + k * MS as i64) as u64;
+        if k <= states_until_ms as i64 {
+            let _ = on.observe_robot(now, &robot((k + 101) as u64, now, &pose_at(k), v));
+        }
+        let f = (k == 0).then(|| frame(s, &pose_at(0), T0));
+        if k >= 0 {
+            let a = on.tick(now, f.as_ref());
+            let b = off.tick(now, f.as_ref());
+            last = (a.screw, a.compensation.0, b.screw);
+        }
+    }
+    let truth = paper::eq23(&seen_from(s, pose_at(age_ms as i64)), s.d_star, LAMBDA);
+    (last.0, last.1, last.2, truth)
+}
+
+#[test]
+fn a_frame_60_ms_old_steers_as_the_true_pose_now_does() {
+    let mut rng = StdRng::seed_from_u64(22);
+    let (mut worst, mut uncompensated) = (0.0f64, Vec::new());
+    for seed in 0..60 {
+        let s = random_scene(seed, 8);
+        let v = random_twist(&mut rng);
+        let (got, source, held, truth) = old_frame(&s, &v, 60, 60);
+        assert_eq!(source, MotionSource::RobotState, "seed {seed}");
+        let e = relative_error(&got, &truth);
+        worst = worst.max(e);
+        assert!(
+            e < 1e-6,
+            "seed {seed}: compensated screw {got:?} vs eq. 23 now {truth:?} ({e:.2e})"
+        );
+        uncompensated.push(relative_error(&held, &truth));
+    }
+    // The test sees the age: used as taken, the same frame is far off the truth.
+    let median = servod_tests::baselines::median(uncompensated);
+    assert!(
+        median > 1e3 * worst.max(1e-12) && median > 0.01,
+        "uncompensated median {median:.3e}, compensated worst {worst:.3e}"
+    );
+}
+
+#[test]
+fn robot_state_older_than_its_timeout_is_not_used_and_the_commands_stand_in() {
+    let mut rng = StdRng::seed_from_u64(5);
+    let s = random_scene(3, 8);
+    let v = random_twist(&mut rng);
+    // The robot stops reporting 10 ms after the capture; 60 ms later its last state is
+    // 50 ms old, beyond the 20 ms default.
+    let (got, source, _, truth) = old_frame(&s, &v, 60, 10);
+    assert_eq!(source, MotionSource::Commands);
+    // The commands are not what this camera did (it kept its own twist): the screw is not
+    // the truth, and it is finite.
+    assert!(got.iter().all(|x| x.is_finite()));
+    assert!(relative_error(&got, &truth) > 1e-3);
+}
+
+#[test]
+fn commanded_screws_bring_the_frame_to_now_when_the_robot_executes_them() {
+    for seed in 0..30 {
+        let s = random_scene(seed, 8);
+        let mut p = pipeline(&s, Compensation::Auto);
+        let mut pose = s.current_pose;
+        let f = frame(&s, &pose, T0);
+        let mut sent = Vector6::zeros();
+        // No robot state at all: servod dead-reckons its own commands, which this robot
+        // executes exactly for each 1 ms period.
+        for k in 0..=70u64 {
+            let c = p.tick(T0 + k * MS, (k == 0).then_some(&f));
+            if k == 70 {
+                assert_eq!(c.compensation.0, MotionSource::Commands, "seed {seed}");
+                sent = c.screw;
+            } else {
+                pose = integrate(&pose, &c.screw, 1e-3);
+            }
+        }
+        let truth = paper::eq23(&seen_from(&s, pose), s.d_star, LAMBDA);
+        let e = relative_error(&sent, &truth);
+        assert!(e < 1e-4, "seed {seed}: {sent:?} vs {truth:?} ({e:.2e})");
+    }
+}
+
+/// What one closed-loop run showed, from the true (noise-free) images.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    /// The most any point went past its goal along its final approach, px.
+    overshoot_px: f64,
+    /// From the start until every point stays within 0.5 px of its goal, s (∞: never).
+    settling_s: f64,
+    /// RMS of the commanded screw's norm over the last 2 s.
+    rms_at_goal: f64,
+}
+
+/// The demo's cell (coarse calibration, hand-eye off by 1 cm and 3°) from a start 12 cm and
+/// 25° off the goal: frames at 25 fps reaching servod 70 ms after their capture, 0.3 px of
+/// noise, servod at 1 kHz with its default limits and a constant λ. `knows`: the
+/// compensation with the robot's state, and n* given.
+fn closed_loop(lambda: f64, knows: bool, noise_px: f64, calibrated: bool) -> Run {
+    let seed = 1;
+    use servod_sim::engine::ClosedLoop;
+    use servod_sim::scenario::{Scenario, View};
+    let mut s = Scenario::default_demo();
+    let up = 25f64.to_radians();
+    s.initial = View {
+        eye: (0.08, -0.06, -0.66),
+        look_at: (0.0, 0.0, 0.0),
+        up: (up.sin(), up.cos(), 0.0),
+    };
+    s.noise_px = noise_px;
+    if calibrated {
+        s.servod_camera = s.camera;
+        s.hand_eye_error = Default::default();
+    }
+    let mut file = s
+        .servod_config_file(
+            servod::config::ServicesSection::under("study"),
+            servod::config::LawSection::with_gain(constant(lambda)),
+        )
+        .unwrap();
+    file.robot.compensation = if knows { Compensation::Auto } else { Compensation::Off };
+    if knows {
+        // The target's plane z = 0 faces the desired camera along the world's +z.
+        let n = s.desired.pose().rotation.inverse() * nalgebra::Vector3::z();
+        file.target.normal_star = Some((n.x, n.y, n.z));
+    }
+    let desired = s.desired_pixels();
+    let world = s.world();
+    let mut sim = ClosedLoop::new(
+        &config(&file),
+        s.true_camera(seed),
+        world.clone(),
+        s.initial.pose(),
+        1e-3,
+        40,
+    )
+    .with_hand_eye_error(s.hand_eye_error.isometry())
+    .with_latency(70);
+    if knows {
+        sim = sim.with_robot_state();
+    }
+    let exact = Camera::new(s.camera.intrinsics(), SIZE, Imperfections::NONE, 0);
+    let (ticks, last_2s) = (12_000usize, 10_000usize);
+    let mut approach: Vec<Option<nalgebra::Vector2<f64>>> = vec![None; world.len()];
+    let (mut overshoot, mut unsettled_at, mut screw_sq) = (0.0f64, 0usize, 0.0);
+    for k in 0..ticks {
+        let t = sim.tick();
+        for (i, p) in world.iter().enumerate() {
+            let (px, _) = exact.project(&sim.pose, p).expect("in front");
+            let d = px - desired.xy[i];
+            if approach[i].is_none() && d.norm() < 5.0 {
+                approach[i] = Some(d.normalize());
+            }
+            if let Some(u) = approach[i] {
+                overshoot = overshoot.max(-d.dot(&u));
+            }
+            if d.norm() > 0.5 {
+                unsettled_at = k + 1;
+            }
+        }
+        if k >= last_2s {
+            screw_sq += t.command.screw.norm_squared();
+        }
+    }
+    let last = sim.tick().command;
+    eprintln!(
+        "  last: {:?} {:?} {:?}",
+        last.compensation, last.normal_prior.in_use, last.normal_prior.refuted
+    );
+    Run {
+        overshoot_px: overshoot,
+        settling_s: if unsettled_at >= ticks {
+            f64::INFINITY
+        } else {
+            unsettled_at as f64 * 1e-3
+        },
+        rms_at_goal: (screw_sq / (ticks - last_2s) as f64).sqrt(),
+    }
+}
+
+#[test]
+#[ignore]
+fn probe_closed_loop() {
+    let calibrated = std::env::var("CAL").is_ok();
+    for knows in [false, true] {
+        for lambda in [0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0] {
+            let a = closed_loop(lambda, knows, 0.0, calibrated);
+            let b = closed_loop(lambda, knows, 0.3, calibrated);
+            eprintln!("knows {knows} λ {lambda}: overshoot {:.3} px settle {:.2} s | noisy: overshoot {:.3} settle {:.2} rms {:.4}", a.overshoot_px, a.settling_s, b.overshoot_px, b.settling_s, b.rms_at_goal);
+        }
+    }
+}
