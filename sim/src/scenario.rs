@@ -165,7 +165,7 @@ impl Scenario {
             noise_px: 0.2,
             dropout: 0.0,
             frame_rate_hz: 25.0,
-            latency_ms: 0.0,
+            latency_ms: 60.0,
         }
     }
 

@@ -181,31 +181,27 @@ struct Run {
     rms_at_goal: f64,
 }
 
-/// The demo's cell (coarse calibration, hand-eye off by 1 cm and 3°) from a start 12 cm and
-/// 25° off the goal: frames at 25 fps reaching servod 70 ms after their capture, 0.3 px of
-/// noise, servod at 1 kHz with its default limits and a constant λ. `knows`: the
-/// compensation with the robot's state, and n* given.
-fn closed_loop(lambda: f64, knows: bool, noise_px: f64, calibrated: bool) -> Run {
-    let seed = 1;
+/// The demo's cell, calibrated, from a start 3.5 cm and 8° off the goal (servod's speed
+/// limits are not reached: the law alone shows): frames at 25 fps reaching servod 70 ms
+/// after their capture (so 70–110 ms old when used), servod at 1 kHz with a constant λ,
+/// `noise_px` of tracker noise. `knows`: the compensation with the robot's state each
+/// millisecond, and n* given.
+fn closed_loop(lambda: f64, knows: bool, noise_px: f64) -> Run {
     use servod_sim::engine::ClosedLoop;
     use servod_sim::scenario::{Scenario, View};
     let mut s = Scenario::default_demo();
-    let up = 25f64.to_radians();
+    s.servod_camera = s.camera;
+    s.hand_eye_error = Default::default();
+    let up = 8f64.to_radians();
     s.initial = View {
-        eye: (0.08, -0.06, -0.66),
+        eye: (0.035, -0.01, -0.62),
         look_at: (0.0, 0.0, 0.0),
         up: (up.sin(), up.cos(), 0.0),
     };
     s.noise_px = noise_px;
-    if calibrated {
-        s.servod_camera = s.camera;
-        s.hand_eye_error = Default::default();
-    }
+    let law = servod::config::LawSection::with_gain(constant(lambda));
     let mut file = s
-        .servod_config_file(
-            servod::config::ServicesSection::under("study"),
-            servod::config::LawSection::with_gain(constant(lambda)),
-        )
+        .servod_config_file(servod::config::ServicesSection::under("study"), law)
         .unwrap();
     file.robot.compensation = if knows { Compensation::Auto } else { Compensation::Off };
     if knows {
@@ -217,13 +213,12 @@ fn closed_loop(lambda: f64, knows: bool, noise_px: f64, calibrated: bool) -> Run
     let world = s.world();
     let mut sim = ClosedLoop::new(
         &config(&file),
-        s.true_camera(seed),
+        s.true_camera(1),
         world.clone(),
         s.initial.pose(),
         1e-3,
         40,
     )
-    .with_hand_eye_error(s.hand_eye_error.isometry())
     .with_latency(70);
     if knows {
         sim = sim.with_robot_state();
@@ -251,11 +246,6 @@ fn closed_loop(lambda: f64, knows: bool, noise_px: f64, calibrated: bool) -> Run
             screw_sq += t.command.screw.norm_squared();
         }
     }
-    let last = sim.tick().command;
-    eprintln!(
-        "  last: {:?} {:?} {:?}",
-        last.compensation, last.normal_prior.in_use, last.normal_prior.refuted
-    );
     Run {
         overshoot_px: overshoot,
         settling_s: if unsettled_at >= ticks {
@@ -267,15 +257,43 @@ fn closed_loop(lambda: f64, knows: bool, noise_px: f64, calibrated: bool) -> Run
     }
 }
 
+const GAINS: [f64; 8] = [1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0];
+
+/// The highest gain of [`GAINS`] whose noise-free run overshoots by less than 1 px, and
+/// that run.
+fn best_gain(knows: bool) -> (f64, Run) {
+    GAINS
+        .iter()
+        .map(|&l| (l, closed_loop(l, knows, 0.0)))
+        .inspect(|(l, r)| eprintln!("compensated {knows}, λ {l}: {r:?}"))
+        .filter(|(_, r)| r.overshoot_px < 1.0)
+        .last()
+        .expect("some gain does not overshoot")
+}
+
+/// Closed loop with 70–110 ms old frames: compensated, the gain can be at least twice as
+/// high before a point overshoots its goal by 1 px, and the cell settles sooner. (Figures
+/// in README, "Frame-age compensation".)
 #[test]
-#[ignore]
-fn probe_closed_loop() {
-    let calibrated = std::env::var("CAL").is_ok();
-    for knows in [false, true] {
-        for lambda in [0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0] {
-            let a = closed_loop(lambda, knows, 0.0, calibrated);
-            let b = closed_loop(lambda, knows, 0.3, calibrated);
-            eprintln!("knows {knows} λ {lambda}: overshoot {:.3} px settle {:.2} s | noisy: overshoot {:.3} settle {:.2} rms {:.4}", a.overshoot_px, a.settling_s, b.overshoot_px, b.settling_s, b.rms_at_goal);
-        }
-    }
+fn compensated_the_loop_takes_twice_the_gain_without_overshoot_and_settles_sooner() {
+    let (off, off_run) = best_gain(false);
+    let (on, on_run) = best_gain(true);
+    eprintln!("best gains: {off} uncompensated ({off_run:?}), {on} compensated ({on_run:?})");
+    assert!(on >= 2.0 * off, "λ {on} compensated vs {off} not");
+    assert!(
+        on_run.settling_s < off_run.settling_s,
+        "settling {:.2} s compensated vs {:.2} s",
+        on_run.settling_s,
+        off_run.settling_s
+    );
+    // The uncompensated loop at the compensated gain does overshoot: the test sees the delay.
+    assert!(closed_loop(on, false, 0.0).overshoot_px > 2.0);
+    // With 0.3 px of noise, at the same gain, the compensated loop (n* given) is not noisier
+    // at the goal.
+    let (a, b) = (closed_loop(off, false, 0.3), closed_loop(off, true, 0.3));
+    eprintln!(
+        "screw RMS over the last 2 s at λ {off}: {:.4} uncompensated, {:.4} compensated",
+        a.rms_at_goal, b.rms_at_goal
+    );
+    assert!(b.rms_at_goal <= a.rms_at_goal, "{b:?} vs {a:?}");
 }
