@@ -264,10 +264,10 @@ const GAINS: [f64; 8] = [1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0];
 fn best_gain(knows: bool) -> (f64, Run) {
     GAINS
         .iter()
+        .rev()
         .map(|&l| (l, closed_loop(l, knows, 0.0)))
         .inspect(|(l, r)| eprintln!("compensated {knows}, λ {l}: {r:?}"))
-        .filter(|(_, r)| r.overshoot_px < 1.0)
-        .last()
+        .find(|(_, r)| r.overshoot_px < 1.0)
         .expect("some gain does not overshoot")
 }
 
