@@ -1,5 +1,6 @@
 //! Criterion group `control_step`: the whole step from pixels (`full/N`, N = 4, 8, 16, 64,
-//! with 0.5 px noise so the refinement does real work) and the law alone from e (`law`).
+//! with 0.5 px noise so the refinement does real work), the law alone from e (`law`), and a
+//! cycle between frames with and without the frame-age compensation (`held/on`, `held/off`).
 //! The step's result is kept where it was returned and only its address escapes, as the
 //! pipeline reads a few fields of it in place (a copy of the 0.5 kB output per call, e.g.
 //! through `Result::ok`, would be the benchmark's own cost).
@@ -9,8 +10,12 @@ use nalgebra::{Vector2, Vector6};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
+use servod::config::Compensation;
 use servod::core::control_law::two_and_a_half_d;
 use servod::core::{Controller, PointSet};
+use servod::cycle::frame::Frame;
+use servod::cycle::motion::RobotSample;
+use servod::cycle::pipeline::Pipeline;
 use servod_tests::{config, config_file, constant, random_scene};
 
 fn noisy_frames(current: &PointSet, count: usize, seed: u64) -> Vec<PointSet> {
@@ -97,6 +102,44 @@ fn bench(c: &mut Criterion) {
                 let mut c = fresh.clone();
                 std::hint::black_box(&c.step(std::hint::black_box(&frames[k])));
             })
+        });
+    }
+    // One cycle between frames (`held/on`, `held/off`): the last frame, 60 ms old, brought to
+    // now through 100 ms of robot states (history lookup, interpolation, propagation, the
+    // law), or held as computed; then the safety layer, as every cycle.
+    for (name, mode) in [("held/on", Compensation::Auto), ("held/off", Compensation::Off)] {
+        let s = random_scene(42, 8);
+        let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
+        file.robot.compensation = mode;
+        let mut p = Pipeline::new(&config(&file));
+        const MS: u64 = 1_000_000;
+        let t0 = 10_000 * MS;
+        for k in 0..100u64 {
+            let t = t0 + k * MS;
+            let pose = s.current_pose * nalgebra::Isometry3::translation(0.0, 0.0, 1e-4 * k as f64);
+            let (v, q) = (pose.translation.vector, pose.rotation);
+            let _ = p.observe_robot(
+                t,
+                &RobotSample {
+                    publisher: 1,
+                    seq: k + 1,
+                    stamp_ns: t,
+                    position: [v.x, v.y, v.z],
+                    orientation: [q.i, q.j, q.k, q.w],
+                    twist: [0.0, 0.0, 0.1, 0.0, 0.0, 0.0],
+                },
+            );
+            let frame = Frame {
+                seq: 1,
+                stamp_ns: t0 + 39 * MS,
+                count: 8,
+                points: s.current_px,
+            };
+            p.tick(t, (k == 39).then_some(&frame));
+        }
+        let now = t0 + 99 * MS;
+        g.bench_function(name, |b| {
+            b.iter(|| std::hint::black_box(p.tick(std::hint::black_box(now), None)))
         });
     }
     let e = Vector6::new(0.05, -0.03, 0.2, 0.3, -0.2, 0.5);
