@@ -251,3 +251,71 @@ fn a_strangers_seq_of_u64_max_does_not_lock_out_a_restarted_servod_at_mock_robot
         "the restarted servod did not move the robot"
     );
 }
+
+/// The robot-state service as servod reads it: servod checks every state with its own rules
+/// and refuses the bad ones for its frame-age compensation, each for its reason, while its
+/// commands stay finite and within its limits. The test plays the robot (a still camera at
+/// the scenario's start, which mock-tracker renders), mixing in bad states.
+#[test]
+fn servod_refuses_bad_robot_states_each_for_its_reason_and_its_commands_stay_within_its_limits() {
+    use ipc_types::robot_reject;
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cell, mut m) = cell(dir.path());
+    cell.start(Role::Servod).unwrap();
+    let node = attacker();
+    let state_service =
+        ports::latest_value_service::<RobotState>(&node, &cell.services.state, Duration::from_secs(5)).unwrap();
+    let states = ports::publisher(&state_service).unwrap();
+    let commands = ports::latest_subscriber(
+        &ports::latest_value_service::<VelocityCommand>(&node, &cell.services.commands, Duration::from_secs(5))
+            .unwrap(),
+    )
+    .unwrap();
+    cell.start(Role::Tracker).unwrap();
+    let pose = Scenario::default_demo().initial.pose();
+    let (t, q) = (pose.translation.vector, pose.rotation);
+    let honest = |seq: u64| RobotState {
+        seq,
+        stamp_ns: servod_ipc::clock::now_ns(),
+        position: [t.x, t.y, t.z],
+        orientation: [q.i, q.j, q.k, q.w],
+        twist: [0.0; 6],
+        last_command_seq: 0,
+    };
+    let (mut seq, mut sent, mut worst) = (0u64, 0u64, 0.0f64);
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(6) {
+        seq += 1;
+        let mut s = honest(seq);
+        match seq % 10 {
+            1 => s.position[0] = f64::NAN,
+            2 => s.stamp_ns += 1_000_000_000, // a second in the future
+            3 => s.orientation = [0.5, 0.5, 0.5, 0.6],
+            4 => s.twist[2] = 50.0,
+            5 => s.position[2] += 0.5, // half a metre in 2 ms: a jump
+            _ => {}
+        }
+        states.send_copy(s).unwrap();
+        while let Ok(Some(c)) = commands.receive() {
+            sent += 1;
+            assert!(c.screw.iter().all(|v| v.is_finite()), "{c:?}");
+            worst = worst.max(c.screw[..3].iter().fold(0.0, |a, v| a.max(v.abs())));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    assert!(until(&mut m, Duration::from_secs(3), |m| m
+        .last_status
+        .is_some_and(|s| s.stamp_ns > 0 && s.frames_used > 20)));
+    let st = m.last_status.unwrap();
+    let count = |name: &str| st.robot_rejects[robot_reject::NAMES.iter().position(|n| *n == name).unwrap()];
+    for name in ["non_finite", "from_the_future", "not_unit", "too_fast", "jump"] {
+        assert!(count(name) > 50, "{name}: {:?}", st.robot_rejects);
+    }
+    assert!(st.robot_states_used > 500, "{}", st.robot_states_used);
+    assert_eq!(count("second_publisher"), 0);
+    // The demo's limits are 0.25 m/s per axis.
+    assert!(
+        sent > 1000 && worst <= 0.25 + 1e-12,
+        "{sent} commands, largest |v| {worst}"
+    );
+}
