@@ -32,9 +32,10 @@ struct Args {
     /// Converged when every point is within this many pixels of its desired position for a second.
     #[arg(long, default_value_t = 0.5)]
     tolerance_px: f64,
-    /// Where to write the image-trajectory plot.
-    #[arg(long, default_value = "servo-demo.svg")]
-    svg: PathBuf,
+    /// The directory the plots are written to (`trajectories.svg`, and `flange.svg` with
+    /// `--cell franka-sim`); created if missing.
+    #[arg(long, default_value = "servo-demo-out")]
+    out: PathBuf,
     /// Keep the working directory (configs and process logs) and print its path.
     #[arg(long)]
     keep: bool,
@@ -64,9 +65,6 @@ struct Args {
     /// then servod-vision; needs README's `.venv-franka`).
     #[arg(long, default_value = "mock", value_parser = ["mock", "franka-sim"])]
     cell: String,
-    /// Where to write the flange's path (`--cell franka-sim`).
-    #[arg(long, default_value = "servo-demo-flange.svg")]
-    flange_svg: PathBuf,
 }
 
 /// servo-demo's command line (after [`crate::roles::dispatch`] found no role to play).
@@ -300,8 +298,10 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 ("z".to_string(), axis(2)),
             ],
         );
-        std::fs::write(&args.flange_svg, svg)?;
-        println!("  flange path: {}", args.flange_svg.display());
+        std::fs::create_dir_all(&args.out)?;
+        let file = args.out.join("flange.svg");
+        std::fs::write(&file, svg)?;
+        println!("  flange path: {}", file.display());
     }
     let desired: Vec<(f64, f64)> = {
         let d = scenario.desired_pixels();
@@ -314,8 +314,10 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         &desired,
         &format!("servo-demo: image trajectories ({outcome})"),
     );
-    std::fs::write(&args.svg, svg)?;
-    println!("  image trajectories: {}", args.svg.display());
+    std::fs::create_dir_all(&args.out)?;
+    let file = args.out.join("trajectories.svg");
+    std::fs::write(&file, svg)?;
+    println!("  image trajectories: {}", file.display());
     if args.keep {
         let kept = dir.keep();
         println!("  configuration and logs kept in {}", kept.display());

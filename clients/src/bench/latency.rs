@@ -134,28 +134,32 @@ pub(super) fn latency_bench(mut settings: Settings, pings: u64, out: &Path) -> a
         header += &format!(" {:>9}", if p >= 100.0 { "max".to_string() } else { format!("p{p}") });
     }
     println!("{header}");
-    let mut csv = String::from("series,p50,p90,p99,p99.9,p99.99,max,samples\n");
-    let mut row = |name: &str, h: &Histogram<u64>| {
+    // summary.csv through the csv crate: series names hold commas and arrows.
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    csv.write_record(["series", "p50", "p90", "p99", "p99.9", "p99.99", "max", "samples"])?;
+    let mut row = |name: &str, h: &Histogram<u64>| -> anyhow::Result<()> {
         let mut line = format!("  {name:<42}");
-        let mut c = name.to_string();
+        let mut record = vec![name.to_string()];
         for p in TABLE_PERCENTILES {
             line += &format!(" {:>9.1}", at_us(h, p));
-            c += &format!(",{}", at_us(h, p));
+            record.push(at_us(h, p).to_string());
         }
+        record.push(h.len().to_string());
         println!("{line}");
-        csv += &format!("{c},{}\n", h.len());
+        csv.write_record(&record)?;
+        Ok(())
     };
     for &(name, p) in &modes {
-        row(&format!("{name}: servod wake-up latency"), &p.wake);
+        row(&format!("{name}: servod wake-up latency"), &p.wake)?;
         if let Some(ct) = &p.cyclictest {
-            row(&format!("{name}: cyclictest latency (same run)"), &ct.hist);
+            row(&format!("{name}: cyclictest latency (same run)"), &ct.hist)?;
         }
-        row(&format!("{name}: servod compute (wake → sent)"), &p.compute);
-        row(&format!("{name}: frame publish → command sent"), &p.sent);
-        row(&format!("{name}: frame publish → command read, polling"), &p.polled);
-        row(&format!("{name}: frame publish → command received, event"), &p.received);
+        row(&format!("{name}: servod compute (wake → sent)"), &p.compute)?;
+        row(&format!("{name}: frame publish → command sent"), &p.sent)?;
+        row(&format!("{name}: frame publish → command read, polling"), &p.polled)?;
+        row(&format!("{name}: frame publish → command received, event"), &p.received)?;
     }
-    row("iceoryx2 ping-pong one-way", &floor);
+    row("iceoryx2 ping-pong one-way", &floor)?;
     for &(name, p) in &modes {
         if let Some(ct) = &p.cyclictest {
             let mut ratio = format!("  {:<42}", format!("{name}: wake-up servod / cyclictest"));
@@ -178,7 +182,7 @@ pub(super) fn latency_bench(mut settings: Settings, pings: u64, out: &Path) -> a
             );
         }
     }
-    std::fs::write(out.join("summary.csv"), csv)?;
+    std::fs::write(out.join("summary.csv"), csv.into_inner()?)?;
     let mut series: Vec<(String, &Histogram<u64>)> = Vec::new();
     for &(name, p) in &modes {
         series.push((format!("{name}: servod wake-up"), &p.wake));
