@@ -353,7 +353,7 @@ pub fn python() -> std::path::PathBuf {
     let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
     assert!(
         venv.exists(),
-        "no Python environment at {}: python3 -m venv .venv && .venv/bin/pip install -r clients/python/requirements.txt",
+        "no Python environment at {}: python3 -m venv .venv && .venv/bin/pip install -r clients/python/requirements.txt && .venv/bin/pip install --no-deps -e clients/python",
         venv.display()
     );
     venv

@@ -273,7 +273,7 @@ fn best_gain(knows: bool) -> (f64, Run) {
 
 /// Closed loop with 70–110 ms old frames: compensated, the gain can be at least twice as
 /// high before a point overshoots its goal by 1 px, and the cell settles sooner. (Figures
-/// in README, "Frame-age compensation".)
+/// in docs/tuning.md, "Frame-age compensation".)
 #[test]
 fn compensated_the_loop_takes_twice_the_gain_without_overshoot_and_settles_sooner() {
     let (off, off_run) = best_gain(false);

@@ -176,7 +176,7 @@ fn at_a_fifth_of_a_pixel_the_rate_of_wrong_structures() {
         pct(&mut w_err, 0.99),
         pct(&mut w_err, 1.0),
     );
-    // Measured: 11 of 500 (README); the bound leaves room for noise in the measure.
+    // Measured: 11 of 500 (docs/tuning.md); the bound leaves room for noise in the measure.
     assert!(wrong * 25 <= n, "{wrong} of {n} wrong structures");
     assert!(unlearned * 20 <= n, "nothing learned in {unlearned} of {n} scenes");
 }

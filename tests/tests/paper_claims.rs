@@ -2,7 +2,7 @@
 //! shipped scenarios: servod's control core in closed loop with the simulated camera and
 //! robot (SE(3) integration, true intrinsics, hand-eye errors), stopped as soon as a point
 //! leaves the image, as in the paper's experiments. Rates are over servo-sim's perturbations
-//! (error directions and reference points); see the README for the full table.
+//! (error directions and reference points); see docs/paper.md for the full table.
 
 use servod::config::Scheme;
 use servod_sim::scenario::Scenario;

@@ -1,4 +1,4 @@
-//! The Python ctypes mirrors (`clients/python/servod_messages.py`) against the Rust wire
+//! The Python ctypes mirrors (`clients/python/servod_py/messages.py`) against the Rust wire
 //! types, field by field: name, offset and size, as Python itself reports them.
 
 use std::mem::{offset_of, size_of_val};
@@ -13,9 +13,8 @@ macro_rules! fields {
 }
 
 fn python_layout() -> String {
-    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../clients/python/servod_messages.py");
     let out = servod_testkit::output_within(
-        Command::new(servod_tests::python()).arg(&script),
+        Command::new(servod_tests::python()).args(["-m", "servod_py.messages"]),
         std::time::Duration::from_secs(120),
     );
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

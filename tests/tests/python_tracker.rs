@@ -1,15 +1,10 @@
 //! A Python tracker (official iceoryx2 PyPI package, ctypes mirrors of the messages) drives
 //! servod over shared memory, and servod's commands move its camera to the goal.
 
-use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use servod_testkit::{output_within, Guard};
-
-fn script() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../clients/python/servod_tracker.py")
-}
 
 #[test]
 fn a_python_tracker_drives_servod_and_converges() {
@@ -32,16 +27,18 @@ fn a_python_tracker_drives_servod_and_converges() {
     );
     let cfg = dir.path().join("servod.ron");
     let w = output_within(
-        Command::new(servod_tests::python()).arg(script()).args([
-            "--write-config",
-            cfg.to_str().unwrap(),
-            "--frames",
-            &frames,
-            "--commands",
-            &commands,
-            "--status",
-            &status,
-        ]),
+        Command::new(servod_tests::python())
+            .args(["-m", "servod_py.tracker"])
+            .args([
+                "--write-config",
+                cfg.to_str().unwrap(),
+                "--frames",
+                &frames,
+                "--commands",
+                &commands,
+                "--status",
+                &status,
+            ]),
         limit,
     );
     assert!(w.status.success(), "{}", String::from_utf8_lossy(&w.stderr));
@@ -62,14 +59,9 @@ fn a_python_tracker_drives_servod_and_converges() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let out = output_within(
-        Command::new(servod_tests::python()).arg(script()).args([
-            "--frames",
-            &frames,
-            "--commands",
-            &commands,
-            "--duration",
-            "8",
-        ]),
+        Command::new(servod_tests::python())
+            .args(["-m", "servod_py.tracker"])
+            .args(["--frames", &frames, "--commands", &commands, "--duration", "8"]),
         limit,
     );
     servod.signal(libc::SIGTERM);

@@ -186,9 +186,8 @@ fn recorded_images_go_through_detect_and_servod_replay() {
     let script = format!(
         r#"
 import sys, json, numpy as np, cv2
-sys.path.insert(0, {py:?})
-from vision_board import Board
-from vision_sim import Renderer, intrinsics, plane_homography, apply
+from servod_py.vision.board import Board
+from servod_py.vision.sim import Renderer, intrinsics, plane_homography, apply
 b = Board.load({board:?})
 img, to_px = b.render(8.0)
 r = Renderer(img, to_px, (640, 480))
@@ -201,7 +200,6 @@ for i, (x, z, roll) in enumerate([(0.02, -0.6, 0.1), (0.04, -0.65, 0.2), (0.06, 
     truth.append(apply(h, b.corners()).ravel().tolist())
 print(json.dumps(truth))
 "#,
-        py = vision::servod_vision().parent().unwrap().to_str().unwrap(),
         board = board_file().to_str().unwrap(),
         out = images.to_str().unwrap()
     );

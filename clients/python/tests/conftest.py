@@ -1,6 +1,2 @@
-import sys
-from pathlib import Path
-
-HERE = Path(__file__).resolve().parent
-# The bridge's modules and the message mirrors, as the bridge's own entry point finds them.
-sys.path[:0] = [str(HERE.parent / "franka"), str(HERE.parent), str(HERE)]
+"""pytest's set-up: the package under test is installed in the environment (README,
+"Install"); the stand-in robot (fake_franka.py) is found beside the tests."""

@@ -114,7 +114,7 @@ class ScriptedBus:
         self.gone = False
 
     def commands(self):
-        from bridge_mailbox import RelayGone
+        from servod_py.franka.mailbox import RelayGone
 
         if self.gone:
             raise RelayGone("test")
@@ -122,7 +122,7 @@ class ScriptedBus:
         return out
 
     def put_state(self, msg):
-        from bridge_mailbox import RelayGone
+        from servod_py.franka.mailbox import RelayGone
 
         if self.gone:
             raise RelayGone("test")

@@ -7,18 +7,27 @@ import types
 
 import numpy as np
 import pytest
-
 from fake_franka import ControlException, FakeRobot, ScriptedBus, pf
-from franka_bridge import EXIT_FAULT, EXIT_RELAY_GONE, Bridge, now_ns
-from servod_messages import VelocityCommand
+
+from servod_py.franka.bridge import EXIT_FAULT, EXIT_RELAY_GONE, Bridge, now_ns
+from servod_py.messages import VelocityCommand
 
 LIMITS = dict(max_linear=0.5, max_angular=1.0, linear_accel=0.5, linear_jerk=5.0, angular_accel=1.0, angular_jerk=10.0)
 
 
 def args(**kw):
-    a = dict(
-        camera_in_flange=None, simulated_camera_in_flange=None, max_validity_ms=200.0, max_command_age_ms=100.0,
-        log="unused", log_s=30.0, idle_s=0.05, state_rate_hz=250.0, recover=False, auto_recover=[], **LIMITS,
+    a: dict = dict(
+        camera_in_flange=None,
+        simulated_camera_in_flange=None,
+        max_validity_ms=200.0,
+        max_command_age_ms=100.0,
+        log="unused",
+        log_s=30.0,
+        idle_s=0.05,
+        state_rate_hz=250.0,
+        recover=False,
+        auto_recover=[],
+        **LIMITS,
     )
     a.update(kw)
     return types.SimpleNamespace(**a)
@@ -93,7 +102,7 @@ def test_a_refused_command_stops_the_arm_instead_of_leaving_the_previous_one_in_
         bus = ScriptedBus()
         s = Sender(bus)
 
-        def script(cycle, bad=bad):
+        def script(cycle, bad=bad, s=s):
             if cycle < 800:
                 s.send((0.0, 0.0, 0.2, 0.0, 0.0, 0.0))
             elif cycle == 800:
@@ -219,7 +228,7 @@ def test_after_a_reflex_no_motion_follows_until_the_operator_acknowledges(error,
             b.ack = True  # the operator, at last
         return robot.state()
 
-    robot.read_once = read_once
+    robot.read_once = read_once  # type: ignore[method-assign]
     s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
     b.run()
     assert b.errors == {error: 1}
@@ -248,7 +257,7 @@ def test_a_recovery_the_robot_refuses_ends_the_bridge_instead_of_crashing_it():
     def refuse():
         raise RuntimeError("libfranka: automatic error recovery failed")  # as pylibfranka raises
 
-    robot.automatic_error_recovery = refuse
+    robot.automatic_error_recovery = refuse  # type: ignore[method-assign]
     b = Bridge(args(recover=True), robot, pf, bus)
     s.send((0.1, 0, 0, 0, 0, 0))
     assert b.run() == 1 and b.recoveries == 0

@@ -4,16 +4,13 @@ the reason), before it ever connects to a robot."""
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
-
-ENTRY = Path(__file__).resolve().parent.parent / "franka" / "servod_franka.py"
 
 
 def bridge(*extra, timeout=30):
     return subprocess.run(
-        [sys.executable, str(ENTRY), "bridge", "--connect-timeout-s", "0.5", *extra],
+        [sys.executable, "-m", "servod_py.franka.cli", "bridge", "--connect-timeout-s", "0.5", *extra],
         capture_output=True,
         text=True,
         timeout=timeout,
@@ -42,7 +39,7 @@ def test_a_bad_setting_is_refused_at_start_with_the_reason(argv, reason):
 def test_a_command_service_that_admits_two_publishers_is_refused():
     import iceoryx2 as iox2
 
-    from servod_messages import VelocityCommand
+    from servod_py.messages import VelocityCommand
 
     name = f"pytest-franka/{os.getpid()}/command"
     node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)

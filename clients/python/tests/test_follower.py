@@ -7,7 +7,7 @@ import random
 import numpy as np
 import pytest
 
-from follower import JerkLimitedFollower
+from servod_py.franka.follower import JerkLimitedFollower
 
 DT = 0.001
 TOL = 1e-3  # the bounds hold to 0.1 %
@@ -33,7 +33,8 @@ def random_direction(rng):
 def random_targets(rng, vmax, n):
     """Steps, reversals and cuts at random moments (so also while accelerating), some
     beyond the limit, some at it, some zero."""
-    out, t = [], np.zeros(3)
+    out: list = []
+    t = np.zeros(3)
     while len(out) < n:
         kind = rng.random()
         if kind < 0.3:

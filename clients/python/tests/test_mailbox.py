@@ -8,8 +8,8 @@ import multiprocessing as mp
 import struct
 from multiprocessing import shared_memory
 
-from bridge_mailbox import ID_BYTES, KIND_COMMAND, Mailbox, RelayGone, pair
-from servod_messages import VelocityCommand
+from servod_py.franka.mailbox import ID_BYTES, KIND_COMMAND, Mailbox, RelayGone, pair
+from servod_py.messages import VelocityCommand
 
 ROUNDS = 10_000_000
 SIZE = ctypes.sizeof(VelocityCommand)

@@ -155,7 +155,7 @@ fn one() -> f64 {
 }
 
 /// n of eq. (54) by default: with n = 1 the gains fall so early that D stalls the servo
-/// (README, "Reproducing the paper").
+/// (docs/paper.md).
 fn two() -> f64 {
     2.0
 }
@@ -250,7 +250,7 @@ pub struct SafetySection {
 }
 
 /// 10 s: in a converging run ‖e‖ falls by 1 % far sooner (with λ = 0.1 in 0.1 s; see
-/// README, "Bus trust and safety", for the measured longest plateau).
+/// docs/safety.md, for the measured longest plateau).
 fn default_stall() -> Option<f64> {
     Some(10_000.0)
 }

@@ -14,7 +14,7 @@
 //! frames are averaged with the squared parallax as weight.
 //!
 //! The calibrated route (Â is needed by eq. 5 anyway) rather than the projective
-//! construction of H&Z Alg. 13.1: README, "Design notes", says why.
+//! construction of H&Z Alg. 13.1: docs/design.md says why.
 //!
 //! Before anything is learned and without parallax, the homography fitted to all points is
 //! used (exact when t = 0).

@@ -23,7 +23,7 @@ pub struct LawChoice {
     /// λ.
     pub gain: GainSection,
     /// D of eq. (52) on (2½D only): image bounds from the image size, servod's default shape
-    /// m = 1, n = 2 (see the README for m = n = 1).
+    /// m = 1, n = 2 (see docs/paper.md for m = n = 1).
     pub visibility: bool,
     /// With D: servod's reference-point switch when D holds the law near zero (an extension).
     pub switch_reference: bool,

@@ -64,9 +64,7 @@ class Board:
                 sep_x = abs(a[1] - b[1]) - (a[3] + b[3]) / 2
                 sep_y = abs(a[2] - b[2]) - (a[3] + b[3]) / 2
                 if max(sep_x, sep_y) < gap:
-                    raise BoardError(
-                        f"{path}: tags {i} (id {a[0]}) and {j} (id {b[0]}) overlap or are closer than one cell"
-                    )
+                    raise BoardError(f"{path}: tags {i} (id {a[0]}) and {j} (id {b[0]}) overlap or are closer than one cell")
         self.tags = tags
 
     @staticmethod
@@ -113,7 +111,7 @@ class Board:
         w, h = int(math.ceil((x1 - x0) * s)), int(math.ceil((y1 - y0) * s))
         img = np.full((h, w), 255, np.uint8)
         to_px = np.array([[s, 0, -x0 * s - 0.5], [0, s, -y0 * s - 0.5], [0, 0, 1]])
-        for _, (tid, cx, cy, side) in zip(range(len(self.tags)), self.tags):
+        for _, (tid, cx, cy, side) in zip(range(len(self.tags)), self.tags, strict=False):
             n = int(round(side * s))
             if abs(side * s - n) > 1e-6 * n or n % self.cells:
                 raise BoardError(

@@ -17,14 +17,13 @@ import re
 import signal
 import sys
 import time
-from typing import Optional
 
 import numpy as np
 
-from follower import PERIOD_S, JerkLimitedFollower
-from gate import Gate, Verdict, cross
-from bridge_mailbox import RelayGone
-from servod_messages import RobotState
+from servod_py.franka.follower import PERIOD_S, JerkLimitedFollower
+from servod_py.franka.gate import Gate, Verdict, cross
+from servod_py.franka.mailbox import RelayGone
+from servod_py.messages import RobotState
 
 # Franka's Cartesian limits (libfranka's documentation, "Limits for Franka Research 3"):
 # translation 3.0 m/s, 9 m/s², 4500 m/s³; rotation 2.5 rad/s, 17 rad/s², 8500 rad/s³.
@@ -193,10 +192,10 @@ class Bridge:
         self.motions = 0
         self.world_from_base = np.eye(4)
         self.lever = np.zeros(3)  # F_T_EE's translation, m (the end effector on the flange)
-        self.held: Optional[Verdict] = None
+        self.held: Verdict | None = None
         self.state_seq = 0
         self.max_speed = [0.0, 0.0]  # the largest |v|, |ω| ever sent to the robot
-        self.fault: Optional[str] = None
+        self.fault: str | None = None
         self.faults: dict = {}
         self.running = True
         self.ack = False  # the operator's acknowledgement (SIGUSR1)
@@ -293,6 +292,7 @@ class Bridge:
     def target(self, o_t_ee: np.ndarray, f_t_ee: np.ndarray):
         """The end effector's twist in the base frame for the command in force."""
         r_of = (o_t_ee @ rigid_inverse(f_t_ee))[:3, :3]
+        assert self.held is not None, "called with a command in force only"
         return r_of @ self.held.v, r_of @ self.held.w
 
     def servo(self) -> None:
@@ -339,8 +339,9 @@ class Bridge:
             o_t_ee = pose[0] if pose is not None else matrix_from_column_major(state.O_T_EE)
             if self.log is not None:
                 target = [*target_v, *target_w]
-                self.log.add(self.t_robot, self.held.seq if self.held else 0, sum(self.gate.refused.values()),
-                             target, out, o_t_ee, now)
+                self.log.add(
+                    self.t_robot, self.held.seq if self.held else 0, sum(self.gate.refused.values()), target, out, o_t_ee, now
+                )
             if cycle % publish_every == 0 and pose is not None:
                 self.publish_state(state, o_t_ee, out)
             self.timing.record((time.perf_counter() - t0) * 1e6)

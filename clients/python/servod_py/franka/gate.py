@@ -10,7 +10,6 @@ limits of what is sent.
 
 import math
 from dataclasses import dataclass, field
-from typing import Optional
 
 import numpy as np
 
@@ -38,7 +37,7 @@ def cross(a, b) -> np.ndarray:
     return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
 
 
-def end_effector_twist(screw, screw_frame: int, hand_eye: Optional[np.ndarray], lever: np.ndarray):
+def end_effector_twist(screw, screw_frame: int, hand_eye: np.ndarray | None, lever: np.ndarray):
     """The end effector's twist (v, ω), in the flange frame, for a command's screw.
 
     `hand_eye`: ᶠT_c (4×4), needed for a camera-frame screw. `lever`: the end effector's
@@ -49,6 +48,7 @@ def end_effector_twist(screw, screw_frame: int, hand_eye: Optional[np.ndarray], 
     v = np.asarray(screw[:3], dtype=np.float64)
     w = np.asarray(screw[3:], dtype=np.float64)
     if screw_frame == SCREW_FRAME_CAMERA:
+        assert hand_eye is not None, "a camera-frame screw needs the hand-eye transform"
         r, t = hand_eye[:3, :3], hand_eye[:3, 3]
         w = r @ w
         v = r @ v + cross(t, w)
@@ -81,8 +81,8 @@ class Gate:
     max_validity_ns: int
     max_age_ns: int
     max_future_ns: int = 1_000_000
-    hand_eye: Optional[np.ndarray] = None  # ᶠT_c, only to accept camera-frame screws
-    publisher: Optional[int] = None
+    hand_eye: np.ndarray | None = None  # ᶠT_c, only to accept camera-frame screws
+    publisher: int | None = None
     last_seq: int = 0
     retired: list = field(default_factory=list)
     refused: dict = field(default_factory=lambda: {r: 0 for r in REASONS})
@@ -114,7 +114,7 @@ class Gate:
             return "over_limit", None
         return None, Verdict(v, w, c.seq, c.valid_until_ns, c.stamp_ns)
 
-    def check(self, c, publisher: int, now: int, lever: np.ndarray) -> Optional[Verdict]:
+    def check(self, c, publisher: int, now: int, lever: np.ndarray) -> Verdict | None:
         """The verdict for `c`, counted; None when refused."""
         why, verdict = self.reason(c, publisher, now, lever)
         if why is not None:

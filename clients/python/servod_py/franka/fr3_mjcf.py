@@ -59,14 +59,12 @@ def fmt(values):
 def arm_chain(urdf):
     """The revolute chain base → link7 as (joint element, child link element) pairs."""
     links = {link.get("name"): link for link in urdf.findall("link")}
-    by_parent = {}
+    by_parent: dict = {}
     for joint in urdf.findall("joint"):
         by_parent.setdefault(joint.find("parent").get("link"), []).append(joint)
     chain, link = [], "link0"
     for i in range(1, 8):
-        joint = next(
-            (j for j in by_parent.get(link, []) if j.get("name") == f"joint{i}"), None
-        )
+        joint = next((j for j in by_parent.get(link, []) if j.get("name") == f"joint{i}"), None)
         if joint is None or joint.get("type") != "revolute":
             raise ValueError(f"URDF has no revolute joint{i} below {link}")
         link = joint.find("child").get("link")
@@ -153,7 +151,10 @@ def build(urdf_path):
     # The flange (the URDF's fixed joint8, 0.107 m along link7's z), kept as a body so a
     # model reader finds the same names as in franka-sim's default model.
     flange = next(j for j in urdf.findall("joint") if j.get("name") == "joint8")
-    offset = numbers(flange.find("origin").get("xyz"))
+    origin = flange.find("origin")
+    if origin is None:
+        raise ValueError("the URDF's joint8 has no origin")
+    offset = numbers(origin.get("xyz"))
     add_capsule(parent, offset)
     ET.SubElement(parent, "body", name=f"{PREFIX}link8", pos=fmt(offset))
     ET.indent(mj)

@@ -15,8 +15,8 @@ import time
 
 import iceoryx2 as iox2
 
-from servod_bus import frame_notifier, latest_value_service
-from servod_messages import FeatureFrame, VelocityCommand, STATUS_NAMES
+from servod_py.bus import frame_notifier, latest_value_service
+from servod_py.messages import STATUS_NAMES, FeatureFrame, VelocityCommand
 
 FX, FY, CX, CY = 800.0, 800.0, 320.0, 240.0
 TARGET = [(-0.1, -0.1, 0.0), (0.1, -0.1, 0.0), (0.1, 0.1, 0.0), (-0.1, 0.1, 0.0)]
@@ -102,7 +102,7 @@ def run(args):
     initial = pixel_error(cam)
     seq = received = 0
     last_cmd_seq = 0
-    statuses = {}
+    statuses: dict = {}
     period = 1.0 / args.rate
     t0 = last = time.monotonic()
     screw = [0.0] * 6

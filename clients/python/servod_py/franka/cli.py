@@ -2,7 +2,7 @@
 
   servod-franka sim    [--port 1337]          franka-sim (MuJoCo) on 127.0.0.1 only
   servod-franka model  OUT.xml                the simplified FR3 model the sim uses
-  servod-franka bridge [--robot 127.0.0.1] …  servod's commands → the robot (franka_bridge.py)
+  servod-franka bridge [--robot 127.0.0.1] …  servod's commands → the robot (bridge.py)
 
 Exit codes: 0 done, 1 the robot aborted a motion (and --recover did not recover it), 2 bad
 input, no robot or a bus it may not use, 3 a fault (the robot reported a non-finite pose),
@@ -23,9 +23,6 @@ from pathlib import Path
 # milliseconds on a loaded 2-core machine (seen: 20-40 ms in a 4x4 inverse).
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
-
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))  # servod_messages, servod_bus
 
 
 def floats(n, name):
@@ -71,7 +68,7 @@ def model_path():
     """$FR3_MJCF, else the simplified model generated next to the environment."""
     if os.environ.get("FR3_MJCF"):
         return Path(os.environ["FR3_MJCF"])
-    import fr3_mjcf
+    from servod_py.franka import fr3_mjcf
 
     out = Path(tempfile.gettempdir()) / f"servod-fr3-{os.getuid()}.xml"
     out.write_text(fr3_mjcf.build(fr3_mjcf.packaged_urdf()) + "\n")
@@ -114,12 +111,22 @@ def run_bridge(args):
 
     import pylibfranka as pf
 
-    from bridge_mailbox import Mailbox, pair
+    from servod_py.franka.mailbox import Mailbox, pair
 
     mine, theirs = pair()
     relay = subprocess.Popen(
-        [sys.executable, str(HERE / "servod_franka.py"), "relay", "--fd", str(theirs.fileno()),
-         "--commands", args.commands, "--state", args.state],
+        [
+            sys.executable,
+            "-m",
+            "servod_py.franka.cli",
+            "relay",
+            "--fd",
+            str(theirs.fileno()),
+            "--commands",
+            args.commands,
+            "--state",
+            args.state,
+        ],
         pass_fds=[theirs.fileno()],
     )
     theirs.close()
@@ -146,7 +153,7 @@ def run_bridge(args):
 def drive(args, pf, bus):
     import numpy as np
 
-    from franka_bridge import Bridge, install_acknowledgement, transform
+    from servod_py.franka.bridge import Bridge, install_acknowledgement, transform
 
     deadline = time.monotonic() + args.connect_timeout_s
     while True:
@@ -173,8 +180,7 @@ def drive(args, pf, bus):
             robot.set_EE([float(x) for x in ne_t_ee.T.reshape(16)])
         for _ in range(20):  # the first states may predate the change
             f_t_ee = np.array(robot.read_once().F_T_EE).reshape(4, 4).T
-        print(f"franka bridge: end effector {f_t_ee[:3, 3].round(4).tolist()} m from the flange", file=sys.stderr,
-              flush=True)
+        print(f"franka bridge: end effector {f_t_ee[:3, 3].round(4).tolist()} m from the flange", file=sys.stderr, flush=True)
         if args.start_q:
             bridge.move_to_joints(args.start_q)
         if args.anchor:
@@ -204,40 +210,72 @@ def main(argv=None):
     b.add_argument("--robot", default="127.0.0.1", help="the robot's (or franka-sim's) address")
     b.add_argument("--commands", default="robot/command")
     b.add_argument("--state", default="robot/state")
-    b.add_argument("--camera-in-flange", type=pose("--camera-in-flange", MAX_HAND_EYE_M), default=None,
-                   metavar="'RX RY RZ TX TY TZ'",
-                   help="the hand-eye calibration ᶠT_c: rotation vector in rad (angle ≤ π), translation in "
-                        f"metres (≤ {MAX_HAND_EYE_M:g} m); converts camera-frame screws, and RobotState then "
-                        "carries the camera's pose, else the flange's")
-    b.add_argument("--simulated-camera-in-flange", type=pose("--simulated-camera-in-flange", MAX_HAND_EYE_M),
-                   default=None, metavar="'RX RY RZ TX TY TZ'",
-                   help="simulated cells: where the rendered camera truly sits (rad, m); RobotState reports "
-                        "this camera; commands are still converted with --camera-in-flange")
-    b.add_argument("--end-effector", type=pose("--end-effector", MAX_END_EFFECTOR_M), default=None,
-                   metavar="'RX RY RZ TX TY TZ'",
-                   help="NE_T_EE set on the robot at start (rad, m); the limits hold at this point")
-    b.add_argument("--start-q", type=floats(7, "--start-q"), default=None,
-                   help="move to these joint angles (rad) first")
-    b.add_argument("--anchor", type=floats(16, "--anchor"), default=None,
-                   help="row-major 4×4: the camera's pose in the world at the start (simulated cells)")
-    b.add_argument("--max-linear", type=float, default=0.5,
-                   help="the end effector's speed limit, m/s: commands above it are refused, nothing sent exceeds it")
+    b.add_argument(
+        "--camera-in-flange",
+        type=pose("--camera-in-flange", MAX_HAND_EYE_M),
+        default=None,
+        metavar="'RX RY RZ TX TY TZ'",
+        help="the hand-eye calibration ᶠT_c: rotation vector in rad (angle ≤ π), translation in "
+        f"metres (≤ {MAX_HAND_EYE_M:g} m); converts camera-frame screws, and RobotState then "
+        "carries the camera's pose, else the flange's",
+    )
+    b.add_argument(
+        "--simulated-camera-in-flange",
+        type=pose("--simulated-camera-in-flange", MAX_HAND_EYE_M),
+        default=None,
+        metavar="'RX RY RZ TX TY TZ'",
+        help="simulated cells: where the rendered camera truly sits (rad, m); RobotState reports "
+        "this camera; commands are still converted with --camera-in-flange",
+    )
+    b.add_argument(
+        "--end-effector",
+        type=pose("--end-effector", MAX_END_EFFECTOR_M),
+        default=None,
+        metavar="'RX RY RZ TX TY TZ'",
+        help="NE_T_EE set on the robot at start (rad, m); the limits hold at this point",
+    )
+    b.add_argument("--start-q", type=floats(7, "--start-q"), default=None, help="move to these joint angles (rad) first")
+    b.add_argument(
+        "--anchor",
+        type=floats(16, "--anchor"),
+        default=None,
+        help="row-major 4×4: the camera's pose in the world at the start (simulated cells)",
+    )
+    b.add_argument(
+        "--max-linear",
+        type=float,
+        default=0.5,
+        help="the end effector's speed limit, m/s: commands above it are refused, nothing sent exceeds it",
+    )
     b.add_argument("--max-angular", type=float, default=1.0, help="the same for the rotation, rad/s")
-    b.add_argument("--max-validity-ms", type=float, default=200.0,
-                   help="refuse commands valid for longer than this ahead, ms (at most 1000)")
-    b.add_argument("--max-command-age-ms", type=float, default=100.0,
-                   help="refuse, and stop obeying, commands stamped longer ago than this, ms (at most 1000)")
+    b.add_argument(
+        "--max-validity-ms", type=float, default=200.0, help="refuse commands valid for longer than this ahead, ms (at most 1000)"
+    )
+    b.add_argument(
+        "--max-command-age-ms",
+        type=float,
+        default=100.0,
+        help="refuse, and stop obeying, commands stamped longer ago than this, ms (at most 1000)",
+    )
     b.add_argument("--linear-accel", type=float, default=0.5, help="m/s²")
     b.add_argument("--linear-jerk", type=float, default=5.0, help="m/s³")
     b.add_argument("--angular-accel", type=float, default=1.0, help="rad/s²")
     b.add_argument("--angular-jerk", type=float, default=10.0, help="rad/s³")
     b.add_argument("--idle-s", type=float, default=0.2, help="no valid command this long: stop the motion")
     b.add_argument("--state-rate-hz", type=float, default=250.0)
-    b.add_argument("--recover", action="store_true",
-                   help="after an aborted motion: recover by itself from communication errors; after any other "
-                        "error (a reflex, a limit) wait for the operator's acknowledgement (SIGUSR1)")
-    b.add_argument("--auto-recover", action="append", default=[], metavar="ERROR",
-                   help="with --recover: also recover from this libfranka error without the operator (repeatable)")
+    b.add_argument(
+        "--recover",
+        action="store_true",
+        help="after an aborted motion: recover by itself from communication errors; after any other "
+        "error (a reflex, a limit) wait for the operator's acknowledgement (SIGUSR1)",
+    )
+    b.add_argument(
+        "--auto-recover",
+        action="append",
+        default=[],
+        metavar="ERROR",
+        help="with --recover: also recover from this libfranka error without the operator (repeatable)",
+    )
     b.add_argument("--stats", default=None, help="write the summary (JSON) here at exit")
     b.add_argument("--log", default=None, help="write every control cycle (CSV) here at exit")
     b.add_argument("--log-s", type=float, default=120.0, help="cycles kept in --log, seconds of the first motions")
@@ -248,30 +286,45 @@ def main(argv=None):
     relay.add_argument("--state", required=True)
     args = parser.parse_args(argv)
     if args.what == "model":
-        import fr3_mjcf
+        from servod_py.franka import fr3_mjcf
 
         return fr3_mjcf.main([str(args.out)])
     if args.what == "sim":
         return run_sim(args)
     if args.what == "relay":
-        from bridge_mailbox import relay as run_relay
+        from servod_py.franka.mailbox import relay as run_relay
 
         return run_relay(args.fd, args.commands, args.state)
     if args.max_validity_ms > 1000.0 or args.max_command_age_ms > 1000.0:
         parser.error("--max-validity-ms and --max-command-age-ms must be at most 1000 (servod's own validity cap)")
     if args.log_s > 3600.0:
         parser.error("--log-s must be at most 3600")
-    lim = (args.max_linear, args.max_angular, args.linear_accel, args.linear_jerk, args.angular_accel,
-           args.angular_jerk, args.max_validity_ms, args.max_command_age_ms, args.idle_s, args.state_rate_hz,
-           args.log_s)
+    lim = (
+        args.max_linear,
+        args.max_angular,
+        args.linear_accel,
+        args.linear_jerk,
+        args.angular_accel,
+        args.angular_jerk,
+        args.max_validity_ms,
+        args.max_command_age_ms,
+        args.idle_s,
+        args.state_rate_hz,
+        args.log_s,
+    )
     if not all(0.0 < x < 1e5 for x in lim):
         parser.error("limits, times and rates must be positive and finite")
-    from franka_bridge import FRANKA_LIMITS
+    from servod_py.franka.bridge import FRANKA_LIMITS
 
-    if args.linear_accel > FRANKA_LIMITS["a"] or args.angular_accel > FRANKA_LIMITS["alpha"] \
-            or args.linear_jerk > FRANKA_LIMITS["j"] or args.angular_jerk > FRANKA_LIMITS["jerk_w"] \
-            or args.max_linear > FRANKA_LIMITS["v"] or args.max_angular > FRANKA_LIMITS["w"]:
-        parser.error("a limit above Franka's own Cartesian limits (README, \"Franka\")")
+    if (
+        args.linear_accel > FRANKA_LIMITS["a"]
+        or args.angular_accel > FRANKA_LIMITS["alpha"]
+        or args.linear_jerk > FRANKA_LIMITS["j"]
+        or args.angular_jerk > FRANKA_LIMITS["jerk_w"]
+        or args.max_linear > FRANKA_LIMITS["v"]
+        or args.max_angular > FRANKA_LIMITS["w"]
+    ):
+        parser.error("a limit above Franka's own Cartesian limits (docs/franka.md)")
     return run_bridge(args)
 
 

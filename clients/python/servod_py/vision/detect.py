@@ -12,7 +12,7 @@ a blurred step edge's gradient peaks on the edge whatever the (symmetric) blur.
 import cv2
 import numpy as np
 
-from vision_board import Board
+from servod_py.vision.board import Board
 
 
 class Detector:
@@ -37,7 +37,7 @@ class Detector:
         if ids is None:
             return pts, mask
         smooth = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), 0.6) if self.refine_edges else None
-        for c, tid in zip(corners, ids.ravel()):
+        for c, tid in zip(corners, ids.ravel(), strict=False):
             k = self.index.get(int(tid))
             if k is None:
                 continue  # a tag of the family that is not on this board

@@ -25,9 +25,8 @@ import os
 import socket
 import sys
 import time
-from typing import Optional
 
-from servod_messages import RobotState, VelocityCommand
+from servod_py.messages import RobotState, VelocityCommand
 
 KIND_COMMAND, KIND_STATE, KIND_READY, KIND_ERROR = b"C", b"S", b"R", b"E"
 ID_BYTES = 16
@@ -62,7 +61,7 @@ class Mailbox:
         except OSError as e:  # the peer closed
             raise RelayGone(str(e)) from None
 
-    def receive(self) -> Optional[bytes]:
+    def receive(self) -> bytes | None:
         """The next whole message, or None when there is none now; RelayGone at the end."""
         try:
             data = self.sock.recv(MAX_MESSAGE)
@@ -77,7 +76,7 @@ class Mailbox:
     # -- the control side ------------------------------------------------------------
     def commands(self):
         """Every command that arrived since the last call, oldest first: (publisher, cmd)."""
-        out = []
+        out: list = []
         while True:
             try:
                 m = self.receive()
@@ -94,7 +93,7 @@ class Mailbox:
     def put_state(self, msg: RobotState) -> None:
         self.send(KIND_STATE, bytes(msg))
 
-    def wait_ready(self, timeout_s: float) -> Optional[str]:
+    def wait_ready(self, timeout_s: float) -> str | None:
         """None once the relay said it is ready, else why it is not."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -119,7 +118,7 @@ def publisher_id(sample) -> int:
 def open_relay_ports(node, commands: str, state: str):
     """The relay's subscriber and publisher; refuses a command service that admits more
     than one publisher (opening only checks that it admits at least one)."""
-    from servod_bus import latest_value_service
+    from servod_py.bus import latest_value_service
 
     command_service = latest_value_service(node, commands, VelocityCommand)
     allowed = command_service.static_config.max_publishers

@@ -23,10 +23,10 @@ import time
 import cv2
 import numpy as np
 
-from servod_bus import frame_notifier, latest_value_service
-from vision_board import Board, BoardError
-from vision_detect import Detector
-from vision_sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
+from servod_py.bus import frame_notifier, latest_value_service
+from servod_py.vision.board import Board, BoardError
+from servod_py.vision.detect import Detector
+from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -122,7 +122,7 @@ class SimSource:
     """Renders the board from the simulated robot's camera pose (RobotState)."""
 
     def __init__(self, board, sim_file, state_service, node, occlusions):
-        from servod_messages import RobotState
+        from servod_py.messages import RobotState
 
         try:
             spec = json.load(open(sim_file, encoding="utf-8"))
@@ -243,7 +243,7 @@ def connect():
 
 
 def cmd_run(args):
-    from servod_messages import FeatureFrame
+    from servod_py.messages import FeatureFrame
 
     board = Board.load(args.target)
     _, count, frames_service = read_config(args.config)
@@ -330,15 +330,26 @@ def cmd_accuracy(args):
     k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
     rng = np.random.default_rng(args.seed)
     ours, cv = Detector(board), Detector(board, refine_edges=False)
-    conditions = {"sharp": (0.0, 0.0), "blur 0.5 px": (0.5, 0.0), "blur 1 px": (1.0, 0.0), "noise 2 grey": (0.0, 2.0), "blur 1 px + noise 2": (1.0, 2.0)}
+    conditions = {
+        "sharp": (0.0, 0.0),
+        "blur 0.5 px": (0.5, 0.0),
+        "blur 1 px": (1.0, 0.0),
+        "noise 2 grey": (0.0, 2.0),
+        "blur 1 px + noise 2": (1.0, 2.0),
+    }
     report = {}
     per = max(1, args.images // len(conditions))
     for name, (blur, noise) in conditions.items():
-        e_ours, e_cv, wrong, missed, made = [], [], 0, 0, 0
-        ms = {id(ours): [], id(cv): []}
+        e_ours: list = []
+        e_cv: list = []
+        wrong, missed, made = 0, 0, 0
+        ms: dict = {id(ours): [], id(cv): []}
         while made < per:
             tilt, az, roll = math.radians(rng.uniform(0, 50)), rng.uniform(0, 2 * math.pi), rng.uniform(-math.pi, math.pi)
-            r_bc = cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0] @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
+            r_bc = (
+                cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0]
+                @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
+            )
             p = r_bc @ np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), -rng.uniform(0.45, 0.9)])
             hom = plane_homography(k, r_bc, p, np.eye(4))
             truth = apply(hom, board.corners())
@@ -359,6 +370,7 @@ def cmd_accuracy(args):
                         errs.append(float(d[i]))
                         if det is ours and int(np.argmin(d)) != i:
                             wrong += 1
+
         def stat(e, t):
             return {
                 "rms_px": float(np.sqrt(np.mean(np.square(e)))),

@@ -66,15 +66,12 @@ class RobotState(ctypes.Structure):
 
 STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped", "stalled"]
 
-MIRRORS = [FeatureFrame, VelocityCommand, RobotState]
+MIRRORS: list = [FeatureFrame, VelocityCommand, RobotState]
 
 
 def layout():
     """{type name: [(field, offset, size), ...]} — compared with the Rust layout by a test."""
-    return {
-        t.type_name(): [(name, getattr(t, name).offset, getattr(t, name).size) for name, _ in t._fields_]
-        for t in MIRRORS
-    }
+    return {t.type_name(): [(f[0], getattr(t, f[0]).offset, getattr(t, f[0]).size) for f in t._fields_] for t in MIRRORS}
 
 
 if __name__ == "__main__":
