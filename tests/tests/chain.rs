@@ -161,13 +161,22 @@ fn mock_robot_obeys_a_servod_restarted_after_20_s_within_a_second_and_never_jump
     m.poll();
     let old_seq = m.last_state.expect("robot state").last_command_seq;
     assert!(old_seq > 5_000, "servod ran for 20 s but the robot obeys seq {old_seq}");
+    let old_pid = m.last_status.expect("servod's status").pid;
     cell.signal(Role::Servod, libc::SIGKILL);
     until(&mut m, Duration::from_secs(5), |m| m.speed() == 0.0).expect("the robot stops by itself");
     cell.start(Role::Servod).unwrap();
+    // The clock starts once the new servod runs (its first Status): what is timed is
+    // mock-robot's acceptance, not the process start-up, which two loaded cores can
+    // stretch past a second.
+    until(&mut m, Duration::from_secs(10), |m| {
+        m.last_status.is_some_and(|s| s.pid != old_pid)
+    })
+    .expect("the restarted servod reports");
     let obeyed = until(&mut m, Duration::from_secs(10), |m| {
         m.last_state
             .is_some_and(|st| st.last_command_seq > 0 && st.last_command_seq < old_seq && m.speed() > 0.0)
     });
+    eprintln!("the restarted servod was obeyed after {obeyed:?}");
     assert!(
         obeyed.is_some_and(|t| t <= Duration::from_secs(1)),
         "the restarted servod was obeyed after {obeyed:?} (old seq {old_seq})\n{}",

@@ -6,6 +6,8 @@
 pub mod frame;
 pub mod motion;
 pub mod pipeline;
+pub mod pose_history;
 pub mod safety;
+pub mod stall;
 pub mod status;
 pub mod wire;

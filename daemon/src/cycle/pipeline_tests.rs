@@ -1,0 +1,229 @@
+//! The pipeline's unit tests: the watchdog, limits, validation and detectors on frames
+//! built by hand.
+
+use super::*;
+use crate::config::ConfigFile;
+use crate::core::PointSet;
+use std::path::Path;
+
+const MS: u64 = 1_000_000;
+
+fn config(file: &ConfigFile) -> Config {
+    file.validate().unwrap()
+}
+
+/// deploy/servod.ron, as a typed file the tests change.
+fn example() -> ConfigFile {
+    ConfigFile::from_ron(include_str!("../../../deploy/servod.ron"), Path::new("servod.ron")).unwrap()
+}
+
+/// The desired points shifted 20 px right and 10 px down: a plain translation of the image.
+fn frame(seq: u64, stamp_ns: u64) -> Frame {
+    let mut p = PointSet::from_slice(&[[270.0, 180.0], [410.0, 180.0], [410.0, 320.0], [270.0, 320.0]]);
+    p.len = 4;
+    Frame {
+        seq,
+        stamp_ns,
+        count: 4,
+        points: p,
+    }
+}
+
+#[test]
+fn watchdog_ramps_to_zero_within_the_stop_time_then_holds_zero() {
+    // The watchdog alone: the held screw is not brought to now (compensation has its own tests).
+    let mut f = example();
+    f.robot.compensation = crate::config::Compensation::Off;
+    let cfg = config(&f);
+    let mut p = Pipeline::new(&cfg);
+    let t0 = 10_000 * MS;
+    let first = p.tick(t0, Some(&frame(1, t0)));
+    assert!(first.screw.norm() > 0.0);
+    assert_ne!(first.status, StatusCode::Stale);
+    // Fresh until the timeout (100 ms): the screw is held.
+    let held = p.tick(t0 + 100 * MS, None);
+    assert_eq!(held.screw, first.screw);
+    // Half-way through the 200 ms ramp: half the screw, stale.
+    let mid = p.tick(t0 + 200 * MS, None);
+    assert_eq!(mid.status, StatusCode::Stale);
+    assert!((mid.screw - first.screw * 0.5).norm() < 1e-12, "{:?}", mid.screw);
+    // After timeout + stop time: exactly zero, and it stays there.
+    for dt in [300, 301, 5000] {
+        let c = p.tick(t0 + dt * MS, None);
+        assert_eq!(c.screw, Screw::zeros());
+        assert_eq!(c.status, StatusCode::Stale);
+    }
+    // A fresh frame resumes control.
+    let back = p.tick(t0 + 6000 * MS, Some(&frame(2, t0 + 6000 * MS)));
+    assert_ne!(back.status, StatusCode::Stale);
+    assert!((back.screw - first.screw).norm() < 1e-12);
+}
+
+#[test]
+fn before_any_frame_the_command_is_a_stale_zero() {
+    let mut p = Pipeline::new(&config(&example()));
+    let c = p.tick(123, None);
+    assert_eq!((c.screw, c.status), (Screw::zeros(), StatusCode::Stale));
+}
+
+#[test]
+fn resuming_after_a_timeout_goes_through_the_acceleration_limit() {
+    let mut file = example();
+    file.safety.max_linear_accel = Some(0.5);
+    let mut p = Pipeline::new(&config(&file));
+    let t0 = 10_000 * MS;
+    p.tick(t0, Some(&frame(1, t0)));
+    p.tick(t0 + 400 * MS, None); // stopped
+    let c = p.tick(t0 + 401 * MS, Some(&frame(2, t0 + 401 * MS)));
+    // 1 ms at 0.5 m/s²: at most 0.5 mm/s of change per axis.
+    assert!(c.screw.fixed_rows::<3>(0).amax() <= 0.0005 + 1e-15, "{:?}", c.screw);
+    assert_eq!(c.status, StatusCode::Saturated);
+}
+
+#[test]
+fn stale_and_old_frames_are_rejected_and_counted() {
+    let mut p = Pipeline::new(&config(&example()));
+    let t0 = 10_000 * MS;
+    p.tick(t0, Some(&frame(5, t0)));
+    let c = p.tick(t0 + MS, Some(&frame(5, t0 + MS)));
+    assert_eq!(c.status, StatusCode::InvalidFrame);
+    let c = p.tick(t0 + 300 * MS, Some(&frame(6, t0)));
+    assert_eq!(
+        c.status,
+        StatusCode::Stale,
+        "too old a frame does not feed the watchdog"
+    );
+    let c = p.tick(t0 + 301 * MS, Some(&frame(7, t0 + 400 * MS)));
+    assert_eq!(c.status, StatusCode::Stale);
+    let r = p.counters().reasons;
+    assert_eq!(r[FrameReject::SeqNotIncreasing as usize], 1);
+    assert_eq!(r[FrameReject::TooOld as usize], 1);
+    assert_eq!(r[FrameReject::FromTheFuture as usize], 1);
+}
+
+#[test]
+fn a_restarted_tracker_is_accepted_once_the_stream_has_timed_out() {
+    let mut p = Pipeline::new(&config(&example()));
+    let t0 = 10_000 * MS;
+    p.tick(t0, Some(&frame(500, t0)));
+    // Within the timeout a smaller seq is a replay or a bug: refused.
+    let c = p.tick(t0 + 50 * MS, Some(&frame(1, t0 + 50 * MS)));
+    assert_eq!(c.status, StatusCode::InvalidFrame);
+    // After the timeout it is a new tracker session.
+    let c = p.tick(t0 + 500 * MS, Some(&frame(1, t0 + 500 * MS)));
+    assert_ne!(c.status, StatusCode::Stale);
+    assert_ne!(c.status, StatusCode::InvalidFrame);
+    assert_eq!(p.counters().seq_resets, 1);
+    let c = p.tick(t0 + 501 * MS, Some(&frame(2, t0 + 501 * MS)));
+    assert_ne!(c.status, StatusCode::InvalidFrame);
+}
+
+#[test]
+fn reload_accepts_new_gains_and_refuses_a_new_geometry() {
+    let cfg = config(&example());
+    let mut p = Pipeline::new(&cfg);
+    let t0 = 10_000 * MS;
+    let a = p.tick(t0, Some(&frame(1, t0)));
+    let mut slower = example();
+    slower.law.gain = crate::config::GainSection::Constant(0.05);
+    assert!(p.reload(&config(&slower)));
+    let b = p.tick(t0 + MS, Some(&frame(2, t0 + MS)));
+    assert!((b.screw - a.screw * 0.5).norm() < 1e-12);
+    let mut moved = example();
+    moved.camera.cx = 321.0;
+    assert!(!p.reload(&config(&moved)));
+    let c = p.tick(t0 + 2 * MS, Some(&frame(3, t0 + 2 * MS)));
+    assert!((c.screw - b.screw).norm() < 1e-15, "refused reload changed nothing");
+}
+
+#[test]
+fn stop_sends_a_zero_screw_marked_stopped() {
+    let mut p = Pipeline::new(&config(&example()));
+    p.tick(10, Some(&frame(1, 10)));
+    let s = p.stop();
+    assert_eq!((s.screw, s.status), (Screw::zeros(), StatusCode::Stopped));
+}
+
+/// `frame(seq, stamp)` with every coordinate moved by `du` px.
+fn shifted(seq: u64, stamp_ns: u64, du: f64) -> Frame {
+    let mut f = frame(seq, stamp_ns);
+    for i in 0..4 {
+        f.points.xy[i].x += du;
+    }
+    f
+}
+
+#[test]
+fn a_frozen_camera_goes_stale_within_timeout_and_stop_time() {
+    // The finding: 750 identical frames with fresh seq and stamps, 25 Hz for 30 s.
+    let cfg = config(&example());
+    let (timeout, stop) = (cfg.safety.frame_timeout_ns, cfg.safety.stop_time_ns);
+    let frames: Vec<Frame> = (0..750).map(|k| frame(k + 1, 10_000 * MS + k * 40 * MS)).collect();
+    let out = crate::offline::replay::run(&cfg, &frames);
+    // Moving commands only until timeout + stop time (+ one frame period) after the first frame.
+    let limit = ((timeout + stop) / (40 * MS) + 1) as usize;
+    let moving = out.iter().filter(|c| c.screw != Screw::zeros()).count();
+    assert!(
+        moving > 0 && moving <= limit,
+        "{moving} moving commands, at most {limit}"
+    );
+    assert!(out[limit..]
+        .iter()
+        .all(|c| c.status == StatusCode::Stale && c.screw == Screw::zeros()));
+    let mut p = Pipeline::new(&cfg);
+    for f in &frames {
+        p.tick(f.stamp_ns, Some(f));
+    }
+    assert!(p.counters().reasons[Reason::Frozen.index()] > 700);
+    // The same stream with points that change (a live camera's noise) keeps servoing.
+    let live: Vec<Frame> = (0..100)
+        .map(|k| shifted(k + 1, 10_000 * MS + k * 40 * MS, 1e-6 * (k % 2) as f64))
+        .collect();
+    let out = crate::offline::replay::run(&cfg, &live);
+    assert!(out
+        .iter()
+        .all(|c| c.status == StatusCode::Ok && c.screw != Screw::zeros()));
+}
+
+#[test]
+fn motion_without_progress_stalls_then_resumes_when_the_error_changes() {
+    let mut file = example();
+    file.safety.stall_time_ms = Some(1000.0);
+    let cfg = config(&file);
+    let mut p = Pipeline::new(&cfg);
+    let t0 = 10_000 * MS;
+    // The image jitters by 1e-6 px but the error does not fall: the robot is not moving.
+    let mut first_stalled = None;
+    let mut last = None;
+    for k in 0..75u64 {
+        let t = t0 + k * 40 * MS;
+        let c = p.tick(t, Some(&shifted(k + 1, t, 1e-6 * (k % 2) as f64)));
+        if c.status == StatusCode::Stalled && first_stalled.is_none() {
+            first_stalled = Some(t - t0);
+        }
+        last = Some((t, c));
+    }
+    let at = first_stalled.expect("never stalled");
+    // Declared once the stall time has passed (plus one frame), not before.
+    assert!(at > 1000 * MS && at <= 1000 * MS + 40 * MS, "stalled at {} ms", at / MS);
+    let (t, c) = last.unwrap();
+    assert_eq!((c.status, c.screw), (StatusCode::Stalled, Screw::zeros()));
+    assert!(p.counters().reasons[Reason::Stalled.index()] > 0);
+    // The target moved (the error changed by more than 5 %): servoing resumes.
+    let c = p.tick(t + 40 * MS, Some(&shifted(100, t + 40 * MS, 20.0)));
+    assert_eq!(c.status, StatusCode::Ok);
+    assert!(c.screw.norm() > 0.0);
+}
+
+#[test]
+fn seq_gaps_saturate_instead_of_overflowing() {
+    let mut p = Pipeline::new(&config(&example()));
+    let t0 = 10_000 * MS;
+    p.tick(t0, Some(&frame(1, t0)));
+    p.tick(t0 + MS, Some(&shifted(u64::MAX, t0 + MS, 1.0)));
+    // After a timeout a new session may start at 1 again; a second huge jump would wrap.
+    let t1 = t0 + 1000 * MS;
+    p.tick(t1, Some(&frame(1, t1)));
+    p.tick(t1 + MS, Some(&shifted(u64::MAX, t1 + MS, 1.0)));
+    assert_eq!(p.counters().seq_gaps, u64::MAX);
+}
