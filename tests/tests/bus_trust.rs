@@ -319,3 +319,38 @@ fn servod_refuses_bad_robot_states_each_for_its_reason_and_its_commands_stay_wit
         "{sent} commands, largest |v| {worst}"
     );
 }
+
+/// A robot-state service servod cannot join (here pre-made by a stranger with another
+/// payload type) costs the measured compensation only: servod warns, runs, and brings frames
+/// to now with its commanded screws.
+#[test]
+fn a_robot_state_service_servod_cannot_join_leaves_it_running_on_its_commands() {
+    let dir = tempfile::tempdir().unwrap();
+    let prefix = format!("bus-trust/{}/{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst));
+    let mut cell = Cell::new(&Scenario::default_demo(), dir.path(), &prefix).unwrap();
+    let node = attacker();
+    let _wrong = node
+        .service_builder(&ServiceName::new(&cell.services.state).unwrap())
+        .publish_subscribe::<FeatureFrame>()
+        .create()
+        .unwrap();
+    cell.start(Role::Servod).unwrap();
+    let status = ports::latest_subscriber(
+        &ports::latest_value_service::<ipc_types::Status>(&node, &cell.services.status, Duration::from_secs(5))
+            .unwrap(),
+    )
+    .unwrap();
+    let start = Instant::now();
+    let mut last = None;
+    while last.is_none() && start.elapsed() < Duration::from_secs(10) {
+        while let Ok(Some(s)) = status.receive() {
+            last = Some(*s);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let st = last.unwrap_or_else(|| panic!("servod never reported: {}", cell.log(Role::Servod, 1)));
+    let log = cell.log(Role::Servod, 1);
+    assert!(log.contains("warning: no robot state"), "{log}");
+    assert_eq!(st.robot_states_used, 0);
+    assert!(st.cycles > 0);
+}

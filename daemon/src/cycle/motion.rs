@@ -149,6 +149,11 @@ impl CameraMotion {
         }
     }
 
+    /// New bounds and timeout (a reload); the histories are kept.
+    pub fn set_rules(&mut self, rules: MotionRules) {
+        self.rules = rules;
+    }
+
     /// Counters since start.
     pub fn counters(&self) -> &MotionCounters {
         &self.counters

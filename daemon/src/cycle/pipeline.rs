@@ -85,6 +85,15 @@ pub struct Pipeline {
     compensated: (MotionSource, u64),
 }
 
+/// The compensation in force: only the 2½D law's inputs form a task state that can be
+/// propagated.
+fn compensation_for(cfg: &Config) -> Compensation {
+    match cfg.controller.law {
+        Law::TwoAndAHalfD => cfg.compensation.mode,
+        _ => Compensation::Off,
+    }
+}
+
 impl Pipeline {
     /// A pipeline at rest (no frame yet: the first commands are stale zeros).
     pub fn new(cfg: &Config) -> Self {
@@ -115,11 +124,7 @@ impl Pipeline {
             last_points: None,
             stall: StallWatch::default(),
             motion: CameraMotion::new(cfg.compensation.rules),
-            // Only the 2½D law's inputs form a task state that can be propagated.
-            compensation: match cfg.controller.law {
-                Law::TwoAndAHalfD => cfg.compensation.mode,
-                _ => Compensation::Off,
-            },
+            compensation: compensation_for(cfg),
             steered_from: None,
             compensated: (MotionSource::Off, 0),
         }
@@ -162,6 +167,8 @@ impl Pipeline {
             return false;
         }
         self.controller.set_gain(n.gain, n.visibility);
+        self.compensation = compensation_for(cfg);
+        self.motion.set_rules(cfg.compensation.rules);
         self.limits = cfg.safety;
         self.rules.max_age_ns = cfg.safety.frame_timeout_ns;
         self.tolerance = cfg.converged_tolerance;

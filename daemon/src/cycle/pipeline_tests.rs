@@ -227,3 +227,23 @@ fn seq_gaps_saturate_instead_of_overflowing() {
     p.tick(t1 + MS, Some(&shifted(u64::MAX, t1 + MS, 1.0)));
     assert_eq!(p.counters().seq_gaps, u64::MAX);
 }
+
+#[test]
+fn a_reload_switches_the_frame_age_compensation_on_and_off() {
+    // No robot state: with `Auto` the commanded screws bring the held frame to now, so the
+    // screw changes between frames; after a reload with `Off` it is held as computed.
+    let cfg = config(&example());
+    let mut p = Pipeline::new(&cfg);
+    let t0 = 10_000 * MS;
+    let first = p.tick(t0, Some(&frame(1, t0)));
+    let later = p.tick(t0 + 50 * MS, None);
+    assert_eq!(later.compensation.0, MotionSource::Commands);
+    assert_ne!(later.screw, first.screw);
+    let mut off = example();
+    off.robot.compensation = crate::config::Compensation::Off;
+    assert!(p.reload(&config(&off)));
+    let held = p.tick(t0 + 60 * MS, Some(&frame(2, t0 + 60 * MS)));
+    let after = p.tick(t0 + 90 * MS, None);
+    assert_eq!(after.compensation.0, MotionSource::Off);
+    assert_eq!(after.screw, held.screw);
+}

@@ -159,13 +159,24 @@ fn control_loop(
     let patience = Duration::from_secs(3);
     let frames_service = ports::latest_value_service::<FeatureFrame>(&node, &cfg.services.frames, patience)?;
     let commands_service = ports::latest_value_service::<VelocityCommand>(&node, &cfg.services.commands, patience)?;
-    let states_service = ports::latest_value_service::<RobotState>(&node, &cfg.services.robot_state, patience)?;
     let frames = ports::latest_subscriber(&frames_service)?;
     let commands = ports::publisher(&commands_service)?;
-    let states = ports::latest_subscriber(&states_service)?;
+    // Robot state is optional: without it the frame-age compensation uses the commanded
+    // screws (`robot.compensation`), so a service servod cannot join is a warning.
+    let states = ports::latest_value_service::<RobotState>(&node, &cfg.services.robot_state, patience)
+        .and_then(|service| ports::latest_subscriber(&service).map(|sub| (service, sub)))
+        .map_err(|e| {
+            eprintln!(
+                "servod: warning: no robot state on {:?} ({e}); frames are brought to now with the commanded screws",
+                cfg.services.robot_state
+            )
+        })
+        .ok();
     let _ = frames.update_connections();
     let _ = commands.update_connections();
-    let _ = states.update_connections();
+    if let Some((_, sub)) = &states {
+        let _ = sub.update_connections();
+    }
 
     let rt = real_time_setup(cfg);
     shared.rt_flags.store(rt.flags(), Ordering::Relaxed);
@@ -181,7 +192,7 @@ fn control_loop(
     };
     let mut cycle = Cycle {
         frames: &frames,
-        states: &states,
+        states: states.as_ref().map(|(_, sub)| sub),
         commands: &commands,
         cfg,
         pipeline: Pipeline::new(cfg),
@@ -384,7 +395,7 @@ impl FramePace {
 /// Steps 2–5 of a cycle: the loop's ports, pipeline and frame buffer.
 struct Cycle<'a> {
     frames: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, FeatureFrame, ()>,
-    states: &'a iceoryx2::port::subscriber::Subscriber<ipc::Service, RobotState, ()>,
+    states: Option<&'a iceoryx2::port::subscriber::Subscriber<ipc::Service, RobotState, ()>>,
     commands: &'a iceoryx2::port::publisher::Publisher<ipc::Service, VelocityCommand, ()>,
     cfg: &'a Config,
     pipeline: Pipeline,
@@ -418,9 +429,11 @@ impl Cycle<'_> {
         interval: &mut Interval,
     ) -> crate::cycle::pipeline::Command {
         // The camera's measured pose (latest value: at most one new state per cycle).
-        while let Ok(Some(s)) = self.states.receive() {
-            let sample = wire::robot_from_wire(&s, s.header().publisher_id().value());
-            let _ = self.pipeline.observe_robot(now, &sample);
+        if let Some(states) = self.states {
+            while let Ok(Some(s)) = states.receive() {
+                let sample = wire::robot_from_wire(&s, s.header().publisher_id().value());
+                let _ = self.pipeline.observe_robot(now, &sample);
+            }
         }
         let cmd = self.pipeline.tick(now, published.is_some().then_some(&self.frame));
         self.seq += 1;
