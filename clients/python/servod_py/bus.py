@@ -2,9 +2,10 @@
 no history, safe overflow) that admit one publisher (DESIGN.md, "Data flow")."""
 
 import time
+from typing import Any
 
 
-def latest_value_service(node, name, payload, patience_s=5.0):
+def latest_value_service(node: Any, name: str, payload: type, patience_s: float = 5.0) -> Any:
     """Opens or creates the service `name` for the ctypes `payload`, retrying while another
     process creates or cleans it up."""
     import iceoryx2 as iox2
@@ -27,7 +28,7 @@ def latest_value_service(node, name, payload, patience_s=5.0):
             time.sleep(0.02)
 
 
-def frame_notifier(node, frames, patience_s=5.0):
+def frame_notifier(node: Any, frames: str, patience_s: float = 5.0) -> Any:
     """A notifier on the event `<frames>/arrived` that servod (with `run.trigger: Frame`)
     waits on: notify it right after publishing a frame."""
     import iceoryx2 as iox2

@@ -69,7 +69,7 @@ STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degen
 MIRRORS: list = [FeatureFrame, VelocityCommand, RobotState]
 
 
-def layout():
+def layout() -> dict[str, list[tuple[str, int, int]]]:
     """{type name: [(field, offset, size), ...]} — compared with the Rust layout by a test."""
     return {t.type_name(): [(f[0], getattr(t, f[0]).offset, getattr(t, f[0]).size) for f in t._fields_] for t in MIRRORS}
 

@@ -17,6 +17,7 @@ import re
 import signal
 import sys
 import time
+from typing import Any
 
 import numpy as np
 
@@ -72,7 +73,7 @@ def transform(rotation_vector, translation) -> np.ndarray:
     return t
 
 
-def quaternion_xyzw(r: np.ndarray):
+def quaternion_xyzw(r: np.ndarray) -> tuple[float, float, float, float]:
     """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
     tr = np.trace(r)
     if tr > 0.0:
@@ -251,7 +252,7 @@ class Bridge:
         except RelayGone:
             self.set_fault("relay_gone")
 
-    def measured(self, state):
+    def measured(self, state: Any) -> tuple[np.ndarray, np.ndarray] | None:
         """(O_T_EE, F_T_EE), or None (and a fault) when the robot reported a non-finite pose."""
         o_t_ee = matrix_from_column_major(state.O_T_EE)
         f_t_ee = matrix_from_column_major(state.F_T_EE)
@@ -289,7 +290,7 @@ class Bridge:
         camera = o_t_f @ self.state_hand_eye
         self.world_from_base = camera_in_world @ rigid_inverse(camera)
 
-    def target(self, o_t_ee: np.ndarray, f_t_ee: np.ndarray):
+    def target(self, o_t_ee: np.ndarray, f_t_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The end effector's twist in the base frame for the command in force."""
         r_of = (o_t_ee @ rigid_inverse(f_t_ee))[:3, :3]
         assert self.held is not None, "called with a command in force only"

@@ -199,7 +199,7 @@ def drive(args, pf, bus):
     return code
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="servod-franka", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="what", required=True)
     sim = sub.add_parser("sim", help="franka-sim on 127.0.0.1")

@@ -16,6 +16,14 @@ keeps it. Starting from rest (v_stop = 0) the invariant holds for ever.
 """
 
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+#: A 3-vector of plain floats.
+Vec3 = tuple[float, float, float]
 
 #: The robot's control period, s. The follower always steps by it: a period the robot
 #: missed is stepped through, so the bounds hold for every period it extrapolated too.
@@ -34,7 +42,7 @@ def _norm(x) -> float:
     return math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2])
 
 
-def _scaled(x, k: float):
+def _scaled(x: Vec3, k: float) -> Vec3:
     return (x[0] * k, x[1] * k, x[2] * k)
 
 
@@ -45,7 +53,7 @@ class JerkLimitedFollower:
     runs twice in every 1 ms cycle of the robot.
     """
 
-    def __init__(self, max_velocity: float, accel: float, jerk: float, dt: float = PERIOD_S):
+    def __init__(self, max_velocity: float, accel: float, jerk: float, dt: float = PERIOD_S) -> None:
         for name, x in (("max_velocity", max_velocity), ("accel", accel), ("jerk", jerk), ("dt", dt)):
             if not (math.isfinite(x) and x > 0.0):
                 raise ValueError(f"{name} must be positive and finite, got {x!r}")
@@ -55,7 +63,7 @@ class JerkLimitedFollower:
         #: Targets refused for holding a non-finite number (the follower then aims at rest).
         self.non_finite_targets = 0
 
-    def stop_speed(self, v, a) -> float:
+    def stop_speed(self, v: Vec3, a: Vec3) -> float:
         """‖v_stop‖: the speed at which the velocity ends if the acceleration is unwound at once."""
         s = _norm(a)
         if s == 0.0:
@@ -63,7 +71,7 @@ class JerkLimitedFollower:
         k = unwind_gain(s, self.jerk, self.dt) / s
         return _norm((v[0] + a[0] * k, v[1] + a[1] * k, v[2] + a[2] * k))
 
-    def step(self, target):
+    def step(self, target: "Sequence[float] | np.ndarray") -> Vec3:
         """One period towards `target` (3 numbers); returns the velocity to send (a tuple)."""
         tx, ty, tz = (float(target[0]), float(target[1]), float(target[2]))
         if not (math.isfinite(tx) and math.isfinite(ty) and math.isfinite(tz)):

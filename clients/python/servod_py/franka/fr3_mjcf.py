@@ -22,6 +22,7 @@ import argparse
 import math
 import sys
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from pathlib import Path
 
 # Menagerie franka_fr3_v2 (Apache-2.0): the armature of every joint, kg m².
@@ -29,13 +30,13 @@ ARMATURE = 0.195
 PREFIX = "fr3_"
 
 
-def packaged_urdf():
+def packaged_urdf() -> Path:
     import franka_sim
 
     return Path(franka_sim.__file__).parent / "models" / "fr3.urdf"
 
 
-def quat_from_rpy(roll, pitch, yaw):
+def quat_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """URDF's rpy (fixed axes X, then Y, then Z) as MuJoCo's w x y z quaternion."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
@@ -48,11 +49,11 @@ def quat_from_rpy(roll, pitch, yaw):
     )
 
 
-def numbers(text, default="0 0 0"):
+def numbers(text: str | None, default: str = "0 0 0") -> list[float]:
     return [float(x) for x in (text or default).split()]
 
 
-def fmt(values):
+def fmt(values: Sequence[float]) -> str:
     return " ".join(f"{v:.10g}" for v in values)
 
 
@@ -161,7 +162,7 @@ def build(urdf_path):
     return ET.tostring(mj, encoding="unicode")
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", type=Path)
     parser.add_argument("--urdf", type=Path, default=None)

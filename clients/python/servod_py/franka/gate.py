@@ -9,9 +9,12 @@ limits of what is sent.
 """
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from servod_py.messages import VelocityCommand
 
 SCREW_FRAME_CAMERA, SCREW_FRAME_FLANGE = 0, 1
 
@@ -37,7 +40,9 @@ def cross(a, b) -> np.ndarray:
     return np.array((a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]))
 
 
-def end_effector_twist(screw, screw_frame: int, hand_eye: np.ndarray | None, lever: np.ndarray):
+def end_effector_twist(
+    screw: Sequence[float], screw_frame: int, hand_eye: np.ndarray | None, lever: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """The end effector's twist (v, ω), in the flange frame, for a command's screw.
 
     `hand_eye`: ᶠT_c (4×4), needed for a camera-frame screw. `lever`: the end effector's
@@ -88,7 +93,7 @@ class Gate:
     refused: dict = field(default_factory=lambda: {r: 0 for r in REASONS})
     accepted: int = 0
 
-    def reason(self, c, publisher: int, now: int, lever: np.ndarray):
+    def reason(self, c: VelocityCommand, publisher: int, now: int, lever: np.ndarray) -> tuple[str | None, "Verdict | None"]:
         """(None, Verdict) if `c` may be obeyed, else (reason, None)."""
         screw = [float(c.screw[i]) for i in range(6)]
         if not all(math.isfinite(x) for x in screw):

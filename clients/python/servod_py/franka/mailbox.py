@@ -25,6 +25,7 @@ import os
 import socket
 import sys
 import time
+from typing import Any
 
 from servod_py.messages import RobotState, VelocityCommand
 
@@ -38,7 +39,7 @@ class RelayGone(Exception):
     """The other end of the mailbox closed: its process died or exited."""
 
 
-def pair():
+def pair() -> tuple[socket.socket, socket.socket]:
     """The two ends (control's, relay's)."""
     return socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
 
@@ -46,7 +47,7 @@ def pair():
 class Mailbox:
     """One end of the mailbox, non-blocking."""
 
-    def __init__(self, sock: socket.socket):
+    def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
         sock.setblocking(False)
         self.dropped = 0
@@ -74,7 +75,7 @@ class Mailbox:
         return data
 
     # -- the control side ------------------------------------------------------------
-    def commands(self):
+    def commands(self) -> list[tuple[int, VelocityCommand]]:
         """Every command that arrived since the last call, oldest first: (publisher, cmd)."""
         out: list = []
         while True:
@@ -115,7 +116,7 @@ def publisher_id(sample) -> int:
     return int(sample.header.publisher_id.value)
 
 
-def open_relay_ports(node, commands: str, state: str):
+def open_relay_ports(node: Any, commands: str, state: str) -> tuple[Any, Any]:
     """The relay's subscriber and publisher; refuses a command service that admits more
     than one publisher (opening only checks that it admits at least one)."""
     from servod_py.bus import latest_value_service

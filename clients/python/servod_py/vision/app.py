@@ -390,7 +390,7 @@ def cmd_accuracy(args):
     print(json.dumps(report, indent=1))
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="servod-vision", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("board", help="render the printable board")

@@ -36,7 +36,7 @@ _TAG = re.compile(
 class Board:
     """Tags of one family on a plane."""
 
-    def __init__(self, family, tags, path="board"):
+    def __init__(self, family: str, tags: list[tuple[int, float, float, float]], path: str = "board") -> None:
         if family not in FAMILIES:
             raise BoardError(f"{path}: unknown tag family {family!r}; known: {', '.join(sorted(FAMILIES))}")
         self.family, self.path = family, path
@@ -68,7 +68,7 @@ class Board:
         self.tags = tags
 
     @staticmethod
-    def load(path):
+    def load(path: str) -> "Board":
         try:
             text = open(path, encoding="utf-8").read()
         except OSError as e:
@@ -87,7 +87,7 @@ class Board:
         tags = [(int(m.group(1)), float(m.group(2)), float(m.group(3)), float(m.group(4))) for m in items]
         return Board(fam.group(1), tags, path)
 
-    def corners(self):
+    def corners(self) -> np.ndarray:
         """(4n, 2) array of the outer corners in the board frame, metres, in point order."""
         out = []
         for _, cx, cy, side in self.tags:
@@ -95,13 +95,13 @@ class Board:
             out += [(cx - h, cy - h), (cx + h, cy - h), (cx + h, cy + h), (cx - h, cy + h)]
         return np.array(out, dtype=np.float64)
 
-    def extent(self):
+    def extent(self) -> tuple[float, float, float, float]:
         """(x0, y0, x1, y1): the tags' bounding box with a margin of 1.5 cells."""
         c = self.corners()
         m = 1.5 * max(t[3] for t in self.tags) / self.cells
         return c[:, 0].min() - m, c[:, 1].min() - m, c[:, 0].max() + m, c[:, 1].max() + m
 
-    def render(self, px_per_mm):
+    def render(self, px_per_mm: float) -> tuple[np.ndarray, np.ndarray]:
         """The board image (uint8, white ground) and the 3×3 map from board metres to its
         pixel coordinates (OpenCV's convention: the centre of the top-left pixel is (0, 0))."""
         if not (math.isfinite(px_per_mm) and 0.5 <= px_per_mm <= 100):

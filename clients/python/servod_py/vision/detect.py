@@ -18,7 +18,7 @@ from servod_py.vision.board import Board
 class Detector:
     """Detects the board's tags in grey images; points in the board file's order."""
 
-    def __init__(self, board: Board, refine_edges=True):
+    def __init__(self, board: Board, refine_edges: bool = True) -> None:
         self.board = board
         self.refine_edges = refine_edges
         params = cv2.aruco.DetectorParameters()
@@ -26,7 +26,7 @@ class Detector:
         self.aruco = cv2.aruco.ArucoDetector(board.dictionary, params)
         self.index = {tid: k for k, (tid, _, _, _) in enumerate(board.tags)}
 
-    def detect(self, grey):
+    def detect(self, grey: np.ndarray) -> tuple[np.ndarray, int]:
         """(points (4n, 2) float64 with NaN for corners not seen, mask of seen points)."""
         if grey.ndim == 3:
             grey = cv2.cvtColor(grey, cv2.COLOR_BGR2GRAY)

@@ -5,6 +5,7 @@ blur, exposure and noise. Ground truth for the corners comes from the same homog
 """
 
 import math
+from collections.abc import Sequence
 
 import cv2
 import numpy as np
@@ -12,11 +13,13 @@ import numpy as np
 SUPERSAMPLE = 4
 
 
-def intrinsics(fx, fy, skew, cx, cy):
+def intrinsics(fx: float, fy: float, skew: float, cx: float, cy: float) -> np.ndarray:
+    """Â of eq. 3 (OpenCV's K) from its five entries."""
     return np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
 
 
-def quaternion_matrix(x, y, z, w):
+def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
+    """The rotation matrix of the quaternion (x, y, z, w), normalised first."""
     n = math.sqrt(x * x + y * y + z * z + w * w)
     x, y, z, w = x / n, y / n, z / n, w / n
     return np.array(
@@ -28,7 +31,7 @@ def quaternion_matrix(x, y, z, w):
     )
 
 
-def plane_homography(k, r_wc, p_wc, board_to_world):
+def plane_homography(k: np.ndarray, r_wc: np.ndarray, p_wc: np.ndarray, board_to_world: np.ndarray) -> np.ndarray:
     """Board metres (x, y, 1) → image pixels, for a camera with pose (r_wc, p_wc)
     (camera → world) and the board's pose in the world (4×4, board → world)."""
     r_wb, p_wb = board_to_world[:3, :3], board_to_world[:3, 3]
@@ -37,7 +40,8 @@ def plane_homography(k, r_wc, p_wc, board_to_world):
     return k @ np.column_stack([r[:, 0], r[:, 1], t])
 
 
-def apply(h, pts):
+def apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """The points (N, 2) mapped by the homography h."""
     q = np.column_stack([pts, np.ones(len(pts))]) @ h.T
     return q[:, :2] / q[:, 2:3]
 
@@ -45,11 +49,20 @@ def apply(h, pts):
 class Renderer:
     """Renders the board (its image at `px_per_mm` with the map `to_px`) into a camera."""
 
-    def __init__(self, board_img, to_px, size, background=110):
+    def __init__(self, board_img: np.ndarray, to_px: np.ndarray, size: tuple[int, int], background: int = 110) -> None:
         self.board_img, self.to_px, self.size = board_img, to_px, size
         self.background = background
 
-    def render(self, h_board_to_img, blur_px=0.0, noise_grey=0.0, gain=1.0, offset=0.0, occluders=(), rng=None):
+    def render(
+        self,
+        h_board_to_img: np.ndarray,
+        blur_px: float = 0.0,
+        noise_grey: float = 0.0,
+        gain: float = 1.0,
+        offset: float = 0.0,
+        occluders: Sequence[np.ndarray] = (),
+        rng: np.random.Generator | None = None,
+    ) -> np.ndarray:
         w, hgt = self.size
         f = SUPERSAMPLE
         # Low-res coordinate u ↔ high-res pixel f(u + 0.5) − 0.5 (the centres of an f×f block
