@@ -214,7 +214,7 @@ fn tilted_view(rng: &mut StdRng, d_star: f64, max_tilt: f64) -> Isometry3<f64> {
     look_at(eye, Point3::origin(), Vector3::new(roll.cos(), roll.sin(), 0.0))
 }
 
-/// The issue-15 family of planar scenes: focal 500–1000 px, square pixels, the plane
+/// The ring family of planar scenes: focal 500–1000 px, square pixels, the plane
 /// tilted up to 30° from the desired optical axis, `n` points on a ring of 10–25 % of d*
 /// around the optical axis, the current pose the desired one moved by ~25° rms of rotation
 /// and ~0.1 d* rms of translation.
@@ -245,7 +245,7 @@ pub fn ring_scene(seed: u64, n: usize) -> Scene {
     }
 }
 
-/// The issue-15 family of non-planar targets: twelve points on a ring of 10–20 % of d*,
+/// The ring family of non-planar targets: twelve points on a ring of 10–20 % of d*,
 /// points 0, 1, 2 on π spanning a 60° arc, the nine others within ±5 cm of π; π tilted up
 /// to 11° from the desired optical axis; the start pose the desired one turned by 15–35°
 /// and moved by 8–20 cm. Returns the intrinsics, the world points (π is z = 0), the desired

@@ -1,4 +1,4 @@
-//! The non-planar learner on the issue-15 family (`servod_tests::relief_ring`): the camera
+//! The non-planar learner on the ring family of non-planar targets (`servod_tests::relief_ring`): the camera
 //! moved along a straight path from the start to the goal in 80 frames while servod learns
 //! the target's structure. The truth: eq. 23 at the true pose of every frame, and the true
 //! βᵢ = (d* − n*ᵀx*ᵢ)/Z*ᵢ of the scene.
