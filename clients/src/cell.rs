@@ -51,13 +51,15 @@ pub struct Services {
 }
 
 impl Services {
-    /// Names under `prefix`.
+    /// Names under `prefix`, as servod's configuration names them
+    /// ([`servod::config::ServicesSection::under`]).
     pub fn under(prefix: &str) -> Self {
+        let s = servod::config::ServicesSection::under(prefix);
         Self {
-            frames: format!("{prefix}/frames"),
-            commands: format!("{prefix}/command"),
-            status: format!("{prefix}/status"),
-            state: format!("{prefix}/robot-state"),
+            frames: s.frames,
+            commands: s.commands,
+            status: s.status,
+            state: s.robot_state,
         }
     }
 
