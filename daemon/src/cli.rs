@@ -26,9 +26,15 @@ enum Command {
         /// RON configuration.
         #[arg(long)]
         config: PathBuf,
-        /// FRAMES.csv: seq,stamp_ns,u0,v0,...
+        /// FRAMES.csv: seq,stamp_ns,u0,v0,... (with an optional received_ns after stamp_ns:
+        /// when the frame reached servod; the frame is then used at that time)
         #[arg(long)]
         frames: PathBuf,
+        /// ROBOT.csv: the camera poses the robot reported,
+        /// seq,stamp_ns,px,py,pz,qx,qy,qz,qw,vx,vy,vz,wx,wy,wz (frame-age compensation
+        /// uses them as it uses the robot-state service live)
+        #[arg(long)]
+        robot: Option<PathBuf>,
         /// COMMANDS.csv to write (stdout when absent).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -134,10 +140,19 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = crate::config::load(&config)?;
             println!("{cfg}");
         }
-        Command::Replay { config, frames, out } => {
+        Command::Replay {
+            config,
+            frames,
+            robot,
+            out,
+        } => {
             let cfg = crate::config::load(&config)?;
             let frames = crate::offline::replay::read_frames(&frames, cfg.controller.desired_px.len)?;
-            let commands = crate::offline::replay::run(&cfg, &frames);
+            let robot = match robot {
+                Some(p) => crate::offline::replay::read_robot(&p)?,
+                None => Vec::new(),
+            };
+            let commands = crate::offline::replay::run(&cfg, &frames, &robot);
             // Everything is computed before anything is written: a failure leaves no partial file.
             let mut buf = Vec::with_capacity(frames.len() * 160);
             crate::offline::replay::write_commands(&mut buf, &frames, &commands)?;

@@ -53,12 +53,16 @@ fn robot(seq: u64, stamp_ns: u64, pose: &Isometry3<f64>, twist: &Vector6<f64>) -
     }
 }
 
-fn pipeline(s: &Scene, mode: Compensation) -> Pipeline {
+fn config_for(s: &Scene, mode: Compensation) -> servod::config::ConfigFile {
     let mut f = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(LAMBDA));
     f.robot.compensation = mode;
     // Without it a few scenes' decompositions are ambiguous at the capture already.
     f.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
-    Pipeline::new(&config(&f))
+    f
+}
+
+fn pipeline(s: &Scene, mode: Compensation) -> Pipeline {
+    Pipeline::new(&config(&config_for(s, mode)))
 }
 
 fn relative_error(got: &Vector6<f64>, want: &Vector6<f64>) -> f64 {
@@ -296,4 +300,140 @@ fn compensated_the_loop_takes_twice_the_gain_without_overshoot_and_settles_soone
         a.rms_at_goal, b.rms_at_goal
     );
     assert!(b.rms_at_goal <= a.rms_at_goal, "{b:?} vs {a:?}");
+}
+
+/// A recording of a moving camera, as `servod replay` reads it: frames captured every
+/// 40 ms and received 60 ms later (FRAMES.csv with `received_ns`), the robot's camera
+/// poses at 250 Hz (ROBOT.csv). Returns both texts and eq. 23 at the true pose at each
+/// frame's receipt.
+fn recording(s: &Scene, v: &Vector6<f64>, frames: usize) -> (String, String, Vec<Vector6<f64>>) {
+    let pose_at = |t_ms: i64| integrate(&s.current_pose, v, t_ms as f64 * 1e-3);
+    let mut csv = String::from("seq,stamp_ns,received_ns");
+    for i in 0..s.world.len() {
+        csv.push_str(&format!(",u{i},v{i}"));
+    }
+    csv.push('\n');
+    let mut truths = Vec::new();
+    for k in 0..frames {
+        let t_ms = 40 * k as i64;
+        let f = frame(s, &pose_at(t_ms), T0 + t_ms as u64 * MS);
+        csv.push_str(&format!("{},{},{}", k + 1, f.stamp_ns, f.stamp_ns + 60 * MS));
+        for p in &f.points.xy[..f.points.len] {
+            csv.push_str(&format!(",{:?},{:?}", p.x, p.y));
+        }
+        csv.push('\n');
+        truths.push(paper::eq23(&seen_from(s, pose_at(t_ms + 60)), s.d_star, LAMBDA));
+    }
+    let mut robot = servod::offline::replay::ROBOT_HEADER.join(",") + "\n";
+    let last_ms = 40 * frames as i64 + 60;
+    for (n, t_ms) in (-100..=last_ms).step_by(4).enumerate() {
+        let r = self::robot(n as u64 + 1, (T0 as i64 + t_ms * MS as i64) as u64, &pose_at(t_ms), v);
+        let values = r.position.iter().chain(&r.orientation).chain(&r.twist);
+        robot.push_str(&format!("{},{}", r.seq, r.stamp_ns));
+        for x in values {
+            robot.push_str(&format!(",{x:?}"));
+        }
+        robot.push('\n');
+    }
+    (csv, robot, truths)
+}
+
+/// `servod replay` as a user runs it; stdout, or the failure's stderr.
+fn replay(dir: &std::path::Path, cfg: &servod::config::ConfigFile, robot: Option<&str>) -> Result<String, String> {
+    let config = dir.join("servod.ron");
+    std::fs::write(&config, cfg.to_ron()).unwrap();
+    let mut cmd = std::process::Command::new(servod_clients::cell::binary("servod"));
+    cmd.arg("replay")
+        .arg("--config")
+        .arg(&config)
+        .arg("--frames")
+        .arg(dir.join("frames.csv"));
+    if let Some(r) = robot {
+        cmd.arg("--robot").arg(dir.join(r));
+    }
+    let out = servod_testkit::output_within(&mut cmd, std::time::Duration::from_secs(60));
+    match out.status.success() {
+        true => Ok(String::from_utf8(out.stdout).unwrap()),
+        false => Err(String::from_utf8_lossy(&out.stderr).into_owned()),
+    }
+}
+
+fn screws(commands: &str) -> Vec<(Vector6<f64>, String)> {
+    commands
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (Vector6::from_fn(|i, _| f[1 + i].parse().unwrap()), f[7].to_string())
+        })
+        .collect()
+}
+
+#[test]
+fn replay_with_the_robots_poses_steers_each_frame_as_the_true_pose_at_its_receipt() {
+    let mut rng = StdRng::seed_from_u64(26);
+    let dir = tempfile::tempdir().unwrap();
+    let (mut worst, mut as_taken) = (0.0f64, Vec::new());
+    for seed in 0..6 {
+        let s = random_scene(seed, 8);
+        let v = random_twist(&mut rng);
+        let (frames, robot, truths) = recording(&s, &v, 8);
+        std::fs::write(dir.path().join("frames.csv"), &frames).unwrap();
+        std::fs::write(dir.path().join("robot.csv"), &robot).unwrap();
+        let mut cfg = config_for(&s, Compensation::Auto);
+        let on = replay(dir.path(), &cfg, Some("robot.csv")).unwrap();
+        // Byte-deterministic with the second file too.
+        assert_eq!(on, replay(dir.path(), &cfg, Some("robot.csv")).unwrap(), "seed {seed}");
+        cfg.robot.compensation = Compensation::Off;
+        let off = replay(dir.path(), &cfg, Some("robot.csv")).unwrap();
+        for (k, ((got, status), (held, _))) in screws(&on).iter().zip(screws(&off)).enumerate() {
+            assert_eq!(status, "ok", "seed {seed} frame {k}: {got:?} {:?}", truths[k]);
+            let e = relative_error(got, &truths[k]);
+            worst = worst.max(e);
+            assert!(
+                e < 1e-6,
+                "seed {seed} frame {k}: {got:?} vs eq. 23 at receipt {:?} ({e:.1e})",
+                truths[k]
+            );
+            as_taken.push(relative_error(&held, &truths[k]));
+        }
+    }
+    // The robot file is what makes the difference: off, the frames steer as taken.
+    let median = servod_tests::baselines::median(as_taken);
+    assert!(
+        median > 0.01 && median > 1e3 * worst.max(1e-12),
+        "as taken {median:.2e}, with poses {worst:.2e}"
+    );
+}
+
+#[test]
+fn replay_refuses_a_bad_robot_file_or_a_receipt_before_the_capture_with_where() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = random_scene(1, 8);
+    let (frames, robot, _) = recording(&s, &Vector6::new(0.1, 0.0, 0.0, 0.0, 0.2, 0.0), 3);
+    std::fs::write(dir.path().join("frames.csv"), &frames).unwrap();
+    let cfg = config_for(&s, Compensation::Auto);
+    // Text in a number, line 4 column 6 (qx).
+    let mut lines: Vec<String> = robot.lines().map(str::to_string).collect();
+    let mut f: Vec<&str> = lines[3].split(',').collect();
+    f[5] = "0.1x";
+    lines[3] = f.join(",");
+    std::fs::write(dir.path().join("bad.csv"), lines.join("\n") + "\n").unwrap();
+    let err = replay(dir.path(), &cfg, Some("bad.csv")).unwrap_err();
+    assert!(err.contains("bad.csv:4:6:") && err.contains("qx"), "{err}");
+    // A header that is not the robot state's.
+    std::fs::write(dir.path().join("bad.csv"), robot.replacen("qw", "w", 1)).unwrap();
+    let err = replay(dir.path(), &cfg, Some("bad.csv")).unwrap_err();
+    assert!(err.contains("bad.csv:1:9:") && err.contains("`qw`"), "{err}");
+    // No such file.
+    let err = replay(dir.path(), &cfg, Some("missing.csv")).unwrap_err();
+    assert!(err.contains("missing.csv:0:0:"), "{err}");
+    // A frame received before it was taken.
+    let mut lines: Vec<String> = frames.lines().map(str::to_string).collect();
+    let mut f: Vec<String> = lines[2].split(',').map(str::to_string).collect();
+    f[2] = (f[1].parse::<u64>().unwrap() - 1).to_string();
+    lines[2] = f.join(",");
+    std::fs::write(dir.path().join("frames.csv"), lines.join("\n") + "\n").unwrap();
+    let err = replay(dir.path(), &cfg, None).unwrap_err();
+    assert!(err.contains("frames.csv:3:3:") && err.contains("before"), "{err}");
 }

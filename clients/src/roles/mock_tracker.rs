@@ -96,8 +96,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     if let Some(csv) = &args.from_csv {
         let rows = servod::offline::replay::read_frames(csv, scenario.target.len())?;
         let t0 = now_ns();
-        let first = rows.first().map_or(0, |f| f.stamp_ns);
-        for (k, f) in rows.iter().enumerate() {
+        let first = rows.first().map_or(0, |r| r.frame.stamp_ns);
+        for (k, f) in rows.iter().map(|r| &r.frame).enumerate() {
             if !running() {
                 break;
             }

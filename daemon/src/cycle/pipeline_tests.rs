@@ -153,13 +153,21 @@ fn shifted(seq: u64, stamp_ns: u64, du: f64) -> Frame {
     f
 }
 
+fn recorded(frames: &[Frame]) -> Vec<crate::offline::replay::Recorded> {
+    let at_capture = |f: &Frame| crate::offline::replay::Recorded {
+        frame: *f,
+        received_ns: None,
+    };
+    frames.iter().map(at_capture).collect()
+}
+
 #[test]
 fn a_frozen_camera_goes_stale_within_timeout_and_stop_time() {
     // The finding: 750 identical frames with fresh seq and stamps, 25 Hz for 30 s.
     let cfg = config(&example());
     let (timeout, stop) = (cfg.safety.frame_timeout_ns, cfg.safety.stop_time_ns);
     let frames: Vec<Frame> = (0..750).map(|k| frame(k + 1, 10_000 * MS + k * 40 * MS)).collect();
-    let out = crate::offline::replay::run(&cfg, &frames);
+    let out = crate::offline::replay::run(&cfg, &recorded(&frames), &[]);
     // Moving commands only until timeout + stop time (+ one frame period) after the first frame.
     let limit = ((timeout + stop) / (40 * MS) + 1) as usize;
     let moving = out.iter().filter(|c| c.screw != Screw::zeros()).count();
@@ -179,7 +187,7 @@ fn a_frozen_camera_goes_stale_within_timeout_and_stop_time() {
     let live: Vec<Frame> = (0..100)
         .map(|k| shifted(k + 1, 10_000 * MS + k * 40 * MS, 1e-6 * (k % 2) as f64))
         .collect();
-    let out = crate::offline::replay::run(&cfg, &live);
+    let out = crate::offline::replay::run(&cfg, &recorded(&live), &[]);
     assert!(out
         .iter()
         .all(|c| c.status == StatusCode::Ok && c.screw != Screw::zeros()));
