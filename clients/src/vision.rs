@@ -92,7 +92,8 @@ pub fn scenario(board: &Board) -> Scenario {
 }
 
 /// The sim description servod-vision's `sim` source reads (JSON): the true camera, the
-/// board's pose, and the image's blur and noise.
+/// board's pose, the image's blur and noise, and the scenario's capture → publication
+/// latency.
 pub fn sim_description(s: &Scenario, blur_px: f64, noise_grey: f64) -> String {
     let c = &s.camera;
     let rows: Vec<String> = BOARD_TO_WORLD
@@ -101,7 +102,7 @@ pub fn sim_description(s: &Scenario, blur_px: f64, noise_grey: f64) -> String {
         .collect();
     format!(
         "{{\"camera\": {{\"fx\": {:?}, \"fy\": {:?}, \"skew\": {:?}, \"cx\": {:?}, \"cy\": {:?}, \"width\": {}, \"height\": {}}}, \
-         \"board_to_world\": [{}], \"blur_px\": {blur_px:?}, \"noise_grey\": {noise_grey:?}}}\n",
+         \"board_to_world\": [{}], \"blur_px\": {blur_px:?}, \"noise_grey\": {noise_grey:?}, \"latency_ms\": {:?}}}\n",
         c.fx,
         c.fy,
         c.skew,
@@ -109,7 +110,8 @@ pub fn sim_description(s: &Scenario, blur_px: f64, noise_grey: f64) -> String {
         c.cy,
         c.width,
         c.height,
-        rows.join(", ")
+        rows.join(", "),
+        s.latency_ms
     )
 }
 

@@ -14,10 +14,12 @@ import argparse
 import json
 import math
 import os
+import queue
 import re
 import shutil
 import signal
 import sys
+import threading
 import time
 
 import cv2
@@ -29,6 +31,11 @@ from servod_py.vision.detect import Detector
 from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+
+
+# The sim source's capture -> publication latency unless its description says otherwise:
+# what a 25-30 fps camera gives (40-80 ms).
+SIM_LATENCY_MS = 60.0
 
 
 class InputError(Exception):
@@ -131,6 +138,10 @@ class SimSource:
             self.size = (int(c["width"]), int(c["height"]))
             self.board_to_world = np.array(spec["board_to_world"], dtype=np.float64).reshape(4, 4)
             self.blur, self.noise = float(spec.get("blur_px", 0.0)), float(spec.get("noise_grey", 0.0))
+            # A real camera's capture -> publication latency (exposure, transfer, driver).
+            self.latency_ms = float(spec.get("latency_ms", SIM_LATENCY_MS))
+            if not (math.isfinite(self.latency_ms) and 0.0 <= self.latency_ms <= 1000.0):
+                raise ValueError(f"latency_ms {self.latency_ms} is not in [0, 1000]")
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise InputError(f"{sim_file}: not a servod-vision sim description ({e})") from None
         img, to_px = board.render(8.0)
@@ -242,6 +253,54 @@ def connect():
     return iox2, iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
 
 
+def latency_ms(args, source) -> float:
+    """The capture -> publication latency to model: --latency-ms, else the sim's, else none."""
+    if args.latency_ms is not None:
+        if not (math.isfinite(args.latency_ms) and 0.0 <= args.latency_ms <= 1000.0):
+            raise InputError("--latency-ms must be in [0, 1000]")
+        return float(args.latency_ms)
+    return float(getattr(source, "latency_ms", 0.0))
+
+
+class Publication:
+    """Publishes each frame `latency_ns` after its capture, as a camera delivers it: a
+    thread holds the frames while the next ones are grabbed and detected, so the latency
+    does not lower the rate. With no latency, frames go out at once."""
+
+    def __init__(self, publisher, arrived, latency_ns: int) -> None:
+        self.publisher, self.arrived, self.latency_ns = publisher, arrived, latency_ns
+        self.queue: queue.Queue = queue.Queue()
+        self.thread = None
+        if latency_ns > 0:
+            self.thread = threading.Thread(target=self._hold_and_send, name="publication", daemon=True)
+            self.thread.start()
+
+    def submit(self, f) -> None:
+        if self.thread is None:
+            self._send(f)
+        else:
+            self.queue.put(f)
+
+    def close(self) -> None:
+        """Sends what is held (each at its time), then stops."""
+        if self.thread is not None:
+            self.queue.put(None)
+            self.thread.join()
+
+    def _hold_and_send(self) -> None:
+        # Frames come in capture order and the latency is one constant: first in, first due.
+        while (f := self.queue.get()) is not None:
+            due = f.capture_stamp_ns + self.latency_ns
+            while (wait := due - now_ns()) > 0:
+                time.sleep(wait * 1e-9)
+            self._send(f)
+
+    def _send(self, f) -> None:
+        f.publish_stamp_ns = now_ns()
+        self.publisher.loan_uninit().write_payload(f).send()
+        self.arrived.notify()
+
+
 def cmd_run(args):
     from servod_py.messages import FeatureFrame
 
@@ -257,38 +316,41 @@ def cmd_run(args):
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.append(1))
     period = 1.0 / args.fps if args.fps else 0.0
+    publication = Publication(publisher, arrived, round(1e6 * latency_ms(args, source)))
     seq, t0, last_print = 0, time.monotonic(), time.monotonic()
     det_ms, tags_seen, frames_since = [], 0, 0
-    while not stop and (args.duration is None or time.monotonic() - t0 < args.duration):
-        started = time.monotonic()
-        stamp, img = source.grab()
-        if img is None:
-            break
-        t = time.perf_counter()
-        pts, mask = det.detect(img)
-        det_ms.append((time.perf_counter() - t) * 1e3)
-        seq += 1
-        f = FeatureFrame(seq=seq, point_count=4 * len(board.tags), valid_mask=mask)
-        f.capture_stamp_ns = stamp
-        for i in range(4 * len(board.tags)):
-            if (mask >> i) & 1:  # a corner not seen stays (0, 0) with its bit clear: never a guess
-                f.points[i][0], f.points[i][1] = float(pts[i, 0]), float(pts[i, 1])
-        f.publish_stamp_ns = now_ns()
-        publisher.loan_uninit().write_payload(f).send()
-        arrived.notify()
-        tags_seen += bin(mask).count("1") // 4
-        frames_since += 1
-        if time.monotonic() - last_print >= 1.0 and not args.quiet:
-            dt = time.monotonic() - last_print
-            print(
-                f"servod-vision: {frames_since / dt:5.1f} fps, {tags_seen / max(frames_since, 1):.1f}/{len(board.tags)} tags, "
-                f"detection {np.median(det_ms[-frames_since:]):.1f} ms",
-                file=sys.stderr,
-                flush=True,
-            )
-            last_print, tags_seen, frames_since = time.monotonic(), 0, 0
-        if period:
-            time.sleep(max(0.0, period - (time.monotonic() - started)))
+    try:
+        while not stop and (args.duration is None or time.monotonic() - t0 < args.duration):
+            started = time.monotonic()
+            stamp, img = source.grab()
+            if img is None:
+                break
+            t = time.perf_counter()
+            pts, mask = det.detect(img)
+            det_ms.append((time.perf_counter() - t) * 1e3)
+            seq += 1
+            f = FeatureFrame(seq=seq, point_count=4 * len(board.tags), valid_mask=mask)
+            f.capture_stamp_ns = stamp
+            for i in range(4 * len(board.tags)):
+                if (mask >> i) & 1:  # a corner not seen stays (0, 0) with its bit clear: never a guess
+                    f.points[i][0], f.points[i][1] = float(pts[i, 0]), float(pts[i, 1])
+            publication.submit(f)
+            tags_seen += bin(mask).count("1") // 4
+            frames_since += 1
+            if time.monotonic() - last_print >= 1.0 and not args.quiet:
+                dt = time.monotonic() - last_print
+                tags = f"{tags_seen / max(frames_since, 1):.1f}/{len(board.tags)} tags"
+                print(
+                    f"servod-vision: {frames_since / dt:5.1f} fps, {tags}, "
+                    f"detection {np.median(det_ms[-frames_since:]):.1f} ms",
+                    file=sys.stderr,
+                    flush=True,
+                )
+                last_print, tags_seen, frames_since = time.monotonic(), 0, 0
+            if period:
+                time.sleep(max(0.0, period - (time.monotonic() - started)))
+    finally:
+        publication.close()
     if det_ms:
         d = np.array(det_ms)
         print(
@@ -407,12 +469,18 @@ def main(argv: list[str] | None = None) -> int:
         r.add_argument("--target", required=True)
         r.add_argument("--config", required=True)
         r.add_argument("--source", required=True, help="v4l2:N | video:FILE | images:DIR | sim")
-        r.add_argument("--sim", help="sim description (JSON: camera, board_to_world, blur_px, noise_grey)")
+        r.add_argument("--sim", help="sim description (JSON: camera, board_to_world, blur_px, noise_grey, latency_ms)")
         r.add_argument("--state", default="robot/state", help="RobotState service (sim source)")
         r.add_argument("--occlude", action="append", metavar="TAG:START_S:DURATION_S", help="sim: hide a tag")
         if name == "run":
             r.add_argument("--fps", type=float, default=25.0, help="frame rate cap (0: as fast as the source)")
             r.add_argument("--duration", type=float, help="stop after this many seconds")
+            r.add_argument(
+                "--latency-ms",
+                type=float,
+                help=f"hold each frame until this long after its capture before publishing (a camera's "
+                f"latency; default: the sim description's latency_ms, {SIM_LATENCY_MS:g} if it has none; 0 for real sources)",
+            )
             r.add_argument("--quiet", action="store_true")
     a = sub.add_parser("accuracy", help="detection error against warped boards' ground truth (JSON)")
     a.add_argument("--target", required=True)

@@ -1,0 +1,104 @@
+"""servod-vision run --source sim as a process: each frame is published a camera's latency
+after its capture (DESIGN.md: the tracker stamps at capture), without lowering the rate."""
+
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[3]
+# servod-vision runs in the tracker's environment (OpenCV), not in this one (README, "Install").
+VISION_PYTHON = os.environ.get("SERVOD_PYTHON", str(ROOT / ".venv/bin/python"))
+CAMERA = {"fx": 600.0, "fy": 600.0, "skew": 0.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}
+BOARD_TO_WORLD = [[-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+
+
+def run_sim(tmp_path, latency_ms=None, extra=(), seconds=3.0):
+    """Runs the tracker on the sim source for `seconds` while publishing a fixed robot state;
+    returns (exit code, stderr, [(capture ns, publish ns, seen ns)])."""
+    import iceoryx2 as iox2
+
+    from servod_py.bus import latest_value_service
+    from servod_py.messages import FeatureFrame, RobotState
+
+    prefix = f"pytest-vision/{os.getpid()}/{tmp_path.name}"
+    config = tmp_path / "servod.ron"
+    # The fields servod-vision reads: 16 desired points (the board's 4 tags) and the service.
+    desired = ", ".join(f"({10.0 * i}, 20.0)" for i in range(16))
+    config.write_text(f'(target: (desired: [{desired}]), services: (frames: "{prefix}/frames"))', encoding="utf-8")
+    sim = {"camera": CAMERA, "board_to_world": BOARD_TO_WORLD}
+    if latency_ms is not None:
+        sim["latency_ms"] = latency_ms
+    (tmp_path / "sim.json").write_text(json.dumps(sim), encoding="utf-8")
+
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
+    node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+    states = latest_value_service(node, f"{prefix}/state", RobotState).publisher_builder().create()
+    frames = latest_value_service(node, f"{prefix}/frames", FeatureFrame).subscriber_builder().buffer_size(1).create()
+    # The camera 0.5 m in front of the board, looking at it.
+    state = RobotState(seq=1, stamp_ns=time.clock_gettime_ns(time.CLOCK_MONOTONIC))
+    state.position[:] = [0.0, 0.0, -0.5]
+    state.orientation[:] = [0.0, 0.0, 0.0, 1.0]
+    states.loan_uninit().write_payload(state).send()
+    argv = [VISION_PYTHON, "-m", "servod_py.vision.app", "run", "--target", str(ROOT / "deploy/board.ron")]
+    argv += ["--config", str(config), "--source", "sim", "--sim", str(tmp_path / "sim.json")]
+    argv += ["--state", f"{prefix}/state", "--duration", str(seconds), "--quiet", *extra]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = []
+    deadline = time.monotonic() + seconds + 30
+    while proc.poll() is None and time.monotonic() < deadline:
+        state.seq += 1
+        state.stamp_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+        states.loan_uninit().write_payload(state).send()
+        s = frames.receive()
+        while s is not None:
+            f = s.payload().contents
+            seen.append((f.capture_stamp_ns, f.publish_stamp_ns, time.clock_gettime_ns(time.CLOCK_MONOTONIC)))
+            s = frames.receive()
+        time.sleep(0.002)
+    if proc.poll() is None:
+        proc.kill()
+    _, err = proc.communicate(timeout=10)
+    return proc.returncode, err, seen
+
+
+def ages_ms(seen):
+    return sorted((p - c) * 1e-6 for c, p, _ in seen)
+
+
+def test_the_sim_camera_publishes_each_frame_its_latency_after_capture_at_the_full_rate(tmp_path):
+    code, err, seen = run_sim(tmp_path, latency_ms=70.0)
+    assert code == 0, err
+    ages = ages_ms(seen)
+    assert len(ages) > 40, f"{len(ages)} frames in 3 s"
+    # Never before the latency; at most a few ms after it (the loop's wake-up on a loaded VM).
+    assert ages[0] >= 70.0, ages[:5]
+    assert ages[len(ages) // 2] < 80.0, ages
+    # Pipelined like a camera: the latency does not lower the rate (25 fps asked).
+    span_s = (seen[-1][0] - seen[0][0]) * 1e-9
+    assert (len(seen) - 1) / span_s > 20.0, f"{len(seen)} frames over {span_s:.2f} s"
+
+
+def test_without_latency_in_the_description_the_sim_uses_a_cameras_60_ms_and_the_flag_overrides_it(tmp_path):
+    (tmp_path / "default").mkdir()
+    code, err, seen = run_sim(tmp_path / "default", seconds=2.0)
+    assert code == 0, err
+    ages = ages_ms(seen)
+    assert ages and ages[0] >= 60.0 and ages[len(ages) // 2] < 70.0, ages
+    (tmp_path / "none").mkdir()
+    code, err, seen = run_sim(tmp_path / "none", latency_ms=60.0, extra=("--latency-ms", "0"), seconds=2.0)
+    assert code == 0, err
+    ages = ages_ms(seen)
+    # Published straight after the detection.
+    assert ages and ages[len(ages) // 2] < 40.0, ages
+
+
+@pytest.mark.parametrize("flag, sim", [(("--latency-ms", "-5"), None), (("--latency-ms", "nan"), None), ((), 2000.0)])
+def test_a_latency_out_of_range_is_refused_with_exit_2(tmp_path, flag, sim):
+    code, err, seen = run_sim(tmp_path, latency_ms=sim, extra=flag, seconds=1.0)
+    assert code == 2, err
+    assert "latency" in err, err
+    assert not seen
