@@ -76,13 +76,14 @@ pub fn full(s: &Status) -> String {
         s.frame_publishers, s.command_publishers
     );
     out += &format!(
-        "last: status {}, ‖e‖ {:.4e}, reference point {}, n* from {}, screw [{}]\n",
+        "last: status {}, ‖e‖ {:.4e}, reference point {}, n* from {}{}, screw [{}]\n",
         status_name(s.last_status),
         s.error_norm,
         s.reference_point,
         ipc_types::normal_star_source::NAMES
             .get(s.normal_star_source as usize)
             .unwrap_or(&"?"),
+        normal_star_sigma(s),
         s.last_screw
             .iter()
             .map(|v| format!("{v:+.4}"))
@@ -115,6 +116,18 @@ pub fn full(s: &Status) -> String {
     out += &format!("reloads: {} accepted, {} refused\n", s.reloads, s.reloads_refused);
     out += &stats_table(s);
     out
+}
+
+/// How well n* is known, when it is learned: " (±0.42°)".
+fn normal_star_sigma(s: &Status) -> String {
+    use ipc_types::normal_star_source::{LEARNED, LEARNING};
+    match s.normal_star_source {
+        LEARNED | LEARNING if s.normal_star_sigma_rad.is_finite() => {
+            format!(" (±{:.2}°)", s.normal_star_sigma_rad.to_degrees())
+        }
+        LEARNING => " (not yet known)".to_string(),
+        _ => String::new(),
+    }
 }
 
 /// How the last command's frame was brought to now, and what robot states were refused.

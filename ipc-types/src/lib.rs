@@ -206,8 +206,12 @@ pub mod normal_star_source {
     pub const PRIOR: u8 = 1;
     /// The configured n* stopped fitting and was refuted: the fit is unconstrained.
     pub const PRIOR_REFUTED: u8 = 2;
+    /// n* is being learned from the frames; not yet known well enough to constrain the fit.
+    pub const LEARNING: u8 = 3;
+    /// The n* learned over the run constrains every frame's fit.
+    pub const LEARNED: u8 = 4;
     /// Names, by value.
-    pub const NAMES: [&str; 3] = ["none", "prior", "prior refuted"];
+    pub const NAMES: [&str; 5] = ["none", "prior", "prior refuted", "learning", "learned"];
 }
 
 /// The bits of [`Status::rt_flags`].
@@ -226,7 +230,7 @@ pub mod rt_flags {
 
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
-/// Layout (size 768, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// Layout (size 776, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
 /// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
 /// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
@@ -235,7 +239,8 @@ pub mod rt_flags {
 /// `rt_flags` u8 @617, `reference_point` u8 @618, `frame_publishers` u8 @619, `command_publishers` u8 @620, `normal_star_source` u8 @621, `compensation_source` u8 @622, `last_robot_reject` u8 @623, `uptime_ns` u64 @624, `reloads` u64 @632,
 /// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
 /// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680,
-/// `compensated_age_ns` u64 @688, `robot_states_used` u64 @696, `robot_rejects` [u64; 8] @704.
+/// `compensated_age_ns` u64 @688, `robot_states_used` u64 @696, `robot_rejects` [u64; 8] @704,
+/// `normal_star_sigma_rad` f64 @768.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]
@@ -318,6 +323,9 @@ pub struct Status {
     pub robot_states_used: u64,
     /// Robot states refused, per [`robot_reject`] slot.
     pub robot_rejects: [u64; robot_reject::COUNT],
+    /// How well the n* in use is known: the learned n*'s 1-σ angular uncertainty, rad
+    /// (0 for a configured n*, +∞ while nothing is known).
+    pub normal_star_sigma_rad: f64,
 }
 
 impl Default for Status {
@@ -360,6 +368,7 @@ impl Default for Status {
             compensated_age_ns: 0,
             robot_states_used: 0,
             robot_rejects: [0; robot_reject::COUNT],
+            normal_star_sigma_rad: f64::INFINITY,
         }
     }
 }
@@ -405,7 +414,7 @@ mod tests {
 
     #[test]
     fn status_layout_is_as_documented() {
-        assert_eq!((size_of::<Status>(), align_of::<Status>()), (768, 8));
+        assert_eq!((size_of::<Status>(), align_of::<Status>()), (776, 8));
         assert_eq!(offset_of!(Status, command_subscribers), 72);
         assert_eq!(offset_of!(Status, loop_rate_hz), 80);
         assert_eq!(offset_of!(Status, error_norm), 88);
@@ -433,5 +442,6 @@ mod tests {
         assert_eq!(offset_of!(Status, compensated_age_ns), 688);
         assert_eq!(offset_of!(Status, robot_states_used), 696);
         assert_eq!(offset_of!(Status, robot_rejects), 704);
+        assert_eq!(offset_of!(Status, normal_star_sigma_rad), 768);
     }
 }

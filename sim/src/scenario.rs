@@ -268,6 +268,7 @@ impl Scenario {
                 plane_points: self.plane_points.clone(),
                 d_star: self.d_star_guess,
                 normal_star: None,
+                learn_normal_star: true,
             },
             law,
             safety: SafetySection {

@@ -313,6 +313,7 @@ pub fn config_file(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, 
             plane_points: None,
             d_star: d_hat_star,
             normal_star: None,
+            learn_normal_star: true,
         },
         law: LawSection {
             converged_tolerance: 1e-6,

@@ -100,6 +100,12 @@ pub struct TargetSection {
     pub d_star: f64,
     #[serde(default)]
     pub normal_star: Option<(f64, f64, f64)>,
+    #[serde(default = "default_true")]
+    pub learn_normal_star: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 /// Gain schedule as written in the file.
@@ -116,6 +122,15 @@ pub enum GainSection {
         at_infinity: f64,
         /// −dλ/dx at 0.
         slope_at_zero: f64,
+    },
+    /// Braking λ (see [`Gain::Braking`]).
+    Braking {
+        /// λ near the goal, 1/s.
+        at_goal: f64,
+        /// Deceleration bound of the translation, m/s².
+        decel_linear: f64,
+        /// Deceleration bound of the rotation, rad/s².
+        decel_angular: f64,
     },
 }
 

@@ -118,11 +118,12 @@ impl fmt::Display for Config {
         )?;
         writeln!(
             f,
-            "target: {} desired points, reference point {}, d*={} m, n* prior {:?}",
+            "target: {} desired points, reference point {}, d*={} m, n* prior {:?}, n* learned: {}",
             c.desired_px.len,
             c.reference_point,
             c.d_hat_star,
-            c.normal_star_prior.map(|v| (v.x, v.y, v.z))
+            c.normal_star_prior.map(|v| (v.x, v.y, v.z)),
+            c.learn_normal_star
         )?;
         writeln!(
             f,

@@ -30,6 +30,7 @@ pub(super) fn validate(raw: &ConfigFile, text: &str, path: &Path) -> Result<Conf
         reference_point: raw.target.reference_point,
         d_hat_star: target.d_star,
         normal_star_prior: target.normal_star_prior,
+        learn_normal_star: raw.target.learn_normal_star && raw.target.plane_points.is_none(),
         gain: law.gain,
         visibility: law.visibility,
         homography: law.homography,
@@ -306,6 +307,18 @@ fn law(c: &Checker, l: &LawSection, cam: &CameraSection) -> Result<LawParts, Con
                 at_zero: g0,
                 at_infinity: gi,
                 slope_at_zero: s,
+            }
+        }
+        GainSection::Braking {
+            at_goal,
+            decel_linear,
+            decel_angular,
+        } => {
+            let why = "the deceleration the camera brakes at: at most safety's bound on any arm";
+            Gain::Braking {
+                at_goal: c.up_to("law.gain.at_goal", at_goal, MAX_GAIN, "1/s", GAIN_WHY)?,
+                decel_linear: c.up_to("law.gain.decel_linear", decel_linear, 100.0, "m/s²", why)?,
+                decel_angular: c.up_to("law.gain.decel_angular", decel_angular, 200.0, "rad/s²", why)?,
             }
         }
     };

@@ -15,7 +15,7 @@
 //!
 //! Everything is on fixed-size stack storage.
 
-use nalgebra::{Matrix2x3, Matrix3, Matrix6, Rotation3, Vector2, Vector3, Vector6};
+use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, Matrix6, Matrix6x2, Rotation3, Vector2, Vector3, Vector6};
 
 use super::camera::Intrinsics;
 use super::points::PointSet;
@@ -40,6 +40,14 @@ impl FixedNormalFit {
     }
 }
 
+/// One point's part of the fit: residual and Jacobians (see [`FixedNormal::point`]).
+struct PointTerms {
+    residual: Vector2<f64>,
+    j: nalgebra::Matrix2x6<f64>,
+    dp_dx: Matrix2x3<f64>,
+    ms: Vector3<f64>,
+}
+
 /// A step below this (in radians and units of t_{d*}) ends the iteration.
 const CONVERGED_STEP: f64 = 1e-12;
 
@@ -59,6 +67,34 @@ pub struct FixedNormal<'a> {
 }
 
 impl FixedNormal<'_> {
+    /// Point `i`'s transfer residual (px) at (r, t) and its Jacobians: ∂p/∂(δθ, t_{d*})
+    /// (2×6) and ∂p/∂x (2×3), with R m*ᵢ and m*ᵢ. None if the point falls behind the camera.
+    fn point(&self, i: usize, r: &Matrix3<f64>, t: &Vector3<f64>) -> Option<PointTerms> {
+        let camera = self.camera;
+        let ms = self.desired.homogeneous(i);
+        let w = self.n_star.dot(&ms);
+        let rm = r * ms;
+        let x = rm + t * w;
+        if !(x.z > 0.0) {
+            return None;
+        }
+        let iz = 1.0 / x.z;
+        let (u, v) = (x.x * iz, x.y * iz);
+        let residual = self.current_px.xy[i] - camera.project_normalized(Vector2::new(u, v));
+        // ∂p/∂x = A₂ · [[1/z, 0, −u/z], [0, 1/z, −v/z]], A₂ the 2×2 upper part of A.
+        let a2 = Matrix2::new(camera.fx, camera.skew, 0.0, camera.fy);
+        let dp_dx = a2 * Matrix2x3::new(iz, 0.0, -u * iz, 0.0, iz, -v * iz);
+        // ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I.
+        let mut j = nalgebra::Matrix2x6::zeros();
+        j.fixed_view_mut::<2, 3>(0, 0).copy_from(&-(dp_dx * rm.cross_matrix()));
+        j.fixed_view_mut::<2, 3>(0, 3).copy_from(&(dp_dx * w));
+        Some(PointTerms { residual, j, dp_dx, ms })
+    }
+
+    fn fitted(&self, i: usize) -> bool {
+        i < self.desired.len.min(self.current_px.len) && (self.mask >> i) & 1 == 1
+    }
+
     /// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal
     /// equations (JᵀJ, Jᵀr) at (r, t); None if a point falls behind the camera.
     fn evaluate(
@@ -67,40 +103,44 @@ impl FixedNormal<'_> {
         t: &Vector3<f64>,
         mut normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>,
     ) -> Option<f64> {
-        let (camera, desired, current_px) = (self.camera, self.desired, self.current_px);
-        // ∂p/∂(x/z, y/z): the 2×2 upper part of A.
-        let a2 = nalgebra::Matrix2::new(camera.fx, camera.skew, 0.0, camera.fy);
         let mut cost = 0.0;
-        for i in 0..desired.len.min(current_px.len) {
-            if (self.mask >> i) & 1 == 0 {
-                continue;
-            }
-            let ms = desired.homogeneous(i);
-            let w = self.n_star.dot(&ms);
-            let rm = r * ms;
-            let x = rm + t * w;
-            if !(x.z > 0.0) {
-                return None;
-            }
-            let iz = 1.0 / x.z;
-            let (u, v) = (x.x * iz, x.y * iz);
-            let p = camera.project_normalized(Vector2::new(u, v));
-            let res = current_px.xy[i] - p;
-            cost += res.norm_squared();
+        for i in (0..self.desired.len).filter(|&i| self.fitted(i)) {
+            let p = self.point(i, r, t)?;
+            cost += p.residual.norm_squared();
             if let Some((jtj, jtr)) = normal.as_mut() {
-                // ∂p/∂x = A₂ · [[1/z, 0, −u/z], [0, 1/z, −v/z]].
-                let dpdx = a2 * Matrix2x3::new(iz, 0.0, -u * iz, 0.0, iz, -v * iz);
-                // ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I.
-                let d_theta = -(dpdx * rm.cross_matrix());
-                let d_t = dpdx * w;
-                let mut j = nalgebra::Matrix2x6::zeros();
-                j.fixed_view_mut::<2, 3>(0, 0).copy_from(&d_theta);
-                j.fixed_view_mut::<2, 3>(0, 3).copy_from(&d_t);
-                **jtj += j.transpose() * j;
-                **jtr += j.transpose() * res;
+                **jtj += p.j.transpose() * p.j;
+                **jtr += p.j.transpose() * p.residual;
             }
         }
         cost.is_finite().then_some(cost)
+    }
+
+    /// What this frame says about n* at a fit (R, t_{d*}) with n* fixed: the information
+    /// (px⁻², times the noise variance) and the gradient of the cost over two coordinates α
+    /// of n* with ∂n*/∂α = `dn_dalpha`, R and t_{d*} eliminated (the Schur complement of
+    /// the full 8-parameter normal equations: R and t are this frame's own, n* is the run's).
+    /// A Gauss–Newton step for n* alone is δα = Λ⁻¹ g. None if a point is behind the camera.
+    pub fn normal_information(
+        &self,
+        fit: &FixedNormalFit,
+        dn_dalpha: &Matrix3x2<f64>,
+    ) -> Option<(Matrix2<f64>, Vector2<f64>)> {
+        let (mut a, mut c, mut n) = (Matrix6::zeros(), Matrix6x2::zeros(), Matrix2::zeros());
+        let (mut ga, mut gn) = (Vector6::zeros(), Vector2::zeros());
+        for i in (0..self.desired.len).filter(|&i| self.fitted(i)) {
+            let p = self.point(i, &fit.r, &fit.t_over_d)?;
+            // x = R m* + t (n*ᵀ m*): ∂x/∂α = t m*ᵀ ∂n*/∂α.
+            let j_n = p.dp_dx * fit.t_over_d * (p.ms.transpose() * dn_dalpha);
+            a += p.j.transpose() * p.j;
+            c += p.j.transpose() * j_n;
+            n += j_n.transpose() * j_n;
+            ga += p.j.transpose() * p.residual;
+            gn += j_n.transpose() * p.residual;
+        }
+        let a_inv_c = a.cholesky()?.solve(&c);
+        let information = n - c.transpose() * a_inv_c;
+        let gradient = gn - a_inv_c.transpose() * ga;
+        (information.iter().chain(gradient.iter()).all(|v| v.is_finite())).then_some((information, gradient))
     }
 
     /// Fits (R, t_{d*}) from the seed (r0, t0) in at most `iterations` Gauss–Newton steps;

@@ -10,6 +10,7 @@ pub mod fixed_normal;
 pub mod gain;
 pub mod hand_eye;
 pub mod homography;
+pub mod normal_learner;
 pub mod points;
 pub mod propagation;
 pub mod rotation;

@@ -9,6 +9,7 @@ use super::decomposition::{candidates, select, DecompositionError, Selected, Sol
 use super::fixed_normal::FixedNormal;
 use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
+use super::normal_learner::{NormalLearner, USE_BELOW_RAD};
 use super::points::{PointSet, PointsError, MAX_POINTS};
 use super::task_function::{task_state, TaskError, TaskState};
 use super::virtual_plane::{estimate_plane, PlaneError, PlaneFit, Structure};
@@ -39,6 +40,9 @@ pub struct ControllerConfig {
     pub d_hat_star: f64,
     /// Optional prior on n* (unit, desired frame).
     pub normal_star_prior: Option<Vector3<f64>>,
+    /// Planar target without a prior (or with a refuted one): learn n* over the run
+    /// (normal_learner.rs) and constrain the fit with it once it is known.
+    pub learn_normal_star: bool,
     /// λ schedule.
     pub gain: Gain,
     /// D of eq. (53), or `None` for D = I.
@@ -117,6 +121,8 @@ pub struct Controller {
     reference: usize,
     /// Evidence against the prior n* (a CUSUM of the fit's excess cost), see [`NormalPrior`].
     prior: NormalPrior,
+    /// A planar target's n* learned over the run.
+    learner: NormalLearner,
     /// Consecutive steps with D's f_u·f_v below [`SWITCH_BELOW`].
     damped_steps: u32,
 }
@@ -126,7 +132,8 @@ pub struct Controller {
 /// unconverged cost then counts as evidence against a true prior).
 pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
 
-/// The prior n*'s standing: whether it constrains the fit, and the evidence against it.
+/// The standing of the n* that constrains a planar fit (configured, or learned over the run):
+/// whether it constrains it, how well it is known, and the evidence against it.
 ///
 /// Each frame compares the fit with n* fixed (6 dof) against the unconstrained one (8): with
 /// the right n* their cost difference over the noise variance is χ²(2), of mean 2. The
@@ -136,15 +143,26 @@ pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
 /// refute a prior by rounding, and evidence counts only once [`PRIOR_MIN_DOF`] are pooled.
 /// The evidence is a one-sided CUSUM of the statistic (capped at [`PRIOR_STATISTIC_CAP`])
 /// less [`PRIOR_DRIFT`]; past [`PRIOR_REFUTED_AT`] the prior is refuted for the rest of the run
-/// (until a reset) and the unconstrained fit is used.
+/// (until a reset) and the unconstrained fit is used. A refuted *learned* n* is forgotten
+/// and learned again from the frames that follow.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct NormalPrior {
     /// The last step used the fit with n* fixed.
     pub in_use: bool,
-    /// The CUSUM of the evidence against the prior.
+    /// The CUSUM of the evidence against the n* in use.
     pub evidence: f64,
-    /// The prior stopped fitting: no longer used.
+    /// The configured n* stopped fitting: no longer used.
     pub refuted: bool,
+    /// n* is being learned (no configured one, or it was refuted); with `in_use`, the
+    /// learned n* constrains the fit.
+    pub learning: bool,
+    /// The learned n*'s 1-σ angular uncertainty, radians (infinite until known; 0 for a
+    /// configured n*, which is taken as exact until refuted).
+    pub sigma_rad: f64,
+    /// Frames the learned n* was learned from.
+    pub learned_frames: u32,
+    /// Learned n* refuted and learned again.
+    pub relearned: u32,
     /// Σ of the unconstrained fits' costs (px²) and of their degrees of freedom.
     pooled: (f64, f64),
 }
@@ -162,26 +180,33 @@ pub const PRIOR_STATISTIC_CAP: f64 = 15.0;
 pub const NOISE_FLOOR_PX: f64 = 0.05;
 
 impl NormalPrior {
-    /// Adds one frame's evidence: the constrained fit's cost (px²) against the
-    /// unconstrained fit's RMS (px) over `n` points.
-    fn judge(&mut self, constrained_cost_px2: f64, unconstrained_rms_px: f64, n: u32) {
+    /// Pools one unconstrained fit's RMS (px) over `n` points into the noise estimate.
+    fn observe_noise(&mut self, unconstrained_rms_px: f64, n: u32) {
         let n = n as f64;
-        let unconstrained_cost = unconstrained_rms_px * unconstrained_rms_px * n;
-        if unconstrained_cost.is_finite() && n > 4.0 {
-            self.pooled.0 += unconstrained_cost;
+        let cost = unconstrained_rms_px * unconstrained_rms_px * n;
+        if cost.is_finite() && n > 4.0 {
+            self.pooled.0 += cost;
             self.pooled.1 += 2.0 * n - 8.0;
         }
-        if self.pooled.1 < PRIOR_MIN_DOF {
-            return; // too little seen yet to know the noise
-        }
-        let variance = (self.pooled.0 / self.pooled.1).max(NOISE_FLOOR_PX * NOISE_FLOOR_PX);
+    }
+
+    /// The tracker's noise variance (px²), once enough has been pooled.
+    pub fn noise_variance(&self) -> Option<f64> {
+        (self.pooled.1 >= PRIOR_MIN_DOF).then(|| (self.pooled.0 / self.pooled.1).max(NOISE_FLOOR_PX * NOISE_FLOOR_PX))
+    }
+
+    /// Adds one frame's evidence: the constrained fit's cost (px²) against the
+    /// unconstrained fit's RMS (px) over `n` points. Returns whether it is now refuted.
+    fn judge(&mut self, constrained_cost_px2: f64, unconstrained_rms_px: f64, n: u32) -> bool {
+        let unconstrained_cost = unconstrained_rms_px * unconstrained_rms_px * n as f64;
+        let Some(variance) = self.noise_variance() else {
+            return false; // too little seen yet to know the noise
+        };
         let statistic = ((constrained_cost_px2 - unconstrained_cost) / variance).clamp(0.0, PRIOR_STATISTIC_CAP);
         if statistic.is_finite() {
             self.evidence = (self.evidence + statistic - PRIOR_DRIFT).max(0.0);
         }
-        if self.evidence > PRIOR_REFUTED_AT {
-            self.refuted = true;
-        }
+        self.evidence > PRIOR_REFUTED_AT
     }
 }
 
@@ -205,6 +230,7 @@ impl Controller {
             reference: cfg.reference_point,
             damped_steps: 0,
             prior: NormalPrior::default(),
+            learner: NormalLearner::default(),
             cfg,
         }
     }
@@ -237,12 +263,18 @@ impl Controller {
         self.reference = self.cfg.reference_point;
         self.damped_steps = 0;
         self.prior = NormalPrior::default();
+        self.learner = NormalLearner::default();
     }
 
     /// Where the n* that constrains the planar homography comes from, and the evidence
     /// against it.
     pub fn normal_prior(&self) -> NormalPrior {
         self.prior
+    }
+
+    /// The n* learned so far (desired frame), whether or not it constrains the fit yet.
+    pub fn learned_normal_star(&self) -> Option<Vector3<f64>> {
+        self.learner.estimate()
     }
 
     /// The 2½D law (eq. 23 with D of eq. 52) on a task state other than a frame's own: the
@@ -252,9 +284,9 @@ impl Controller {
         if self.cfg.law != Law::TwoAndAHalfD {
             return None;
         }
-        let lambda = self.cfg.gain.value(task.e.norm());
         let d = factors.diagonal();
-        let screw = two_and_a_half_d(&task.e, task.m, task.rho1, self.cfg.d_hat_star, lambda, &d);
+        let unit = two_and_a_half_d(&task.e, task.m, task.rho1, self.cfg.d_hat_star, 1.0, &d);
+        let screw = unit * self.cfg.gain.value(task.e.norm(), &unit);
         screw.iter().all(|v| v.is_finite()).then_some(screw)
     }
 
@@ -297,12 +329,19 @@ impl Controller {
         cfg.camera.normalize_set(current_px, current);
         // Decomposition (eq. 6) and solution choice, over the homography's inliers.
         let cands = candidates(&h)?;
-        // A non-planar target's learned π tells the two solutions apart; else the prior.
+        // n* held fixed in a planar fit: the configured one until refuted, else the learned
+        // one once it is known well enough.
+        let configured = cfg.normal_star_prior.filter(|_| !self.prior.refuted);
+        let learning = cfg.plane_points.is_none() && configured.is_none() && cfg.learn_normal_star;
+        let variance = self.prior.noise_variance();
+        let sigma = variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v));
+        let learned = self.learner.estimate().filter(|_| learning && sigma < USE_BELOW_RAD);
+        let fixed = configured.or(learned);
+        // A non-planar target's learned π tells the two solutions apart; else that n*.
         let prior = plane
             .filter(|p| !p.low_parallax)
             .and_then(|_| self.structure.normal_star())
-            .or(cfg.normal_star_prior);
-        let prior = prior.filter(|_| !self.prior.refuted);
+            .or(fixed);
         let mut selected = select(
             &cands,
             &self.desired_norm,
@@ -315,29 +354,55 @@ impl Controller {
         self.prior.in_use = false;
         // A planar target's n* is a constant of the run: given it, fit R and t/d* only
         // (fixed_normal.rs), seeded from the decomposition the prior selected.
-        if let (None, Some(n_star), false) = (cfg.plane_points, prior, selected.pure_rotation) {
-            let problem = FixedNormal {
+        if let (None, false) = (cfg.plane_points, selected.pure_rotation) {
+            self.prior.observe_noise(fit.rms_px, fit.inliers.count_ones());
+            let problem = |n_star| FixedNormal {
                 camera: &cfg.camera,
                 desired: &self.desired_norm,
                 current_px,
                 mask: fit.inliers,
                 n_star,
             };
-            let seed = &selected.solution;
-            if let Some(f) = problem.fit(&seed.r, &seed.t_over_d, FIXED_NORMAL_ITERATIONS) {
-                self.prior.judge(f.cost_px2, fit.rms_px, fit.inliers.count_ones());
-                if !self.prior.refuted {
-                    h = f.h(&n_star);
-                    selected.solution = Solution {
-                        r: f.r,
-                        t_over_d: f.t_over_d,
-                        n_star,
-                    };
-                    selected.r = h.determinant(); // eq. (7): d/d* = det(R + t n*ᵀ)
-                    self.prior.in_use = true;
+            let seed = selected.solution;
+            let mut fitted = None;
+            if let Some(n_star) = fixed {
+                if let Some(f) = problem(n_star).fit(&seed.r, &seed.t_over_d, FIXED_NORMAL_ITERATIONS) {
+                    fitted = Some((n_star, f));
+                    if !self.prior.judge(f.cost_px2, fit.rms_px, fit.inliers.count_ones()) {
+                        h = f.h(&n_star);
+                        selected.solution = Solution {
+                            r: f.r,
+                            t_over_d: f.t_over_d,
+                            n_star,
+                        };
+                        selected.r = h.determinant(); // eq. (7): d/d* = det(R + t n*ᵀ)
+                        self.prior.in_use = true;
+                    } else if learned.is_some() {
+                        // The learned n* stopped fitting: forget it and learn again.
+                        self.learner = NormalLearner::default();
+                        (self.prior.evidence, fitted) = (0.0, None);
+                        self.prior.relearned += 1;
+                    } else {
+                        self.prior.refuted = true;
+                    }
+                }
+            }
+            if learning {
+                self.learner.start_at(&seed.n_star, &seed.t_over_d);
+                if let Some(n_star) = self.learner.estimate() {
+                    // The fit at the learner's estimate: the one above when that is in use.
+                    let first = fitted.filter(|(n, _)| *n == n_star).map(|(_, f)| f);
+                    self.learner.learn(&problem(n_star), &seed.r, &seed.t_over_d, first);
                 }
             }
         }
+        self.prior.learning = learning;
+        self.prior.learned_frames = self.learner.frames;
+        self.prior.sigma_rad = match (configured, learning) {
+            (Some(_), _) => 0.0,
+            (None, true) => variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v)),
+            (None, false) => f64::INFINITY,
+        };
         // Eqs. (7)–(9), (14), (19).
         // Planar target: the reference point's current image is taken from the fitted
         // homography, H m*: every point lies on π, so this is its least-squares position
@@ -356,7 +421,6 @@ impl Controller {
         let task = task_state(&selected, m_ref, self.desired_norm.xy[k])?;
         self.previous_n_star = Some(selected.solution.n_star);
         let e_norm = task.e.norm();
-        let lambda = cfg.gain.value(e_norm);
         let factors = match &cfg.visibility {
             Some(v) => v.factors(current_px, task.rho1 * cfg.d_hat_star),
             None => VisibilityFactors::ONE,
@@ -380,16 +444,13 @@ impl Controller {
                 self.damped_steps = 0;
             }
         }
-        let screw = match cfg.law {
-            Law::TwoAndAHalfD => {
-                two_and_a_half_d(&task.e, task.m, task.rho1, cfg.d_hat_star, lambda, &factors.diagonal())
+        // Every law is linear in λ: its screw for λ = 1 (the camera's remaining motion), then
+        // λ, which the braking schedule takes from that.
+        let unit = match cfg.law {
+            Law::TwoAndAHalfD => two_and_a_half_d(&task.e, task.m, task.rho1, cfg.d_hat_star, 1.0, &factors.diagonal()),
+            Law::PositionBased => {
+                position_based(&selected.solution.r, &selected.solution.t_over_d, cfg.d_hat_star, 1.0)
             }
-            Law::PositionBased => position_based(
-                &selected.solution.r,
-                &selected.solution.t_over_d,
-                cfg.d_hat_star,
-                lambda,
-            ),
             Law::ImageBased(interaction) => {
                 let s = &selected.solution;
                 let normal = s.r * s.n_star;
@@ -407,10 +468,12 @@ impl Controller {
                         None => selected.r / normal.dot(&current.homogeneous(i)) * cfg.d_hat_star,
                     };
                 }
-                image_based(current, &self.desired_norm, interaction, &depth, cfg.d_hat_star, lambda)
+                image_based(current, &self.desired_norm, interaction, &depth, cfg.d_hat_star, 1.0)
                     .ok_or(StepError::NonFiniteOutput)?
             }
         };
+        let lambda = cfg.gain.value(e_norm, &unit);
+        let screw = unit * lambda;
         if !screw.iter().all(|v| v.is_finite()) {
             return Err(StepError::NonFiniteOutput);
         }

@@ -162,17 +162,18 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.error_norm = snap.last.e_norm;
         s.last_status = snap.last.status as u8;
         s.reference_point = snap.last.reference_point;
+        let p = snap.last.normal_prior;
         s.normal_star_source = {
-            use ipc_types::normal_star_source::{NONE, PRIOR, PRIOR_REFUTED};
-            let p = snap.last.normal_prior;
-            if p.refuted {
-                PRIOR_REFUTED
-            } else if p.in_use {
-                PRIOR
-            } else {
-                NONE
+            use ipc_types::normal_star_source::{LEARNED, LEARNING, NONE, PRIOR, PRIOR_REFUTED};
+            match (p.in_use, p.learning, p.refuted) {
+                (true, true, _) => LEARNED,
+                (true, false, _) => PRIOR,
+                (false, _, true) => PRIOR_REFUTED,
+                (false, true, false) => LEARNING,
+                (false, false, false) => NONE,
             }
         };
+        s.normal_star_sigma_rad = p.sigma_rad;
         s.compensation_source = snap.last.compensation.0 as u8;
         s.compensated_age_ns = snap.last.compensation.1;
         s.robot_states_used = snap.motion.states_used;

@@ -107,6 +107,7 @@ impl LawChoice {
         let gain = match self.gain {
             GainSection::Constant(_) => "λ const",
             GainSection::Adaptive { .. } => "λ adaptive",
+            GainSection::Braking { .. } => "λ braking",
         };
         let d = match (self.visibility, self.switch_reference) {
             (false, _) => "",
