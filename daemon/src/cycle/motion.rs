@@ -248,29 +248,30 @@ impl CameraMotion {
         self.reckoned = None;
     }
 
-    /// The camera's displacement from `from_ns` (a frame's capture) to `now_ns`: the later
-    /// camera's pose in the earlier one's frame. Measured when a fresh robot state exists
-    /// and the history reaches back to `from_ns`; else dead-reckoned from the commands; else
-    /// `None`.
+    /// The camera's displacement from `from_ns` (a frame's capture) to `now_ns` (now, or a
+    /// later capture): the later camera's pose in the earlier one's frame. Measured when a
+    /// robot state fresh at `now_ns` exists and the history reaches back to `from_ns`; else
+    /// dead-reckoned from the commands; else `None`.
     pub fn displacement(&self, from_ns: u64, now_ns: u64) -> Option<(Isometry3<f64>, MotionSource)> {
         let measured = self
             .measured
             .newest()
             .filter(|(t, _)| now_ns.saturating_sub(*t) <= self.rules.state_timeout_ns)
             .and_then(|(t, newest)| {
-                // A capture after the newest state: the newest, moved on by its twist.
-                let earlier = |at: u64| self.measured.at(at.min(t)).map(|p| (at.saturating_sub(t), p));
-                let (after_from, from) = earlier(from_ns)?;
-                let from = from * step(&self.measured_twist, after_from as f64 * 1e-9);
-                let now = newest * step(&self.measured_twist, now_ns.saturating_sub(t) as f64 * 1e-9);
-                Some((from.inverse() * now, MotionSource::RobotState))
+                // Between states: interpolated; after the newest: moved on by its twist.
+                let at = |when: u64| match when <= t {
+                    true => self.measured.at(when),
+                    false => Some(newest * step(&self.measured_twist, (when - t) as f64 * 1e-9)),
+                };
+                Some((at(from_ns)?.inverse() * at(now_ns)?, MotionSource::RobotState))
             });
         measured.or_else(|| {
             let (t, pose, held) = self.reckoned?;
-            let from = self.commanded.at(from_ns.min(t))?;
-            let from = from * step(&held, from_ns.saturating_sub(t) as f64 * 1e-9);
-            let now = pose * step(&held, now_ns.saturating_sub(t) as f64 * 1e-9);
-            Some((from.inverse() * now, MotionSource::Commands))
+            let at = |when: u64| match when <= t {
+                true => self.commanded.at(when),
+                false => Some(pose * step(&held, (when - t) as f64 * 1e-9)),
+            };
+            Some((at(from_ns)?.inverse() * at(now_ns)?, MotionSource::Commands))
         })
     }
 }
