@@ -210,8 +210,17 @@ pub mod normal_star_source {
     pub const LEARNING: u8 = 3;
     /// The n* learned over the run constrains every frame's fit.
     pub const LEARNED: u8 = 4;
+    /// Learned n* refuted again and again: no longer learned; the fit is unconstrained.
+    pub const LEARNED_REFUTED: u8 = 5;
     /// Names, by value.
-    pub const NAMES: [&str; 5] = ["none", "prior", "prior refuted", "learning", "learned"];
+    pub const NAMES: [&str; 6] = [
+        "none",
+        "prior",
+        "prior refuted",
+        "learning",
+        "learned",
+        "learned refuted",
+    ];
 }
 
 /// The bits of [`Status::rt_flags`].

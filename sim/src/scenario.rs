@@ -241,14 +241,16 @@ impl Scenario {
         Ok(self.servod_config_file(services, Self::demo_law())?.to_ron())
     }
 
-    /// The demo's law: adaptive λ from 2 to 0.4, no D, converged below ‖e‖ = 1e-3.
+    /// The demo's law: the braking λ (4 at the goal, braking at the demo's acceleration
+    /// limits of 2 m/s² and 6 rad/s²: at its velocity limits on the way, then landing; see
+    /// tests/tests/at_the_limits.rs), no D, converged below ‖e‖ = 1e-3.
     pub fn demo_law() -> LawSection {
         LawSection {
             converged_tolerance: 1e-3,
-            ..LawSection::with_gain(GainSection::Adaptive {
-                at_zero: 2.0,
-                at_infinity: 0.4,
-                slope_at_zero: 30.0,
+            ..LawSection::with_gain(GainSection::Braking {
+                at_goal: 4.0,
+                decel_linear: 2.0,
+                decel_angular: 6.0,
             })
         }
     }

@@ -95,11 +95,18 @@ fn braking(at_goal: f64) -> GainSection {
 
 #[test]
 fn the_braking_gain_moves_at_the_limits_and_lands_in_twice_the_least_time_without_overshoot() {
-    let demo = run(Scenario::demo_law().gain, true, 0.2);
+    // The demo's law before: adaptive λ from 2 to 0.4.
+    let adaptive = GainSection::Adaptive {
+        at_zero: 2.0,
+        at_infinity: 0.4,
+        slope_at_zero: 30.0,
+    };
+    let demo = run(adaptive, true, 0.2);
     let fast = run(braking(4.0), true, 0.2);
+    assert_eq!(Scenario::demo_law().gain, braking(4.0), "the demo runs this law");
     let blind = run(braking(4.0), false, 0.2);
     for (name, r) in [
-        ("demo's adaptive", &demo),
+        ("adaptive (the demo's law before)", &demo),
         ("braking, λ 4", &fast),
         ("braking, λ 4, uncompensated", &blind),
     ] {

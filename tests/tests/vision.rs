@@ -146,7 +146,8 @@ fn the_cell_converges_through_rendered_images_with_coarse_calibration() {
     );
     let st = m.last_status.unwrap();
     assert_eq!(st.frame_publishers, 1);
-    assert!(st.frames_used > 100, "{st:?}");
+    // Frames all along (the braking λ converges in 3–5 s at 12–25 fps).
+    assert!(st.frames_used > 40, "{st:?}");
     let exits = cell.stop_all();
     assert!(exits.iter().all(|e| e.is_some_and(|e| e.success())), "{exits:?}");
 }

@@ -167,6 +167,11 @@ pub struct NormalPrior {
     pooled: (f64, f64),
 }
 
+/// A learned n* refuted this many times is not learned again in the run: the target is not
+/// a plane for this camera model (with a coarse Â the homography is not Euclidean, and the
+/// 6-dof model leaves a real excess), and the unconstrained fit is used.
+pub const RELEARN_AT_MOST: u32 = 3;
+
 /// Per-frame allowance of the CUSUM: above the χ²(2) mean of 2.
 pub const PRIOR_DRIFT: f64 = 3.0;
 /// The CUSUM level that refutes the prior.
@@ -332,7 +337,10 @@ impl Controller {
         // n* held fixed in a planar fit: the configured one until refuted, else the learned
         // one once it is known well enough.
         let configured = cfg.normal_star_prior.filter(|_| !self.prior.refuted);
-        let learning = cfg.plane_points.is_none() && configured.is_none() && cfg.learn_normal_star;
+        let learning = cfg.plane_points.is_none()
+            && configured.is_none()
+            && cfg.learn_normal_star
+            && self.prior.relearned < RELEARN_AT_MOST;
         let variance = self.prior.noise_variance();
         let sigma = variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v));
         let learned = self.learner.estimate().filter(|_| learning && sigma < USE_BELOW_RAD);
@@ -405,8 +413,11 @@ impl Controller {
         };
         // Eqs. (7)–(9), (14), (19).
         // Planar target: the reference point's current image is taken from the fitted
-        // homography, H m*: every point lies on π, so this is its least-squares position
-        // (less noisy than the raw measurement, and robust if it is an outlier). A virtual
+        // homography, H m*: every point lies on π, so this is its least-squares position,
+        // consistent with the R, t/d*, n* the screw is formed from. (The measured point, as
+        // ViSP's computeDisplacement path takes it, gives the same screw noise within 1 %:
+        // tests/tests/screw_formulas.rs; so do ρ₂ = (H m*)_z and eq. 9's r n*ᵀm*/nᵀm, which
+        // are equal for a Euclidean H and m = H m*.) A virtual
         // plane's homography may be the all-points fit (nothing learned yet), which does not
         // map the reference point exactly, so there the measurement is used.
         let m_ref = if plane.is_none() {

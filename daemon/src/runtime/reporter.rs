@@ -164,12 +164,13 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.reference_point = snap.last.reference_point;
         let p = snap.last.normal_prior;
         s.normal_star_source = {
-            use ipc_types::normal_star_source::{LEARNED, LEARNING, NONE, PRIOR, PRIOR_REFUTED};
+            use ipc_types::normal_star_source::{LEARNED, LEARNED_REFUTED, LEARNING, NONE, PRIOR, PRIOR_REFUTED};
             match (p.in_use, p.learning, p.refuted) {
                 (true, true, _) => LEARNED,
                 (true, false, _) => PRIOR,
                 (false, _, true) => PRIOR_REFUTED,
                 (false, true, false) => LEARNING,
+                (false, false, false) if p.relearned >= crate::core::step::RELEARN_AT_MOST => LEARNED_REFUTED,
                 (false, false, false) => NONE,
             }
         };
