@@ -50,8 +50,8 @@ fn run(gain: GainSection, compensated: bool, noise_px: f64) -> Run {
     let (desired, world) = (s.desired_pixels(), s.world());
     let exact = Camera::new(s.camera.intrinsics(), SIZE, Imperfections::NONE, 0);
     let ticks = 20_000usize;
-    let mut approach: Vec<Option<nalgebra::Vector2<f64>>> = vec![None; world.len()];
-    let (mut overshoot, mut within_since, mut settled, mut peak) = (0.0f64, None, None, (0.0f64, 0.0f64));
+    let mut overshoot = servod_tests::Overshoot::new(world.len());
+    let (mut within_since, mut settled, mut peak) = (None, None, (0.0f64, 0.0f64));
     for k in 0..ticks {
         let t = sim.tick();
         let v = t.command.screw;
@@ -61,12 +61,7 @@ fn run(gain: GainSection, compensated: bool, noise_px: f64) -> Run {
         for (i, p) in world.iter().enumerate() {
             let (px, _) = exact.project(&sim.pose, p).expect("in front");
             let d = px - desired.xy[i];
-            if approach[i].is_none() && d.norm() < 5.0 {
-                approach[i] = Some(d.normalize());
-            }
-            if let Some(u) = approach[i] {
-                overshoot = overshoot.max(-d.dot(&u));
-            }
+            overshoot.observe(i, d);
             within &= d.norm() <= 0.5;
         }
         within_since = if within { within_since.or(Some(k)) } else { None };
@@ -78,7 +73,7 @@ fn run(gain: GainSection, compensated: bool, noise_px: f64) -> Run {
     }
     Run {
         settling_s: settled.map_or(f64::INFINITY, |k| k as f64 * 1e-3),
-        overshoot_px: overshoot,
+        overshoot_px: overshoot.worst_px,
         peak,
         fastest_s: fastest.0.max(fastest.1),
     }

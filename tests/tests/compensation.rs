@@ -229,19 +229,14 @@ fn closed_loop(lambda: f64, knows: bool, noise_px: f64) -> Run {
     }
     let exact = Camera::new(s.camera.intrinsics(), SIZE, Imperfections::NONE, 0);
     let (ticks, last_2s) = (12_000usize, 10_000usize);
-    let mut approach: Vec<Option<nalgebra::Vector2<f64>>> = vec![None; world.len()];
-    let (mut overshoot, mut unsettled_at, mut screw_sq) = (0.0f64, 0usize, 0.0);
+    let mut overshoot = servod_tests::Overshoot::new(world.len());
+    let (mut unsettled_at, mut screw_sq) = (0usize, 0.0);
     for k in 0..ticks {
         let t = sim.tick();
         for (i, p) in world.iter().enumerate() {
             let (px, _) = exact.project(&sim.pose, p).expect("in front");
             let d = px - desired.xy[i];
-            if approach[i].is_none() && d.norm() < 5.0 {
-                approach[i] = Some(d.normalize());
-            }
-            if let Some(u) = approach[i] {
-                overshoot = overshoot.max(-d.dot(&u));
-            }
+            overshoot.observe(i, d);
             if d.norm() > 0.5 {
                 unsettled_at = k + 1;
             }
@@ -251,7 +246,7 @@ fn closed_loop(lambda: f64, knows: bool, noise_px: f64) -> Run {
         }
     }
     Run {
-        overshoot_px: overshoot,
+        overshoot_px: overshoot.worst_px,
         settling_s: if unsettled_at >= ticks {
             f64::INFINITY
         } else {

@@ -212,9 +212,9 @@ mod tests {
         (r, Vector3::new(0.12 * a.sin(), -0.05, 0.1 * a.cos()))
     }
 
-    fn learn_exact(learner: &mut NormalLearner, n_true: &Vector3<f64>, k: usize) -> bool {
-        let (r, t) = motion(k);
-        let (des, cur) = views(n_true, &r, &t);
+    /// Learns from the exact views of a motion (r, t) of a plane of normal `n`.
+    fn learn_from(learner: &mut NormalLearner, n: &Vector3<f64>, r: &Matrix3<f64>, t: &Vector3<f64>) -> bool {
+        let (des, cur) = views(n, r, t);
         let p = FixedNormal {
             camera: &K,
             desired: &des,
@@ -222,8 +222,13 @@ mod tests {
             mask: 0xff,
             n_star: learner.estimate().unwrap(),
         };
-        let fit = p.fit(&r, &t, 10).unwrap();
-        learner.learn(&p, &r, &t, Some(fit))
+        let fit = p.fit(r, t, 10).unwrap();
+        learner.learn(&p, r, t, Some(fit))
+    }
+
+    fn learn_exact(learner: &mut NormalLearner, n_true: &Vector3<f64>, k: usize) -> bool {
+        let (r, t) = motion(k);
+        learn_from(learner, n_true, &r, &t)
     }
 
     #[test]
@@ -281,16 +286,7 @@ mod tests {
             let a = k as f64;
             let r = Rotation3::from_scaled_axis(Vector3::new(0.1 * a.cos(), 0.1 * a.sin(), 0.05)).into_inner();
             let t = Vector3::new(0.1 * a.sin(), 0.1 * a.cos(), 0.05);
-            let (des, cur) = views(&n, &r, &t);
-            let p = FixedNormal {
-                camera: &K,
-                desired: &des,
-                current_px: &cur,
-                mask: 0xff,
-                n_star: learner.estimate().unwrap(),
-            };
-            let fit = p.fit(&r, &t, 5).unwrap();
-            assert!(learner.learn(&p, &r, &t, Some(fit)));
+            assert!(learn_from(&mut learner, &n, &r, &t));
             sigmas.push(learner.sigma_rad(0.25));
         }
         assert!(sigmas.windows(2).all(|w| w[1] < w[0]), "{sigmas:?}");
