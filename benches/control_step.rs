@@ -36,8 +36,10 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("control_step");
     for n in [4usize, 8, 16, 64] {
         let s = random_scene(42, n);
-        let cfg = config(&config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5)));
-        let mut ctl = Controller::new(cfg.controller);
+        // The one-frame step: n* neither given nor learned.
+        let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
+        file.target.learn_normal_star = false;
+        let mut ctl = Controller::new(config(&file).controller);
         let frames = noisy_frames(&s.current_px, 64, n as u64);
         let mut k = 0;
         g.bench_with_input(BenchmarkId::new("full", n), &n, |b, _| {
@@ -63,11 +65,31 @@ fn bench(c: &mut Criterion) {
             })
         });
     }
+    // The 8-point step learning n* (target.learn_normal_star, the default): once learned the
+    // fit with n* fixed, and the learner's update on every frame (core/normal_learner.rs).
+    {
+        let s = random_scene(42, 8);
+        let file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
+        let mut ctl = Controller::new(config(&file).controller);
+        let frames = noisy_frames(&s.current_px, 64, 8);
+        for f in &frames {
+            let _ = ctl.step(f);
+        }
+        assert!(ctl.normal_prior().in_use, "learned: {:?}", ctl.normal_prior());
+        let mut k = 0;
+        g.bench_function("full_learned_normal/8", |b| {
+            b.iter(|| {
+                k = (k + 1) & 63;
+                std::hint::black_box(&ctl.step(std::hint::black_box(&frames[k])));
+            })
+        });
+    }
     // The 8-point step with a single Gauss–Newton iteration (law.homography.refine_iterations: 1).
     {
         let s = random_scene(42, 8);
         let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
         file.law.homography.refine_iterations = 1;
+        file.target.learn_normal_star = false;
         let mut ctl = Controller::new(config(&file).controller);
         let frames = noisy_frames(&s.current_px, 64, 8);
         let mut k = 0;
