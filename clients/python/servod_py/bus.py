@@ -5,6 +5,14 @@ import time
 from typing import Any
 
 
+def ipc_node() -> Any:
+    """An iceoryx2 IPC node, with iceoryx2's log quiet unless its environment says otherwise."""
+    import iceoryx2 as iox2
+
+    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
+    return iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+
+
 def latest_value_service(node: Any, name: str, payload: type, patience_s: float = 5.0) -> Any:
     """Opens or creates the service `name` for the ctypes `payload`, retrying while another
     process creates or cleans it up."""

@@ -5,8 +5,14 @@ and `type_name()` returns the Rust `#[type_name]`, so iceoryx2 lets the two side
 """
 
 import ctypes
+import time
 
 MAX_POINTS = 64
+
+
+def now_ns() -> int:
+    """The clock of every stamp on the wire: CLOCK_MONOTONIC, ns."""
+    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
 
 
 class FeatureFrame(ctypes.Structure):

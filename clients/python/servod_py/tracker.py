@@ -13,10 +13,8 @@ import json
 import math
 import time
 
-import iceoryx2 as iox2
-
-from servod_py.bus import frame_notifier, latest_value_service
-from servod_py.messages import STATUS_NAMES, FeatureFrame, VelocityCommand
+from servod_py.bus import frame_notifier, ipc_node, latest_value_service
+from servod_py.messages import STATUS_NAMES, FeatureFrame, VelocityCommand, now_ns
 
 FX, FY, CX, CY = 800.0, 800.0, 320.0, 240.0
 TARGET = [(-0.1, -0.1, 0.0), (0.1, -0.1, 0.0), (0.1, 0.1, 0.0), (-0.1, 0.1, 0.0)]
@@ -93,8 +91,7 @@ def pixel_error(cam):
 
 
 def run(args):
-    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
-    node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+    node = ipc_node()
     frames = service(node, args.frames, FeatureFrame).publisher_builder().create()
     arrived = frame_notifier(node, args.frames)
     commands = service(node, args.commands, VelocityCommand).subscriber_builder().buffer_size(1).create()
@@ -129,7 +126,7 @@ def run(args):
         f = FeatureFrame(seq=seq, point_count=len(TARGET), valid_mask=(1 << len(TARGET)) - 1)
         for i, x in enumerate(TARGET):
             f.points[i][0], f.points[i][1] = cam.project(x)
-        f.capture_stamp_ns = f.publish_stamp_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+        f.capture_stamp_ns = f.publish_stamp_ns = now_ns()
         sample = frames.loan_uninit()
         sample = sample.write_payload(f)
         sample.send()

@@ -24,7 +24,7 @@ import numpy as np
 from servod_py.franka.follower import PERIOD_S, JerkLimitedFollower
 from servod_py.franka.gate import Gate, Verdict, cross
 from servod_py.franka.mailbox import RelayGone
-from servod_py.messages import RobotState
+from servod_py.messages import RobotState, now_ns
 
 # Franka's Cartesian limits (libfranka's documentation, "Limits for Franka Research 3"):
 # translation 3.0 m/s, 9 m/s², 4500 m/s³; rotation 2.5 rad/s, 17 rad/s², 8500 rad/s³.
@@ -36,10 +36,6 @@ RECOVERABLE_BY_DEFAULT = ("communication_constraints_violation",)
 
 #: Exit codes beyond 0 (done), 1 (the robot aborted a motion), 2 (bad input, no robot).
 EXIT_FAULT, EXIT_RELAY_GONE = 3, 4
-
-
-def now_ns() -> int:
-    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
 
 
 def matrix_from_column_major(values) -> np.ndarray:

@@ -135,12 +135,11 @@ def open_relay_ports(node: Any, commands: str, state: str) -> tuple[Any, Any]:
 
 def relay(fd: int, commands: str, state: str) -> int:
     """The relay process: iceoryx2 ↔ the mailbox, until the control process goes away."""
-    import iceoryx2 as iox2
+    from servod_py.bus import ipc_node
 
-    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
     box = Mailbox(socket.socket(fileno=fd))
     try:
-        node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+        node = ipc_node()
         sub, pub = open_relay_ports(node, commands, state)
     except Exception as e:
         box.send(KIND_ERROR, str(e).encode())

@@ -25,7 +25,8 @@ import time
 import cv2
 import numpy as np
 
-from servod_py.bus import frame_notifier, latest_value_service
+from servod_py.bus import frame_notifier, ipc_node, latest_value_service
+from servod_py.messages import now_ns
 from servod_py.vision.board import Board, BoardError
 from servod_py.vision.detect import Detector
 from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
@@ -40,10 +41,6 @@ SIM_LATENCY_MS = 60.0
 
 class InputError(Exception):
     """Bad input: exit code 2, nothing published or written."""
-
-
-def now_ns():
-    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
 
 
 def read_grey(path):
@@ -249,8 +246,7 @@ def cmd_detect(args):
 def connect():
     import iceoryx2 as iox2
 
-    iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
-    return iox2, iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
+    return iox2, ipc_node()
 
 
 def latency_ms(args, source) -> float:
