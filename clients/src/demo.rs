@@ -246,6 +246,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             s.rt_heap_allocations
         );
         print!("  {}", report::compensation_line(&s));
+        println!("  {}", report::normal_star(&s));
     }
     let mut franka_errors = 0;
     if franka {

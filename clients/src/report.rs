@@ -76,14 +76,11 @@ pub fn full(s: &Status) -> String {
         s.frame_publishers, s.command_publishers
     );
     out += &format!(
-        "last: status {}, ‖e‖ {:.4e}, reference point {}, n* from {}{}, screw [{}]\n",
+        "last: status {}, ‖e‖ {:.4e}, reference point {}, {}, screw [{}]\n",
         status_name(s.last_status),
         s.error_norm,
         s.reference_point,
-        ipc_types::normal_star_source::NAMES
-            .get(s.normal_star_source as usize)
-            .unwrap_or(&"?"),
-        normal_star_sigma(s),
+        normal_star(s),
         s.last_screw
             .iter()
             .map(|v| format!("{v:+.4}"))
@@ -118,16 +115,19 @@ pub fn full(s: &Status) -> String {
     out
 }
 
-/// How well n* is known, when it is learned: " (±0.42°)".
-fn normal_star_sigma(s: &Status) -> String {
-    use ipc_types::normal_star_source::{LEARNED, LEARNING};
-    match s.normal_star_source {
+/// Where n* comes from and, when it is learned, how well it is known:
+/// "n* from learned (±0.41°)".
+pub fn normal_star(s: &Status) -> String {
+    use ipc_types::normal_star_source::{LEARNED, LEARNING, NAMES};
+    let source = NAMES.get(s.normal_star_source as usize).unwrap_or(&"?");
+    let known = match s.normal_star_source {
         LEARNED | LEARNING if s.normal_star_sigma_rad.is_finite() => {
             format!(" (±{:.2}°)", s.normal_star_sigma_rad.to_degrees())
         }
         LEARNING => " (not yet known)".to_string(),
         _ => String::new(),
-    }
+    };
+    format!("n* from {source}{known}")
 }
 
 /// How the last command's frame was brought to now, and what robot states were refused.
@@ -157,4 +157,24 @@ pub fn compensation_line(s: &Status) -> String {
             refused.join(" ")
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::normal_star_source::{LEARNED, LEARNING, PRIOR};
+
+    #[test]
+    fn the_status_says_where_n_star_comes_from_and_how_well_it_is_known() {
+        let mut s = Status::default();
+        s.normal_star_source = LEARNED;
+        s.normal_star_sigma_rad = 0.41f64.to_radians();
+        assert!(full(&s).contains("n* from learned (±0.41°)"), "{}", full(&s));
+        s.normal_star_source = LEARNING;
+        s.normal_star_sigma_rad = f64::INFINITY;
+        assert_eq!(normal_star(&s), "n* from learning (not yet known)");
+        s.normal_star_source = PRIOR;
+        s.normal_star_sigma_rad = 0.0;
+        assert_eq!(normal_star(&s), "n* from prior");
+    }
 }
