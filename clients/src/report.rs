@@ -166,9 +166,11 @@ mod tests {
 
     #[test]
     fn the_status_says_where_n_star_comes_from_and_how_well_it_is_known() {
-        let mut s = Status::default();
-        s.normal_star_source = LEARNED;
-        s.normal_star_sigma_rad = 0.41f64.to_radians();
+        let mut s = Status {
+            normal_star_source: LEARNED,
+            normal_star_sigma_rad: 0.41f64.to_radians(),
+            ..Status::default()
+        };
         assert!(full(&s).contains("n* from learned (±0.41°)"), "{}", full(&s));
         s.normal_star_source = LEARNING;
         s.normal_star_sigma_rad = f64::INFINITY;
