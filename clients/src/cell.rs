@@ -216,6 +216,8 @@ impl Cell {
         }
         if let (Role::Tracker, Tracker::Vision { board, sim }) = (role, &self.tracker) {
             let mut c = Command::new(crate::vision::servod_vision());
+            // servod-vision reads servod.ron through `servod config get`.
+            c.env("SERVOD_BIN", binary("servod"));
             c.args(["run", "--target"])
                 .arg(board)
                 .arg("--config")

@@ -81,6 +81,37 @@ enum Command {
         #[arg(long)]
         config: PathBuf,
     },
+    /// The configuration as data for other programs: `get` prints a key (or the whole
+    /// file) as JSON, `set` writes one from JSON if the result validates (the previous file
+    /// kept as FILE.bak). Exit 2 on a bad file, key or value, with the reason.
+    Config {
+        #[command(subcommand)]
+        action: ConfigAction,
+    },
+}
+
+#[derive(Subcommand)]
+enum ConfigAction {
+    /// Prints the value of a dotted key (e.g. target.desired), or the whole file, as JSON.
+    Get {
+        /// RON configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// Dotted key; the whole file when absent.
+        key: Option<String>,
+    },
+    /// Sets a dotted key to a JSON value and rewrites the file (as servod writes it: every
+    /// key, no comments), if the result validates.
+    Set {
+        /// RON configuration.
+        #[arg(long)]
+        config: PathBuf,
+        /// Dotted key, e.g. camera.fx.
+        key: String,
+        /// JSON value, e.g. 812.5 or [[250, 170], [390, 170], [390, 310], [250, 310]].
+        #[arg(allow_hyphen_values = true)]
+        value: String,
+    },
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -134,6 +165,20 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             print!("{}", report.text);
             if !report.safe {
                 return Ok(ExitCode::from(1));
+            }
+        }
+        Command::Config { action } => {
+            use crate::config::data;
+            let result = match action {
+                ConfigAction::Get { config, key } => data::get(&config, key.as_deref()).map(|v| v.to_string()),
+                ConfigAction::Set { config, key, value } => data::set(&config, &key, &value),
+            };
+            match result {
+                Ok(text) => println!("{text}"),
+                Err(e) => {
+                    eprintln!("servod: {e}");
+                    return Ok(ExitCode::from(2));
+                }
             }
         }
         Command::CheckConfig { config } => {

@@ -335,3 +335,32 @@ fn analyze_with_a_true_camera_reproduces_example_3() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("five numbers"));
 }
+
+#[test]
+fn config_get_and_set_read_and_write_the_file_as_data_through_servods_own_checks() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = write(dir.path(), "servod.ron", CONFIG);
+    let path = p.to_str().unwrap();
+    let out = servod(&["config", "get", "--config", path, "target.desired"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let desired: Vec<(f64, f64)> = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(desired, DESIRED);
+    // A negative value is a value, not a flag; it is refused by validation, exit 2, the
+    // file untouched.
+    let out = servod(&["config", "set", "--config", path, "camera.fx", "-800"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("camera.fx") && err.contains("-800"), "{err}");
+    assert_eq!(std::fs::read_to_string(&p).unwrap(), CONFIG);
+    // A good value is written; the result loads as servod's configuration.
+    let out = servod(&["config", "set", "--config", path, "--", "target.d_star", "0.62"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(servod::config::load(&p).unwrap().controller.d_hat_star, 0.62);
+    assert_eq!(
+        std::fs::read_to_string(dir.path().join("servod.ron.bak")).unwrap(),
+        CONFIG
+    );
+    let out = servod(&["config", "get", "--config", path, "no.such.key"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no key `no.such.key`"));
+}

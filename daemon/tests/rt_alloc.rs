@@ -27,7 +27,7 @@ fn the_loop_threads_allocations_are_counted_and_small_ones_pooled() {
         assert_eq!(exhausted.heap - after.heap, 2);
         assert_eq!(*small, 7);
         assert_eq!(large.len(), 4096);
-        assert_eq!(many.iter().map(|b| **b).sum::<u64>(), (0..64).sum());
+        assert_eq!(many.iter().map(|b| **b).sum::<u64>(), (0..64u64).sum::<u64>());
         drop(many);
         // Freed slots are reusable.
         set_real_time_thread(true);

@@ -19,6 +19,7 @@ fn servod_vision(args: &[&str]) -> Output {
     let mut child = Command::new(vision::servod_vision())
         .args(args)
         .env("SERVOD_PYTHON", servod_tests::python())
+        .env("SERVOD_BIN", servod_clients::cell::binary("servod"))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()

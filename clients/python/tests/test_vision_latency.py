@@ -12,6 +12,16 @@ import pytest
 ROOT = Path(__file__).resolve().parents[3]
 # servod-vision runs in the tracker's environment (OpenCV), not in this one (README, "Install").
 VISION_PYTHON = os.environ.get("SERVOD_PYTHON", str(ROOT / ".venv/bin/python"))
+# servod itself reads and writes servod.ron (built by the README's test command before pytest).
+SERVOD_BIN = os.environ.get("SERVOD_BIN", str(ROOT / "target/release/servod"))
+
+
+def servod_config(*argv):
+    r = subprocess.run([SERVOD_BIN, "config", *argv], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    return r.stdout
+
+
 CAMERA = {"fx": 600.0, "fy": 600.0, "skew": 0.0, "cx": 320.0, "cy": 240.0, "width": 640, "height": 480}
 BOARD_TO_WORLD = [[-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
 
@@ -26,9 +36,11 @@ def run_sim(tmp_path, latency_ms=None, extra=(), seconds=3.0):
 
     prefix = f"pytest-vision/{os.getpid()}/{tmp_path.name}"
     config = tmp_path / "servod.ron"
-    # The fields servod-vision reads: 16 desired points (the board's 4 tags) and the service.
-    desired = ", ".join(f"({10.0 * i}, 20.0)" for i in range(16))
-    config.write_text(f'(target: (desired: [{desired}]), services: (frames: "{prefix}/frames"))', encoding="utf-8")
+    # The shipped configuration with a goal of 16 points (the board's 4 tags) and our service.
+    config.write_text((ROOT / "deploy/servod.ron").read_text(encoding="utf-8"), encoding="utf-8")
+    desired = [[200.0 + 20.0 * (i % 4), 150.0 + 30.0 * (i // 4) + (i % 4) ** 2] for i in range(16)]
+    servod_config("set", "--config", str(config), "--", "target.desired", json.dumps(desired))
+    servod_config("set", "--config", str(config), "--", "services.frames", json.dumps(f"{prefix}/frames"))
     sim = {"camera": CAMERA, "board_to_world": BOARD_TO_WORLD}
     if latency_ms is not None:
         sim["latency_ms"] = latency_ms
@@ -46,7 +58,8 @@ def run_sim(tmp_path, latency_ms=None, extra=(), seconds=3.0):
     argv = [VISION_PYTHON, "-m", "servod_py.vision.app", "run", "--target", str(ROOT / "deploy/board.ron")]
     argv += ["--config", str(config), "--source", "sim", "--sim", str(tmp_path / "sim.json")]
     argv += ["--state", f"{prefix}/state", "--duration", str(seconds), "--quiet", *extra]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    env = dict(os.environ, SERVOD_BIN=SERVOD_BIN)
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     seen = []
     deadline = time.monotonic() + seconds + 30
     while proc.poll() is None and time.monotonic() < deadline:

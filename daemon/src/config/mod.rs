@@ -9,6 +9,7 @@ use crate::core::hand_eye::HandEye;
 use crate::core::step::ControllerConfig;
 use crate::cycle::safety::SafetyLimits;
 
+pub mod data;
 mod error;
 mod file;
 mod validate;

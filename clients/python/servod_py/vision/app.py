@@ -15,9 +15,9 @@ import json
 import math
 import os
 import queue
-import re
 import shutil
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -59,24 +59,28 @@ def list_images(d):
     return [os.path.join(d, n) for n in names]
 
 
-# --- servod.ron: the few fields servod-vision needs ---------------------------------
+# --- servod.ron, read and written through servod itself (`servod config get|set`) -----
+
+
+def servod_config(*argv: str) -> str:
+    """Runs `servod config ARGV…` ($SERVOD_BIN, else servod on PATH); its output, or the
+    reason it refused as an InputError."""
+    binary = os.environ.get("SERVOD_BIN") or shutil.which("servod")
+    if not binary:
+        raise InputError("servod not found: put it on PATH or set SERVOD_BIN (servod.ron is read and written through it)")
+    try:
+        r = subprocess.run([binary, "config", *argv], capture_output=True, text=True, timeout=60)
+    except OSError as e:
+        raise InputError(f"{binary}: {e.strerror}") from None
+    if r.returncode != 0:
+        raise InputError(r.stderr.strip().removeprefix("servod: ") or f"servod config {argv[0]} failed")
+    return r.stdout
 
 
 def read_config(path):
-    try:
-        text = open(path, encoding="utf-8").read()
-    except OSError as e:
-        raise InputError(f"{path}: {e.strerror}") from None
-    m = re.search(r"desired\s*:\s*\[([^\]]*)\]", text)
-    if not m:
-        raise InputError(f"{path}: no target.desired list")
-    count = len(re.findall(r"\(", m.group(1)))
-    services = re.search(r"services\s*:\s*\((.*?)\)", text, re.S)
-    frames = "servo/frames"
-    if services:
-        f = re.search(r"frames\s*:\s*\"([^\"]+)\"", services.group(1))
-        frames = f.group(1) if f else frames
-    return text, count, frames
+    """The target's point count and the frames service of a valid servod configuration."""
+    data = json.loads(servod_config("get", "--config", path))
+    return len(data["target"]["desired"]), data["services"]["frames"]
 
 
 def check_count(board, count, path):
@@ -301,7 +305,7 @@ def cmd_run(args):
     from servod_py.messages import FeatureFrame
 
     board = Board.load(args.target)
-    _, count, frames_service = read_config(args.config)
+    count, frames_service = read_config(args.config)
     check_count(board, count, args.config)
     _, node = connect()
     source = open_source(args.source, board, args, node)
@@ -357,7 +361,7 @@ def cmd_run(args):
 
 def cmd_teach(args):
     board = Board.load(args.target)
-    text, count, _ = read_config(args.config)
+    read_config(args.config)  # a valid configuration, before anything is grabbed
     node = None
     if args.source.startswith("sim"):
         _, node = connect()
@@ -371,11 +375,8 @@ def cmd_teach(args):
     if mask != (1 << n) - 1:
         missing = [tid for k, (tid, _, _, _) in enumerate(board.tags) if (mask >> (4 * k)) & 0xF != 0xF]
         raise InputError(f"not every tag is seen (missing ids {missing}): nothing written")
-    desired = "desired: [" + ", ".join(f"({u!r}, {v!r})" for u, v in pts.tolist()) + "]"
-    new = re.sub(r"desired\s*:\s*\[[^\]]*\]", lambda _: desired, text, count=1)
-    shutil.copyfile(args.config, args.config + ".bak")
-    with open(args.config, "w", encoding="utf-8") as f:
-        f.write(new)
+    # servod validates the new goal and writes the file (the previous one kept as .bak).
+    servod_config("set", "--config", args.config, "--", "target.desired", json.dumps(pts.tolist()))
     print(f"{args.config}: {n} desired points taught (previous file kept as {args.config}.bak)")
 
 
