@@ -1,5 +1,5 @@
-//! The screw from the homography (issue "what the run knows", item 2): which reference-point
-//! image m enters e (eq. 19) and ρ₁, ρ₂ (eqs. 8–9). servod takes m = H m* (normalized), the
+//! The screw from the homography: which reference-point image m enters e (eq. 19) and
+//! ρ₁, ρ₂ (eqs. 8–9). servod takes m = H m* (normalized), the
 //! fitted homography's image of the desired reference point; ViSP's computeDisplacement
 //! path takes the measured point, with ρ₁ = r/(nᵀm) and ρ₂ = ρ₁ n*ᵀm*. The same frames and
 //! the same decomposition feed both; the truth is eq. 23 at each scene's true pose.
