@@ -207,6 +207,16 @@ fn study(how: Path) -> Vec<Outcome> {
     out
 }
 
+/// The paired bootstrap interval over whole paths does not say worse than one-frame.
+fn assert_never_worse(o: &Outcome) {
+    assert!(
+        o.interval.0 <= 0.0,
+        "{}: worse than one-frame, {:?}",
+        o.name,
+        o.interval
+    );
+}
+
 #[test]
 fn learned_n_star_cuts_the_screw_error_after_learning_and_is_never_worse_than_one_frame() {
     for o in study(Path::HalfWay) {
@@ -225,12 +235,7 @@ fn learned_n_star_cuts_the_screw_error_after_learning_and_is_never_worse_than_on
             o.learned,
             o.exact
         );
-        assert!(
-            o.interval.0 <= 0.0,
-            "{}: worse than one-frame, {:?}",
-            o.name,
-            o.interval
-        );
+        assert_never_worse(&o);
     }
 }
 
@@ -246,12 +251,7 @@ fn along_a_converging_path_learned_n_star_is_no_worse_than_one_frame() {
             o.learned,
             o.one_frame
         );
-        assert!(
-            o.interval.0 <= 0.0,
-            "{}: worse than one-frame, {:?}",
-            o.name,
-            o.interval
-        );
+        assert_never_worse(&o);
     }
 }
 

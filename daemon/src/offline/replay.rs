@@ -120,24 +120,29 @@ impl<'a> Table<'a> {
         Some(Ok((line, rec)))
     }
 
-    fn int(&self, line: u64, rec: &csv::StringRecord, c: usize) -> Result<u64, CsvError> {
-        rec[c].parse::<u64>().map_err(|_| {
+    /// Field `c` of `rec` parsed as `T`; `what` names the type in the error.
+    fn field<T: std::str::FromStr>(
+        &self,
+        line: u64,
+        rec: &csv::StringRecord,
+        c: usize,
+        what: &str,
+    ) -> Result<T, CsvError> {
+        rec[c].parse::<T>().map_err(|_| {
             self.err(
                 line,
                 c + 1,
-                format!("column `{}`: `{}` is not an unsigned integer", &self.header[c], &rec[c]),
+                format!("column `{}`: `{}` is not {what}", &self.header[c], &rec[c]),
             )
         })
     }
 
+    fn int(&self, line: u64, rec: &csv::StringRecord, c: usize) -> Result<u64, CsvError> {
+        self.field(line, rec, c, "an unsigned integer")
+    }
+
     fn number(&self, line: u64, rec: &csv::StringRecord, c: usize) -> Result<f64, CsvError> {
-        rec[c].parse::<f64>().map_err(|_| {
-            self.err(
-                line,
-                c + 1,
-                format!("column `{}`: `{}` is not a number", &self.header[c], &rec[c]),
-            )
-        })
+        self.field(line, rec, c, "a number")
     }
 
     fn err(&self, line: u64, column: usize, message: String) -> CsvError {
