@@ -23,6 +23,8 @@ pub mod services {
     pub const STATUS: &str = "servo/status";
     /// Robot driver → simulated camera: [`RobotState`](crate::RobotState).
     pub const ROBOT_STATE: &str = "robot/state";
+    /// Robot driver → monitoring: [`DriverHealth`](crate::DriverHealth).
+    pub const DRIVER_HEALTH: &str = "robot/health";
 }
 
 /// Tracked image points of one camera frame (tracker → servod).
@@ -93,6 +95,17 @@ pub mod status_code {
     pub const STALLED: u8 = 7;
     /// Number of codes.
     pub const COUNT: usize = 8;
+    /// Names, by value (as in CSV files, logs and metrics).
+    pub const NAMES: [&str; COUNT] = [
+        "ok",
+        "converged",
+        "saturated",
+        "stale",
+        "invalid_frame",
+        "degenerate",
+        "stopped",
+        "stalled",
+    ];
 }
 
 /// A velocity command (servod → robot driver).
@@ -147,6 +160,63 @@ pub struct RobotState {
     pub last_command_seq: u64,
 }
 
+/// Values of [`DriverHealth::state`].
+pub mod driver_state {
+    /// Connected, no motion running.
+    pub const IDLE: u8 = 0;
+    /// Following servod's commands.
+    pub const MOVING: u8 = 1;
+    /// After an error it may not recover from by itself: holding still until the operator
+    /// acknowledges.
+    pub const WAITING_FOR_OPERATOR: u8 = 2;
+    /// Stopped by a fault (the arm brought to rest); the driver is about to exit.
+    pub const FAULT: u8 = 3;
+    /// Names, by value.
+    pub const NAMES: [&str; 4] = ["idle", "moving", "waiting_for_operator", "fault"];
+}
+
+/// A robot driver's own counters (robot driver → monitoring), published about once a
+/// second off its control cycle. The driver checks commands on its own: these count what
+/// it refused and what the robot reported, not servod's view.
+///
+/// Layout (size 104, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `pid` u64 @16, `cycles`
+/// u64 @24, `late_cycles` u64 @32, `missed_periods` u64 @40, `commands_accepted` u64 @48,
+/// `commands_refused` u64 @56, `reflexes` u64 @64, `recoveries` u64 @72, `faults` u64 @80,
+/// `motions` u64 @88, `state` u8 @96, `reserved` [u8; 7] @97.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("servod::DriverHealth")]
+pub struct DriverHealth {
+    /// Sequence number.
+    pub seq: u64,
+    /// When published, ns (CLOCK_MONOTONIC).
+    pub stamp_ns: u64,
+    /// Process id of the driver.
+    pub pid: u64,
+    /// Control cycles run since start.
+    pub cycles: u64,
+    /// Cycles the robot saw late (its time advanced by more than one period).
+    pub late_cycles: u64,
+    /// Periods the robot had to fill in by itself.
+    pub missed_periods: u64,
+    /// Commands the driver's own checks accepted.
+    pub commands_accepted: u64,
+    /// Commands the driver's own checks refused.
+    pub commands_refused: u64,
+    /// Motions the robot aborted with a reflex or a limit error.
+    pub reflexes: u64,
+    /// Error recoveries done.
+    pub recoveries: u64,
+    /// Faults that stopped the arm (a dead relay, a non-finite measured pose…).
+    pub faults: u64,
+    /// Velocity motions started.
+    pub motions: u64,
+    /// One of [`driver_state`].
+    pub state: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
+}
+
 /// Values of [`Status::compensation_source`]: how a frame was brought to now.
 pub mod compensation_source {
     /// Not compensated (configured off, or a law without a task state).
@@ -193,10 +263,61 @@ pub mod histogram {
     pub const COUNT: usize = 5;
     /// Percentiles reported, in order (the last is the maximum).
     pub const PERCENTILES: [f64; 6] = [50.0, 90.0, 99.0, 99.9, 99.99, 100.0];
+    /// Number of fixed buckets in [`Status::bucket_counts`](crate::Status::bucket_counts).
+    pub const BUCKETS: usize = 20;
+    /// Upper bounds of the fixed buckets, ns: fine where wake-ups live (µs), and around the
+    /// frame ages a camera gives (tens of ms), so that a p99 against 100 ms is well resolved.
+    pub const BUCKET_BOUNDS_NS: [u64; BUCKETS] = [
+        5_000,
+        10_000,
+        20_000,
+        50_000,
+        100_000,
+        200_000,
+        500_000,
+        1_000_000,
+        2_000_000,
+        5_000_000,
+        10_000_000,
+        20_000_000,
+        40_000_000,
+        60_000_000,
+        80_000_000,
+        100_000_000,
+        120_000_000,
+        150_000_000,
+        200_000_000,
+        500_000_000,
+    ];
+    /// Names, by index (as in servod's HDR interval log and in metrics).
+    pub const NAMES: [&str; COUNT] = ["wakeup", "compute", "frame_age", "publish_to_send", "period"];
 }
 
 /// Number of frame-rejection and step-failure reasons counted in [`Status::reason_counts`].
 pub const REASON_COUNT: usize = 16;
+
+/// The slots of [`Status::reason_counts`].
+pub mod reason {
+    /// Names, by slot.
+    pub const NAMES: [&str; crate::REASON_COUNT] = [
+        "wrong_point_count",
+        "non_finite",
+        "out_of_range",
+        "too_few_points",
+        "reference_point_missing",
+        "seq_not_increasing",
+        "from_the_future",
+        "too_old",
+        "frozen",
+        "stalled",
+        "structure_refuted",
+        "homography_degenerate",
+        "decomposition_singular",
+        "no_admissible_decomposition",
+        "behind_plane",
+        "non_finite_output",
+    ];
+}
 
 /// The values of [`Status::normal_star_source`].
 pub mod normal_star_source {
@@ -239,7 +360,7 @@ pub mod rt_flags {
 
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
-/// Layout (size 776, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// Layout (size 1616, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
 /// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
 /// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
@@ -249,7 +370,8 @@ pub mod rt_flags {
 /// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
 /// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680,
 /// `compensated_age_ns` u64 @688, `robot_states_used` u64 @696, `robot_rejects` [u64; 8] @704,
-/// `normal_star_sigma_rad` f64 @768.
+/// `normal_star_sigma_rad` f64 @768, `bucket_counts` [[u64; 20]; 5] @776,
+/// `histogram_sums_ns` [u64; 5] @1576.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]
@@ -335,6 +457,12 @@ pub struct Status {
     /// How well the n* in use is known: the learned n*'s 1-σ angular uncertainty, rad
     /// (0 for a configured n*, +∞ while nothing is known).
     pub normal_star_sigma_rad: f64,
+    /// For each [`histogram`], the samples at or below each of
+    /// [`histogram::BUCKET_BOUNDS_NS`] since start (cumulative, as Prometheus buckets are;
+    /// the +∞ bucket is [`Status::histogram_counts`]).
+    pub bucket_counts: [[u64; histogram::BUCKETS]; histogram::COUNT],
+    /// For each [`histogram`], the sum of its samples since start, ns.
+    pub histogram_sums_ns: [u64; histogram::COUNT],
 }
 
 impl Default for Status {
@@ -378,6 +506,8 @@ impl Default for Status {
             robot_states_used: 0,
             robot_rejects: [0; robot_reject::COUNT],
             normal_star_sigma_rad: f64::INFINITY,
+            bucket_counts: [[0; histogram::BUCKETS]; histogram::COUNT],
+            histogram_sums_ns: [0; histogram::COUNT],
         }
     }
 }
@@ -423,7 +553,7 @@ mod tests {
 
     #[test]
     fn status_layout_is_as_documented() {
-        assert_eq!((size_of::<Status>(), align_of::<Status>()), (776, 8));
+        assert_eq!((size_of::<Status>(), align_of::<Status>()), (1616, 8));
         assert_eq!(offset_of!(Status, command_subscribers), 72);
         assert_eq!(offset_of!(Status, loop_rate_hz), 80);
         assert_eq!(offset_of!(Status, error_norm), 88);
@@ -452,5 +582,29 @@ mod tests {
         assert_eq!(offset_of!(Status, robot_states_used), 696);
         assert_eq!(offset_of!(Status, robot_rejects), 704);
         assert_eq!(offset_of!(Status, normal_star_sigma_rad), 768);
+        assert_eq!(offset_of!(Status, bucket_counts), 776);
+        assert_eq!(offset_of!(Status, histogram_sums_ns), 1576);
+    }
+
+    #[test]
+    fn driver_health_layout_is_as_documented() {
+        assert_eq!((size_of::<DriverHealth>(), align_of::<DriverHealth>()), (104, 8));
+        assert_eq!(offset_of!(DriverHealth, pid), 16);
+        assert_eq!(offset_of!(DriverHealth, cycles), 24);
+        assert_eq!(offset_of!(DriverHealth, late_cycles), 32);
+        assert_eq!(offset_of!(DriverHealth, missed_periods), 40);
+        assert_eq!(offset_of!(DriverHealth, commands_accepted), 48);
+        assert_eq!(offset_of!(DriverHealth, commands_refused), 56);
+        assert_eq!(offset_of!(DriverHealth, reflexes), 64);
+        assert_eq!(offset_of!(DriverHealth, recoveries), 72);
+        assert_eq!(offset_of!(DriverHealth, faults), 80);
+        assert_eq!(offset_of!(DriverHealth, motions), 88);
+        assert_eq!(offset_of!(DriverHealth, state), 96);
+        assert_eq!(offset_of!(DriverHealth, reserved), 97);
+    }
+
+    #[test]
+    fn bucket_bounds_increase() {
+        assert!(histogram::BUCKET_BOUNDS_NS.windows(2).all(|w| w[0] < w[1]));
     }
 }

@@ -50,6 +50,8 @@ pub enum BusOwnerError {
 
 /// The iceoryx2 root directory of the global configuration.
 pub fn root() -> PathBuf {
+    // The global configuration is read here first: iceoryx2's own messages as for a node.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     PathBuf::from(Config::global_config().global.root_path().to_string())
 }
 

@@ -119,6 +119,21 @@ pub fn latest_value_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
     Ok(service)
 }
 
+/// Opens the publish-subscribe service `name` only if it exists (`Ok(None)` if not yet):
+/// for a watcher, which must not create the services it only reads.
+pub fn open_existing_service<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<Option<Service<T>>, IpcError> {
+    use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+    let service_name = ServiceName::new(name).map_err(|e| err(format!("service name {name:?}"), e))?;
+    match node.service_builder(&service_name).publish_subscribe::<T>().open() {
+        Ok(s) => Ok(Some(s)),
+        Err(PublishSubscribeOpenError::DoesNotExist) => Ok(None),
+        Err(e) => Err(err(format!("opening service {name:?}"), e)),
+    }
+}
+
 /// A subscriber holding only the newest sample.
 pub fn latest_subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
     service: &Service<T>,

@@ -263,6 +263,7 @@ impl Scenario {
             "a target point is not visible from the desired pose"
         );
         Ok(ConfigFile {
+            cell: "servod".into(),
             camera: self.servod_camera,
             target: TargetSection {
                 desired: (0..d.len).map(|i| (d.xy[i].x, d.xy[i].y)).collect(),

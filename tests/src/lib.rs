@@ -295,6 +295,7 @@ pub fn relief_ring(seed: u64) -> (Intrinsics, Vec<Point3<f64>>, Isometry3<f64>, 
 /// d̂* and gain. Limits are wide so that only the law is seen; tests change fields of it.
 pub fn config_file(desired_px: &PointSet, camera: &Intrinsics, d_hat_star: f64, gain: GainSection) -> ConfigFile {
     ConfigFile {
+        cell: "servod".into(),
         camera: CameraSection {
             fx: camera.fx,
             fy: camera.fy,

@@ -12,6 +12,9 @@ use crate::core::homography::HomographyOptions;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ConfigFile {
+    /// The cell's name in monitoring (the `cell` label of servod-exporter's metrics).
+    #[serde(default = "default_cell")]
+    pub cell: String,
     pub camera: CameraSection,
     pub target: TargetSection,
     pub law: LawSection,
@@ -22,6 +25,10 @@ pub struct ConfigFile {
     pub services: ServicesSection,
     #[serde(default)]
     pub robot: RobotSection,
+}
+
+fn default_cell() -> String {
+    "servod".into()
 }
 
 /// What servod knows of the arm that carries the camera.

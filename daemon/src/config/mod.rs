@@ -72,6 +72,8 @@ pub struct CompensationConfig {
 /// A validated configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
+    /// The cell's name in monitoring.
+    pub cell: String,
     /// Image width and height, pixels.
     pub image_size: (u32, u32),
     /// What the control core needs.

@@ -39,6 +39,7 @@ pub(super) fn validate(raw: &ConfigFile, text: &str, path: &Path) -> Result<Conf
         law: law.law,
     };
     Ok(Config {
+        cell: cell(&c, &raw.cell)?,
         image_size: (raw.camera.width, raw.camera.height),
         controller,
         scheme: raw.law.scheme,
@@ -481,6 +482,18 @@ fn spin_us(c: &Checker, r: &RunSection) -> Result<f64, ConfigError> {
         return Err(c.fail("run.spin_us", v, "needs run.trigger: Frame (it waits for frames)"));
     }
     Ok(v)
+}
+
+fn cell(c: &Checker, name: &str) -> Result<String, ConfigError> {
+    let fits = |ch: char| ch.is_ascii_alphanumeric() || "_.-".contains(ch);
+    if name.is_empty() || name.len() > 64 || !name.chars().all(fits) {
+        return Err(c.fail(
+            "cell",
+            name,
+            "must be 1 to 64 characters of A-Z, a-z, 0-9, '_', '.' or '-' (it labels the cell's metrics)",
+        ));
+    }
+    Ok(name.to_string())
 }
 
 fn services(c: &Checker, sv: &ServicesSection) -> Result<Services, ConfigError> {

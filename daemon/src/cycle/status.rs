@@ -42,16 +42,7 @@ impl StatusCode {
 
     /// The name used in CSV and logs.
     pub fn as_str(self) -> &'static str {
-        match self {
-            StatusCode::Ok => "ok",
-            StatusCode::Converged => "converged",
-            StatusCode::Saturated => "saturated",
-            StatusCode::Stale => "stale",
-            StatusCode::InvalidFrame => "invalid_frame",
-            StatusCode::Degenerate => "degenerate",
-            StatusCode::Stopped => "stopped",
-            StatusCode::Stalled => "stalled",
-        }
+        ipc_types::status_code::NAMES[self as usize]
     }
 
     /// From the wire value; unknown values are `None`.
@@ -115,25 +106,7 @@ impl Reason {
 
     /// Name of the counter slot `i` (for reports).
     pub fn name_of(i: usize) -> &'static str {
-        const NAMES: [&str; REASON_COUNT] = [
-            "wrong_point_count",
-            "non_finite",
-            "out_of_range",
-            "too_few_points",
-            "reference_point_missing",
-            "seq_not_increasing",
-            "from_the_future",
-            "too_old",
-            "frozen",
-            "stalled",
-            "structure_refuted",
-            "homography_degenerate",
-            "decomposition_singular",
-            "no_admissible_decomposition",
-            "behind_plane",
-            "non_finite_output",
-        ];
-        NAMES.get(i).copied().unwrap_or("unknown")
+        ipc_types::reason::NAMES.get(i).copied().unwrap_or("unknown")
     }
 
     /// The status a command carries for this reason.

@@ -173,6 +173,27 @@ pub fn percentiles(h: &Histogram<u64>) -> [u64; 6] {
     out
 }
 
+/// The samples of `h` at or below each of [`histogram::BUCKET_BOUNDS_NS`] (cumulative),
+/// and the sum of all samples, ns. One pass over the recorded values; each counts as the
+/// middle of its HDR bucket, so the split and the sum are exact to HDR's 3 digits.
+pub fn buckets(h: &Histogram<u64>) -> ([u64; histogram::BUCKETS], u64) {
+    let bounds = histogram::BUCKET_BOUNDS_NS;
+    let mut counts = [0u64; histogram::BUCKETS];
+    let mut sum = 0u64;
+    for v in h.iter_recorded() {
+        let value = h.median_equivalent(v.value_iterated_to());
+        let n = v.count_at_value();
+        sum = sum.saturating_add(value.saturating_mul(n));
+        if let Some(first) = bounds.iter().position(|&b| value <= b) {
+            counts[first] += n;
+        }
+    }
+    for k in 1..histogram::BUCKETS {
+        counts[k] += counts[k - 1];
+    }
+    (counts, sum)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -203,5 +224,26 @@ mod tests {
         let p = percentiles(&h);
         assert!((p[0] as f64 - 500_000.0).abs() < 1000.0, "{p:?}");
         assert!((p[5] as f64 - 1_000_000.0).abs() < 1000.0);
+    }
+
+    #[test]
+    fn buckets_count_what_lies_below_each_bound() {
+        let mut h = new_histogram();
+        // A spread of values from 1 µs to 300 ms, none within 0.2 % of a bound.
+        let values: Vec<u64> = (0..4000u64).map(|i| 1_000 + i * i * 19).collect();
+        let values: Vec<u64> = values
+            .into_iter()
+            .filter(|&v| histogram::BUCKET_BOUNDS_NS.iter().all(|&b| v.abs_diff(b) * 500 > b))
+            .collect();
+        for &v in &values {
+            h.record(v).unwrap();
+        }
+        let (counts, sum) = buckets(&h);
+        for (k, &b) in histogram::BUCKET_BOUNDS_NS.iter().enumerate() {
+            let truth = values.iter().filter(|&&v| v <= b).count() as u64;
+            assert_eq!(counts[k], truth, "bucket ≤ {b} ns");
+        }
+        let truth: u64 = values.iter().sum();
+        assert!((sum as f64 / truth as f64 - 1.0).abs() < 1e-3, "{sum} vs {truth}");
     }
 }

@@ -12,14 +12,14 @@ use ipc_types::{histogram, Status};
 
 use servod_ipc::ports;
 
-use super::metrics::{new_histogram, percentiles, Interval};
+use super::metrics::{buckets, new_histogram, percentiles, Interval};
 use super::{RunOptions, Shared, RELOAD_ACCEPTED, RELOAD_NONE, RELOAD_REFUSED};
 use crate::config::{self, Config};
 use crate::cycle::status::{Reason, StatusCode, REASON_COUNT};
 
 const NAMES: [&str; histogram::COUNT] = ["wake-up latency", "compute", "frame age", "publish→send", "period"];
 /// Tags of the histograms in the HDR interval log.
-pub const LOG_TAGS: [&str; histogram::COUNT] = ["wakeup", "compute", "frame_age", "publish_to_send", "period"];
+pub const LOG_TAGS: [&str; histogram::COUNT] = histogram::NAMES;
 
 struct Totals {
     hist: [Histogram<u64>; histogram::COUNT],
@@ -138,6 +138,7 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
     for (k, acc) in t.hist.iter().enumerate() {
         s.percentiles_ns[k] = percentiles(acc);
         s.histogram_counts[k] = acc.len();
+        (s.bucket_counts[k], s.histogram_sums_ns[k]) = buckets(acc);
     }
     s.interval_cycles = iv.cycles;
     s.interval_overruns = iv.overruns;

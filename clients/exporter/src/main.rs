@@ -1,0 +1,5 @@
+//! `servod-exporter`: see the library's documentation.
+
+fn main() -> std::process::ExitCode {
+    servod_exporter::main()
+}
