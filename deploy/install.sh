@@ -10,12 +10,12 @@ DESTDIR=${DESTDIR:-}
 PREFIX=${PREFIX:-/usr/local}
 BIN_DIR=${BIN_DIR:-$root/target/release}
 
-for b in servod servoctl mock-robot mock-tracker servo-bench servo-demo; do
+for b in servod servoctl servod-exporter mock-robot mock-tracker servo-bench servo-demo; do
     [ -x "$BIN_DIR/$b" ] || { echo "install.sh: $BIN_DIR/$b missing: run cargo build --release --workspace" >&2; exit 1; }
     install -D -m 0755 "$BIN_DIR/$b" "$DESTDIR$PREFIX/bin/$b"
 done
 # Configuration: never overwrite an integrator's file.
-for f in servod.ron; do
+for f in servod.ron exporter.ron; do
     if [ -e "$DESTDIR/etc/servod/$f" ]; then
         install -D -m 0644 "$here/$f" "$DESTDIR/etc/servod/$f.example"
     else
@@ -24,11 +24,15 @@ for f in servod.ron; do
 done
 install -D -m 0644 "$here/scenario.ron" "$DESTDIR/etc/servod/scenario.ron"
 install -D -m 0644 "$here/iceoryx2.toml" "$DESTDIR/etc/iceoryx2/iceoryx2.toml"
-for u in servod.service mock-robot.service mock-tracker.service; do
+for u in servod.service servod-exporter.service mock-robot.service mock-tracker.service; do
     install -D -m 0644 "$here/$u" "$DESTDIR/etc/systemd/system/$u"
 done
 install -D -m 0644 "$here/servod-tmpfiles.conf" "$DESTDIR/etc/tmpfiles.d/servod.conf"
 install -D -m 0644 "$here/60-servod-cpu-dma-latency.rules" "$DESTDIR/etc/udev/rules.d/60-servod-cpu-dma-latency.rules"
+# Monitoring: Prometheus rules and scrape example, the Grafana dashboard (for the monitoring host).
+for f in prometheus/servod-alerts.yml prometheus/servod-alerts.test.yml prometheus/prometheus.yml grafana/servod-dashboard.json; do
+    install -D -m 0644 "$here/$f" "$DESTDIR$PREFIX/share/servod/$f"
+done
 install -D -m 0644 "$root/README.md" "$DESTDIR$PREFIX/share/doc/servod/README.md"
 
 if [ -z "$DESTDIR" ]; then

@@ -48,6 +48,8 @@ pub struct Services {
     pub status: String,
     /// Robot state.
     pub state: String,
+    /// The robot driver's health (DriverHealth).
+    pub health: String,
 }
 
 impl Services {
@@ -60,6 +62,7 @@ impl Services {
             commands: s.commands,
             status: s.status,
             state: s.robot_state,
+            health: format!("{prefix}/health"),
         }
     }
 
@@ -234,9 +237,14 @@ impl Cell {
                 c.args(["run", "--config"]).arg(&self.config);
             }
             Role::Robot => {
-                c.arg("--scenario")
-                    .arg(&self.scenario_file)
-                    .args(["--commands", &s.commands, "--state", &s.state]);
+                c.arg("--scenario").arg(&self.scenario_file).args([
+                    "--commands",
+                    &s.commands,
+                    "--state",
+                    &s.state,
+                    "--health",
+                    &s.health,
+                ]);
             }
             Role::Tracker => {
                 c.arg("--scenario")

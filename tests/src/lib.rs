@@ -4,6 +4,7 @@
 
 pub mod baselines;
 pub mod paper;
+pub mod prometheus;
 
 use nalgebra::{Isometry3, Matrix3, Point3, Vector2, Vector3};
 use rand::rngs::StdRng;

@@ -22,7 +22,12 @@ fn staged_unit(dir: &Path, name: &str) -> PathBuf {
 #[test]
 fn the_units_pass_systemd_analyze_verify() {
     let dir = tempfile::tempdir().unwrap();
-    for unit in ["servod.service", "mock-robot.service", "mock-tracker.service"] {
+    for unit in [
+        "servod.service",
+        "servod-exporter.service",
+        "mock-robot.service",
+        "mock-tracker.service",
+    ] {
         let p = staged_unit(dir.path(), unit);
         let o = servod_testkit::output_within(
             Command::new("systemd-analyze").arg("verify").arg(&p),
@@ -34,10 +39,10 @@ fn the_units_pass_systemd_analyze_verify() {
     }
 }
 
-#[test]
-fn servod_service_exposure_is_at_most_3() {
+/// `systemd-analyze security`'s overall exposure of a shipped unit.
+fn exposure(unit: &str) -> f64 {
     let dir = tempfile::tempdir().unwrap();
-    let p = staged_unit(dir.path(), "servod.service");
+    let p = staged_unit(dir.path(), unit);
     let o = servod_testkit::output_within(
         Command::new("systemd-analyze")
             .args(["security", "--offline=yes"])
@@ -49,17 +54,27 @@ fn servod_service_exposure_is_at_most_3() {
         .lines()
         .find(|l| l.contains("Overall exposure level"))
         .unwrap_or_else(|| panic!("{text}"));
-    let score: f64 = line
-        .split(':')
+    eprintln!("{}", line.trim());
+    line.split(':')
         .nth(1)
         .unwrap()
         .split_whitespace()
         .next()
         .unwrap()
         .parse()
-        .unwrap();
-    eprintln!("{}", line.trim());
-    assert!(score <= 3.0, "{line}");
+        .unwrap()
+}
+
+#[test]
+fn servod_service_exposure_is_at_most_3() {
+    let score = exposure("servod.service");
+    assert!(score <= 3.0, "servod.service: exposure {score}");
+}
+
+#[test]
+fn the_exporter_unit_exposure_is_at_most_2() {
+    let score = exposure("servod-exporter.service");
+    assert!(score <= 2.0, "servod-exporter.service: exposure {score}");
 }
 
 #[test]
@@ -69,6 +84,7 @@ fn install_sh_stages_every_file() {
     let missing: Vec<&str> = [
         "servod",
         "servoctl",
+        "servod-exporter",
         "mock-robot",
         "mock-tracker",
         "servo-bench",
@@ -94,6 +110,11 @@ fn install_sh_stages_every_file() {
         "etc/iceoryx2/iceoryx2.toml",
         "etc/systemd/system/servod.service",
         "etc/systemd/system/mock-robot.service",
+        "etc/systemd/system/servod-exporter.service",
+        "etc/servod/exporter.ron",
+        "usr/local/bin/servod-exporter",
+        "usr/local/share/servod/prometheus/servod-alerts.yml",
+        "usr/local/share/servod/grafana/servod-dashboard.json",
         "etc/tmpfiles.d/servod.conf",
         "etc/udev/rules.d/60-servod-cpu-dma-latency.rules",
     ] {

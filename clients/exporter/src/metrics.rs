@@ -135,7 +135,13 @@ const SERVOD_COUNTERS: [CounterField; 10] = [
 
 type GaugeField = (&'static str, &'static str, fn(&Status) -> f64);
 
-const SERVOD_GAUGES: [GaugeField; 8] = [
+const SERVOD_GAUGES: [GaugeField; 9] = [
+    (
+        "servod_status_code",
+        "Status code of servod's last command (0 ok, 1 converged, 2 saturated, 3 stale, 4 invalid_frame, \
+         5 degenerate, 6 stopped, 7 stalled).",
+        |s| f64::from(s.last_status),
+    ),
     (
         "servod_loop_rate_hz",
         "Measured loop rate over servod's last report interval, Hz.",

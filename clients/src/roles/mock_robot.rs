@@ -24,7 +24,7 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use clap::Parser;
-use ipc_types::{services, RobotState, VelocityCommand};
+use ipc_types::{driver_state, services, DriverHealth, RobotState, VelocityCommand};
 use nalgebra::Vector6;
 use servod_ipc::clock::{now_ns, sleep_until};
 use servod_ipc::ports;
@@ -43,6 +43,9 @@ struct Args {
     /// Robot state service.
     #[arg(long, default_value = services::ROBOT_STATE)]
     state: String,
+    /// Publish the arm's own counters (DriverHealth) on this service, ten times a second.
+    #[arg(long)]
+    health: Option<String>,
     /// Control rate, Hz.
     #[arg(long, default_value_t = 1000.0)]
     rate: f64,
@@ -102,6 +105,16 @@ fn run(args: Args) -> anyhow::Result<()> {
         &args.state,
         patience,
     )?)?;
+    let health_pub = match &args.health {
+        Some(name) => Some(ports::publisher(&ports::latest_value_service::<DriverHealth>(
+            &node, name, patience,
+        )?)?),
+        None => None,
+    };
+    let mut health = DriverHealth {
+        pid: std::process::id() as u64,
+        ..DriverHealth::default()
+    };
     let mut log = match &args.log {
         Some(p) => {
             let mut f = std::io::BufWriter::new(std::fs::File::create(p)?);
@@ -160,8 +173,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut guarded_before = false;
     while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| now_ns() < e) {
         sleep_until(next);
-        next += period;
         let now = now_ns();
+        if now > next + period {
+            health.late_cycles += 1;
+        }
+        next += period;
         while let Ok(Some(s)) = commands.receive() {
             let c = *s;
             let publisher = s.header().publisher_id().value();
@@ -170,9 +186,11 @@ fn run(args: Args) -> anyhow::Result<()> {
                 Ok(()) => {
                     owner.obeyed(publisher, c.seq);
                     newest = Some(c);
+                    health.commands_accepted += 1;
                 }
                 Err(r) => {
                     refused[r as usize] += 1;
+                    health.commands_refused += 1;
                     newest = None;
                 }
             }
@@ -185,6 +203,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         };
         if guarded_before && valid.is_none() {
             self_stops += 1;
+        }
+        if !guarded_before && valid.is_some() {
+            health.motions += 1;
         }
         guarded_before = valid.is_some();
         // Commands are followed within the arm's acceleration limits; stopping on its own
@@ -216,6 +237,19 @@ fn run(args: Args) -> anyhow::Result<()> {
         };
         state.twist.copy_from_slice(camera_twist.as_slice());
         let _ = state_pub.send_copy(state);
+        if let Some(p) = &health_pub {
+            if (seq - 1) % (args.rate / 10.0).ceil().max(1.0) as u64 == 0 {
+                health.seq += 1;
+                health.stamp_ns = now;
+                health.cycles = seq;
+                health.state = if valid.is_some() {
+                    driver_state::MOVING
+                } else {
+                    driver_state::IDLE
+                };
+                let _ = p.send_copy(health);
+            }
+        }
         if let Some(f) = log.as_mut() {
             let t = (now - start) as f64 * 1e-9;
             let p = camera.translation.vector;
