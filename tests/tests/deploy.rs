@@ -213,3 +213,24 @@ fn the_unit_and_the_udev_rule_let_servod_hold_a_cpu_idle_latency_request() {
         assert!(keys.contains(&want), "the rule lacks {want}: {}", rule[0]);
     }
 }
+
+/// promtool's verdict on `args` (it must exit 0).
+fn promtool(args: &[&str]) -> String {
+    let dir = deploy().join("prometheus");
+    let o = servod_testkit::output_within(
+        Command::new("promtool").args(args).current_dir(&dir),
+        std::time::Duration::from_secs(120),
+    );
+    let text = String::from_utf8_lossy(&o.stdout).to_string() + &String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "promtool {args:?}:\n{text}");
+    text
+}
+
+#[test]
+fn the_prometheus_files_pass_promtool() {
+    let rules = promtool(&["check", "rules", "servod-alerts.yml"]);
+    assert!(rules.contains("SUCCESS: 5 rules found"), "{rules}");
+    promtool(&["check", "config", "prometheus.yml"]);
+    // The alerts' own unit tests: each fires when it should and not before.
+    promtool(&["test", "rules", "servod-alerts.test.yml"]);
+}
