@@ -209,6 +209,8 @@ impl Cell {
                 &s.commands,
                 "--state",
                 &s.state,
+                "--health",
+                &s.health,
                 "--recover",
                 "--stats",
             ])

@@ -41,6 +41,48 @@ pub fn url_encode(text: &str) -> String {
         .collect()
 }
 
+/// servod-exporter watching `instances` (servod configuration, driver health service)
+/// with a 300 ms freshness bound, serving on a free port; waits until it answers. Its
+/// configuration and log (`exporter.log`) go into `dir`.
+pub fn exporter(dir: &Path, instances: &[(&Path, Option<&str>)]) -> (Guard, SocketAddr) {
+    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().expect("an address");
+    let entries: Vec<String> = instances
+        .iter()
+        .map(|(c, h)| format!("(servod_config: {:?}, driver_health: {:?})", c.display().to_string(), h))
+        .collect();
+    let config = dir.join("exporter.ron");
+    std::fs::write(
+        &config,
+        format!(
+            "(listen: \"{addr}\", stale_after_ms: 300.0, instances: [{}])",
+            entries.join(", ")
+        ),
+    )
+    .expect("writing exporter.ron");
+    let log = std::fs::File::create(dir.join("exporter.log")).expect("exporter.log");
+    let guard = Guard::spawn(
+        Command::new(servod_clients::cell::binary("servod-exporter"))
+            .arg("--config")
+            .arg(&config)
+            .stdout(Stdio::null())
+            .stderr(log),
+    );
+    let t0 = Instant::now();
+    while http_get(addr, "/metrics").is_none_or(|(code, _)| code != 200) {
+        assert!(t0.elapsed() < Duration::from_secs(10), "the exporter does not answer");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    (guard, addr)
+}
+
+/// The value of the sample `series` (name and labels as the exposition writes them).
+pub fn sample_value(exposition: &str, series: &str) -> Option<f64> {
+    exposition
+        .lines()
+        .find_map(|l| l.strip_prefix(series).and_then(|r| r.strip_prefix(' ')))
+        .and_then(|v| v.trim().parse().ok())
+}
+
 /// One sample of an instant vector: its labels, time (Unix s) and value.
 #[derive(Debug, Clone)]
 pub struct Sample {

@@ -4,16 +4,13 @@
 //! the rules' metric names against a real scrape.
 
 use std::collections::BTreeSet;
-use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime};
 
 use ipc_types::histogram;
-use servod_clients::cell::{binary, Cell, Monitor, Role};
+use servod_clients::cell::{Cell, Monitor, Role};
 use servod_sim::scenario::Scenario;
-use servod_testkit::Guard;
-use servod_tests::prometheus::{free_port, http_get, Prometheus};
+use servod_tests::prometheus::{exporter, http_get, sample_value, Prometheus};
 
 const SCRAPE: Duration = Duration::from_secs(1);
 
@@ -26,39 +23,6 @@ fn now_unix() -> f64 {
         .duration_since(SystemTime::UNIX_EPOCH)
         .unwrap()
         .as_secs_f64()
-}
-
-/// servod-exporter watching `instances` (servod configuration, driver health service),
-/// serving on a free port; waits until it answers.
-fn exporter(dir: &Path, instances: &[(&Path, Option<&str>)]) -> (Guard, SocketAddr) {
-    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
-    let entries: Vec<String> = instances
-        .iter()
-        .map(|(c, h)| format!("(servod_config: {:?}, driver_health: {:?})", c.display().to_string(), h))
-        .collect();
-    let config = dir.join("exporter.ron");
-    std::fs::write(
-        &config,
-        format!(
-            "(listen: \"{addr}\", stale_after_ms: 300.0, instances: [{}])",
-            entries.join(", ")
-        ),
-    )
-    .unwrap();
-    let log = std::fs::File::create(dir.join("exporter.log")).unwrap();
-    let guard = Guard::spawn(
-        Command::new(binary("servod-exporter"))
-            .arg("--config")
-            .arg(&config)
-            .stdout(Stdio::null())
-            .stderr(log),
-    );
-    let t0 = Instant::now();
-    while http_get(addr, "/metrics").is_none_or(|(code, _)| code != 200) {
-        assert!(t0.elapsed() < Duration::from_secs(10), "the exporter does not answer");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    (guard, addr)
 }
 
 /// The series name of every sample in an exposition.
@@ -292,11 +256,7 @@ fn one_exporter_watches_two_servods_with_one_label_set_each() {
         c.start(Role::Servod).unwrap();
     }
     let (_exporter, addr) = exporter(dir.path(), &[(&cells[0].config, None), (&cells[1].config, None)]);
-    let value = |text: &str, series: &str| -> Option<f64> {
-        text.lines()
-            .find_map(|l| l.strip_prefix(series).and_then(|r| r.strip_prefix(' ')))
-            .and_then(|v| v.trim().parse().ok())
-    };
+    let value = sample_value;
     let services: Vec<String> = cells.iter().map(|c| c.services.status.clone()).collect();
     let labels = |i: usize| format!("cell=\"press-{}\",service=\"{}\"", ["left", "right"][i], services[i]);
     let t0 = Instant::now();

@@ -42,7 +42,9 @@ fn run(tag: &str, scraped: bool) -> (Status, u64) {
         let (scrapes, stop) = (Arc::clone(&scrapes), Arc::clone(&stop));
         let scraper = std::thread::spawn(move || {
             while !stop.load(Ordering::Relaxed) {
-                if http_get(addr, "/metrics").is_some_and(|(code, body)| code == 200 && body.contains("servod_cycles_total")) {
+                if http_get(addr, "/metrics")
+                    .is_some_and(|(code, body)| code == 200 && body.contains("servod_cycles_total"))
+                {
                     scrapes.fetch_add(1, Ordering::Relaxed);
                 }
                 std::thread::sleep(Duration::from_secs(1));

@@ -644,6 +644,30 @@ fn after_a_reflex_the_bridge_obeys_nothing_until_the_operator_acknowledges() {
         "{}",
         run.cell.log(Role::Robot, 1)
     );
+    // The bridge's counters reach monitoring through its relay: the reflex, the waiting.
+    let health = run.cell.services.health.clone();
+    let (_exporter, metrics) = servod_tests::prometheus::exporter(dir.path(), &[(&run.cell.config, Some(&health))]);
+    let labels = format!("cell=\"servod\",service=\"{health}\"");
+    let scrape = |series: &str| {
+        let t0 = Instant::now();
+        loop {
+            let text = servod_tests::prometheus::http_get(metrics, "/metrics")
+                .map(|(_, t)| t)
+                .unwrap_or_default();
+            let v = servod_tests::prometheus::sample_value(&text, series);
+            if v.is_some() || t0.elapsed() > Duration::from_secs(5) {
+                return v;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    };
+    assert_eq!(scrape(&format!("servod_driver_reflexes_total{{{labels}}}")), Some(1.0));
+    assert_eq!(
+        scrape(&format!(
+            "servod_driver_state{{{labels},state=\"waiting_for_operator\"}}"
+        )),
+        Some(1.0)
+    );
     std::thread::sleep(Duration::from_millis(300));
     let rotation = |m: &mut Monitor| {
         m.poll();

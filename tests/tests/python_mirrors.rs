@@ -4,7 +4,7 @@
 use std::mem::{offset_of, size_of_val};
 use std::process::Command;
 
-use ipc_types::{FeatureFrame, RobotState, VelocityCommand};
+use ipc_types::{DriverHealth, FeatureFrame, RobotState, VelocityCommand};
 
 macro_rules! fields {
     ($t:ty, $v:expr, $($f:ident),+) => {
@@ -94,4 +94,24 @@ fn python_mirrors_match_the_rust_layout_field_by_field() {
         last_command_seq
     );
     assert_eq!(python_fields(&json, "servod::RobotState"), rust_state);
+    let h = DriverHealth::default();
+    let rust_health = fields!(
+        DriverHealth,
+        h,
+        seq,
+        stamp_ns,
+        pid,
+        cycles,
+        late_cycles,
+        missed_periods,
+        commands_accepted,
+        commands_refused,
+        reflexes,
+        recoveries,
+        faults,
+        motions,
+        state,
+        reserved
+    );
+    assert_eq!(python_fields(&json, "servod::DriverHealth"), rust_health);
 }

@@ -44,7 +44,11 @@ fn the_shipped_configuration_checks() {
 fn a_malformed_configuration_is_refused_at_its_line_and_column() {
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("exporter.ron");
-    std::fs::write(&p, "(\n    listen: \"127.0.0.1:9753\",\n    instances: [(servod_config: 7)],\n)\n").unwrap();
+    std::fs::write(
+        &p,
+        "(\n    listen: \"127.0.0.1:9753\",\n    instances: [(servod_config: 7)],\n)\n",
+    )
+    .unwrap();
     let o = exporter(&["--config", p.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("exporter.ron:3:"), "{}", stderr(&o));

@@ -70,9 +70,37 @@ class RobotState(ctypes.Structure):
         return "servod::RobotState"
 
 
+class DriverHealth(ctypes.Structure):
+    """A robot driver's own counters (robot driver -> monitoring); 104 bytes."""
+
+    _fields_ = [
+        ("seq", ctypes.c_uint64),
+        ("stamp_ns", ctypes.c_uint64),
+        ("pid", ctypes.c_uint64),
+        ("cycles", ctypes.c_uint64),
+        ("late_cycles", ctypes.c_uint64),
+        ("missed_periods", ctypes.c_uint64),
+        ("commands_accepted", ctypes.c_uint64),
+        ("commands_refused", ctypes.c_uint64),
+        ("reflexes", ctypes.c_uint64),
+        ("recoveries", ctypes.c_uint64),
+        ("faults", ctypes.c_uint64),
+        ("motions", ctypes.c_uint64),
+        ("state", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 7),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "servod::DriverHealth"
+
+
+#: DriverHealth.state values (ipc_types::driver_state).
+DRIVER_IDLE, DRIVER_MOVING, DRIVER_WAITING_FOR_OPERATOR, DRIVER_FAULT = 0, 1, 2, 3
+
 STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped", "stalled"]
 
-MIRRORS: list = [FeatureFrame, VelocityCommand, RobotState]
+MIRRORS: list = [FeatureFrame, VelocityCommand, RobotState, DriverHealth]
 
 
 def layout() -> dict[str, list[tuple[str, int, int]]]:
@@ -88,3 +116,4 @@ if __name__ == "__main__":
 assert ctypes.sizeof(FeatureFrame) == 1064 and ctypes.alignment(FeatureFrame) == 8
 assert ctypes.sizeof(VelocityCommand) == 96 and ctypes.alignment(VelocityCommand) == 8
 assert ctypes.sizeof(RobotState) == 128 and ctypes.alignment(RobotState) == 8
+assert ctypes.sizeof(DriverHealth) == 104 and ctypes.alignment(DriverHealth) == 8

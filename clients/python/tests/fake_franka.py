@@ -111,6 +111,7 @@ class ScriptedBus:
     def __init__(self):
         self.pending = []
         self.states = []
+        self.health = []
         self.gone = False
 
     def commands(self):
@@ -127,3 +128,10 @@ class ScriptedBus:
         if self.gone:
             raise RelayGone("test")
         self.states.append(msg)
+
+    def put_health(self, msg):
+        from servod_py.franka.mailbox import RelayGone
+
+        if self.gone:
+            raise RelayGone("test")
+        self.health.append(msg)

@@ -10,7 +10,7 @@ import pytest
 from fake_franka import ControlException, FakeRobot, ScriptedBus, pf
 
 from servod_py.franka.bridge import EXIT_FAULT, EXIT_RELAY_GONE, Bridge, now_ns
-from servod_py.messages import VelocityCommand
+from servod_py.messages import DRIVER_WAITING_FOR_OPERATOR, VelocityCommand
 
 LIMITS = dict(max_linear=0.5, max_angular=1.0, linear_accel=0.5, linear_jerk=5.0, angular_accel=1.0, angular_jerk=10.0)
 
@@ -232,7 +232,13 @@ def test_after_a_reflex_no_motion_follows_until_the_operator_acknowledges(error,
     s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
     b.run()
     assert b.errors == {error: 1}
+    # The abort is on the bus at once, counted as one reflex, with the motions and the state.
+    h = bus.health
+    assert h and h[-1].reflexes == 1 and h[-1].motions == 2 and h[-1].recoveries == 1
+    assert all(a.seq < b.seq for a, b in zip(h, h[1:], strict=False))
+    assert [x.reflexes for x in h].count(0) >= 1, "published before the reflex too"
     if waits:
+        assert DRIVER_WAITING_FOR_OPERATOR in [x.state for x in h]
         # 50 polls of the robot while waiting, all without a new motion; then the second one.
         assert polls[1:50] == [1] * 49 and robot.motions == 2 and b.acknowledged == 1
     else:

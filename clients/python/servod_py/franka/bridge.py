@@ -24,7 +24,18 @@ import numpy as np
 from servod_py.franka.follower import PERIOD_S, JerkLimitedFollower
 from servod_py.franka.gate import Gate, Verdict, cross
 from servod_py.franka.mailbox import RelayGone
-from servod_py.messages import RobotState, now_ns
+from servod_py.messages import (
+    DRIVER_FAULT,
+    DRIVER_IDLE,
+    DRIVER_MOVING,
+    DRIVER_WAITING_FOR_OPERATOR,
+    DriverHealth,
+    RobotState,
+    now_ns,
+)
+
+#: How often the bridge's counters go on the bus, ns (DriverHealth, for monitoring).
+HEALTH_EVERY_NS = 100_000_000
 
 # Franka's Cartesian limits (libfranka's documentation, "Limits for Franka Research 3"):
 # translation 3.0 m/s, 9 m/s², 4500 m/s³; rotation 2.5 rad/s, 17 rad/s², 8500 rad/s³.
@@ -197,6 +208,9 @@ class Bridge:
         self.running = True
         self.ack = False  # the operator's acknowledgement (SIGUSR1)
         self.t_robot = 0.0
+        self.aborted = 0  # motions the robot aborted (a reflex, a limit)
+        self.health_seq = 0
+        self.health_due_ns = 0
         self.new_followers()
 
     def new_followers(self) -> None:
@@ -245,6 +259,25 @@ class Bridge:
         msg.last_command_seq = self.held.seq if self.held else 0
         try:
             self.bus.put_state(msg)
+        except RelayGone:
+            self.set_fault("relay_gone")
+
+    def publish_health(self, now: int, state: int, at_once: bool = False) -> None:
+        """The bridge's own counters, at most every HEALTH_EVERY_NS unless `at_once`."""
+        if (now < self.health_due_ns and not at_once) or self.fault == "relay_gone":
+            return
+        self.health_due_ns = now + HEALTH_EVERY_NS
+        h = DriverHealth()
+        self.health_seq += 1
+        h.seq, h.stamp_ns, h.pid = self.health_seq, now, os.getpid()
+        h.cycles, h.late_cycles, h.missed_periods = self.timing.cycles, self.timing.late, self.timing.missed
+        h.commands_accepted = self.gate.accepted
+        h.commands_refused = sum(self.gate.refused.values())
+        h.reflexes, h.recoveries = self.aborted, self.recoveries
+        h.faults, h.motions = sum(self.faults.values()), self.motions
+        h.state = DRIVER_FAULT if self.fault is not None else state
+        try:
+            self.bus.put_health(h)
         except RelayGone:
             self.set_fault("relay_gone")
 
@@ -341,6 +374,7 @@ class Bridge:
                 )
             if cycle % publish_every == 0 and pose is not None:
                 self.publish_state(state, o_t_ee, out)
+            self.publish_health(now, DRIVER_MOVING)
             self.timing.record((time.perf_counter() - t0) * 1e6)
             cycle += 1
             if finishing:
@@ -358,6 +392,7 @@ class Bridge:
                 self.publish_state(state, pose[0], [0.0] * 6)
                 if self.held is not None:
                     return True
+            self.publish_health(now, DRIVER_IDLE)
             time.sleep(0.002)
         return False
 
@@ -379,6 +414,7 @@ class Bridge:
                     self.publish_state(state, pose[0], [0.0] * 6)
             except RuntimeError:  # pylibfranka's exceptions are RuntimeErrors
                 pass
+            self.publish_health(now_ns(), DRIVER_WAITING_FOR_OPERATOR)
             try:
                 self.bus.commands()  # commands from before the acknowledgement are dropped
             except RelayGone:
@@ -419,6 +455,8 @@ class Bridge:
                 self.servo()
             except self.pf.ControlException as e:
                 names = franka_error_names(e)
+                self.aborted += 1
+                self.publish_health(now_ns(), DRIVER_IDLE, at_once=True)
                 for n in names:
                     self.errors[n] = self.errors.get(n, 0) + 1
                 print(f"franka bridge: motion aborted by the robot: {', '.join(names)}", file=sys.stderr, flush=True)

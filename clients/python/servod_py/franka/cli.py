@@ -126,6 +126,7 @@ def run_bridge(args):
             args.commands,
             "--state",
             args.state,
+            *(["--health", args.health] if args.health else []),
         ],
         pass_fds=[theirs.fileno()],
     )
@@ -211,6 +212,9 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--commands", default="robot/command")
     b.add_argument("--state", default="robot/state")
     b.add_argument(
+        "--health", default=None, help="publish the bridge's counters (DriverHealth) on this service, ten times a second"
+    )
+    b.add_argument(
         "--camera-in-flange",
         type=pose("--camera-in-flange", MAX_HAND_EYE_M),
         default=None,
@@ -284,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
     relay.add_argument("--fd", type=int, required=True)
     relay.add_argument("--commands", required=True)
     relay.add_argument("--state", required=True)
+    relay.add_argument("--health", default=None)
     args = parser.parse_args(argv)
     if args.what == "model":
         from servod_py.franka import fr3_mjcf
@@ -294,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.what == "relay":
         from servod_py.franka.mailbox import relay as run_relay
 
-        return run_relay(args.fd, args.commands, args.state)
+        return run_relay(args.fd, args.commands, args.state, args.health)
     if args.max_validity_ms > 1000.0 or args.max_command_age_ms > 1000.0:
         parser.error("--max-validity-ms and --max-command-age-ms must be at most 1000 (servod's own validity cap)")
     if args.log_s > 3600.0:

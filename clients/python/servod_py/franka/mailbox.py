@@ -16,6 +16,7 @@ process dies the other reads end-of-file: the control process then stops the arm
 Messages: one kind byte, then
   b"C" + publisher id (16 bytes, little endian) + VelocityCommand   relay → control
   b"S" + RobotState                                                  control → relay
+  b"H" + DriverHealth                                                control → relay
   b"R"                                                               relay ready
   b"E" + UTF-8 reason                                                relay cannot start
 """
@@ -27,9 +28,9 @@ import sys
 import time
 from typing import Any
 
-from servod_py.messages import RobotState, VelocityCommand
+from servod_py.messages import DriverHealth, RobotState, VelocityCommand
 
-KIND_COMMAND, KIND_STATE, KIND_READY, KIND_ERROR = b"C", b"S", b"R", b"E"
+KIND_COMMAND, KIND_STATE, KIND_HEALTH, KIND_READY, KIND_ERROR = b"C", b"S", b"H", b"R", b"E"
 ID_BYTES = 16
 MAX_MESSAGE = 1 + ID_BYTES + 1024
 COMMAND_MESSAGE = 1 + ID_BYTES + ctypes.sizeof(VelocityCommand)
@@ -94,6 +95,9 @@ class Mailbox:
     def put_state(self, msg: RobotState) -> None:
         self.send(KIND_STATE, bytes(msg))
 
+    def put_health(self, msg: DriverHealth) -> None:
+        self.send(KIND_HEALTH, bytes(msg))
+
     def wait_ready(self, timeout_s: float) -> str | None:
         """None once the relay said it is ready, else why it is not."""
         deadline = time.monotonic() + timeout_s
@@ -116,9 +120,10 @@ def publisher_id(sample) -> int:
     return int(sample.header.publisher_id.value)
 
 
-def open_relay_ports(node: Any, commands: str, state: str) -> tuple[Any, Any]:
-    """The relay's subscriber and publisher; refuses a command service that admits more
-    than one publisher (opening only checks that it admits at least one)."""
+def open_relay_ports(node: Any, commands: str, state: str, health: str | None = None) -> tuple[Any, Any, Any]:
+    """The relay's subscriber and publishers (the health one None without a service name);
+    refuses a command service that admits more than one publisher (opening only checks
+    that it admits at least one)."""
     from servod_py.bus import latest_value_service
 
     command_service = latest_value_service(node, commands, VelocityCommand)
@@ -130,17 +135,18 @@ def open_relay_ports(node: Any, commands: str, state: str) -> tuple[Any, Any]:
         )
     sub = command_service.subscriber_builder().buffer_size(1).create()
     pub = latest_value_service(node, state, RobotState).publisher_builder().create()
-    return sub, pub
+    health_pub = latest_value_service(node, health, DriverHealth).publisher_builder().create() if health else None
+    return sub, pub, health_pub
 
 
-def relay(fd: int, commands: str, state: str) -> int:
+def relay(fd: int, commands: str, state: str, health: str | None = None) -> int:
     """The relay process: iceoryx2 ↔ the mailbox, until the control process goes away."""
     from servod_py.bus import ipc_node
 
     box = Mailbox(socket.socket(fileno=fd))
     try:
         node = ipc_node()
-        sub, pub = open_relay_ports(node, commands, state)
+        sub, pub, health_pub = open_relay_ports(node, commands, state, health)
     except Exception as e:
         box.send(KIND_ERROR, str(e).encode())
         print(f"franka relay: {e}", file=sys.stderr, flush=True)
@@ -155,27 +161,32 @@ def relay(fd: int, commands: str, state: str) -> int:
                 )
                 box.send(KIND_COMMAND, body)
                 sample = sub.receive()
-            newest = None
+            newest, newest_health = None, None
             m = box.receive()
             while m is not None:
                 if m[:1] == KIND_STATE:
                     newest = m
+                elif m[:1] == KIND_HEALTH:
+                    newest_health = m
                 m = box.receive()
             if newest is not None:
                 pub.loan_uninit().write_payload(RobotState.from_buffer_copy(newest, 1)).send()
+            if newest_health is not None and health_pub is not None:
+                health_pub.loan_uninit().write_payload(DriverHealth.from_buffer_copy(newest_health, 1)).send()
             time.sleep(0.0005)
     except RelayGone:
         return 0
 
 
 def main(argv=None) -> int:
-    """`franka relay --fd N --commands NAME --state NAME`, started by the bridge."""
+    """`franka relay --fd N --commands NAME --state NAME [--health NAME]`, started by the bridge."""
     import argparse
 
     p = argparse.ArgumentParser(prog="servod-franka relay")
     p.add_argument("--fd", type=int, required=True)
     p.add_argument("--commands", required=True)
     p.add_argument("--state", required=True)
+    p.add_argument("--health")
     a = p.parse_args(argv)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    return relay(a.fd, a.commands, a.state)
+    return relay(a.fd, a.commands, a.state, a.health)
