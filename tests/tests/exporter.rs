@@ -167,6 +167,23 @@ fn prometheus_follows_the_cell_through_convergence_a_kill_and_a_restart() {
         );
     }
 
+    // Every dashboard query is valid PromQL to this Prometheus, with Grafana's variables set.
+    let dashboard: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(deploy().join("grafana/servod-dashboard.json")).unwrap())
+            .unwrap();
+    let mut answered = 0;
+    for panel in dashboard["panels"].as_array().unwrap() {
+        for target in panel["targets"].as_array().unwrap() {
+            let expr = target["expr"].as_str().unwrap();
+            let promql = expr.replace("$__rate_interval", "10s").replace("$cell", ".*");
+            // `query` fails the test on anything but a successful evaluation.
+            if !prom.query(&promql).is_empty() {
+                answered += 1;
+            }
+        }
+    }
+    assert!(answered >= 10, "only {answered} dashboard queries returned data");
+
     // kill -9: within two scrape intervals Prometheus has freshness 0, and the alert fires.
     let fresh = format!("servod_status_fresh{sel}");
     let killed_at = now_unix();
