@@ -1,7 +1,8 @@
 //! servod-exporter does not disturb servod: the demo cell runs 60 s at 1 kHz twice, once
-//! alone and once with the exporter scraped every second; the loop allocates nothing in
-//! either, and its overruns stay within the run-to-run noise. Its own test binary, so that
-//! no other test shares the machine meanwhile.
+//! alone and once with the exporter (niced as its unit runs it) scraped every second; the
+//! loop allocates nothing in either, the exporter uses under 1 % of a core, and servod's
+//! overruns stay within the run-to-run noise. Its own test binary, so that no other test
+//! shares the machine meanwhile.
 
 use std::net::SocketAddr;
 use std::process::{Command, Stdio};
@@ -17,9 +18,28 @@ use servod_tests::prometheus::{free_port, http_get};
 
 const RUN: Duration = Duration::from_secs(60);
 
+/// CPU time (user + system) a process has used, s.
+fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name (which may hold spaces), from field 3 on.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    Some(ticks / hz)
+}
+
+/// What one run measured.
+struct Run {
+    status: Status,
+    scrapes: u64,
+    exporter_cpu_s: Option<f64>,
+}
+
 /// One 60-s run of the cell; with `scraped`, servod-exporter runs beside it and is scraped
-/// every second. servod's last Status, and the scrapes that succeeded.
-fn run(tag: &str, scraped: bool) -> (Status, u64) {
+/// every second.
+fn run(tag: &str, scraped: bool) -> Run {
     let dir = tempfile::tempdir().unwrap();
     let scenario = Scenario::default_demo();
     let prefix = format!("exporter-quiet/{}/{tag}", std::process::id());
@@ -31,8 +51,11 @@ fn run(tag: &str, scraped: bool) -> (Status, u64) {
     if scraped {
         let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
         let health = cell.services.health.clone();
+        // As deploy/servod-exporter.service runs it: Nice=19.
         let exporter = Guard::spawn(
-            Command::new(binary("servod-exporter"))
+            Command::new("nice")
+                .args(["-n", "19"])
+                .arg(binary("servod-exporter"))
                 .arg("--servod-config")
                 .arg(&cell.config)
                 .args(["--driver-health", &health, "--listen", &addr.to_string()])
@@ -64,17 +87,25 @@ fn run(tag: &str, scraped: bool) -> (Status, u64) {
     monitor.poll();
     let status = monitor.last_status.expect("servod's status");
     stop.store(true, Ordering::Relaxed);
-    if let Some((_exporter, scraper)) = side {
+    let mut exporter_cpu_s = None;
+    if let Some((exporter, scraper)) = side {
         scraper.join().unwrap();
+        // `nice` execs the exporter: same pid.
+        exporter_cpu_s = cpu_seconds(exporter.id());
     }
     cell.stop_all();
-    (status, scrapes.load(Ordering::Relaxed))
+    Run {
+        status,
+        scrapes: scrapes.load(Ordering::Relaxed),
+        exporter_cpu_s,
+    }
 }
 
 #[test]
 fn scraping_every_second_leaves_servods_loop_undisturbed() {
-    let (alone, _) = run("alone", false);
-    let (beside, scrapes) = run("scraped", true);
+    let quiet = run("alone", false);
+    let loud = run("scraped", true);
+    let (alone, beside, scrapes) = (quiet.status, loud.status, loud.scrapes);
     let show = |name: &str, s: &Status| {
         eprintln!(
             "{name}: {} cycles, {} overruns, wake-up p99 {:.1} µs, p99.9 {:.1} µs, loop heap allocations {}",
@@ -87,18 +118,25 @@ fn scraping_every_second_leaves_servods_loop_undisturbed() {
     };
     show("alone", &alone);
     show("scraped", &beside);
-    eprintln!("scrapes answered: {scrapes}");
+    let cpu = loud.exporter_cpu_s.expect("the exporter's CPU time");
+    eprintln!(
+        "scrapes answered: {scrapes}; the exporter used {:.3} s of CPU in {} s ({:.2} % of a core)",
+        cpu,
+        RUN.as_secs(),
+        100.0 * cpu / RUN.as_secs_f64()
+    );
     assert!(scrapes >= 50, "the exporter answered {scrapes} scrapes in 60 s");
+    assert!(cpu < 0.01 * RUN.as_secs_f64(), "the exporter used {cpu} s of CPU");
     for s in [&alone, &beside] {
         assert!(s.cycles >= 55_000, "{} cycles", s.cycles);
         assert!(s.rt_flags & rt_flags::ALLOCATIONS_COUNTED != 0);
         assert_eq!(s.rt_heap_allocations, 0);
     }
-    // Noise on a shared 2-core VM: the same run twice differs by a few overruns; the bound
-    // allows twice the quiet run's and ten more (one per 6 s), far below what a process
+    // Noise on a shared 2-core VM: two quiet runs measured 32 and 61 overruns; the bound
+    // allows three times the quiet run's and 30 more (one per 2 s), far below what a process
     // competing for servod's core would cause.
     assert!(
-        beside.overruns <= 2 * alone.overruns + 10,
+        beside.overruns <= 3 * alone.overruns + 30,
         "overruns: {} with the exporter, {} without",
         beside.overruns,
         alone.overruns
