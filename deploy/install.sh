@@ -15,7 +15,7 @@ for b in servod servoctl servod-exporter mock-robot mock-tracker servo-bench ser
     install -D -m 0755 "$BIN_DIR/$b" "$DESTDIR$PREFIX/bin/$b"
 done
 # Configuration: never overwrite an integrator's file.
-for f in servod.ron exporter.ron; do
+for f in servod.ron exporter.ron board.ron vision.env franka-bridge.env; do
     if [ -e "$DESTDIR/etc/servod/$f" ]; then
         install -D -m 0644 "$here/$f" "$DESTDIR/etc/servod/$f.example"
     else
@@ -24,7 +24,8 @@ for f in servod.ron exporter.ron; do
 done
 install -D -m 0644 "$here/scenario.ron" "$DESTDIR/etc/servod/scenario.ron"
 install -D -m 0644 "$here/iceoryx2.toml" "$DESTDIR/etc/iceoryx2/iceoryx2.toml"
-for u in servod.service servod-exporter.service mock-robot.service mock-tracker.service; do
+for u in servod.service servod-exporter.service servod-vision.service servod-franka-bridge.service servod-cell.target \
+         mock-robot.service mock-tracker.service; do
     install -D -m 0644 "$here/$u" "$DESTDIR/etc/systemd/system/$u"
 done
 install -D -m 0644 "$here/servod-tmpfiles.conf" "$DESTDIR/etc/tmpfiles.d/servod.conf"
@@ -33,13 +34,29 @@ install -D -m 0644 "$here/60-servod-cpu-dma-latency.rules" "$DESTDIR/etc/udev/ru
 for f in prometheus/servod-alerts.yml prometheus/servod-alerts.test.yml prometheus/prometheus.yml grafana/servod-dashboard.json; do
     install -D -m 0644 "$here/$f" "$DESTDIR$PREFIX/share/servod/$f"
 done
+# The Python programs (servod-vision, servod-franka): the package and its pinned
+# requirements, staged under $OPT/python; servod-python-setup makes the two venvs from them
+# at their final place ($OPT/venv for the tracker, $OPT/venv-franka for the bridge, whose
+# franka-sim pins another numpy). A venv cannot be moved, so under DESTDIR it is only staged.
+OPT=${OPT:-/opt/servod}
+py_src="$root/clients/python"
+install -d "$DESTDIR$OPT/python"
+for f in requirements.txt requirements-franka.txt pyproject.toml; do
+    install -D -m 0644 "$py_src/$f" "$DESTDIR$OPT/python/$f"
+done
+(cd "$py_src" && find servod_py -name '*.py' -o -name '*.xml' | while read -r f; do
+    install -D -m 0644 "$f" "$DESTDIR$OPT/python/$f"
+done)
+install -D -m 0755 "$here/servod-python-setup" "$DESTDIR$PREFIX/sbin/servod-python-setup"
 install -D -m 0644 "$root/README.md" "$DESTDIR$PREFIX/share/doc/servod/README.md"
 
 if [ -z "$DESTDIR" ]; then
     id -u servod >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin servod
     systemd-tmpfiles --create /etc/tmpfiles.d/servod.conf
+    OPT="$OPT" "$PREFIX/sbin/servod-python-setup"
     systemctl daemon-reload
     # Apply the PM QoS device's group now, not only at the next boot.
     udevadm control --reload 2>/dev/null && udevadm trigger --name-match=cpu_dma_latency 2>/dev/null || true
-    echo "installed; start with: systemctl enable --now servod (tracker and driver must run as user servod)"
+    echo "installed; the real cell: edit /etc/servod/{servod.ron,vision.env,franka-bridge.env}, then"
+    echo "  systemctl enable --now servod-cell.target   (or servod alone: systemctl enable --now servod)"
 fi

@@ -13,7 +13,11 @@ fn deploy() -> PathBuf {
 fn staged_unit(dir: &Path, name: &str) -> PathBuf {
     let text = std::fs::read_to_string(deploy().join(name)).unwrap();
     let bin_dir = servod_clients::cell::binary("servod").parent().unwrap().to_path_buf();
-    let text = text.replace("/usr/local/bin/", &format!("{}/", bin_dir.display()));
+    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let text = text
+        .replace("/usr/local/bin/", &format!("{}/", bin_dir.display()))
+        .replace("/opt/servod/venv-franka/", &format!("{}/.venv-franka/", repo.display()))
+        .replace("/opt/servod/venv/", &format!("{}/.venv/", repo.display()));
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
     p
@@ -25,6 +29,9 @@ fn the_units_pass_systemd_analyze_verify() {
     for unit in [
         "servod.service",
         "servod-exporter.service",
+        "servod-vision.service",
+        "servod-franka-bridge.service",
+        "servod-cell.target",
         "mock-robot.service",
         "mock-tracker.service",
     ] {
@@ -54,7 +61,7 @@ fn exposure(unit: &str) -> f64 {
         .lines()
         .find(|l| l.contains("Overall exposure level"))
         .unwrap_or_else(|| panic!("{text}"));
-    eprintln!("{}", line.trim());
+    eprintln!("{unit}: {}", line.trim());
     line.split(':')
         .nth(1)
         .unwrap()
@@ -66,15 +73,16 @@ fn exposure(unit: &str) -> f64 {
 }
 
 #[test]
-fn servod_service_exposure_is_at_most_3() {
-    let score = exposure("servod.service");
-    assert!(score <= 3.0, "servod.service: exposure {score}");
-}
-
-#[test]
-fn the_exporter_unit_exposure_is_at_most_2() {
-    let score = exposure("servod-exporter.service");
-    assert!(score <= 2.0, "servod-exporter.service: exposure {score}");
+fn every_unit_keeps_its_exposure_bound() {
+    for (unit, bound) in [
+        ("servod.service", 1.5),
+        ("servod-exporter.service", 2.0),
+        ("servod-vision.service", 3.0),
+        ("servod-franka-bridge.service", 3.0),
+    ] {
+        let score = exposure(unit);
+        assert!(score <= bound, "{unit}: exposure {score} > {bound}");
+    }
 }
 
 #[test]
@@ -115,6 +123,18 @@ fn install_sh_stages_every_file() {
         "usr/local/bin/servod-exporter",
         "usr/local/share/servod/prometheus/servod-alerts.yml",
         "usr/local/share/servod/grafana/servod-dashboard.json",
+        "etc/systemd/system/servod-vision.service",
+        "etc/systemd/system/servod-franka-bridge.service",
+        "etc/systemd/system/servod-cell.target",
+        "etc/servod/board.ron",
+        "etc/servod/vision.env",
+        "etc/servod/franka-bridge.env",
+        "opt/servod/python/requirements.txt",
+        "opt/servod/python/requirements-franka.txt",
+        "opt/servod/python/pyproject.toml",
+        "opt/servod/python/servod_py/vision/app.py",
+        "opt/servod/python/servod_py/franka/bridge.py",
+        "usr/local/sbin/servod-python-setup",
         "etc/tmpfiles.d/servod.conf",
         "etc/udev/rules.d/60-servod-cpu-dma-latency.rules",
     ] {
@@ -233,4 +253,66 @@ fn the_prometheus_files_pass_promtool() {
     promtool(&["check", "config", "prometheus.yml"]);
     // The alerts' own unit tests: each fires when it should and not before.
     promtool(&["test", "rules", "servod-alerts.test.yml"]);
+}
+
+#[test]
+fn servod_python_setup_makes_the_trackers_venv_from_the_staged_pinned_requirements() {
+    let root = tempfile::tempdir().unwrap();
+    let bin_dir = servod_clients::cell::binary("servod").parent().unwrap().to_path_buf();
+    let o = servod_testkit::output_within(
+        Command::new("bash")
+            .arg(deploy().join("install.sh"))
+            .env("DESTDIR", root.path())
+            .env("BIN_DIR", &bin_dir),
+        std::time::Duration::from_secs(120),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The staged requirements are the repository's pinned ones, byte for byte.
+    let py = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../clients/python");
+    for f in ["requirements.txt", "requirements-franka.txt"] {
+        assert_eq!(
+            std::fs::read(root.path().join("opt/servod/python").join(f)).unwrap(),
+            std::fs::read(py.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    // The venv, made where the staged tree says (as root would, at /opt/servod).
+    let opt = root.path().join("opt/servod");
+    let o = servod_testkit::output_within(
+        Command::new(root.path().join("usr/local/sbin/servod-python-setup"))
+            .env("OPT", &opt)
+            .env("WHICH", "vision"),
+        std::time::Duration::from_secs(900),
+    );
+    assert!(
+        o.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // The unit's program runs from it, with its pinned packages (not the repository's).
+    let vision = opt.join("venv/bin/servod-vision");
+    let o = servod_testkit::output_within(Command::new(&vision).arg("--help"), std::time::Duration::from_secs(60));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = servod_testkit::output_within(
+        Command::new(opt.join("venv/bin/python")).args([
+            "-c",
+            "import servod_py, numpy, cv2; print(servod_py.__file__, numpy.__version__, cv2.__version__)",
+        ]),
+        std::time::Duration::from_secs(60),
+    );
+    let said = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        said.contains(&opt.display().to_string()) && said.contains("2.2.6") && said.contains("4.12.0"),
+        "{said}"
+    );
+    // A wrong choice is refused.
+    let o = servod_testkit::output_within(
+        Command::new(root.path().join("usr/local/sbin/servod-python-setup"))
+            .env("OPT", &opt)
+            .env("WHICH", "everything"),
+        std::time::Duration::from_secs(60),
+    );
+    assert_eq!(o.status.code(), Some(2));
 }

@@ -151,11 +151,27 @@ def run_bridge(args):
             relay.wait()
 
 
+def lock_memory() -> bool:
+    """mlockall(MCL_CURRENT | MCL_FUTURE): no page fault stalls the 1 kHz cycle. A refusal
+    is a warning: the bridge still runs, as servod does."""
+    import ctypes
+    import ctypes.util
+
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    if libc.mlockall(1 | 2) == 0:
+        return True
+    err = ctypes.get_errno()
+    print(f"franka bridge: warning: mlockall refused ({os.strerror(err)}); memory not locked", file=sys.stderr, flush=True)
+    return False
+
+
 def drive(args, pf, bus):
     import numpy as np
 
     from servod_py.franka.bridge import Bridge, install_acknowledgement, transform
 
+    if args.lock_memory and lock_memory():
+        print("franka bridge: memory locked", file=sys.stderr, flush=True)
     deadline = time.monotonic() + args.connect_timeout_s
     while True:
         try:
@@ -281,6 +297,11 @@ def main(argv: list[str] | None = None) -> int:
         help="with --recover: also recover from this libfranka error without the operator (repeatable)",
     )
     b.add_argument("--stats", default=None, help="write the summary (JSON) here at exit")
+    b.add_argument(
+        "--lock-memory",
+        action="store_true",
+        help="mlockall the bridge's memory (needs CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK; a warning if refused)",
+    )
     b.add_argument("--log", default=None, help="write every control cycle (CSV) here at exit")
     b.add_argument("--log-s", type=float, default=120.0, help="cycles kept in --log, seconds of the first motions")
     b.add_argument("--connect-timeout-s", type=float, default=20.0)

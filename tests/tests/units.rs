@@ -1,0 +1,425 @@
+//! The real cell's systemd units: their order and dependency semantics read from the files
+//! as systemd would, their hardening scores, and their ExecStart command lines run as the
+//! cell would run them (paths mapped to this build, configurations staged), with the bad
+//! inputs a user meets first: no camera, no robot, a configuration servod refuses.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ipc_types::{status_code, Status};
+use servod_clients::cell::{binary, Services};
+use servod_ipc::ports;
+use servod_testkit::Guard;
+
+fn deploy() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy")
+}
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A unit file as key → values, per section (repeated keys keep every value).
+type Unit = BTreeMap<String, BTreeMap<String, Vec<String>>>;
+
+fn parse_unit(name: &str) -> Unit {
+    let text = std::fs::read_to_string(deploy().join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    let mut unit = Unit::new();
+    let mut section = String::new();
+    for line in text.lines().map(str::trim) {
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        if let Some(s) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            section = s.to_string();
+            continue;
+        }
+        let (k, v) = line.split_once('=').unwrap_or_else(|| panic!("{name}: {line}"));
+        unit.entry(section.clone())
+            .or_default()
+            .entry(k.to_string())
+            .or_default()
+            .push(v.to_string());
+    }
+    unit
+}
+
+/// Every unit named by `key` in `[Unit]` (space-separated lists, repeated keys).
+fn names(u: &Unit, key: &str) -> Vec<String> {
+    u.get("Unit")
+        .and_then(|s| s.get(key))
+        .map(|vs| vs.iter().flat_map(|v| v.split_whitespace().map(String::from)).collect())
+        .unwrap_or_default()
+}
+
+fn service_value(u: &Unit, key: &str) -> Option<String> {
+    u.get("Service")
+        .and_then(|s| s.get(key))
+        .and_then(|v| v.last().cloned())
+}
+
+const CELL: [&str; 4] = [
+    "servod-franka-bridge.service",
+    "servod.service",
+    "servod-vision.service",
+    "servod-exporter.service",
+];
+
+#[test]
+fn the_cell_starts_bridge_servod_tracker_in_order_and_stops_in_reverse() {
+    let units: BTreeMap<&str, Unit> = CELL.iter().map(|n| (*n, parse_unit(n))).collect();
+    let target = parse_unit("servod-cell.target");
+    // The target pulls in every service and is reached after all of them.
+    for n in CELL {
+        assert!(names(&target, "Wants").contains(&n.to_string()), "the target wants {n}");
+        assert!(
+            names(&target, "After").contains(&n.to_string()),
+            "the target is after {n}"
+        );
+        assert!(
+            names(&units[n], "PartOf").contains(&"servod-cell.target".to_string()),
+            "{n} is PartOf the target: stopping the target stops it"
+        );
+    }
+    // "a after b" as systemd derives it: an After= on a, or a Before= on b.
+    let after = |a: &str, b: &str| {
+        names(&units[a], "After").contains(&b.to_string()) || names(&units[b], "Before").contains(&a.to_string())
+    };
+    assert!(after("servod.service", "servod-franka-bridge.service"));
+    assert!(after("servod-vision.service", "servod.service"));
+    assert!(after("servod-exporter.service", "servod.service"));
+    assert!(!after("servod-franka-bridge.service", "servod.service"), "no cycle");
+    // A topological order of the four (systemd stops in the reverse of it).
+    let mut order: Vec<&str> = Vec::new();
+    let mut left: Vec<&str> = CELL.to_vec();
+    while !left.is_empty() {
+        let next = *left
+            .iter()
+            .find(|a| left.iter().all(|b| a == &b || !after(a, b)))
+            .expect("the ordering has no cycle");
+        order.push(next);
+        left.retain(|x| *x != next);
+    }
+    assert_eq!(order[0], "servod-franka-bridge.service", "start order {order:?}");
+    assert_eq!(order[1], "servod.service", "start order {order:?}");
+    // Stopping servod must not stop the bridge: the bridge brings the arm to rest by its own
+    // stop when servod's last command expires. Nothing binds the bridge to servod.
+    let bridge = &units["servod-franka-bridge.service"];
+    for key in ["BindsTo", "Requires", "PartOf", "Requisite"] {
+        assert!(
+            !names(bridge, key).contains(&"servod.service".to_string()),
+            "the bridge has {key}=servod.service"
+        );
+    }
+    for n in ["servod-vision.service", "servod-exporter.service"] {
+        assert!(!names(&units[n], "BindsTo").contains(&"servod-franka-bridge.service".to_string()));
+    }
+    // The bridge stops by braking on SIGTERM: it must get the time for its stop from the
+    // configured limits (0.25 m/s at 0.5 m/s², jerk 5 m/s³: under 1 s) before a SIGKILL.
+    assert_eq!(service_value(bridge, "KillSignal").as_deref(), Some("SIGTERM"));
+    let stop_s: f64 = service_value(bridge, "TimeoutStopSec")
+        .unwrap()
+        .trim_end_matches('s')
+        .parse()
+        .unwrap();
+    assert!(stop_s >= 5.0, "TimeoutStopSec={stop_s}");
+    // Real time: the bridge on its own core under SCHED_FIFO, servod on another.
+    assert_eq!(service_value(bridge, "CPUSchedulingPolicy").as_deref(), Some("fifo"));
+    let servod = &units["servod.service"];
+    assert_ne!(
+        service_value(bridge, "CPUAffinity"),
+        service_value(servod, "CPUAffinity"),
+        "bridge and servod share a core"
+    );
+    // The tracker can never delay servod: niced, off servod's core.
+    let vision = &units["servod-vision.service"];
+    assert!(service_value(vision, "Nice").unwrap().parse::<i32>().unwrap() > 0);
+    assert_ne!(
+        service_value(vision, "CPUAffinity"),
+        service_value(servod, "CPUAffinity")
+    );
+    assert_eq!(service_value(vision, "RestrictRealtime").as_deref(), Some("yes"));
+}
+
+/// An environment file's assignments.
+fn env_file(path: &Path) -> BTreeMap<String, String> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .filter_map(|l| l.split_once('=').map(|(k, v)| (k.to_string(), v.to_string())))
+        .collect()
+}
+
+/// The unit's ExecStart as systemd would run it: `${VAR}` one word, `$VAR` split on spaces,
+/// from `env`; then each path mapped by `map` (the build's binaries, the repository's venvs,
+/// the staged /etc/servod).
+fn exec_start(unit: &str, env: &BTreeMap<String, String>, etc: &Path) -> Vec<String> {
+    command_line(unit, "ExecStart", env, etc)
+}
+
+/// A path of the installed cell mapped to this build and to the staged `etc`.
+fn map_path(word: &str, etc: &Path) -> String {
+    let bin = binary("servod").parent().unwrap().display().to_string();
+    word.replace("/usr/local/bin/", &format!("{bin}/"))
+        .replace(
+            "/opt/servod/venv-franka/",
+            &format!("{}/.venv-franka/", repo().display()),
+        )
+        .replace("/opt/servod/venv/", &format!("{}/.venv/", repo().display()))
+        .replace("/etc/servod/", &format!("{}/", etc.display()))
+        .replace("/run/servod/", &format!("{}/", etc.display()))
+}
+
+/// The unit's command line under `key` (ExecStart, ExecStartPre), expanded and mapped.
+fn command_line(unit: &str, key: &str, env: &BTreeMap<String, String>, etc: &Path) -> Vec<String> {
+    let u = parse_unit(unit);
+    let line = service_value(&u, key).unwrap_or_else(|| panic!("{unit} has no {key}"));
+    let map = |w: &str| map_path(w, etc);
+    let mut out = Vec::new();
+    for word in line.split_whitespace() {
+        if let Some(var) = word.strip_prefix("${").and_then(|w| w.strip_suffix('}')) {
+            out.push(map(env.get(var).map_or("", String::as_str)));
+        } else if let Some(var) = word.strip_prefix('$') {
+            out.extend(env.get(var).map_or("", String::as_str).split_whitespace().map(map));
+        } else {
+            out.push(map(word));
+        }
+    }
+    out
+}
+
+/// /etc/servod as the cell installs it, with every service under `prefix` (so tests run in
+/// parallel): the shipped files, the service names rewritten.
+fn staged_etc(dir: &Path, prefix: &str) -> (PathBuf, Services) {
+    let etc = dir.join("etc");
+    std::fs::create_dir_all(&etc).unwrap();
+    let services = Services::under(prefix);
+    for f in [
+        "servod.ron",
+        "exporter.ron",
+        "board.ron",
+        "vision.env",
+        "franka-bridge.env",
+    ] {
+        let text = std::fs::read_to_string(deploy().join(f))
+            .unwrap()
+            .replace("\"servo/frames\"", &format!("{:?}", services.frames))
+            .replace("\"robot/command\"", &format!("{:?}", services.commands))
+            .replace("\"servo/status\"", &format!("{:?}", services.status))
+            .replace("\"robot/state\"", &format!("{:?}", services.state))
+            .replace("Some(\"robot/health\")", &format!("Some({:?})", services.health));
+        std::fs::write(etc.join(f), text).unwrap();
+    }
+    (etc, services)
+}
+
+/// Runs a command line with the unit's Environment= (and `extra`), output to `log`.
+fn spawn_line(line: &[String], unit: &str, extra: &[(&str, String)], log: &Path) -> Guard {
+    let u = parse_unit(unit);
+    let mut c = Command::new(&line[0]);
+    c.args(&line[1..]);
+    for assignment in u
+        .get("Service")
+        .and_then(|s| s.get("Environment"))
+        .into_iter()
+        .flatten()
+    {
+        for kv in assignment.split_whitespace() {
+            if let Some((k, v)) = kv.split_once('=') {
+                c.env(k, v);
+            }
+        }
+    }
+    c.env("SERVOD_BIN", binary("servod"));
+    for (k, v) in extra {
+        c.env(k, v);
+    }
+    Guard::spawn(c.stdout(Stdio::null()).stderr(std::fs::File::create(log).unwrap()))
+}
+
+fn replace_in(path: &Path, from: &str, to: &str) {
+    let text = std::fs::read_to_string(path).unwrap();
+    assert!(text.contains(from), "{} has no {from:?}", path.display());
+    std::fs::write(path, text.replacen(from, to, 1)).unwrap();
+}
+
+/// The newest Status on `service` within `limit`.
+fn status_within(service: &str, limit: Duration, pred: impl Fn(&Status) -> bool) -> Option<Status> {
+    let node = ports::node("units-test").unwrap();
+    let sub = ports::latest_subscriber(
+        &ports::latest_value_service::<Status>(&node, service, Duration::from_secs(5)).unwrap(),
+    )
+    .unwrap();
+    let t0 = Instant::now();
+    let mut last = None;
+    while t0.elapsed() < limit {
+        while let Ok(Some(s)) = sub.receive() {
+            last = Some(*s);
+        }
+        if last.as_ref().is_some_and(&pred) {
+            return last;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+fn wait_exit(g: &mut Guard, limit: Duration) -> std::process::ExitStatus {
+    g.wait_within(limit)
+}
+
+#[test]
+fn servods_and_the_exporters_command_lines_start_them_with_the_shipped_configuration() {
+    let dir = tempfile::tempdir().unwrap();
+    let (etc, services) = staged_etc(dir.path(), &format!("units-test/{}/ok", std::process::id()));
+    let port = servod_tests::prometheus::free_port();
+    replace_in(
+        &etc.join("exporter.ron"),
+        "127.0.0.1:9753",
+        &format!("127.0.0.1:{port}"),
+    );
+    let no_env = BTreeMap::new();
+    let servod_line = exec_start("servod.service", &no_env, &etc);
+    let mut servod = spawn_line(&servod_line, "servod.service", &[], &dir.path().join("servod.log"));
+    let s = status_within(&services.status, Duration::from_secs(10), |s| s.cycles > 100)
+        .unwrap_or_else(|| panic!("no Status from {servod_line:?}"));
+    assert_eq!(s.last_status, status_code::STALE, "no tracker: stale");
+    let exporter_line = exec_start("servod-exporter.service", &no_env, &etc);
+    // ExecStartPre's check, then the exporter itself.
+    let pre = service_value(&parse_unit("servod-exporter.service"), "ExecStartPre").unwrap();
+    assert!(pre.ends_with("--check"), "{pre}");
+    let o = servod_testkit::output_within(
+        Command::new(&exporter_line[0]).args(&exporter_line[1..]).arg("--check"),
+        Duration::from_secs(20),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let _exporter = spawn_line(
+        &exporter_line,
+        "servod-exporter.service",
+        &[],
+        &dir.path().join("exporter.log"),
+    );
+    let addr = format!("127.0.0.1:{port}").parse().unwrap();
+    let t0 = Instant::now();
+    let metrics = loop {
+        let text = servod_tests::prometheus::http_get(addr, "/metrics")
+            .map(|(_, t)| t)
+            .unwrap_or_default();
+        let series = format!(
+            "servod_status_fresh{{cell=\"servod\",service=\"{}\"}} 1",
+            services.status
+        );
+        if text.contains(&series) || t0.elapsed() > Duration::from_secs(10) {
+            break text;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(metrics.contains("servod_status_fresh{cell=\"servod\""), "{metrics}");
+    servod.signal(libc::SIGTERM);
+    assert!(wait_exit(&mut servod, Duration::from_secs(10)).success());
+}
+
+#[test]
+fn a_configuration_servod_refuses_stops_its_unit_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let (etc, _) = staged_etc(dir.path(), &format!("units-test/{}/bad", std::process::id()));
+    replace_in(&etc.join("servod.ron"), "max_linear: 0.25", "max_linear: -0.25");
+    let no_env = BTreeMap::new();
+    // ExecStartPre checks the file first, so the journal says why before anything starts;
+    // `servod run` itself refuses it the same way.
+    let pre = command_line("servod.service", "ExecStartPre", &no_env, &etc);
+    assert!(pre.contains(&"check-config".to_string()), "{pre:?}");
+    for line in [pre, exec_start("servod.service", &no_env, &etc)] {
+        let o = servod_testkit::output_within(Command::new(&line[0]).args(&line[1..]), Duration::from_secs(20));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{line:?}: {err}");
+        assert!(
+            err.contains("servod.ron:") && err.contains("safety.max_linear"),
+            "{err}"
+        );
+    }
+}
+
+#[test]
+fn without_a_camera_the_tracker_fails_clearly_and_servod_stays_stale() {
+    let dir = tempfile::tempdir().unwrap();
+    let (etc, services) = staged_etc(dir.path(), &format!("units-test/{}/cam", std::process::id()));
+    // servod.ron taught for the shipped board (16 corners), as an integrator would.
+    let board = servod_clients::vision::Board::load(&etc.join("board.ron")).unwrap();
+    let scenario = servod_clients::vision::scenario(&board);
+    std::fs::write(
+        etc.join("servod.ron"),
+        scenario.servod_config(services.section()).unwrap(),
+    )
+    .unwrap();
+    let no_env = BTreeMap::new();
+    let mut servod = spawn_line(
+        &exec_start("servod.service", &no_env, &etc),
+        "servod.service",
+        &[],
+        &dir.path().join("servod.log"),
+    );
+    let mut env = env_file(&etc.join("vision.env"));
+    env.insert("SERVOD_VISION_SOURCE".into(), "v4l2:63".into()); // no /dev/video63 here
+    let line = exec_start("servod-vision.service", &env, &etc);
+    let log = dir.path().join("vision.log");
+    let mut tracker = spawn_line(&line, "servod-vision.service", &[], &log);
+    let st = wait_exit(&mut tracker, Duration::from_secs(60));
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(st.code(), Some(2), "{line:?}: {said}");
+    assert!(said.contains("cannot open v4l2 source 63"), "{said}");
+    let s = status_within(&services.status, Duration::from_secs(10), |s| s.cycles > 100).expect("servod runs");
+    assert_eq!((s.last_status, s.frames_seen), (status_code::STALE, 0));
+    assert_eq!(s.last_screw, [0.0; 6], "stale: the arm is commanded to rest");
+    servod.signal(libc::SIGTERM);
+    assert!(wait_exit(&mut servod, Duration::from_secs(10)).success());
+}
+
+#[test]
+fn without_a_robot_the_bridge_fails_clearly_and_servod_has_no_command_subscriber() {
+    let dir = tempfile::tempdir().unwrap();
+    let (etc, services) = staged_etc(dir.path(), &format!("units-test/{}/arm", std::process::id()));
+    let no_env = BTreeMap::new();
+    let mut servod = spawn_line(
+        &exec_start("servod.service", &no_env, &etc),
+        "servod.service",
+        &[],
+        &dir.path().join("servod.log"),
+    );
+    let mut env = env_file(&etc.join("franka-bridge.env"));
+    // Nothing listens on this port of this host: no robot, no franka-sim.
+    env.insert("FRANKA_ROBOT".into(), "127.0.0.1".into());
+    env.insert(
+        "FRANKA_BRIDGE_ARGS".into(),
+        format!("{} --connect-timeout-s 2", env["FRANKA_BRIDGE_ARGS"]),
+    );
+    let mut line = exec_start("servod-franka-bridge.service", &env, &etc);
+    // The unit's service names, as staged for this test.
+    for (flag, name) in [
+        ("--commands", &services.commands),
+        ("--state", &services.state),
+        ("--health", &services.health),
+    ] {
+        let i = line.iter().position(|w| w == flag).unwrap();
+        line[i + 1] = name.clone();
+    }
+    let log = dir.path().join("bridge.log");
+    let mut bridge = spawn_line(&line, "servod-franka-bridge.service", &[], &log);
+    let st = wait_exit(&mut bridge, Duration::from_secs(60));
+    let said = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(st.code(), Some(2), "{line:?}: {said}");
+    assert!(said.contains("cannot reach the robot at 127.0.0.1"), "{said}");
+    let s = status_within(&services.status, Duration::from_secs(10), |s| {
+        s.cycles > 100 && s.command_subscribers == 0
+    });
+    assert!(
+        s.is_some(),
+        "servod reports 0 command subscribers once the bridge is gone"
+    );
+    servod.signal(libc::SIGTERM);
+    assert!(wait_exit(&mut servod, Duration::from_secs(10)).success());
+}
