@@ -153,6 +153,32 @@ class SimSource:
         self.pose = None
         self.occlusions = occlusions
         self.t0 = time.monotonic()
+        # Occlusions may also be added while running: the description's "occlude_at" list of
+        # [tag id, start (CLOCK_MONOTONIC s), duration s], re-read when the file changes.
+        self.sim_file = sim_file
+        self.sim_mtime = os.stat(sim_file).st_mtime_ns
+        self.occlude_at = self.read_occlude_at(spec)
+
+    @staticmethod
+    def read_occlude_at(spec) -> list:
+        try:
+            return [(int(t), float(a), float(d)) for t, a, d in spec.get("occlude_at", [])]
+        except (TypeError, ValueError):
+            print("servod-vision: ignoring a malformed occlude_at in the sim description", file=sys.stderr, flush=True)
+            return []
+
+    def hidden_now(self) -> list:
+        """Tag ids hidden now, by the command line's occlusions and the description's."""
+        try:
+            mtime = os.stat(self.sim_file).st_mtime_ns
+            if mtime != self.sim_mtime:
+                self.sim_mtime = mtime
+                self.occlude_at = self.read_occlude_at(json.load(open(self.sim_file, encoding="utf-8")))
+        except (OSError, ValueError):
+            pass  # a description being rewritten: keep the last one
+        t, now = time.monotonic() - self.t0, time.monotonic()
+        hidden = [tag for tag, start, dur in self.occlusions if start <= t < start + dur]
+        return hidden + [tag for tag, at, dur in self.occlude_at if at <= now < at + dur]
 
     def grab(self):
         deadline = time.monotonic() + 2.0
@@ -170,15 +196,13 @@ class SimSource:
         stamp = now_ns()
         h = plane_homography(self.k, self.pose[0], self.pose[1], self.board_to_world)
         occluders = []
-        t = time.monotonic() - self.t0
-        for tag_id, start, dur in self.occlusions:
-            if start <= t < start + dur:
-                k = [i for i, (tid, _, _, _) in enumerate(self.board.tags) if tid == tag_id]
-                if k:
-                    # The tag's quadrilateral grown by 20 % about its centre (a hand over it).
-                    q = self.board.corners()[4 * k[0] : 4 * k[0] + 4]
-                    c = q.mean(axis=0)
-                    occluders.append(apply(h, c + 1.2 * (q - c)))
+        for tag_id in self.hidden_now():
+            k = [i for i, (tid, _, _, _) in enumerate(self.board.tags) if tid == tag_id]
+            if k:
+                # The tag's quadrilateral grown by 20 % about its centre (a hand over it).
+                q = self.board.corners()[4 * k[0] : 4 * k[0] + 4]
+                c = q.mean(axis=0)
+                occluders.append(apply(h, c + 1.2 * (q - c)))
         img = self.renderer.render(h, blur_px=self.blur, noise_grey=self.noise, occluders=occluders, rng=self.rng)
         return stamp, img
 
