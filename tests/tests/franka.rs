@@ -706,3 +706,47 @@ fn after_a_reflex_the_bridge_obeys_nothing_until_the_operator_acknowledges() {
         summary.franka_errors
     );
 }
+
+/// `servo-bench soak --cell franka-sim` for 60 s (the 600 s run is a benchmark, README): a
+/// fault every 10–30 s through the real path, each survived on evidence from the processes
+/// running after it, the cell converging again each time, no Franka error, and a loop
+/// without heap allocations.
+#[test]
+fn the_real_cell_survives_a_60_s_soak_with_faults() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let out = tempfile::tempdir().unwrap();
+    let o = servod_testkit::output_within(
+        std::process::Command::new(servod_clients::cell::binary("servo-bench"))
+            .args([
+                "soak",
+                "--cell",
+                "franka-sim",
+                "--duration",
+                "60",
+                "--seed",
+                "3",
+                "--out",
+            ])
+            .arg(out.path()),
+        Duration::from_secs(600),
+    );
+    let text = String::from_utf8_lossy(&o.stdout).to_string();
+    eprintln!("{text}");
+    assert!(o.status.success(), "{text}\n{}", String::from_utf8_lossy(&o.stderr));
+    let result = text
+        .lines()
+        .find_map(|l| l.strip_prefix("SOAK-CELL-RESULT "))
+        .expect("the soak's result line");
+    let field = |k: &str| -> f64 {
+        result
+            .split_whitespace()
+            .find_map(|kv| kv.strip_prefix(&format!("{k}=")))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{k} in {result}"))
+    };
+    assert!(field("injected") >= 2.0, "{result}");
+    assert_eq!(field("survived"), field("injected"), "{result}");
+    assert_eq!(field("convergences"), field("injected") + 1.0, "{result}");
+    assert_eq!(field("reflexes"), 0.0, "{result}");
+    assert_eq!(field("heap_allocations"), 0.0, "{result}");
+}

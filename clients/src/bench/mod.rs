@@ -10,6 +10,7 @@ pub mod figures;
 mod latency;
 mod ping_pong;
 mod soak;
+mod soak_cell;
 
 #[derive(Parser)]
 #[command(name = "servo-bench", about = "Latency, jitter and soak benchmarks for servod")]
@@ -62,15 +63,20 @@ enum Cmd {
     },
     /// Runs the chain at 1 kHz with faults injected at random times; stops by itself.
     Soak {
+        /// Which cell: `mock` (mock-robot, mock-tracker) or `franka-sim` (the real cell:
+        /// franka-sim, the Franka bridge, servod-vision).
+        #[arg(long, default_value = "mock")]
+        cell: String,
         /// Seconds.
         #[arg(long, default_value_t = 60.0)]
         duration: f64,
         /// Random seed for the fault schedule.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Mean seconds between faults.
-        #[arg(long, default_value_t = 5.0)]
-        fault_every: f64,
+        /// Mean seconds between faults (default 5 for the mock cell, 15 for the real one:
+        /// a fault every 10–30 s).
+        #[arg(long)]
+        fault_every: Option<f64>,
         /// Keep the logs here (default: a temporary directory, removed).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -111,10 +117,15 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             &out,
         ),
         Cmd::Soak {
+            cell,
             duration,
             seed,
             fault_every,
             out,
-        } => soak::soak(duration, seed, fault_every, out),
+        } => match cell.as_str() {
+            "mock" => soak::soak(duration, seed, fault_every.unwrap_or(5.0), out),
+            "franka-sim" => soak_cell::soak_franka(duration, seed, fault_every.unwrap_or(15.0), out),
+            other => anyhow::bail!("--cell {other:?}: expected mock or franka-sim"),
+        },
     }
 }

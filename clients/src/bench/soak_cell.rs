@@ -1,0 +1,627 @@
+//! `servo-bench soak --cell franka-sim`: the real cell (franka-sim, the Franka bridge,
+//! servod, servod-vision) for a long run with a random fault every 10–30 s. Between faults
+//! the cell re-targets: servod stops, the arm is moved to a new start displacement, servod
+//! starts again and the cell converges. A fault counts as survived only on evidence from
+//! the processes running after it: the arm measured at rest within the bound of the Franka
+//! kill tests, a Status from the servod pid running then, the bridge's own DriverHealth,
+//! and a convergence.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use ipc_types::{screw_frame, status_code, DriverHealth, VelocityCommand};
+use nalgebra::Vector3;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use servod_ipc::clock::now_ns;
+use servod_ipc::ports;
+use servod_sim::scenario::Scenario;
+
+use crate::cell::{Cell, Monitor, Role};
+use crate::franka::{BridgeSummary, FrankaSetup, FrankaSim};
+use crate::vision;
+
+/// Every point within this of its goal for a second: converged (as in the cell tests).
+const TOLERANCE_PX: f64 = 0.5;
+/// The bridge's follower from its default limits (0.5 m/s, 0.5 m/s², 5 m/s³; 1 rad/s,
+/// 1 rad/s², 10 rad/s³) to rest: 2a/j + (v + a²/2j)/a + a/j, s.
+const FOLLOWER_STOP_S: f64 = 1.35;
+/// Margin for the robot's and this monitor's cycles on a loaded 2-core VM, s (as the
+/// Franka kill tests state it).
+const MARGIN_S: f64 = 0.3;
+
+/// What one soak measured.
+#[derive(Debug, Default)]
+struct Tally {
+    injected: u32,
+    survived: u32,
+    failed: Vec<String>,
+    convergences: u32,
+    longest_rest_s: f64,
+    heap_allocations: u64,
+}
+
+/// The cell and what watches it.
+struct Rig {
+    cell: Cell,
+    monitor: Monitor,
+    scenario: Scenario,
+    node: Node<ipc::Service>,
+    health: Subscriber<ipc::Service, DriverHealth, ()>,
+    last_health: Option<DriverHealth>,
+    sim_file: PathBuf,
+    _sim: FrankaSim,
+}
+
+impl Rig {
+    fn poll(&mut self) {
+        self.monitor.poll();
+        while let Ok(Some(h)) = self.health.receive() {
+            self.last_health = Some(*h);
+        }
+    }
+
+    /// The bridge's reflex count as (its pid, the count).
+    fn reflexes(&self) -> (u64, u64) {
+        self.last_health.map_or((0, 0), |h| (h.pid, h.reflexes))
+    }
+
+    /// Waits until servod drives the arm (the camera faster than 1 cm/s).
+    fn moving(&mut self, limit: Duration) -> bool {
+        let t0 = Instant::now();
+        while t0.elapsed() < limit {
+            self.poll();
+            if self.monitor.speed() > 0.01 {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        false
+    }
+
+    fn position(&mut self) -> Option<Vector3<f64>> {
+        self.poll();
+        self.monitor.camera_pose().map(|p| p.translation.vector)
+    }
+
+    /// Seconds until every point stayed within the tolerance for 1 s (counted from now).
+    fn converge(&mut self, limit: Duration) -> Option<f64> {
+        let t0 = Instant::now();
+        let mut since: Option<Instant> = None;
+        while t0.elapsed() < limit {
+            self.poll();
+            match self.monitor.pixel_error(&self.scenario) {
+                Some(e) if e < TOLERANCE_PX => {
+                    let s = *since.get_or_insert_with(Instant::now);
+                    if s.elapsed() >= Duration::from_secs(1) {
+                        return Some(s.duration_since(t0).as_secs_f64());
+                    }
+                }
+                _ => since = None,
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// Seconds from `t0` until the measured camera came to rest: the start of the first
+    /// 100 ms over which it moved less than 0.1 mm.
+    fn time_to_rest(&mut self, t0: Instant, limit: Duration) -> Option<f64> {
+        let mut track: Vec<(f64, Vector3<f64>)> = Vec::new();
+        while t0.elapsed() < limit {
+            if let Some(p) = self.position() {
+                track.push((t0.elapsed().as_secs_f64(), p));
+                let now = track.last().map_or(0.0, |t| t.0);
+                if let Some(i) = track.iter().rposition(|(t, _)| *t <= now - 0.1) {
+                    let (ts, ps) = track[i];
+                    if track[i..].iter().all(|(_, p)| (p - ps).norm() < 1e-4) {
+                        return Some(ts);
+                    }
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// Waits for a Status from the servod running now, stamped after `after_ns`, not stale.
+    fn servod_alive(&mut self, after_ns: u64, limit: Duration) -> bool {
+        let t0 = Instant::now();
+        while t0.elapsed() < limit {
+            self.poll();
+            let pid = self.cell.pid(Role::Servod).map(u64::from);
+            if self
+                .monitor
+                .last_status
+                .is_some_and(|s| s.stamp_ns > after_ns && Some(s.pid) == pid && s.last_status != status_code::STALE)
+            {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+
+    /// Waits for the bridge running now to report its health, stamped after `after_ns`.
+    fn bridge_alive(&mut self, after_ns: u64, limit: Duration) -> Option<DriverHealth> {
+        let t0 = Instant::now();
+        while t0.elapsed() < limit {
+            self.poll();
+            let pid = self.cell.pid(Role::Robot).map(u64::from);
+            if let Some(h) = self.last_health.filter(|h| h.stamp_ns > after_ns && Some(h.pid) == pid) {
+                return Some(h);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
+    /// Hides tag `tag` in the rendered images from now for `seconds` (servod-vision re-reads
+    /// its sim description when it changes).
+    fn hide_tag(&self, tag: u32, seconds: f64) -> anyhow::Result<()> {
+        let mut spec: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&self.sim_file)?)?;
+        let at = now_ns() as f64 * 1e-9;
+        spec["occlude_at"] = serde_json::json!([[tag, at, seconds]]);
+        let tmp = self.sim_file.with_extension("json.tmp");
+        std::fs::write(&tmp, spec.to_string())?;
+        std::fs::rename(&tmp, &self.sim_file)?;
+        Ok(())
+    }
+}
+
+/// Sends `make(seq, now)` every millisecond for `ms` from a publisher of its own on the
+/// command service (servod must not be running: the service admits one publisher).
+fn send_for(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Service, VelocityCommand, ()>,
+    ms: u64,
+    make: &dyn Fn(u64, u64) -> VelocityCommand,
+) {
+    let t0 = Instant::now();
+    let mut seq = 0;
+    while t0.elapsed() < Duration::from_millis(ms) {
+        seq += 1;
+        let _ = publisher.send_copy(make(seq, now_ns()));
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> VelocityCommand {
+    VelocityCommand {
+        seq,
+        frame_seq: 0,
+        stamp_ns,
+        valid_until_ns,
+        screw,
+        error_norm: f64::NAN,
+        status: status_code::OK,
+        screw_frame: screw_frame::CAMERA,
+        reserved: [0; 6],
+    }
+}
+
+fn rss_kib(pid: u32) -> Option<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    s.lines()
+        .find(|l| l.starts_with("VmRSS:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()
+}
+
+/// `n` busy processes beside the cell for `seconds` (a CPU hog, as another program would be).
+fn cpu_hog(n: usize, seconds: f64) -> Vec<Child> {
+    (0..n)
+        .filter_map(|_| {
+            Command::new("timeout")
+                .arg(format!("{seconds}"))
+                .args(["sh", "-c", "while :; do :; done"])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .ok()
+        })
+        .collect()
+}
+
+fn setup(dir: &Path) -> anyhow::Result<Rig> {
+    let board = vision::Board::load(&vision::shipped_board_file())?;
+    let scenario = vision::scenario(&board);
+    let prefix = format!("servo-soak-cell/{}", std::process::id());
+    let mut cell = Cell::new(&scenario, dir, &prefix)?;
+    cell.use_vision(&vision::shipped_board_file(), 0.5, 1.0)?;
+    cell.use_franka(&FrankaSetup::for_scenario(&scenario))?;
+    let monitor = Monitor::new(&cell.services, scenario.target.len())?;
+    let node = ports::node("servo-soak-cell")?;
+    let health = ports::latest_subscriber(&ports::latest_value_service::<DriverHealth>(
+        &node,
+        &cell.services.health,
+        Duration::from_secs(5),
+    )?)?;
+    let sim = FrankaSim::start(dir, Duration::from_secs(60))?;
+    let sim_file = dir.join("vision-sim.json");
+    Ok(Rig {
+        cell,
+        monitor,
+        scenario,
+        node,
+        health,
+        last_health: None,
+        sim_file,
+        _sim: sim,
+    })
+}
+
+/// Starts the bridge and waits until the arm is at the scenario's start pose.
+fn start_bridge(rig: &mut Rig) -> anyhow::Result<()> {
+    rig.cell.start(Role::Robot)?;
+    let want = rig.scenario.initial.pose();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(60) {
+        rig.poll();
+        if rig
+            .monitor
+            .camera_pose()
+            .is_some_and(|p| (want.inverse() * p).translation.vector.norm() < 2e-3)
+        {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    anyhow::bail!(
+        "the bridge never reached its start pose:\n{}",
+        rig.cell.log(Role::Robot, 1)
+    )
+}
+
+/// servod stopped, the arm moved for 1–2 s by an honest random screw, brought to rest,
+/// servod started again: a new start displacement to converge from.
+fn retarget(rig: &mut Rig, rng: &mut StdRng) -> anyhow::Result<()> {
+    rig.cell.signal(Role::Servod, libc::SIGTERM);
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&rig.node, &rig.cell.services.commands, Duration::from_secs(3))?;
+    let publisher = ports::publisher(&svc)?;
+    // Sideways and back (the camera's z looks at the board), and a turn about the optical
+    // axis: 3–6 cm and up to 0.4 rad, which keeps the board in view.
+    let dir = Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..0.0),
+    );
+    let v = dir.normalize() * 0.03;
+    let w = Vector3::new(0.0, 0.0, rng.random_range(-0.2..0.2));
+    let ms = rng.random_range(1000..2000);
+    send_for(&publisher, ms, &|s, now| {
+        command(s, now, now + 50_000_000, [v.x, v.y, v.z, w.x, w.y, w.z])
+    });
+    drop(publisher);
+    let _ = rig.time_to_rest(Instant::now(), Duration::from_secs(5));
+    rig.cell.start(Role::Servod)
+}
+
+pub(super) fn soak_franka(
+    duration: f64,
+    seed: u64,
+    fault_every: f64,
+    out: Option<PathBuf>,
+) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(
+        duration > 0.0 && duration <= 7.0 * 24.0 * 3600.0,
+        "--duration must be in (0, 1 week]"
+    );
+    anyhow::ensure!(
+        (5.0..=600.0).contains(&fault_every),
+        "--fault-every must be in [5, 600] s for the real cell (a fault, a re-target and a convergence need about 10 s)"
+    );
+    let stop = crate::stop_flag()?;
+    let tmp = tempfile::Builder::new().prefix("servo-soak-cell-").tempdir()?;
+    let dir = match &out {
+        Some(d) => {
+            std::fs::create_dir_all(d)?;
+            d.clone()
+        }
+        None => tmp.path().to_path_buf(),
+    };
+    let mut rig = setup(&dir)?;
+    start_bridge(&mut rig)?;
+    rig.cell.start(Role::Tracker)?;
+    rig.cell.start(Role::Servod)?;
+    let mut tally = Tally::default();
+    let first = rig.converge(Duration::from_secs(90)).ok_or_else(|| {
+        anyhow::anyhow!(
+            "the cell never converged at the start:\n{}",
+            rig.cell.log(Role::Servod, 1)
+        )
+    })?;
+    tally.convergences += 1;
+    println!(
+        "servo-bench soak --cell franka-sim: {duration} s, a fault every {:.0}–{:.0} s (seed {seed}), logs in {}",
+        0.67 * fault_every,
+        2.0 * fault_every,
+        dir.display()
+    );
+    println!("  converged at the start in {first:.1} s");
+    let mut rng = StdRng::seed_from_u64(seed);
+    let t0 = Instant::now();
+    let end = Duration::from_secs_f64(duration);
+    let pids = |cell: &Cell| [Role::Servod, Role::Robot, Role::Tracker].map(|r| cell.pid(r));
+    let mut rss_at_minute: Option<[Option<(u32, u64)>; 3]> = None;
+    let sample_rss = |cell: &Cell| pids(cell).map(|p| p.and_then(|pid| rss_kib(pid).map(|k| (pid, k))));
+    while t0.elapsed() < end && !stop.load(Ordering::Relaxed) {
+        let wait = rng.random_range(0.67..2.0) * fault_every;
+        let until = Instant::now() + Duration::from_secs_f64(wait);
+        while Instant::now() < until && t0.elapsed() < end && !stop.load(Ordering::Relaxed) {
+            rig.poll();
+            if rss_at_minute.is_none() && t0.elapsed() >= Duration::from_secs(60) {
+                rss_at_minute = Some(sample_rss(&rig.cell));
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if t0.elapsed() >= end || stop.load(Ordering::Relaxed) {
+            break;
+        }
+        tally.injected += 1;
+        let kind = rng.random_range(0..7);
+        let (what, ok) = inject(&mut rig, kind, &mut rng, &mut tally)?;
+        // Then the cell re-targets and converges again, also after the fault.
+        let converged = ok && {
+            retarget(&mut rig, &mut rng)?;
+            let c = rig.converge(Duration::from_secs(60));
+            if c.is_some() {
+                tally.convergences += 1;
+            }
+            c.is_some()
+        };
+        if let Some(s) = rig.monitor.last_status {
+            tally.heap_allocations = tally.heap_allocations.max(s.rt_heap_allocations);
+        }
+        if converged {
+            tally.survived += 1;
+        } else {
+            tally
+                .failed
+                .push(format!("{what} at t={:.1}s", t0.elapsed().as_secs_f64()));
+        }
+        println!(
+            "  t={:6.1}s  fault {}: {what} — {}",
+            t0.elapsed().as_secs_f64(),
+            tally.injected,
+            if converged {
+                "survived, re-targeted, converged"
+            } else {
+                "NOT survived"
+            }
+        );
+    }
+    let rss_end = sample_rss(&rig.cell);
+    rig.poll();
+    let exits = rig.cell.stop_all();
+    // Reflexes and communication violations: every bridge instance that exited by itself
+    // left its summary; franka-sim's own log counts the motions it aborted.
+    let mut errors = std::collections::BTreeMap::<String, u64>::new();
+    let mut summaries = 0;
+    for n in 1.. {
+        let p = rig.cell.bridge_stats(n);
+        if !p.exists() && !rig.cell.dir.join(format!("franka-bridge.{n}.log")).exists() {
+            break;
+        }
+        if let Ok(s) = BridgeSummary::load(&p) {
+            summaries += 1;
+            for (k, v) in s.franka_errors {
+                *errors.entry(k).or_default() += v;
+            }
+        }
+    }
+    let aborts = rig._sim.aborts();
+    println!(
+        "\nservo-bench soak --cell franka-sim: {:.1} s",
+        t0.elapsed().as_secs_f64()
+    );
+    println!(
+        "  faults injected {}, survived {}{}",
+        tally.injected,
+        tally.survived,
+        if tally.failed.is_empty() {
+            String::new()
+        } else {
+            format!(", failed: {}", tally.failed.join("; "))
+        }
+    );
+    println!(
+        "  convergences {} (the start and one after each fault)",
+        tally.convergences
+    );
+    println!(
+        "  longest time to rest after a kill {:.2} s (bounds: servod 50 ms + {FOLLOWER_STOP_S} s + {MARGIN_S} s; tracker 350 ms + {FOLLOWER_STOP_S} s + {MARGIN_S} s)",
+        tally.longest_rest_s
+    );
+    println!(
+        "  Franka errors reported to the bridges ({summaries} summaries): {errors:?}; motions franka-sim aborted: {}",
+        aborts.len()
+    );
+    println!(
+        "  servod loop-thread heap allocations (max over instances): {}",
+        tally.heap_allocations
+    );
+    let names = ["servod", "bridge", "tracker"];
+    for (k, name) in names.iter().enumerate() {
+        let at_minute = rss_at_minute.and_then(|r| r[k]);
+        match (at_minute, rss_end[k]) {
+            (Some((p0, a)), Some((p1, b))) if p0 == p1 => {
+                println!("  RSS {name} (pid {p0}): {a} KiB at 60 s → {b} KiB at the end")
+            }
+            (_, Some((p1, b))) => println!("  RSS {name} (pid {p1}, restarted since): {b} KiB at the end"),
+            _ => println!("  RSS {name}: not running at the end"),
+        }
+    }
+    println!(
+        "  processes stopped cleanly: {}",
+        exits.iter().all(|e| e.is_some_and(|s| s.success()))
+    );
+    let reflexes: u64 = errors.values().sum();
+    println!(
+        "SOAK-CELL-RESULT injected={} survived={} convergences={} reflexes={reflexes} longest_rest_s={:.2} heap_allocations={}",
+        tally.injected, tally.survived, tally.convergences, tally.longest_rest_s, tally.heap_allocations
+    );
+    Ok(
+        if tally.failed.is_empty() && reflexes == 0 && tally.heap_allocations == 0 {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::from(1)
+        },
+    )
+}
+
+/// Injects fault `kind`; its name and whether the processes running after it show it was
+/// survived (before the re-target).
+fn inject(rig: &mut Rig, kind: u32, rng: &mut StdRng, tally: &mut Tally) -> anyhow::Result<(String, bool)> {
+    let reflexes_before = rig.reflexes();
+    Ok(match kind {
+        0 | 1 => {
+            let (role, name, bound) = if kind == 0 {
+                (Role::Servod, "servod", 0.05 + FOLLOWER_STOP_S + MARGIN_S)
+            } else {
+                (Role::Tracker, "the tracker", 0.35 + FOLLOWER_STOP_S + MARGIN_S)
+            };
+            // Mid-motion, so that the stop is a stop: a new start, servod driving the arm.
+            retarget(rig, rng)?;
+            let moving = rig.moving(Duration::from_secs(15));
+            std::thread::sleep(Duration::from_millis(rng.random_range(0..100)));
+            rig.poll();
+            let speed = rig.monitor.speed();
+            let killed = Instant::now();
+            rig.cell.signal(role, libc::SIGKILL);
+            let rest = rig.time_to_rest(killed, Duration::from_secs(10));
+            tally.longest_rest_s = tally.longest_rest_s.max(rest.unwrap_or(f64::INFINITY));
+            rig.cell.start(role)?;
+            let after = now_ns();
+            let alive = rig.servod_alive(after, Duration::from_secs(20));
+            let ok = moving && rest.is_some_and(|r| r <= bound) && alive;
+            (
+                format!(
+                    "kill -9 {name} at {:.0} mm/s (at rest in {:.2} s, bound {bound:.2} s)",
+                    speed * 1e3,
+                    rest.unwrap_or(f64::NAN)
+                ),
+                ok,
+            )
+        }
+        2 => {
+            rig.cell.signal(Role::Robot, libc::SIGKILL);
+            std::thread::sleep(Duration::from_millis(rng.random_range(200..1000)));
+            let after = now_ns();
+            start_bridge(rig)?;
+            let health = rig.bridge_alive(after, Duration::from_secs(10));
+            (
+                "kill -9 the bridge, restarted at its start pose".into(),
+                health.is_some(),
+            )
+        }
+        3 => {
+            let tag = rng.random_range(0..4);
+            let secs = rng.random_range(1.0..3.0);
+            let before = rig.monitor.last_status.map_or(0, |s| s.frames_used);
+            rig.hide_tag(tag, secs)?;
+            std::thread::sleep(Duration::from_secs_f64(secs + 0.5));
+            rig.poll();
+            let used = rig.monitor.last_status.map_or(0, |s| s.frames_used);
+            (format!("tag {tag} hidden for {secs:.1} s"), used > before)
+        }
+        4 => {
+            // A stranger cannot send while servod runs: the service admits one publisher.
+            let svc = ports::latest_value_service::<VelocityCommand>(
+                &rig.node,
+                &rig.cell.services.commands,
+                Duration::from_secs(3),
+            )?;
+            let refused_while_servod_runs = ports::publisher(&svc).is_err();
+            // servod stopped: forged commands reach the bridge, which must obey none of them.
+            rig.cell.signal(Role::Servod, libc::SIGTERM);
+            let _ = rig.time_to_rest(Instant::now(), Duration::from_secs(5));
+            let before = rig.position();
+            let refused_before = rig.last_health.map_or(0, |h| h.commands_refused);
+            let publisher = ports::publisher(&svc)?;
+            let ms = 1_000_000;
+            send_for(&publisher, 100, &|s, now| {
+                command(s, now, now + 50 * ms, [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0])
+            });
+            send_for(&publisher, 100, &|s, now| {
+                command(s, now, now + 50 * ms, [0.0, 0.0, 5.0, 0.0, 0.0, 0.0])
+            });
+            send_for(&publisher, 100, &|s, now| {
+                command(s, now - 20 * ms, now - 10 * ms, [0.0, 0.0, 0.05, 0.0, 0.0, 0.0])
+            });
+            send_for(&publisher, 100, &|s, now| {
+                command(s, now, now + 3_600_000 * ms, [0.0, 0.0, 0.05, 0.0, 0.0, 0.0])
+            });
+            send_for(&publisher, 100, &|s, now| {
+                command(s, now + 1_000 * ms, now + 1_050 * ms, [0.0, 0.0, 0.05, 0.0, 0.0, 0.0])
+            });
+            drop(publisher);
+            std::thread::sleep(Duration::from_millis(300));
+            let moved = match (before, rig.position()) {
+                (Some(a), Some(b)) => (b - a).norm(),
+                _ => f64::INFINITY,
+            };
+            let refused = rig.last_health.map_or(0, |h| h.commands_refused) - refused_before;
+            rig.cell.start(Role::Servod)?;
+            let alive = rig.servod_alive(now_ns(), Duration::from_secs(20));
+            (
+                format!(
+                    "forged commands: refused by the bus while servod ran ({refused_while_servod_runs}), \
+                     then {refused} refused by the bridge, the arm moved {:.3} mm",
+                    moved * 1e3
+                ),
+                refused_while_servod_runs && refused > 100 && moved < 1e-4 && alive,
+            )
+        }
+        5 => {
+            let mut hogs = cpu_hog(2, 5.0);
+            let after = now_ns();
+            std::thread::sleep(Duration::from_secs(5));
+            for h in &mut hogs {
+                let _ = h.wait();
+            }
+            let alive = rig.servod_alive(after, Duration::from_secs(10));
+            ("a CPU hog (two busy processes) beside the cell for 5 s".into(), alive)
+        }
+        _ => {
+            let reloads = rig.monitor.last_status.map_or(0, |s| s.reloads);
+            let text = std::fs::read_to_string(&rig.cell.config)?;
+            let mut file = servod::config::ConfigFile::from_ron(&text, &rig.cell.config)?;
+            let gain = if rng.random_bool(0.5) { 3.0 } else { 4.0 };
+            file.law.gain = servod::config::GainSection::Braking {
+                at_goal: gain,
+                decel_linear: 2.0,
+                decel_angular: 6.0,
+            };
+            std::fs::write(&rig.cell.config, file.to_ron())?;
+            if let Some(pid) = rig.cell.pid(Role::Servod) {
+                // SAFETY: kill(2) on our own child.
+                unsafe { libc::kill(pid as i32, libc::SIGHUP) };
+            }
+            let t1 = Instant::now();
+            let mut accepted = false;
+            while t1.elapsed() < Duration::from_secs(5) && !accepted {
+                rig.poll();
+                accepted = rig.monitor.last_status.is_some_and(|s| s.reloads > reloads);
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            (format!("SIGHUP reload with the braking gain at {gain}"), accepted)
+        }
+    })
+    .map(|(what, ok)| {
+        // No new reflex: the same bridge's count unchanged, or a new bridge's at 0.
+        let (pid, after) = rig.reflexes();
+        let none = if pid == reflexes_before.0 {
+            after == reflexes_before.1
+        } else {
+            after == 0
+        };
+        (what, ok && none)
+    })
+}
