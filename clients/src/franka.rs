@@ -148,6 +148,11 @@ impl FrankaSim {
         }
     }
 
+    /// Its process id, while it runs.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
     /// The lines of its log that report aborted motions.
     pub fn aborts(&self) -> Vec<String> {
         std::fs::read_to_string(&self.log)

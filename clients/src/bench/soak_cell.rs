@@ -348,16 +348,31 @@ pub(super) fn soak_franka(
     let mut rng = StdRng::seed_from_u64(seed);
     let t0 = Instant::now();
     let end = Duration::from_secs_f64(duration);
-    let pids = |cell: &Cell| [Role::Servod, Role::Robot, Role::Tracker].map(|r| cell.pid(r));
-    let mut rss_at_minute: Option<[Option<(u32, u64)>; 3]> = None;
-    let sample_rss = |cell: &Cell| pids(cell).map(|p| p.and_then(|pid| rss_kib(pid).map(|k| (pid, k))));
+    // RSS of every process instance: (name, pid) → (first sample at ≥ 60 s of the run, last sample).
+    let mut rss: std::collections::BTreeMap<(&str, u32), (Option<u64>, u64)> = Default::default();
+    let mut last_rss_sample = Instant::now() - Duration::from_secs(10);
     while t0.elapsed() < end && !stop.load(Ordering::Relaxed) {
         let wait = rng.random_range(0.67..2.0) * fault_every;
         let until = Instant::now() + Duration::from_secs_f64(wait);
         while Instant::now() < until && t0.elapsed() < end && !stop.load(Ordering::Relaxed) {
             rig.poll();
-            if rss_at_minute.is_none() && t0.elapsed() >= Duration::from_secs(60) {
-                rss_at_minute = Some(sample_rss(&rig.cell));
+            if last_rss_sample.elapsed() >= Duration::from_secs(5) {
+                last_rss_sample = Instant::now();
+                let running = [
+                    ("servod", rig.cell.pid(Role::Servod)),
+                    ("bridge", rig.cell.pid(Role::Robot)),
+                    ("tracker", rig.cell.pid(Role::Tracker)),
+                    ("franka-sim", rig._sim.pid()),
+                ];
+                for (name, pid) in running {
+                    if let Some((pid, kib)) = pid.and_then(|p| rss_kib(p).map(|k| (p, k))) {
+                        let e = rss.entry((name, pid)).or_insert((None, kib));
+                        if e.0.is_none() && t0.elapsed() >= Duration::from_secs(60) {
+                            e.0 = Some(kib);
+                        }
+                        e.1 = kib;
+                    }
+                }
             }
             std::thread::sleep(Duration::from_millis(50));
         }
@@ -397,7 +412,6 @@ pub(super) fn soak_franka(
             }
         );
     }
-    let rss_end = sample_rss(&rig.cell);
     rig.poll();
     let exits = rig.cell.stop_all();
     // Reflexes and communication violations: every bridge instance that exited by itself
@@ -447,16 +461,22 @@ pub(super) fn soak_franka(
         "  servod loop-thread heap allocations (max over instances): {}",
         tally.heap_allocations
     );
-    let names = ["servod", "bridge", "tracker"];
-    for (k, name) in names.iter().enumerate() {
-        let at_minute = rss_at_minute.and_then(|r| r[k]);
-        match (at_minute, rss_end[k]) {
-            (Some((p0, a)), Some((p1, b))) if p0 == p1 => {
-                println!("  RSS {name} (pid {p0}): {a} KiB at 60 s → {b} KiB at the end")
-            }
-            (_, Some((p1, b))) => println!("  RSS {name} (pid {p1}, restarted since): {b} KiB at the end"),
-            _ => println!("  RSS {name}: not running at the end"),
+    // Flat after the first minute: each instance alive from then to the end, 60 s → end.
+    for ((name, pid), (at_minute, end)) in &rss {
+        if let Some(m) = at_minute {
+            println!("  RSS {name} (pid {pid}): {m} KiB at 60 s → {end} KiB at its last sample");
         }
+    }
+    let servods: Vec<u64> = rss
+        .iter()
+        .filter(|((n, _), _)| *n == "servod")
+        .map(|(_, (_, e))| *e)
+        .collect();
+    if let (Some(lo), Some(hi)) = (servods.iter().min(), servods.iter().max()) {
+        println!(
+            "  RSS servod: {} instances (restarted by each re-target), {lo}–{hi} KiB at their last samples",
+            servods.len()
+        );
     }
     println!(
         "  processes stopped cleanly: {}",
