@@ -463,8 +463,10 @@ pub(super) fn soak_franka(
     );
     // Flat after the first minute: each instance alive from then to the end, 60 s → end.
     for ((name, pid), (at_minute, end)) in &rss {
-        if let Some(m) = at_minute {
-            println!("  RSS {name} (pid {pid}): {m} KiB at 60 s → {end} KiB at its last sample");
+        if let (Some(m), false) = (at_minute, *name == "servod") {
+            println!(
+                "  RSS {name} (pid {pid}): {m} KiB at its first sample after the first minute → {end} KiB at its last"
+            );
         }
     }
     let servods: Vec<u64> = rss
