@@ -430,6 +430,49 @@ impl Monitor {
         None
     }
 
+    /// Seconds until every point stayed within `tol_px` of its goal for 1 s (counted from
+    /// now, to the start of that second), or `None` within `limit`.
+    pub fn settle(&mut self, scenario: &Scenario, tol_px: f64, limit: Duration) -> Option<f64> {
+        let t0 = Instant::now();
+        let mut since: Option<Instant> = None;
+        while t0.elapsed() < limit {
+            self.poll();
+            match self.pixel_error(scenario) {
+                Some(e) if e < tol_px => {
+                    let s = *since.get_or_insert_with(Instant::now);
+                    if s.elapsed() >= Duration::from_secs(1) {
+                        return Some(s.duration_since(t0).as_secs_f64());
+                    }
+                }
+                _ => since = None,
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    /// Seconds from `t0` until the measured camera came to rest: the start of the first
+    /// 100 ms over which it moved less than 0.1 mm (1 mm/s), sampled every 10 ms; `None`
+    /// if not by `t0 + limit`.
+    pub fn time_to_rest(&mut self, t0: Instant, limit: Duration) -> Option<f64> {
+        let mut track: Vec<(f64, nalgebra::Vector3<f64>)> = Vec::new();
+        while t0.elapsed() < limit {
+            self.poll();
+            if let Some(p) = self.camera_pose().map(|p| p.translation.vector) {
+                track.push((t0.elapsed().as_secs_f64(), p));
+                let now = track.last().map_or(0.0, |t| t.0);
+                if let Some(i) = track.iter().rposition(|(t, _)| *t <= now - 0.1) {
+                    let (ts, ps) = track[i];
+                    if track[i..].iter().all(|(_, p)| (p - ps).norm() < 1e-4) {
+                        return Some(ts);
+                    }
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
     /// Norm of the robot's current camera twist.
     pub fn speed(&self) -> f64 {
         self.last_state

@@ -85,6 +85,17 @@ fn every_unit_keeps_its_exposure_bound() {
     }
 }
 
+/// install.sh staged into `root` (DESTDIR) from the binaries in `bin_dir`.
+fn install_into(root: &Path, bin_dir: &Path) -> std::process::Output {
+    servod_testkit::output_within(
+        Command::new("bash")
+            .arg(deploy().join("install.sh"))
+            .env("DESTDIR", root)
+            .env("BIN_DIR", bin_dir),
+        std::time::Duration::from_secs(120),
+    )
+}
+
 #[test]
 fn install_sh_stages_every_file() {
     let root = tempfile::tempdir().unwrap();
@@ -102,13 +113,7 @@ fn install_sh_stages_every_file() {
     .filter(|b| !bin_dir.join(b).exists())
     .collect();
     assert!(missing.is_empty(), "binaries not built: {missing:?}");
-    let o = servod_testkit::output_within(
-        Command::new("bash")
-            .arg(deploy().join("install.sh"))
-            .env("DESTDIR", root.path())
-            .env("BIN_DIR", &bin_dir),
-        std::time::Duration::from_secs(120),
-    );
+    let o = install_into(root.path(), &bin_dir);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     for f in [
         "usr/local/bin/servod",
@@ -142,13 +147,7 @@ fn install_sh_stages_every_file() {
     }
     // A second run keeps the integrator's configuration.
     std::fs::write(root.path().join("etc/servod/servod.ron"), "// mine").unwrap();
-    let o = servod_testkit::output_within(
-        Command::new("bash")
-            .arg(deploy().join("install.sh"))
-            .env("DESTDIR", root.path())
-            .env("BIN_DIR", &bin_dir),
-        std::time::Duration::from_secs(120),
-    );
+    let o = install_into(root.path(), &bin_dir);
     assert!(o.status.success());
     assert_eq!(
         std::fs::read_to_string(root.path().join("etc/servod/servod.ron")).unwrap(),
@@ -259,13 +258,7 @@ fn the_prometheus_files_pass_promtool() {
 fn servod_python_setup_makes_the_trackers_venv_from_the_staged_pinned_requirements() {
     let root = tempfile::tempdir().unwrap();
     let bin_dir = servod_clients::cell::binary("servod").parent().unwrap().to_path_buf();
-    let o = servod_testkit::output_within(
-        Command::new("bash")
-            .arg(deploy().join("install.sh"))
-            .env("DESTDIR", root.path())
-            .env("BIN_DIR", &bin_dir),
-        std::time::Duration::from_secs(120),
-    );
+    let o = install_into(root.path(), &bin_dir);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // The staged requirements are the repository's pinned ones, byte for byte.
     let py = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../clients/python");

@@ -76,22 +76,7 @@ fn until(m: &mut Monitor, limit: Duration, pred: impl FnMut(&Monitor) -> bool) -
 
 /// Seconds until every point stayed within the tolerance for 1 s, or None.
 fn converge(run: &mut Run, limit: Duration) -> Option<f64> {
-    let t0 = Instant::now();
-    let mut since = None;
-    while t0.elapsed() < limit {
-        run.monitor.poll();
-        match run.monitor.pixel_error(&run.scenario) {
-            Some(e) if e < TOLERANCE_PX => {
-                let s = *since.get_or_insert(Instant::now());
-                if s.elapsed() >= Duration::from_secs(1) {
-                    return Some(s.duration_since(t0).as_secs_f64());
-                }
-            }
-            _ => since = None,
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    None
+    run.monitor.settle(&run.scenario, TOLERANCE_PX, limit)
 }
 
 /// The camera's measured position now, in the scenario's world.
@@ -100,24 +85,9 @@ fn position(m: &mut Monitor) -> Vector3<f64> {
     m.camera_pose().expect("robot state").translation.vector
 }
 
-/// Seconds from now until the measured camera came to rest: the start of the first 100 ms
-/// over which it moved less than 0.1 mm (1 mm/s), sampled every 10 ms.
+/// Seconds from now until the measured camera came to rest ([`Monitor::time_to_rest`]).
 fn time_to_rest(m: &mut Monitor, limit: Duration) -> Option<f64> {
-    let t0 = Instant::now();
-    let mut track: Vec<(f64, Vector3<f64>)> = Vec::new();
-    while t0.elapsed() < limit {
-        track.push((t0.elapsed().as_secs_f64(), position(m)));
-        let now = track.last().unwrap().0;
-        // The window: from the last sample at least 100 ms old to now.
-        if let Some(i) = track.iter().rposition(|(t, _)| *t <= now - 0.1) {
-            let (ts, ps) = track[i];
-            if track[i..].iter().all(|(_, p)| (p - ps).norm() < 1e-4) {
-                return Some(ts);
-            }
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    None
+    m.time_to_rest(Instant::now(), limit)
 }
 
 fn bridge_summary(run: &mut Run) -> BridgeSummary {

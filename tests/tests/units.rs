@@ -272,6 +272,12 @@ fn wait_exit(g: &mut Guard, limit: Duration) -> std::process::ExitStatus {
     g.wait_within(limit)
 }
 
+/// servod.service's ExecStart with the staged `etc`, logging into `dir`.
+fn start_servod(etc: &Path, dir: &Path) -> Guard {
+    let line = exec_start("servod.service", &BTreeMap::new(), etc);
+    spawn_line(&line, "servod.service", &[], &dir.join("servod.log"))
+}
+
 #[test]
 fn servods_and_the_exporters_command_lines_start_them_with_the_shipped_configuration() {
     let dir = tempfile::tempdir().unwrap();
@@ -283,10 +289,9 @@ fn servods_and_the_exporters_command_lines_start_them_with_the_shipped_configura
         &format!("127.0.0.1:{port}"),
     );
     let no_env = BTreeMap::new();
-    let servod_line = exec_start("servod.service", &no_env, &etc);
-    let mut servod = spawn_line(&servod_line, "servod.service", &[], &dir.path().join("servod.log"));
+    let mut servod = start_servod(&etc, dir.path());
     let s = status_within(&services.status, Duration::from_secs(10), |s| s.cycles > 100)
-        .unwrap_or_else(|| panic!("no Status from {servod_line:?}"));
+        .unwrap_or_else(|| panic!("no Status from servod.service's command line"));
     assert_eq!(s.last_status, status_code::STALE, "no tracker: stale");
     let exporter_line = exec_start("servod-exporter.service", &no_env, &etc);
     // ExecStartPre's check, then the exporter itself.
@@ -356,13 +361,7 @@ fn without_a_camera_the_tracker_fails_clearly_and_servod_stays_stale() {
         scenario.servod_config(services.section()).unwrap(),
     )
     .unwrap();
-    let no_env = BTreeMap::new();
-    let mut servod = spawn_line(
-        &exec_start("servod.service", &no_env, &etc),
-        "servod.service",
-        &[],
-        &dir.path().join("servod.log"),
-    );
+    let mut servod = start_servod(&etc, dir.path());
     let mut env = env_file(&etc.join("vision.env"));
     env.insert("SERVOD_VISION_SOURCE".into(), "v4l2:63".into()); // no /dev/video63 here
     let line = exec_start("servod-vision.service", &env, &etc);
@@ -383,13 +382,7 @@ fn without_a_camera_the_tracker_fails_clearly_and_servod_stays_stale() {
 fn without_a_robot_the_bridge_fails_clearly_and_servod_has_no_command_subscriber() {
     let dir = tempfile::tempdir().unwrap();
     let (etc, services) = staged_etc(dir.path(), &format!("units-test/{}/arm", std::process::id()));
-    let no_env = BTreeMap::new();
-    let mut servod = spawn_line(
-        &exec_start("servod.service", &no_env, &etc),
-        "servod.service",
-        &[],
-        &dir.path().join("servod.log"),
-    );
+    let mut servod = start_servod(&etc, dir.path());
     let mut env = env_file(&etc.join("franka-bridge.env"));
     // Nothing listens on this port of this host: no robot, no franka-sim.
     env.insert("FRANKA_ROBOT".into(), "127.0.0.1".into());

@@ -11,7 +11,8 @@ use rand::{Rng, SeedableRng};
 use servod_ipc::clock::now_ns;
 use servod_sim::scenario::Scenario;
 
-fn rss_kib(pid: u32) -> Option<u64> {
+/// A process's resident set, KiB.
+pub(super) fn rss_kib(pid: u32) -> Option<u64> {
     let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     s.lines()
         .find(|l| l.starts_with("VmRSS:"))?
@@ -21,20 +22,27 @@ fn rss_kib(pid: u32) -> Option<u64> {
         .ok()
 }
 
+/// Where a soak keeps its logs: `out` (made if missing), else a temporary directory that
+/// lives as long as the returned guard.
+pub(super) fn work_dir(prefix: &str, out: Option<&std::path::Path>) -> anyhow::Result<(PathBuf, tempfile::TempDir)> {
+    let tmp = tempfile::Builder::new().prefix(prefix).tempdir()?;
+    let dir = match out {
+        Some(d) => {
+            std::fs::create_dir_all(d)?;
+            d.to_path_buf()
+        }
+        None => tmp.path().to_path_buf(),
+    };
+    Ok((dir, tmp))
+}
+
 pub(super) fn soak(duration: f64, seed: u64, fault_every: f64, out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(
         duration > 0.0 && duration <= 7.0 * 24.0 * 3600.0,
         "--duration must be in (0, 1 week]"
     );
     let stop = crate::stop_flag()?;
-    let tmp = tempfile::Builder::new().prefix("servo-soak-").tempdir()?;
-    let dir = match &out {
-        Some(d) => {
-            std::fs::create_dir_all(d)?;
-            d.clone()
-        }
-        None => tmp.path().to_path_buf(),
-    };
+    let (dir, _tmp) = work_dir("servo-soak-", out.as_deref())?;
     let mut scenario = Scenario::default_demo();
     scenario.dropout = 0.01;
     let prefix = format!("servo-soak/{}", std::process::id());

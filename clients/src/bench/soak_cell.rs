@@ -21,6 +21,7 @@ use servod_ipc::clock::now_ns;
 use servod_ipc::ports;
 use servod_sim::scenario::Scenario;
 
+use super::soak::rss_kib;
 use crate::cell::{Cell, Monitor, Role};
 use crate::franka::{BridgeSummary, FrankaSetup, FrankaSim};
 use crate::vision;
@@ -88,44 +89,17 @@ impl Rig {
         self.monitor.camera_pose().map(|p| p.translation.vector)
     }
 
-    /// Seconds until every point stayed within the tolerance for 1 s (counted from now).
     fn converge(&mut self, limit: Duration) -> Option<f64> {
-        let t0 = Instant::now();
-        let mut since: Option<Instant> = None;
-        while t0.elapsed() < limit {
-            self.poll();
-            match self.monitor.pixel_error(&self.scenario) {
-                Some(e) if e < TOLERANCE_PX => {
-                    let s = *since.get_or_insert_with(Instant::now);
-                    if s.elapsed() >= Duration::from_secs(1) {
-                        return Some(s.duration_since(t0).as_secs_f64());
-                    }
-                }
-                _ => since = None,
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        None
+        self.poll();
+        let r = self.monitor.settle(&self.scenario, TOLERANCE_PX, limit);
+        self.poll();
+        r
     }
 
-    /// Seconds from `t0` until the measured camera came to rest: the start of the first
-    /// 100 ms over which it moved less than 0.1 mm.
     fn time_to_rest(&mut self, t0: Instant, limit: Duration) -> Option<f64> {
-        let mut track: Vec<(f64, Vector3<f64>)> = Vec::new();
-        while t0.elapsed() < limit {
-            if let Some(p) = self.position() {
-                track.push((t0.elapsed().as_secs_f64(), p));
-                let now = track.last().map_or(0.0, |t| t.0);
-                if let Some(i) = track.iter().rposition(|(t, _)| *t <= now - 0.1) {
-                    let (ts, ps) = track[i];
-                    if track[i..].iter().all(|(_, p)| (p - ps).norm() < 1e-4) {
-                        return Some(ts);
-                    }
-                }
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        None
+        let r = self.monitor.time_to_rest(t0, limit);
+        self.poll();
+        r
     }
 
     /// Waits for a Status from the servod running now, stamped after `after_ns`, not stale.
@@ -201,16 +175,6 @@ fn command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> Vel
         screw_frame: screw_frame::CAMERA,
         reserved: [0; 6],
     }
-}
-
-fn rss_kib(pid: u32) -> Option<u64> {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    s.lines()
-        .find(|l| l.starts_with("VmRSS:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()
 }
 
 /// `n` busy processes beside the cell for `seconds` (a CPU hog, as another program would be).
@@ -318,14 +282,7 @@ pub(super) fn soak_franka(
         "--fault-every must be in [5, 600] s for the real cell (a fault, a re-target and a convergence need about 10 s)"
     );
     let stop = crate::stop_flag()?;
-    let tmp = tempfile::Builder::new().prefix("servo-soak-cell-").tempdir()?;
-    let dir = match &out {
-        Some(d) => {
-            std::fs::create_dir_all(d)?;
-            d.clone()
-        }
-        None => tmp.path().to_path_buf(),
-    };
+    let (dir, _tmp) = super::soak::work_dir("servo-soak-cell-", out.as_deref())?;
     let mut rig = setup(&dir)?;
     start_bridge(&mut rig)?;
     rig.cell.start(Role::Tracker)?;
