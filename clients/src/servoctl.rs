@@ -157,16 +157,15 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
                 missing.is_empty(),
                 "points {missing:?} are not seen: teach from a frame where every point is visible"
             );
-            let pts: Vec<String> = (0..n)
-                .map(|i| format!("({:?}, {:?})", f.points[i][0], f.points[i][1]))
-                .collect();
-            let new_text = replace_desired(&text, &format!("[{}]", pts.join(", ")))?;
+            let pts: Vec<[f64; 2]> = (0..n).map(|i| f.points[i]).collect();
             let target = out.unwrap_or_else(|| config.clone());
-            servod::config::parse(&new_text, &target)?;
-            if target == config {
-                std::fs::copy(&config, config.with_extension("ron.bak"))?;
+            if target != config {
+                std::fs::copy(&config, &target).map_err(|e| anyhow::anyhow!("{}: {e}", target.display()))?;
             }
-            std::fs::write(&target, new_text)?;
+            // Through servod's own configuration interface: only the list is replaced, the
+            // file's comments stay, the previous file is kept as .bak.
+            let json = serde_json::to_string(&pts)?;
+            servod::config::data::set(&target, "target.desired", &json)?;
             println!(
                 "taught {n} desired points from frame {} into {}",
                 f.seq,
@@ -175,29 +174,4 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         }
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Replaces the list after `desired:` (up to its matching `]`) with `list`.
-fn replace_desired(text: &str, list: &str) -> anyhow::Result<String> {
-    let key = text
-        .find("desired:")
-        .ok_or_else(|| anyhow::anyhow!("no `desired:` key in the configuration"))?;
-    let open = key
-        + text[key..]
-            .find('[')
-            .ok_or_else(|| anyhow::anyhow!("`desired:` is not followed by a list"))?;
-    let mut depth = 0;
-    for (i, ch) in text[open..].char_indices() {
-        match ch {
-            '[' => depth += 1,
-            ']' => {
-                depth -= 1;
-                if depth == 0 {
-                    return Ok(format!("{}{}{}", &text[..open], list, &text[open + i + 1..]));
-                }
-            }
-            _ => {}
-        }
-    }
-    anyhow::bail!("unterminated `desired:` list")
 }

@@ -80,4 +80,7 @@ fn servoctl_teach_writes_the_current_frame_into_the_configuration() {
     }
     assert!(dir.path().join("servod.ron.bak").exists());
     assert!(text.contains("reference_point: 0"), "the rest of the file is kept");
+    // Only the list was replaced: the shipped file's comments are all there.
+    let comments = |t: &str| t.lines().filter(|l| l.contains("//")).count();
+    assert_eq!(comments(&text), comments(include_str!("../../deploy/servod.ron")));
 }

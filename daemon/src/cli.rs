@@ -171,7 +171,17 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             use crate::config::data;
             let result = match action {
                 ConfigAction::Get { config, key } => data::get(&config, key.as_deref()).map(|v| v.to_string()),
-                ConfigAction::Set { config, key, value } => data::set(&config, &key, &value),
+                ConfigAction::Set { config, key, value } => data::set(&config, &key, &value).map(|w| {
+                    if !w.in_place {
+                        eprintln!(
+                            "servod: note: `{key}` was not written in {}: the file was written in full, \
+                             without its comments (the previous one is {}.bak)",
+                            config.display(),
+                            config.display()
+                        );
+                    }
+                    w.summary
+                }),
             };
             match result {
                 Ok(text) => println!("{text}"),

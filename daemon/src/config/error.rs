@@ -71,6 +71,15 @@ impl std::error::Error for ConfigError {}
 /// Position (1-based line, column) of a dotted key in RON text, found by searching each
 /// segment `name:` after the previous one. Best effort, for error messages only.
 pub(super) fn locate(text: &str, key: &str) -> Option<(usize, usize)> {
+    let from = locate_offset(text, key)?;
+    let line = text[..from].matches('\n').count() + 1;
+    let col = from - text[..from].rfind('\n').map_or(0, |i| i + 1) + 1;
+    Some((line, col))
+}
+
+/// Byte offset of the last segment of a dotted key (`name` of `name:`), searched as
+/// [`locate`] does.
+pub(super) fn locate_offset(text: &str, key: &str) -> Option<usize> {
     let mut from = 0;
     for seg in key.split('.') {
         let seg = seg.split('[').next().unwrap_or(seg);
@@ -89,7 +98,5 @@ pub(super) fn locate(text: &str, key: &str) -> Option<(usize, usize)> {
         }
         from = hit?;
     }
-    let line = text[..from].matches('\n').count() + 1;
-    let col = from - text[..from].rfind('\n').map_or(0, |i| i + 1) + 1;
-    Some((line, col))
+    Some(from)
 }
