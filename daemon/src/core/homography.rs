@@ -15,7 +15,7 @@
 
 use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
 
-use super::points::PointSet;
+use super::points::{hartley, Bits, PointSet};
 
 type V8 = SVector<f64, 8>;
 
@@ -82,33 +82,6 @@ struct Normalized<'a> {
     sd: f64,
     cc: Vector2<f64>,
     sc: f64,
-}
-
-/// Iterator over the set bits of a mask, lowest first.
-#[derive(Clone, Copy)]
-struct Bits(u64);
-
-impl Iterator for Bits {
-    type Item = usize;
-    #[inline]
-    fn next(&mut self) -> Option<usize> {
-        if self.0 == 0 {
-            return None;
-        }
-        let i = self.0.trailing_zeros() as usize;
-        self.0 &= self.0 - 1;
-        Some(i)
-    }
-}
-
-/// Centroid and scale of the points of `set` selected by `mask` (RMS distance to the
-/// centroid made √2, the root-mean-square variant of Hartley's normalization, which needs
-/// one square root instead of one per point), or `None` when the points coincide.
-fn hartley(set: &PointSet, mask: u64) -> Option<(Vector2<f64>, f64)> {
-    let n = mask.count_ones() as f64;
-    let c = Bits(mask).fold(Vector2::zeros(), |a, i| a + set.xy[i]) / n;
-    let ms = Bits(mask).map(|i| (set.xy[i] - c).norm_squared()).sum::<f64>() / n;
-    (ms > 1e-24 && ms.is_finite()).then(|| (c, (2.0 / ms).sqrt()))
 }
 
 impl<'a> Normalized<'a> {

@@ -106,6 +106,34 @@ impl PointSet {
     }
 }
 
+/// Iterator over the set bits of a mask, lowest first: the indices of the points it selects.
+#[derive(Debug, Clone, Copy)]
+pub struct Bits(pub u64);
+
+impl Iterator for Bits {
+    type Item = usize;
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        if self.0 == 0 {
+            return None;
+        }
+        let i = self.0.trailing_zeros() as usize;
+        self.0 &= self.0 - 1;
+        Some(i)
+    }
+}
+
+/// Centroid and scale of the points of `set` selected by `mask` (RMS distance to the
+/// centroid made √2, the root-mean-square variant of Hartley's normalization, which needs
+/// one square root instead of one per point), or `None` when the points coincide. `mask`
+/// must select points below `set.len`.
+pub fn hartley(set: &PointSet, mask: u64) -> Option<(Vector2<f64>, f64)> {
+    let n = mask.count_ones() as f64;
+    let c = Bits(mask).fold(Vector2::zeros(), |a, i| a + set.xy[i]) / n;
+    let ms = Bits(mask).map(|i| (set.xy[i] - c).norm_squared()).sum::<f64>() / n;
+    (ms > 1e-24 && ms.is_finite()).then(|| (c, (2.0 / ms).sqrt()))
+}
+
 /// A mask with the low `len` bits set.
 #[inline]
 pub fn mask_of_len(len: usize) -> u64 {

@@ -5,14 +5,8 @@ use super::*;
 
 /// Hartley normalization of the valid points of `set` selected by `mask`.
 pub(super) fn normalization(set: &PointSet, mask: u64) -> Option<Matrix3<f64>> {
-    let n = mask.count_ones() as f64;
-    let idx = (0..set.len).filter(|&i| (mask >> i) & 1 == 1);
-    let c = idx.clone().fold(Vector2::zeros(), |a, i| a + set.xy[i]) / n;
-    let ms = idx.map(|i| (set.xy[i] - c).norm_squared()).sum::<f64>() / n;
-    (ms > 1e-24 && ms.is_finite()).then(|| {
-        let s = (2.0 / ms).sqrt();
-        Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0)
-    })
+    let (c, s) = crate::core::points::hartley(set, mask & mask_of_len(set.len))?;
+    Some(Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0))
 }
 
 /// F̂, Td, Tc.
@@ -28,7 +22,7 @@ pub(super) fn fundamental(desired: &PointSet, current: &PointSet, mask: u64) -> 
     // condition number cost about two digits here: worst 5e-9 instead of 1.3e-11 over
     // 1000 random scenes, for 7.4 instead of 12 µs at 12 points).
     let mut a = SMatrix::<f64, 64, 9>::zeros();
-    for (r, i) in (0..current.len).filter(|&i| (mask >> i) & 1 == 1).enumerate() {
+    for (r, i) in Bits(mask & mask_of_len(current.len)).enumerate() {
         let p = td * desired.homogeneous(i);
         let q = tc * current.homogeneous(i);
         let row = [q.x * p.x, q.x * p.y, q.x, q.y * p.x, q.y * p.y, q.y, p.x, p.y, 1.0];
@@ -67,7 +61,7 @@ pub(super) fn fundamental(desired: &PointSet, current: &PointSet, mask: u64) -> 
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
-    use nalgebra::{Isometry3, Point3};
+    use nalgebra::{Isometry3, Point3, Vector2};
 
     /// Two pinhole views of `n` points in general position (not coplanar): pixels in the
     /// desired view and in the current one, x = R x* + t from `motion`, and the camera.

@@ -100,7 +100,7 @@ impl Structure {
             return;
         }
         self.normal_sum += weight * normal_star;
-        for i in (0..MAX_POINTS).filter(|&i| (mask >> i) & 1 == 1) {
+        for i in Bits(mask) {
             self.sum[i] += weight * beta[i];
             self.weight[i] += weight;
         }
@@ -136,7 +136,7 @@ pub(super) fn observe_structure(
     let a = camera.matrix();
     // Normalized homogeneous points (eq. 4), once: the refinement evaluates them many times.
     let views = Views::new(desired, current, usable, camera);
-    let idx = || (0..current.len).filter(|&i| (usable >> i) & 1 == 1);
+    let idx = || Bits(usable & mask_of_len(current.len));
     // Depths (Z*, Z) of point i: Z m = Z* R m* + t, least squares.
     let depths = |r: &Matrix3<f64>, t: &Vector3<f64>, i: usize| -> Option<(f64, f64)> {
         let (mc, ms) = (views.current[i], r * views.desired[i]);

@@ -24,11 +24,11 @@ mod learner;
 mod plane;
 mod sampson;
 
-use nalgebra::{Matrix3, SMatrix, SVector, Vector2, Vector3, SVD};
+use nalgebra::{Matrix3, SMatrix, SVector, Vector3, SVD};
 
 use super::camera::Intrinsics;
 use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
-use super::points::{PointSet, MAX_POINTS};
+use super::points::{mask_of_len, Bits, PointSet, MAX_POINTS};
 use fundamental::*;
 use learner::*;
 pub use learner::{Structure, LEARNING_FRAMES, REFUTE_AFTER, REFUTE_FRACTION, RELATIVE_REFUTE};
@@ -89,7 +89,7 @@ pub fn estimate_plane(
     opts: &HomographyOptions,
     structure: &mut Structure,
 ) -> Result<PlaneFit, PlaneError> {
-    let usable = current.valid & desired.valid & super::points::mask_of_len(current.len.min(desired.len));
+    let usable = current.valid & desired.valid & mask_of_len(current.len.min(desired.len));
     if plane.iter().any(|&i| (usable >> i) & 1 == 0) {
         return Err(PlaneError::TooFewPoints);
     }

@@ -27,7 +27,7 @@ pub(super) fn plane_from_structure(
             structure.beta(i).unwrap_or(0.0)
         }
     };
-    let idx = |m: u64| (0..current.len).filter(move |&i| (m >> i) & 1 == 1);
+    let idx = |m: u64| Bits(m & mask_of_len(current.len));
     let mut ata = SMatrix::<f64, 11, 11>::zeros();
     let mut atb = V11::zeros();
     for i in idx(mask) {

@@ -21,7 +21,7 @@ impl Views {
             current: [Vector3::z(); MAX_POINTS],
             usable,
         };
-        for i in (0..current.len.min(desired.len)).filter(|&i| (usable >> i) & 1 == 1) {
+        for i in Bits(usable & mask_of_len(current.len.min(desired.len))) {
             (v.desired[i], v.current[i]) = (m(desired, i), m(current, i));
         }
         v
@@ -33,7 +33,7 @@ impl Views {
         let e = Matrix3::new(0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0) * r;
         let mut out = [0.0; MAX_POINTS];
         let mut cost = 0.0;
-        for i in (0..MAX_POINTS).filter(|&i| (self.usable >> i) & 1 == 1) {
+        for i in Bits(self.usable) {
             let (mc, ms) = (self.current[i], self.desired[i]);
             let (l, lt) = (e * ms, e.transpose() * mc);
             let (num, d) = (mc.dot(&l), l.x * l.x + l.y * l.y + lt.x * lt.x + lt.y * lt.y);
@@ -83,7 +83,7 @@ pub(super) fn refine_motion(
         }
         let mut jtj = nalgebra::Matrix5::<f64>::zeros();
         let mut jtr = nalgebra::Vector5::<f64>::zeros();
-        for i in (0..MAX_POINTS).filter(|&i| (views.usable >> i) & 1 == 1) {
+        for i in Bits(views.usable) {
             let j = nalgebra::Vector5::from_row_slice(&jac[i]);
             jtj += j * j.transpose();
             jtr += j * res[i];
