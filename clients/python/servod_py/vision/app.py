@@ -5,7 +5,13 @@
   detect   every image of a directory -> servod's replay CSV
   run      live: publish FeatureFrames from a camera, a video, images or the simulated cell
   teach    detect in the current image and write the desired points into servod.ron
+  calibrate  intrinsics and lens distortion from views of a calibration board -> a camera file
+             (and servod.ron's camera section, through servod)
+  views    render views of a calibration board through a known camera (to test calibrate)
   accuracy detection error against the ground truth of warped boards (a report, JSON)
+
+With --camera FILE (a camera file that calibrate wrote), every point is undistorted before
+it is published or written: servod gets the ideal pinhole image of the file's intrinsics.
 
 Exit codes: 0 success, 2 bad input (the message says what), 1 a run that ended in error.
 """
@@ -28,6 +34,8 @@ import numpy as np
 from servod_py.bus import frame_notifier, ipc_node, latest_value_service
 from servod_py.messages import now_ns
 from servod_py.vision.board import Board, BoardError
+from servod_py.vision.calibration import CalibrationBoard, CalibrationError, Limits, calibrate, view_poses
+from servod_py.vision.camera import Camera, CameraError
 from servod_py.vision.detect import Detector
 from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
 
@@ -91,6 +99,26 @@ def check_count(board, count, path):
         )
 
 
+def load_camera(args):
+    """The camera file of --camera, or None; named on stderr (the tracker's log)."""
+    if not getattr(args, "camera", None):
+        return None
+    cam = Camera.load(args.camera)
+    lens = "undistorting (k1 k2 p1 p2 k3 = " + " ".join(f"{v:g}" for v in cam.distortion) + ")"
+    print(
+        f"servod-vision: camera file {os.path.abspath(args.camera)} ({cam.width}×{cam.height}, "
+        f"fx {cam.fx:.2f} fy {cam.fy:.2f}), {lens if cam.has_distortion else 'no distortion'}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return cam
+
+
+def check_image(camera, img, what):
+    if camera is not None:
+        camera.check_size(img.shape[1], img.shape[0], what)
+
+
 # --- sources -----------------------------------------------------------------------
 
 
@@ -139,14 +167,31 @@ class SimSource:
             self.size = (int(c["width"]), int(c["height"]))
             self.board_to_world = np.array(spec["board_to_world"], dtype=np.float64).reshape(4, 4)
             self.blur, self.noise = float(spec.get("blur_px", 0.0)), float(spec.get("noise_grey", 0.0))
+            # The simulated lens (Brown–Conrady k1, k2, p1, p2, k3), none if absent.
+            d = np.array([float(v) for v in spec.get("distortion", [0.0] * 5)])
+            if len(d) != 5:
+                raise ValueError("distortion must be [k1, k2, p1, p2, k3]")
+            self.lens = Camera(
+                fx=c["fx"],
+                fy=c["fy"],
+                cx=c["cx"],
+                cy=c["cy"],
+                skew=c.get("skew", 0.0),
+                width=self.size[0],
+                height=self.size[1],
+                distortion=d,
+            )
             # A real camera's capture -> publication latency (exposure, transfer, driver).
             self.latency_ms = float(spec.get("latency_ms", SIM_LATENCY_MS))
             if not (math.isfinite(self.latency_ms) and 0.0 <= self.latency_ms <= 1000.0):
                 raise ValueError(f"latency_ms {self.latency_ms} is not in [0, 1000]")
-        except (OSError, ValueError, KeyError, TypeError) as e:
+        except (OSError, ValueError, KeyError, TypeError, CameraError) as e:
             raise InputError(f"{sim_file}: not a servod-vision sim description ({e})") from None
         img, to_px = board.render(8.0)
-        self.renderer = Renderer(img, to_px, self.size)
+        try:
+            self.renderer = Renderer(img, to_px, self.size, lens=self.lens)
+        except ValueError as e:
+            raise InputError(f"{sim_file}: {e}") from None
         self.board = board
         self.rng = np.random.default_rng(7)
         self.state = latest_value_service(node, state_service, RobotState).subscriber_builder().buffer_size(1).create()
@@ -242,26 +287,117 @@ def open_source(spec, board, args, node=None):
 
 
 def cmd_board(args):
-    board = Board.load(args.target)
-    img, _ = board.render(args.px_per_mm)
+    if (args.target is None) == (args.calibration is None):
+        raise InputError("board: give --target FILE (a fiducial target) or --calibration SPEC (a calibration board)")
+    if args.calibration:
+        img, _ = CalibrationBoard(args.calibration).render(args.px_per_mm)
+        what = "one square's side"
+    else:
+        img, _ = Board.load(args.target).render(args.px_per_mm)
+        what = "one tag's side"
     if not cv2.imwrite(args.out, img):
         raise InputError(f"{args.out}: cannot write")
-    x0, y0, x1, y1 = board.extent()
     print(
         f"{args.out}: {img.shape[1]}×{img.shape[0]} px at {args.px_per_mm} px/mm "
-        f"({(x1 - x0) * 1000:.1f} × {(y1 - y0) * 1000:.1f} mm); print at 100 % and check one tag's side"
+        f"({img.shape[1] / args.px_per_mm:.1f} × {img.shape[0] / args.px_per_mm:.1f} mm); print at 100 % and check {what}"
     )
+
+
+def cmd_views(args):
+    """Views of a calibration board through a known camera (lens included): test input for
+    calibrate, whose answer is then compared with the camera file used here."""
+    board = CalibrationBoard(args.board)
+    camera = Camera.load(args.camera)
+    if not 1 <= args.count <= 500:
+        raise InputError("--count must be in [1, 500]")
+    img, to_px = board.render(args.px_per_mm)
+    try:
+        renderer = Renderer(img, to_px, camera.size, background=args.background, lens=camera)
+    except ValueError as e:
+        raise InputError(f"{args.camera}: {e}") from None
+    rng = np.random.default_rng(args.seed)
+    os.makedirs(args.out, exist_ok=True)
+    for i, h in enumerate(view_poses(board, camera, args.count, rng)):
+        frame = renderer.render(h, blur_px=args.blur, noise_grey=args.noise, rng=rng)
+        path = os.path.join(args.out, f"view-{i + 1:03d}.png")
+        if not cv2.imwrite(path, frame):
+            raise InputError(f"{path}: cannot write")
+    print(f"{args.out}: {args.count} views of {args.board} through {args.camera}")
+
+
+def calibration_images(args, board):
+    """(name, grey image) of every view: a directory's images, or frames grabbed live."""
+    if args.images:
+        return [(os.path.basename(p), read_grey(p)) for p in list_images(args.images)]
+    node = connect()[1] if args.source.startswith("sim") else None
+    source = open_source(args.source, board, args, node)
+    out = []
+    for i in range(args.views):
+        _, img = source.grab()
+        if img is None:
+            break
+        out.append((f"frame-{i + 1:03d}", img))
+        time.sleep(args.interval)
+    return out
+
+
+def cmd_calibrate(args):
+    if (args.images is None) == (args.source is None):
+        raise InputError("calibrate: give --images DIR or --source SRC")
+    board = CalibrationBoard(args.board)
+    if args.config:
+        read_config(args.config)  # a valid configuration, before any work
+    images = calibration_images(args, board)
+    if not images:
+        raise InputError("no images")
+    sizes = {(img.shape[1], img.shape[0]) for _, img in images}
+    if len(sizes) != 1:
+        raise InputError(f"the images are not all one size ({', '.join(f'{w}×{h}' for w, h in sorted(sizes))})")
+    size = sizes.pop()
+    if args.config:
+        c = json.loads(servod_config("get", "--config", args.config, "camera"))
+        if (c["width"], c["height"]) != size:
+            raise InputError(
+                f"{args.config}: its camera is {c['width']}×{c['height']} px but the images are {size[0]}×{size[1]} px"
+            )
+    views, rejected = [], []
+    for name, img in images:
+        v = board.detect(img, name)
+        if isinstance(v, str):
+            rejected.append((name, v))
+        else:
+            views.append(v)
+    if not views:
+        raise CalibrationError(f"no image shows the board {args.board} ({len(images)} images: {rejected[0][1]})")
+    limits = Limits(min_views=args.min_views, min_coverage=args.min_coverage, max_rms_px=args.max_rms)
+    cam, report = calibrate(views, rejected, size, args.distortion, limits)
+    cam.path, cam.report = args.out, {"board": args.board, "model": args.distortion, **report}
+    source = os.path.abspath(args.images) if args.images else args.source
+    cam.save(args.out, comment=f"servod-vision calibrate, {time.strftime('%Y-%m-%d %H:%M:%S')}: {source}")
+    print(
+        f"{args.out}: fx {cam.fx:.3f} fy {cam.fy:.3f} cx {cam.cx:.3f} cy {cam.cy:.3f} px, "
+        f"k1 k2 p1 p2 k3 = {' '.join(f'{v:.5g}' for v in cam.distortion)}; reprojection RMS {report['rms_px']:.4f} px "
+        f"over {len(report['views'])} views ({len(report['rejected'])} rejected), coverage {100 * report['coverage']:.0f} %"
+    )
+    for r in report["rejected"]:
+        print(f"  rejected {r['image']}: {r['reason']}")
+    if args.config:
+        servod_config("set", "--config", args.config, "--", "camera", json.dumps(cam.servod_section()))
+        print(f"{args.config}: camera section written (previous file kept as {args.config}.bak)")
 
 
 def cmd_detect(args):
     board = Board.load(args.target)
     paths = list_images(args.images)
-    det = Detector(board)
+    camera = load_camera(args)
+    det = Detector(board, camera=camera)
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise InputError("--fps must be positive")
     rows = []
     for k, p in enumerate(paths):
-        pts, _ = det.detect(read_grey(p))
+        img = read_grey(p)
+        check_image(camera, img, p)
+        pts, _ = det.detect(img)
         stamp = 1_000_000_000 + round(k * 1e9 / args.fps)
         rows.append(f"{k + 1},{stamp}," + ",".join("nan" if math.isnan(v) else repr(float(v)) for v in pts.ravel()))
     header = "seq,stamp_ns," + ",".join(f"u{i},v{i}" for i in range(4 * len(board.tags)))
@@ -331,9 +467,10 @@ def cmd_run(args):
     board = Board.load(args.target)
     count, frames_service = read_config(args.config)
     check_count(board, count, args.config)
+    camera = load_camera(args)
     _, node = connect()
     source = open_source(args.source, board, args, node)
-    det = Detector(board)
+    det = Detector(board, camera=camera)
     publisher = latest_value_service(node, frames_service, FeatureFrame).publisher_builder().create()
     arrived = frame_notifier(node, frames_service)
     stop = []
@@ -349,6 +486,7 @@ def cmd_run(args):
             stamp, img = source.grab()
             if img is None:
                 break
+            check_image(camera, img, f"the image from {args.source}")
             t = time.perf_counter()
             pts, mask = det.detect(img)
             det_ms.append((time.perf_counter() - t) * 1e3)
@@ -389,11 +527,13 @@ def cmd_teach(args):
     node = None
     if args.source.startswith("sim"):
         _, node = connect()
+    camera = load_camera(args)
     source = open_source(args.source, board, args, node)
-    det = Detector(board)
+    det = Detector(board, camera=camera)
     _, img = source.grab()
     if img is None:
         raise InputError(f"{args.source}: no image")
+    check_image(camera, img, f"the image from {args.source}")
     pts, mask = det.detect(img)
     n = 4 * len(board.tags)
     if mask != (1 << n) - 1:
@@ -477,7 +617,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="servod-vision", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("board", help="render the printable board")
-    b.add_argument("--target", required=True)
+    b.add_argument("--target", help="a fiducial target file")
+    b.add_argument("--calibration", metavar="SPEC", help="a calibration board (charuco:…, chess:…, circles:…)")
     b.add_argument("--out", required=True)
     b.add_argument("--px-per-mm", type=float, default=10.0)
     d = sub.add_parser("detect", help="images -> servod replay CSV")
@@ -485,14 +626,22 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--images", required=True)
     d.add_argument("--frames-out", required=True)
     d.add_argument("--fps", type=float, default=25.0)
+    d.add_argument("--camera", help="camera file: undistort the points")
+
+    def sim_options(r):
+        r.add_argument(
+            "--sim", help="sim description (JSON: camera, distortion, board_to_world, blur_px, noise_grey, latency_ms)"
+        )
+        r.add_argument("--state", default="robot/state", help="RobotState service (sim source)")
+        r.add_argument("--occlude", action="append", metavar="TAG:START_S:DURATION_S", help="sim: hide a tag")
+
     for name in ("run", "teach"):
         r = sub.add_parser(name, help="publish FeatureFrames" if name == "run" else "write the desired points")
         r.add_argument("--target", required=True)
         r.add_argument("--config", required=True)
         r.add_argument("--source", required=True, help="v4l2:N | video:FILE | images:DIR | sim")
-        r.add_argument("--sim", help="sim description (JSON: camera, board_to_world, blur_px, noise_grey, latency_ms)")
-        r.add_argument("--state", default="robot/state", help="RobotState service (sim source)")
-        r.add_argument("--occlude", action="append", metavar="TAG:START_S:DURATION_S", help="sim: hide a tag")
+        r.add_argument("--camera", help="camera file: undistort the points")
+        sim_options(r)
         if name == "run":
             r.add_argument("--fps", type=float, default=25.0, help="frame rate cap (0: as fast as the source)")
             r.add_argument("--duration", type=float, help="stop after this many seconds")
@@ -503,14 +652,48 @@ def main(argv: list[str] | None = None) -> int:
                 f"latency; default: the sim description's latency_ms, {SIM_LATENCY_MS:g} if it has none; 0 for real sources)",
             )
             r.add_argument("--quiet", action="store_true")
+    c = sub.add_parser("calibrate", help="camera intrinsics and distortion from board views -> a camera file")
+    c.add_argument(
+        "--board", required=True, metavar="SPEC", help="charuco:CxR:SQ_MM:MK_MM[:FAMILY] | chess:CxR:SQ_MM | circles:CxR:MM"
+    )
+    c.add_argument("--images", help="a directory of views")
+    c.add_argument("--source", help="grab the views live: v4l2:N | video:FILE | sim")
+    c.add_argument("--views", type=int, default=20, help="live: views to grab")
+    c.add_argument("--interval", type=float, default=1.0, help="live: seconds between views (move the board)")
+    c.add_argument("--out", required=True, help="the camera file to write (RON)")
+    c.add_argument("--config", help="also write servod.ron's camera section (through servod)")
+    c.add_argument("--distortion", default="k1k2p1p2", help="model: k1k2p1p2 (default) | k1k2p1p2k3 | k1k2 | none")
+    c.add_argument("--min-views", type=int, default=Limits.min_views, help="distinct board poses needed")
+    c.add_argument("--min-coverage", type=float, default=Limits.min_coverage, help="fraction of the image's 8×6 cells")
+    c.add_argument("--max-rms", type=float, default=Limits.max_rms_px, help="refuse above this reprojection RMS, px")
+    sim_options(c)
+    v = sub.add_parser("views", help="render calibration-board views through a known camera (PNG)")
+    v.add_argument("--board", required=True, metavar="SPEC")
+    v.add_argument("--camera", required=True, help="the true camera (a camera file, distortion included)")
+    v.add_argument("--count", type=int, default=20)
+    v.add_argument("--out", required=True, help="directory")
+    v.add_argument("--seed", type=int, default=1)
+    v.add_argument("--blur", type=float, default=0.5, help="Gaussian blur σ, px")
+    v.add_argument("--noise", type=float, default=1.0, help="grey-level noise σ")
+    v.add_argument("--background", type=int, default=110)
+    v.add_argument("--px-per-mm", type=float, default=10.0, help="the board image rendered from")
     a = sub.add_parser("accuracy", help="detection error against warped boards' ground truth (JSON)")
     a.add_argument("--target", required=True)
     a.add_argument("--images", type=int, default=250)
     a.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
     try:
-        {"board": cmd_board, "detect": cmd_detect, "run": cmd_run, "teach": cmd_teach, "accuracy": cmd_accuracy}[args.cmd](args)
-    except (InputError, BoardError) as e:
+        commands = {
+            "board": cmd_board,
+            "detect": cmd_detect,
+            "run": cmd_run,
+            "teach": cmd_teach,
+            "calibrate": cmd_calibrate,
+            "views": cmd_views,
+            "accuracy": cmd_accuracy,
+        }
+        commands[args.cmd](args)
+    except (InputError, BoardError, CameraError, CalibrationError) as e:
         print(f"servod-vision: {e}", file=sys.stderr)
         return 2
     return 0

@@ -18,9 +18,11 @@ from servod_py.vision.board import Board
 class Detector:
     """Detects the board's tags in grey images; points in the board file's order."""
 
-    def __init__(self, board: Board, refine_edges: bool = True) -> None:
+    def __init__(self, board: Board, refine_edges: bool = True, camera=None) -> None:
         self.board = board
         self.refine_edges = refine_edges
+        # With a camera file that has distortion, the points are the ideal pinhole image's.
+        self.lens = camera if camera is not None and camera.has_distortion else None
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         self.aruco = cv2.aruco.ArucoDetector(board.dictionary, params)
@@ -44,11 +46,15 @@ class Detector:
             quad = c.reshape(4, 2).astype(np.float64)
             if self.refine_edges:
                 # Twice: the second pass samples windows centred on the first pass's edges.
-                for _ in range(2):
-                    quad = refine(smooth, quad, self.board.cells) if quad is not None else None
-                if quad is None:
+                corners = refine(smooth, quad, self.board.cells, self.lens)
+                if corners is not None:
+                    seen = corners if self.lens is None else self.lens.distort(corners)
+                    corners = refine(smooth, seen, self.board.cells, self.lens)
+                if corners is None:
                     continue  # an edge could not be located: report the tag as not seen
-            pts[4 * k : 4 * k + 4] = quad
+            else:
+                corners = quad if self.lens is None else self.lens.undistort(quad)
+            pts[4 * k : 4 * k + 4] = corners
             mask |= 0xF << (4 * k)
         return pts, mask
 
@@ -109,8 +115,11 @@ def _intersect(l1, l2):
     return p + s * u
 
 
-def refine(img, quad, cells):
-    """The four corners of a tag from lines fitted to its outer edges, or None."""
+def refine(img, quad, cells, lens=None):
+    """The four corners of a tag from lines fitted to its outer edges, or None. With a
+    lens (a Camera with distortion), the edges are curved in the image but straight in the
+    ideal pinhole image: their points are undistorted before the lines are fitted, and the
+    corners returned are the ideal image's."""
     side = np.mean([np.hypot(*(quad[(j + 1) % 4] - quad[j])) for j in range(4)])
     cell_px = side / cells
     lines = []
@@ -118,11 +127,13 @@ def refine(img, quad, cells):
         pts = _edge_points(img, quad[j], quad[(j + 1) % 4], cell_px)
         if len(pts) < 5:
             return None
-        lines.append(_fit_line(pts))
+        lines.append(_fit_line(pts if lens is None else lens.undistort(pts)))
     out = np.empty((4, 2))
     for j in range(4):
-        c = _intersect(lines[j - 1], lines[j])  # edges meeting at corner j
-        if c is None or np.hypot(*(c - quad[j])) > max(2.0, 0.5 * cell_px):
+        out[j] = c = _intersect(lines[j - 1], lines[j])  # edges meeting at corner j
+        if c is None:
             return None
-        out[j] = c
+    seen = out if lens is None else lens.distort(out)
+    if np.any(np.hypot(*(seen - quad).T) > max(2.0, 0.5 * cell_px)):
+        return None
     return out

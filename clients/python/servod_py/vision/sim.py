@@ -2,6 +2,8 @@
 is exact for a plane (image = K (R + t nᵀ/d) applied to the board), rendered at 4× and
 area-averaged down so that edges are integrated over each pixel as a sensor does, then
 blur, exposure and noise. Ground truth for the corners comes from the same homography.
+With a lens (a camera file's distortion), the image is the ideal one resampled where the
+lens puts each pixel, and the truth is the ideal corners moved by the lens's forward model.
 """
 
 import math
@@ -49,9 +51,34 @@ def apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
 class Renderer:
     """Renders the board (its image at `px_per_mm` with the map `to_px`) into a camera."""
 
-    def __init__(self, board_img: np.ndarray, to_px: np.ndarray, size: tuple[int, int], background: int = 110) -> None:
+    def __init__(self, board_img: np.ndarray, to_px: np.ndarray, size: tuple[int, int], background: int = 110, lens=None) -> None:
         self.board_img, self.to_px, self.size = board_img, to_px, size
         self.background = background
+        self.lens = lens if lens is not None and lens.has_distortion else None
+        if self.lens is not None:
+            self._lens_map(self.lens)
+
+    def _lens_map(self, lens) -> None:
+        """Through a lens, each supersampled pixel of the image shows the ideal pinhole
+        image where its undistorted point falls: the board is rendered ideal into a canvas
+        that holds every such point, then resampled by this fixed map."""
+        w, hgt = self.size
+        f = SUPERSAMPLE
+        # The ideal points of the pixel centres (with a pixel of margin), undistorted exactly
+        # (see Camera.undistort), then interpolated to the supersampled grid: the lens's
+        # field is smooth at this scale.
+        xs, ys = np.meshgrid(np.arange(-1.0, w + 1), np.arange(-1.0, hgt + 1))
+        seen = np.column_stack([xs.ravel(), ys.ravel()])
+        ideal = lens.undistort(seen)
+        if not np.all(np.isfinite(ideal)) or np.max(np.hypot(*(lens.distort(ideal) - seen).T)) > 1e-3:
+            raise ValueError("the lens's distortion cannot be undone over the image (too strong)")
+        ideal = ideal.reshape(hgt + 2, w + 2, 2).astype(np.float32)
+        big = cv2.resize(ideal, ((w + 2) * f, (hgt + 2) * f), interpolation=cv2.INTER_LINEAR)[f:-f, f:-f]
+        self.origin = np.floor(ideal.reshape(-1, 2).min(axis=0)) - 2.0
+        far = np.ceil(ideal.reshape(-1, 2).max(axis=0)) + 2.0
+        self.canvas = (int((far[0] - self.origin[0]) * f), int((far[1] - self.origin[1]) * f))
+        m = f * (big - self.origin.astype(np.float32) + 0.5) - 0.5
+        self.map_x, self.map_y = np.ascontiguousarray(m[..., 0]), np.ascontiguousarray(m[..., 1])
 
     def render(
         self,
@@ -68,18 +95,27 @@ class Renderer:
         # Low-res coordinate u ↔ high-res pixel f(u + 0.5) − 0.5 (the centres of an f×f block
         # average to the low-res pixel's centre under INTER_AREA).
         s = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
+        canvas = (w * f, hgt * f)
+        if self.lens is not None:
+            s[:2, 2] -= f * self.origin
+            canvas = self.canvas
         h = s @ h_board_to_img @ np.linalg.inv(self.to_px)
         big = cv2.warpPerspective(
             self.board_img,
             h,
-            (w * f, hgt * f),
+            canvas,
             flags=cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=self.background,
         )
+        if self.lens is not None:
+            big = cv2.remap(big, self.map_x, self.map_y, cv2.INTER_LINEAR, borderValue=self.background)
         img = cv2.resize(big, (w, hgt), interpolation=cv2.INTER_AREA).astype(np.float32)
-        for poly in occluders:  # image polygons (n, 2), painted a flat grey
-            cv2.fillConvexPoly(img, np.round(np.asarray(poly)).astype(np.int32), 150.0)
+        for poly in occluders:  # ideal image polygons (n, 2), painted a flat grey where the lens shows them
+            poly = np.asarray(poly, dtype=np.float64)
+            if self.lens is not None:
+                poly = self.lens.distort(poly)
+            cv2.fillConvexPoly(img, np.round(poly).astype(np.int32), 150.0)
         if blur_px > 0:
             img = cv2.GaussianBlur(img, (0, 0), blur_px)
         img = img * gain + offset
