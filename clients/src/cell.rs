@@ -176,6 +176,24 @@ impl Cell {
         Ok(())
     }
 
+    /// servod-vision undistorts what it sees with the scenario's true camera and lens (a
+    /// camera file in the cell's directory, as after a perfect calibration), and servod's
+    /// goal is the ideal pinhole image of the desired pose, as `teach` with that camera
+    /// file gives it. Without this call, a scenario's lens reaches servod uncorrected and
+    /// the goal is what the lens shows at the desired pose.
+    pub fn undistort_with_true_camera(&mut self) -> anyhow::Result<()> {
+        let scenario = Scenario::load(&self.scenario_file)?;
+        let camera = self.dir.join("camera.ron");
+        std::fs::write(&camera, crate::vision::camera_file(&scenario))?;
+        self.extra[idx(Role::Tracker)].extend(["--camera".to_string(), camera.display().to_string()]);
+        let ideal = Scenario {
+            lens: servod_sim::world::Lens::NONE,
+            ..scenario
+        };
+        std::fs::write(&self.config, ideal.servod_config(self.services.section())?)?;
+        Ok(())
+    }
+
     /// Drives the arm with servod's Franka bridge against franka-sim (which the caller
     /// starts: [`crate::franka::FrankaSim`]); servod gets the setup's hand-eye calibration.
     pub fn use_franka(&mut self, setup: &crate::franka::FrankaSetup) -> anyhow::Result<()> {

@@ -91,17 +91,19 @@ pub fn scenario(board: &Board) -> Scenario {
     s
 }
 
-/// The sim description servod-vision's `sim` source reads (JSON): the true camera, the
-/// board's pose, the image's blur and noise, and the scenario's capture → publication
-/// latency.
+/// The sim description servod-vision's `sim` source reads (JSON): the true camera and its
+/// lens, the board's pose, the image's blur and noise, and the scenario's capture →
+/// publication latency.
 pub fn sim_description(s: &Scenario, blur_px: f64, noise_grey: f64) -> String {
     let c = &s.camera;
     let rows: Vec<String> = BOARD_TO_WORLD
         .iter()
         .map(|r| format!("[{:?}, {:?}, {:?}, {:?}]", r[0], r[1], r[2], r[3]))
         .collect();
+    let d = s.lens.coefficients();
     format!(
         "{{\"camera\": {{\"fx\": {:?}, \"fy\": {:?}, \"skew\": {:?}, \"cx\": {:?}, \"cy\": {:?}, \"width\": {}, \"height\": {}}}, \
+         \"distortion\": [{:?}, {:?}, {:?}, {:?}, {:?}], \
          \"board_to_world\": [{}], \"blur_px\": {blur_px:?}, \"noise_grey\": {noise_grey:?}, \"latency_ms\": {:?}}}\n",
         c.fx,
         c.fy,
@@ -110,8 +112,25 @@ pub fn sim_description(s: &Scenario, blur_px: f64, noise_grey: f64) -> String {
         c.cy,
         c.width,
         c.height,
+        d[0],
+        d[1],
+        d[2],
+        d[3],
+        d[4],
         rows.join(", "),
         s.latency_ms
+    )
+}
+
+/// A camera file (servod-vision's `--camera`) of the scenario's true camera and lens: what
+/// `servod-vision calibrate` writes after a perfect calibration.
+pub fn camera_file(s: &Scenario) -> String {
+    let (c, l) = (&s.camera, &s.lens);
+    format!(
+        "// The simulated cell's true camera and lens.\n\
+         (width: {}, height: {}, fx: {:?}, fy: {:?}, skew: {:?}, cx: {:?}, cy: {:?},\n \
+         distortion: (k1: {:?}, k2: {:?}, p1: {:?}, p2: {:?}, k3: {:?}))\n",
+        c.width, c.height, c.fx, c.fy, c.skew, c.cx, c.cy, l.k1, l.k2, l.p1, l.p2, l.k3
     )
 }
 

@@ -11,7 +11,7 @@ use servod::config::{
 };
 use servod::core::PointSet;
 
-use crate::world::{look_at, Camera, Imperfections};
+use crate::world::{look_at, Camera, Imperfections, Lens};
 
 /// Pinhole camera as written in the file (pixels): the same section as servod's
 /// configuration file has, so a scenario's calibration is servod's `camera` as it is.
@@ -87,6 +87,10 @@ pub struct Scenario {
     /// assumes X (the paper's hand-eye calibration error).
     #[serde(default)]
     pub hand_eye_error: Offset,
+    /// The true camera's lens distortion (none by default): the points a tracker sees are
+    /// distorted; servod's goal is taught through the same camera.
+    #[serde(default)]
+    pub lens: Lens,
     /// Pixel noise, px (σ).
     #[serde(default)]
     pub noise_px: f64,
@@ -162,6 +166,7 @@ impl Scenario {
                 translation: (0.01, 0.0, 0.0),
                 rotation_deg: (0.0, 3.0, 0.0),
             },
+            lens: Lens::NONE,
             noise_px: 0.2,
             dropout: 0.0,
             frame_rate_hz: 25.0,
@@ -217,7 +222,7 @@ impl Scenario {
     /// The true camera with this scenario's imperfections.
     pub fn true_camera(&self, seed: u64) -> Camera {
         let size = (self.camera.width as f64, self.camera.height as f64);
-        Camera::new(
+        let mut camera = Camera::new(
             self.camera.intrinsics(),
             size,
             Imperfections {
@@ -225,7 +230,9 @@ impl Scenario {
                 dropout: self.dropout,
             },
             seed,
-        )
+        );
+        camera.lens = self.lens;
+        camera
     }
 
     /// The desired image (noise-free, true camera), pixels.

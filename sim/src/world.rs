@@ -1,5 +1,5 @@
 //! A simulated eye-in-hand cell: a camera pose integrated on SE(3) from velocity screws,
-//! and a pinhole camera (true intrinsics A, possibly different from servod's Â) that
+//! and a camera (true intrinsics A, possibly different from servod's Â, and a lens) that
 //! renders target points with noise, dropouts and field-of-view clipping.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector2, Vector3, Vector6};
@@ -70,11 +70,62 @@ impl Imperfections {
     };
 }
 
-/// A simulated pinhole camera with true intrinsics and an image size.
+/// A lens's distortion in the Brown–Conrady model (OpenCV's five coefficients): radial
+/// k1, k2, k3 and tangential p1, p2, acting on normalised coordinates (x, y) = A⁻¹ p:
+/// x_d = x (1 + k1 r² + k2 r⁴ + k3 r⁶) + 2 p1 x y + p2 (r² + 2 x²), and y_d alike with
+/// p1 (r² + 2 y²) + 2 p2 x y; the lens's pixel is A (x_d, y_d, 1).
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Lens {
+    /// Radial, r².
+    pub k1: f64,
+    /// Radial, r⁴.
+    pub k2: f64,
+    /// Tangential.
+    pub p1: f64,
+    /// Tangential.
+    pub p2: f64,
+    /// Radial, r⁶.
+    pub k3: f64,
+}
+
+impl Lens {
+    /// A pinhole camera.
+    pub const NONE: Self = Self {
+        k1: 0.0,
+        k2: 0.0,
+        p1: 0.0,
+        p2: 0.0,
+        k3: 0.0,
+    };
+
+    /// Where the lens shows the ideal (pinhole) pixel `px` of a camera with intrinsics `a`.
+    pub fn distort(&self, a: &Intrinsics, px: Vector2<f64>) -> Vector2<f64> {
+        if *self == Self::NONE {
+            return px;
+        }
+        let y = (px.y - a.cy) / a.fy;
+        let x = (px.x - a.cx - a.skew * y) / a.fx;
+        let r2 = x * x + y * y;
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let xd = x * radial + 2.0 * self.p1 * x * y + self.p2 * (r2 + 2.0 * x * x);
+        let yd = y * radial + self.p1 * (r2 + 2.0 * y * y) + 2.0 * self.p2 * x * y;
+        Vector2::new(a.fx * xd + a.skew * yd + a.cx, a.fy * yd + a.cy)
+    }
+
+    /// The five coefficients in OpenCV's order (k1, k2, p1, p2, k3).
+    pub fn coefficients(&self) -> [f64; 5] {
+        [self.k1, self.k2, self.p1, self.p2, self.k3]
+    }
+}
+
+/// A simulated camera with true intrinsics, a lens and an image size.
 #[derive(Debug, Clone)]
 pub struct Camera {
     /// True intrinsics A.
     pub intrinsics: Intrinsics,
+    /// The lens's distortion ([`Lens::NONE`]: a pinhole camera).
+    pub lens: Lens,
     /// Image width and height, px: points outside are not seen.
     pub size: (f64, f64),
     /// Noise and dropouts.
@@ -87,16 +138,23 @@ impl Camera {
     pub fn new(intrinsics: Intrinsics, size: (f64, f64), imperfections: Imperfections, seed: u64) -> Self {
         Self {
             intrinsics,
+            lens: Lens::NONE,
             size,
             imperfections,
             rng: StdRng::seed_from_u64(seed),
         }
     }
 
-    /// Noise-free pixel of a world point seen from `pose`, with its depth; `None` behind the camera.
+    /// Noise-free pixel of a world point seen from `pose` (through the lens), with its
+    /// depth; `None` behind the camera.
     pub fn project(&self, pose: &Isometry3<f64>, world: &Point3<f64>) -> Option<(Vector2<f64>, f64)> {
         let x = pose.inverse_transform_point(world);
-        (x.z > 1e-9).then(|| (self.intrinsics.project(&x.coords), x.z))
+        (x.z > 1e-9).then(|| {
+            (
+                self.lens.distort(&self.intrinsics, self.intrinsics.project(&x.coords)),
+                x.z,
+            )
+        })
     }
 
     /// Renders a frame: the pixels of `points` seen from `pose`. Points behind the camera,
@@ -199,5 +257,46 @@ mod tests {
         let w = Vector3::new(xi[3], xi[4], xi[5]);
         let predicted = -v - w.cross(&x0);
         assert!(((x1 - x0) / dt - predicted).norm() < 1e-5);
+    }
+
+    #[test]
+    fn the_lens_moves_points_as_the_model_written_out_by_hand_does() {
+        let a = Intrinsics {
+            fx: 800.0,
+            fy: 700.0,
+            skew: 0.0,
+            cx: 320.0,
+            cy: 240.0,
+        };
+        // Radial only, on the x axis: x_d = x (1 + k1 x² + k2 x⁴ + k3 x⁶).
+        let radial = Lens {
+            k1: -0.3,
+            k2: 0.1,
+            k3: 0.02,
+            ..Lens::NONE
+        };
+        let x: f64 = 0.25;
+        let xd = x * (1.0 - 0.3 * x.powi(2) + 0.1 * x.powi(4) + 0.02 * x.powi(6));
+        let p = radial.distort(&a, Vector2::new(320.0 + 800.0 * x, 240.0));
+        assert!((p - Vector2::new(320.0 + 800.0 * xd, 240.0)).norm() < 1e-9, "{p}");
+        // Tangential only, at (x, y) = (0.1, 0.2): r² = 0.05, x_d = x + 2 p1 x y + p2 (r² + 2x²),
+        // y_d = y + p1 (r² + 2y²) + 2 p2 x y.
+        let tangential = Lens {
+            p1: 0.01,
+            p2: -0.02,
+            ..Lens::NONE
+        };
+        let p = tangential.distort(&a, Vector2::new(320.0 + 80.0, 240.0 + 140.0));
+        let (xd, yd) = (0.1 + 2e-2 * 0.02 - 0.02 * 0.07, 0.2 + 0.01 * 0.13 - 0.04 * 0.02);
+        assert!(
+            (p - Vector2::new(320.0 + 800.0 * xd, 240.0 + 700.0 * yd)).norm() < 1e-9,
+            "{p}"
+        );
+        // The principal point never moves, and no lens is the identity.
+        assert_eq!(
+            radial.distort(&a, Vector2::new(320.0, 240.0)),
+            Vector2::new(320.0, 240.0)
+        );
+        assert_eq!(Lens::NONE.distort(&a, Vector2::new(1.5, 2.5)), Vector2::new(1.5, 2.5));
     }
 }

@@ -2,8 +2,9 @@
 is exact for a plane (image = K (R + t nᵀ/d) applied to the board), rendered at 4× and
 area-averaged down so that edges are integrated over each pixel as a sensor does, then
 blur, exposure and noise. Ground truth for the corners comes from the same homography.
-With a lens (a camera file's distortion), the image is the ideal one resampled where the
-lens puts each pixel, and the truth is the ideal corners moved by the lens's forward model.
+With a lens (a camera file's distortion), each pixel samples the board where its
+undistorted ray meets it, and the truth is the ideal corners moved by the lens's forward
+model.
 """
 
 import math
@@ -59,9 +60,10 @@ class Renderer:
             self._lens_map(self.lens)
 
     def _lens_map(self, lens) -> None:
-        """Through a lens, each supersampled pixel of the image shows the ideal pinhole
-        image where its undistorted point falls: the board is rendered ideal into a canvas
-        that holds every such point, then resampled by this fixed map."""
+        """Through a lens, each supersampled pixel shows the board where the ray of its
+        undistorted point meets it: the ideal (pinhole) image coordinates of every
+        supersampled pixel, computed once; each frame maps them onto the board by the
+        frame's homography and samples the board image there."""
         w, hgt = self.size
         f = SUPERSAMPLE
         # The ideal points of the pixel centres (with a pixel of margin), undistorted exactly
@@ -73,12 +75,7 @@ class Renderer:
         if not np.all(np.isfinite(ideal)) or np.max(np.hypot(*(lens.distort(ideal) - seen).T)) > 1e-3:
             raise ValueError("the lens's distortion cannot be undone over the image (too strong)")
         ideal = ideal.reshape(hgt + 2, w + 2, 2).astype(np.float32)
-        big = cv2.resize(ideal, ((w + 2) * f, (hgt + 2) * f), interpolation=cv2.INTER_LINEAR)[f:-f, f:-f]
-        self.origin = np.floor(ideal.reshape(-1, 2).min(axis=0)) - 2.0
-        far = np.ceil(ideal.reshape(-1, 2).max(axis=0)) + 2.0
-        self.canvas = (int((far[0] - self.origin[0]) * f), int((far[1] - self.origin[1]) * f))
-        m = f * (big - self.origin.astype(np.float32) + 0.5) - 0.5
-        self.map_x, self.map_y = np.ascontiguousarray(m[..., 0]), np.ascontiguousarray(m[..., 1])
+        self.ideal_grid = cv2.resize(ideal, ((w + 2) * f, (hgt + 2) * f), interpolation=cv2.INTER_LINEAR)[f:-f, f:-f]
 
     def render(
         self,
@@ -94,22 +91,20 @@ class Renderer:
         f = SUPERSAMPLE
         # Low-res coordinate u ↔ high-res pixel f(u + 0.5) − 0.5 (the centres of an f×f block
         # average to the low-res pixel's centre under INTER_AREA).
-        s = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
-        canvas = (w * f, hgt * f)
-        if self.lens is not None:
-            s[:2, 2] -= f * self.origin
-            canvas = self.canvas
-        h = s @ h_board_to_img @ np.linalg.inv(self.to_px)
-        big = cv2.warpPerspective(
-            self.board_img,
-            h,
-            canvas,
-            flags=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=self.background,
-        )
-        if self.lens is not None:
-            big = cv2.remap(big, self.map_x, self.map_y, cv2.INTER_LINEAR, borderValue=self.background)
+        if self.lens is None:
+            s = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
+            h = s @ h_board_to_img @ np.linalg.inv(self.to_px)
+            big = cv2.warpPerspective(
+                self.board_img,
+                h,
+                (w * f, hgt * f),
+                flags=cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=self.background,
+            )
+        else:
+            to_board = cv2.perspectiveTransform(self.ideal_grid, self.to_px @ np.linalg.inv(h_board_to_img))
+            big = cv2.remap(self.board_img, to_board, None, cv2.INTER_LINEAR, borderValue=self.background)
         img = cv2.resize(big, (w, hgt), interpolation=cv2.INTER_AREA).astype(np.float32)
         for poly in occluders:  # ideal image polygons (n, 2), painted a flat grey where the lens shows them
             poly = np.asarray(poly, dtype=np.float64)
