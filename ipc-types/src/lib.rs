@@ -27,7 +27,9 @@ pub mod services {
     pub const DRIVER_HEALTH: &str = "robot/health";
 }
 
-/// Tracked image points of one camera frame (tracker → servod).
+/// Tracked image points of one camera frame (tracker → servod). The points are
+/// undistorted: the ideal pinhole image of the camera's intrinsics (a tracker whose camera
+/// has lens distortion removes it before publishing).
 ///
 /// Layout (size 1064, align 8): `seq` u64 @0, `capture_stamp_ns` u64 @8,
 /// `publish_stamp_ns` u64 @16, `valid_mask` u64 @24, `point_count` u32 @32, `reserved` u32

@@ -16,7 +16,8 @@ def now_ns() -> int:
 
 
 class FeatureFrame(ctypes.Structure):
-    """Tracked image points of one camera frame (tracker -> servod); 1064 bytes."""
+    """Tracked image points of one camera frame (tracker -> servod); 1064 bytes. The points
+    are undistorted: the ideal pinhole image of the camera's intrinsics."""
 
     _fields_ = [
         ("seq", ctypes.c_uint64),

@@ -12,6 +12,7 @@ default of five iterations leaves pixels of error at strong distortion
 import math
 import os
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -38,7 +39,7 @@ class Camera:
     width: int
     height: int
     skew: float = 0.0
-    distortion: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    distortion: Any = field(default_factory=lambda: np.zeros(5))  # array-like, kept as a (5,) float array
     path: str = "camera"
     # What the calibration measured (reprojection RMS, views, …), kept as written.
     report: dict = field(default_factory=dict)
