@@ -50,6 +50,9 @@ pub struct Services {
     pub state: String,
     /// The robot driver's health (DriverHealth).
     pub health: String,
+    /// The Franka bridge's flange pose in the robot's base (a RobotState), for hand-eye
+    /// calibration.
+    pub flange: String,
 }
 
 impl Services {
@@ -63,6 +66,7 @@ impl Services {
             status: s.status,
             state: s.robot_state,
             health: format!("{prefix}/health"),
+            flange: format!("{prefix}/flange"),
         }
     }
 
@@ -229,6 +233,8 @@ impl Cell {
                 &s.state,
                 "--health",
                 &s.health,
+                "--flange",
+                &s.flange,
                 "--recover",
                 "--stats",
             ])

@@ -112,6 +112,7 @@ class ScriptedBus:
         self.pending = []
         self.states = []
         self.health = []
+        self.flange = []
         self.gone = False
 
     def commands(self):
@@ -135,3 +136,6 @@ class ScriptedBus:
         if self.gone:
             raise RelayGone("test")
         self.health.append(msg)
+
+    def put_flange(self, msg):
+        self.flange.append(msg)

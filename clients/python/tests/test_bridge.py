@@ -267,3 +267,25 @@ def test_a_recovery_the_robot_refuses_ends_the_bridge_instead_of_crashing_it():
     b = Bridge(args(recover=True), robot, pf, bus)
     s.send((0.1, 0, 0, 0, 0, 0))
     assert b.run() == 1 and b.recoveries == 0
+
+
+def test_the_flange_pose_published_for_hand_eye_is_the_robots_own_without_the_hand_eye_transform():
+    from servod_py.franka.bridge import matrix_from_column_major, quaternion_xyzw
+
+    bus = ScriptedBus()
+    f_t_ee = np.eye(4)
+    f_t_ee[:3, 3] = [0.0, 0.0, 0.1]
+    robot = FakeRobot(f_t_ee=f_t_ee)
+    # The camera on the flange is 5 cm beside it: RobotState shows the camera, the flange
+    # service the flange, which is the end effector's pose with its lever taken off.
+    b = one_motion(Sender(bus), robot, [0.05, 0, 0, 0, 0, 0.2], camera_in_flange=[0, 0, 0, 0.05, 0, 0], flange="robot/flange")
+    assert bus.flange and len(bus.flange) == len(bus.states)
+    state = robot.state()
+    o_t_f = matrix_from_column_major(state.O_T_EE) @ np.linalg.inv(f_t_ee)
+    last = bus.flange[-1]
+    assert np.allclose(last.position[:], o_t_f[:3, 3], atol=2e-3)  # the arm moved on by at most a cycle
+    q = np.array(quaternion_xyzw(o_t_f[:3, :3]))
+    assert abs(abs(float(np.dot(q, last.orientation[:]))) - 1.0) < 1e-5
+    cam = np.array(bus.states[-1].position[:])
+    assert 0.04 < np.linalg.norm(cam - np.array(last.position[:])) < 0.06, "the camera is 5 cm from the flange"
+    assert b.fault is None

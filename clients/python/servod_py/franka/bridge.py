@@ -177,6 +177,20 @@ def franka_error_names(exc) -> list:
     return found or ["unknown:" + str(exc)[:80]]
 
 
+def flange_state(seq: int, stamp_ns: int, o_t_f: np.ndarray, o_t_ee: np.ndarray, twist_base) -> RobotState:
+    """The flange's pose in the robot's base (as the robot measures it: no hand-eye
+    transform in it) and its body twist, for hand-eye calibration."""
+    v_ee, w = np.asarray(twist_base[:3]), np.asarray(twist_base[3:])
+    v_f = v_ee + cross(w, o_t_f[:3, 3] - o_t_ee[:3, 3])
+    r = o_t_f[:3, :3].T
+    msg = RobotState()
+    msg.seq, msg.stamp_ns = seq, stamp_ns
+    msg.position[:] = [float(x) for x in o_t_f[:3, 3]]
+    msg.orientation[:] = [float(x) for x in quaternion_xyzw(o_t_f[:3, :3])]
+    msg.twist[:] = [float(x) for x in (*(r @ v_f), *(r @ w))]
+    return msg
+
+
 class Bridge:
     def __init__(self, args, robot, pf, bus):
         self.args, self.robot, self.pf, self.bus = args, robot, pf, bus
@@ -259,6 +273,8 @@ class Bridge:
         msg.last_command_seq = self.held.seq if self.held else 0
         try:
             self.bus.put_state(msg)
+            if getattr(self.args, "flange", None):
+                self.bus.put_flange(flange_state(msg.seq, msg.stamp_ns, o_t_f, o_t_ee, twist_base))
         except RelayGone:
             self.set_fault("relay_gone")
 

@@ -127,6 +127,7 @@ def run_bridge(args):
             "--state",
             args.state,
             *(["--health", args.health] if args.health else []),
+            *(["--flange", args.flange] if args.flange else []),
         ],
         pass_fds=[theirs.fileno()],
     )
@@ -231,6 +232,11 @@ def main(argv: list[str] | None = None) -> int:
         "--health", default=None, help="publish the bridge's counters (DriverHealth) on this service, ten times a second"
     )
     b.add_argument(
+        "--flange",
+        default=None,
+        help="also publish the flange's pose in the robot's base (a RobotState) on this service, for hand-eye calibration",
+    )
+    b.add_argument(
         "--camera-in-flange",
         type=pose("--camera-in-flange", MAX_HAND_EYE_M),
         default=None,
@@ -310,6 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     relay.add_argument("--commands", required=True)
     relay.add_argument("--state", required=True)
     relay.add_argument("--health", default=None)
+    relay.add_argument("--flange", default=None)
     args = parser.parse_args(argv)
     if args.what == "model":
         from servod_py.franka import fr3_mjcf
@@ -320,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.what == "relay":
         from servod_py.franka.mailbox import relay as run_relay
 
-        return run_relay(args.fd, args.commands, args.state, args.health)
+        return run_relay(args.fd, args.commands, args.state, args.health, args.flange)
     if args.max_validity_ms > 1000.0 or args.max_command_age_ms > 1000.0:
         parser.error("--max-validity-ms and --max-command-age-ms must be at most 1000 (servod's own validity cap)")
     if args.log_s > 3600.0:

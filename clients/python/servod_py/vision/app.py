@@ -7,6 +7,9 @@
   teach    detect in the current image and write the desired points into servod.ron
   calibrate  intrinsics and lens distortion from views of a calibration board -> a camera file
              (and servod.ron's camera section, through servod)
+  hand-eye the camera's pose on the flange: the arm moved through servod's Franka bridge to
+           poses around the target, a view at each (or a recorded set) -> a hand-eye file
+           (and servod.ron's robot.camera_in_flange, through servod)
   views    render views of a calibration board through a known camera (to test calibrate)
   accuracy detection error against the ground truth of warped boards (a report, JSON)
 
@@ -33,10 +36,13 @@ import numpy as np
 
 from servod_py.bus import frame_notifier, ipc_node, latest_value_service
 from servod_py.messages import now_ns
+from servod_py.vision import hand_eye_cmd
 from servod_py.vision.board import Board, BoardError
 from servod_py.vision.calibration import CalibrationBoard, CalibrationError, Limits, calibrate, view_poses
 from servod_py.vision.camera import Camera, CameraError
 from servod_py.vision.detect import Detector
+from servod_py.vision.errors import InputError
+from servod_py.vision.handeye import HandEyeError
 from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
@@ -45,10 +51,6 @@ IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 # The sim source's capture -> publication latency unless its description says otherwise:
 # what a 25-30 fps camera gives (40-80 ms).
 SIM_LATENCY_MS = 60.0
-
-
-class InputError(Exception):
-    """Bad input: exit code 2, nothing published or written."""
 
 
 def read_grey(path):
@@ -667,6 +669,21 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--min-coverage", type=float, default=Limits.min_coverage, help="fraction of the image's 8×6 cells")
     c.add_argument("--max-rms", type=float, default=Limits.max_rms_px, help="refuse above this reprojection RMS, px")
     sim_options(c)
+    e = sub.add_parser("hand-eye", help="the camera's pose on the flange (robot.camera_in_flange) through the Franka bridge")
+    e.add_argument("--target", required=True, help="the target's board file (its corners' positions are known)")
+    e.add_argument("--camera", required=True, help="the calibrated camera file")
+    e.add_argument("--out", required=True, help="the hand-eye file to write (RON)")
+    e.add_argument("--config", help="also write servod.ron's robot.camera_in_flange (through servod)")
+    e.add_argument("--source", help="live: v4l2:N | sim (the arm is moved through the bridge)")
+    e.add_argument("--recorded", metavar="DIR", help="solve from a recorded set (views.json and its images) instead")
+    e.add_argument("--record", metavar="DIR", help="live: keep the views and flange poses here")
+    e.add_argument("--commands", default="robot/command", help="the bridge's command service")
+    e.add_argument("--flange", default="robot/flange", help="the bridge's flange service (servod-franka bridge --flange)")
+    e.add_argument("--poses", type=int, default=13, help="views, the start pose included")
+    e.add_argument("--tilt-deg", type=float, default=15.0, help="how far the flange turns about the target")
+    e.add_argument("--roll-deg", type=float, default=20.0, help="how far it rolls about its view axis")
+    e.add_argument("--max-rms", type=float, default=1.0, help="refuse a result predicting the views worse than this, px")
+    sim_options(e)
     v = sub.add_parser("views", help="render calibration-board views through a known camera (PNG)")
     v.add_argument("--board", required=True, metavar="SPEC")
     v.add_argument("--camera", required=True, help="the true camera (a camera file, distortion included)")
@@ -691,11 +708,15 @@ def main(argv: list[str] | None = None) -> int:
             "calibrate": cmd_calibrate,
             "views": cmd_views,
             "accuracy": cmd_accuracy,
+            "hand-eye": lambda a: hand_eye_cmd.cmd_hand_eye(a, sys.modules[__name__]),
         }
         commands[args.cmd](args)
-    except (InputError, BoardError, CameraError, CalibrationError) as e:
+    except (InputError, BoardError, CameraError, CalibrationError, HandEyeError) as e:
         print(f"servod-vision: {e}", file=sys.stderr)
         return 2
+    except RuntimeError as e:  # a run that ended in error (the arm did not reach a pose)
+        print(f"servod-vision: {e}", file=sys.stderr)
+        return 1
     return 0
 
 
