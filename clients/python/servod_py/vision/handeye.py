@@ -34,7 +34,8 @@ class HandEyeError(Exception):
     """A pose set or a result that cannot give a trustworthy hand-eye transform."""
 
 
-def pose(r: np.ndarray, t: np.ndarray) -> np.ndarray:
+def pose(r: np.ndarray, t) -> np.ndarray:
+    """The 4×4 rigid transform of rotation r and translation t (array-like)."""
     m = np.eye(4)
     m[:3, :3], m[:3, 3] = r, np.ravel(t)
     return m
