@@ -31,10 +31,16 @@ def true_camera(tmp_path, name) -> str:
     return str(path)
 
 
-def calibrated(tmp_path, board, truth, count, *extra) -> tuple[Camera, Camera]:
+def render_views(tmp_path, board, truth, count):
+    """`servod-vision views` of `board` through the camera file `truth`: their directory."""
     views = tmp_path / "views"
     r = vision("views", "--board", board, "--camera", truth, "--count", str(count), "--out", str(views))
     assert r.returncode == 0, r.stderr
+    return views
+
+
+def calibrated(tmp_path, board, truth, count, *extra) -> tuple[Camera, Camera]:
+    views = render_views(tmp_path, board, truth, count)
     out = tmp_path / "camera.ron"
     r = vision("calibrate", "--board", board, "--images", str(views), "--out", str(out), *extra)
     assert r.returncode == 0, r.stderr
@@ -135,13 +141,7 @@ def test_images_without_a_board_or_of_one_pose_are_refused_and_nothing_is_writte
     assert r.returncode == 2 and "no image shows the board" in r.stderr, r.stderr
     assert not out.exists()
     # One view copied six times: one pose, whatever the number of files.
-    views = tmp_path / "views"
-    assert (
-        vision(
-            "views", "--board", CHARUCO, "--camera", true_camera(tmp_path, "webcam"), "--count", "1", "--out", str(views)
-        ).returncode
-        == 0
-    )
+    views = render_views(tmp_path, CHARUCO, true_camera(tmp_path, "webcam"), 1)
     for i in range(5):
         shutil.copy(views / "view-001.png", views / f"copy-{i}.png")
     r = vision("calibrate", "--board", CHARUCO, "--images", str(views), "--out", str(out))
@@ -163,13 +163,7 @@ def test_the_camera_goes_into_servod_ron_through_servod_keeping_the_comments_and
     shutil.copy(SHIPPED_CONFIG, cfg)
     original = cfg.read_text()
     comments = [line.strip() for line in original.splitlines() if line.strip().startswith("//")]
-    views = tmp_path / "views"
-    assert (
-        vision(
-            "views", "--board", CHARUCO, "--camera", true_camera(tmp_path, "webcam"), "--count", "18", "--out", str(views)
-        ).returncode
-        == 0
-    )
+    views = render_views(tmp_path, CHARUCO, true_camera(tmp_path, "webcam"), 18)
     out = tmp_path / "camera.ron"
     r = vision("calibrate", "--board", CHARUCO, "--images", str(views), "--out", str(out), "--config", str(cfg))
     assert r.returncode == 0, r.stderr

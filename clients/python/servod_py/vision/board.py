@@ -7,10 +7,11 @@ bottom-right, bottom-left as seen in the board image.
 """
 
 import math
-import re
 
 import cv2
 import numpy as np
+
+from servod_py import ron
 
 # Tag families OpenCV's ArUco module reads, by the names a board file uses.
 FAMILIES = {
@@ -25,12 +26,6 @@ FAMILIES = {
 
 class BoardError(Exception):
     """A board file that cannot be used, with the reason."""
-
-
-_NUM = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
-_TAG = re.compile(
-    rf"\(\s*id\s*:\s*(\d+)\s*,\s*center\s*:\s*\(\s*({_NUM})\s*,\s*({_NUM})\s*\)\s*,\s*side\s*:\s*({_NUM})\s*,?\s*\)"
-)
 
 
 class Board:
@@ -73,19 +68,26 @@ class Board:
             text = open(path, encoding="utf-8").read()
         except OSError as e:
             raise BoardError(f"{path}: {e.strerror}") from None
-        text = re.sub(r"//[^\n]*", "", text)
-        fam = re.search(r"family\s*:\s*\"([^\"]*)\"", text)
-        if not fam:
+        try:
+            data = ron.loads(text)
+        except ron.RonError as e:
+            raise BoardError(f"{path}: not RON ({e})") from None
+        if not isinstance(data, dict) or "family" not in data:
             raise BoardError(f'{path}: no family: "..." field')
-        body = re.search(r"tags\s*:\s*\[(.*)\]", text, re.S)
-        if not body:
-            raise BoardError(f"{path}: no tags: [...] field")
-        items = [m for m in _TAG.finditer(body.group(1))]
-        rest = _TAG.sub("", body.group(1)).replace(",", "").strip()
-        if rest:
-            raise BoardError(f"{path}: cannot read {rest[:40]!r} in tags (expected (id: N, center: (x, y), side: s))")
-        tags = [(int(m.group(1)), float(m.group(2)), float(m.group(3)), float(m.group(4))) for m in items]
-        return Board(fam.group(1), tags, path)
+        if set(data) != {"family", "tags"}:
+            raise BoardError(f"{path}: cannot read the fields {sorted(set(data) - {'family', 'tags'}) or 'without tags'}")
+        tags = []
+        for i, t in enumerate(data["tags"] if isinstance(data["tags"], list) else [None]):
+            try:
+                if not isinstance(t, dict) or set(t) != {"id", "center", "side"}:
+                    raise ValueError
+                (cx, cy), tid = t["center"], t["id"]
+                if not isinstance(tid, int):
+                    raise ValueError
+                tags.append((tid, float(cx), float(cy), float(t["side"])))
+            except (ValueError, TypeError):
+                raise BoardError(f"{path}: cannot read tag {i} {t!r} (expected (id: N, center: (x, y), side: s))") from None
+        return Board(str(data["family"]), tags, path)
 
     def corners(self) -> np.ndarray:
         """(4n, 2) array of the outer corners in the board frame, metres, in point order."""
