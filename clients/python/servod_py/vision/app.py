@@ -24,9 +24,7 @@ import json
 import math
 import os
 import queue
-import shutil
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -34,71 +32,18 @@ import time
 import cv2
 import numpy as np
 
-from servod_py.bus import frame_notifier, ipc_node, latest_value_service
+from servod_py.bus import frame_notifier, latest_value_service
 from servod_py.messages import now_ns
-from servod_py.vision import hand_eye_cmd
+from servod_py.vision import calibrate_cmd, hand_eye_cmd
 from servod_py.vision.board import Board, BoardError
-from servod_py.vision.calibration import CalibrationBoard, CalibrationError, Limits, calibrate, view_poses
+from servod_py.vision.calibration import CalibrationBoard, CalibrationError, Limits
 from servod_py.vision.camera import Camera, CameraError
 from servod_py.vision.detect import Detector
 from servod_py.vision.errors import InputError
 from servod_py.vision.handeye import HandEyeError
-from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
-
-IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
-
-
-# The sim source's capture -> publication latency unless its description says otherwise:
-# what a 25-30 fps camera gives (40-80 ms).
-SIM_LATENCY_MS = 60.0
-
-
-def read_grey(path):
-    img = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise InputError(f"{path}: not a readable image")
-    return img
-
-
-def list_images(d):
-    if not os.path.isdir(d):
-        raise InputError(f"{d}: not a directory")
-    names = sorted(n for n in os.listdir(d) if n.lower().endswith(IMAGE_EXT))
-    if not names:
-        raise InputError(f"{d}: no images ({', '.join(IMAGE_EXT)})")
-    return [os.path.join(d, n) for n in names]
-
-
-# --- servod.ron, read and written through servod itself (`servod config get|set`) -----
-
-
-def servod_config(*argv: str) -> str:
-    """Runs `servod config ARGV…` ($SERVOD_BIN, else servod on PATH); its output, or the
-    reason it refused as an InputError."""
-    binary = os.environ.get("SERVOD_BIN") or shutil.which("servod")
-    if not binary:
-        raise InputError("servod not found: put it on PATH or set SERVOD_BIN (servod.ron is read and written through it)")
-    try:
-        r = subprocess.run([binary, "config", *argv], capture_output=True, text=True, timeout=60)
-    except OSError as e:
-        raise InputError(f"{binary}: {e.strerror}") from None
-    if r.returncode != 0:
-        raise InputError(r.stderr.strip().removeprefix("servod: ") or f"servod config {argv[0]} failed")
-    return r.stdout
-
-
-def read_config(path):
-    """The target's point count and the frames service of a valid servod configuration."""
-    data = json.loads(servod_config("get", "--config", path))
-    return len(data["target"]["desired"]), data["services"]["frames"]
-
-
-def check_count(board, count, path):
-    if count != 4 * len(board.tags):
-        raise InputError(
-            f"{path}: target.desired has {count} points but the board has {len(board.tags)} tags "
-            f"= {4 * len(board.tags)} corners (teach the goal with this board first)"
-        )
+from servod_py.vision.servod_config import check_count, read_config, servod_config
+from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
+from servod_py.vision.sources import SIM_LATENCY_MS, connect, list_images, open_source, read_grey
 
 
 def load_camera(args):
@@ -121,170 +66,6 @@ def check_image(camera, img, what):
         camera.check_size(img.shape[1], img.shape[0], what)
 
 
-# --- sources -----------------------------------------------------------------------
-
-
-class ImageSource:
-    def __init__(self, d, loop=True):
-        self.paths, self.i, self.loop = list_images(d), 0, loop
-
-    def grab(self):
-        if self.i >= len(self.paths):
-            if not self.loop:
-                return None, None
-            self.i = 0
-        stamp = now_ns()
-        img = read_grey(self.paths[self.i])
-        self.i += 1
-        return stamp, img
-
-
-class CaptureSource:
-    def __init__(self, spec, what):
-        self.cap = cv2.VideoCapture(spec, cv2.CAP_V4L2) if what == "v4l2" else cv2.VideoCapture(spec)
-        if not self.cap.isOpened():
-            raise InputError(f"cannot open {what} source {spec!r}")
-
-    def grab(self):
-        # The stamp is taken at grab, before decoding (DESIGN.md: a tracker stamps at capture).
-        if not self.cap.grab():
-            return None, None
-        stamp = now_ns()
-        ok, img = self.cap.retrieve()
-        if not ok:
-            return None, None
-        return stamp, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) if img.ndim == 3 else img
-
-
-class SimSource:
-    """Renders the board from the simulated robot's camera pose (RobotState)."""
-
-    def __init__(self, board, sim_file, state_service, node, occlusions):
-        from servod_py.messages import RobotState
-
-        try:
-            spec = json.load(open(sim_file, encoding="utf-8"))
-            c = spec["camera"]
-            self.k = intrinsics(c["fx"], c["fy"], c.get("skew", 0.0), c["cx"], c["cy"])
-            self.size = (int(c["width"]), int(c["height"]))
-            self.board_to_world = np.array(spec["board_to_world"], dtype=np.float64).reshape(4, 4)
-            self.blur, self.noise = float(spec.get("blur_px", 0.0)), float(spec.get("noise_grey", 0.0))
-            # The simulated lens (Brown–Conrady k1, k2, p1, p2, k3), none if absent.
-            d = np.array([float(v) for v in spec.get("distortion", [0.0] * 5)])
-            if len(d) != 5:
-                raise ValueError("distortion must be [k1, k2, p1, p2, k3]")
-            self.lens = Camera(
-                fx=c["fx"],
-                fy=c["fy"],
-                cx=c["cx"],
-                cy=c["cy"],
-                skew=c.get("skew", 0.0),
-                width=self.size[0],
-                height=self.size[1],
-                distortion=d,
-            )
-            # A real camera's capture -> publication latency (exposure, transfer, driver).
-            self.latency_ms = float(spec.get("latency_ms", SIM_LATENCY_MS))
-            if not (math.isfinite(self.latency_ms) and 0.0 <= self.latency_ms <= 1000.0):
-                raise ValueError(f"latency_ms {self.latency_ms} is not in [0, 1000]")
-        except (OSError, ValueError, KeyError, TypeError, CameraError) as e:
-            raise InputError(f"{sim_file}: not a servod-vision sim description ({e})") from None
-        img, to_px = board.render(8.0)
-        try:
-            self.renderer = Renderer(img, to_px, self.size, lens=self.lens)
-        except ValueError as e:
-            raise InputError(f"{sim_file}: {e}") from None
-        self.board = board
-        self.rng = np.random.default_rng(7)
-        self.state = latest_value_service(node, state_service, RobotState).subscriber_builder().buffer_size(1).create()
-        self.pose = None
-        self.occlusions = occlusions
-        self.t0 = time.monotonic()
-        # Occlusions may also be added while running: the description's "occlude_at" list of
-        # [tag id, start (CLOCK_MONOTONIC s), duration s], re-read when the file changes.
-        self.sim_file = sim_file
-        self.sim_mtime = os.stat(sim_file).st_mtime_ns
-        self.occlude_at = self.read_occlude_at(spec)
-
-    @staticmethod
-    def read_occlude_at(spec) -> list:
-        try:
-            return [(int(t), float(a), float(d)) for t, a, d in spec.get("occlude_at", [])]
-        except (TypeError, ValueError):
-            print("servod-vision: ignoring a malformed occlude_at in the sim description", file=sys.stderr, flush=True)
-            return []
-
-    def hidden_now(self) -> list:
-        """Tag ids hidden now, by the command line's occlusions and the description's."""
-        try:
-            mtime = os.stat(self.sim_file).st_mtime_ns
-            if mtime != self.sim_mtime:
-                self.sim_mtime = mtime
-                self.occlude_at = self.read_occlude_at(json.load(open(self.sim_file, encoding="utf-8")))
-        except (OSError, ValueError):
-            pass  # a description being rewritten: keep the last one
-        t, now = time.monotonic() - self.t0, time.monotonic()
-        hidden = [tag for tag, start, dur in self.occlusions if start <= t < start + dur]
-        return hidden + [tag for tag, at, dur in self.occlude_at if at <= now < at + dur]
-
-    def grab(self):
-        deadline = time.monotonic() + 2.0
-        while True:
-            s = self.state.receive()
-            while s is not None:
-                st = s.payload().contents
-                self.pose = (quaternion_matrix(*st.orientation), np.array(st.position[:]))
-                s = self.state.receive()
-            if self.pose is not None:
-                break
-            if time.monotonic() > deadline:
-                raise InputError("no RobotState from the robot: is the robot (mock-robot) running?")
-            time.sleep(0.005)
-        stamp = now_ns()
-        h = plane_homography(self.k, self.pose[0], self.pose[1], self.board_to_world)
-        occluders = []
-        for tag_id in self.hidden_now():
-            k = [i for i, (tid, _, _, _) in enumerate(self.board.tags) if tid == tag_id]
-            if k:
-                # The tag's quadrilateral grown by 20 % about its centre (a hand over it).
-                q = self.board.corners()[4 * k[0] : 4 * k[0] + 4]
-                c = q.mean(axis=0)
-                occluders.append(apply(h, c + 1.2 * (q - c)))
-        img = self.renderer.render(h, blur_px=self.blur, noise_grey=self.noise, occluders=occluders, rng=self.rng)
-        return stamp, img
-
-
-def parse_occlusions(items):
-    out = []
-    for it in items or []:
-        try:
-            tag, start, dur = it.split(":")
-            out.append((int(tag), float(start), float(dur)))
-        except ValueError:
-            raise InputError(f"--occlude {it!r}: expected TAG_ID:START_S:DURATION_S") from None
-    return out
-
-
-def open_source(spec, board, args, node=None):
-    kind, _, rest = spec.partition(":")
-    if kind == "v4l2":
-        try:
-            return CaptureSource(int(rest), "v4l2")
-        except ValueError:
-            raise InputError(f"--source {spec!r}: v4l2:N with a device number") from None
-    if kind == "video":
-        if not os.path.isfile(rest):
-            raise InputError(f"{rest}: no such video file")
-        return CaptureSource(rest, "video")
-    if kind == "images":
-        return ImageSource(rest)
-    if kind == "sim":
-        if not args.sim:
-            raise InputError("--source sim needs --sim FILE.json (written by servo-demo --tracker vision)")
-        return SimSource(board, args.sim, args.state, node, parse_occlusions(args.occlude))
-    raise InputError(f"--source {spec!r}: expected v4l2:N, video:FILE, images:DIR or sim")
-
-
 # --- subcommands -------------------------------------------------------------------
 
 
@@ -303,89 +84,6 @@ def cmd_board(args):
         f"{args.out}: {img.shape[1]}×{img.shape[0]} px at {args.px_per_mm} px/mm "
         f"({img.shape[1] / args.px_per_mm:.1f} × {img.shape[0] / args.px_per_mm:.1f} mm); print at 100 % and check {what}"
     )
-
-
-def cmd_views(args):
-    """Views of a calibration board through a known camera (lens included): test input for
-    calibrate, whose answer is then compared with the camera file used here."""
-    board = CalibrationBoard(args.board)
-    camera = Camera.load(args.camera)
-    if not 1 <= args.count <= 500:
-        raise InputError("--count must be in [1, 500]")
-    img, to_px = board.render(args.px_per_mm)
-    try:
-        renderer = Renderer(img, to_px, camera.size, background=args.background, lens=camera)
-    except ValueError as e:
-        raise InputError(f"{args.camera}: {e}") from None
-    rng = np.random.default_rng(args.seed)
-    os.makedirs(args.out, exist_ok=True)
-    for i, h in enumerate(view_poses(board, camera, args.count, rng)):
-        frame = renderer.render(h, blur_px=args.blur, noise_grey=args.noise, rng=rng)
-        path = os.path.join(args.out, f"view-{i + 1:03d}.png")
-        if not cv2.imwrite(path, frame):
-            raise InputError(f"{path}: cannot write")
-    print(f"{args.out}: {args.count} views of {args.board} through {args.camera}")
-
-
-def calibration_images(args, board):
-    """(name, grey image) of every view: a directory's images, or frames grabbed live."""
-    if args.images:
-        return [(os.path.basename(p), read_grey(p)) for p in list_images(args.images)]
-    node = connect()[1] if args.source.startswith("sim") else None
-    source = open_source(args.source, board, args, node)
-    out = []
-    for i in range(args.views):
-        _, img = source.grab()
-        if img is None:
-            break
-        out.append((f"frame-{i + 1:03d}", img))
-        time.sleep(args.interval)
-    return out
-
-
-def cmd_calibrate(args):
-    if (args.images is None) == (args.source is None):
-        raise InputError("calibrate: give --images DIR or --source SRC")
-    board = CalibrationBoard(args.board)
-    if args.config:
-        read_config(args.config)  # a valid configuration, before any work
-    images = calibration_images(args, board)
-    if not images:
-        raise InputError("no images")
-    sizes = {(img.shape[1], img.shape[0]) for _, img in images}
-    if len(sizes) != 1:
-        raise InputError(f"the images are not all one size ({', '.join(f'{w}×{h}' for w, h in sorted(sizes))})")
-    size = sizes.pop()
-    if args.config:
-        c = json.loads(servod_config("get", "--config", args.config, "camera"))
-        if (c["width"], c["height"]) != size:
-            raise InputError(
-                f"{args.config}: its camera is {c['width']}×{c['height']} px but the images are {size[0]}×{size[1]} px"
-            )
-    views, rejected = [], []
-    for name, img in images:
-        v = board.detect(img, name)
-        if isinstance(v, str):
-            rejected.append((name, v))
-        else:
-            views.append(v)
-    if not views:
-        raise CalibrationError(f"no image shows the board {args.board} ({len(images)} images: {rejected[0][1]})")
-    limits = Limits(min_views=args.min_views, min_coverage=args.min_coverage, max_rms_px=args.max_rms)
-    cam, report = calibrate(views, rejected, size, args.distortion, limits)
-    cam.path, cam.report = args.out, {"board": args.board, "model": args.distortion, **report}
-    source = os.path.abspath(args.images) if args.images else args.source
-    cam.save(args.out, comment=f"servod-vision calibrate, {time.strftime('%Y-%m-%d %H:%M:%S')}: {source}")
-    print(
-        f"{args.out}: fx {cam.fx:.3f} fy {cam.fy:.3f} cx {cam.cx:.3f} cy {cam.cy:.3f} px, "
-        f"k1 k2 p1 p2 k3 = {' '.join(f'{v:.5g}' for v in cam.distortion)}; reprojection RMS {report['rms_px']:.4f} px "
-        f"over {len(report['views'])} views ({len(report['rejected'])} rejected), coverage {100 * report['coverage']:.0f} %"
-    )
-    for r in report["rejected"]:
-        print(f"  rejected {r['image']}: {r['reason']}")
-    if args.config:
-        servod_config("set", "--config", args.config, "--", "camera", json.dumps(cam.servod_section()))
-        print(f"{args.config}: camera section written (previous file kept as {args.config}.bak)")
 
 
 def cmd_detect(args):
@@ -407,12 +105,6 @@ def cmd_detect(args):
         f.write(header + "\n" + "\n".join(rows) + "\n")
     seen = sum(1 for r in rows if "nan" not in r)
     print(f"{args.frames_out}: {len(rows)} frames, {seen} with every corner seen")
-
-
-def connect():
-    import iceoryx2 as iox2
-
-    return iox2, ipc_node()
 
 
 def latency_ms(args, source) -> float:
@@ -705,10 +397,10 @@ def main(argv: list[str] | None = None) -> int:
             "detect": cmd_detect,
             "run": cmd_run,
             "teach": cmd_teach,
-            "calibrate": cmd_calibrate,
-            "views": cmd_views,
+            "calibrate": calibrate_cmd.cmd_calibrate,
+            "views": calibrate_cmd.cmd_views,
             "accuracy": cmd_accuracy,
-            "hand-eye": lambda a: hand_eye_cmd.cmd_hand_eye(a, sys.modules[__name__]),
+            "hand-eye": hand_eye_cmd.cmd_hand_eye,
         }
         commands[args.cmd](args)
     except (InputError, BoardError, CameraError, CalibrationError, HandEyeError) as e:

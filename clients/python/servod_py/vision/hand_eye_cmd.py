@@ -22,17 +22,14 @@ from servod_py.vision.board import Board
 from servod_py.vision.camera import Camera
 from servod_py.vision.detect import Detector
 from servod_py.vision.errors import InputError
+from servod_py.vision.servod_config import read_config, servod_config
+from servod_py.vision.sim import quaternion_matrix
+from servod_py.vision.sources import connect, open_source
 
 # The moves between views: slow, well inside the bridge's limits (0.5 m/s, 1 rad/s).
 MAX_V, MAX_W, GAIN = 0.08, 0.3, 2.0
 REACHED_M, REACHED_RAD = 2e-4, math.radians(0.02)
 COMMAND_VALID_NS = 60_000_000
-
-
-def quaternion_matrix(x: float, y: float, z: float, w: float) -> np.ndarray:
-    from servod_py.vision.sim import quaternion_matrix as qm
-
-    return qm(x, y, z, w)
 
 
 class Arm:
@@ -213,12 +210,11 @@ def hand_eye_text(x: np.ndarray, report: dict, rejected: list, comment: str) -> 
     return f"// {comment}\n" + ron.dumps(body) + "\n"
 
 
-def cmd_hand_eye(args, app) -> None:
-    """`app` is servod_py.vision.app (its sources and servod's configuration calls)."""
+def cmd_hand_eye(args) -> None:
     board = Board.load(args.target)
     camera = Camera.load(args.camera)
     if args.config:
-        app.read_config(args.config)  # a valid configuration, before the arm moves
+        read_config(args.config)  # a valid configuration, before the arm moves
     if not 4 <= args.poses <= 40:
         raise InputError("--poses must be in [4, 40]")
     if args.recorded:
@@ -227,8 +223,8 @@ def cmd_hand_eye(args, app) -> None:
     else:
         if not args.source:
             raise InputError("hand-eye: give --source SRC (live, with the bridge) or --recorded DIR")
-        _, node = app.connect()
-        source = app.open_source(args.source, board, args, node)
+        _, node = connect()
+        source = open_source(args.source, board, args, node)
         arm = Arm(node, args.commands, args.flange)
         flange, views, rejected = run_live(args, board, camera, source, arm)
         where = f"{args.source}, {len(flange)} poses through the bridge"
@@ -254,5 +250,5 @@ def cmd_hand_eye(args, app) -> None:
         print(f"  {name}: {j['reprojection_rms_px']:.3f} px, {j['target_spread_mm']:.2f} mm, {j['target_spread_deg']:.3f}°")
     if args.config:
         value = {"rotation": [float(v) for v in rv], "translation": [float(v) for v in x[:3, 3]]}
-        app.servod_config("set", "--config", args.config, "--", "robot.camera_in_flange", json.dumps(value))
+        servod_config("set", "--config", args.config, "--", "robot.camera_in_flange", json.dumps(value))
         print(f"{args.config}: robot.camera_in_flange written (previous file kept as {args.config}.bak)")
