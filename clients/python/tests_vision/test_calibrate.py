@@ -200,3 +200,17 @@ def test_a_camera_file_that_disagrees_with_the_images_size_is_refused(tmp_path):
     )
     assert r.returncode == 2 and "calibrated at 640×480" in r.stderr and "320×240" in r.stderr, r.stderr
     assert not frames.exists()
+
+
+def test_views_grabbed_live_from_a_source_calibrate_as_a_directory_does(tmp_path):
+    truth = true_camera(tmp_path, "webcam")
+    views = render_views(tmp_path, CHARUCO, truth, 20)
+    out = tmp_path / "live.ron"
+    r = vision(
+        "calibrate", "--board", CHARUCO, "--source", f"images:{views}", "--views", "20", "--interval", "0", "--out", str(out)
+    )
+    assert r.returncode == 0, r.stderr
+    live, t = Camera.load(str(out)), Camera.load(truth)
+    assert [v["image"] for v in live.report["views"]][:2] == ["frame-001", "frame-002"]
+    err = errors(t, live)
+    assert err["fx %"] <= 0.2 and err["cx px"] <= 0.5 and err["cy px"] <= 0.5 and err["lens px"] <= 0.15, err
