@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from servod_py.vision.detect import _fit_line, _intersect, refine
+from servod_py.vision.detect import _fit_lines, _intersect, refine
 
 SUPER = 16  # supersampling of the drawing: the image is its area average
 
@@ -59,8 +59,12 @@ def test_a_line_fit_rejects_an_outlier_and_parallel_lines_do_not_meet():
     t = np.linspace(0, 50, 40)
     p = np.stack([10 + t, 5 + 0.5 * t], axis=1)
     p[7] += [0.0, 8.0]  # one point far off the line
-    c, u = _fit_line(p)
+    c, u, used = _fit_lines(p, np.ones(len(p), bool))
+    assert used == 39
     assert abs(abs(u @ np.array([2.0, 1.0]) / np.sqrt(5.0)) - 1.0) < 1e-12
     d = c - np.array([10.0, 5.0])  # on the line through (10, 5) along (2, 1)
     assert abs(2.0 * d[1] - d[0]) < 1e-9
-    assert _intersect((c, u), (c + [0.0, 3.0], u)) is None
+    assert np.all(np.isnan(_intersect(c, u, c + [0.0, 3.0], u)))
+    # Two lines that do meet: y = 0 and x = 4.
+    x = _intersect(np.array([0.0, 0.0]), np.array([1.0, 0.0]), np.array([4.0, 7.0]), np.array([0.0, 1.0]))
+    assert np.allclose(x, [4.0, 0.0])

@@ -44,6 +44,7 @@ from servod_py.vision.handeye import HandEyeError
 from servod_py.vision.servod_config import check_count, read_config, servod_config
 from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
 from servod_py.vision.sources import SIM_LATENCY_MS, connect, list_images, open_source, read_grey
+from servod_py.vision.track import TagTracker
 
 
 def load_camera(args):
@@ -90,14 +91,17 @@ def cmd_detect(args):
     board = Board.load(args.target)
     paths = list_images(args.images)
     camera = load_camera(args)
+    tracker = None if args.no_track else TagTracker(board, camera=camera)
     det = Detector(board, camera=camera)
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise InputError("--fps must be positive")
-    rows = []
+    rows, times = [], []
     for k, p in enumerate(paths):
         img = read_grey(p)
         check_image(camera, img, p)
-        pts, _ = det.detect(img)
+        t = time.perf_counter()
+        pts = tracker.track(img)[0] if tracker is not None else det.detect(img)[0]
+        times.append(1e3 * (time.perf_counter() - t))
         stamp = 1_000_000_000 + round(k * 1e9 / args.fps)
         rows.append(f"{k + 1},{stamp}," + ",".join("nan" if math.isnan(v) else repr(float(v)) for v in pts.ravel()))
     header = "seq,stamp_ns," + ",".join(f"u{i},v{i}" for i in range(4 * len(board.tags)))
@@ -105,6 +109,8 @@ def cmd_detect(args):
         f.write(header + "\n" + "\n".join(rows) + "\n")
     seen = sum(1 for r in rows if "nan" not in r)
     print(f"{args.frames_out}: {len(rows)} frames, {seen} with every corner seen")
+    how = "detected in every frame" if tracker is None else f"tracked, {tracker.counts.detections} full detections"
+    print(f"per frame ({how}): {np.median(times):.2f} ms p50, {np.percentile(times, 99):.2f} ms p99, {max(times):.2f} ms max")
 
 
 def latency_ms(args, source) -> float:
@@ -164,7 +170,7 @@ def cmd_run(args):
     camera = load_camera(args)
     _, node = connect()
     source = open_source(args.source, board, args, node)
-    det = Detector(board, camera=camera)
+    tracker = TagTracker(board, camera=camera)
     publisher = latest_value_service(node, frames_service, FeatureFrame).publisher_builder().create()
     arrived = frame_notifier(node, frames_service)
     stop = []
@@ -182,7 +188,7 @@ def cmd_run(args):
                 break
             check_image(camera, img, f"the image from {args.source}")
             t = time.perf_counter()
-            pts, mask = det.detect(img)
+            pts, mask, _ = tracker.track(img)
             det_ms.append((time.perf_counter() - t) * 1e3)
             seq += 1
             f = FeatureFrame(seq=seq, point_count=4 * len(board.tags), valid_mask=mask)
@@ -198,7 +204,7 @@ def cmd_run(args):
                 tags = f"{tags_seen / max(frames_since, 1):.1f}/{len(board.tags)} tags"
                 print(
                     f"servod-vision: {frames_since / dt:5.1f} fps, {tags}, "
-                    f"detection {np.median(det_ms[-frames_since:]):.1f} ms",
+                    f"tracking {np.median(det_ms[-frames_since:]):.1f} ms, {tracker.counts.detections} full detections",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -321,6 +327,7 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--frames-out", required=True)
     d.add_argument("--fps", type=float, default=25.0)
     d.add_argument("--camera", help="camera file: undistort the points")
+    d.add_argument("--no-track", action="store_true", help="detect every image afresh instead of tracking through them")
 
     def sim_options(r):
         r.add_argument(

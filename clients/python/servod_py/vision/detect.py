@@ -38,102 +38,127 @@ class Detector:
         corners, ids, _ = self.aruco.detectMarkers(grey)
         if ids is None:
             return pts, mask
-        smooth = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), 0.6) if self.refine_edges else None
-        for c, tid in zip(corners, ids.ravel(), strict=False):
-            k = self.index.get(int(tid))
-            if k is None:
-                continue  # a tag of the family that is not on this board
-            quad = c.reshape(4, 2).astype(np.float64)
-            if self.refine_edges:
-                # Twice: the second pass samples windows centred on the first pass's edges.
-                corners = refine(smooth, quad, self.board.cells, self.lens)
-                if corners is not None:
-                    seen = corners if self.lens is None else self.lens.distort(corners)
-                    corners = refine(smooth, seen, self.board.cells, self.lens)
-                if corners is None:
-                    continue  # an edge could not be located: report the tag as not seen
-            else:
-                corners = quad if self.lens is None else self.lens.undistort(quad)
-            pts[4 * k : 4 * k + 4] = corners
-            mask |= 0xF << (4 * k)
+        found = [
+            (self.index[int(t)], c.reshape(4, 2).astype(np.float64))
+            for c, t in zip(corners, ids.ravel(), strict=True)
+            if int(t) in self.index
+        ]
+        if not found:
+            return pts, mask  # only tags of the family that are not on this board
+        slots = [k for k, _ in found]
+        quads = np.array([q for _, q in found])
+        if self.refine_edges:
+            smooth = cv2.GaussianBlur(grey.astype(np.float32), (0, 0), 0.6)
+            # Twice: the second pass samples windows centred on the first pass's edges.
+            corners, ok = refine_many(smooth, quads, self.board.cells, self.lens)
+            seen = corners if self.lens is None else self.lens.distort(corners.reshape(-1, 2)).reshape(corners.shape)
+            again, ok2 = refine_many(smooth, np.where(ok[:, None, None], seen, quads), self.board.cells, self.lens)
+            corners, ok = again, ok & ok2  # a tag whose edge could not be located is not seen
+        else:
+            corners = quads if self.lens is None else self.lens.undistort(quads.reshape(-1, 2)).reshape(quads.shape)
+            ok = np.ones(len(quads), bool)
+        for k, q, good in zip(slots, corners, ok, strict=True):
+            if good:
+                pts[4 * k : 4 * k + 4] = q
+                mask |= 0xF << (4 * k)
         return pts, mask
 
 
-def _edge_points(img, a, b, cell_px):
-    """Sub-pixel points of the straight edge from a to b (outer border of a tag)."""
-    d = b - a
-    length = float(np.hypot(*d))
-    t = d / length
-    nrm = np.array([-t[1], t[0]])
-    m = int(np.clip(length / 3, 8, 60))
-    s = np.linspace(0.12, 0.88, m)
-    reach = float(np.clip(0.45 * cell_px, 1.5, 4.0))
-    step = 0.1
-    o = np.arange(-reach, reach + step / 2, step)
-    base = a[None, :] + s[:, None] * d[None, :]
-    grid = base[:, None, :] + o[None, :, None] * nrm[None, None, :]
-    map_x = grid[..., 0].astype(np.float32)
-    map_y = grid[..., 1].astype(np.float32)
-    prof = cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+# Points sampled along each edge, and across it (the profile) per point.
+SAMPLES, ACROSS = 48, 81
+
+
+def _edge_points(img: np.ndarray, quads: np.ndarray, cells: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel points of every outer edge of every tag (edge j from corner j to j + 1):
+    (points (n, 4, SAMPLES, 2), found (n, 4, SAMPLES)). All profiles are sampled by one
+    remap: the per-edge work is numpy over whole arrays."""
+    a = quads
+    d = np.roll(quads, -1, axis=1) - a
+    length = np.maximum(np.hypot(d[..., 0], d[..., 1]), 1e-9)
+    t = d / length[..., None]
+    nrm = np.stack([-t[..., 1], t[..., 0]], axis=-1)
+    cell_px = length.mean(axis=1) / cells
+    reach = np.clip(0.45 * cell_px, 1.5, 4.0)
+    o = np.linspace(-1.0, 1.0, ACROSS)[None, :] * reach[:, None]  # (n, ACROSS) px
+    step = 2.0 * reach / (ACROSS - 1)
+    s = np.linspace(0.12, 0.88, SAMPLES)
+    base = a[:, :, None, :] + s[None, None, :, None] * d[:, :, None, :]  # (n, 4, S, 2)
+    grid = base[:, :, :, None, :] + o[:, None, None, :, None] * nrm[:, :, None, None, :]
+    flat = grid.reshape(-1, ACROSS, 2).astype(np.float32)
+    prof = cv2.remap(img, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    prof = prof.astype(np.float64).reshape(grid.shape[:-1])
     # The edge is where the profile crosses half-way between its two plateaus: exact for a
-    # symmetric blur when the window is centred on the edge (refine() re-centres it).
-    lo, hi = prof[:, :3].mean(axis=1), prof[:, -3:].mean(axis=1)
+    # symmetric blur when the window is centred on the edge (a second pass re-centres it).
+    lo, hi = prof[..., :3].mean(axis=-1), prof[..., -3:].mean(axis=-1)
     mid = 0.5 * (lo + hi)
-    above = prof > mid[:, None]
-    flips = above[:, 1:] != above[:, :-1]
-    centre = len(o) // 2
-    dist = np.where(flips, np.abs(np.arange(flips.shape[1]) - centre), 10**9)
-    k = np.argmin(dist, axis=1)
-    rows = np.arange(m)
-    p0, p1 = prof[rows, k], prof[rows, k + 1]
-    frac = np.where(np.abs(p1 - p0) > 1e-9, (mid - p0) / np.where(np.abs(p1 - p0) > 1e-9, p1 - p0, 1.0), 0.5)
-    off = o[k] + np.clip(frac, 0.0, 1.0) * step
-    keep = flips[rows, k] & (np.abs(hi - lo) > 20.0)
-    return base[keep] + off[keep, None] * nrm[None, :]
+    above = prof > mid[..., None]
+    flips = above[..., 1:] != above[..., :-1]
+    dist = np.where(flips, np.abs(np.arange(ACROSS - 1) - ACROSS // 2), 10**9)
+    k = np.argmin(dist, axis=-1)[..., None]
+    p0 = np.take_along_axis(prof, k, axis=-1)[..., 0]
+    p1 = np.take_along_axis(prof, k + 1, axis=-1)[..., 0]
+    jump = p1 - p0
+    steep = np.abs(jump) > 1e-9
+    frac = np.clip(np.where(steep, (mid - p0) / np.where(steep, jump, 1.0), 0.5), 0.0, 1.0)
+    off = np.take_along_axis(np.broadcast_to(o[:, None, None, :], prof.shape), k, axis=-1)[..., 0]
+    off = off + frac * step[:, None, None]
+    found = np.take_along_axis(flips, k, axis=-1)[..., 0] & (np.abs(hi - lo) > 20.0)
+    return base + off[..., None] * nrm[:, :, None, :], found
 
 
-def _fit_line(p):
-    """Total least squares line through p: (point, unit direction); one pass of outlier rejection."""
+def _fit_lines(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Total-least-squares lines through the points p (..., m, 2) where w (..., m) holds,
+    with one pass of outlier rejection: (point on the line, unit direction, points used)."""
+    w = w.copy()
     for _ in range(2):
-        c = p.mean(axis=0)
-        _, _, vt = np.linalg.svd(p - c)
-        u = vt[0]
-        r = np.abs((p - c) @ np.array([-u[1], u[0]]))
-        lim = max(3.0 * np.median(r), 0.05)
-        if np.all(r <= lim):
-            break
-        p = p[r <= lim]
-    return c, u
+        n = w.sum(axis=-1)
+        wf = w.astype(np.float64)
+        c = (p * wf[..., None]).sum(axis=-2) / np.maximum(n, 1)[..., None]
+        q = p - c[..., None, :]
+        sxx = (wf * q[..., 0] ** 2).sum(axis=-1)
+        syy = (wf * q[..., 1] ** 2).sum(axis=-1)
+        sxy = (wf * q[..., 0] * q[..., 1]).sum(axis=-1)
+        theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+        u = np.stack([np.cos(theta), np.sin(theta)], axis=-1)
+        r = np.abs(q[..., 1] * u[..., None, 0] - q[..., 0] * u[..., None, 1])
+        # The median residual of the points in use (the lower middle one; none: no limit).
+        ranked = np.sort(np.where(w, r, np.inf), axis=-1)
+        median = np.take_along_axis(ranked, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
+        lim = np.maximum(3.0 * median, 0.05)
+        w &= r <= lim[..., None]
+    return c, u, n
 
 
-def _intersect(l1, l2):
-    (p, u), (q, v) = l1, l2
-    a = np.array([u, -v]).T
-    if abs(np.linalg.det(a)) < 1e-9:
-        return None
-    s, _ = np.linalg.solve(a, q - p)
-    return p + s * u
+def _intersect(c1: np.ndarray, u1: np.ndarray, c2: np.ndarray, u2: np.ndarray) -> np.ndarray:
+    """Where the lines c1 + s u1 and c2 + t u2 meet (..., 2); NaN where they are parallel."""
+    det = u1[..., 0] * u2[..., 1] - u1[..., 1] * u2[..., 0]
+    q = c2 - c1
+    s = (q[..., 0] * u2[..., 1] - q[..., 1] * u2[..., 0]) / np.where(np.abs(det) < 1e-9, np.nan, det)
+    return c1 + s[..., None] * u1
+
+
+def refine_many(img: np.ndarray, quads: np.ndarray, cells: int, lens=None) -> tuple[np.ndarray, np.ndarray]:
+    """The corners of tags (n, 4, 2) from lines fitted to their outer edges: (corners,
+    which tags were found). With a lens (a Camera with distortion), the edges are curved in
+    the image but straight in the ideal pinhole image: their points are undistorted before
+    the lines are fitted, and the corners returned are the ideal image's."""
+    quads = np.asarray(quads, dtype=np.float64).reshape(-1, 4, 2)
+    pts, found = _edge_points(img, quads, cells)
+    if lens is not None:
+        pts = lens.undistort(pts.reshape(-1, 2)).reshape(pts.shape)
+    c, u, used = _fit_lines(pts, found)
+    # Corner j is where edge j - 1 (into it) meets edge j (out of it).
+    out = _intersect(np.roll(c, 1, axis=1), np.roll(u, 1, axis=1), c, u)
+    seen = out if lens is None else lens.distort(out.reshape(-1, 2)).reshape(out.shape)
+    side = np.hypot(*(np.roll(quads, -1, axis=1) - quads).transpose(2, 0, 1)).mean(axis=1)
+    moved = np.hypot(*(seen - quads).transpose(2, 0, 1))
+    with np.errstate(invalid="ignore"):
+        near = (moved <= np.maximum(2.0, 0.5 * side / cells)[:, None]).all(axis=1)
+    ok = (used >= 5).all(axis=1) & np.isfinite(out).all(axis=(1, 2)) & near
+    return out, ok
 
 
 def refine(img, quad, cells, lens=None):
-    """The four corners of a tag from lines fitted to its outer edges, or None. With a
-    lens (a Camera with distortion), the edges are curved in the image but straight in the
-    ideal pinhole image: their points are undistorted before the lines are fitted, and the
-    corners returned are the ideal image's."""
-    side = np.mean([np.hypot(*(quad[(j + 1) % 4] - quad[j])) for j in range(4)])
-    cell_px = side / cells
-    lines = []
-    for j in range(4):
-        pts = _edge_points(img, quad[j], quad[(j + 1) % 4], cell_px)
-        if len(pts) < 5:
-            return None
-        lines.append(_fit_line(pts if lens is None else lens.undistort(pts)))
-    out = np.empty((4, 2))
-    for j in range(4):
-        out[j] = c = _intersect(lines[j - 1], lines[j])  # edges meeting at corner j
-        if c is None:
-            return None
-    seen = out if lens is None else lens.distort(out)
-    if np.any(np.hypot(*(seen - quad).T) > max(2.0, 0.5 * cell_px)):
-        return None
-    return out
+    """One tag's corners (refine_many), or None."""
+    out, ok = refine_many(img, quad, cells, lens)
+    return out[0] if ok[0] else None
