@@ -38,8 +38,10 @@ def render(board, hs, hide=None, swap=None):
     """Frames of the homographies; `hide` (tag index, frames) paints over a tag; `swap`
     (board, frames) draws another board (another id in one place) in those frames."""
     img, to_px = board.render(8.0)
-    r = Renderer(img, to_px, (640, 480))
-    other = Renderer(*swap[0].render(8.0), (640, 480)) if swap else None
+    r = other = Renderer(img, to_px, (640, 480))
+    if swap:
+        img2, to_px2 = swap[0].render(8.0)
+        other = Renderer(img2, to_px2, (640, 480))
     rng = np.random.default_rng(4)
     frames = []
     for i, h in enumerate(hs):

@@ -12,6 +12,7 @@
            (and servod.ron's robot.camera_in_flange, through servod)
   views    render views of a calibration board through a known camera (to test calibrate)
   accuracy detection error against the ground truth of warped boards (a report, JSON)
+  bench    per-frame time of tracking and of detection (cv2.aruco, AprilTag 3) on one sequence
 
 With --camera FILE (a camera file that calibrate wrote), every point is undistorted before
 it is published or written: servod gets the ideal pinhole image of the file's intrinsics.
@@ -34,7 +35,7 @@ import numpy as np
 
 from servod_py.bus import frame_notifier, latest_value_service
 from servod_py.messages import now_ns
-from servod_py.vision import calibrate_cmd, hand_eye_cmd
+from servod_py.vision import bench, calibrate_cmd, hand_eye_cmd
 from servod_py.vision.board import Board, BoardError
 from servod_py.vision.calibration import CalibrationBoard, CalibrationError, Limits
 from servod_py.vision.camera import Camera, CameraError
@@ -393,6 +394,11 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("--noise", type=float, default=1.0, help="grey-level noise σ")
     v.add_argument("--background", type=int, default=110)
     v.add_argument("--px-per-mm", type=float, default=10.0, help="the board image rendered from")
+    bb = sub.add_parser("bench", help="per-frame time: tracking, detection, cv2.aruco, AprilTag 3 (JSON)")
+    bb.add_argument("--target", required=True)
+    bb.add_argument("--frames", type=int, default=300)
+    bb.add_argument("--blur", type=float, default=0.5)
+    bb.add_argument("--noise", type=float, default=1.0)
     a = sub.add_parser("accuracy", help="detection error against warped boards' ground truth (JSON)")
     a.add_argument("--target", required=True)
     a.add_argument("--images", type=int, default=250)
@@ -407,6 +413,7 @@ def main(argv: list[str] | None = None) -> int:
             "calibrate": calibrate_cmd.cmd_calibrate,
             "views": calibrate_cmd.cmd_views,
             "accuracy": cmd_accuracy,
+            "bench": bench.main,
             "hand-eye": hand_eye_cmd.cmd_hand_eye,
         }
         commands[args.cmd](args)
