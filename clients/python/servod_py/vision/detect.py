@@ -65,7 +65,7 @@ class Detector:
 
 
 # Points sampled along each edge, and across it (the profile) per point.
-SAMPLES, ACROSS = 48, 81
+SAMPLES, ACROSS = 32, 41
 
 
 def _edge_points(img: np.ndarray, quads: np.ndarray, cells: int) -> tuple[np.ndarray, np.ndarray]:
@@ -103,6 +103,10 @@ def _edge_points(img: np.ndarray, quads: np.ndarray, cells: int) -> tuple[np.nda
     off = np.take_along_axis(np.broadcast_to(o[:, None, None, :], prof.shape), k, axis=-1)[..., 0]
     off = off + frac * step[:, None, None]
     found = np.take_along_axis(flips, k, axis=-1)[..., 0] & (np.abs(hi - lo) > 20.0)
+    # A profile that leaves the image sees the border's replicated pixels, not the edge.
+    h, w = img.shape[:2]
+    inside = (grid[..., 0] >= 0) & (grid[..., 0] <= w - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= h - 1)
+    found &= inside.all(axis=-1)
     return base + off[..., None] * nrm[:, :, None, :], found
 
 
