@@ -244,7 +244,10 @@ impl Cell {
             return c;
         }
         if let (Role::Tracker, Tracker::Vision { board, sim }) = (role, &self.tracker) {
-            let mut c = Command::new(crate::vision::servod_vision());
+            // Niced, as servod-vision.service runs it: the renderer and the tracker yield to
+            // servod's loop when both want a core.
+            let mut c = Command::new("nice");
+            c.args(["-n", "10"]).arg(crate::vision::servod_vision());
             // servod-vision reads servod.ron through `servod config get`.
             c.env("SERVOD_BIN", binary("servod"));
             c.args(["run", "--target"])

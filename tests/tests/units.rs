@@ -133,6 +133,23 @@ fn the_cell_starts_bridge_servod_tracker_in_order_and_stops_in_reverse() {
         service_value(servod, "CPUAffinity"),
         "bridge and servod share a core"
     );
+    // servod.ron asks for the unit's core and for SCHED_FIFO (which the unit permits).
+    let shipped = servod::config::ConfigFile::from_ron(
+        &std::fs::read_to_string(deploy().join("servod.ron")).unwrap(),
+        &deploy().join("servod.ron"),
+    )
+    .unwrap();
+    assert_eq!(
+        shipped.run.cpu.map(|c| c.to_string()),
+        service_value(servod, "CPUAffinity"),
+        "run.cpu and the unit's CPUAffinity differ"
+    );
+    assert!(
+        shipped.run.fifo_priority.is_some()
+            && service_value(servod, "AmbientCapabilities")
+                .unwrap()
+                .contains("CAP_SYS_NICE")
+    );
     // The tracker can never delay servod: niced, off servod's core.
     let vision = &units["servod-vision.service"];
     assert!(service_value(vision, "Nice").unwrap().parse::<i32>().unwrap() > 0);
