@@ -42,6 +42,7 @@ from servod_py.vision.camera import Camera, CameraError
 from servod_py.vision.detect import Detector
 from servod_py.vision.errors import InputError
 from servod_py.vision.handeye import HandEyeError
+from servod_py.vision.marks import MarkTarget, MarkTracker
 from servod_py.vision.servod_config import check_count, read_config, servod_config
 from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
 from servod_py.vision.sources import SIM_LATENCY_MS, connect, list_images, open_source, read_grey
@@ -68,6 +69,15 @@ def check_image(camera, img, what):
         camera.check_size(img.shape[1], img.shape[0], what)
 
 
+def load_target(path):
+    """A fiducial board (tags) or a mark target, by what the file holds."""
+    return MarkTarget.load(path) if MarkTarget.is_marks_file(path) else Board.load(path)
+
+
+def tracker_for(target, camera):
+    return MarkTracker(target, camera=camera) if isinstance(target, MarkTarget) else TagTracker(target, camera=camera)
+
+
 # --- subcommands -------------------------------------------------------------------
 
 
@@ -78,8 +88,9 @@ def cmd_board(args):
         img, _ = CalibrationBoard(args.calibration).render(args.px_per_mm)
         what = "one square's side"
     else:
-        img, _ = Board.load(args.target).render(args.px_per_mm)
-        what = "one tag's side"
+        target = load_target(args.target)
+        img, _ = target.render(args.px_per_mm)
+        what = "one mark's diameter" if isinstance(target, MarkTarget) else "one tag's side"
     if not cv2.imwrite(args.out, img):
         raise InputError(f"{args.out}: cannot write")
     print(
@@ -89,11 +100,13 @@ def cmd_board(args):
 
 
 def cmd_detect(args):
-    board = Board.load(args.target)
+    board = load_target(args.target)
     paths = list_images(args.images)
     camera = load_camera(args)
-    tracker = None if args.no_track else TagTracker(board, camera=camera)
-    det = Detector(board, camera=camera)
+    if isinstance(board, MarkTarget) and args.no_track:
+        raise InputError("--no-track: marks are found by tracking from their seeds")
+    tracker = None if args.no_track else tracker_for(board, camera)
+    det = None if isinstance(board, MarkTarget) else Detector(board, camera=camera)
     if not (math.isfinite(args.fps) and args.fps > 0):
         raise InputError("--fps must be positive")
     rows, times = [], []
@@ -101,16 +114,24 @@ def cmd_detect(args):
         img = read_grey(p)
         check_image(camera, img, p)
         t = time.perf_counter()
-        pts = tracker.track(img)[0] if tracker is not None else det.detect(img)[0]
+        if tracker is not None:
+            pts = tracker.track(img)[0]
+        elif det is not None:
+            pts = det.detect(img)[0]
         times.append(1e3 * (time.perf_counter() - t))
         stamp = 1_000_000_000 + round(k * 1e9 / args.fps)
         rows.append(f"{k + 1},{stamp}," + ",".join("nan" if math.isnan(v) else repr(float(v)) for v in pts.ravel()))
-    header = "seq,stamp_ns," + ",".join(f"u{i},v{i}" for i in range(4 * len(board.tags)))
+    header = "seq,stamp_ns," + ",".join(f"u{i},v{i}" for i in range(board.point_count))
     with open(args.frames_out, "w", encoding="utf-8") as f:
         f.write(header + "\n" + "\n".join(rows) + "\n")
     seen = sum(1 for r in rows if "nan" not in r)
-    print(f"{args.frames_out}: {len(rows)} frames, {seen} with every corner seen")
-    how = "detected in every frame" if tracker is None else f"tracked, {tracker.counts.detections} full detections"
+    print(f"{args.frames_out}: {len(rows)} frames, {seen} with every point seen")
+    if tracker is None:
+        how = "detected in every frame"
+    elif isinstance(tracker, MarkTracker):
+        how = f"marks tracked, {tracker.losses} losses"
+    else:
+        how = f"tracked, {tracker.counts.detections} full detections"
     print(f"per frame ({how}): {np.median(times):.2f} ms p50, {np.percentile(times, 99):.2f} ms p99, {max(times):.2f} ms max")
 
 
@@ -165,13 +186,14 @@ class Publication:
 def cmd_run(args):
     from servod_py.messages import FeatureFrame
 
-    board = Board.load(args.target)
+    board = load_target(args.target)
     count, frames_service = read_config(args.config)
     check_count(board, count, args.config)
     camera = load_camera(args)
     _, node = connect()
     source = open_source(args.source, board, args, node)
-    tracker = TagTracker(board, camera=camera)
+    tracker = tracker_for(board, camera)
+    n = board.point_count
     publisher = latest_value_service(node, frames_service, FeatureFrame).publisher_builder().create()
     arrived = frame_notifier(node, frames_service)
     stop = []
@@ -192,20 +214,25 @@ def cmd_run(args):
             pts, mask, _ = tracker.track(img)
             det_ms.append((time.perf_counter() - t) * 1e3)
             seq += 1
-            f = FeatureFrame(seq=seq, point_count=4 * len(board.tags), valid_mask=mask)
+            f = FeatureFrame(seq=seq, point_count=n, valid_mask=mask)
             f.capture_stamp_ns = stamp
-            for i in range(4 * len(board.tags)):
+            for i in range(n):
                 if (mask >> i) & 1:  # a corner not seen stays (0, 0) with its bit clear: never a guess
                     f.points[i][0], f.points[i][1] = float(pts[i, 0]), float(pts[i, 1])
             publication.submit(f)
-            tags_seen += bin(mask).count("1") // 4
+            tags_seen += bin(mask).count("1")
             frames_since += 1
             if time.monotonic() - last_print >= 1.0 and not args.quiet:
                 dt = time.monotonic() - last_print
-                tags = f"{tags_seen / max(frames_since, 1):.1f}/{len(board.tags)} tags"
+                seen = f"{tags_seen / max(frames_since, 1):.1f}/{n} points"
+                extra = (
+                    f"{tracker.losses} losses"
+                    if isinstance(tracker, MarkTracker)
+                    else f"{tracker.counts.detections} full detections"
+                )
                 print(
-                    f"servod-vision: {frames_since / dt:5.1f} fps, {tags}, "
-                    f"tracking {np.median(det_ms[-frames_since:]):.1f} ms, {tracker.counts.detections} full detections",
+                    f"servod-vision: {frames_since / dt:5.1f} fps, {seen}, "
+                    f"tracking {np.median(det_ms[-frames_since:]):.1f} ms, {extra}",
                     file=sys.stderr,
                     flush=True,
                 )
@@ -223,23 +250,29 @@ def cmd_run(args):
 
 
 def cmd_teach(args):
-    board = Board.load(args.target)
+    board = load_target(args.target)
     read_config(args.config)  # a valid configuration, before anything is grabbed
     node = None
     if args.source.startswith("sim"):
         _, node = connect()
     camera = load_camera(args)
     source = open_source(args.source, board, args, node)
-    det = Detector(board, camera=camera)
     _, img = source.grab()
     if img is None:
         raise InputError(f"{args.source}: no image")
     check_image(camera, img, f"the image from {args.source}")
-    pts, mask = det.detect(img)
-    n = 4 * len(board.tags)
-    if mask != (1 << n) - 1:
-        missing = [tid for k, (tid, _, _, _) in enumerate(board.tags) if (mask >> (4 * k)) & 0xF != 0xF]
-        raise InputError(f"not every tag is seen (missing ids {missing}): nothing written")
+    n = board.point_count
+    if isinstance(board, MarkTarget):
+        # The marks at their seeds (picked in this view): the centroids, in the seeds' order.
+        pts, mask, _ = MarkTracker(board, camera=camera).track(img)
+        if mask != (1 << n) - 1:
+            missing = [i for i in range(n) if not (mask >> i) & 1]
+            raise InputError(f"marks {missing} are not found at their seeds: nothing written")
+    else:
+        pts, mask = Detector(board, camera=camera).detect(img)
+        if mask != (1 << n) - 1:
+            missing = [tid for k, (tid, _, _, _) in enumerate(board.tags) if (mask >> (4 * k)) & 0xF != 0xF]
+            raise InputError(f"not every tag is seen (missing ids {missing}): nothing written")
     # servod validates the new goal and writes the file (the previous one kept as .bak).
     servod_config("set", "--config", args.config, "--", "target.desired", json.dumps(pts.tolist()))
     print(f"{args.config}: {n} desired points taught (previous file kept as {args.config}.bak)")

@@ -89,6 +89,10 @@ class Board:
                 raise BoardError(f"{path}: cannot read tag {i} {t!r} (expected (id: N, center: (x, y), side: s))") from None
         return Board(str(data["family"]), tags, path)
 
+    @property
+    def point_count(self) -> int:
+        return 4 * len(self.tags)
+
     def corners(self) -> np.ndarray:
         """(4n, 2) array of the outer corners in the board frame, metres, in point order."""
         out = []

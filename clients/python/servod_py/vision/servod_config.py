@@ -30,9 +30,9 @@ def read_config(path):
     return len(data["target"]["desired"]), data["services"]["frames"]
 
 
-def check_count(board, count, path):
-    if count != 4 * len(board.tags):
+def check_count(target, count, path):
+    if count != target.point_count:
         raise InputError(
-            f"{path}: target.desired has {count} points but the board has {len(board.tags)} tags "
-            f"= {4 * len(board.tags)} corners (teach the goal with this board first)"
+            f"{path}: target.desired has {count} points but {target.path} gives {target.point_count} "
+            "(teach the goal with this target first)"
         )

@@ -1,0 +1,193 @@
+"""Mark targets (the paper's Section VI: white marks whose centres of gravity are the
+features) and their tracker.
+
+A mark target file (RON) lists each mark's centre (metres, on its plane: (x, y), or
+(x, y, z) for marks on several planes) and radius, and where the marks are in the first
+image, as a user picks them (`seeds`, pixels, in the marks' order: point i is mark i):
+
+    (marks: [(center: (-0.05, -0.05), radius: 0.008), …], seeds: Some([(84.5, 179.0), …]))
+
+Each frame, every mark is looked for in a window around its predicted position (constant
+velocity over the last two frames): the mark is the bright connected component holding the
+brightest pixel near the prediction, at a threshold half-way between that peak and the
+window's dark level (each mark's own grey levels, as ViSP's vpDot2 chooses them), and its
+centre of gravity is the grey-level moment of the component grown by a pixel, the dark
+level subtracted, so that a pixel half covered by the mark counts half. A mark is not seen in a frame (never guessed)
+when no component is near, when its area changes by more than half, when it touches the
+window's or the image's border (leaving the view, merging with something), or when two
+marks pick the same component. A lost mark is searched for around its last position in a
+window twice as large for a second of frames, then given up.
+"""
+
+import math
+
+import cv2
+import numpy as np
+
+from servod_py import ron
+from servod_py.vision.errors import InputError
+
+
+class MarkTarget:
+    def __init__(self, centres: np.ndarray, radii: np.ndarray, seeds: np.ndarray | None, path: str = "marks") -> None:
+        self.centres, self.radii, self.seeds, self.path = centres, radii, seeds, path
+        if not 1 <= len(centres) <= 64:
+            raise InputError(f"{path}: 1 to 64 marks (servod takes 64 points at most)")
+        if not (np.all(np.isfinite(centres)) and np.all(np.isfinite(radii)) and np.all(radii > 0)):
+            raise InputError(f"{path}: mark centres must be finite and radii positive")
+        if seeds is not None and (seeds.shape != (len(centres), 2) or not np.all(np.isfinite(seeds))):
+            raise InputError(f"{path}: seeds must give one finite (u, v) per mark ({len(centres)})")
+
+    @property
+    def point_count(self) -> int:
+        return len(self.centres)
+
+    def render(self, px_per_mm: float) -> tuple[np.ndarray, np.ndarray]:
+        """White discs on a black ground (one mark's diameter of black around them), drawn
+        at 16× and area-averaged, and the 3×3 map from the plane's metres to its pixels."""
+        if np.any(self.centres[:, 2] != 0.0):
+            raise InputError(f"{self.path}: marks on several planes cannot be printed as one image")
+        if not (math.isfinite(px_per_mm) and 0.5 <= px_per_mm <= 100):
+            raise InputError("--px-per-mm must be in [0.5, 100]")
+        s = px_per_mm * 1000.0
+        m = 2.0 * float(self.radii.max())
+        x0, y0 = self.centres[:, 0].min() - self.radii.max() - m, self.centres[:, 1].min() - self.radii.max() - m
+        x1, y1 = self.centres[:, 0].max() + self.radii.max() + m, self.centres[:, 1].max() + self.radii.max() + m
+        w, h = int(math.ceil((x1 - x0) * s)), int(math.ceil((y1 - y0) * s))
+        f = 16
+        big = np.zeros((h * f, w * f), np.uint8)
+        for (x, y, _), r in zip(self.centres, self.radii, strict=True):
+            # Pixel edge e is at f·e in the big image, whose pixel centres are half-integers.
+            c = (round((f * (x - x0) * s - 0.5) * 16), round((f * (y - y0) * s - 0.5) * 16))
+            cv2.circle(big, c, round(f * r * s * 16), 255, -1, lineType=cv2.LINE_8, shift=4)
+        img = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
+        return img, np.array([[s, 0, -x0 * s - 0.5], [0, s, -y0 * s - 0.5], [0, 0, 1]])
+
+    @staticmethod
+    def is_marks_file(path: str) -> bool:
+        try:
+            return "marks" in ron.loads(open(path, encoding="utf-8").read())
+        except (OSError, ValueError, TypeError):
+            return False
+
+    @staticmethod
+    def load(path: str) -> "MarkTarget":
+        try:
+            data = ron.loads(open(path, encoding="utf-8").read())
+        except OSError as e:
+            raise InputError(f"{path}: {e.strerror}") from None
+        except ron.RonError as e:
+            raise InputError(f"{path}: not RON ({e})") from None
+        if not isinstance(data, dict) or set(data) - {"marks", "seeds"} or "marks" not in data:
+            raise InputError(f"{path}: a mark target has `marks: [...]` and optionally `seeds: Some([...])`")
+        try:
+            centres = np.array([list(m["center"]) + [0.0] * (3 - len(m["center"])) for m in data["marks"]], dtype=np.float64)
+            radii = np.array([float(m["radius"]) for m in data["marks"]])
+            seeds = None if data.get("seeds") is None else np.array(data["seeds"], dtype=np.float64).reshape(-1, 2)
+        except (KeyError, TypeError, ValueError) as e:
+            raise InputError(f"{path}: cannot read the marks (expected (center: (x, y), radius: r)): {e}") from None
+        return MarkTarget(centres, radii, seeds, path)
+
+
+def centroid(grey: np.ndarray, near: np.ndarray, half: int, area: float | None = None) -> tuple[np.ndarray, float] | str:
+    """The white mark nearest `near` in the window of half-size `half` around it, of about
+    `area` px when known: (centre of gravity, area), or why there is none. Marks are the
+    bright components at a threshold half-way between the window's dark level and its
+    brightest; one that runs into the window's edge (merged with something brighter than
+    the surround) is looked for again at three quarters."""
+    h, w = grey.shape
+    cx, cy = int(round(near[0])), int(round(near[1]))
+    x0, y0, x1, y1 = max(cx - half, 0), max(cy - half, 0), min(cx + half + 1, w), min(cy + half + 1, h)
+    if x1 - x0 < 5 or y1 - y0 < 5 or not (x0 <= cx < x1 and y0 <= cy < y1):
+        return "outside the image"
+    roi = grey[y0:y1, x0:x1].astype(np.float64)
+    dark, bright = float(np.percentile(roi, 25)), float(cv2.blur(roi, (3, 3)).max())
+    if bright - dark < 30.0:
+        return "no contrast"
+    ys, xs = np.mgrid[0 : roi.shape[0], 0 : roi.shape[1]]
+    why = "no mark near the prediction"
+    for level in (0.5, 0.75):
+        binary = (roi > dark + level * (bright - dark)).astype(np.uint8)
+        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
+        best, best_d = 0, math.inf
+        for j in range(1, n):
+            x, y, bw, bh, a = stats[j]
+            if area is not None and not 0.5 <= a / area <= 1.5:
+                continue
+            if x == 0 or y == 0 or x + bw >= roi.shape[1] or y + bh >= roi.shape[0]:
+                why = "touches its window or the image's border"
+                continue
+            d = math.hypot(cents[j, 0] + x0 - near[0], cents[j, 1] + y0 - near[1])
+            if d < best_d:
+                best, best_d = j, d
+        if best:
+            break
+    else:
+        return why
+    blob = cv2.dilate((labels == best).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    wgt = np.where(blob, np.maximum(roi - dark, 0.0), 0.0)
+    total = float(wgt.sum())
+    c = np.array([(wgt * xs).sum() / total + x0, (wgt * ys).sum() / total + y0])
+    return c, float(stats[best][4])
+
+
+class MarkTracker:
+    def __init__(self, target: MarkTarget, camera=None, seeds: np.ndarray | None = None) -> None:
+        seeds = seeds if seeds is not None else target.seeds
+        if seeds is None:
+            raise InputError(f"{target.path}: no seeds: give where the marks are in the first image (seeds: Some([...]))")
+        self.target = target
+        self.lens = camera if camera is not None and camera.has_distortion else None
+        n = len(target.centres)
+        self.history: list[list[np.ndarray]] = [[np.asarray(s, dtype=np.float64)] for s in seeds]
+        self.area: list[float | None] = [None] * n
+        self.half = [30] * n  # the window's half-size, px; then set from each mark's size
+        self.lost_for = [0] * n
+        self.losses = 0
+
+    def track(self, grey: np.ndarray) -> tuple[np.ndarray, int, bool]:
+        """(points (n, 2), NaN where not seen; mask; False: marks never run a detector)."""
+        if grey.ndim == 3:
+            grey = cv2.cvtColor(grey, cv2.COLOR_BGR2GRAY)
+        n = len(self.target.centres)
+        found: dict[int, tuple[np.ndarray, float]] = {}
+        for i in range(n):
+            h = self.history[i]
+            if not h:
+                continue
+            moving = len(h) == 2 and self.lost_for[i] == 0
+            guess = 2.0 * h[-1] - h[-2] if moving else h[-1]
+            # The window holds the mark, a jump as large as the last motion, and more once lost.
+            speed = float(np.hypot(*(h[-1] - h[-2]))) if moving else 0.0
+            half = int(min((self.half[i] + 2 * speed) * (2 if self.lost_for[i] else 1), 90))
+            got = centroid(grey, guess, half, self.area[i])
+            if isinstance(got, str):
+                continue  # another blob, a split or a merge, gone: not this mark
+            found[i] = got
+        # Two marks on one blob: neither is trusted.
+        for i in list(found):
+            for j in list(found):
+                if i < j and i in found and j in found and np.hypot(*(found[i][0] - found[j][0])) < 1.0:
+                    del found[i], found[j]
+        pts = np.full((n, 2), np.nan)
+        mask = 0
+        for i in range(n):
+            if i in found:
+                c, area = found[i]
+                pts[i] = c
+                mask |= 1 << i
+                self.history[i] = (self.history[i] + [c])[-2:] if self.lost_for[i] == 0 else [c]
+                before = self.area[i]
+                self.area[i] = area if before is None else 0.8 * before + 0.2 * area
+                # A window that holds the mark and a jump of more than its size: 2.5 radii + 6 px.
+                self.half[i] = int(np.clip(2.5 * math.sqrt(area / math.pi) + 6, 8, 60))
+                self.lost_for[i] = 0
+            elif self.history[i]:
+                self.losses += self.lost_for[i] == 0
+                self.lost_for[i] += 1
+                self.history[i] = self.history[i][-1:]
+                if self.lost_for[i] > 25:
+                    self.history[i] = []  # given up
+        if self.lens is not None:
+            pts = self.lens.undistort(pts)
+        return pts, mask, False

@@ -1,0 +1,136 @@
+"""Mark targets (marks.py): ViSP's mire-2 sequence (Debian's visp-images-data: 501 frames
+of a target with four white dots filmed by a moving camera) tracked from clicked seeds
+through `servod-vision detect`, checked against OpenCV's blob detector and the dots'
+geometry; rendered marks against the exact centroid of each projected disc; bad input."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+from common import REPO, VISP, vision
+
+from servod_py.vision.marks import MarkTarget, MarkTracker
+from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
+
+MIRE2 = VISP / "mire-2"
+# Where a user clicks on the four dots of the first frame (to a pixel or two).
+SEEDS = [(85.0, 179.0), (215.0, 167.0), (242.0, 248.0), (93.0, 266.0)]
+
+
+def four_dots(tmp_path, seeds) -> str:
+    text = (REPO / "deploy/marks-four.ron").read_text().rstrip().rstrip(")")
+    p = tmp_path / "marks.ron"
+    p.write_text(text + f"    seeds: Some([{', '.join(f'({u}, {v})' for u, v in seeds)}]),\n)\n")
+    return str(p)
+
+
+def blobs(img):
+    """OpenCV's SimpleBlobDetector: bright blobs of a dot's size (an independent finder)."""
+    p = cv2.SimpleBlobDetector_Params()
+    p.filterByColor, p.blobColor = True, 255
+    p.filterByArea, p.minArea, p.maxArea = True, 30, 400
+    p.filterByCircularity = p.filterByConvexity = p.filterByInertia = False
+    return np.array([k.pt for k in cv2.SimpleBlobDetector_create(p).detect(img)])
+
+
+def test_mire2s_four_dots_are_tracked_through_every_frame_without_a_loss_or_a_swap(tmp_path):
+    assert MIRE2.exists(), "Debian's visp-images-data is not installed"
+    frames = tmp_path / "frames.csv"
+    r = vision("detect", "--target", four_dots(tmp_path, SEEDS), "--images", str(MIRE2), "--frames-out", str(frames))
+    assert r.returncode == 0, r.stderr
+    print(r.stdout)
+    rows = [line.split(",") for line in frames.read_text().splitlines()[1:]]
+    pts = np.array([[float(v) for v in row[2:]] for row in rows]).reshape(len(rows), 4, 2)
+    assert len(pts) == 501 and np.all(np.isfinite(pts)), "a dot was lost"
+    assert "0 losses" in r.stdout
+    # No swap: the four dots keep their order round the quadrilateral (the sign of its
+    # area) and none jumps by more than the dots' spacing allows between frames.
+    x, y = pts[..., 0], pts[..., 1]
+    area = 0.5 * (x * np.roll(y, -1, axis=1) - np.roll(x, -1, axis=1) * y).sum(axis=1)
+    assert np.all(np.sign(area) == np.sign(area[0]))
+    steps = np.hypot(*np.moveaxis(np.diff(pts, axis=0), -1, 0))
+    assert steps.max() < 20.0
+    # Against OpenCV's blob detector, frame by frame.
+    near = []
+    for i, p in enumerate(sorted(MIRE2.glob("image.*.pgm"))):
+        kp = blobs(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE))
+        near += [float(np.min(np.hypot(*(kp - q).T))) for q in pts[i]]
+    near_a = np.array(near)
+    second = pts[2:] - 2 * pts[1:-1] + pts[:-2]
+    smooth = np.sqrt(np.mean(np.sum(second**2, axis=2), axis=0))
+    print(
+        f"mire-2: 501/501 frames, blob detector within {np.median(near_a):.3f} px (median), "
+        f"{100 * np.mean(near_a < 0.5):.1f} % within 0.5 px; smoothness (RMS second difference) {np.round(smooth, 2).tolist()} px"
+    )
+    # The blob detector thresholds at many levels and, where a dot nears the board's light
+    # edge, merges it with the edge at the low ones: its centre is off there, not ours.
+    assert np.median(near_a) <= 0.05 and np.mean(near_a < 0.5) >= 0.85
+
+
+def disc_centroid(h, centre, radius, n=2000):
+    """The exact centroid of the image of a disc under the homography h: the polygon of
+    its boundary's images (shoelace formula)."""
+    t = np.linspace(0, 2 * math.pi, n, endpoint=False)
+    p = apply(h, np.column_stack([centre[0] + radius * np.cos(t), centre[1] + radius * np.sin(t)]))
+    x, y, xn, yn = p[:, 0], p[:, 1], np.roll(p[:, 0], -1), np.roll(p[:, 1], -1)
+    cross = x * yn - xn * y
+    a = cross.sum() / 2
+    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (6 * a)
+
+
+def test_rendered_marks_centroids_are_the_exact_centroids_of_the_projected_discs():
+    target = MarkTarget.load(str(REPO / "deploy/marks-four.ron"))
+    img, to_px = target.render(10.0)
+    k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
+    renderer = Renderer(img, to_px, (640, 480), background=0)
+    rng = np.random.default_rng(2)
+    err, bias = [], []
+    for _ in range(30):
+        tilt, az = math.radians(rng.uniform(0, 50)), rng.uniform(0, 2 * math.pi)
+        r = cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0]
+        h = plane_homography(
+            k, r, r @ np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), -rng.uniform(0.3, 0.6)]), np.eye(4)
+        )
+        frame = renderer.render(h, blur_px=0.7, noise_grey=1.0, rng=rng)
+        centres = apply(h, target.centres[:, :2])
+        seeded = MarkTarget(target.centres, target.radii, centres + rng.uniform(-1.5, 1.5, centres.shape))
+        pts, mask, _ = MarkTracker(seeded).track(frame)
+        assert mask == 0xF
+        for i, (c, rad) in enumerate(zip(target.centres, target.radii, strict=True)):
+            exact = disc_centroid(h, c[:2], rad)
+            err.append(float(np.hypot(*(pts[i] - exact))))
+            bias.append(float(np.hypot(*(exact - centres[i]))))
+    rms = float(np.sqrt(np.mean(np.square(err))))
+    print(
+        f"marks: centroid {rms:.4f} px RMS from the projected disc's; the disc's centroid is "
+        f"{np.mean(bias):.3f} px (mean) / {np.max(bias):.3f} px (max) from the image of its centre"
+    )
+    assert rms <= 0.05
+
+
+def test_marks_without_seeds_or_lost_are_refused_or_masked_never_guessed(tmp_path):
+    r = vision(
+        "detect", "--target", str(REPO / "deploy/marks-four.ron"), "--images", str(MIRE2), "--frames-out", str(tmp_path / "f.csv")
+    )
+    assert r.returncode == 2 and "seeds" in r.stderr and not (tmp_path / "f.csv").exists()
+    target = MarkTarget.load(four_dots(tmp_path, SEEDS))
+    tracker = MarkTracker(target)
+    first = cv2.imread(str(MIRE2 / "image.0001.pgm"), cv2.IMREAD_GRAYSCALE)
+    assert tracker.track(first)[1] == 0xF
+    # A frame without the target: every point masked.
+    pts, mask, _ = tracker.track(np.full_like(first, 40))
+    assert mask == 0 and np.all(np.isnan(pts))
+    # Two marks painted into one blob: the merged one is not either of them.
+    merged = first.copy()
+    cv2.line(merged, (85, 179), (215, 167), 255, 14)
+    tracker = MarkTracker(target)
+    tracker.track(first)
+    pts, mask, _ = tracker.track(merged)
+    assert mask & 0b11 == 0, "a merged blob was reported as a mark"
+
+
+@pytest.mark.parametrize("name", ["marks-four.ron", "marks-table-i.ron"])
+def test_the_shipped_mark_targets_load(name):
+    t = MarkTarget.load(str(REPO / "deploy" / name))
+    assert t.point_count == (4 if name == "marks-four.ron" else 12) and t.seeds is None
