@@ -100,11 +100,13 @@ def centroid(grey: np.ndarray, near: np.ndarray, half: int, area: float | None =
     x0, y0, x1, y1 = max(cx - half, 0), max(cy - half, 0), min(cx + half + 1, w), min(cy + half + 1, h)
     if x1 - x0 < 5 or y1 - y0 < 5 or not (x0 <= cx < x1 and y0 <= cy < y1):
         return "outside the image"
-    roi = grey[y0:y1, x0:x1].astype(np.float64)
-    dark, bright = float(np.percentile(roi, 25)), float(cv2.blur(roi, (3, 3)).max())
+    roi = grey[y0:y1, x0:x1].astype(np.float32)
+    # The dark level: the window's lower quartile (the surround is most of the window).
+    flat = roi.ravel()
+    dark = float(np.partition(flat, flat.size // 4)[flat.size // 4])
+    bright = float(cv2.blur(roi, (3, 3)).max())
     if bright - dark < 30.0:
         return "no contrast"
-    ys, xs = np.mgrid[0 : roi.shape[0], 0 : roi.shape[1]]
     why = "no mark near the prediction"
     for level in (0.5, 0.75):
         binary = (roi > dark + level * (bright - dark)).astype(np.uint8)
@@ -124,11 +126,16 @@ def centroid(grey: np.ndarray, near: np.ndarray, half: int, area: float | None =
             break
     else:
         return why
-    blob = cv2.dilate((labels == best).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    wgt = np.where(blob, np.maximum(roi - dark, 0.0), 0.0)
+    # The component's box grown by a pixel (its dilation stays inside: it does not touch
+    # the window's edge), the grey moments there.
+    bx, by, bw, bh, a = stats[best]
+    sl = (slice(by - 1, by + bh + 1), slice(bx - 1, bx + bw + 1))
+    blob = cv2.dilate((labels[sl] == best).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    wgt = np.where(blob, np.maximum(roi[sl] - dark, 0.0), 0.0).astype(np.float64)
     total = float(wgt.sum())
-    c = np.array([(wgt * xs).sum() / total + x0, (wgt * ys).sum() / total + y0])
-    return c, float(stats[best][4])
+    cx_ = float((wgt.sum(axis=0) * np.arange(bx - 1, bx + bw + 1)).sum()) / total
+    cy_ = float((wgt.sum(axis=1) * np.arange(by - 1, by + bh + 1)).sum()) / total
+    return np.array([cx_ + x0, cy_ + y0]), float(a)
 
 
 class MarkTracker:
