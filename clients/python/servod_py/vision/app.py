@@ -287,22 +287,27 @@ def cmd_accuracy(args):
     k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
     rng = np.random.default_rng(args.seed)
     ours, cv = Detector(board), Detector(board, refine_edges=False)
+    # name: blur σ px, noise σ grey, the largest tilt (°), supersampling (1: point-sampled)
     conditions = {
-        "sharp": (0.0, 0.0),
-        "blur 0.5 px": (0.5, 0.0),
-        "blur 1 px": (1.0, 0.0),
-        "noise 2 grey": (0.0, 2.0),
-        "blur 1 px + noise 2": (1.0, 2.0),
+        "sharp": (0.0, 0.0, 50, 4),
+        "blur 0.5 px": (0.5, 0.0, 50, 4),
+        "blur 1 px": (1.0, 0.0, 50, 4),
+        "noise 2 grey": (0.0, 2.0, 50, 4),
+        "blur 1 px + noise 2": (1.0, 2.0, 50, 4),
+        "tilt 60 + blur 1.5 px + noise 3": (1.5, 3.0, 60, 4),
+        "point-sampled": (0.0, 0.0, 50, 1),
+        "point-sampled + noise 2": (0.0, 2.0, 50, 1),
     }
     report = {}
     per = max(1, args.images // len(conditions))
-    for name, (blur, noise) in conditions.items():
+    for name, (blur, noise, max_tilt, supersample) in conditions.items():
+        renderer.supersample = supersample
         e_ours: list = []
         e_cv: list = []
         wrong, missed, made = 0, 0, 0
         ms: dict = {id(ours): [], id(cv): []}
         while made < per:
-            tilt, az, roll = math.radians(rng.uniform(0, 50)), rng.uniform(0, 2 * math.pi), rng.uniform(-math.pi, math.pi)
+            tilt, az, roll = math.radians(rng.uniform(0, max_tilt)), rng.uniform(0, 2 * math.pi), rng.uniform(-math.pi, math.pi)
             r_bc = (
                 cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0]
                 @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]

@@ -55,6 +55,9 @@ class Renderer:
     def __init__(self, board_img: np.ndarray, to_px: np.ndarray, size: tuple[int, int], background: int = 110, lens=None) -> None:
         self.board_img, self.to_px, self.size = board_img, to_px, size
         self.background = background
+        # 1: point sampling (each pixel the board at its centre, as a sensor without an
+        # optical low-pass filter aliases); SUPERSAMPLE: area integration.
+        self.supersample = SUPERSAMPLE
         self.lens = lens if lens is not None and lens.has_distortion else None
         if self.lens is not None:
             self._lens_map(self.lens)
@@ -65,7 +68,7 @@ class Renderer:
         supersampled pixel, computed once; each frame maps them onto the board by the
         frame's homography and samples the board image there."""
         w, hgt = self.size
-        f = SUPERSAMPLE
+        f = self.supersample
         # The ideal points of the pixel centres (with a pixel of margin), undistorted exactly
         # (see Camera.undistort), then interpolated to the supersampled grid: the lens's
         # field is smooth at this scale.
@@ -88,7 +91,7 @@ class Renderer:
         rng: np.random.Generator | None = None,
     ) -> np.ndarray:
         w, hgt = self.size
-        f = SUPERSAMPLE
+        f = self.supersample
         # Low-res coordinate u ↔ high-res pixel f(u + 0.5) − 0.5 (the centres of an f×f block
         # average to the low-res pixel's centre under INTER_AREA).
         if self.lens is None:
