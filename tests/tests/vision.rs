@@ -64,7 +64,7 @@ fn detected_corners_are_within_the_claimed_accuracy_of_the_ground_truth() {
         "--target",
         board_file().to_str().unwrap(),
         "--images",
-        "250",
+        "400",
     ]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
@@ -86,6 +86,22 @@ fn detected_corners_are_within_the_claimed_accuracy_of_the_ground_truth() {
         assert!(
             rms < cv_rms,
             "{cond}: not better than cv2.aruco's own refinement ({rms} vs {cv_rms})"
+        );
+        assert_eq!(num_after(sv, "servod_vision", "wrong_order"), 0.0, "{cond}");
+        assert_eq!(num_after(sv, "servod_vision", "missed_corners"), 0.0, "{cond}");
+    }
+    // Beyond the claimed range (docs/vision.md gives the figures): every corner found and
+    // in order, and still better than cv2.aruco's refinement.
+    for cond in [
+        "tilt 60 + blur 1.5 px + noise 3",
+        "point-sampled",
+        "point-sampled + noise 2",
+    ] {
+        let at = format!("\"{cond}\"");
+        let sv = &text[text.find(&at).unwrap_or_else(|| panic!("{cond}"))..];
+        assert!(
+            num_after(sv, "servod_vision", "rms_px") < num_after(sv, "cv2_aruco_subpix", "rms_px"),
+            "{cond}"
         );
         assert_eq!(num_after(sv, "servod_vision", "wrong_order"), 0.0, "{cond}");
         assert_eq!(num_after(sv, "servod_vision", "missed_corners"), 0.0, "{cond}");
