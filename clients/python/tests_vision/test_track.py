@@ -110,3 +110,20 @@ def test_a_jump_of_the_camera_is_detected_again_in_the_same_frame(board):
     tracker, err, masks = run(board, render(board, hs), hs)
     assert err.max() <= 0.3 and all(m == 0xFFFF for m in masks)
     assert tracker.counts.detections >= 2  # the jump needed the detector
+
+
+def test_a_tag_leaving_the_image_is_masked_before_its_edges_leave_rather_than_fitted_to_the_border(board):
+    from servod_py.vision.bench import smooth_path
+
+    # Frames 200-275 of the benchmark's path: tag index 3 leaves the image at the bottom.
+    hs = smooth_path(K, 276)[200:]
+    tracker, err, masks = run(board, render(board, hs), hs)
+    truth_out = [
+        i
+        for i, h in enumerate(hs)
+        if not np.all((apply(h, board.corners()[12:16]) > 2) & (apply(h, board.corners()[12:16]) < [637, 477]))
+    ]
+    assert truth_out, "the path does not take tag 3 out of the image"
+    print(f"{len(truth_out)} frames with tag 3 partly out; max error {err.max():.3f} px")
+    assert err.max() <= 0.3
+    assert all(masks[i] & (0xF << 12) == 0 for i in truth_out)

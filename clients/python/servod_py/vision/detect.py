@@ -57,6 +57,9 @@ class Detector:
         else:
             corners = quads if self.lens is None else self.lens.undistort(quads.reshape(-1, 2)).reshape(quads.shape)
             ok = np.ones(len(quads), bool)
+        ok &= inside_image(
+            corners if self.lens is None else self.lens.distort(corners.reshape(-1, 2)).reshape(corners.shape), grey.shape
+        )
         for k, q, good in zip(slots, corners, ok, strict=True):
             if good:
                 pts[4 * k : 4 * k + 4] = q
@@ -160,6 +163,14 @@ def refine_many(img: np.ndarray, quads: np.ndarray, cells: int, lens=None) -> tu
         near = (moved <= np.maximum(2.0, 0.5 * side / cells)[:, None]).all(axis=1)
     ok = (used >= 5).all(axis=1) & np.isfinite(out).all(axis=(1, 2)) & near
     return out, ok
+
+
+def inside_image(quads: np.ndarray, shape) -> np.ndarray:
+    """Which tags (n, 4, 2), as the camera shows them, have every corner in the image: a
+    corner outside it is an extrapolation, not a measurement."""
+    h, w = shape[:2]
+    x, y = quads[..., 0], quads[..., 1]
+    return ((x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)).all(axis=-1)
 
 
 def refine(img, quad, cells, lens=None):

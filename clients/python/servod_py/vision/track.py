@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from servod_py.vision.board import Board
-from servod_py.vision.detect import Detector, refine_many
+from servod_py.vision.detect import Detector, inside_image, refine_many
 
 UNIT = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=np.float32)
 
@@ -116,6 +116,7 @@ class TagTracker:
             seen[far] = as_seen(again)
         if real is None:
             corners = corners + shift
+        ok &= inside_image(seen, grey.shape)
         out = {}
         for i, k in enumerate(keys):
             if not ok[i]:
