@@ -4,38 +4,22 @@
 //! tool does not know), solves for ᶠT_c and writes it into servod.ron through servod. The
 //! truth is the setup's mount; then the cell converges with the calibrated transform.
 
-use std::process::{Command, Output, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use servod_clients::cell::{binary, Cell, Monitor, Role};
 use servod_clients::franka::{BridgeSummary, FrankaSetup, FrankaSim};
 use servod_clients::vision;
-
-fn run(mut c: Command, limit: Duration) -> Output {
-    let mut child = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("starts");
-    let deadline = Instant::now() + limit;
-    while child.try_wait().unwrap().is_none() {
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            let out = child.wait_with_output().unwrap();
-            panic!("did not finish in {limit:?}:\n{}", String::from_utf8_lossy(&out.stderr));
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    child.wait_with_output().unwrap()
-}
+use servod_testkit::output_within;
 
 /// servod.ron's `robot.camera_in_flange`, read through servod.
 fn camera_in_flange(config: &std::path::Path) -> Isometry3<f64> {
-    let out = run(
-        {
-            let mut c = Command::new(binary("servod"));
-            c.args(["config", "get", "--config"])
-                .arg(config)
-                .arg("robot.camera_in_flange");
-            c
-        },
+    let out = output_within(
+        Command::new(binary("servod"))
+            .args(["config", "get", "--config"])
+            .arg(config)
+            .arg("robot.camera_in_flange"),
         Duration::from_secs(30),
     );
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -113,7 +97,7 @@ fn hand_eye_in_franka_sim_recovers_the_mount_within_a_millimetre_and_the_cell_th
         .arg("--record")
         .arg(&record);
     let t0 = Instant::now();
-    let out = run(c, Duration::from_secs(300));
+    let out = output_within(&mut c, Duration::from_secs(300));
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),

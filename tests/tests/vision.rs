@@ -11,28 +11,18 @@ use std::time::{Duration, Instant};
 use servod_clients::cell::{Cell, Monitor, Role};
 use servod_clients::vision::{self, Board};
 use servod_sim::scenario::Scenario;
+use servod_testkit::output_within;
 
 static N: AtomicU32 = AtomicU32::new(0);
 
 fn servod_vision(args: &[&str]) -> Output {
-    // Every process wait has a deadline: the child is killed past it.
-    let mut child = Command::new(vision::servod_vision())
-        .args(args)
-        .env("SERVOD_PYTHON", servod_tests::python())
-        .env("SERVOD_BIN", servod_clients::cell::binary("servod"))
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .expect("servod-vision starts");
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while child.try_wait().unwrap().is_none() {
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("servod-vision {args:?} did not finish in 120 s");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    child.wait_with_output().unwrap()
+    output_within(
+        Command::new(vision::servod_vision())
+            .args(args)
+            .env("SERVOD_PYTHON", servod_tests::python())
+            .env("SERVOD_BIN", servod_clients::cell::binary("servod")),
+        Duration::from_secs(120),
+    )
 }
 
 fn board_file() -> PathBuf {
