@@ -115,6 +115,19 @@ def loads(text: str):
     return v
 
 
+def load_file(path: str, error: type[Exception]):
+    """The value of the RON file at `path`; `error` with the file's name and the reason when
+    it cannot be read or is not RON."""
+    try:
+        text = open(path, encoding="utf-8").read()
+    except OSError as e:
+        raise error(f"{path}: {e.strerror}") from None
+    try:
+        return loads(text)
+    except RonError as e:
+        raise error(f"{path}: not RON ({e})") from None
+
+
 def dumps(v, indent: int = 0) -> str:
     """RON text of a value: dicts as structs, lists as lists, tuples as tuples, None as
     `None`. Floats are written so that they read back exactly."""

@@ -64,14 +64,7 @@ class Board:
 
     @staticmethod
     def load(path: str) -> "Board":
-        try:
-            text = open(path, encoding="utf-8").read()
-        except OSError as e:
-            raise BoardError(f"{path}: {e.strerror}") from None
-        try:
-            data = ron.loads(text)
-        except ron.RonError as e:
-            raise BoardError(f"{path}: not RON ({e})") from None
+        data = ron.load_file(path, BoardError)
         if not isinstance(data, dict) or "family" not in data:
             raise BoardError(f'{path}: no family: "..." field')
         if set(data) != {"family", "tags"}:

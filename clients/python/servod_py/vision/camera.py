@@ -88,14 +88,7 @@ class Camera:
 
     @staticmethod
     def load(path: str) -> "Camera":
-        try:
-            text = open(path, encoding="utf-8").read()
-        except OSError as e:
-            raise CameraError(f"{path}: {e.strerror}") from None
-        try:
-            data = ron.loads(text)
-        except ron.RonError as e:
-            raise CameraError(f"{path}: not RON ({e})") from None
+        data = ron.load_file(path, CameraError)
         if not isinstance(data, dict):
             raise CameraError(f"{path}: expected a camera file (fx: …, fy: …, …)")
         try:

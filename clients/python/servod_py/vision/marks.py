@@ -72,12 +72,7 @@ class MarkTarget:
 
     @staticmethod
     def load(path: str) -> "MarkTarget":
-        try:
-            data = ron.loads(open(path, encoding="utf-8").read())
-        except OSError as e:
-            raise InputError(f"{path}: {e.strerror}") from None
-        except ron.RonError as e:
-            raise InputError(f"{path}: not RON ({e})") from None
+        data = ron.load_file(path, InputError)
         if not isinstance(data, dict) or set(data) - {"marks", "seeds"} or "marks" not in data:
             raise InputError(f"{path}: a mark target has `marks: [...]` and optionally `seeds: Some([...])`")
         try:
