@@ -44,7 +44,6 @@ from servod_py.vision.errors import InputError
 from servod_py.vision.handeye import HandEyeError
 from servod_py.vision.marks import MarkTarget, MarkTracker
 from servod_py.vision.servod_config import check_count, read_config, servod_config
-from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
 from servod_py.vision.sources import SIM_LATENCY_MS, connect, list_images, open_source, read_grey
 from servod_py.vision.track import TagTracker
 
@@ -278,80 +277,6 @@ def cmd_teach(args):
     print(f"{args.config}: {n} desired points taught (previous file kept as {args.config}.bak)")
 
 
-def cmd_accuracy(args):
-    """Boards warped by known homographies; every corner's error against the truth."""
-    board = Board.load(args.target)
-    img, to_px = board.render(8.0)
-    w, h = 640, 480
-    renderer = Renderer(img, to_px, (w, h))
-    k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
-    rng = np.random.default_rng(args.seed)
-    ours, cv = Detector(board), Detector(board, refine_edges=False)
-    # name: blur σ px, noise σ grey, the largest tilt (°), supersampling (1: point-sampled)
-    conditions = {
-        "sharp": (0.0, 0.0, 50, 4),
-        "blur 0.5 px": (0.5, 0.0, 50, 4),
-        "blur 1 px": (1.0, 0.0, 50, 4),
-        "noise 2 grey": (0.0, 2.0, 50, 4),
-        "blur 1 px + noise 2": (1.0, 2.0, 50, 4),
-        "tilt 60 + blur 1.5 px + noise 3": (1.5, 3.0, 60, 4),
-        "point-sampled": (0.0, 0.0, 50, 1),
-        "point-sampled + noise 2": (0.0, 2.0, 50, 1),
-    }
-    report = {}
-    per = max(1, args.images // len(conditions))
-    for name, (blur, noise, max_tilt, supersample) in conditions.items():
-        renderer.supersample = supersample
-        e_ours: list = []
-        e_cv: list = []
-        wrong, missed, made = 0, 0, 0
-        ms: dict = {id(ours): [], id(cv): []}
-        while made < per:
-            tilt, az, roll = math.radians(rng.uniform(0, max_tilt)), rng.uniform(0, 2 * math.pi), rng.uniform(-math.pi, math.pi)
-            r_bc = (
-                cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0]
-                @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
-            )
-            p = r_bc @ np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), -rng.uniform(0.45, 0.9)])
-            hom = plane_homography(k, r_bc, p, np.eye(4))
-            truth = apply(hom, board.corners())
-            if not (np.all(truth > 8) and np.all(truth[:, 0] < w - 8) and np.all(truth[:, 1] < h - 8)):
-                continue
-            made += 1
-            frame = renderer.render(hom, blur_px=blur, noise_grey=noise, rng=rng)
-            for det, errs in ((ours, e_ours), (cv, e_cv)):
-                t = time.perf_counter()
-                pts, mask = det.detect(frame)
-                ms[id(det)].append((time.perf_counter() - t) * 1e3)
-                seen = [(mask >> i) & 1 for i in range(len(truth))]
-                if det is ours:
-                    missed += len(truth) - sum(seen)
-                for i, s in enumerate(seen):
-                    if s:
-                        d = np.hypot(*(truth - pts[i]).T)
-                        errs.append(float(d[i]))
-                        if det is ours and int(np.argmin(d)) != i:
-                            wrong += 1
-
-        def stat(e, t):
-            return {
-                "rms_px": float(np.sqrt(np.mean(np.square(e)))),
-                "max_px": float(np.max(e)),
-                "corners": len(e),
-                "detect_ms_p50": float(np.median(t)),
-                "detect_ms_p99": float(np.percentile(t, 99)),
-            }
-
-        report[name] = {
-            "images": made,
-            "servod_vision": stat(e_ours, ms[id(ours)]),
-            "cv2_aruco_subpix": stat(e_cv, ms[id(cv)]),
-            "wrong_order": wrong,
-            "missed_corners": missed,
-        }
-    print(json.dumps(report, indent=1))
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="servod-vision", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -450,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
             "teach": cmd_teach,
             "calibrate": calibrate_cmd.cmd_calibrate,
             "views": calibrate_cmd.cmd_views,
-            "accuracy": cmd_accuracy,
+            "accuracy": bench.accuracy,
             "bench": bench.main,
             "hand-eye": hand_eye_cmd.cmd_hand_eye,
         }

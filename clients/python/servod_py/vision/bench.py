@@ -1,13 +1,20 @@
-"""`servod-vision bench`: per-frame time of tracking against detection, on one rendered
+"""Measurements on rendered images whose truth is the homography that drew them.
+
+`servod-vision bench`: per-frame time of tracking against detection, on one rendered
 sequence (the renderer's own time left out: every frame is drawn before the clock runs).
 
 Timed on the same frames: servod-vision's tracker (the frames it tracked, and separately
 the frames where it ran the full detector), servod-vision's detection (cv2.aruco and the
 edge fit), cv2.aruco's detectMarkers alone, and AprilTag 3 through pupil-apriltags when it
 is installed (requirements-test.txt), single-threaded.
+
+`servod-vision accuracy`: every corner's error on boards warped by known homographies,
+servod-vision's edge fit beside cv2.aruco's own refinement, under blur, noise, steep tilts
+and point sampling.
 """
 
 import json
+import math
 import time
 
 import cv2
@@ -82,3 +89,77 @@ def run(board: Board, n: int, blur: float, noise: float) -> dict:
 
 def main(args) -> None:
     print(json.dumps(run(Board.load(args.target), args.frames, args.blur, args.noise), indent=1))
+
+
+def accuracy(args) -> None:
+    """Boards warped by known homographies; every corner's error against the truth."""
+    board = Board.load(args.target)
+    img, to_px = board.render(8.0)
+    w, h = 640, 480
+    renderer = Renderer(img, to_px, (w, h))
+    k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
+    rng = np.random.default_rng(args.seed)
+    ours, cv = Detector(board), Detector(board, refine_edges=False)
+    # name: blur σ px, noise σ grey, the largest tilt (°), supersampling (1: point-sampled)
+    conditions = {
+        "sharp": (0.0, 0.0, 50, 4),
+        "blur 0.5 px": (0.5, 0.0, 50, 4),
+        "blur 1 px": (1.0, 0.0, 50, 4),
+        "noise 2 grey": (0.0, 2.0, 50, 4),
+        "blur 1 px + noise 2": (1.0, 2.0, 50, 4),
+        "tilt 60 + blur 1.5 px + noise 3": (1.5, 3.0, 60, 4),
+        "point-sampled": (0.0, 0.0, 50, 1),
+        "point-sampled + noise 2": (0.0, 2.0, 50, 1),
+    }
+    report = {}
+    per = max(1, args.images // len(conditions))
+    for name, (blur, noise, max_tilt, supersample) in conditions.items():
+        renderer.supersample = supersample
+        e_ours: list = []
+        e_cv: list = []
+        wrong, missed, made = 0, 0, 0
+        ms: dict = {id(ours): [], id(cv): []}
+        while made < per:
+            tilt, az, roll = math.radians(rng.uniform(0, max_tilt)), rng.uniform(0, 2 * math.pi), rng.uniform(-math.pi, math.pi)
+            r_bc = (
+                cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0]
+                @ cv2.Rodrigues(np.array([0.0, 0.0, roll]))[0]
+            )
+            p = r_bc @ np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), -rng.uniform(0.45, 0.9)])
+            hom = plane_homography(k, r_bc, p, np.eye(4))
+            truth = apply(hom, board.corners())
+            if not (np.all(truth > 8) and np.all(truth[:, 0] < w - 8) and np.all(truth[:, 1] < h - 8)):
+                continue
+            made += 1
+            frame = renderer.render(hom, blur_px=blur, noise_grey=noise, rng=rng)
+            for det, errs in ((ours, e_ours), (cv, e_cv)):
+                t = time.perf_counter()
+                pts, mask = det.detect(frame)
+                ms[id(det)].append((time.perf_counter() - t) * 1e3)
+                seen = [(mask >> i) & 1 for i in range(len(truth))]
+                if det is ours:
+                    missed += len(truth) - sum(seen)
+                for i, s in enumerate(seen):
+                    if s:
+                        d = np.hypot(*(truth - pts[i]).T)
+                        errs.append(float(d[i]))
+                        if det is ours and int(np.argmin(d)) != i:
+                            wrong += 1
+
+        def stat(e, t):
+            return {
+                "rms_px": float(np.sqrt(np.mean(np.square(e)))),
+                "max_px": float(np.max(e)),
+                "corners": len(e),
+                "detect_ms_p50": float(np.median(t)),
+                "detect_ms_p99": float(np.percentile(t, 99)),
+            }
+
+        report[name] = {
+            "images": made,
+            "servod_vision": stat(e_ours, ms[id(ours)]),
+            "cv2_aruco_subpix": stat(e_cv, ms[id(cv)]),
+            "wrong_order": wrong,
+            "missed_corners": missed,
+        }
+    print(json.dumps(report, indent=1))
