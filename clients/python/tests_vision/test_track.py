@@ -3,30 +3,21 @@ each frame: the tracked corners as accurate as detection with far fewer detectio
 hidden tag, a tag replaced by another and a jump of the camera give masked points or
 re-detected ones, never a wrong point."""
 
-import cv2
 import numpy as np
 import pytest
 from common import SHIPPED_BOARD
 
+from servod_py.vision.bench import smooth_path
 from servod_py.vision.board import Board
-from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
+from servod_py.vision.sim import Renderer, apply, intrinsics
 from servod_py.vision.track import TagTracker
 
 K = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
 
 
 def path(n, jump_at=None):
-    """Homographies of a camera moving smoothly in front of the board (25 fps), with a
-    jump of 6 cm at frame `jump_at`."""
-    out = []
-    for i in range(n):
-        t = i / 25
-        r = cv2.Rodrigues(np.array([0.3 * np.sin(0.7 * t), 0.25 * np.cos(0.5 * t), 0.4 * t]))[0]
-        offset = np.array([0.04 * np.sin(t), 0.03 * np.cos(1.3 * t), -0.55 - 0.1 * np.sin(0.4 * t)])
-        if jump_at is not None and i >= jump_at:
-            offset[0] += 0.06
-        out.append(plane_homography(K, r, r @ offset, np.eye(4)))
-    return out
+    """The benchmark's smooth path in front of the board (25 fps), with a jump at `jump_at`."""
+    return smooth_path(K, n, jump_at=jump_at)
 
 
 @pytest.fixture(scope="module")
@@ -113,8 +104,6 @@ def test_a_jump_of_the_camera_is_detected_again_in_the_same_frame(board):
 
 
 def test_a_tag_leaving_the_image_is_masked_before_its_edges_leave_rather_than_fitted_to_the_border(board):
-    from servod_py.vision.bench import smooth_path
-
     # Frames 200-275 of the benchmark's path: tag index 3 leaves the image at the bottom.
     hs = smooth_path(K, 276)[200:]
     tracker, err, masks = run(board, render(board, hs), hs)

@@ -26,14 +26,17 @@ from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
 from servod_py.vision.track import TagTracker
 
 
-def smooth_path(k: np.ndarray, n: int, fps: float = 25.0) -> list[np.ndarray]:
+def smooth_path(k: np.ndarray, n: int, fps: float = 25.0, jump_at: int | None = None) -> list[np.ndarray]:
     """Homographies of a camera moving smoothly 0.45-0.65 m in front of the board (turning
-    up to 17° and rolling), `n` frames at `fps`."""
+    up to 17° and rolling), `n` frames at `fps`; from frame `jump_at` on, 6 cm to the side
+    (a jump no tracker can follow)."""
     out = []
     for i in range(n):
         t = i / fps
         r = cv2.Rodrigues(np.array([0.3 * np.sin(0.7 * t), 0.25 * np.cos(0.5 * t), 0.4 * t]))[0]
         offset = np.array([0.04 * np.sin(t), 0.03 * np.cos(1.3 * t), -0.55 - 0.1 * np.sin(0.4 * t)])
+        if jump_at is not None and i >= jump_at:
+            offset[0] += 0.06
         out.append(plane_homography(k, r, r @ offset, np.eye(4)))
     return out
 
