@@ -8,9 +8,10 @@ corners (the tag's bits against the dictionary's). A tag whose edges are not fou
 corners move further from the prediction than the edge windows reach, or whose bits do not
 match is not seen in that frame: never a guessed point.
 
-The full detector runs to acquire the tags at the start, to re-acquire a lost one (at most
-every `retry_every` frames while a tag stays hidden, so a hand over one tag does not cost a
-detection per frame), and every `verify_every` frames whatever happens.
+The full detector runs to acquire the tags at the start, to re-acquire a lost one (every
+`retry_every` frames while a tag stays hidden: by default every frame, so that a tag is
+back in the first frame it shows again; a larger value saves CPU while a tag is covered),
+and every `verify_every` frames whatever happens.
 """
 
 from dataclasses import dataclass, field
@@ -34,7 +35,7 @@ class Counts:
 
 
 class TagTracker:
-    def __init__(self, board: Board, camera=None, verify_every: int = 100, retry_every: int = 5) -> None:
+    def __init__(self, board: Board, camera=None, verify_every: int = 100, retry_every: int = 1) -> None:
         self.board = board
         self.detector = Detector(board, camera=camera)
         self.lens = self.detector.lens
