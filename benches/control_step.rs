@@ -16,7 +16,7 @@ use servod::core::{Controller, PointSet};
 use servod::cycle::frame::Frame;
 use servod::cycle::motion::RobotSample;
 use servod::cycle::pipeline::Pipeline;
-use servod_tests::{config, config_file, constant, random_scene};
+use servod_truth::{config, config_file, constant, random_scene};
 
 fn noisy_frames(current: &PointSet, count: usize, seed: u64) -> Vec<PointSet> {
     let mut rng = StdRng::seed_from_u64(seed);
@@ -105,7 +105,7 @@ fn bench(c: &mut Criterion) {
     // fresh controller, which learns the structure (essential matrix, multi-start
     // refinement, triangulation) as the first 25 frames with parallax do.
     for n in [12usize, 32] {
-        let s = servod_tests::random_scene_with_relief(42, n, 0.08);
+        let s = servod_truth::random_scene_with_relief(42, n, 0.08);
         let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
         file.target.plane_points = Some(vec![0, 1, 2]);
         let mut ctl = Controller::new(config(&file).controller);

@@ -351,33 +351,5 @@ where
     I: IntoIterator<Item = T>,
     T: Into<std::ffi::OsString> + Clone,
 {
-    run_with("servod", args, run)
-}
-
-/// Parses `args` as `P` and runs `body`, the way every binary of the project ends: clap's
-/// own message for bad arguments or `--help`, `NAME: error` and exit code 2 for a failure.
-pub fn run_with<P, I, T>(name: &str, args: I, body: impl FnOnce(P) -> anyhow::Result<ExitCode>) -> ExitCode
-where
-    P: Parser,
-    I: IntoIterator<Item = T>,
-    T: Into<std::ffi::OsString> + Clone,
-{
-    let parsed = match P::try_parse_from(args) {
-        Ok(p) => p,
-        Err(e) => {
-            let _ = e.print();
-            return if e.use_stderr() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::SUCCESS
-            };
-        }
-    };
-    match body(parsed) {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("{name}: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    crate::command_line::run("servod", args, run)
 }

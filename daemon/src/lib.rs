@@ -9,6 +9,8 @@
 //!   shared by the live loop and the replay.
 //! - [`offline`]: the CSV replay of DESIGN.md and the stability bounds of Section V.
 //! - [`alloc`]: the process's global allocator, which accounts for the loop thread's allocations.
+//! - `command_line` (feature `cli`): what every binary of the project shares at its edges
+//!   (the command-line runner, the stop flag, waiting for a child with a deadline).
 //! - `runtime` (feature `runtime`, default): `servod run`, the real-time loop over iceoryx2,
 //!   signals, reporter; and `cli`, the `servod` command line (the binary wraps it).
 //!
@@ -22,6 +24,8 @@
 pub mod alloc;
 #[cfg(feature = "runtime")]
 pub mod cli;
+#[cfg(feature = "cli")]
+pub mod command_line;
 pub mod config;
 pub mod core;
 pub mod cycle;

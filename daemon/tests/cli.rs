@@ -5,11 +5,11 @@ use std::process::{Command, Output};
 
 use servod::config::ConfigFile;
 
-const CONFIG: &str = include_str!("../../deploy/servod.ron");
+const CONFIG: &str = servod::config::shipped::TEXT;
 
 /// deploy/servod.ron as a typed file the tests change.
 fn example() -> ConfigFile {
-    ConfigFile::from_ron(CONFIG, Path::new("servod.ron")).unwrap()
+    servod::config::shipped::file()
 }
 const DESIRED: [(f64, f64); 4] = [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)];
 
@@ -47,15 +47,17 @@ fn warp(k: f64) -> Vec<(f64, f64)> {
 type Row = (u64, u64, Vec<(f64, f64)>);
 
 fn frames_csv(rows: &[Row]) -> String {
-    let mut s = String::from("seq,stamp_ns,u0,v0,u1,v1,u2,v2,u3,v3\n");
+    let mut w = servod::offline::replay::FramesWriter::new(Vec::new(), 4, false).unwrap();
     for (seq, t, pts) in rows {
-        s += &format!("{seq},{t}");
-        for (u, v) in pts {
-            s += &format!(",{u},{v}");
+        let mut set = servod::core::PointSet::default();
+        for (i, (u, v)) in pts.iter().enumerate() {
+            set.xy[i] = nalgebra::Vector2::new(*u, *v);
+            set.valid |= 1 << i;
         }
-        s.push('\n');
+        set.len = pts.len();
+        w.write(*seq, *t, None, &set).unwrap();
     }
-    s
+    String::from_utf8(w.into_inner().unwrap()).unwrap()
 }
 
 fn sequence() -> Vec<Row> {

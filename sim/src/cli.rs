@@ -222,21 +222,26 @@ fn plots(
         write(&p, &gains)?;
         files.push(p);
     }
-    let mut csv = String::from("iteration,t,e0,e1,e2,e3,e4,e5,vx,vy,vz,wx,wy,wz,f_u,f_v,f_w");
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    let mut header: Vec<String> = "iteration,t,e0,e1,e2,e3,e4,e5,vx,vy,vz,wx,wy,wz,f_u,f_v,f_w"
+        .split(',')
+        .map(str::to_string)
+        .collect();
     for i in 0..n {
-        csv.push_str(&format!(",u{i},v{i}"));
+        header.extend([format!("u{i}"), format!("v{i}")]);
     }
-    csv.push('\n');
+    csv.write_record(&header)?;
     for (k, s) in run.trace.iter().enumerate() {
-        csv.push_str(&format!("{k},{:?}", s.t));
-        for x in s.e.iter().chain(&s.screw).chain(&s.gains) {
-            csv.push_str(&format!(",{x:?}"));
-        }
-        for p in &s.pixels {
-            csv.push_str(&format!(",{:?},{:?}", p.0, p.1));
-        }
-        csv.push('\n');
+        let mut row = vec![k.to_string(), format!("{:?}", s.t)];
+        row.extend(s.e.iter().chain(&s.screw).chain(&s.gains).map(|x| format!("{x:?}")));
+        row.extend(
+            s.pixels
+                .iter()
+                .flat_map(|p| [format!("{:?}", p.0), format!("{:?}", p.1)]),
+        );
+        csv.write_record(&row)?;
     }
+    let csv = String::from_utf8(csv.into_inner()?)?;
     let p = out.join(format!("{stem}-trace.csv"));
     write(&p, &csv)?;
     files.push(p);

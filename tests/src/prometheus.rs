@@ -61,7 +61,7 @@ pub fn exporter(dir: &Path, instances: &[(&Path, Option<&str>)]) -> (Guard, Sock
     .expect("writing exporter.ron");
     let log = std::fs::File::create(dir.join("exporter.log")).expect("exporter.log");
     let guard = Guard::spawn(
-        Command::new(servod_clients::cell::binary("servod-exporter"))
+        Command::new(servod_cell::cell::binary("servod-exporter"))
             .arg("--config")
             .arg(&config)
             .stdout(Stdio::null())

@@ -10,7 +10,7 @@ use servod::cycle::frame::Frame;
 use servod::cycle::motion::RobotSample;
 use servod::cycle::pipeline::Pipeline;
 use servod_sim::world::{Camera, Imperfections};
-use servod_tests::{adaptive, config, config_file, constant, random_scene, SIZE};
+use servod_truth::{adaptive, config, config_file, constant, random_scene, SIZE};
 
 struct Counting;
 
@@ -132,7 +132,7 @@ fn ten_thousand_cycles_allocate_nothing() {
     assert!(sources[1] > 1000 && sources[2] > 10, "{sources:?}");
 
     // The non-planar path (virtual plane, fundamental matrix) as well.
-    let s2 = servod_tests::random_scene_with_relief(5, 12, 0.08);
+    let s2 = servod_truth::random_scene_with_relief(5, 12, 0.08);
     let mut file2 = config_file(&s2.desired_px, &s2.intrinsics, s2.d_star, constant(0.5));
     file2.target.plane_points = Some(vec![0, 1, 2]);
     let mut ctl = servod::core::Controller::new(config(&file2).controller);

@@ -1,7 +1,7 @@
 //! Convergence at servod's own limits (law.gain `Braking`): with frame-age compensation,
 //! the demo's cell moves at its velocity limits, brakes within its acceleration limits and
 //! lands without overshoot, in little more than the least time those limits allow
-//! (`servod_clients::demo::fastest_move`, from the displacement and the limits alone).
+//! (`servod_cell::least_time::fastest_move`, from the displacement and the limits alone).
 //! The sim engine: the demo's scenario (coarse calibration, hand-eye error, 0.2 px noise),
 //! frames at 25 fps reaching servod 70 ms after their capture, robot state every ms.
 
@@ -9,7 +9,7 @@ use servod::config::{Compensation, GainSection, LawSection, ServicesSection};
 use servod_sim::engine::ClosedLoop;
 use servod_sim::scenario::Scenario;
 use servod_sim::world::{Camera, Imperfections};
-use servod_tests::{config, SIZE};
+use servod_truth::{config, SIZE};
 
 /// What a run shows.
 #[derive(Debug)]
@@ -40,7 +40,7 @@ fn run(gain: GainSection, compensated: bool, noise_px: f64) -> Run {
     };
     let safety = file.safety.clone();
     let displacement = s.initial.pose().inverse() * s.desired.pose();
-    let fastest = servod_clients::demo::fastest_move(&displacement, &safety);
+    let fastest = servod_cell::least_time::fastest_move(&displacement, &safety);
     let mut sim = ClosedLoop::new(&config(&file), s.true_camera(1), s.world(), s.initial.pose(), 1e-3, 40)
         .with_latency(70)
         .with_hand_eye_error(s.hand_eye_error.isometry());

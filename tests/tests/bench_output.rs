@@ -7,7 +7,7 @@ use std::process::Command;
 fn servo_bench_latency_writes_a_summary_every_csv_reader_splits_into_8_columns() {
     let dir = tempfile::tempdir().unwrap();
     let out = servod_testkit::output_within(
-        Command::new(servod_clients::cell::binary("servo-bench")).args([
+        Command::new(servod_cell::cell::binary("servo-bench")).args([
             "latency",
             "--duration",
             "1",

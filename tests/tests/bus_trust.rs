@@ -8,7 +8,8 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
 use ipc_types::{screw_frame, FeatureFrame, RobotState, VelocityCommand};
-use servod_clients::cell::{Cell, Monitor, Role};
+use servod_cell::cell::{Cell, Role};
+use servod_cell::monitor::Monitor;
 use servod_ipc::ports;
 use servod_sim::scenario::Scenario;
 

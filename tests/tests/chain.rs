@@ -5,7 +5,8 @@
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-use servod_clients::cell::{Cell, Monitor, Role};
+use servod_cell::cell::{Cell, Role};
+use servod_cell::monitor::Monitor;
 use servod_sim::scenario::Scenario;
 
 static N: AtomicU32 = AtomicU32::new(0);

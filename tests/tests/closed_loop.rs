@@ -7,7 +7,7 @@ use servod::core::Intrinsics;
 use servod::cycle::status::StatusCode;
 use servod_sim::engine::ClosedLoop;
 use servod_sim::world::{look_at, planar_grid, Camera, Imperfections};
-use servod_tests::{adaptive, config, config_file, SIZE};
+use servod_truth::{adaptive, config, config_file, SIZE};
 
 const TRUE_K: Intrinsics = Intrinsics {
     fx: 812.0,

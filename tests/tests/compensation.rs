@@ -2,7 +2,7 @@
 //! knows"): a frame is old when it is used, and servod brings it to now with the camera's
 //! measured motion, or with its own commanded screws where no robot state is fresh.
 //!
-//! The truth is eq. (23) at the camera's true pose *now* (tests/src/paper.rs), never
+//! The truth is eq. (23) at the camera's true pose *now* (tests/truth/src/paper.rs), never
 //! servod's own estimate; the frames are rendered exactly, so the only difference left is
 //! the frame's age.
 
@@ -13,8 +13,9 @@ use servod::config::Compensation;
 use servod::cycle::frame::Frame;
 use servod::cycle::motion::{MotionSource, RobotSample};
 use servod::cycle::pipeline::Pipeline;
+use servod::offline::replay::{FramesWriter, RobotWriter};
 use servod_sim::world::{integrate, Camera, Imperfections};
-use servod_tests::{config, config_file, constant, paper, random_scene, Scene, SIZE};
+use servod_truth::{config, config_file, constant, paper, random_scene, Scene, SIZE};
 
 const MS: u64 = 1_000_000;
 const T0: u64 = 10_000 * MS;
@@ -127,7 +128,7 @@ fn a_frame_60_ms_old_steers_as_the_true_pose_now_does() {
         uncompensated.push(relative_error(&held, &truth));
     }
     // The test sees the age: used as taken, the same frame is far off the truth.
-    let median = servod_tests::baselines::median(uncompensated);
+    let median = servod_truth::baselines::median(uncompensated);
     assert!(
         median > 1e3 * worst.max(1e-12) && median > 0.01,
         "uncompensated median {median:.3e}, compensated worst {worst:.3e}"
@@ -303,41 +304,34 @@ fn compensated_the_loop_takes_twice_the_gain_without_overshoot_and_settles_soone
 /// frame's receipt.
 fn recording(s: &Scene, v: &Vector6<f64>, frames: usize) -> (String, String, Vec<Vector6<f64>>) {
     let pose_at = |t_ms: i64| integrate(&s.current_pose, v, t_ms as f64 * 1e-3);
-    let mut csv = String::from("seq,stamp_ns,received_ns");
-    for i in 0..s.world.len() {
-        csv.push_str(&format!(",u{i},v{i}"));
-    }
-    csv.push('\n');
+    let mut csv = FramesWriter::new(Vec::new(), s.world.len(), true).unwrap();
     let mut truths = Vec::new();
     for k in 0..frames {
         let t_ms = 40 * k as i64;
         let f = frame(s, &pose_at(t_ms), T0 + t_ms as u64 * MS);
-        csv.push_str(&format!("{},{},{}", k + 1, f.stamp_ns, f.stamp_ns + 60 * MS));
-        for p in &f.points.xy[..f.points.len] {
-            csv.push_str(&format!(",{:?},{:?}", p.x, p.y));
-        }
-        csv.push('\n');
+        csv.write(k as u64 + 1, f.stamp_ns, Some(f.stamp_ns + 60 * MS), &f.points)
+            .unwrap();
         truths.push(paper::eq23(&seen_from(s, pose_at(t_ms + 60)), s.d_star, LAMBDA));
     }
-    let mut robot = servod::offline::replay::ROBOT_HEADER.join(",") + "\n";
+    let mut robot = RobotWriter::new(Vec::new()).unwrap();
     let last_ms = 40 * frames as i64 + 60;
     for (n, t_ms) in (-100..=last_ms).step_by(4).enumerate() {
         let r = self::robot(n as u64 + 1, (T0 as i64 + t_ms * MS as i64) as u64, &pose_at(t_ms), v);
-        let values = r.position.iter().chain(&r.orientation).chain(&r.twist);
-        robot.push_str(&format!("{},{}", r.seq, r.stamp_ns));
-        for x in values {
-            robot.push_str(&format!(",{x:?}"));
-        }
-        robot.push('\n');
+        robot.write(&r).unwrap();
     }
-    (csv, robot, truths)
+    let text = |bytes: Vec<u8>| String::from_utf8(bytes).unwrap();
+    (
+        text(csv.into_inner().unwrap()),
+        text(robot.into_inner().unwrap()),
+        truths,
+    )
 }
 
 /// `servod replay` as a user runs it; stdout, or the failure's stderr.
 fn replay(dir: &std::path::Path, cfg: &servod::config::ConfigFile, robot: Option<&str>) -> Result<String, String> {
     let config = dir.join("servod.ron");
     std::fs::write(&config, cfg.to_ron()).unwrap();
-    let mut cmd = std::process::Command::new(servod_clients::cell::binary("servod"));
+    let mut cmd = std::process::Command::new(servod_cell::cell::binary("servod"));
     cmd.arg("replay")
         .arg("--config")
         .arg(&config)
@@ -394,7 +388,7 @@ fn replay_with_the_robots_poses_steers_each_frame_as_the_true_pose_at_its_receip
         }
     }
     // The robot file is what makes the difference: off, the frames steer as taken.
-    let median = servod_tests::baselines::median(as_taken);
+    let median = servod_truth::baselines::median(as_taken);
     assert!(
         median > 0.01 && median > 1e3 * worst.max(1e-12),
         "as taken {median:.2e}, with poses {worst:.2e}"

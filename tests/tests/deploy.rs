@@ -12,7 +12,7 @@ fn deploy() -> PathBuf {
 /// the executable exists); nothing else changes.
 fn staged_unit(dir: &Path, name: &str) -> PathBuf {
     let text = std::fs::read_to_string(deploy().join(name)).unwrap();
-    let bin_dir = servod_clients::cell::binary("servod").parent().unwrap().to_path_buf();
+    let bin_dir = servod_cell::cell::binary("servod").parent().unwrap().to_path_buf();
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let text = text
         .replace("/usr/local/bin/", &format!("{}/", bin_dir.display()))
@@ -99,7 +99,7 @@ fn install_into(root: &Path, bin_dir: &Path) -> std::process::Output {
 #[test]
 fn install_sh_stages_every_file() {
     let root = tempfile::tempdir().unwrap();
-    let bin_dir = servod_clients::cell::binary("servod").parent().unwrap().to_path_buf();
+    let bin_dir = servod_cell::cell::binary("servod").parent().unwrap().to_path_buf();
     let missing: Vec<&str> = [
         "servod",
         "servoctl",
@@ -257,7 +257,7 @@ fn the_prometheus_files_pass_promtool() {
 #[test]
 fn servod_python_setup_makes_the_trackers_venv_from_the_staged_pinned_requirements() {
     let root = tempfile::tempdir().unwrap();
-    let bin_dir = servod_clients::cell::binary("servod").parent().unwrap().to_path_buf();
+    let bin_dir = servod_cell::cell::binary("servod").parent().unwrap().to_path_buf();
     let o = install_into(root.path(), &bin_dir);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // The staged requirements are the repository's pinned ones, byte for byte.

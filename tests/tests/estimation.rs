@@ -7,11 +7,11 @@ use nalgebra::{Matrix3, Vector6};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use servod::core::homography::{estimate, HomographyOptions};
-use servod_tests::baselines::{ml_fit, noisy, svd_dlt};
-use servod_tests::{random_scene, ring_scene, Scene};
+use servod_truth::baselines::{ml_fit, noisy, svd_dlt};
+use servod_truth::{random_scene, ring_scene, Scene};
 
 fn screw_from_g(s: &Scene, g: &Matrix3<f64>, cur: &servod::core::PointSet) -> Option<Vector6<f64>> {
-    servod_tests::baselines::screw_from_g(s, g, cur, LAMBDA)
+    servod_truth::baselines::screw_from_g(s, g, cur, LAMBDA)
 }
 
 const LAMBDA: f64 = 0.5;
@@ -116,7 +116,7 @@ fn rows(c: &Condition, n: u64) -> Vec<Row> {
             dlt,
             ml,
             servod,
-            truth: servod_tests::paper::eq23(&s, s.d_star, LAMBDA),
+            truth: servod_truth::paper::eq23(&s, s.d_star, LAMBDA),
             cost_ml: cost(&gm),
             cost_servod: cost(&fit.g),
         });
@@ -209,7 +209,7 @@ fn the_screw_error_under_noise_against_the_truth_and_the_two_baselines() {
 }
 
 fn median(v: &[f64]) -> f64 {
-    servod_tests::baselines::median(v.to_vec())
+    servod_truth::baselines::median(v.to_vec())
 }
 
 /// median(a) / median(b) over paired samples, and the 2.5 % and 97.5 % points of its

@@ -8,7 +8,8 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime};
 
 use ipc_types::histogram;
-use servod_clients::cell::{Cell, Monitor, Role};
+use servod_cell::cell::{Cell, Role};
+use servod_cell::monitor::Monitor;
 use servod_sim::scenario::Scenario;
 use servod_tests::prometheus::{exporter, http_get, sample_value, Prometheus};
 

@@ -11,7 +11,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use ipc_types::{histogram, rt_flags, Status};
-use servod_clients::cell::{binary, Cell, Monitor, Role};
+use servod_cell::cell::{binary, Cell, Role};
+use servod_cell::monitor::Monitor;
 use servod_sim::scenario::Scenario;
 use servod_testkit::Guard;
 use servod_tests::prometheus::{free_port, http_get};

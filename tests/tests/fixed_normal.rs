@@ -10,8 +10,8 @@ use rand_distr::Distribution;
 use servod::config::ConfigFile;
 use servod::core::homography::{estimate, HomographyOptions};
 use servod::core::Controller;
-use servod_tests::baselines::{median, noisy, screw_from_g, svd_dlt};
-use servod_tests::{config, config_file, constant, random_scene, ring_scene, Scene};
+use servod_truth::baselines::{median, noisy, screw_from_g, svd_dlt};
+use servod_truth::{config, config_file, constant, random_scene, ring_scene, Scene};
 
 const LAMBDA: f64 = 0.5;
 const SCENES: u64 = 2000;
@@ -46,7 +46,7 @@ fn study(make: fn(u64) -> Scene, sigma: f64) -> Errors {
     for seed in 0..SCENES {
         let s = make(seed);
         let cur = noisy(&s, &mut rng, sigma);
-        let truth = servod_tests::paper::eq23(&s, s.d_star, LAMBDA);
+        let truth = servod_truth::paper::eq23(&s, s.d_star, LAMBDA);
         let mut ctl = Controller::new(config(&file_for(&s, Some(s.n_star))).controller);
         let (Ok(out), Ok(fit)) = (ctl.step(&cur), estimate(&s.desired_px, &cur, &opts)) else {
             continue;
@@ -105,7 +105,7 @@ fn along_path(s: &Scene, k: usize, frames: usize) -> Option<Scene> {
     let pose = s
         .current_pose
         .lerp_slerp(&s.desired_pose, 0.5 * k as f64 / frames as f64);
-    servod_tests::scene_from(s.intrinsics, s.world.clone(), s.desired_pose, pose)
+    servod_truth::scene_from(s.intrinsics, s.world.clone(), s.desired_pose, pose)
 }
 
 /// The prior's evidence along 25-frame paths (0.5 px): the true n* must stay (no false
@@ -136,7 +136,7 @@ fn a_prior_ten_degrees_off_is_refuted_where_the_frames_show_it_and_the_right_one
             for i in 0..cur.len {
                 cur.xy[i] += nalgebra::Vector2::new(noise.sample(&mut rng), noise.sample(&mut rng));
             }
-            let truth = servod_tests::paper::eq23(f, f.d_star, LAMBDA);
+            let truth = servod_truth::paper::eq23(f, f.d_star, LAMBDA);
             let (b, _, n) = (bad.step(&cur), good.step(&cur), none.step(&cur));
             if let (Ok(b), Ok(n), true) = (b, n, k >= FRAMES - 10) {
                 wrong_errors.push(relative(&b.screw, &truth));

@@ -11,9 +11,10 @@ use std::time::{Duration, Instant};
 
 use ipc_types::{screw_frame, VelocityCommand};
 use nalgebra::{UnitQuaternion, Vector3};
-use servod_clients::cell::{Cell, Monitor, Role};
-use servod_clients::franka::{BridgeSummary, FrankaSetup, FrankaSim};
-use servod_clients::vision;
+use servod_cell::cell::{Cell, Role};
+use servod_cell::franka::{BridgeSummary, FrankaSetup, FrankaSim};
+use servod_cell::monitor::Monitor;
+use servod_cell::vision;
 use servod_ipc::ports;
 use servod_sim::scenario::Scenario;
 
@@ -234,21 +235,23 @@ fn the_bridge_obeys_no_bad_command_and_follows_a_step_within_frankas_limits() {
     let mut send_for = |ms: u64, make: &dyn Fn(u64, u64) -> VelocityCommand| sender.send_for(ms, make);
     let step = [0.0, 0.0, 0.2, 0.0, 0.0, 0.0];
     let start = position(&mut run.monitor);
-    send_for(400, &|s, now| {
+    // 300 commands of each kind, 2 ms apart: the Python bridge judges the newest sample of
+    // each of its cycles, so a busy machine that delays its cycles still sees over half.
+    send_for(600, &|s, now| {
         command(s, now, now + 50_000_000, [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0])
     });
-    send_for(400, &|s, now| {
+    send_for(600, &|s, now| {
         command(s, now, now + 50_000_000, [0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0])
     });
-    send_for(400, &|s, now| command(s, now - 20_000_000, now - 10_000_000, step)); // stale
-    send_for(400, &|s, now| {
+    send_for(600, &|s, now| command(s, now - 20_000_000, now - 10_000_000, step)); // stale
+    send_for(600, &|s, now| {
         command(s, now, now + 50_000_000, [0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
     }); // above 0.5 m/s
-    send_for(400, &|s, now| {
+    send_for(600, &|s, now| {
         command(s, now, now + 50_000_000, [0.0, 0.0, 0.0, 0.0, 0.0, 3.0])
     }); // above 1 rad/s
-    send_for(400, &|s, now| command(s, now, now + 3_600_000_000_000, step)); // valid for an hour
-    send_for(400, &|s, now| {
+    send_for(600, &|s, now| command(s, now, now + 3_600_000_000_000, step)); // valid for an hour
+    send_for(600, &|s, now| {
         command(s, now + 1_000_000_000, now + 1_050_000_000, step)
     }); // stamped 1 s ahead
     let after = position(&mut run.monitor);
@@ -428,7 +431,9 @@ fn what_the_bridge_sends_never_exceeds_its_limits_with_a_20_cm_hand_eye_and_a_10
         if k == 0 {
             screw = [0.02, 0.0, 0.0, 0.0, 0.0, 0.05]; // honest, to see who is obeyed
         }
-        sender.send_for(300, &|s, now| camera_command(s, now, now + 50 * ms, screw));
+        // 450 ms a screw: from rest the follower (0.5 m/s², 5 m/s³) passes 0.09 m/s after
+        // 0.28 s, so a bridge whose cycles a busy machine delays still nears the limit.
+        sender.send_for(450, &|s, now| camera_command(s, now, now + 50 * ms, screw));
         if k == 0 {
             run.monitor.poll();
             let obeyed = run.monitor.last_state.unwrap().last_command_seq;
@@ -686,7 +691,7 @@ fn the_real_cell_survives_a_60_s_soak_with_faults() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let out = tempfile::tempdir().unwrap();
     let o = servod_testkit::output_within(
-        std::process::Command::new(servod_clients::cell::binary("servo-bench"))
+        std::process::Command::new(servod_cell::cell::binary("servo-bench"))
             .args([
                 "soak",
                 "--cell",

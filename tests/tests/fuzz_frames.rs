@@ -13,7 +13,7 @@ use servod::cycle::pipeline::Pipeline;
 use servod::cycle::status::StatusCode;
 use servod::cycle::wire::frame_from_wire;
 use servod_sim::world::{Camera, Imperfections};
-use servod_tests::{adaptive, config, config_file, random_scene, SIZE};
+use servod_truth::{adaptive, config, config_file, random_scene, SIZE};
 
 const FRAMES: u64 = 1_000_000;
 

@@ -3,7 +3,8 @@
 
 use proptest::prelude::*;
 use servod::core::decomposition::candidates;
-use servod_tests::{config, config_file, constant, first_frame, random_scene};
+use servod_tests::first_frame;
+use servod_truth::{config, config_file, constant, random_scene};
 
 fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
     let s = random_scene(seed, n);
@@ -45,7 +46,7 @@ fn check_scene(seed: u64, n: usize) -> Result<(), TestCaseError> {
         "seed {seed}: ρ1"
     );
     prop_assert!((out.task.rho2 - z / zs).abs() < 1e-9 * (z / zs), "seed {seed}: ρ2");
-    let want = servod_tests::paper::eq23(&s, d_hat, lambda);
+    let want = servod_truth::paper::eq23(&s, d_hat, lambda);
     let rel = (cmd.screw - want).norm() / want.norm();
     prop_assert!(
         rel < 1e-9,

@@ -8,9 +8,10 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use servod_clients::cell::{binary, Cell, Monitor, Role};
-use servod_clients::franka::{BridgeSummary, FrankaSetup, FrankaSim};
-use servod_clients::vision;
+use servod_cell::cell::{binary, Cell, Role};
+use servod_cell::franka::{BridgeSummary, FrankaSetup, FrankaSim};
+use servod_cell::monitor::Monitor;
+use servod_cell::vision;
 use servod_testkit::output_within;
 
 /// servod.ron's `robot.camera_in_flange`, read through servod.

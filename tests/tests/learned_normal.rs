@@ -1,7 +1,7 @@
 //! n* learned over a run (planar target, no `target.normal_star`): along paths from a start
 //! turned by 15–35° and moved by 8–20 cm towards the goal, under pixel noise, servod learns
 //! n* from the frames with parallax and then fits each frame with it held fixed. The truth
-//! is eq. 23 at each frame's true pose (tests/src/paper.rs); the comparison is servod's
+//! is eq. 23 at each frame's true pose (tests/truth/src/paper.rs); the comparison is servod's
 //! one-frame estimate on the same noisy frames (`target.learn_normal_star: false`).
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3, Vector6};
@@ -9,8 +9,8 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use servod::config::ConfigFile;
 use servod::core::Controller;
-use servod_tests::baselines::{median, noisy};
-use servod_tests::{config, config_file, constant, random_scene, ring_scene, scene_from, Scene};
+use servod_truth::baselines::{median, noisy};
+use servod_truth::{config, config_file, constant, random_scene, ring_scene, scene_from, Scene};
 
 const LAMBDA: f64 = 0.5;
 const FRAMES: usize = 80;
@@ -97,7 +97,7 @@ fn run(make: fn(u64) -> Scene, sigma: f64, how: Path) -> Vec<PathErrors> {
         let mut errors = vec![];
         for f in &frames {
             let cur = noisy(f, &mut rng, sigma);
-            let truth = servod_tests::paper::eq23(f, f.d_star, LAMBDA);
+            let truth = servod_truth::paper::eq23(f, f.d_star, LAMBDA);
             let (Ok(a), Ok(b), Ok(c)) = (learn.step(&cur), one.step(&cur), exact.step(&cur)) else {
                 continue;
             };

@@ -1,4 +1,4 @@
-//! The non-planar learner on the ring family of non-planar targets (`servod_tests::relief_ring`): the camera
+//! The non-planar learner on the ring family of non-planar targets (`servod_truth::relief_ring`): the camera
 //! moved along a straight path from the start to the goal in 80 frames while servod learns
 //! the target's structure. The truth: eq. 23 at the true pose of every frame, and the true
 //! βᵢ = (d* − n*ᵀx*ᵢ)/Z*ᵢ of the scene.
@@ -6,7 +6,7 @@
 use nalgebra::Isometry3;
 use servod::core::{Controller, Intrinsics};
 use servod_sim::world::{Camera, Imperfections};
-use servod_tests::{config, config_file, constant, paper, relief_ring, scene_from, SIZE};
+use servod_truth::{config, config_file, constant, paper, relief_ring, scene_from, SIZE};
 
 const FRAMES: usize = 80;
 const LAMBDA: f64 = 0.5;

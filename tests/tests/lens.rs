@@ -9,8 +9,9 @@ use std::path::Path;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
-use servod_clients::cell::{Cell, Monitor, Role};
-use servod_clients::vision::{self, Board};
+use servod_cell::cell::{Cell, Role};
+use servod_cell::monitor::Monitor;
+use servod_cell::vision::{self, Board};
 use servod_sim::scenario::Scenario;
 use servod_sim::world::Lens;
 

@@ -1,6 +1,6 @@
 //! Accuracy of the screw under pixel noise and gross outliers, against the exact screw of
-//! each scene (eq. 23 at the true pose, from `servod_tests::paper`) and against a textbook
-//! Hartley-normalized SVD DLT as the baseline (`servod_tests::baselines`; the study against
+//! each scene (eq. 23 at the true pose, from `servod_truth::paper`) and against a textbook
+//! Hartley-normalized SVD DLT as the baseline (`servod_truth::baselines`; the study against
 //! the maximum-likelihood fit is `estimation.rs`).
 
 use nalgebra::{Matrix3, Vector2, Vector6};
@@ -8,8 +8,8 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use servod::core::homography::{estimate, HomographyOptions};
 use servod::core::PointSet;
-use servod_tests::baselines::{self, median, noisy, svd_dlt};
-use servod_tests::{random_scene, Scene};
+use servod_truth::baselines::{self, median, noisy, svd_dlt};
+use servod_truth::{random_scene, Scene};
 
 const LAMBDA: f64 = 0.5;
 
@@ -38,7 +38,7 @@ fn with_half_a_pixel_of_noise_the_screw_is_as_accurate_as_with_the_plain_dlt() {
     for seed in 0..400 {
         let s = random_scene(1000 + seed, 8);
         // The truth: eq. 23 at the scene's true pose (the test support's own formulas).
-        let truth = servod_tests::paper::eq23(&s, s.d_star, LAMBDA);
+        let truth = servod_truth::paper::eq23(&s, s.d_star, LAMBDA);
         let cur = noisy(&s, &mut rng, 0.5);
         base.push(rel_err(&screw_from_g(&s, &svd_dlt(&s.desired_px, &cur), &cur), &truth));
         lin.push(rel_err(
@@ -66,7 +66,7 @@ fn two_gross_outliers_among_ten_points_stay_within_twice_the_clean_error() {
     for seed in 0..300 {
         let s = random_scene(5000 + seed, 10);
         // The truth: eq. 23 at the scene's true pose (the test support's own formulas).
-        let truth = servod_tests::paper::eq23(&s, s.d_star, LAMBDA);
+        let truth = servod_truth::paper::eq23(&s, s.d_star, LAMBDA);
         let cur = noisy(&s, &mut rng, 0.5);
         clean.push(rel_err(
             &screw_from_g(&s, &estimate(&s.desired_px, &cur, &opts).unwrap().g, &cur),

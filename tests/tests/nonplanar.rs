@@ -9,7 +9,7 @@ use servod::core::virtual_plane::{estimate_plane, PlaneError, Structure};
 use servod::core::{Controller, Intrinsics};
 use servod_sim::engine::ClosedLoop;
 use servod_sim::world::{look_at, Camera, Imperfections};
-use servod_tests::{adaptive, config, config_file, constant, random_scene_with_relief, Scene, SIZE};
+use servod_truth::{adaptive, config, config_file, constant, random_scene_with_relief, Scene, SIZE};
 
 fn nonplanar_config(s: &Scene, scheme: Scheme) -> servod::config::Config {
     let mut file = config_file(&s.desired_px, &s.intrinsics, s.d_star, constant(0.5));
@@ -323,34 +323,22 @@ fn servod_replay_drives_a_non_planar_target_with_the_true_rotation() {
     let (start, goal) = (s.initial.pose(), s.desired.pose());
     let mut cam = s.true_camera(0);
     cam.imperfections = Imperfections::NONE;
-    let mut csv = String::from("seq,stamp_ns");
-    for i in 0..12 {
-        csv.push_str(&format!(",u{i},v{i}"));
-    }
-    csv.push('\n');
+    let mut csv = servod::offline::replay::FramesWriter::new(Vec::new(), 12, false).unwrap();
     let mut truths = Vec::new();
     for k in 0..50u64 {
         let a = k as f64 / 49.0;
         let pose = start.lerp_slerp(&goal, a);
         // The straight path lets a mark or two leave the view on the way: written as nan.
         let px = cam.render(&pose, &s.world());
-        csv.push_str(&format!("{},{}", k + 1, 1_000_000_000 + k * 40_000_000));
-        for i in 0..12 {
-            if px.is_valid(i) {
-                csv.push_str(&format!(",{:?},{:?}", px.xy[i].x, px.xy[i].y));
-            } else {
-                csv.push_str(",nan,nan");
-            }
-        }
-        csv.push('\n');
+        csv.write(k + 1, 1_000_000_000 + k * 40_000_000, None, &px).unwrap();
         // x = R x* + t: R of current ← desired; the law's θu is that of Rᵀ.
         let r = (pose.inverse() * goal).rotation.to_rotation_matrix().into_inner();
-        truths.push(servod_tests::paper::theta_u(&r.transpose()));
+        truths.push(servod_truth::paper::theta_u(&r.transpose()));
     }
     let frames = dir.path().join("frames.csv");
-    std::fs::write(&frames, csv).unwrap();
+    std::fs::write(&frames, csv.into_inner().unwrap()).unwrap();
     let out = servod_testkit::output_within(
-        std::process::Command::new(servod_clients::cell::binary("servod")).args([
+        std::process::Command::new(servod_cell::cell::binary("servod")).args([
             "replay",
             "--config",
             cfg_path.to_str().unwrap(),

@@ -236,7 +236,7 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
     // A scene whose topmost point is not the configured reference point 0.
     let (s, top) = (0..)
         .map(|seed| {
-            let s = servod_tests::random_scene(seed, 6);
+            let s = servod_truth::random_scene(seed, 6);
             let top = (0..6)
                 .min_by(|&a, &b| s.desired_px.xy[a].y.total_cmp(&s.desired_px.xy[b].y))
                 .unwrap();
@@ -250,12 +250,12 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
         current.xy[i].y -= shift;
     }
     for (switch, want) in [(true, top), (false, 0)] {
-        let mut file = servod_tests::config_file(&s.desired_px, &s.intrinsics, s.d_star, servod_tests::constant(0.5));
+        let mut file = servod_truth::config_file(&s.desired_px, &s.intrinsics, s.d_star, servod_truth::constant(0.5));
         file.law.visibility = Some(servod::config::VisibilitySection {
             switch_reference: switch,
             ..Default::default()
         });
-        let mut ctl = Controller::new(servod_tests::config(&file).controller);
+        let mut ctl = Controller::new(servod_truth::config(&file).controller);
         for k in 0..SWITCH_AFTER {
             let out = ctl.step(&current).unwrap();
             assert_eq!(out.reference_point, 0, "step {k}");
@@ -267,7 +267,7 @@ fn a_point_held_at_the_border_becomes_the_reference_point() {
             "switch_reference: {switch}"
         );
         // Through the pipeline, as the Status reports it.
-        let mut pipe = servod::cycle::pipeline::Pipeline::new(&servod_tests::config(&file));
+        let mut pipe = servod::cycle::pipeline::Pipeline::new(&servod_truth::config(&file));
         let mut last = None;
         for k in 0..=u64::from(SWITCH_AFTER) {
             // A live camera's points are never bit-identical from frame to frame (servod

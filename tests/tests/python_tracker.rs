@@ -43,7 +43,7 @@ fn a_python_tracker_drives_servod_and_converges() {
     );
     assert!(w.status.success(), "{}", String::from_utf8_lossy(&w.stderr));
     let servod = Guard::spawn(
-        Command::new(servod_clients::cell::binary("servod"))
+        Command::new(servod_cell::cell::binary("servod"))
             .args(["run", "--config", cfg.to_str().unwrap()])
             .stderr(Stdio::piped()),
     );

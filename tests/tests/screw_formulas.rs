@@ -10,8 +10,8 @@ use rand::SeedableRng;
 use servod::core::control_law::two_and_a_half_d;
 use servod::core::task_function::task_state;
 use servod::core::Controller;
-use servod_tests::baselines::{median, noisy};
-use servod_tests::{config, config_file, constant, random_scene, ring_scene, Scene};
+use servod_truth::baselines::{median, noisy};
+use servod_truth::{config, config_file, constant, random_scene, ring_scene, Scene};
 
 const LAMBDA: f64 = 0.5;
 const SCENES: u64 = 2000;
@@ -36,7 +36,7 @@ fn study(make: fn(u64) -> Scene, sigma: f64, prior: bool) -> (f64, f64) {
         let Ok(out) = ctl.step(&cur) else {
             continue;
         };
-        let truth = servod_tests::paper::eq23(&s, s.d_star, LAMBDA);
+        let truth = servod_truth::paper::eq23(&s, s.d_star, LAMBDA);
         let k = &s.intrinsics;
         let m_star = k.normalize(s.desired_px.xy[0]);
         let m_meas: Vector2<f64> = k.normalize(cur.xy[0]);

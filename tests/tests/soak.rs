@@ -8,7 +8,7 @@ use std::process::Command;
 fn thirty_seconds_of_faults_are_all_survived() {
     // 30 s of soak; the deadline leaves room for start-up and the final report.
     let out = servod_testkit::output_within(
-        Command::new(servod_clients::cell::binary("servo-bench")).args([
+        Command::new(servod_cell::cell::binary("servo-bench")).args([
             "soak",
             "--duration",
             "30",

@@ -1,12 +1,13 @@
 //! The model behind `servod analyze` (eq. 32, ė = −λ Q(e) e) against the control core:
 //! the screw the controller computes from pixels, applied to the true interaction matrix
 //! of eq. (21), must give the task-function rate that Q predicts. The true e and L come from
-//! the test support's own formulas (`servod_tests::paper`, checked against finite
+//! the test support's own formulas (`servod_truth::paper`, checked against finite
 //! differences of a true motion), never from servod's.
 
 use nalgebra::{Matrix3, Vector3, Vector6};
 use servod::offline::analysis::q_matrix;
-use servod_tests::{config, config_file, constant, first_frame, paper, random_scene, Scene};
+use servod_tests::first_frame;
+use servod_truth::{config, config_file, constant, paper, random_scene, Scene};
 
 /// The true e (eq. 19) and ė = L v for the screw v, with L of eq. (21) at the true state.
 fn true_rate(s: &Scene, v: &Vector6<f64>) -> (Vector6<f64>, Vector6<f64>) {

@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use ipc_types::{status_code, Status};
-use servod_clients::cell::{binary, Services};
+use servod_cell::cell::{binary, Services};
 use servod_ipc::ports;
 use servod_testkit::Guard;
 
@@ -371,8 +371,8 @@ fn without_a_camera_the_tracker_fails_clearly_and_servod_stays_stale() {
     let dir = tempfile::tempdir().unwrap();
     let (etc, services) = staged_etc(dir.path(), &format!("units-test/{}/cam", std::process::id()));
     // servod.ron taught for the shipped board (16 corners), as an integrator would.
-    let board = servod_clients::vision::Board::load(&etc.join("board.ron")).unwrap();
-    let scenario = servod_clients::vision::scenario(&board);
+    let board = servod_cell::vision::Board::load(&etc.join("board.ron")).unwrap();
+    let scenario = servod_cell::vision::scenario(&board);
     std::fs::write(
         etc.join("servod.ron"),
         scenario.servod_config(services.section()).unwrap(),

@@ -8,8 +8,9 @@ use std::process::{Command, Output};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-use servod_clients::cell::{Cell, Monitor, Role};
-use servod_clients::vision::{self, Board};
+use servod_cell::cell::{Cell, Role};
+use servod_cell::monitor::Monitor;
+use servod_cell::vision::{self, Board};
 use servod_sim::scenario::Scenario;
 use servod_testkit::output_within;
 
@@ -20,7 +21,7 @@ fn servod_vision(args: &[&str]) -> Output {
         Command::new(vision::servod_vision())
             .args(args)
             .env("SERVOD_PYTHON", servod_tests::python())
-            .env("SERVOD_BIN", servod_clients::cell::binary("servod")),
+            .env("SERVOD_BIN", servod_cell::cell::binary("servod")),
         Duration::from_secs(120),
     )
 }
@@ -195,7 +196,7 @@ fn recorded_images_go_through_detect_and_servod_replay() {
         r#"
 import sys, json, numpy as np, cv2
 from servod_py.vision.board import Board
-from servod_py.vision.sim import Renderer, intrinsics, plane_homography, apply
+from servod_py.vision.sim import Renderer, intrinsics, plane_homography, apply_homography
 b = Board.load({board:?})
 img, to_px = b.render(8.0)
 r = Renderer(img, to_px, (640, 480))
@@ -205,7 +206,7 @@ for i, (x, z, roll) in enumerate([(0.02, -0.6, 0.1), (0.04, -0.65, 0.2), (0.06, 
     rot = cv2.Rodrigues(np.array([0.1, 0.0, roll]))[0]
     h = plane_homography(k, rot, rot @ np.array([x, 0.0, z]), np.eye(4))
     cv2.imwrite({out:?} + f"/frame{{i:03d}}.png", r.render(h, blur_px=0.5, noise_grey=1.0, rng=np.random.default_rng(i)))
-    truth.append(apply(h, b.corners()).ravel().tolist())
+    truth.append(apply_homography(h, b.corners()).ravel().tolist())
 print(json.dumps(truth))
 "#,
         board = board_file().to_str().unwrap(),
@@ -254,7 +255,7 @@ print(json.dumps(truth))
             .unwrap(),
     )
     .unwrap();
-    let replay = Command::new(servod_clients::cell::binary("servod"))
+    let replay = Command::new(servod_cell::cell::binary("servod"))
         .args([
             "replay",
             "--config",

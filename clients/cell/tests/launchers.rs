@@ -1,38 +1,32 @@
-//! servo-demo and servo-bench as multi-call launchers: each plays the cell's roles through
-//! `--role NAME ARGS…`, servod's being servod's own command line. (Being integration tests,
-//! these also make `cargo test` build the two binaries that other tests and install.sh use.)
+//! servo-demo as a multi-call launcher: it plays the cell's roles through `--role NAME
+//! ARGS…`, servod's being servod's own command line. (Being integration tests, these also
+//! make `cargo test` build the binary that other tests and install.sh use; servo-bench has
+//! the same in its own crate.)
 
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
+use servod_testkit::text;
+
 fn run(cmd: &mut Command) -> std::process::Output {
     servod_testkit::output_within(cmd, Duration::from_secs(60))
 }
 
-fn text(o: &std::process::Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
-
 #[test]
-fn each_launcher_plays_servod_with_servods_own_command_line() {
+fn the_launcher_plays_servod_with_servods_own_command_line() {
     let config = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/servod.ron");
-    for exe in [env!("CARGO_BIN_EXE_servo-demo"), env!("CARGO_BIN_EXE_servo-bench")] {
-        let o = run(Command::new(exe)
-            .args(["--role", "servod", "check-config", "--config"])
-            .arg(&config));
-        assert!(o.status.success(), "{exe}: {}", text(&o));
-        // check-config's report of the shipped file: its services and its law.
-        let t = text(&o);
-        assert!(t.contains("servo/frames") && t.contains("TwoAndAHalfD"), "{exe}: {t}");
-        // A bad file is refused by servod's own validation, with its exit code.
-        let o = run(Command::new(exe).args(["--role", "servod", "check-config", "--config", "/nonexistent.ron"]));
-        assert_eq!(o.status.code(), Some(2), "{exe}: {}", text(&o));
-    }
+    let exe = env!("CARGO_BIN_EXE_servo-demo");
+    let o = run(Command::new(exe)
+        .args(["--role", "servod", "check-config", "--config"])
+        .arg(&config));
+    assert!(o.status.success(), "{}", text(&o));
+    // check-config's report of the shipped file: its services and its law.
+    let t = text(&o);
+    assert!(t.contains("servo/frames") && t.contains("TwoAndAHalfD"), "{t}");
+    // A bad file is refused by servod's own validation, with its exit code.
+    let o = run(Command::new(exe).args(["--role", "servod", "check-config", "--config", "/nonexistent.ron"]));
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
 
 #[test]
@@ -55,13 +49,7 @@ fn the_mock_roles_and_unknown_roles() {
 }
 
 #[test]
-fn without_a_role_each_launcher_is_its_own_tool() {
+fn without_a_role_the_launcher_is_its_own_tool() {
     let o = run(Command::new(env!("CARGO_BIN_EXE_servo-demo")).arg("--help"));
     assert!(o.status.success() && text(&o).contains("servo-demo"), "{}", text(&o));
-    let o = run(Command::new(env!("CARGO_BIN_EXE_servo-bench")).arg("--help"));
-    assert!(
-        o.status.success() && text(&o).contains("latency") && text(&o).contains("soak"),
-        "{}",
-        text(&o)
-    );
 }

@@ -6,6 +6,7 @@
 //! (tiny_http) serves it, on 127.0.0.1 unless configured otherwise ([`settings`]).
 #![warn(missing_docs)]
 
+mod families;
 pub mod metrics;
 pub mod settings;
 pub mod watch;

@@ -9,13 +9,14 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use ipc_types::{
-    compensation_source, driver_state, histogram, normal_star_source, reason, robot_reject, rt_flags, status_code,
-    DriverHealth, Status,
+    compensation_source, driver_state, histogram, normal_star_source, reason, robot_reject, status_code, DriverHealth,
+    Status,
 };
 use prometheus_client::collector::Collector;
 use prometheus_client::encoding::{DescriptorEncoder, MetricEncoder, NoLabelSet};
 use prometheus_client::metrics::MetricType;
 
+use crate::families::{DRIVER_COUNTERS, HISTOGRAMS, RT_FLAGS, SERVOD_COUNTERS, SERVOD_GAUGES};
 use crate::settings::Instance;
 use crate::watch::{self, Board, View};
 
@@ -98,152 +99,6 @@ fn hist_of(s: &Status, k: usize) -> Hist {
         count: s.histogram_counts[k].max(cumulative[histogram::BUCKETS - 1]),
     }
 }
-
-/// A servod counter: name (without `_total`), help, and how to read it.
-type CounterField = (&'static str, &'static str, fn(&Status) -> u64);
-
-const SERVOD_COUNTERS: [CounterField; 10] = [
-    ("servod_cycles", "Loop cycles since servod started.", |s| s.cycles),
-    ("servod_overruns", "Cycles that woke more than one period late.", |s| {
-        s.overruns
-    }),
-    ("servod_missed_slots", "Loop slots skipped because of overruns.", |s| {
-        s.missed_slots
-    }),
-    ("servod_frames_seen", "Tracker frames received.", |s| s.frames_seen),
-    ("servod_frames_used", "Frames that produced a fresh screw.", |s| {
-        s.frames_used
-    }),
-    ("servod_seq_gaps", "Tracker sequence numbers never seen.", |s| {
-        s.seq_gaps
-    }),
-    ("servod_reloads", "Accepted SIGHUP reloads.", |s| s.reloads),
-    ("servod_reloads_refused", "Refused SIGHUP reloads.", |s| {
-        s.reloads_refused
-    }),
-    (
-        "servod_robot_states_used",
-        "Robot states taken in for frame-age compensation.",
-        |s| s.robot_states_used,
-    ),
-    (
-        "servod_rt_heap_allocations",
-        "Heap allocations made by the loop thread (should stay 0).",
-        |s| s.rt_heap_allocations,
-    ),
-];
-
-type GaugeField = (&'static str, &'static str, fn(&Status) -> f64);
-
-const SERVOD_GAUGES: [GaugeField; 9] = [
-    (
-        "servod_status_code",
-        "Status code of servod's last command (0 ok, 1 converged, 2 saturated, 3 stale, 4 invalid_frame, \
-         5 degenerate, 6 stopped, 7 stalled).",
-        |s| f64::from(s.last_status),
-    ),
-    (
-        "servod_loop_rate_hz",
-        "Measured loop rate over servod's last report interval, Hz.",
-        |s| s.loop_rate_hz,
-    ),
-    ("servod_error_norm", "‖e‖ of the last valid frame.", |s| {
-        s.error_norm
-    }),
-    ("servod_uptime_seconds", "Time since servod's loop started, s.", |s| {
-        s.uptime_ns as f64 / 1e9
-    }),
-    (
-        "servod_command_subscribers",
-        "Subscribers of the command service.",
-        |s| s.command_subscribers as f64,
-    ),
-    ("servod_frame_publishers", "Publishers on the frame service.", |s| {
-        s.frame_publishers as f64
-    }),
-    ("servod_command_publishers", "Publishers on the command service.", |s| {
-        s.command_publishers as f64
-    }),
-    (
-        "servod_normal_star_sigma_radians",
-        "1-sigma angular uncertainty of the n* in use, rad (0 configured, +Inf unknown).",
-        |s| s.normal_star_sigma_rad,
-    ),
-    (
-        "servod_compensated_age_seconds",
-        "Frame age the last command's compensation covered, s.",
-        |s| s.compensated_age_ns as f64 / 1e9,
-    ),
-];
-
-type DriverField = (&'static str, &'static str, fn(&DriverHealth) -> u64);
-
-const DRIVER_COUNTERS: [DriverField; 9] = [
-    ("servod_driver_cycles", "Robot driver control cycles.", |d| d.cycles),
-    ("servod_driver_late_cycles", "Cycles the robot saw late.", |d| {
-        d.late_cycles
-    }),
-    (
-        "servod_driver_missed_periods",
-        "Periods the robot filled in by itself.",
-        |d| d.missed_periods,
-    ),
-    (
-        "servod_driver_commands_accepted",
-        "Commands the driver's own checks accepted.",
-        |d| d.commands_accepted,
-    ),
-    (
-        "servod_driver_commands_refused",
-        "Commands the driver's own checks refused.",
-        |d| d.commands_refused,
-    ),
-    (
-        "servod_driver_reflexes",
-        "Motions the robot aborted with a reflex or limit error.",
-        |d| d.reflexes,
-    ),
-    ("servod_driver_recoveries", "Error recoveries.", |d| d.recoveries),
-    ("servod_driver_faults", "Faults that stopped the arm.", |d| d.faults),
-    ("servod_driver_motions", "Velocity motions started.", |d| d.motions),
-];
-
-/// The histograms exported, by their index in [`histogram`].
-const HISTOGRAMS: [(usize, &str, &str); 5] = [
-    (
-        histogram::WAKEUP_LATENCY,
-        "servod_wakeup_latency_seconds",
-        "Loop wake-up latency (actual wake time - deadline), s.",
-    ),
-    (
-        histogram::COMPUTE,
-        "servod_compute_seconds",
-        "Compute time of one cycle (receive to send), s.",
-    ),
-    (
-        histogram::FRAME_AGE,
-        "servod_frame_age_seconds",
-        "Frame age at send (capture stamp to command sent), s.",
-    ),
-    (
-        histogram::PUBLISH_TO_SEND,
-        "servod_publish_to_send_seconds",
-        "Tracker publish stamp to command sent, s.",
-    ),
-    (
-        histogram::PERIOD,
-        "servod_period_seconds",
-        "Period between successive wake-ups, s.",
-    ),
-];
-
-const RT_FLAGS: [(u8, &str); 5] = [
-    (rt_flags::FIFO, "fifo"),
-    (rt_flags::MEMORY_LOCKED, "memory_locked"),
-    (rt_flags::PINNED, "pinned"),
-    (rt_flags::ALLOCATIONS_COUNTED, "allocations_counted"),
-    (rt_flags::IDLE_LIMITED, "idle_limited"),
-];
 
 /// Metric label values: the wire's names with spaces as underscores.
 fn label_value(name: &'static str) -> String {
@@ -500,105 +355,5 @@ pub fn render(exporter: Arc<Exporter>) -> Result<String, fmt::Error> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use std::sync::Mutex;
-
-    fn instance(cell: &str, service: &str, health: Option<&str>) -> Instance {
-        Instance {
-            cell: cell.into(),
-            status_service: service.into(),
-            driver_health: health.map(Into::into),
-            servod_config: "x.ron".into(),
-        }
-    }
-
-    /// The value of the sample `name{labels}` in `text` (labels as written, in order).
-    fn sample(text: &str, series: &str) -> Option<f64> {
-        text.lines()
-            .find_map(|l| l.strip_prefix(series).and_then(|rest| rest.strip_prefix(' ')))
-            .map(|v| v.trim().parse().unwrap())
-    }
-
-    #[test]
-    fn a_status_becomes_labelled_families_with_cumulative_buckets() {
-        let mut s = Status {
-            seq: 3,
-            frames_used: 41,
-            last_status: status_code::CONVERGED,
-            ..Status::default()
-        };
-        s.reason_counts[3] = 2;
-        // 10 frame ages: 4 at or below 40 ms, 9 at or below 100 ms, 1 above 500 ms.
-        let k = histogram::FRAME_AGE;
-        for (i, b) in histogram::BUCKET_BOUNDS_NS.iter().enumerate() {
-            s.bucket_counts[k][i] = match *b {
-                b if b < 40_000_000 => 0,
-                b if b < 100_000_000 => 4,
-                _ => 9,
-            };
-        }
-        s.histogram_counts[k] = 10;
-        s.histogram_sums_ns[k] = 2_000_000_000;
-        let board: Board = Arc::new(Mutex::new(vec![
-            View::default(),
-            View {
-                status: watch::Seen {
-                    last: Some(s),
-                    changed_at: Some(Instant::now()),
-                    connected: true,
-                },
-                ..View::default()
-            },
-        ]));
-        let instances = Arc::new(vec![
-            instance("a", "a/status", None),
-            instance("b", "b/status", Some("b/health")),
-        ]);
-        let text = render(Arc::new(Exporter::new(instances, board, Duration::from_secs(1)))).unwrap();
-        let b = r#"cell="b",service="b/status""#;
-        assert_eq!(
-            sample(&text, r#"servod_status_fresh{cell="a",service="a/status"}"#),
-            Some(0.0)
-        );
-        assert_eq!(sample(&text, &format!("servod_status_fresh{{{b}}}")), Some(1.0));
-        assert_eq!(sample(&text, &format!("servod_frames_used_total{{{b}}}")), Some(41.0));
-        assert_eq!(
-            sample(&text, &format!(r#"servod_status{{{b},status="converged"}}"#)),
-            Some(1.0)
-        );
-        assert_eq!(
-            sample(&text, &format!(r#"servod_status{{{b},status="ok"}}"#)),
-            Some(0.0)
-        );
-        assert_eq!(
-            sample(
-                &text,
-                &format!(r#"servod_frames_rejected_total{{{b},reason="too_few_points"}}"#)
-            ),
-            Some(2.0)
-        );
-        let bucket = |le: &str| sample(&text, &format!(r#"servod_frame_age_seconds_bucket{{{b},le="{le}"}}"#));
-        assert_eq!(bucket("0.02"), Some(0.0));
-        assert_eq!(bucket("0.04"), Some(4.0));
-        assert_eq!(bucket("0.08"), Some(4.0));
-        assert_eq!(bucket("0.1"), Some(9.0));
-        assert_eq!(bucket("0.5"), Some(9.0));
-        assert_eq!(bucket("+Inf"), Some(10.0));
-        assert_eq!(
-            sample(&text, &format!("servod_frame_age_seconds_count{{{b}}}")),
-            Some(10.0)
-        );
-        assert_eq!(
-            sample(&text, &format!("servod_frame_age_seconds_sum{{{b}}}")),
-            Some(2.0)
-        );
-        // Instance a has no Status yet: only its freshness; b's driver never spoke.
-        assert!(!text.contains(r#"servod_frames_used_total{cell="a""#));
-        assert_eq!(
-            sample(&text, r#"servod_driver_fresh{cell="b",service="b/health"}"#),
-            Some(0.0)
-        );
-        assert!(!text.contains("servod_driver_reflexes_total"));
-    }
-}
+#[path = "metrics_tests.rs"]
+mod tests;

@@ -248,7 +248,7 @@ mod tests {
     use super::*;
 
     fn servod_config(dir: &Path, name: &str, cell: &str, prefix: &str) -> PathBuf {
-        let text = include_str!("../../../deploy/servod.ron")
+        let text = servod::config::shipped::TEXT
             .replace("cell: \"servod\"", &format!("cell: {cell:?}"))
             .replace("\"servo/frames\"", &format!("\"{prefix}/frames\""))
             .replace("\"robot/command\"", &format!("\"{prefix}/command\""))

@@ -15,6 +15,7 @@ import time
 
 from servod_py.bus import frame_notifier, ipc_node, latest_value_service
 from servod_py.messages import STATUS_NAMES, FeatureFrame, VelocityCommand, now_ns
+from servod_py.rigid import rotation_vector_matrix
 
 FX, FY, CX, CY = 800.0, 800.0, 320.0, 240.0
 TARGET = [(-0.1, -0.1, 0.0), (0.1, -0.1, 0.0), (0.1, 0.1, 0.0), (-0.1, 0.1, 0.0)]
@@ -25,15 +26,8 @@ def mat_mul(a, b):
 
 
 def rodrigues(w):
-    """exp([w]x) for a rotation vector w."""
-    th = math.sqrt(sum(x * x for x in w))
-    if th < 1e-12:
-        return [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    k = [x / th for x in w]
-    kx = [[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]]
-    kx2 = mat_mul(kx, kx)
-    s, c = math.sin(th), 1.0 - math.cos(th)
-    return [[(1.0 if i == j else 0.0) + s * kx[i][j] + c * kx2[i][j] for j in range(3)] for i in range(3)]
+    """exp([w]x) for a rotation vector w, as nested lists."""
+    return rotation_vector_matrix(w).tolist()
 
 
 class Camera:

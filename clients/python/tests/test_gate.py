@@ -7,9 +7,9 @@ import random
 import numpy as np
 import pytest
 
-from servod_py.franka.bridge import rotation_vector_matrix, transform
 from servod_py.franka.gate import SCREW_FRAME_CAMERA, SCREW_FRAME_FLANGE, Gate, end_effector_twist
 from servod_py.messages import VelocityCommand
+from servod_py.rigid import rotation_vector_matrix, transform
 
 NOW = 50_000_000_000
 MS = 1_000_000

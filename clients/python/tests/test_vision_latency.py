@@ -95,16 +95,26 @@ def test_the_sim_camera_publishes_each_frame_its_latency_after_capture_at_the_fu
     # Never before the latency; at most a few ms after it (the loop's wake-up on a loaded VM).
     assert ages[0] >= 70.0, ages[:5]
     assert ages[len(ages) // 2] < 80.0, ages
-    # Pipelined like a camera: the latency does not lower the rate. Judged against the same
-    # tracker without latency on this machine (25 fps asked; a loaded 2-core VM gives less).
-    (tmp_path / "none").mkdir()
-    code, err, prompt = run_sim(tmp_path / "none", latency_ms=0.0)
-    assert code == 0, err
 
+    # Pipelined like a camera: the latency does not lower the rate. Judged against the same
+    # tracker without latency on this machine (25 fps asked; a loaded 2-core VM gives less),
+    # each the better of two runs, taken in turns, so that a busy moment of the machine
+    # slows one run of each rather than deciding the comparison.
     def rate(frames):
         return (len(frames) - 1) / ((frames[-1][0] - frames[0][0]) * 1e-9)
 
-    assert rate(seen) > 0.85 * rate(prompt), f"{rate(seen):.1f} fps with 70 ms latency, {rate(prompt):.1f} without"
+    with_latency, without = [rate(seen)], []
+    for k in range(2):
+        (tmp_path / f"none{k}").mkdir()
+        code, err, prompt = run_sim(tmp_path / f"none{k}", latency_ms=0.0)
+        assert code == 0, err
+        without.append(rate(prompt))
+        if k == 0:
+            (tmp_path / "again").mkdir()
+            code, err, again = run_sim(tmp_path / "again", latency_ms=70.0)
+            assert code == 0, err
+            with_latency.append(rate(again))
+    assert max(with_latency) > 0.85 * max(without), f"{with_latency} fps with 70 ms latency, {without} without"
 
 
 def test_without_latency_in_the_description_the_sim_uses_a_cameras_60_ms_and_the_flag_overrides_it(tmp_path):

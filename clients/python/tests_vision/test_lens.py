@@ -13,7 +13,7 @@ from servod_py import ron
 from servod_py.vision.board import Board
 from servod_py.vision.camera import Camera, CameraError
 from servod_py.vision.detect import Detector
-from servod_py.vision.sim import Renderer, apply
+from servod_py.vision.sim import Renderer, apply_homography
 
 
 def webcam(k1=-0.35, **kw) -> Camera:
@@ -90,7 +90,7 @@ def test_tag_corners_through_a_lens_match_the_ground_truth_only_when_the_edges_a
         r = cv2.Rodrigues(rng.uniform(-0.4, 0.4, 3))[0]
         p = r @ np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), -rng.uniform(0.28, 0.45)])
         h = cam.k @ np.column_stack([r.T[:, 0], r.T[:, 1], -r.T @ p])
-        truth = apply(h, board.corners())  # the ideal image's corners
+        truth = apply_homography(h, board.corners())  # the ideal image's corners
         seen = cam.distort(truth)
         if not (np.all(seen > 10) and np.all(seen[:, 0] < 630) and np.all(seen[:, 1] < 470)):
             continue

@@ -11,7 +11,7 @@ import pytest
 from common import REPO, VISP, vision
 
 from servod_py.vision.marks import MarkTarget, MarkTracker
-from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
+from servod_py.vision.sim import Renderer, apply_homography, intrinsics, plane_homography
 
 MIRE2 = VISP / "mire-2"
 # Where a user clicks on the four dots of the first frame (to a pixel or two).
@@ -72,7 +72,7 @@ def disc_centroid(h, centre, radius, n=2000):
     """The exact centroid of the image of a disc under the homography h: the polygon of
     its boundary's images (shoelace formula)."""
     t = np.linspace(0, 2 * math.pi, n, endpoint=False)
-    p = apply(h, np.column_stack([centre[0] + radius * np.cos(t), centre[1] + radius * np.sin(t)]))
+    p = apply_homography(h, np.column_stack([centre[0] + radius * np.cos(t), centre[1] + radius * np.sin(t)]))
     x, y, xn, yn = p[:, 0], p[:, 1], np.roll(p[:, 0], -1), np.roll(p[:, 1], -1)
     cross = x * yn - xn * y
     a = cross.sum() / 2
@@ -93,7 +93,7 @@ def test_rendered_marks_centroids_are_the_exact_centroids_of_the_projected_discs
             k, r, r @ np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), -rng.uniform(0.3, 0.6)]), np.eye(4)
         )
         frame = renderer.render(h, blur_px=0.7, noise_grey=1.0, rng=rng)
-        centres = apply(h, target.centres[:, :2])
+        centres = apply_homography(h, target.centres[:, :2])
         seeded = MarkTarget(target.centres, target.radii, centres + rng.uniform(-1.5, 1.5, centres.shape))
         pts, mask, _ = MarkTracker(seeded).track(frame)
         assert mask == 0xF

@@ -9,7 +9,7 @@ from common import SHIPPED_BOARD
 
 from servod_py.vision.bench import smooth_path
 from servod_py.vision.board import Board
-from servod_py.vision.sim import Renderer, apply, intrinsics
+from servod_py.vision.sim import Renderer, apply_homography, intrinsics
 from servod_py.vision.track import TagTracker
 
 K = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
@@ -39,7 +39,7 @@ def render(board, hs, hide=None, swap=None):
         occluders = []
         if hide and i in hide[1]:
             q = board.corners()[4 * hide[0] : 4 * hide[0] + 4]
-            occluders.append(apply(h, q.mean(axis=0) + 1.3 * (q - q.mean(axis=0))))
+            occluders.append(apply_homography(h, q.mean(axis=0) + 1.3 * (q - q.mean(axis=0))))
         renderer = other if swap and i in swap[1] else r
         frames.append(renderer.render(h, blur_px=0.5, noise_grey=1.0, occluders=occluders, rng=rng))
     return frames
@@ -50,7 +50,7 @@ def run(board, frames, hs):
     errors, masks = [], []
     for f, h in zip(frames, hs, strict=True):
         pts, mask, _ = tracker.track(f)
-        truth = apply(h, board.corners())
+        truth = apply_homography(h, board.corners())
         seen = ~np.isnan(pts[:, 0])
         assert mask == sum(1 << i for i in range(len(seen)) if seen[i])
         errors += list(np.hypot(*(pts[seen] - truth[seen]).T))
@@ -107,11 +107,8 @@ def test_a_tag_leaving_the_image_is_masked_before_its_edges_leave_rather_than_fi
     # Frames 200-275 of the benchmark's path: tag index 3 leaves the image at the bottom.
     hs = smooth_path(K, 276)[200:]
     tracker, err, masks = run(board, render(board, hs), hs)
-    truth_out = [
-        i
-        for i, h in enumerate(hs)
-        if not np.all((apply(h, board.corners()[12:16]) > 2) & (apply(h, board.corners()[12:16]) < [637, 477]))
-    ]
+    tag3 = [apply_homography(h, board.corners()[12:16]) for h in hs]
+    truth_out = [i for i, c in enumerate(tag3) if not np.all((c > 2) & (c < [637, 477]))]
     assert truth_out, "the path does not take tag 3 out of the image"
     print(f"{len(truth_out)} frames with tag 3 partly out; max error {err.max():.3f} px")
     assert err.max() <= 0.3

@@ -217,8 +217,7 @@ mod tests {
 
     fn example(dir: &Path) -> PathBuf {
         let p = dir.join("servod.ron");
-        let shipped = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/servod.ron");
-        std::fs::copy(shipped, &p).unwrap();
+        std::fs::write(&p, crate::config::shipped::TEXT).unwrap();
         p
     }
 
@@ -232,6 +231,19 @@ mod tests {
         assert_eq!(get(&p, Some("services.frames")).unwrap(), "servo/frames");
         assert_eq!(get(&p, Some("camera")).unwrap()["fx"], 800.0);
         assert!(matches!(get(&p, Some("camera.focal")), Err(DataError::NoKey { .. })));
+    }
+
+    #[test]
+    fn set_writes_the_very_double_it_is_given() {
+        // A calibrated cy as Python's repr writes it: serde_json's default float parser
+        // reads it one ulp off (236.2004646376681), its correctly rounded one exactly.
+        let dir = tempfile::tempdir().unwrap();
+        let p = example(dir.path());
+        set(&p, "camera.cy", "236.20046463766806").unwrap();
+        let text = std::fs::read_to_string(&p).unwrap();
+        let file = ConfigFile::from_ron(&text, &p).unwrap();
+        assert_eq!(file.camera.cy.to_bits(), 236.200_464_637_668_06_f64.to_bits());
+        assert_eq!(get(&p, Some("camera.cy")).unwrap(), 236.200_464_637_668_06);
     }
 
     #[test]

@@ -12,10 +12,13 @@ use crate::cycle::safety::SafetyLimits;
 pub mod data;
 mod error;
 mod file;
+mod file_process;
 mod validate;
+mod validate_law;
 
 pub use error::ConfigError;
 pub use file::*;
+pub use file_process::*;
 pub use validate::MAX_REPORT_INTERVAL_MS;
 
 // ---------------------------------------------------------------- validated
@@ -64,7 +67,7 @@ pub struct Services {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CompensationConfig {
     /// The mode as configured.
-    pub mode: file::Compensation,
+    pub mode: file_process::Compensation,
     /// The rules robot states are checked against.
     pub rules: crate::cycle::motion::MotionRules,
 }
@@ -159,12 +162,25 @@ impl fmt::Display for Config {
     }
 }
 
+/// The shipped configuration, `deploy/servod.ron`: what tests start from and change.
+pub mod shipped {
+    use super::ConfigFile;
+
+    /// Its text, comments and all.
+    pub const TEXT: &str = include_str!("../../../deploy/servod.ron");
+
+    /// Its typed form.
+    pub fn file() -> ConfigFile {
+        ConfigFile::from_ron(TEXT, std::path::Path::new("servod.ron")).expect("deploy/servod.ron parses")
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use nalgebra::Vector3;
 
-    pub(crate) const EXAMPLE: &str = include_str!("../../../deploy/servod.ron");
+    pub(crate) const EXAMPLE: &str = shipped::TEXT;
 
     #[test]
     fn the_file_round_trips_through_its_types() {
@@ -258,7 +274,7 @@ mod tests {
     }
 
     fn example() -> ConfigFile {
-        ConfigFile::from_ron(EXAMPLE, Path::new("servod.ron")).unwrap()
+        shipped::file()
     }
 
     /// The example changed by `edit`, written out and parsed as the file `x.ron`; the

@@ -16,6 +16,7 @@
 use nalgebra::{Matrix3, Vector3, SVD};
 
 use super::eigen3::symmetric_eigen;
+use super::points::selects;
 use super::points::PointSet;
 
 /// One candidate (R, t_{d*}, n*) of eq. (6).
@@ -212,7 +213,7 @@ pub fn select(
     for (k, s) in cands.solutions[..cands.count].iter().enumerate() {
         let n = s.r * s.n_star;
         let visible = (0..current.len.min(desired.len)).all(|i| {
-            !(current.is_valid(i) && desired.is_valid(i) && (mask >> i) & 1 == 1)
+            !(current.is_valid(i) && desired.is_valid(i) && selects(mask, i))
                 || (s.n_star.dot(&desired.homogeneous(i)) > MIN_COSINE && n.dot(&current.homogeneous(i)) > MIN_COSINE)
         });
         ok[k] = visible;

@@ -18,6 +18,7 @@
 use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, Matrix6, Matrix6x2, Rotation3, Vector2, Vector3, Vector6};
 
 use super::camera::Intrinsics;
+use super::points::selects;
 use super::points::PointSet;
 
 /// (R, t_{d*}) of H = R + t_{d*} n*ᵀ for a fixed n*, and the fit's figures.
@@ -92,7 +93,7 @@ impl FixedNormal<'_> {
     }
 
     fn fitted(&self, i: usize) -> bool {
-        i < self.desired.len.min(self.current_px.len) && (self.mask >> i) & 1 == 1
+        i < self.desired.len.min(self.current_px.len) && selects(self.mask, i)
     }
 
     /// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal

@@ -17,7 +17,8 @@ use nalgebra::{Matrix2, Matrix3, SMatrix, SVector, Vector2, Vector3};
 
 use super::points::{hartley, Bits, PointSet};
 
-type V8 = SVector<f64, 8>;
+/// The eight free entries of G (g₁₁ … g₃₂, row by row; g₃₃ = 1).
+type GParams = SVector<f64, 8>;
 
 /// Tuning of the estimator.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -73,7 +74,7 @@ const MAX_CONDITIONING: f64 = 1e13;
 
 /// The usable correspondences and their Hartley normalizations, applied on the fly
 /// (no copies of the points).
-struct Normalized<'a> {
+struct NormalizedPairs<'a> {
     des: &'a PointSet,
     cur: &'a PointSet,
     /// Frame indices of the usable correspondences.
@@ -84,7 +85,7 @@ struct Normalized<'a> {
     sc: f64,
 }
 
-impl<'a> Normalized<'a> {
+impl<'a> NormalizedPairs<'a> {
     fn new(des: &'a PointSet, cur: &'a PointSet) -> Result<Self, HomographyError> {
         let len = cur.len.min(des.len);
         let usable = cur.valid & des.valid & super::points::mask_of_len(len);
@@ -119,7 +120,7 @@ impl<'a> Normalized<'a> {
     }
 
     /// Pixel homography from the normalized-coordinates parameters.
-    fn denormalize(&self, h: &V8) -> Matrix3<f64> {
+    fn denormalize(&self, h: &GParams) -> Matrix3<f64> {
         let (sd, cd, sc, cc) = (self.sd, self.cd, self.sc, self.cc);
         let t_des = Matrix3::new(sd, 0.0, -sd * cd.x, 0.0, sd, -sd * cd.y, 0.0, 0.0, 1.0);
         let t_cur_inv = Matrix3::new(1.0 / sc, 0.0, cc.x, 0.0, 1.0 / sc, cc.y, 0.0, 0.0, 1.0);
@@ -127,14 +128,14 @@ impl<'a> Normalized<'a> {
     }
 }
 
-fn to_matrix(h: &V8) -> Matrix3<f64> {
+fn to_matrix(h: &GParams) -> Matrix3<f64> {
     Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1.0)
 }
 
 /// Transfers a normalized desired point through ĥ: the image and 1/w, its inverse
 /// projective depth; `None` when it maps to infinity.
 #[inline]
-fn transfer(h: &V8, p: &Vector2<f64>) -> Option<(Vector2<f64>, f64)> {
+fn transfer(h: &GParams, p: &Vector2<f64>) -> Option<(Vector2<f64>, f64)> {
     let w = h[6] * p.x + h[7] * p.y + 1.0;
     if w.abs() < 1e-12 {
         return None;
@@ -194,7 +195,7 @@ impl NormalEquations {
     /// Solves for (h₁ … h₈); returns them with the condition estimate
     /// max(cond M, cond S) (S the Schur complement; cond M as ‖M‖_F‖M⁻¹‖_F), which must stay
     /// below [`MAX_CONDITIONING`].
-    fn solve(&self) -> Result<(V8, f64), HomographyError> {
+    fn solve(&self) -> Result<(GParams, f64), HomographyError> {
         let (f, cond) = self.factor(true)?;
         Ok((f.apply(self)?, cond))
     }
@@ -297,14 +298,14 @@ struct Factor {
 impl Factor {
     /// Solves with the right-hand sides accumulated in `ne`.
     #[inline(always)]
-    fn apply(&self, ne: &NormalEquations) -> Result<V8, HomographyError> {
+    fn apply(&self, ne: &NormalEquations) -> Result<GParams, HomographyError> {
         let (ba, bb, bc) = (Vector3::from(ne.ba), Vector3::from(ne.bb), -Vector2::from(ne.bc));
         let (mi_ba, mi_bb) = (self.mi * ba, self.mi * bb);
         let r = bc - self.cu.transpose() * mi_ba - self.cv.transpose() * mi_bb;
         let hc = self.s_inv * r;
         let ha = mi_ba - self.mi_cu * hc;
         let hb = mi_bb - self.mi_cv * hc;
-        let x = V8::from_column_slice(&[ha.x, ha.y, ha.z, hb.x, hb.y, hb.z, hc.x, hc.y]);
+        let x = GParams::from_column_slice(&[ha.x, ha.y, ha.z, hb.x, hb.y, hb.z, hc.x, hc.y]);
         if x.iter().all(|v| v.is_finite()) {
             Ok(x)
         } else {
@@ -314,7 +315,7 @@ impl Factor {
 }
 
 /// Linear estimate over the compacted points selected by `mask`.
-fn linear(nz: &Normalized, mask: u64) -> Result<(V8, f64), HomographyError> {
+fn linear(nz: &NormalizedPairs, mask: u64) -> Result<(GParams, f64), HomographyError> {
     let mut ne = NormalEquations::default();
     for i in Bits(mask) {
         let (p, q) = nz.pair(i);
@@ -325,7 +326,7 @@ fn linear(nz: &Normalized, mask: u64) -> Result<(V8, f64), HomographyError> {
 
 /// Sum and largest of the squared transfer errors (normalized units) over `mask`;
 /// infinite if a point maps to infinity.
-fn evaluate(nz: &Normalized, h: &V8, mask: u64) -> (f64, f64) {
+fn evaluate(nz: &NormalizedPairs, h: &GParams, mask: u64) -> (f64, f64) {
     let (mut sum, mut max) = (0.0, 0.0f64);
     for i in Bits(mask) {
         let (p, q) = nz.pair(i);
@@ -343,7 +344,7 @@ fn evaluate(nz: &Normalized, h: &V8, mask: u64) -> (f64, f64) {
 /// sum and largest squared transfer error.
 #[derive(Clone, Copy)]
 struct Fit {
-    h: V8,
+    h: GParams,
     cond: f64,
     iterations: u32,
     cost: f64,
@@ -365,7 +366,7 @@ const CONVERGED_STEP: f64 = 1e-4;
 /// the order of ‖h − h₀‖, for a fraction of a full step's cost (no 27-term matrix sums,
 /// no factorization). The residuals are not zero at the optimum (noise), so a chord step
 /// with J₀ᵀr would stop short of it.
-fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit {
+fn refine(nz: &NormalizedPairs, h0: GParams, cond: f64, mask: u64, iterations: u32) -> Fit {
     let mut h = h0;
     let mut accepted: Option<Fit> = None;
     let mut last_step = f64::INFINITY;
@@ -437,7 +438,7 @@ fn refine(nz: &Normalized, h0: V8, cond: f64, mask: u64, iterations: u32) -> Fit
 }
 
 /// Fits over `mask`: linear estimate, then refinement.
-fn fit(nz: &Normalized, mask: u64, iterations: u32) -> Result<Fit, HomographyError> {
+fn fit(nz: &NormalizedPairs, mask: u64, iterations: u32) -> Result<Fit, HomographyError> {
     let (h0, cond) = linear(nz, mask)?;
     Ok(refine(nz, h0, cond, mask, iterations))
 }
@@ -448,7 +449,7 @@ pub fn estimate(
     current_px: &PointSet,
     opts: &HomographyOptions,
 ) -> Result<HomographyFit, HomographyError> {
-    let nz = Normalized::new(desired_px, current_px)?;
+    let nz = NormalizedPairs::new(desired_px, current_px)?;
     let mut mask = nz.usable;
     let mut f = fit(&nz, mask, opts.refine_iterations)?;
     let threshold = opts.outlier_threshold_px / nz.cur_scale();
@@ -489,65 +490,5 @@ pub fn estimate(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use nalgebra::Vector3;
-
-    fn apply(g: &Matrix3<f64>, p: &Vector2<f64>) -> Vector2<f64> {
-        let q = g * Vector3::new(p.x, p.y, 1.0);
-        Vector2::new(q.x / q.z, q.y / q.z)
-    }
-
-    fn scene() -> (Matrix3<f64>, PointSet, PointSet) {
-        let g = Matrix3::new(1.1, 0.05, 12.0, -0.03, 0.95, -7.0, 2e-4, -1e-4, 1.0);
-        let des = PointSet::from_slice(&[
-            [250.0, 170.0],
-            [390.0, 170.0],
-            [390.0, 310.0],
-            [250.0, 310.0],
-            [320.0, 240.0],
-            [300.0, 200.0],
-            [350.0, 280.0],
-        ]);
-        let mut cur = des;
-        for i in 0..des.len {
-            cur.xy[i] = apply(&g, &des.xy[i]);
-        }
-        (g, des, cur)
-    }
-
-    #[test]
-    fn exact_correspondences_give_the_generating_homography() {
-        let (g, des, cur) = scene();
-        let fit = estimate(&des, &cur, &HomographyOptions::default()).unwrap();
-        let err = (fit.g / fit.g[(2, 2)] - g).norm();
-        assert!(err < 1e-9, "{err}");
-        assert!(fit.rms_px < 1e-9);
-    }
-
-    #[test]
-    fn collinear_points_are_degenerate() {
-        let des = PointSet::from_slice(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 3.0], [5.0, 5.0]]);
-        let r = estimate(&des, &des, &HomographyOptions::default());
-        assert_eq!(r.unwrap_err(), HomographyError::Degenerate);
-    }
-
-    #[test]
-    fn three_points_are_too_few() {
-        let (_, des, mut cur) = scene();
-        cur.valid = 0b0000111;
-        assert_eq!(
-            estimate(&des, &cur, &HomographyOptions::default()).unwrap_err(),
-            HomographyError::TooFewPoints
-        );
-    }
-
-    #[test]
-    fn one_gross_outlier_is_dropped() {
-        let (g, des, mut cur) = scene();
-        cur.xy[2].x += 45.0;
-        let fit = estimate(&des, &cur, &HomographyOptions::default()).unwrap();
-        assert_eq!(fit.inliers, 0b1111011);
-        assert!((fit.g / fit.g[(2, 2)] - g).norm() < 1e-8);
-    }
-}
+#[path = "homography_tests.rs"]
+mod tests;

@@ -4,6 +4,7 @@
 
 pub mod camera;
 pub mod control_law;
+pub mod controller_config;
 pub mod decomposition;
 pub mod eigen3;
 pub mod fixed_normal;
@@ -11,6 +12,7 @@ pub mod gain;
 pub mod hand_eye;
 pub mod homography;
 pub mod normal_learner;
+pub mod normal_prior;
 pub mod points;
 pub mod propagation;
 pub mod rotation;

@@ -63,7 +63,7 @@ impl PointSet {
     /// Whether point `i` is present.
     #[inline]
     pub fn is_valid(&self, i: usize) -> bool {
-        i < self.len && (self.valid >> i) & 1 == 1
+        i < self.len && selects(self.valid, i)
     }
 
     /// Number of valid points.
@@ -104,6 +104,12 @@ impl PointSet {
     pub fn valid_indices(&self) -> impl Iterator<Item = usize> + '_ {
         (0..self.len).filter(move |&i| self.is_valid(i))
     }
+}
+
+/// Whether `mask` selects point `i` (bit i set; false for i ≥ 64).
+#[inline]
+pub fn selects(mask: u64, i: usize) -> bool {
+    i < 64 && (mask >> i) & 1 == 1
 }
 
 /// Iterator over the set bits of a mask, lowest first: the indices of the points it selects.

@@ -3,62 +3,20 @@
 
 use nalgebra::Vector3;
 
-use super::camera::Intrinsics;
-use super::control_law::{image_based, position_based, two_and_a_half_d, Interaction};
+use super::control_law::{image_based, position_based, two_and_a_half_d};
+pub use super::controller_config::{ControllerConfig, Law};
 use super::decomposition::{candidates, select, DecompositionError, Selected, Solution};
 use super::fixed_normal::FixedNormal;
 use super::gain::Gain;
-use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
+use super::homography::{estimate, HomographyError, HomographyFit};
 use super::normal_learner::{NormalLearner, USE_BELOW_RAD};
+use super::normal_prior::NormalConstraint;
+pub use super::normal_prior::{NormalPrior, RELEARN_AT_MOST};
 use super::points::{PointSet, PointsError, MAX_POINTS};
 use super::task_function::{task_state, TaskError, TaskState};
 use super::virtual_plane::{estimate_plane, PlaneError, PlaneFit, Structure};
 use super::visibility_gain::{Visibility, VisibilityFactors};
 use super::Screw;
-
-/// Which law turns the measurements into a screw.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Law {
-    /// 2½D visual servoing, eq. (23) / (52).
-    TwoAndAHalfD,
-    /// 2D (image-based) servoing, Section III.
-    ImageBased(Interaction),
-    /// 3D (position-based) servoing on the homography's R and t/d*.
-    PositionBased,
-}
-
-/// Everything the step needs from the configuration.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ControllerConfig {
-    /// Â.
-    pub camera: Intrinsics,
-    /// Desired image points p*, pixels.
-    pub desired_px: PointSet,
-    /// Index of the reference point (on π).
-    pub reference_point: usize,
-    /// d̂*, metres.
-    pub d_hat_star: f64,
-    /// Optional prior on n* (unit, desired frame).
-    pub normal_star_prior: Option<Vector3<f64>>,
-    /// Planar target without a prior (or with a refuted one): learn n* over the run
-    /// (normal_learner.rs) and constrain the fit with it once it is known.
-    pub learn_normal_star: bool,
-    /// λ schedule.
-    pub gain: Gain,
-    /// D of eq. (53), or `None` for D = I.
-    pub visibility: Option<Visibility>,
-    /// Homography estimator tuning.
-    pub homography: HomographyOptions,
-    /// Non-planar target: the three desired points defining the virtual plane π.
-    pub plane_points: Option<[usize; 3]>,
-    /// Non-planar target: the noise floor, px. The structure is learned from frames whose
-    /// all-points homography leaves more than this RMS, and refuted when it leaves more on
-    /// later frames; before anything is learned and below this, one homography for all
-    /// points is used.
-    pub min_parallax_px: f64,
-    /// The law.
-    pub law: Law,
-}
 
 /// Why a frame gave no command. Each variant is a distinct, countable reason.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -131,89 +89,6 @@ pub struct Controller {
 /// give the estimation study's screw errors within 0.5 % of three's; one is not enough (the
 /// unconverged cost then counts as evidence against a true prior).
 pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
-
-/// The standing of the n* that constrains a planar fit (configured, or learned over the run):
-/// whether it constrains it, how well it is known, and the evidence against it.
-///
-/// Each frame compares the fit with n* fixed (6 dof) against the unconstrained one (8): with
-/// the right n* their cost difference over the noise variance is χ²(2), of mean 2. The
-/// noise variance is the unconstrained fits' residual pooled over the run's frames (a
-/// tracker's noise is a property of the tracker; one frame's 2N − 8 degrees of freedom make
-/// too noisy an estimate), with a floor of [`NOISE_FLOOR_PX`] so that exact data cannot
-/// refute a prior by rounding, and evidence counts only once [`PRIOR_MIN_DOF`] are pooled.
-/// The evidence is a one-sided CUSUM of the statistic (capped at [`PRIOR_STATISTIC_CAP`])
-/// less [`PRIOR_DRIFT`]; past [`PRIOR_REFUTED_AT`] the prior is refuted for the rest of the run
-/// (until a reset) and the unconstrained fit is used. A refuted *learned* n* is forgotten
-/// and learned again from the frames that follow.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct NormalPrior {
-    /// The last step used the fit with n* fixed.
-    pub in_use: bool,
-    /// The CUSUM of the evidence against the n* in use.
-    pub evidence: f64,
-    /// The configured n* stopped fitting: no longer used.
-    pub refuted: bool,
-    /// n* is being learned (no configured one, or it was refuted); with `in_use`, the
-    /// learned n* constrains the fit.
-    pub learning: bool,
-    /// The learned n*'s 1-σ angular uncertainty, radians (infinite until known; 0 for a
-    /// configured n*, which is taken as exact until refuted).
-    pub sigma_rad: f64,
-    /// Frames the learned n* was learned from.
-    pub learned_frames: u32,
-    /// Learned n* refuted and learned again.
-    pub relearned: u32,
-    /// Σ of the unconstrained fits' costs (px²) and of their degrees of freedom.
-    pooled: (f64, f64),
-}
-
-/// A learned n* refuted this many times is not learned again in the run: the target is not
-/// a plane for this camera model (with a coarse Â the homography is not Euclidean, and the
-/// 6-dof model leaves a real excess), and the unconstrained fit is used.
-pub const RELEARN_AT_MOST: u32 = 3;
-
-/// Per-frame allowance of the CUSUM: above the χ²(2) mean of 2.
-pub const PRIOR_DRIFT: f64 = 3.0;
-/// The CUSUM level that refutes the prior.
-pub const PRIOR_REFUTED_AT: f64 = 20.0;
-/// Degrees of freedom of the pooled noise estimate before any evidence counts (four frames
-/// of eight points).
-pub const PRIOR_MIN_DOF: f64 = 32.0;
-/// The most one frame can add to the evidence: no single frame refutes a prior.
-pub const PRIOR_STATISTIC_CAP: f64 = 15.0;
-/// The least noise standard deviation assumed, px.
-pub const NOISE_FLOOR_PX: f64 = 0.05;
-
-impl NormalPrior {
-    /// Pools one unconstrained fit's RMS (px) over `n` points into the noise estimate.
-    fn observe_noise(&mut self, unconstrained_rms_px: f64, n: u32) {
-        let n = n as f64;
-        let cost = unconstrained_rms_px * unconstrained_rms_px * n;
-        if cost.is_finite() && n > 4.0 {
-            self.pooled.0 += cost;
-            self.pooled.1 += 2.0 * n - 8.0;
-        }
-    }
-
-    /// The tracker's noise variance (px²), once enough has been pooled.
-    pub fn noise_variance(&self) -> Option<f64> {
-        (self.pooled.1 >= PRIOR_MIN_DOF).then(|| (self.pooled.0 / self.pooled.1).max(NOISE_FLOOR_PX * NOISE_FLOOR_PX))
-    }
-
-    /// Adds one frame's evidence: the constrained fit's cost (px²) against the
-    /// unconstrained fit's RMS (px) over `n` points. Returns whether it is now refuted.
-    fn judge(&mut self, constrained_cost_px2: f64, unconstrained_rms_px: f64, n: u32) -> bool {
-        let unconstrained_cost = unconstrained_rms_px * unconstrained_rms_px * n as f64;
-        let Some(variance) = self.noise_variance() else {
-            return false; // too little seen yet to know the noise
-        };
-        let statistic = ((constrained_cost_px2 - unconstrained_cost) / variance).clamp(0.0, PRIOR_STATISTIC_CAP);
-        if statistic.is_finite() {
-            self.evidence = (self.evidence + statistic - PRIOR_DRIFT).max(0.0);
-        }
-        self.evidence > PRIOR_REFUTED_AT
-    }
-}
 
 /// D's reference switch: f_u·f_v below this for [`SWITCH_AFTER`] steps (1 s of a 25 Hz
 /// camera) makes the point nearest the border the reference point, whose image the
@@ -297,193 +172,49 @@ impl Controller {
 
     /// One step from the current pixel points.
     pub fn step(&mut self, current_px: &PointSet) -> Result<StepOutput, StepError> {
-        let cfg = &self.cfg;
         let k = self.reference;
         current_px.check(k)?;
-        // G (eq. 5 numerator) from pixels — of the target's plane, or of the virtual plane
-        // through three points (Section IV-A) — then H = Â⁻¹ G Â.
-        let (fit, plane, visibility_mask) = match cfg.plane_points {
-            None => {
-                let fit = estimate(&cfg.desired_px, current_px, &cfg.homography)?;
-                (fit, None, fit.inliers)
-            }
-            Some(pp) => {
-                let p = estimate_plane(
-                    &cfg.desired_px,
-                    current_px,
-                    pp,
-                    &cfg.camera,
-                    cfg.min_parallax_px,
-                    &cfg.homography,
-                    &mut self.structure,
-                )?;
-                let mask = pp.iter().fold(0u64, |m, &i| m | 1 << i);
-                let rms = p.residual_px;
-                let fit = HomographyFit {
-                    g: p.g,
-                    rms_px: rms,
-                    conditioning: f64::NAN,
-                    inliers: current_px.valid,
-                    iterations: 0,
-                };
-                (fit, Some(p), mask)
-            }
-        };
-        let h = cfg.camera.inverse_matrix() * fit.g * cfg.camera.matrix();
-        let current = &mut self.current_norm;
-        cfg.camera.normalize_set(current_px, current);
+        let (fit, plane, visibility_mask) = self.homography(current_px)?;
+        let h = self.cfg.camera.inverse_matrix() * fit.g * self.cfg.camera.matrix();
+        self.cfg.camera.normalize_set(current_px, &mut self.current_norm);
         // Decomposition (eq. 6) and solution choice, over the homography's inliers.
         let cands = candidates(&h)?;
-        // n* held fixed in a planar fit: the configured one until refuted, else the learned
-        // one once it is known well enough.
-        let configured = cfg.normal_star_prior.filter(|_| !self.prior.refuted);
-        let learning = cfg.plane_points.is_none()
-            && configured.is_none()
-            && cfg.learn_normal_star
-            && self.prior.relearned < RELEARN_AT_MOST;
-        let variance = self.prior.noise_variance();
-        let sigma = variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v));
-        let learned = self.learner.estimate().filter(|_| learning && sigma < USE_BELOW_RAD);
-        let fixed = configured.or(learned);
+        let normal = self.normal_constraint();
         // A non-planar target's learned π tells the two solutions apart; else that n*.
         let prior = plane
             .filter(|p| !p.low_parallax)
             .and_then(|_| self.structure.normal_star())
-            .or(fixed);
+            .or(normal.fixed);
         let mut selected = select(
             &cands,
             &self.desired_norm,
-            current,
+            &self.current_norm,
             visibility_mask,
             prior,
             self.previous_n_star,
         )?;
-        let mut h = cands.h;
         self.prior.in_use = false;
-        // A planar target's n* is a constant of the run: given it, fit R and t/d* only
-        // (fixed_normal.rs), seeded from the decomposition the prior selected.
-        if let (None, false) = (cfg.plane_points, selected.pure_rotation) {
-            self.prior.observe_noise(fit.rms_px, fit.inliers.count_ones());
-            let problem = |n_star| FixedNormal {
-                camera: &cfg.camera,
-                desired: &self.desired_norm,
-                current_px,
-                mask: fit.inliers,
-                n_star,
-            };
-            let seed = selected.solution;
-            let mut fitted = None;
-            if let Some(n_star) = fixed {
-                if let Some(f) = problem(n_star).fit(&seed.r, &seed.t_over_d, FIXED_NORMAL_ITERATIONS) {
-                    fitted = Some((n_star, f));
-                    if !self.prior.judge(f.cost_px2, fit.rms_px, fit.inliers.count_ones()) {
-                        h = f.h(&n_star);
-                        selected.solution = Solution {
-                            r: f.r,
-                            t_over_d: f.t_over_d,
-                            n_star,
-                        };
-                        selected.r = h.determinant(); // eq. (7): d/d* = det(R + t n*ᵀ)
-                        self.prior.in_use = true;
-                    } else if learned.is_some() {
-                        // The learned n* stopped fitting: forget it and learn again.
-                        self.learner = NormalLearner::default();
-                        (self.prior.evidence, fitted) = (0.0, None);
-                        self.prior.relearned += 1;
-                    } else {
-                        self.prior.refuted = true;
-                    }
-                }
-            }
-            if learning {
-                self.learner.start_at(&seed.n_star, &seed.t_over_d);
-                if let Some(n_star) = self.learner.estimate() {
-                    // The fit at the learner's estimate: the one above when that is in use.
-                    let first = fitted.filter(|(n, _)| *n == n_star).map(|(_, f)| f);
-                    self.learner.learn(&problem(n_star), &seed.r, &seed.t_over_d, first);
-                }
+        let mut h = cands.h;
+        if let (None, false) = (self.cfg.plane_points, selected.pure_rotation) {
+            if let Some(constrained) = self.fit_with_normal(current_px, &fit, &normal, &mut selected) {
+                h = constrained;
             }
         }
-        self.prior.learning = learning;
-        self.prior.learned_frames = self.learner.frames;
-        self.prior.sigma_rad = match (configured, learning) {
-            (Some(_), _) => 0.0,
-            (None, true) => variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v)),
-            (None, false) => f64::INFINITY,
-        };
+        self.report_normal(&normal);
         // Eqs. (7)–(9), (14), (19).
-        // Planar target: the reference point's current image is taken from the fitted
-        // homography, H m*: every point lies on π, so this is its least-squares position,
-        // consistent with the R, t/d*, n* the screw is formed from. (The measured point, as
-        // ViSP's computeDisplacement path takes it, gives the same screw noise within 1 %:
-        // tests/tests/screw_formulas.rs; so do ρ₂ = (H m*)_z and eq. 9's r n*ᵀm*/nᵀm, which
-        // are equal for a Euclidean H and m = H m*.) A virtual
-        // plane's homography may be the all-points fit (nothing learned yet), which does not
-        // map the reference point exactly, so there the measurement is used.
-        let m_ref = if plane.is_none() {
-            let m_fit = h * self.desired_norm.homogeneous(k); // sign fixed by det H > 0
-            if !(m_fit.z > 0.0) {
-                return Err(StepError::Task(TaskError::BehindPlane));
-            }
-            nalgebra::Vector2::new(m_fit.x / m_fit.z, m_fit.y / m_fit.z)
-        } else {
-            current.xy[k]
-        };
+        let m_ref = self.reference_image(&h, plane.is_some(), k)?;
         let task = task_state(&selected, m_ref, self.desired_norm.xy[k])?;
         self.previous_n_star = Some(selected.solution.n_star);
         let e_norm = task.e.norm();
-        let factors = match &cfg.visibility {
-            Some(v) => v.factors(current_px, task.rho1 * cfg.d_hat_star),
+        let factors = match &self.cfg.visibility {
+            Some(v) => v.factors(current_px, task.rho1 * self.cfg.d_hat_star),
             None => VisibilityFactors::ONE,
         };
-        if let Some(v) = cfg.visibility.as_ref().filter(|v| v.switch_reference) {
-            self.damped_steps = if factors.f_u * factors.f_v < SWITCH_BELOW {
-                self.damped_steps + 1
-            } else {
-                0
-            };
-            if self.damped_steps >= SWITCH_AFTER {
-                // Candidates: points of π (any inlier of a planar target, the three plane
-                // points of a non-planar one). Takes effect from the next frame.
-                let candidates = match cfg.plane_points {
-                    Some(pp) => pp.iter().fold(0u64, |m, &i| m | 1 << i),
-                    None => visibility_mask,
-                };
-                if let Some(c) = v.critical_point(current_px, candidates) {
-                    self.reference = c;
-                }
-                self.damped_steps = 0;
-            }
-        }
+        self.watch_reference(&factors, current_px, visibility_mask);
         // Every law is linear in λ: its screw for λ = 1 (the camera's remaining motion), then
         // λ, which the braking schedule takes from that.
-        let unit = match cfg.law {
-            Law::TwoAndAHalfD => two_and_a_half_d(&task.e, task.m, task.rho1, cfg.d_hat_star, 1.0, &factors.diagonal()),
-            Law::PositionBased => {
-                position_based(&selected.solution.r, &selected.solution.t_over_d, cfg.d_hat_star, 1.0)
-            }
-            Law::ImageBased(interaction) => {
-                let s = &selected.solution;
-                let normal = s.r * s.n_star;
-                let mut depth = [0.0; MAX_POINTS];
-                for i in current.valid_indices() {
-                    depth[i] = match self.structure.beta(i).filter(|_| plane.is_some()) {
-                        // Off π (non-planar target, β learned): Z*ᵢ = d̂*/(n*ᵀm*ᵢ + βᵢ) from the
-                        // definition of β, and Zᵢ/Z*ᵢ = (H m*ᵢ + βᵢ t/d*)_z from m ∝ H m* + β t/d*.
-                        Some(beta) => {
-                            let ms = self.desired_norm.homogeneous(i);
-                            let z_star = cfg.d_hat_star / (s.n_star.dot(&ms) + beta);
-                            z_star * (cands.h * ms + s.t_over_d * beta).z
-                        }
-                        // Ẑᵢ = ρ₁ᵢ d̂* with ρ₁ᵢ = r / nᵀmᵢ (eq. 8 applied to point i).
-                        None => selected.r / normal.dot(&current.homogeneous(i)) * cfg.d_hat_star,
-                    };
-                }
-                image_based(current, &self.desired_norm, interaction, &depth, cfg.d_hat_star, 1.0)
-                    .ok_or(StepError::NonFiniteOutput)?
-            }
-        };
-        let lambda = cfg.gain.value(e_norm, &unit);
+        let unit = self.unit_screw(&task, &factors, &selected, &cands.h, plane.is_some())?;
+        let lambda = self.cfg.gain.value(e_norm, &unit);
         let screw = unit * lambda;
         if !screw.iter().all(|v| v.is_finite()) {
             return Err(StepError::NonFiniteOutput);
@@ -498,6 +229,211 @@ impl Controller {
             selected,
             plane,
             reference_point: k,
+        })
+    }
+
+    /// G (eq. 5 numerator) from pixels: of the target's plane, or of the virtual plane
+    /// through three points (Section IV-A). Returns the fit, the virtual plane's details,
+    /// and the points the solution choice judges visibility on.
+    fn homography(&mut self, current_px: &PointSet) -> Result<(HomographyFit, Option<PlaneFit>, u64), StepError> {
+        let cfg = &self.cfg;
+        let Some(pp) = cfg.plane_points else {
+            let fit = estimate(&cfg.desired_px, current_px, &cfg.homography)?;
+            return Ok((fit, None, fit.inliers));
+        };
+        let p = estimate_plane(
+            &cfg.desired_px,
+            current_px,
+            pp,
+            &cfg.camera,
+            cfg.min_parallax_px,
+            &cfg.homography,
+            &mut self.structure,
+        )?;
+        let fit = HomographyFit {
+            g: p.g,
+            rms_px: p.residual_px,
+            conditioning: f64::NAN,
+            inliers: current_px.valid,
+            iterations: 0,
+        };
+        Ok((fit, Some(p), pp.iter().fold(0u64, |m, &i| m | 1 << i)))
+    }
+
+    /// The n* held fixed in a planar fit: the configured one until refuted, else the learned
+    /// one once it is known well enough.
+    fn normal_constraint(&self) -> NormalConstraint {
+        let cfg = &self.cfg;
+        let configured = cfg.normal_star_prior.filter(|_| !self.prior.refuted);
+        let learning = cfg.plane_points.is_none()
+            && configured.is_none()
+            && cfg.learn_normal_star
+            && self.prior.relearned < RELEARN_AT_MOST;
+        let variance = self.prior.noise_variance();
+        let sigma = variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v));
+        let learned = self.learner.estimate().filter(|_| learning && sigma < USE_BELOW_RAD);
+        NormalConstraint {
+            configured,
+            learning,
+            learned,
+            fixed: configured.or(learned),
+            variance,
+        }
+    }
+
+    /// A planar target's n* is a constant of the run: given it, fit R and t/d* only
+    /// (fixed_normal.rs), seeded from the decomposition the prior selected, and judge the
+    /// n* by that fit; then let the learner learn from the frame. Returns the constrained
+    /// homography, with `selected` updated, when the n* holds.
+    fn fit_with_normal(
+        &mut self,
+        current_px: &PointSet,
+        fit: &HomographyFit,
+        normal: &NormalConstraint,
+        selected: &mut Selected,
+    ) -> Option<nalgebra::Matrix3<f64>> {
+        self.prior.observe_noise(fit.rms_px, fit.inliers.count_ones());
+        let problem = |n_star| FixedNormal {
+            camera: &self.cfg.camera,
+            desired: &self.desired_norm,
+            current_px,
+            mask: fit.inliers,
+            n_star,
+        };
+        let seed = selected.solution;
+        let mut constrained = None;
+        let mut fitted = None;
+        if let Some(n_star) = normal.fixed {
+            if let Some(f) = problem(n_star).fit(&seed.r, &seed.t_over_d, FIXED_NORMAL_ITERATIONS) {
+                fitted = Some((n_star, f));
+                if !self.prior.judge(f.cost_px2, fit.rms_px, fit.inliers.count_ones()) {
+                    let h = f.h(&n_star);
+                    selected.solution = Solution {
+                        r: f.r,
+                        t_over_d: f.t_over_d,
+                        n_star,
+                    };
+                    selected.r = h.determinant(); // eq. (7): d/d* = det(R + t n*ᵀ)
+                    self.prior.in_use = true;
+                    constrained = Some(h);
+                } else if normal.learned.is_some() {
+                    // The learned n* stopped fitting: forget it and learn again.
+                    self.learner = NormalLearner::default();
+                    (self.prior.evidence, fitted) = (0.0, None);
+                    self.prior.relearned += 1;
+                } else {
+                    self.prior.refuted = true;
+                }
+            }
+        }
+        if normal.learning {
+            self.learner.start_at(&seed.n_star, &seed.t_over_d);
+            if let Some(n_star) = self.learner.estimate() {
+                // The fit at the learner's estimate: the one above when that is in use.
+                let first = fitted.filter(|(n, _)| *n == n_star).map(|(_, f)| f);
+                self.learner.learn(&problem(n_star), &seed.r, &seed.t_over_d, first);
+            }
+        }
+        constrained
+    }
+
+    /// Where n* comes from and how well it is known, for Status.
+    fn report_normal(&mut self, normal: &NormalConstraint) {
+        self.prior.learning = normal.learning;
+        self.prior.learned_frames = self.learner.frames;
+        self.prior.sigma_rad = match (normal.configured, normal.learning) {
+            (Some(_), _) => 0.0,
+            (None, true) => normal.variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v)),
+            (None, false) => f64::INFINITY,
+        };
+    }
+
+    /// The reference point's current image m (normalized).
+    ///
+    /// Planar target: taken from the fitted homography, H m*: every point lies on π, so this
+    /// is its least-squares position, consistent with the R, t/d*, n* the screw is formed
+    /// from. (The measured point, as ViSP's computeDisplacement path takes it, gives the same
+    /// screw noise within 1 %: tests/tests/screw_formulas.rs; so do ρ₂ = (H m*)_z and eq. 9's
+    /// r n*ᵀm*/nᵀm, which are equal for a Euclidean H and m = H m*.) A virtual plane's
+    /// homography may be the all-points fit (nothing learned yet), which does not map the
+    /// reference point exactly, so there the measurement is used.
+    fn reference_image(
+        &self,
+        h: &nalgebra::Matrix3<f64>,
+        virtual_plane: bool,
+        k: usize,
+    ) -> Result<nalgebra::Vector2<f64>, StepError> {
+        if virtual_plane {
+            return Ok(self.current_norm.xy[k]);
+        }
+        let m_fit = h * self.desired_norm.homogeneous(k); // sign fixed by det H > 0
+        if !(m_fit.z > 0.0) {
+            return Err(StepError::Task(TaskError::BehindPlane));
+        }
+        Ok(nalgebra::Vector2::new(m_fit.x / m_fit.z, m_fit.y / m_fit.z))
+    }
+
+    /// D's reference switch: after [`SWITCH_AFTER`] damped steps the point nearest the border
+    /// becomes the reference point, from the next frame on.
+    fn watch_reference(&mut self, factors: &VisibilityFactors, current_px: &PointSet, visibility_mask: u64) {
+        let Some(v) = self.cfg.visibility.as_ref().filter(|v| v.switch_reference) else {
+            return;
+        };
+        self.damped_steps = if factors.f_u * factors.f_v < SWITCH_BELOW {
+            self.damped_steps + 1
+        } else {
+            0
+        };
+        if self.damped_steps >= SWITCH_AFTER {
+            // Candidates: points of π (any inlier of a planar target, the three plane
+            // points of a non-planar one).
+            let candidates = match self.cfg.plane_points {
+                Some(pp) => pp.iter().fold(0u64, |m, &i| m | 1 << i),
+                None => visibility_mask,
+            };
+            if let Some(c) = v.critical_point(current_px, candidates) {
+                self.reference = c;
+            }
+            self.damped_steps = 0;
+        }
+    }
+
+    /// The configured law's screw for λ = 1.
+    fn unit_screw(
+        &self,
+        task: &TaskState,
+        factors: &VisibilityFactors,
+        selected: &Selected,
+        h: &nalgebra::Matrix3<f64>,
+        virtual_plane: bool,
+    ) -> Result<Screw, StepError> {
+        let cfg = &self.cfg;
+        Ok(match cfg.law {
+            Law::TwoAndAHalfD => two_and_a_half_d(&task.e, task.m, task.rho1, cfg.d_hat_star, 1.0, &factors.diagonal()),
+            Law::PositionBased => {
+                position_based(&selected.solution.r, &selected.solution.t_over_d, cfg.d_hat_star, 1.0)
+            }
+            Law::ImageBased(interaction) => {
+                let s = &selected.solution;
+                let normal = s.r * s.n_star;
+                let current = &self.current_norm;
+                let mut depth = [0.0; MAX_POINTS];
+                for i in current.valid_indices() {
+                    depth[i] = match self.structure.beta(i).filter(|_| virtual_plane) {
+                        // Off π (non-planar target, β learned): Z*ᵢ = d̂*/(n*ᵀm*ᵢ + βᵢ) from the
+                        // definition of β, and Zᵢ/Z*ᵢ = (H m*ᵢ + βᵢ t/d*)_z from m ∝ H m* + β t/d*.
+                        Some(beta) => {
+                            let ms = self.desired_norm.homogeneous(i);
+                            let z_star = cfg.d_hat_star / (s.n_star.dot(&ms) + beta);
+                            z_star * (h * ms + s.t_over_d * beta).z
+                        }
+                        // Ẑᵢ = ρ₁ᵢ d̂* with ρ₁ᵢ = r / nᵀmᵢ (eq. 8 applied to point i).
+                        None => selected.r / normal.dot(&current.homogeneous(i)) * cfg.d_hat_star,
+                    };
+                }
+                image_based(current, &self.desired_norm, interaction, &depth, cfg.d_hat_star, 1.0)
+                    .ok_or(StepError::NonFiniteOutput)?
+            }
         })
     }
 }

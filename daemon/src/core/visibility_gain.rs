@@ -9,6 +9,7 @@
 
 use nalgebra::Vector6;
 
+use super::points::selects;
 use super::points::PointSet;
 
 /// Bounds and shape of D.
@@ -93,7 +94,7 @@ impl Visibility {
     pub fn critical_point(&self, pixels: &PointSet, candidates: u64) -> Option<usize> {
         pixels
             .valid_indices()
-            .filter(|&i| (candidates >> i) & 1 == 1)
+            .filter(|&i| selects(candidates, i))
             .map(|i| {
                 let p = pixels.xy[i];
                 let f = bell(p.x, self.u_bounds, self.m, self.n).min(bell(p.y, self.v_bounds, self.m, self.n));

@@ -4,7 +4,6 @@
 use super::*;
 use crate::config::ConfigFile;
 use crate::core::PointSet;
-use std::path::Path;
 
 const MS: u64 = 1_000_000;
 
@@ -14,7 +13,7 @@ fn config(file: &ConfigFile) -> Config {
 
 /// deploy/servod.ron, as a typed file the tests change.
 fn example() -> ConfigFile {
-    ConfigFile::from_ron(include_str!("../../../deploy/servod.ron"), Path::new("servod.ron")).unwrap()
+    crate::config::shipped::file()
 }
 
 /// The desired points shifted 20 px right and 10 px down: a plain translation of the image.

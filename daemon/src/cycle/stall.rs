@@ -2,6 +2,7 @@
 //! for the stall time while ‖e‖ does not decrease) and frozen input (the same image again
 //! while the screw moves the camera).
 
+use crate::core::points::selects;
 use crate::core::{PointSet, Screw};
 
 /// Speeds under which a screw counts as "no motion commanded" for the stall check: the
@@ -42,7 +43,7 @@ pub fn same_points(a: &PointSet, b: &PointSet) -> bool {
     a.len == b.len
         && valid == b.valid
         && (0..a.len).all(|i| {
-            (valid >> i) & 1 == 0
+            !selects(valid, i)
                 || (a.xy[i].x.to_bits() == b.xy[i].x.to_bits() && a.xy[i].y.to_bits() == b.xy[i].y.to_bits())
         })
 }

@@ -85,6 +85,7 @@ impl Reason {
     pub fn index(self) -> usize {
         use crate::core::decomposition::DecompositionError as D;
         use crate::core::homography::HomographyError as H;
+        use ipc_types::reason as slot;
         match self {
             Reason::Frame(r) => r as usize,
             // The core's own checks of the same conditions count under the same names.
@@ -92,15 +93,17 @@ impl Reason {
             Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::TooFewPoints)) => {
                 FrameReject::TooFewPoints as usize
             }
-            Reason::Frozen => 8,
-            Reason::Stalled => 9,
-            Reason::StructureRefuted => 10,
-            Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::Degenerate)) => 11,
-            Reason::Step(StepError::Homography(H::TooFewPoints | H::Degenerate)) => 11,
-            Reason::Step(StepError::Decomposition(D::Singular)) => 12,
-            Reason::Step(StepError::Decomposition(D::NoAdmissibleSolution)) => 13,
-            Reason::Step(StepError::Task(_)) => 14,
-            Reason::Step(StepError::NonFiniteOutput) => 15,
+            Reason::Frozen => slot::FROZEN,
+            Reason::Stalled => slot::STALLED,
+            Reason::StructureRefuted => slot::STRUCTURE_REFUTED,
+            Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::Degenerate)) => {
+                slot::HOMOGRAPHY_DEGENERATE
+            }
+            Reason::Step(StepError::Homography(H::TooFewPoints | H::Degenerate)) => slot::HOMOGRAPHY_DEGENERATE,
+            Reason::Step(StepError::Decomposition(D::Singular)) => slot::DECOMPOSITION_SINGULAR,
+            Reason::Step(StepError::Decomposition(D::NoAdmissibleSolution)) => slot::NO_ADMISSIBLE_DECOMPOSITION,
+            Reason::Step(StepError::Task(_)) => slot::BEHIND_PLANE,
+            Reason::Step(StepError::NonFiniteOutput) => slot::NON_FINITE_OUTPUT,
         }
     }
 

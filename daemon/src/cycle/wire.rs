@@ -2,7 +2,7 @@
 //! every cycle.
 
 use ipc_types::{screw_frame, FeatureFrame, RobotState, VelocityCommand};
-use nalgebra::Vector2;
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector2};
 
 use crate::core::hand_eye::HandEye;
 use crate::core::{PointSet, MAX_POINTS};
@@ -40,6 +40,14 @@ pub fn robot_from_wire(w: &RobotState, publisher: u128) -> RobotSample {
         orientation: w.orientation,
         twist: w.twist,
     }
+}
+
+/// The camera pose (camera → world) a robot state carries, for the clients that watch or
+/// play the robot (the daemon keeps the state's arrays: its checks run on them first).
+pub fn camera_pose_from_wire(w: &RobotState) -> Isometry3<f64> {
+    let [x, y, z, qw] = w.orientation;
+    let q = UnitQuaternion::from_quaternion(Quaternion::new(qw, x, y, z));
+    Isometry3::from_parts(Translation3::new(w.position[0], w.position[1], w.position[2]), q)
 }
 
 /// The wire form of `points` as frame `seq` (stamps left for the publisher to set):

@@ -266,13 +266,103 @@ pub fn run(cfg: &Config, frames: &[Recorded], robot: &[RobotSample]) -> Vec<Comm
 
 /// Writes COMMANDS.csv: `seq,vx,vy,vz,wx,wy,wz,status`, shortest round-trip f64 formatting.
 pub fn write_commands(out: &mut dyn Write, frames: &[Recorded], commands: &[Command]) -> std::io::Result<()> {
-    writeln!(out, "seq,vx,vy,vz,wx,wy,wz,status")?;
+    let mut w = csv::Writer::from_writer(out);
+    w.write_record(["seq", "vx", "vy", "vz", "wx", "wy", "wz", "status"])?;
     for (f, c) in frames.iter().zip(commands) {
-        write!(out, "{}", f.frame.seq)?;
+        w.write_field(f.frame.seq.to_string())?;
         for v in c.screw.iter() {
-            write!(out, ",{v:?}")?;
+            w.write_field(format!("{v:?}"))?;
         }
-        writeln!(out, ",{}", c.status.as_str())?;
+        w.write_field(c.status.as_str())?;
+        w.write_record(None::<&[u8]>)?;
     }
-    Ok(())
+    w.flush()
+}
+
+/// Writes a FRAMES.csv as [`read_frames`] reads it: `seq,stamp_ns[,received_ns],u0,v0,…`
+/// for a target of `points` points, `nan` for a point not seen, shortest round-trip floats.
+pub struct FramesWriter<W: Write> {
+    csv: csv::Writer<W>,
+    points: usize,
+    with_receipt: bool,
+}
+
+impl<W: Write> FramesWriter<W> {
+    /// Starts the file with its header; `with_receipt` adds the `received_ns` column.
+    pub fn new(out: W, points: usize, with_receipt: bool) -> std::io::Result<Self> {
+        let mut csv = csv::Writer::from_writer(out);
+        csv.write_field("seq")?;
+        csv.write_field("stamp_ns")?;
+        if with_receipt {
+            csv.write_field("received_ns")?;
+        }
+        for i in 0..points {
+            csv.write_field(format!("u{i}"))?;
+            csv.write_field(format!("v{i}"))?;
+        }
+        csv.write_record(None::<&[u8]>)?;
+        Ok(Self {
+            csv,
+            points,
+            with_receipt,
+        })
+    }
+
+    /// One frame: its seq, capture stamp, receipt (when the file has the column) and points.
+    pub fn write(
+        &mut self,
+        seq: u64,
+        stamp_ns: u64,
+        received_ns: Option<u64>,
+        points: &PointSet,
+    ) -> std::io::Result<()> {
+        self.csv.write_field(seq.to_string())?;
+        self.csv.write_field(stamp_ns.to_string())?;
+        if self.with_receipt {
+            self.csv.write_field(received_ns.unwrap_or(stamp_ns).to_string())?;
+        }
+        for i in 0..self.points {
+            let (u, v) = match points.is_valid(i) {
+                true => (format!("{:?}", points.xy[i].x), format!("{:?}", points.xy[i].y)),
+                false => ("nan".to_string(), "nan".to_string()),
+            };
+            self.csv.write_field(u)?;
+            self.csv.write_field(v)?;
+        }
+        Ok(self.csv.write_record(None::<&[u8]>)?)
+    }
+
+    /// The output, flushed.
+    pub fn into_inner(self) -> std::io::Result<W> {
+        self.csv.into_inner().map_err(|e| e.into_error())
+    }
+}
+
+/// Writes a ROBOT.csv as [`read_robot`] reads it ([`ROBOT_HEADER`]), shortest round-trip floats.
+pub struct RobotWriter<W: Write> {
+    csv: csv::Writer<W>,
+}
+
+impl<W: Write> RobotWriter<W> {
+    /// Starts the file with its header.
+    pub fn new(out: W) -> std::io::Result<Self> {
+        let mut csv = csv::Writer::from_writer(out);
+        csv.write_record(ROBOT_HEADER)?;
+        Ok(Self { csv })
+    }
+
+    /// One robot state as the robot-state service carries it.
+    pub fn write(&mut self, s: &RobotSample) -> std::io::Result<()> {
+        self.csv.write_field(s.seq.to_string())?;
+        self.csv.write_field(s.stamp_ns.to_string())?;
+        for x in s.position.iter().chain(&s.orientation).chain(&s.twist) {
+            self.csv.write_field(format!("{x:?}"))?;
+        }
+        Ok(self.csv.write_record(None::<&[u8]>)?)
+    }
+
+    /// The output, flushed.
+    pub fn into_inner(self) -> std::io::Result<W> {
+        self.csv.into_inner().map_err(|e| e.into_error())
+    }
 }

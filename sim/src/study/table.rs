@@ -116,42 +116,57 @@ fn study_one(
 
 /// Every run of the study as CSV: law, calibration, variant, outcome.
 pub fn runs_csv(rows: &[StudyRow]) -> String {
-    let mut t = String::from("law,calibration,variant,converged,outcome\n");
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let _ = w.write_record(["law", "calibration", "variant", "converged", "outcome"]);
     for r in rows {
         for (k, o) in r.outcomes.iter().enumerate() {
-            t.push_str(&format!(
-                "\"{}\",{},{k},{},\"{}\"\n",
+            let _ = w.write_record([
                 r.law.label(),
-                r.calibration.name(),
-                o.converged(),
-                o.describe()
-            ));
+                r.calibration.name().to_string(),
+                k.to_string(),
+                o.converged().to_string(),
+                o.describe(),
+            ]);
         }
     }
-    t
+    csv_text(w)
 }
 
 /// The study as CSV.
 pub fn csv(rows: &[StudyRow]) -> String {
-    let mut t = String::from(
-        "law,calibration,runs,converged,success_rate,median_iterations,left_image,stalled,stalled_d_near_zero,other\n",
-    );
+    let mut w = csv::Writer::from_writer(Vec::new());
+    let _ = w.write_record([
+        "law",
+        "calibration",
+        "runs",
+        "converged",
+        "success_rate",
+        "median_iterations",
+        "left_image",
+        "stalled",
+        "stalled_d_near_zero",
+        "other",
+    ]);
     for r in rows {
-        t.push_str(&format!(
-            "\"{}\",{},{},{},{:.4},{},{},{},{},{}\n",
+        let _ = w.write_record([
             r.law.label(),
-            r.calibration.name(),
-            r.runs,
-            r.converged,
-            r.success_rate(),
+            r.calibration.name().to_string(),
+            r.runs.to_string(),
+            r.converged.to_string(),
+            format!("{:.4}", r.success_rate()),
             r.median_iterations.map_or(String::new(), |n| n.to_string()),
-            r.left_image,
-            r.stalled.0,
-            r.stalled.1,
-            r.other
-        ));
+            r.left_image.to_string(),
+            r.stalled.0.to_string(),
+            r.stalled.1.to_string(),
+            r.other.to_string(),
+        ]);
     }
-    t
+    csv_text(w)
+}
+
+/// The text a CSV writer into memory holds (writing to memory cannot fail).
+fn csv_text(w: csv::Writer<Vec<u8>>) -> String {
+    String::from_utf8(w.into_inner().unwrap_or_default()).unwrap_or_default()
 }
 
 /// The study as a Markdown table.

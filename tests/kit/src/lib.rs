@@ -94,6 +94,15 @@ pub fn output_within(cmd: &mut Command, limit: Duration) -> Output {
     Guard::spawn(cmd.stdout(Stdio::piped()).stderr(Stdio::piped())).output_within(limit)
 }
 
+/// What a process wrote, stdout then stderr, as text (for assertions and their messages).
+pub fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -124,5 +133,6 @@ mod tests {
             (o.stdout.as_slice(), o.stderr.as_slice()),
             (&b"out\n"[..], &b"err\n"[..])
         );
+        assert_eq!(text(&o), "out\nerr\n");
     }
 }

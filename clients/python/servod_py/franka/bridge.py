@@ -24,6 +24,7 @@ import numpy as np
 from servod_py.franka.follower import PERIOD_S, JerkLimitedFollower
 from servod_py.franka.gate import Gate, Verdict, cross
 from servod_py.franka.mailbox import RelayGone
+from servod_py.franka.timing import CycleLog, Timing
 from servod_py.messages import (
     DRIVER_FAULT,
     DRIVER_IDLE,
@@ -33,6 +34,7 @@ from servod_py.messages import (
     RobotState,
     now_ns,
 )
+from servod_py.rigid import matrix_from_column_major, quaternion_xyzw, rigid_inverse, transform
 
 #: How often the bridge's counters go on the bus, ns (DriverHealth, for monitoring).
 HEALTH_EVERY_NS = 100_000_000
@@ -47,128 +49,6 @@ RECOVERABLE_BY_DEFAULT = ("communication_constraints_violation",)
 
 #: Exit codes beyond 0 (done), 1 (the robot aborted a motion), 2 (bad input, no robot).
 EXIT_FAULT, EXIT_RELAY_GONE = 3, 4
-
-
-def matrix_from_column_major(values) -> np.ndarray:
-    return np.array(values, dtype=np.float64).reshape(4, 4).T
-
-
-def rigid_inverse(t: np.ndarray) -> np.ndarray:
-    """The inverse of a rigid transform (no LAPACK call in the 1 kHz loop)."""
-    out = np.eye(4)
-    r = t[:3, :3].T
-    out[:3, :3] = r
-    out[:3, 3] = -r @ t[:3, 3]
-    return out
-
-
-def rotation_vector_matrix(r) -> np.ndarray:
-    """Rodrigues' formula: the rotation of angle ‖r‖ about r/‖r‖."""
-    r = np.asarray(r, dtype=np.float64)
-    theta = float(np.linalg.norm(r))
-    if theta < 1e-12:
-        return np.eye(3)
-    k = r / theta
-    kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-    return np.eye(3) + math.sin(theta) * kx + (1.0 - math.cos(theta)) * kx @ kx
-
-
-def transform(rotation_vector, translation) -> np.ndarray:
-    t = np.eye(4)
-    t[:3, :3] = rotation_vector_matrix(rotation_vector)
-    t[:3, 3] = translation
-    return t
-
-
-def quaternion_xyzw(r: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion (x, y, z, w) of a rotation matrix (Shepperd's method)."""
-    tr = np.trace(r)
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        return ((r[2, 1] - r[1, 2]) / s, (r[0, 2] - r[2, 0]) / s, (r[1, 0] - r[0, 1]) / s, 0.25 * s)
-    i = int(np.argmax(np.diag(r)))
-    j, k = (i + 1) % 3, (i + 2) % 3
-    s = math.sqrt(1.0 + r[i, i] - r[j, j] - r[k, k]) * 2.0
-    q = [0.0, 0.0, 0.0, (r[k, j] - r[j, k]) / s]
-    q[i] = 0.25 * s
-    q[j] = (r[j, i] + r[i, j]) / s
-    q[k] = (r[k, i] + r[i, k]) / s
-    return tuple(q)
-
-
-class Timing:
-    """Durations of the bridge's own work per cycle (a fixed 1 µs histogram up to 20 ms, so
-    memory does not grow with the run) and the cycles the robot saw late."""
-
-    BINS = 20_000
-
-    def __init__(self):
-        self.histogram = np.zeros(self.BINS + 1, dtype=np.int64)
-        self.max_us = 0.0
-        self.cycles = 0
-        self.late = 0  # robot time advanced by more than one period between two reads
-        self.missed = 0  # periods the robot had to extrapolate
-        self.min_success_rate = 1.0
-
-    def record(self, us: float) -> None:
-        self.histogram[min(int(us), self.BINS)] += 1
-        self.max_us = max(self.max_us, us)
-        self.cycles += 1
-
-    def success_rate(self, rate) -> None:
-        if rate is not None and math.isfinite(rate):
-            self.min_success_rate = min(self.min_success_rate, float(rate))
-
-    def percentile(self, p: float) -> float:
-        total = int(self.histogram.sum())
-        if total == 0:
-            return 0.0
-        return float(np.searchsorted(np.cumsum(self.histogram), math.ceil(total * p / 100.0)))
-
-    def summary(self) -> dict:
-        return {
-            "cycles": self.cycles,
-            "late_cycles": self.late,
-            "missed_periods": self.missed,
-            "callback_us_p50": self.percentile(50),
-            "callback_us_p99": self.percentile(99),
-            "callback_us_max": self.max_us,
-            "min_command_success_rate": self.min_success_rate,
-        }
-
-
-class CycleLog:
-    """What the bridge did in each control cycle, in a buffer allocated at start (nothing
-    grows in the loop); written as CSV at exit. Full after `capacity` cycles.
-
-    t_s is the robot's time (its periods, 1 ms each); wall_s the bridge's clock when the
-    state arrived (CLOCK_MONOTONIC). On a real robot the two advance together; a simulator
-    whose physics runs apart from its protocol's cycle (franka-sim) can move the arm for
-    longer than the periods it reports, which only wall_s shows."""
-
-    COLUMNS = (
-        "t_s,seq,refused,target_vx,target_vy,target_vz,target_wx,target_wy,target_wz,"
-        "sent_vx,sent_vy,sent_vz,sent_wx,sent_wy,sent_wz,ee_x,ee_y,ee_z,ee_qx,ee_qy,ee_qz,ee_qw,wall_s"
-    )
-
-    def __init__(self, capacity: int):
-        self.rows = np.zeros((capacity, len(self.COLUMNS.split(","))))
-        self.n = 0
-
-    def add(self, t_s, seq, refused, target, sent, o_t_ee, wall_ns) -> None:
-        if self.n == len(self.rows):
-            return
-        row = self.rows[self.n]
-        row[0], row[1], row[2] = t_s, seq, refused
-        row[3:9] = target
-        row[9:15] = sent
-        row[15:18] = o_t_ee[:3, 3]
-        row[18:22] = quaternion_xyzw(o_t_ee[:3, :3]) if np.all(np.isfinite(o_t_ee)) else np.nan
-        row[22] = wall_ns * 1e-9
-        self.n += 1
-
-    def write(self, path) -> None:
-        np.savetxt(path, self.rows[: self.n], delimiter=",", header=self.COLUMNS, comments="", fmt="%.17g")
 
 
 def franka_error_names(exc) -> list:

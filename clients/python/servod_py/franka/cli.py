@@ -332,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--max-validity-ms and --max-command-age-ms must be at most 1000 (servod's own validity cap)")
     if args.log_s > 3600.0:
         parser.error("--log-s must be at most 3600")
-    lim = (
+    bounded = (
         args.max_linear,
         args.max_angular,
         args.linear_accel,
@@ -345,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
         args.state_rate_hz,
         args.log_s,
     )
-    if not all(0.0 < x < 1e5 for x in lim):
+    if not all(0.0 < x < 1e5 for x in bounded):
         parser.error("limits, times and rates must be positive and finite")
     from servod_py.franka.bridge import FRANKA_LIMITS
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from servod_py.vision.board import Board
 from servod_py.vision.detect import Detector
-from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography
+from servod_py.vision.sim import Renderer, apply_homography, intrinsics, plane_homography
 from servod_py.vision.track import TagTracker
 
 
@@ -72,7 +72,7 @@ def run(board: Board, n: int, blur: float, noise: float) -> dict:
     err = []
     for (pts, _, _), h in zip(out, hs, strict=True):
         seen = ~np.isnan(pts[:, 0])
-        err += list(np.hypot(*(pts[seen] - apply(h, board.corners())[seen]).T))
+        err += list(np.hypot(*(pts[seen] - apply_homography(h, board.corners())[seen]).T))
     report["tracking"] = {**stats(tracked), "rms_px": float(np.sqrt(np.mean(np.square(err)))), "max_px": float(max(err))}
     report["tracker_full_detections"] = stats(detected)
     det = Detector(board)
@@ -130,7 +130,7 @@ def accuracy(args) -> None:
             )
             p = r_bc @ np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), -rng.uniform(0.45, 0.9)])
             hom = plane_homography(k, r_bc, p, np.eye(4))
-            truth = apply(hom, board.corners())
+            truth = apply_homography(hom, board.corners())
             if not (np.all(truth > 8) and np.all(truth[:, 0] < w - 8) and np.all(truth[:, 1] < h - 8)):
                 continue
             made += 1

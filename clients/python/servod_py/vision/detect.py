@@ -131,8 +131,8 @@ def _fit_lines(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
         # The median residual of the points in use (the lower middle one; none: no limit).
         ranked = np.sort(np.where(w, r, np.inf), axis=-1)
         median = np.take_along_axis(ranked, np.maximum((n - 1) // 2, 0)[..., None], axis=-1)[..., 0]
-        lim = np.maximum(3.0 * median, 0.05)
-        w &= r <= lim[..., None]
+        bound = np.maximum(3.0 * median, 0.05)
+        w &= r <= bound[..., None]
     return c, u, n
 
 

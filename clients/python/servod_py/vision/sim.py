@@ -43,7 +43,7 @@ def plane_homography(k: np.ndarray, r_wc: np.ndarray, p_wc: np.ndarray, board_to
     return k @ np.column_stack([r[:, 0], r[:, 1], t])
 
 
-def apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+def apply_homography(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """The points (N, 2) mapped by the homography h."""
     q = np.column_stack([pts, np.ones(len(pts))]) @ h.T
     return q[:, :2] / q[:, 2:3]

@@ -14,7 +14,7 @@ from servod_py.bus import ipc_node, latest_value_service
 from servod_py.messages import now_ns
 from servod_py.vision.camera import Camera, CameraError
 from servod_py.vision.errors import InputError
-from servod_py.vision.sim import Renderer, apply, intrinsics, plane_homography, quaternion_matrix
+from servod_py.vision.sim import Renderer, apply_homography, intrinsics, plane_homography, quaternion_matrix
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -165,7 +165,7 @@ class SimSource:
                 # The tag's quadrilateral grown by 20 % about its centre (a hand over it).
                 q = self.board.corners()[4 * k[0] : 4 * k[0] + 4]
                 c = q.mean(axis=0)
-                occluders.append(apply(h, c + 1.2 * (q - c)))
+                occluders.append(apply_homography(h, c + 1.2 * (q - c)))
         img = self.renderer.render(h, blur_px=self.blur, noise_grey=self.noise, occluders=occluders, rng=self.rng)
         return stamp, img
 

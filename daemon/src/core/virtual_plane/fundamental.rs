@@ -9,12 +9,22 @@ pub(super) fn normalization(set: &PointSet, mask: u64) -> Option<Matrix3<f64>> {
     Some(Matrix3::new(s, 0.0, -s * c.x, 0.0, s, -s * c.y, 0.0, 0.0, 1.0))
 }
 
-/// F̂, Td, Tc.
-pub(super) type Normalized = (Matrix3<f64>, Matrix3<f64>, Matrix3<f64>);
+/// F̂ in Hartley-normalized coordinates, with the normalizations Td (desired) and Tc
+/// (current) it is expressed in.
+#[derive(Debug)]
+pub(super) struct NormalizedFundamental {
+    pub f: Matrix3<f64>,
+    pub td: Matrix3<f64>,
+    pub tc: Matrix3<f64>,
+}
 
 /// The normalized 8-point algorithm over `mask`: F̂ with (Tc p)ᵀ F̂ (Td p*) = 0, rank 2,
 /// in Hartley-normalized coordinates, returned with Td and Tc.
-pub(super) fn fundamental(desired: &PointSet, current: &PointSet, mask: u64) -> Result<Normalized, PlaneError> {
+pub(super) fn fundamental(
+    desired: &PointSet,
+    current: &PointSet,
+    mask: u64,
+) -> Result<NormalizedFundamental, PlaneError> {
     let td = normalization(desired, mask).ok_or(PlaneError::Degenerate)?;
     let tc = normalization(current, mask).ok_or(PlaneError::Degenerate)?;
     // The N×9 design matrix, zero-padded to 64 rows on the stack; its right
@@ -44,9 +54,9 @@ pub(super) fn fundamental(desired: &PointSet, current: &PointSet, mask: u64) -> 
         return Err(PlaneError::Degenerate);
     }
     let f = v_t.row(order[0]);
-    let fn_ = Matrix3::new(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8]);
+    let f_linear = Matrix3::new(f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8]);
     // Rank 2 by zeroing the smallest singular value.
-    let svd = SVD::new(fn_, true, true);
+    let svd = SVD::new(f_linear, true, true);
     let (u, v_t) = (
         svd.u.ok_or(PlaneError::Degenerate)?,
         svd.v_t.ok_or(PlaneError::Degenerate)?,
@@ -55,7 +65,7 @@ pub(super) fn fundamental(desired: &PointSet, current: &PointSet, mask: u64) -> 
     let imin = s.imin();
     s[imin] = 0.0;
     let f2 = u * Matrix3::from_diagonal(&s) * v_t;
-    Ok((f2, td, tc))
+    Ok(NormalizedFundamental { f: f2, td, tc })
 }
 
 #[cfg(test)]
@@ -82,10 +92,7 @@ pub(super) mod tests {
         };
         let (mut d, mut c) = (empty, empty);
         for i in 0..n {
-            // Deterministic, well spread, at depths 0.5–0.8 m.
-            let a = i as f64 * 2.399_963; // golden angle
-            let r = 0.08 + 0.02 * (i % 3) as f64;
-            let x_star = Point3::new(r * a.cos(), r * a.sin(), 0.5 + 0.3 * ((i * 7) % 5) as f64 / 4.0);
+            let x_star = point_star(i);
             let x = motion * x_star;
             let px = |p: &Point3<f64>| camera.project(&p.coords);
             d.xy[i] = px(&x_star);
@@ -96,6 +103,14 @@ pub(super) mod tests {
         (d, c, camera)
     }
 
+    /// Point `i` of [`two_views`] in the desired camera frame: deterministic, well spread,
+    /// at depths 0.5–0.8 m.
+    pub(in crate::core::virtual_plane) fn point_star(i: usize) -> Point3<f64> {
+        let a = i as f64 * 2.399_963; // golden angle
+        let r = 0.08 + 0.02 * (i % 3) as f64;
+        Point3::new(r * a.cos(), r * a.sin(), 0.5 + 0.3 * ((i * 7) % 5) as f64 / 4.0)
+    }
+
     pub(in crate::core::virtual_plane) fn motion() -> Isometry3<f64> {
         Isometry3::new(Vector3::new(0.06, -0.03, 0.04), Vector3::new(0.05, -0.12, 0.2))
     }
@@ -104,7 +119,7 @@ pub(super) mod tests {
     fn the_eight_point_fundamental_matrix_is_the_true_motions_up_to_scale() {
         let m = motion();
         let (d, c, camera) = two_views(12, m);
-        let (f_hat, td, tc) = fundamental(&d, &c, d.valid).unwrap();
+        let NormalizedFundamental { f: f_hat, td, tc } = fundamental(&d, &c, d.valid).unwrap();
         let f = tc.transpose() * f_hat * td;
         // The truth: F = A⁻ᵀ [t]× R A⁻¹ of the motion.
         let t = m.translation.vector;

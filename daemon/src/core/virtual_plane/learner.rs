@@ -4,8 +4,6 @@
 
 use super::*;
 
-pub(super) type V11 = SVector<f64, 11>;
-
 /// What the controller learns about a non-planar target: βᵢ of every off-plane point (see
 /// the module notes), as a weighted mean over the frames that taught it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,7 +90,7 @@ impl Structure {
 
     /// βᵢ, if learned.
     pub fn beta(&self, i: usize) -> Option<f64> {
-        ((self.known >> i) & 1 == 1).then(|| self.sum[i] / self.weight[i])
+        selects(self.known, i).then(|| self.sum[i] / self.weight[i])
     }
 
     pub(super) fn learn(&mut self, beta: &[f64; MAX_POINTS], normal_star: &Vector3<f64>, mask: u64, weight: f64) {
@@ -133,28 +131,69 @@ pub(super) fn observe_structure(
     if usable.count_ones() < 8 {
         return None;
     }
-    let a = camera.matrix();
     // Normalized homogeneous points (eq. 4), once: the refinement evaluates them many times.
     let views = Views::new(desired, current, usable, camera);
-    let idx = || Bits(usable & mask_of_len(current.len));
-    // Depths (Z*, Z) of point i: Z m = Z* R m* + t, least squares.
-    let depths = |r: &Matrix3<f64>, t: &Vector3<f64>, i: usize| -> Option<(f64, f64)> {
-        let (mc, ms) = (views.current[i], r * views.desired[i]);
-        let (a11, a12, a22) = (ms.dot(&ms), -ms.dot(&mc), mc.dot(&mc));
-        let (b1, b2) = (ms.dot(t), -mc.dot(t));
-        let det = a11 * a22 - a12 * a12;
-        (det.abs() > 1e-15 * a11 * a22).then(|| {
-            let zs = -(a22 * b1 - a12 * b2) / det;
-            let z = -(a11 * b2 - a12 * b1) / det;
-            (zs, z)
-        })
+    let (starts, count) = motion_starts(desired, current, usable, camera, all_points);
+    let idx = usable & mask_of_len(current.len);
+    let fit = Fit {
+        n_usable: usable.count_ones() as usize,
+        focal_px: camera.fx.abs(),
+        all_points_rms_px: all_points.rms_px,
+        tolerance_px,
     };
-    // Starts: the essential matrix's four (R, t), and the decompositions of the all-points
-    // homography (a nearly planar target makes the linear E poor and that H good). Each is
-    // refined on the Sampson error; the best that puts every point in front of both views wins.
+    let (r, t) = best_motion(&views, &starts[..count], idx, &fit)?;
+    structure_from(&views, &r, &t, idx, plane)
+}
+
+/// A camera motion (R, t) of x = R x* + t, ‖t‖ = 1.
+type Motion = (Matrix3<f64>, Vector3<f64>);
+
+/// What a motion is judged against.
+#[derive(Clone, Copy)]
+struct Fit {
+    /// The frame's usable points.
+    n_usable: usize,
+    /// f (Â's fx), for the Sampson distances in pixels.
+    focal_px: f64,
+    /// The all-points homography's RMS transfer residual, px.
+    all_points_rms_px: f64,
+    /// The noise floor, px.
+    tolerance_px: f64,
+}
+
+/// Depths (Z*, Z) of point i under the motion (R, t): Z m = Z* R m* + t, least squares.
+fn depths(views: &Views, r: &Matrix3<f64>, t: &Vector3<f64>, i: usize) -> Option<(f64, f64)> {
+    let (mc, ms) = (views.current[i], r * views.desired[i]);
+    let (a11, a12, a22) = (ms.dot(&ms), -ms.dot(&mc), mc.dot(&mc));
+    let (b1, b2) = (ms.dot(t), -mc.dot(t));
+    let det = a11 * a22 - a12 * a12;
+    (det.abs() > 1e-15 * a11 * a22).then(|| {
+        let zs = -(a22 * b1 - a12 * b2) / det;
+        let z = -(a11 * b2 - a12 * b1) / det;
+        (zs, z)
+    })
+}
+
+/// The points of `idx` that (R, t) puts in front of both views.
+fn in_front(views: &Views, r: &Matrix3<f64>, t: &Vector3<f64>, idx: u64) -> usize {
+    Bits(idx)
+        .filter(|&i| depths(views, r, t, i).is_some_and(|(zs, z)| zs > 0.0 && z > 0.0))
+        .count()
+}
+
+/// Starts for the motion: the essential matrix's four (R, t), and the decompositions of the
+/// all-points homography (a nearly planar target makes the linear E poor and that H good).
+fn motion_starts(
+    desired: &PointSet,
+    current: &PointSet,
+    usable: u64,
+    camera: &Intrinsics,
+    all_points: &HomographyFit,
+) -> ([Motion; 8], usize) {
+    let a = camera.matrix();
     let mut starts = [(Matrix3::identity(), Vector3::z()); 8];
     let mut count = 0;
-    if let Ok((f, td, tc)) = fundamental(desired, current, usable) {
+    if let Ok(NormalizedFundamental { f, td, tc }) = fundamental(desired, current, usable) {
         // E = Âᵀ F Â, F in pixels; E = [t]× R for x = R x* + t (mᵀ E m* = 0), so
         // R ∈ {U W Vᵀ, U Wᵀ Vᵀ} and t = ±u₃ (H&Z Result 9.19).
         let e = a.transpose() * tc.transpose() * f * td * a;
@@ -185,42 +224,46 @@ pub(super) fn observe_structure(
             }
         }
     }
-    // A few iterations from every start that puts most points in front, then the best
-    // one to convergence (the multi-start is what costs; measured by the bench
-    // `control_step/nonplanar_learning`).
-    let in_front = |r: &Matrix3<f64>, t: &Vector3<f64>| {
-        idx()
-            .filter(|&i| depths(r, t, i).is_some_and(|(zs, z)| zs > 0.0 && z > 0.0))
-            .count()
-    };
-    let n_usable = usable.count_ones() as usize;
-    // Every start that puts all points in front, refined a little; then the best one to
-    // convergence, and the best *other* motion too: when a distinct motion explains the
-    // points about as well, the frame cannot tell them apart and teaches nothing.
+    (starts, count)
+}
+
+/// The motion that explains the points best on the Sampson error: every start that puts
+/// most points in front refined a little, then the best one to convergence (the multi-start
+/// is what costs; measured by the bench `control_step/nonplanar_learning`). `None` when it
+/// leaves a point behind a view, explains the points no better than the noise or one
+/// homography allows, or when a distinct motion explains them about as well (the frame then
+/// cannot tell them apart and teaches nothing).
+fn best_motion(views: &Views, starts: &[Motion], idx: u64, fit: &Fit) -> Option<Motion> {
+    let Fit {
+        n_usable,
+        focal_px,
+        all_points_rms_px,
+        tolerance_px,
+    } = *fit;
     let mut refined = [(f64::INFINITY, Matrix3::identity(), Vector3::z()); 8];
     let mut n_refined = 0;
-    for &(r0, t0) in &starts[..count] {
-        if 2 * in_front(&r0, &t0) < n_usable {
+    for &(r0, t0) in starts {
+        if 2 * in_front(views, &r0, &t0, idx) < n_usable {
             continue;
         }
-        let (r, t, cost) = refine_motion(&views, r0, t0, 3);
+        let (r, t, cost) = refine_motion(views, r0, t0, 3);
         refined[n_refined] = (cost, r, t);
         n_refined += 1;
     }
     let refined = &mut refined[..n_refined];
     refined.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
     let &(_, r, t) = refined.first()?;
-    let (r, t, cost) = refine_motion(&views, r, t, 12);
-    if in_front(&r, &t) < n_usable {
+    let (r, t, cost) = refine_motion(views, r, t, 12);
+    if in_front(views, &r, &t, idx) < n_usable {
         return None;
     }
     // Sampson distances are in normalized coordinates: × f for pixels.
-    let rms_px = |cost: f64| (cost / n_usable as f64).sqrt() * camera.fx.abs();
+    let rms_px = |cost: f64| (cost / n_usable as f64).sqrt() * focal_px;
     let best_px = rms_px(cost);
     // No motion explains the points to within the noise, nor far better than one
     // homography does: a local minimum (a miscalibrated Â leaves a residual of its own, so
     // the second bound keeps the learner working under coarse calibration).
-    if !(best_px <= ACCEPT_FRACTION * tolerance_px || best_px <= RELATIVE_ACCEPT * all_points.rms_px) {
+    if !(best_px <= ACCEPT_FRACTION * tolerance_px || best_px <= RELATIVE_ACCEPT * all_points_rms_px) {
         return None;
     }
     let distinct = |r2: &Matrix3<f64>, t2: &Vector3<f64>| {
@@ -228,16 +271,27 @@ pub(super) fn observe_structure(
         angle > DISTINCT_RAD || t.dot(t2) < DISTINCT_RAD.cos()
     };
     if let Some(&(_, r2, t2)) = refined.iter().find(|c| distinct(&c.1, &c.2)) {
-        let (r2, t2, cost2) = refine_motion(&views, r2, t2, 12);
+        let (r2, t2, cost2) = refine_motion(views, r2, t2, 12);
         if distinct(&r2, &t2)
-            && in_front(&r2, &t2) == n_usable
+            && in_front(views, &r2, &t2, idx) == n_usable
             && rms_px(cost2) <= 2.0 * best_px + AMBIGUOUS * tolerance_px
         {
             return None;
         }
     }
-    // π through the three plane points, triangulated in the desired view (‖t‖ = 1).
-    let x_star = |i: usize| depths(&r, &t, i).map(|(zs, _)| views.desired[i] * zs);
+    Some((r, t))
+}
+
+/// π through the three plane points, triangulated in the desired view (‖t‖ = 1), and βᵢ of
+/// every other point of `idx`.
+fn structure_from(
+    views: &Views,
+    r: &Matrix3<f64>,
+    t: &Vector3<f64>,
+    idx: u64,
+    plane: [usize; 3],
+) -> Option<([f64; MAX_POINTS], Vector3<f64>)> {
+    let x_star = |i: usize| depths(views, r, t, i).map(|(zs, _)| views.desired[i] * zs);
     let (x0, x1, x2) = (x_star(plane[0])?, x_star(plane[1])?, x_star(plane[2])?);
     let mut n = (x1 - x0).cross(&(x2 - x0)).try_normalize(1e-300)?;
     let mut d = n.dot(&x0);
@@ -249,11 +303,69 @@ pub(super) fn observe_structure(
         return None;
     }
     let mut beta = [0.0; MAX_POINTS];
-    for i in idx() {
+    for i in Bits(idx) {
         if !plane.contains(&i) {
             let x = x_star(i)?;
             beta[i] = (d - n.dot(&x)) / x.z;
         }
     }
     beta.iter().all(|b| b.is_finite()).then_some((beta, n))
+}
+
+#[cfg(test)]
+pub(super) mod tests {
+    use super::super::fundamental::tests::{motion, point_star, two_views};
+    use super::*;
+    use nalgebra::Isometry3;
+
+    /// π through points 0, 1, 2 in the desired frame (n*, d* with d* > 0) and the truth
+    /// βᵢ = (d* − n*ᵀx*ᵢ)/Z*ᵢ of every point, from the scene's own 3D points.
+    pub(in crate::core::virtual_plane) fn true_structure(n: usize) -> (Vector3<f64>, f64, [f64; MAX_POINTS]) {
+        let (x0, x1, x2) = (point_star(0), point_star(1), point_star(2));
+        let mut normal = (x1 - x0).cross(&(x2 - x0)).normalize();
+        if normal.dot(&x0.coords) < 0.0 {
+            normal = -normal;
+        }
+        let d = normal.dot(&x0.coords);
+        let mut beta = [0.0; MAX_POINTS];
+        for (i, b) in beta.iter_mut().enumerate().take(n) {
+            let x = point_star(i);
+            *b = (d - normal.dot(&x.coords)) / x.z;
+        }
+        (normal, d, beta)
+    }
+
+    #[test]
+    fn one_exact_frame_with_parallax_gives_the_true_plane_and_every_beta() {
+        let (d, c, camera) = two_views(12, motion());
+        let all = estimate(&d, &c, &HomographyOptions::default()).unwrap();
+        assert!(all.rms_px > 1.0, "the scene needs parallax: {}", all.rms_px);
+        let (beta, normal) = observe_structure(&d, &c, d.valid, [0, 1, 2], &camera, &all, 0.5).unwrap();
+        let (true_normal, _, true_beta) = true_structure(12);
+        assert!((normal - true_normal).norm() < 1e-6, "{normal:?} vs {true_normal:?}");
+        for i in 0..12 {
+            assert!(
+                (beta[i] - true_beta[i]).abs() < 1e-6,
+                "β{i}: {} vs {}",
+                beta[i],
+                true_beta[i]
+            );
+        }
+        assert!(true_beta[3..12].iter().all(|b| b.abs() > 1e-3), "points off π");
+    }
+
+    #[test]
+    fn a_frame_without_translation_teaches_nothing() {
+        let pure_rotation = Isometry3::new(Vector3::zeros(), Vector3::new(0.05, -0.12, 0.2));
+        let (d, c, camera) = two_views(12, pure_rotation);
+        let all = estimate(&d, &c, &HomographyOptions::default()).unwrap();
+        assert!(observe_structure(&d, &c, d.valid, [0, 1, 2], &camera, &all, 0.5).is_none());
+    }
+
+    #[test]
+    fn fewer_than_eight_points_teach_nothing() {
+        let (d, c, camera) = two_views(12, motion());
+        let all = estimate(&d, &c, &HomographyOptions::default()).unwrap();
+        assert!(observe_structure(&d, &c, 0b111_1111, [0, 1, 2], &camera, &all, 0.5).is_none());
+    }
 }

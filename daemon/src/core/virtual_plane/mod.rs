@@ -28,7 +28,7 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3, SVD};
 
 use super::camera::Intrinsics;
 use super::homography::{estimate, HomographyError, HomographyFit, HomographyOptions};
-use super::points::{mask_of_len, Bits, PointSet, MAX_POINTS};
+use super::points::{mask_of_len, selects, Bits, PointSet, MAX_POINTS};
 use fundamental::*;
 use learner::*;
 pub use learner::{Structure, LEARNING_FRAMES, REFUTE_AFTER, REFUTE_FRACTION, RELATIVE_REFUTE};
@@ -90,7 +90,7 @@ pub fn estimate_plane(
     structure: &mut Structure,
 ) -> Result<PlaneFit, PlaneError> {
     let usable = current.valid & desired.valid & mask_of_len(current.len.min(desired.len));
-    if plane.iter().any(|&i| (usable >> i) & 1 == 0) {
+    if plane.iter().any(|&i| !selects(usable, i)) {
         return Err(PlaneError::TooFewPoints);
     }
     // One homography for all points: the parallax measure, and the estimate when nothing

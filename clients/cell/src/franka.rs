@@ -1,0 +1,225 @@
+//! The Franka cell: franka-sim (a simulator that speaks libfranka's network protocol) and
+//! servod's Franka bridge (clients/python/franka) in place of mock-robot. The bridge moves
+//! the simulated FR3 to a start configuration, defines the scenario's world so that the
+//! camera on its flange is at the scenario's initial pose, and then drives the arm with
+//! servod's flange twists; servod-vision renders the board from the camera the bridge reports.
+
+use std::net::TcpStream;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use servod::config::{ConfigFile, HandEyeSection};
+
+use servod_sim::scenario::Scenario;
+
+/// libfranka connects to this port, always.
+pub const FRANKA_PORT: u16 = 1337;
+
+/// The start configuration: the flange pointing down, 0.53 m in front of the base and 0.69 m
+/// above it. Chosen so that the demo's goal (the camera 0.3 m lower, turned 70°) lies inside
+/// the joint limits with the arm well conditioned (smallest singular value of the Jacobian
+/// ≥ 0.17 along the way); from Franka's usual "ready" pose the goal needs joint 4 beyond its
+/// limit. franka-sim refuses a Cartesian motion that starts at a singularity.
+pub const START_Q: [f64; 7] = [0.0, -0.1, 0.0, -1.8, 0.0, 1.7, std::f64::consts::FRAC_PI_4];
+
+/// servod-franka's entry point in this checkout (it runs in `.venv-franka`).
+pub fn servod_franka() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../python/servod-franka")
+}
+
+/// What the cell's arm is told and what servod is told.
+#[derive(Debug, Clone)]
+pub struct FrankaSetup {
+    /// Joint angles the bridge moves to first, rad.
+    pub start_q: [f64; 7],
+    /// Where the camera really is on the flange (ᶠT_c): the bridge reports this camera.
+    pub true_hand_eye: Isometry3<f64>,
+    /// The hand-eye calibration servod is given.
+    pub assumed_hand_eye: Isometry3<f64>,
+    /// The camera's pose in the scenario's world at the start (row-major 4×4).
+    pub anchor: [[f64; 4]; 4],
+}
+
+impl FrankaSetup {
+    /// A camera 5 cm beside and 4 cm ahead of the flange, looking along the flange's z; the
+    /// scenario's `hand_eye_error` is the error of servod's hand-eye calibration.
+    pub fn for_scenario(s: &Scenario) -> Self {
+        let assumed = Isometry3::from_parts(Translation3::new(0.05, 0.0, 0.04), UnitQuaternion::identity());
+        let pose = s.initial.pose().to_homogeneous();
+        let mut anchor = [[0.0; 4]; 4];
+        for (r, row) in anchor.iter_mut().enumerate() {
+            for (c, x) in row.iter_mut().enumerate() {
+                *x = pose[(r, c)];
+            }
+        }
+        Self {
+            start_q: START_Q,
+            true_hand_eye: assumed * s.hand_eye_error.isometry(),
+            assumed_hand_eye: assumed,
+            anchor,
+        }
+    }
+
+    /// servod's configuration for the scenario, with the assumed hand-eye transform.
+    pub fn servod_config(&self, s: &Scenario, services: servod::config::ServicesSection) -> anyhow::Result<ConfigFile> {
+        let mut file = s.servod_config_file(services, Scenario::demo_law())?;
+        file.robot.camera_in_flange = Some(hand_eye_section(&self.assumed_hand_eye));
+        Ok(file)
+    }
+
+    /// The bridge's arguments (`servod-franka bridge …`) besides services and stats.
+    pub fn bridge_args(&self) -> Vec<String> {
+        let join = |v: &[f64]| v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(" ");
+        let pose = |h: &Isometry3<f64>| {
+            let HandEyeSection {
+                rotation: r,
+                translation: t,
+            } = hand_eye_section(h);
+            join(&[r.0, r.1, r.2, t.0, t.1, t.2])
+        };
+        vec![
+            // The calibration converts commands; the true mount renders the camera.
+            "--camera-in-flange".into(),
+            pose(&self.assumed_hand_eye),
+            "--simulated-camera-in-flange".into(),
+            pose(&self.true_hand_eye),
+            "--start-q".into(),
+            join(&self.start_q),
+            "--anchor".into(),
+            join(&self.anchor.concat()),
+        ]
+    }
+}
+
+fn hand_eye_section(h: &Isometry3<f64>) -> HandEyeSection {
+    let r: Vector3<f64> = h.rotation.scaled_axis();
+    let t = h.translation.vector;
+    HandEyeSection {
+        rotation: (r.x, r.y, r.z),
+        translation: (t.x, t.y, t.z),
+    }
+}
+
+/// franka-sim as a child process on 127.0.0.1; stopped (SIGTERM, then SIGKILL) on drop.
+pub struct FrankaSim {
+    child: Option<Child>,
+    /// Its log.
+    pub log: PathBuf,
+}
+
+impl FrankaSim {
+    /// Starts it and waits (up to `patience`) until it accepts connections.
+    pub fn start(dir: &Path, patience: Duration) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            TcpStream::connect(("127.0.0.1", FRANKA_PORT)).is_err(),
+            "something already listens on 127.0.0.1:{FRANKA_PORT} (another franka-sim?); libfranka always uses that port"
+        );
+        let log = dir.join("franka-sim.log");
+        let child = Command::new(servod_franka())
+            .args(["sim", "--port", &FRANKA_PORT.to_string()])
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log)?)
+            .spawn()
+            .map_err(|e| anyhow::anyhow!("starting franka-sim: {e}"))?;
+        let mut sim = Self {
+            child: Some(child),
+            log,
+        };
+        let deadline = Instant::now() + patience;
+        loop {
+            if TcpStream::connect(("127.0.0.1", FRANKA_PORT)).is_ok() {
+                return Ok(sim);
+            }
+            if let Some(c) = sim.child.as_mut() {
+                if let Ok(Some(st)) = c.try_wait() {
+                    anyhow::bail!(
+                        "franka-sim exited ({st}): {}",
+                        std::fs::read_to_string(&sim.log).unwrap_or_default()
+                    );
+                }
+            }
+            anyhow::ensure!(
+                Instant::now() < deadline,
+                "franka-sim did not listen within {patience:?}"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    /// Its process id, while it runs.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// The lines of its log that report aborted motions.
+    pub fn aborts(&self) -> Vec<String> {
+        std::fs::read_to_string(&self.log)
+            .unwrap_or_default()
+            .lines()
+            .filter(|l| l.contains("aborting the motion"))
+            .map(str::to_string)
+            .collect()
+    }
+}
+
+impl Drop for FrankaSim {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            // SAFETY: kill(2) on our own child.
+            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+            servod::command_line::wait_or_kill(&mut c, Duration::from_secs(5));
+        }
+    }
+}
+
+/// The bridge's summary (the JSON it writes at exit), as loosely typed numbers.
+#[derive(Debug, Clone, Default, serde::Deserialize)]
+pub struct BridgeSummary {
+    /// Cartesian motions started.
+    pub motions: u64,
+    /// Commands obeyed.
+    pub accepted: u64,
+    /// Commands refused, per reason.
+    pub refused: std::collections::BTreeMap<String, u64>,
+    /// Errors the robot reported (reflexes, communication), per name.
+    pub franka_errors: std::collections::BTreeMap<String, u64>,
+    /// Error recoveries run.
+    pub recoveries: u64,
+    /// Errors the operator acknowledged (SIGUSR1) before a recovery.
+    #[serde(default)]
+    pub acknowledged: u64,
+    /// Faults of the bridge's own (a dead relay, a non-finite pose), per kind.
+    #[serde(default)]
+    pub faults: std::collections::BTreeMap<String, u64>,
+    /// Control cycles run.
+    pub cycles: u64,
+    /// Cycles after which the robot's clock had moved on by more than one period.
+    pub late_cycles: u64,
+    /// Periods the robot had to extrapolate.
+    pub missed_periods: u64,
+    /// The bridge's own work per cycle, µs.
+    pub callback_us_p50: f64,
+    /// The same, 99th percentile.
+    pub callback_us_p99: f64,
+    /// The same, maximum.
+    pub callback_us_max: f64,
+    /// The largest translational speed sent to the robot, m/s.
+    pub max_linear_sent: f64,
+    /// The largest rotational speed sent, rad/s.
+    pub max_angular_sent: f64,
+}
+
+impl BridgeSummary {
+    /// Reads a stats file.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(serde_json::from_str(&text)?)
+    }
+
+    /// Errors the robot reported.
+    pub fn error_count(&self) -> u64 {
+        self.franka_errors.values().sum()
+    }
+}

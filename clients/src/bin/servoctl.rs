@@ -1,5 +1,0 @@
-//! The `servoctl` binary: see [`servod_clients::servoctl`].
-
-fn main() -> std::process::ExitCode {
-    servod_clients::servoctl::main()
-}

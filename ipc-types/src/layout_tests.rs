@@ -1,0 +1,95 @@
+//! The wire layout of every message: sizes, alignments and field offsets, pinned.
+
+use super::*;
+use core::mem::{align_of, offset_of, size_of};
+
+#[test]
+fn feature_frame_layout_is_as_documented() {
+    assert_eq!((size_of::<FeatureFrame>(), align_of::<FeatureFrame>()), (1064, 8));
+    assert_eq!(offset_of!(FeatureFrame, seq), 0);
+    assert_eq!(offset_of!(FeatureFrame, capture_stamp_ns), 8);
+    assert_eq!(offset_of!(FeatureFrame, publish_stamp_ns), 16);
+    assert_eq!(offset_of!(FeatureFrame, valid_mask), 24);
+    assert_eq!(offset_of!(FeatureFrame, point_count), 32);
+    assert_eq!(offset_of!(FeatureFrame, reserved), 36);
+    assert_eq!(offset_of!(FeatureFrame, points), 40);
+}
+
+#[test]
+fn velocity_command_layout_is_as_documented() {
+    assert_eq!((size_of::<VelocityCommand>(), align_of::<VelocityCommand>()), (96, 8));
+    assert_eq!(offset_of!(VelocityCommand, frame_seq), 8);
+    assert_eq!(offset_of!(VelocityCommand, stamp_ns), 16);
+    assert_eq!(offset_of!(VelocityCommand, valid_until_ns), 24);
+    assert_eq!(offset_of!(VelocityCommand, screw), 32);
+    assert_eq!(offset_of!(VelocityCommand, error_norm), 80);
+    assert_eq!(offset_of!(VelocityCommand, status), 88);
+    assert_eq!(offset_of!(VelocityCommand, screw_frame), 89);
+    assert_eq!(offset_of!(VelocityCommand, reserved), 90);
+}
+
+#[test]
+fn robot_state_layout_is_as_documented() {
+    assert_eq!((size_of::<RobotState>(), align_of::<RobotState>()), (128, 8));
+    assert_eq!(offset_of!(RobotState, position), 16);
+    assert_eq!(offset_of!(RobotState, orientation), 40);
+    assert_eq!(offset_of!(RobotState, twist), 72);
+    assert_eq!(offset_of!(RobotState, last_command_seq), 120);
+}
+
+#[test]
+fn status_layout_is_as_documented() {
+    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1616, 8));
+    assert_eq!(offset_of!(Status, command_subscribers), 72);
+    assert_eq!(offset_of!(Status, loop_rate_hz), 80);
+    assert_eq!(offset_of!(Status, error_norm), 88);
+    assert_eq!(offset_of!(Status, status_counts), 96);
+    assert_eq!(offset_of!(Status, reason_counts), 160);
+    assert_eq!(offset_of!(Status, percentiles_ns), 288);
+    assert_eq!(offset_of!(Status, histogram_counts), 528);
+    assert_eq!(offset_of!(Status, last_screw), 568);
+    assert_eq!(offset_of!(Status, last_status), 616);
+    assert_eq!(offset_of!(Status, rt_flags), 617);
+    assert_eq!(offset_of!(Status, reference_point), 618);
+    assert_eq!(offset_of!(Status, frame_publishers), 619);
+    assert_eq!(offset_of!(Status, command_publishers), 620);
+    assert_eq!(offset_of!(Status, normal_star_source), 621);
+    assert_eq!(offset_of!(Status, compensation_source), 622);
+    assert_eq!(offset_of!(Status, last_robot_reject), 623);
+    assert_eq!(offset_of!(Status, uptime_ns), 624);
+    assert_eq!(offset_of!(Status, reloads), 632);
+    assert_eq!(offset_of!(Status, reloads_refused), 640);
+    assert_eq!(offset_of!(Status, interval_cycles), 648);
+    assert_eq!(offset_of!(Status, interval_overruns), 656);
+    assert_eq!(offset_of!(Status, pid), 664);
+    assert_eq!(offset_of!(Status, rt_heap_allocations), 672);
+    assert_eq!(offset_of!(Status, rt_pool_allocations), 680);
+    assert_eq!(offset_of!(Status, compensated_age_ns), 688);
+    assert_eq!(offset_of!(Status, robot_states_used), 696);
+    assert_eq!(offset_of!(Status, robot_rejects), 704);
+    assert_eq!(offset_of!(Status, normal_star_sigma_rad), 768);
+    assert_eq!(offset_of!(Status, bucket_counts), 776);
+    assert_eq!(offset_of!(Status, histogram_sums_ns), 1576);
+}
+
+#[test]
+fn driver_health_layout_is_as_documented() {
+    assert_eq!((size_of::<DriverHealth>(), align_of::<DriverHealth>()), (104, 8));
+    assert_eq!(offset_of!(DriverHealth, pid), 16);
+    assert_eq!(offset_of!(DriverHealth, cycles), 24);
+    assert_eq!(offset_of!(DriverHealth, late_cycles), 32);
+    assert_eq!(offset_of!(DriverHealth, missed_periods), 40);
+    assert_eq!(offset_of!(DriverHealth, commands_accepted), 48);
+    assert_eq!(offset_of!(DriverHealth, commands_refused), 56);
+    assert_eq!(offset_of!(DriverHealth, reflexes), 64);
+    assert_eq!(offset_of!(DriverHealth, recoveries), 72);
+    assert_eq!(offset_of!(DriverHealth, faults), 80);
+    assert_eq!(offset_of!(DriverHealth, motions), 88);
+    assert_eq!(offset_of!(DriverHealth, state), 96);
+    assert_eq!(offset_of!(DriverHealth, reserved), 97);
+}
+
+#[test]
+fn bucket_bounds_increase() {
+    assert!(histogram::BUCKET_BOUNDS_NS.windows(2).all(|w| w[0] < w[1]));
+}
