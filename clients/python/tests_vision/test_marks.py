@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from common import REPO, VISP, vision
 
-from servod_py.vision.marks import MarkTarget, MarkTracker
+from servod_py.vision.marks import MarkTarget, MarkTracker, ellipse_centre
 from servod_py.vision.sim import Renderer, apply_homography, intrinsics, plane_homography
 
 MIRE2 = VISP / "mire-2"
@@ -95,7 +95,7 @@ def test_rendered_marks_centroids_are_the_exact_centroids_of_the_projected_discs
         frame = renderer.render(h, blur_px=0.7, noise_grey=1.0, rng=rng)
         centres = apply_homography(h, target.centres[:, :2])
         seeded = MarkTarget(target.centres, target.radii, centres + rng.uniform(-1.5, 1.5, centres.shape))
-        pts, mask, _ = MarkTracker(seeded).track(frame)
+        pts, mask, _ = MarkTracker(seeded, correct_perspective=False).track(frame)
         assert mask == 0xF
         for i, (c, rad) in enumerate(zip(target.centres, target.radii, strict=True)):
             exact = disc_centroid(h, c[:2], rad)
@@ -107,6 +107,49 @@ def test_rendered_marks_centroids_are_the_exact_centroids_of_the_projected_discs
         f"{np.mean(bias):.3f} px (mean) / {np.max(bias):.3f} px (max) from the image of its centre"
     )
     assert rms <= 0.05
+
+
+def test_corrected_for_perspective_the_marks_points_are_the_images_of_their_centres():
+    # Views as above, tilted up to 60°; the truth is each mark's centre through the true
+    # projection.
+    k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
+    rng = np.random.default_rng(5)
+    four = MarkTarget.load(str(REPO / "deploy/marks-four.ron"))
+    img, to_px = four.render(10.0)
+    renderer = Renderer(img, to_px, (640, 480), background=0)
+    raw: list[float] = []
+    corrected: list[float] = []
+    for _ in range(30):
+        tilt, az = math.radians(rng.uniform(0, 60)), rng.uniform(0, 2 * math.pi)
+        r = cv2.Rodrigues(np.array([math.cos(az), math.sin(az), 0.0]) * tilt)[0]
+        h = plane_homography(
+            k, r, r @ np.array([rng.uniform(-0.02, 0.02), rng.uniform(-0.02, 0.02), -rng.uniform(0.3, 0.6)]), np.eye(4)
+        )
+        frame = renderer.render(h, blur_px=0.7, noise_grey=1.0, rng=rng)
+        truth = apply_homography(h, four.centres[:, :2])
+        seeded = MarkTarget(four.centres, four.radii, truth + rng.uniform(-1.5, 1.5, truth.shape))
+        for correct, out in ((False, raw), (True, corrected)):
+            pts, mask, _ = MarkTracker(seeded, correct_perspective=correct).track(frame)
+            assert mask == 0xF
+            out.extend(np.hypot(*(pts - truth).T).tolist())
+    rms = [float(np.sqrt(np.mean(np.square(e)))) for e in (raw, corrected)]
+    print(
+        f"marks, images of the centres: raw centroids {rms[0]:.4f} px RMS, {max(raw):.3f} px max; "
+        f"corrected {rms[1]:.4f} px RMS, {max(corrected):.3f} px max"
+    )
+    assert rms[1] <= 0.05 and max(corrected) <= 0.15
+    assert rms[1] < 0.5 * rms[0], "the correction must remove most of the bias"
+
+
+def test_the_correction_is_exact_for_a_disc_whose_centroid_is_known():
+    # The ellipse's centre against the exact centroid of the projected disc (shoelace).
+    k = intrinsics(700.0, 700.0, 0.0, 320.0, 240.0)
+    r = cv2.Rodrigues(np.array([0.6, -0.3, 0.1]))[0]
+    h = plane_homography(k, r, r @ np.array([0.01, -0.02, -0.35]), np.eye(4))
+    for centre, radius in (((0.0, 0.0), 0.01), ((0.05, -0.03), 0.006), ((-0.04, 0.05), 0.012)):
+        e = ellipse_centre(h, np.array(centre), radius)
+        assert e is not None
+        assert np.hypot(*(e - disc_centroid(h, centre, radius, n=20000))) < 1e-6
 
 
 def test_marks_without_seeds_or_lost_are_refused_or_masked_never_guessed(tmp_path):

@@ -21,6 +21,7 @@ Exit codes: 0 success, 2 bad input (the message says what), 1 a run that ended i
 """
 
 import argparse
+import csv
 import json
 import math
 import os
@@ -119,16 +120,23 @@ def cmd_detect(args):
             pts = det.detect(img)[0]
         times.append(1e3 * (time.perf_counter() - t))
         stamp = 1_000_000_000 + round(k * 1e9 / args.fps)
-        rows.append(f"{k + 1},{stamp}," + ",".join("nan" if math.isnan(v) else repr(float(v)) for v in pts.ravel()))
-    header = "seq,stamp_ns," + ",".join(f"u{i},v{i}" for i in range(board.point_count))
-    with open(args.frames_out, "w", encoding="utf-8") as f:
-        f.write(header + "\n" + "\n".join(rows) + "\n")
+        rows.append([str(k + 1), str(stamp)] + ["nan" if math.isnan(v) else repr(float(v)) for v in pts.ravel()])
+    header = ["seq", "stamp_ns"] + [f"{c}{i}" for i in range(board.point_count) for c in "uv"]
+    with open(args.frames_out, "w", encoding="utf-8", newline="") as f:
+        out = csv.writer(f, lineterminator="\n")
+        out.writerow(header)
+        out.writerows(rows)
     seen = sum(1 for r in rows if "nan" not in r)
     print(f"{args.frames_out}: {len(rows)} frames, {seen} with every point seen")
     if tracker is None:
         how = "detected in every frame"
     elif isinstance(tracker, MarkTracker):
         how = f"marks tracked, {tracker.losses} losses"
+        if tracker.correct_perspective and tracker.geometry_disagreed:
+            print(
+                f"{tracker.geometry_disagreed} frames left uncorrected for perspective: the marks' image areas "
+                f"disagree with {board.path}'s radii and spacing"
+            )
     else:
         how = f"tracked, {tracker.counts.detections} full detections"
     print(f"per frame ({how}): {np.median(times):.2f} ms p50, {np.percentile(times, 99):.2f} ms p99, {max(times):.2f} ms max")

@@ -17,6 +17,16 @@ when no component is near, when its area changes by more than half, when it touc
 window's or the image's border (leaving the view, merging with something), or when two
 marks pick the same component. A lost mark is searched for around its last position in a
 window twice as large for a second of frames, then given up.
+
+The centroid of an imaged disc is not the image of its centre: perspective moves it by
+about f (r/Z)² tan θ (0.08 px on average, 0.26 px at most over the tests' views). Where
+four or more marks of one plane are seen, the tracker corrects it: the plane's homography
+H from the marks' centroids, then each centroid less the offset between the centre of the
+ellipse H makes of the mark's circle (the centroid of a filled ellipse is its centre) and
+H of the mark's centre. The offset is smooth in H, so the centroids' own bias in H leaves
+no visible error. It needs the file's radii and spacing to be the target's: a plane whose
+marks' image areas disagree with those the file predicts through H is left uncorrected
+(and counted). `correct_perspective=False` publishes the raw centroids.
 """
 
 import math
@@ -133,8 +143,66 @@ def centroid(grey: np.ndarray, near: np.ndarray, half: int, area: float | None =
     return np.array([cx_ + x0, cy_ + y0]), float(a)
 
 
+def ellipse_centre(h: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray | None:
+    """The centre of the ellipse that the homography `h` (plane metres to pixels) makes of
+    the circle of `centre` and `radius` on the plane: the circle's conic C mapped to
+    H⁻ᵀ C H⁻¹, whose centre x solves C'₂ₓ₂ x = −c'. None for a degenerate image."""
+    cx, cy = float(centre[0]), float(centre[1])
+    c = np.array([[1.0, 0.0, -cx], [0.0, 1.0, -cy], [-cx, -cy, cx * cx + cy * cy - radius * radius]])
+    try:
+        h_inv = np.linalg.inv(h)
+        image = h_inv.T @ c @ h_inv
+        x = np.linalg.solve(image[:2, :2], -image[:2, 2])
+    except np.linalg.LinAlgError:
+        return None
+    return x if np.all(np.isfinite(x)) else None
+
+
+#: The marks' areas in the image against those the file's geometry predicts through the
+#: fitted homography: outside these ratios (median over a plane), the file does not describe
+#: the target seen (radii or spacing wrong) and its plane is not corrected.
+AREA_AGREES = (0.8, 1.25)
+
+
+def image_area(h: np.ndarray, centre: np.ndarray, radius: float) -> float:
+    """The image area of a small disc through `h`: π r² |det J| of the homography's
+    Jacobian at the disc's centre."""
+    q = h @ np.array([centre[0], centre[1], 1.0])
+    w = q[2]
+    j = (h[:2, :2] * w - np.outer(q[:2], h[2, :2])) / (w * w)
+    return math.pi * radius * radius * abs(float(np.linalg.det(j)))
+
+
+def perspective_offsets(target: MarkTarget, pts: np.ndarray, seen: np.ndarray, areas: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Per mark, centroid − image of the centre under each plane's homography fitted to the
+    seen centroids (zero for a mark whose plane has fewer than four marks seen, or whose
+    marks' areas `areas` (px) disagree with the file's geometry); and whether any plane
+    was left uncorrected for that disagreement."""
+    offsets = np.zeros_like(pts)
+    disagrees = False
+    for z in np.unique(target.centres[:, 2]):
+        on_plane = np.flatnonzero((target.centres[:, 2] == z) & seen)
+        if len(on_plane) < 4:
+            continue
+        h, _ = cv2.findHomography(target.centres[on_plane, :2], pts[on_plane], 0)
+        if h is None:
+            continue
+        ratio = np.median([areas[i] / image_area(h, target.centres[i, :2], float(target.radii[i])) for i in on_plane])
+        if not AREA_AGREES[0] <= ratio <= AREA_AGREES[1]:
+            disagrees = True
+            continue
+        for i in on_plane:
+            e = ellipse_centre(h, target.centres[i, :2], float(target.radii[i]))
+            if e is not None:
+                q = h @ np.array([target.centres[i, 0], target.centres[i, 1], 1.0])
+                offsets[i] = e - q[:2] / q[2]
+    return offsets, disagrees
+
+
 class MarkTracker:
-    def __init__(self, target: MarkTarget, camera=None, seeds: np.ndarray | None = None) -> None:
+    def __init__(
+        self, target: MarkTarget, camera=None, seeds: np.ndarray | None = None, correct_perspective: bool = True
+    ) -> None:
         seeds = seeds if seeds is not None else target.seeds
         if seeds is None:
             raise InputError(f"{target.path}: no seeds: give where the marks are in the first image (seeds: Some([...]))")
@@ -146,6 +214,10 @@ class MarkTracker:
         self.half = [30] * n  # the window's half-size, px; then set from each mark's size
         self.lost_for = [0] * n
         self.losses = 0
+        self.correct_perspective = correct_perspective
+        #: Frames in which the file's geometry disagreed with the marks' image areas, so
+        #: that a plane was left uncorrected.
+        self.geometry_disagreed = 0
 
     def track(self, grey: np.ndarray) -> tuple[np.ndarray, int, bool]:
         """(points (n, 2), NaN where not seen; mask; False: marks never run a detector)."""
@@ -172,11 +244,12 @@ class MarkTracker:
                 if i < j and i in found and j in found and np.hypot(*(found[i][0] - found[j][0])) < 1.0:
                     del found[i], found[j]
         pts = np.full((n, 2), np.nan)
+        areas = np.zeros(n)
         mask = 0
         for i in range(n):
             if i in found:
                 c, area = found[i]
-                pts[i] = c
+                pts[i], areas[i] = c, area
                 mask |= 1 << i
                 self.history[i] = (self.history[i] + [c])[-2:] if self.lost_for[i] == 0 else [c]
                 before = self.area[i]
@@ -192,4 +265,9 @@ class MarkTracker:
                     self.history[i] = []  # given up
         if self.lens is not None:
             pts = self.lens.undistort(pts)
+        if self.correct_perspective:
+            seen = np.array([bool(mask >> i & 1) for i in range(n)])
+            offsets, disagrees = perspective_offsets(self.target, pts, seen, areas)
+            pts = pts - offsets
+            self.geometry_disagreed += disagrees
         return pts, mask, False
