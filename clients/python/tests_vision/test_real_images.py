@@ -26,14 +26,15 @@ def test_all_twelve_tags_of_visps_photograph_are_found_where_visp_found_them(tmp
     images = tmp_path / "images"
     images.mkdir()
     (images / "AprilTag.pgm").write_bytes((APRILTAG / "AprilTag.pgm").read_bytes())
-    # A board file naming the photograph's tags (their layout on it does not matter to the
-    # detection).
+    # A board file naming the photograph's tags, in a layout that is not the photograph's:
+    # the board's homography fit must see that and keep each tag's own corners.
     tags = ", ".join(f"(id: {i}, center: ({0.2 * (i - 8):.1f}, 0.0), side: 0.05)" for i in IDS)
     board = tmp_path / "board.ron"
     board.write_text(f'(family: "tag36h11", tags: [{tags}])\n')
     frames = tmp_path / "frames.csv"
     r = vision("detect", "--target", str(board), "--images", str(images), "--frames-out", str(frames))
     assert r.returncode == 0, r.stderr
+    assert "1 frames kept each tag's own corners" in r.stdout, r.stdout
     row = frames.read_text().splitlines()[1].split(",")[2:]
     pts = np.array([float(v) for v in row]).reshape(-1, 2)
     assert np.all(np.isfinite(pts)), "a tag was not found"

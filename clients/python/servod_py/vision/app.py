@@ -40,7 +40,7 @@ from servod_py.vision import bench, calibrate_cmd, hand_eye_cmd
 from servod_py.vision.board import Board, BoardError
 from servod_py.vision.calibration import CalibrationBoard, CalibrationError, Limits
 from servod_py.vision.camera import Camera, CameraError
-from servod_py.vision.detect import Detector
+from servod_py.vision.detect import BOARD_FIT_MAX_PX, Detector
 from servod_py.vision.errors import InputError
 from servod_py.vision.handeye import HandEyeError
 from servod_py.vision.marks import MarkTarget, MarkTracker
@@ -139,6 +139,12 @@ def cmd_detect(args):
             )
     else:
         how = f"tracked, {tracker.counts.detections} full detections"
+    refused = tracker.counts.board_fit_refused if isinstance(tracker, TagTracker) else getattr(det, "board_fit_refused", 0)
+    if refused:
+        print(
+            f"{refused} frames kept each tag's own corners: one homography of {board.path}'s layout "
+            f"does not explain them within {BOARD_FIT_MAX_PX} px (a bent board, or a layout that is not the printed one)"
+        )
     print(f"per frame ({how}): {np.median(times):.2f} ms p50, {np.percentile(times, 99):.2f} ms p99, {max(times):.2f} ms max")
 
 

@@ -7,6 +7,14 @@ Why not cv2.aruco's own refinement: on warped, blurred boards it is off by about
 with an inward bias (corner-based refinements look at a few pixels around a corner whose
 neighbourhood perspective and blur distort); an edge is hundreds of pixels of evidence, and
 a blurred step edge's gradient peaks on the edge whatever the (symmetric) blur.
+
+The board is printed flat, so every corner it shows is one homography's image of its place
+on the board. With two tags or more, the corners are replaced by those of the homography
+fitted to them all (least squares): each edge's error is its own (the phase of its pixel
+staircase, the noise along it), and one plane's fit averages them. On rendered boards this
+halves the error at 60° of tilt and divides it by three on point-sampled images. A board
+that the fit does not explain (bent, or a tag wrongly placed in the board file: corners
+off by more than BOARD_FIT_MAX_PX) keeps each tag's own corners, and is counted.
 """
 
 import cv2
@@ -18,9 +26,12 @@ from servod_py.vision.board import Board
 class Detector:
     """Detects the board's tags in grey images; points in the board file's order."""
 
-    def __init__(self, board: Board, refine_edges: bool = True, camera=None) -> None:
+    def __init__(self, board: Board, refine_edges: bool = True, camera=None, board_fit: bool = True) -> None:
         self.board = board
         self.refine_edges = refine_edges
+        self.board_fit = board_fit and refine_edges
+        #: Frames whose corners one homography did not explain (each tag's own kept).
+        self.board_fit_refused = 0
         # With a camera file that has distortion, the points are the ideal pinhole image's.
         self.lens = camera if camera is not None and camera.has_distortion else None
         params = cv2.aruco.DetectorParameters()
@@ -64,7 +75,37 @@ class Detector:
             if good:
                 pts[4 * k : 4 * k + 4] = q
                 mask |= 0xF << (4 * k)
+        if self.board_fit:
+            pts, fitted = fit_board(self.board, pts, mask)
+            self.board_fit_refused += fitted is False
         return pts, mask
+
+
+#: The most a corner may lie off the board's fitted homography, px: beyond it the board is
+#: not flat as its file says, and each tag keeps its own corners.
+BOARD_FIT_MAX_PX = 1.0
+
+
+def fit_board(board: Board, pts: np.ndarray, mask: int) -> tuple[np.ndarray, bool | None]:
+    """The seen corners (4n, 2) replaced by the least-squares homography's images of their
+    board positions: (points, True) when it explains every corner within BOARD_FIT_MAX_PX,
+    (points unchanged, False) when not, (unchanged, None) with fewer than two tags seen."""
+    seen = np.array([bool(mask >> i & 1) for i in range(len(pts))])
+    if seen.sum() < 8:
+        return pts, None
+    plane = board.corners()
+    h, _ = cv2.findHomography(plane[seen], pts[seen], 0)
+    if h is None:
+        return pts, False
+    q = plane @ h[:, :2].T + h[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fitted = q[:, :2] / q[:, 2:3]
+    off = np.hypot(*(fitted[seen] - pts[seen]).T)
+    if not (np.all(np.isfinite(fitted[seen])) and off.max() <= BOARD_FIT_MAX_PX):
+        return pts, False
+    out = pts.copy()
+    out[seen] = fitted[seen]
+    return out, True
 
 
 # Points sampled along each edge, and across it (the profile) per point.

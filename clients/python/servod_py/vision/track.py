@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from servod_py.vision.board import Board
-from servod_py.vision.detect import Detector, inside_image, refine_many
+from servod_py.vision.detect import Detector, fit_board, inside_image, refine_many
 
 UNIT = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]], dtype=np.float32)
 
@@ -31,6 +31,7 @@ class Counts:
     detections: int = 0  # frames that ran the full detector
     lost: int = 0  # tags dropped by tracking (edges, jump or identity)
     identity_failures: int = 0
+    board_fit_refused: int = 0  # frames whose corners one homography did not explain
     per_frame_ms: list = field(default_factory=list)
 
 
@@ -163,6 +164,9 @@ class TagTracker:
                 self.history[k] = (self.history[k] + [found[k][1]])[-2:]
             else:
                 self.history[k] = []
+        if self.detector.board_fit:
+            pts, fitted = fit_board(self.board, pts, mask)
+            self.counts.board_fit_refused += fitted is False
         return pts, mask, detect
 
 
