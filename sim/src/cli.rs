@@ -259,7 +259,7 @@ pub fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
-    let result = match Cli::parse().command {
+    servod::command_line::run("servo-sim", std::env::args_os(), |cli: Cli| match cli.command {
         Command::Figures { out } => figures(&out).map(|()| ExitCode::SUCCESS),
         Command::Scenarios => scenarios().map(|()| ExitCode::SUCCESS),
         Command::Run {
@@ -285,10 +285,6 @@ pub fn main() -> ExitCode {
             jobs,
             out,
         } => run_study(&cases, variants, noise, jobs, out.as_deref()).map(|()| ExitCode::SUCCESS),
-    };
-    result.unwrap_or_else(|e| {
-        eprintln!("servo-sim: {e:#}");
-        ExitCode::from(2)
     })
 }
 
