@@ -83,6 +83,25 @@ impl<'a> Sender<'a> {
             std::thread::sleep(std::time::Duration::from_millis(2));
         }
     }
+
+    /// Sends, 100 ms at a time, until `done` says so or `limit_ms` have passed: for a
+    /// motion judged by how far the arm went, on a simulator that may run slower than real
+    /// time when the machine is busy. Returns whether `done` said so.
+    pub fn send_until(
+        &mut self,
+        limit_ms: u64,
+        make: &dyn Fn(u64, u64) -> ipc_types::VelocityCommand,
+        mut done: impl FnMut() -> bool,
+    ) -> bool {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < std::time::Duration::from_millis(limit_ms) {
+            self.send_for(100, make);
+            if done() {
+                return true;
+            }
+        }
+        false
+    }
 }
 
 /// Each point's final approach to its goal in the image: once a point comes within 5 px,

@@ -91,6 +91,19 @@ fn time_to_rest(m: &mut Monitor, limit: Duration) -> Option<f64> {
     m.time_to_rest(Instant::now(), limit)
 }
 
+/// Robot time over wall time across `window`, from the robot state's seq (the bridge
+/// publishes every 4 robot cycles, 4 ms, at its default 250 Hz).
+fn real_time_factor(m: &mut Monitor, window: Duration) -> f64 {
+    let seq = |m: &mut Monitor| {
+        m.poll();
+        m.last_state.map_or(0, |s| s.seq)
+    };
+    let (s0, t0) = (seq(m), Instant::now());
+    std::thread::sleep(window);
+    let (s1, dt) = (seq(m), t0.elapsed().as_secs_f64());
+    ((s1.saturating_sub(s0)) as f64 * 0.004 / dt).clamp(0.05, 2.0)
+}
+
 fn bridge_summary(run: &mut Run) -> BridgeSummary {
     run.cell.signal(Role::Robot, libc::SIGTERM);
     BridgeSummary::load(&run.cell.bridge_stats(1)).unwrap_or_else(|e| panic!("{e}\n{}", run.cell.log(Role::Robot, 1)))
@@ -156,11 +169,16 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
             (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt(),
             (t[3] * t[3] + t[4] * t[4] + t[5] * t[5]).sqrt(),
         );
+        // franka-sim runs slower than real time when the machine is busy, and the arm's stop
+        // takes robot time: the real-time factor over the last half second of motion (the
+        // bridge publishes its state every 4 robot cycles) scales the bound when below 1.
+        let rtf = real_time_factor(&mut run.monitor, Duration::from_millis(500));
         run.cell.signal(role, libc::SIGKILL);
         let rest = time_to_rest(&mut run.monitor, Duration::from_secs(10));
         // + 0.3 s: the 100 ms rest window and franka-sim's joint servo settling after the
         // last command.
-        let bound = before_robot_sees_it + stop_bound(v, w) + 0.3;
+        let bound = (before_robot_sees_it + stop_bound(v, w) + 0.3) / rtf.min(1.0);
+        eprintln!("{role:?}: franka-sim at {rtf:.2}× real time before the kill");
         assert!(
             rest.is_some_and(|t| t <= bound),
             "{role:?} killed at {v:.3} m/s: at rest after {rest:?} s, bound {bound:.2} s"
@@ -261,7 +279,11 @@ fn the_bridge_obeys_no_bad_command_and_follows_a_step_within_frankas_limits() {
         (after - start).norm() * 1e3
     );
     // A step from rest to 0.2 m/s, honest otherwise: obeyed through the follower, no reflex.
-    send_for(1500, &|s, now| command(s, now, now + 50_000_000, step));
+    // Sent until the arm has gone 15 cm (0.95 s at full speed; franka-sim runs slower than
+    // real time when the machine is busy), 6 s at most.
+    sender.send_until(6000, &|s, now| command(s, now, now + 50_000_000, step), || {
+        (position(&mut run.monitor) - after).norm() > 0.15
+    });
     let moved = (position(&mut run.monitor) - after).norm();
     assert!(moved > 0.1, "an honest step moved the arm only {:.1} mm", moved * 1e3);
     assert!(
@@ -664,9 +686,13 @@ fn after_a_reflex_the_bridge_obeys_nothing_until_the_operator_acknowledges() {
     while !run.cell.log(Role::Robot, 1).contains("error recovery done") && t1.elapsed() < Duration::from_secs(5) {
         std::thread::sleep(Duration::from_millis(20));
     }
-    sender.send_for(1500, &|s, now| {
-        command(s, now, now + 50 * ms, [0.0, 0.0, 0.0, 0.0, 0.0, -0.5])
-    });
+    // Until it has turned 0.3 rad (0.6 s at full speed; franka-sim runs slower than real
+    // time when the machine is busy), 6 s at most.
+    sender.send_until(
+        6000,
+        &|s, now| command(s, now, now + 50 * ms, [0.0, 0.0, 0.0, 0.0, 0.0, -0.5]),
+        || before.angle_to(&rotation(&mut run.monitor)) > 0.3,
+    );
     let acknowledged = before.angle_to(&rotation(&mut run.monitor));
     let summary = bridge_summary(&mut run);
     let log = run.cell.log(Role::Robot, 1);
