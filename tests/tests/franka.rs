@@ -91,19 +91,6 @@ fn time_to_rest(m: &mut Monitor, limit: Duration) -> Option<f64> {
     m.time_to_rest(Instant::now(), limit)
 }
 
-/// Robot time over wall time across `window`, from the robot state's seq (the bridge
-/// publishes every 4 robot cycles, 4 ms, at its default 250 Hz).
-fn real_time_factor(m: &mut Monitor, window: Duration) -> f64 {
-    let seq = |m: &mut Monitor| {
-        m.poll();
-        m.last_state.map_or(0, |s| s.seq)
-    };
-    let (s0, t0) = (seq(m), Instant::now());
-    std::thread::sleep(window);
-    let (s1, dt) = (seq(m), t0.elapsed().as_secs_f64());
-    ((s1.saturating_sub(s0)) as f64 * 0.004 / dt).clamp(0.05, 2.0)
-}
-
 fn bridge_summary(run: &mut Run) -> BridgeSummary {
     run.cell.signal(Role::Robot, libc::SIGTERM);
     BridgeSummary::load(&run.cell.bridge_stats(1)).unwrap_or_else(|e| panic!("{e}\n{}", run.cell.log(Role::Robot, 1)))
@@ -169,16 +156,19 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
             (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt(),
             (t[3] * t[3] + t[4] * t[4] + t[5] * t[5]).sqrt(),
         );
-        // franka-sim runs slower than real time when the machine is busy, and the arm's stop
-        // takes robot time: the real-time factor over the last half second of motion (the
-        // bridge publishes its state every 4 robot cycles) scales the bound when below 1.
-        let rtf = real_time_factor(&mut run.monitor, Duration::from_millis(500));
+        // franka-sim runs slower than real time when the machine is busy, and the bridge's
+        // stop takes robot cycles: the bound is in robot time, turned into wall time by
+        // franka-sim's pace over the stop itself (robot states: one every 4 robot cycles,
+        // the bridge's motion lasting past the rest).
+        let (seq0, kill) = (run.monitor.last_state.map_or(0, |s| s.seq), Instant::now());
         run.cell.signal(role, libc::SIGKILL);
         let rest = time_to_rest(&mut run.monitor, Duration::from_secs(10));
+        let robot_s = run.monitor.last_state.map_or(0, |s| s.seq).saturating_sub(seq0) as f64 * 0.004;
+        let rtf = (robot_s / kill.elapsed().as_secs_f64()).clamp(0.05, 2.0);
         // + 0.3 s: the 100 ms rest window and franka-sim's joint servo settling after the
         // last command.
         let bound = (before_robot_sees_it + stop_bound(v, w) + 0.3) / rtf.min(1.0);
-        eprintln!("{role:?}: franka-sim at {rtf:.2}× real time before the kill");
+        eprintln!("{role:?}: franka-sim at {rtf:.2}× real time over the stop");
         assert!(
             rest.is_some_and(|t| t <= bound),
             "{role:?} killed at {v:.3} m/s: at rest after {rest:?} s, bound {bound:.2} s"
