@@ -227,6 +227,8 @@ class Bridge:
         pf, a = self.pf, self.args
         ctl = self.robot.start_cartesian_velocity_control(pf.ControllerMode.JointImpedance)
         self.motions += 1
+        # A change of state goes on the bus at once, not at the next tenth of a second.
+        self.publish_health(now_ns(), DRIVER_MOVING, at_once=True)
         self.new_followers()
         last_valid = time.monotonic()
         publish_every = max(1, int(round(1000.0 / a.state_rate_hz)))
