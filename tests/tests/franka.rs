@@ -116,12 +116,9 @@ fn the_cell_converges_from_30_cm_and_40_degrees_three_runs_of_three() {
         let summary = bridge_summary(&mut run);
         let logs = format!("{}\n{}", run.cell.log(Role::Robot, 1), run.cell.log(Role::Servod, 1));
         assert!(t.is_some(), "run {run_no} did not converge\n{logs}");
-        assert_eq!(
-            summary.error_count(),
-            0,
-            "run {run_no}: Franka errors {:?}",
-            summary.franka_errors
-        );
+        if let Err(e) = summary.no_reflex() {
+            panic!("run {run_no}: {e}");
+        }
         eprintln!(
             "run {run_no}: converged at {:.1} s; bridge {} cycles, own work p50 {:.0} µs p99 {:.0} µs max {:.0} µs, {} late",
             t.unwrap(),
@@ -209,7 +206,7 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
         "no convergence after the restarts\n{}",
         run.cell.log(Role::Robot, 1)
     );
-    assert_eq!(summary.error_count(), 0, "Franka errors {:?}", summary.franka_errors);
+    summary.no_reflex().unwrap();
     assert!(summary.motions >= 2, "the bridge never ended a motion: {summary:?}");
 }
 
@@ -240,28 +237,29 @@ fn the_bridge_obeys_no_bad_command_and_follows_a_step_within_frankas_limits() {
     let (_node, svc) = command_service(&run);
     let tx = ports::publisher(&svc).unwrap();
     let mut sender = servod_tests::Sender::new(&tx);
-    let mut send_for = |ms: u64, make: &dyn Fn(u64, u64) -> VelocityCommand| sender.send_for(ms, make);
     let step = [0.0, 0.0, 0.2, 0.0, 0.0, 0.0];
     let start = position(&mut run.monitor);
-    // 300 commands of each kind, 2 ms apart: the Python bridge judges the newest sample of
-    // each of its cycles, so a busy machine that delays its cycles still sees over half.
-    send_for(600, &|s, now| {
-        command(s, now, now + 50_000_000, [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0])
-    });
-    send_for(600, &|s, now| {
-        command(s, now, now + 50_000_000, [0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0])
-    });
-    send_for(600, &|s, now| command(s, now - 20_000_000, now - 10_000_000, step)); // stale
-    send_for(600, &|s, now| {
-        command(s, now, now + 50_000_000, [0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
-    }); // above 0.5 m/s
-    send_for(600, &|s, now| {
-        command(s, now, now + 50_000_000, [0.0, 0.0, 0.0, 0.0, 0.0, 3.0])
-    }); // above 1 rad/s
-    send_for(600, &|s, now| command(s, now, now + 3_600_000_000_000, step)); // valid for an hour
-    send_for(600, &|s, now| {
-        command(s, now + 1_000_000_000, now + 1_050_000_000, step)
-    }); // stamped 1 s ahead
+    // 600 ms of robot time of each kind, 2 ms apart: the Python bridge judges the newest
+    // sample of each of its cycles. Robot time, because franka-sim runs slower than real time
+    // on a busy machine: the bridge's RobotState comes every 4 robot cycles, 150 of them.
+    let bad: [&dyn Fn(u64, u64) -> VelocityCommand; 7] = [
+        &|s, now| command(s, now, now + 50_000_000, [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]),
+        &|s, now| command(s, now, now + 50_000_000, [0.0, 0.0, 0.0, f64::INFINITY, 0.0, 0.0]),
+        &|s, now| command(s, now - 20_000_000, now - 10_000_000, step), // stale
+        &|s, now| command(s, now, now + 50_000_000, [0.0, 0.0, 2.0, 0.0, 0.0, 0.0]), // above 0.5 m/s
+        &|s, now| command(s, now, now + 50_000_000, [0.0, 0.0, 0.0, 0.0, 0.0, 3.0]), // above 1 rad/s
+        &|s, now| command(s, now, now + 3_600_000_000_000, step),       // valid for an hour
+        &|s, now| command(s, now + 1_000_000_000, now + 1_050_000_000, step), // stamped 1 s ahead
+    ];
+    for make in bad {
+        run.monitor.poll();
+        let seq0 = run.monitor.last_state.map_or(0, |s| s.seq);
+        let monitor = &mut run.monitor;
+        sender.send_until(10_000, make, || {
+            monitor.poll();
+            monitor.last_state.map_or(0, |s| s.seq) >= seq0 + 150
+        });
+    }
     let after = position(&mut run.monitor);
     assert!(
         (after - start).norm() < 1e-4,
@@ -281,7 +279,7 @@ fn the_bridge_obeys_no_bad_command_and_follows_a_step_within_frankas_limits() {
         "no stop after the sender went quiet"
     );
     let summary = bridge_summary(&mut run);
-    assert_eq!(summary.error_count(), 0, "Franka errors {:?}", summary.franka_errors);
+    summary.no_reflex().unwrap();
     for (reason, at_least) in [
         ("non_finite", 300),
         ("expired", 150),
@@ -466,12 +464,9 @@ fn what_the_bridge_sends_never_exceeds_its_limits_with_a_20_cm_hand_eye_and_a_10
     let summary = bridge_summary(&mut run);
     let cycles = CycleLog::load(&log);
     let robot_log = run.cell.log(Role::Robot, 1);
-    assert_eq!(
-        summary.error_count(),
-        0,
-        "Franka errors {:?}\n{robot_log}",
-        summary.franka_errors
-    );
+    if let Err(e) = summary.no_reflex() {
+        panic!("{e}\n{robot_log}");
+    }
     let over = summary.refused.get("over_limit").copied().unwrap_or(0);
     assert!(summary.accepted > 1000 && over > 100, "{summary:?}");
     // What was sent, at 1 kHz, by the bridge's own log.
@@ -690,8 +685,13 @@ fn after_a_reflex_the_bridge_obeys_nothing_until_the_operator_acknowledges() {
         acknowledged > 0.2,
         "the arm turned only {acknowledged} rad after the acknowledgement\n{log}"
     );
-    assert_eq!(summary.error_count(), 1, "{summary:?}");
-    assert_eq!((summary.recoveries, summary.acknowledged), (1, 1), "{summary:?}");
+    assert_eq!(summary.reflex_count(), 1, "{summary:?}");
+    let links = summary.link_error_count();
+    assert_eq!(
+        (summary.recoveries, summary.acknowledged),
+        (1 + links, 1),
+        "{summary:?}"
+    );
     eprintln!(
         "reflex {:?}: {unacknowledged:.5} rad before the acknowledgement, {acknowledged:.3} rad after",
         summary.franka_errors

@@ -128,6 +128,6 @@ fn hand_eye_in_franka_sim_recovers_the_mount_within_a_millimetre_and_the_cell_th
         "no convergence with the calibrated hand-eye:\n{}",
         cell.log(Role::Servod, 1)
     );
-    assert_eq!(summary.error_count(), 0, "Franka errors {:?}", summary.franka_errors);
-    eprintln!("then converged in {:.1} s, 0 Franka errors", settled.unwrap());
+    summary.no_reflex().unwrap();
+    eprintln!("then converged in {:.1} s, no reflex", settled.unwrap());
 }

@@ -149,7 +149,7 @@ pub(super) fn soak_franka(
     // Reflexes and communication violations: every bridge instance that exited by itself
     // left its summary; franka-sim's own log counts the motions it aborted.
     let mut errors = std::collections::BTreeMap::<String, u64>::new();
-    let mut summaries = 0;
+    let (mut summaries, mut unrecovered) = (0, 0);
     for n in 1.. {
         let p = rig.cell.bridge_stats(n);
         if !p.exists() && !rig.cell.dir.join(format!("franka-bridge.{n}.log")).exists() {
@@ -157,6 +157,7 @@ pub(super) fn soak_franka(
         }
         if let Ok(s) = BridgeSummary::load(&p) {
             summaries += 1;
+            unrecovered += s.link_error_count().saturating_sub(s.recoveries);
             for (k, v) in s.franka_errors {
                 *errors.entry(k).or_default() += v;
             }
@@ -216,7 +217,14 @@ pub(super) fn soak_franka(
         "  processes stopped cleanly: {}",
         exits.iter().all(|e| e.is_some_and(|s| s.success()))
     );
-    let reflexes: u64 = errors.values().sum();
+    // The link's errors (the host's scheduling, not the bridge's judgement) are recovered
+    // from by the bridge and reported above; every other error is a reflex.
+    let reflexes: u64 = errors
+        .iter()
+        .filter(|(n, _)| !servod_cell::franka::LINK_ERRORS.contains(&n.as_str()))
+        .map(|(_, k)| *k)
+        .sum::<u64>()
+        + unrecovered;
     println!(
         "SOAK-CELL-RESULT injected={} survived={} convergences={} reflexes={reflexes} longest_rest_s={:.2} heap_allocations={}",
         tally.injected, tally.survived, tally.convergences, tally.longest_rest_s, tally.heap_allocations

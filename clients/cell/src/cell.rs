@@ -227,7 +227,15 @@ impl Cell {
     fn command(&self, role: Role) -> Command {
         let s = &self.services;
         if let (Role::Robot, Some(args)) = (role, &self.franka) {
-            let mut c = Command::new(crate::franka::servod_franka());
+            // Real-time where allowed (chrt execs the bridge: its pid is the bridge's).
+            let mut c = match crate::franka::realtime_prefix() {
+                Some(chrt) => {
+                    let mut c = Command::new(&chrt[0]);
+                    c.args(&chrt[1..]).arg(crate::franka::servod_franka());
+                    c
+                }
+                None => Command::new(crate::franka::servod_franka()),
+            };
             c.args([
                 "bridge",
                 "--commands",

@@ -29,6 +29,27 @@ pub fn servod_franka() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../python/servod-franka")
 }
 
+/// The bridge's SCHED_FIFO priority, as servod-franka-bridge.service gives it: libfranka's
+/// 1 kHz cycle is the cell's hard deadline (20 cycles in a row unanswered abort the motion),
+/// and on a 2-core machine shared with franka-sim, servod and the tracker a bridge of normal
+/// priority loses its core for that long.
+pub const BRIDGE_FIFO_PRIORITY: u32 = 80;
+
+/// `chrt -f 80`, where this process may give a child real-time priority (root, or an
+/// RLIMIT_RTPRIO of at least 80); None elsewhere, and the bridge runs at normal priority.
+pub fn realtime_prefix() -> Option<Vec<String>> {
+    static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    let priority = BRIDGE_FIFO_PRIORITY.to_string();
+    let allowed = *ALLOWED.get_or_init(|| {
+        Command::new("chrt")
+            .args(["-f", &priority, "true"])
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    });
+    allowed.then(|| vec!["chrt".into(), "-f".into(), priority])
+}
+
 /// What the cell's arm is told and what servod is told.
 #[derive(Debug, Clone)]
 pub struct FrankaSetup {
@@ -174,6 +195,9 @@ impl Drop for FrankaSim {
     }
 }
 
+/// libfranka's errors that the bridge takes for the link's (bridge.py, RECOVERABLE_BY_DEFAULT).
+pub const LINK_ERRORS: [&str; 1] = ["communication_constraints_violation"];
+
 /// The bridge's summary (the JSON it writes at exit), as loosely typed numbers.
 #[derive(Debug, Clone, Default, serde::Deserialize)]
 pub struct BridgeSummary {
@@ -221,5 +245,37 @@ impl BridgeSummary {
     /// Errors the robot reported.
     pub fn error_count(&self) -> u64 {
         self.franka_errors.values().sum()
+    }
+
+    /// Errors of the link: the bridge's answers missed 20 of the robot's 1 kHz cycles in a
+    /// row. That says how the host schedules the bridge (an RT kernel and a core of its own
+    /// in a real cell, docs/franka.md), not what the bridge sent; the bridge recovers from
+    /// them by itself (bridge.py, RECOVERABLE_BY_DEFAULT).
+    pub fn link_error_count(&self) -> u64 {
+        LINK_ERRORS.iter().filter_map(|n| self.franka_errors.get(*n)).sum()
+    }
+
+    /// Errors of the arm's own judgement: reflexes and limit violations (every error but
+    /// the link's).
+    pub fn reflex_count(&self) -> u64 {
+        self.error_count() - self.link_error_count()
+    }
+
+    /// No reflex, and every error of the link recovered from: what a cell run must show.
+    pub fn no_reflex(&self) -> Result<(), String> {
+        if self.reflex_count() > 0 || self.recoveries < self.link_error_count() {
+            return Err(format!(
+                "Franka errors {:?}, {} recoveries",
+                self.franka_errors, self.recoveries
+            ));
+        }
+        if self.link_error_count() > 0 {
+            eprintln!(
+                "the link: {} communication_constraints_violation, recovered (min success rate over 100 cycles below 1; {} late cycles)",
+                self.link_error_count(),
+                self.late_cycles
+            );
+        }
+        Ok(())
     }
 }

@@ -232,9 +232,11 @@ def test_after_a_reflex_no_motion_follows_until_the_operator_acknowledges(error,
     s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
     b.run()
     assert b.errors == {error: 1}
-    # The abort is on the bus at once, counted as one reflex, with the motions and the state.
+    # The abort is on the bus at once, with the motions and the state: counted as one reflex,
+    # unless the link alone aborted it (the host's scheduling, not the arm's judgement).
+    reflexes = 0 if error == "communication_constraints_violation" else 1
     h = bus.health
-    assert h and h[-1].reflexes == 1 and h[-1].motions == 2 and h[-1].recoveries == 1
+    assert h and h[-1].reflexes == reflexes and h[-1].motions == 2 and h[-1].recoveries == 1
     assert all(a.seq < b.seq for a, b in zip(h, h[1:], strict=False))
     assert [x.reflexes for x in h].count(0) >= 1, "published before the reflex too"
     if waits:

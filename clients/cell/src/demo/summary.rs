@@ -51,11 +51,13 @@ pub(super) fn summarize(
     println!("  {}", report::normal_star(s));
 }
 
-/// The Franka bridge's own summary; returns its error count (`u64::MAX` without one).
+/// The Franka bridge's own summary; returns its count of reflexes and unrecovered errors
+/// (`u64::MAX` without a summary).
 pub(super) fn summarize_bridge(cell: &Cell) -> u64 {
     match BridgeSummary::load(&cell.bridge_stats(1)) {
         Ok(b) => {
             let errors = b.error_count();
+            let unrecovered = b.link_error_count().saturating_sub(b.recoveries);
             println!(
                 "  Franka bridge: {} cycles at 1 kHz, own work per cycle p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs; {} late cycles",
                 b.cycles, b.callback_us_p50, b.callback_us_p99, b.callback_us_max, b.late_cycles
@@ -64,7 +66,7 @@ pub(super) fn summarize_bridge(cell: &Cell) -> u64 {
                 "  Franka errors (reflexes, communication): {errors} {:?}; commands obeyed {}, refused {:?}",
                 b.franka_errors, b.accepted, b.refused
             );
-            errors
+            b.reflex_count() + unrecovered
         }
         Err(e) => {
             println!("  Franka bridge: no summary ({e})");

@@ -102,7 +102,8 @@ class Bridge:
         self.running = True
         self.ack = False  # the operator's acknowledgement (SIGUSR1)
         self.t_robot = 0.0
-        self.aborted = 0  # motions the robot aborted (a reflex, a limit)
+        self.aborted = 0  # motions the robot aborted (a reflex, a limit, the link)
+        self.reflexes = 0  # of them, those not by the link alone: what DriverHealth counts
         self.health_seq = 0
         self.health_due_ns = 0
         self.new_followers()
@@ -169,7 +170,7 @@ class Bridge:
         h.cycles, h.late_cycles, h.missed_periods = self.timing.cycles, self.timing.late, self.timing.missed
         h.commands_accepted = self.gate.accepted
         h.commands_refused = sum(self.gate.refused.values())
-        h.reflexes, h.recoveries = self.aborted, self.recoveries
+        h.reflexes, h.recoveries = self.reflexes, self.recoveries
         h.faults, h.motions = sum(self.faults.values()), self.motions
         h.state = DRIVER_FAULT if self.fault is not None else state
         try:
@@ -354,6 +355,8 @@ class Bridge:
             except self.pf.ControlException as e:
                 names = franka_error_names(e)
                 self.aborted += 1
+                if not all(n in RECOVERABLE_BY_DEFAULT for n in names):
+                    self.reflexes += 1
                 self.publish_health(now_ns(), DRIVER_IDLE, at_once=True)
                 for n in names:
                     self.errors[n] = self.errors.get(n, 0) + 1
