@@ -18,11 +18,25 @@ pub struct RobotSection {
     /// A robot state older than this is not fresh (the commanded screws stand in), ms.
     #[serde(default = "default_state_timeout")]
     pub state_timeout_ms: f64,
+    /// A new frame's weight in the task state fused with the earlier frames brought to its
+    /// capture by the robot's measured motion (core/fusion.rs), in (0, 1]; 1: each frame
+    /// steers alone.
+    #[serde(default = "default_frame_weight")]
+    pub frame_weight: f64,
 }
 
 fn default_state_timeout() -> f64 {
     20.0
 }
+
+fn default_frame_weight() -> f64 {
+    DEFAULT_FRAME_WEIGHT
+}
+
+/// See [`RobotSection::frame_weight`]. Off by default: the fusion's prediction is only as
+/// good as the calibration (intrinsics, hand-eye transform), and with the demo's coarse one
+/// it slowed the final approach from 3.3 s to 48 s; 0.2 in a calibrated cell (docs/tuning.md).
+pub const DEFAULT_FRAME_WEIGHT: f64 = 1.0;
 
 impl Default for RobotSection {
     fn default() -> Self {
@@ -30,6 +44,7 @@ impl Default for RobotSection {
             camera_in_flange: None,
             compensation: Compensation::default(),
             state_timeout_ms: default_state_timeout(),
+            frame_weight: default_frame_weight(),
         }
     }
 }

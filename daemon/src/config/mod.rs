@@ -70,6 +70,8 @@ pub struct CompensationConfig {
     pub mode: file_process::Compensation,
     /// The rules robot states are checked against.
     pub rules: crate::cycle::motion::MotionRules,
+    /// A new frame's weight in the fused task state (`robot.frame_weight`); 1: no fusion.
+    pub frame_weight: f64,
 }
 
 /// A validated configuration.

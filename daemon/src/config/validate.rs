@@ -272,7 +272,7 @@ fn hand_eye(c: &Checker, robot: &RobotSection) -> Result<Option<HandEye>, Config
     })
 }
 
-/// `robot.compensation` and `robot.state_timeout_ms`. Robot states are refused beyond the
+/// `robot.compensation`, `robot.state_timeout_ms` and `robot.frame_weight`. Robot states are refused beyond the
 /// speeds servod's own limits allow (the norm of the per-axis bounds, or the norm bounds),
 /// with a factor of two for a driver's own motion: a camera faster than that is a
 /// corrupted state, not a motion servod commanded.
@@ -286,7 +286,15 @@ fn compensation(c: &Checker, robot: &RobotSection, safety: &SafetySection) -> Re
     )?;
     let linear = safety.max_linear_norm.unwrap_or(safety.max_linear * 3f64.sqrt());
     let angular = safety.max_angular_norm.unwrap_or(safety.max_angular * 3f64.sqrt());
+    let frame_weight = c.up_to(
+        "robot.frame_weight",
+        robot.frame_weight,
+        1.0,
+        "",
+        "the new frame's share of the fused task state; 1 lets each frame steer alone",
+    )?;
     Ok(CompensationConfig {
+        frame_weight,
         mode: robot.compensation,
         rules: MotionRules {
             state_timeout_ns: ms_to_ns(timeout),

@@ -8,6 +8,7 @@ pub mod controller_config;
 pub mod decomposition;
 pub mod eigen3;
 pub mod fixed_normal;
+pub mod fusion;
 pub mod gain;
 pub mod hand_eye;
 pub mod homography;

@@ -3,6 +3,7 @@
 //! [`safety`]), the outcome is a status ([`status`]); [`wire`] converts between the bus
 //! types of `ipc-types` and these.
 
+pub mod depth_scale;
 pub mod frame;
 pub mod motion;
 pub mod pipeline;

@@ -124,3 +124,20 @@ impl Reason {
         }
     }
 }
+
+/// Counters reported in Status.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    /// Commands per [`StatusCode`].
+    pub status: [u64; StatusCode::ALL.len()],
+    /// Rejections per [`Reason::index`].
+    pub reasons: [u64; REASON_COUNT],
+    /// Frames offered to the pipeline.
+    pub frames_seen: u64,
+    /// Frames that produced a fresh screw.
+    pub frames_used: u64,
+    /// Sequence numbers skipped by the tracker (sum of gaps).
+    pub seq_gaps: u64,
+    /// New tracker sessions accepted after a timeout (seq started again).
+    pub seq_resets: u64,
+}

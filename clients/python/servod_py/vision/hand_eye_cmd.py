@@ -86,8 +86,11 @@ class Arm:
             e_t, e_r = e[:3, 3], cv2.Rodrigues(e[:3, :3])[0].ravel()
             if np.linalg.norm(e_t) < REACHED_M and np.linalg.norm(e_r) < REACHED_RAD:
                 break
+            # Progress is a tenth of what is left: near the pose an absolute step would ask
+            # for more than the tolerance leaves (franka-sim below real time on a busy machine
+            # takes seconds over the last tenth of a millimetre).
             size = float(np.linalg.norm(e_t) + 0.1 * np.linalg.norm(e_r))
-            if size < progress[1] - 1e-4:
+            if size < 0.9 * progress[1]:
                 progress = (time.monotonic(), size)
             elif time.monotonic() - progress[0] > 2.0:
                 raise RuntimeError(
