@@ -50,6 +50,8 @@ fn ten_thousand_cycles_allocate_nothing() {
     (file.safety.max_linear_accel, file.safety.max_angular_accel) = (Some(2.0), Some(4.0));
     // n* given: every frame also takes the fit with n* held fixed.
     file.target.normal_star = Some((s.n_star.x, s.n_star.y, s.n_star.z));
+    // Frames fused through the robot's measured motion as well (core/fusion.rs).
+    file.robot.frame_weight = 0.2;
     let cfg = config(&file);
     let mut pipe = Pipeline::new(&cfg);
     let mut cam = Camera::new(
