@@ -456,3 +456,67 @@ fn replay_refuses_a_bad_robot_file_or_a_receipt_before_the_capture_with_where() 
     let err = replay(dir.path(), &cfg, None).unwrap_err();
     assert!(err.contains("frames.csv:3:3:") && err.contains("before"), "{err}");
 }
+
+/// A study (`-- --ignored --nocapture`): the demo's scenario in the closed-loop engine with
+/// the adaptive λ, frames 60 ms late, robot state, fused (`frame_weight` 0.2) or not, under
+/// its coarse calibration and with each error taken away. It prints the settling time to
+/// 0.5 px and the worst error of the last 5 s (docs/tuning.md, "Frame fusion"), and holds
+/// that with the true intrinsics fusing settles no later than each frame alone.
+#[test]
+#[ignore]
+fn study_fusion_in_the_demo_scenario() {
+    use servod_sim::engine::ClosedLoop;
+    use servod_sim::scenario::Scenario;
+    for variant in ["coarse", "true intrinsics", "true hand-eye", "both true"] {
+        let mut settled = [0.0; 2];
+        for (k, w) in [1.0, FUSED_WEIGHT].into_iter().enumerate() {
+            let mut s = Scenario::default_demo();
+            if variant.contains("intrinsics") || variant == "both true" {
+                s.servod_camera = s.camera;
+            }
+            if variant.contains("hand-eye") || variant == "both true" {
+                s.hand_eye_error = Default::default();
+            }
+            let mut file = s
+                .servod_config_file(servod::config::ServicesSection::under("study"), Scenario::demo_law())
+                .unwrap();
+            file.robot.frame_weight = w;
+            let desired = s.desired_pixels();
+            let world = s.world();
+            let mut sim = ClosedLoop::new(
+                &config(&file),
+                s.true_camera(1),
+                world.clone(),
+                s.initial.pose(),
+                1e-3,
+                40,
+            )
+            .with_latency(60)
+            .with_robot_state();
+            let exact = Camera::new(s.camera.intrinsics(), SIZE, Imperfections::NONE, 0);
+            let (mut unsettled_at, mut worst_late) = (0, 0.0f64);
+            for tick in 0..30_000usize {
+                sim.tick();
+                let worst = world
+                    .iter()
+                    .enumerate()
+                    .map(|(i, p)| (exact.project(&sim.pose, p).expect("in front").0 - desired.xy[i]).norm())
+                    .fold(0.0, f64::max);
+                if worst > 0.5 {
+                    unsettled_at = tick + 1;
+                }
+                if tick > 25_000 {
+                    worst_late = worst_late.max(worst);
+                }
+            }
+            settled[k] = unsettled_at as f64 * 1e-3;
+            eprintln!(
+                "{variant}, frame_weight {w}: settled at {:.2} s, worst in the last 5 s {worst_late:.2} px",
+                settled[k]
+            );
+        }
+        if variant.contains("intrinsics") || variant == "both true" {
+            assert!(settled[1] <= settled[0], "{variant}: {settled:?}");
+        }
+    }
+}
