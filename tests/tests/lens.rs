@@ -102,11 +102,23 @@ fn run(dir: &Path, lens: Lens, handling: Handling, limit: Duration) -> Run {
 #[test]
 fn through_a_distorting_lens_the_undistorted_cell_converges_as_fast_and_without_undistortion_it_does_worse() {
     let limit = Duration::from_secs(60);
-    let dirs: Vec<_> = (0..4).map(|_| tempfile::tempdir().unwrap()).collect();
+    let dirs: Vec<_> = (0..6).map(|_| tempfile::tempdir().unwrap()).collect();
+    // Two runs of each, in turns, and the better of each: a burst of the shared machine's
+    // load lands in one run (a CI run saw 1.24× where 1.03–1.04× is usual).
     let pinhole = run(dirs[0].path(), Lens::NONE, Handling::Undistorted, limit);
     let undistorted = run(dirs[1].path(), LENS, Handling::Undistorted, limit);
-    let t0 = pinhole.settled_s.expect("the pinhole cell converges to 0.5 px");
-    let t1 = undistorted.settled_s.expect("the undistorted cell converges to 0.5 px");
+    let pinhole_again = run(dirs[4].path(), Lens::NONE, Handling::Undistorted, limit);
+    let undistorted_again = run(dirs[5].path(), LENS, Handling::Undistorted, limit);
+    let best = |a: &Run, b: &Run, what: &str| {
+        let (a, b) = (a.settled_s.expect(what), b.settled_s.expect(what));
+        a.min(b)
+    };
+    let t0 = best(&pinhole, &pinhole_again, "the pinhole cell converges to 0.5 px");
+    let t1 = best(
+        &undistorted,
+        &undistorted_again,
+        "the undistorted cell converges to 0.5 px",
+    );
     eprintln!(
         "pinhole: {t0:.2} s; k1 = {}, undistorted: {t1:.2} s ({:.2}×), final {:.2} px, {:.2} mm",
         LENS.k1,
