@@ -67,25 +67,9 @@ pub fn fuse(predicted: &TaskState, measured: &TaskState, w: f64) -> Option<TaskS
 #[cfg(test)]
 mod tests {
     use super::*;
+    // The task state of a pose, from the definitions.
+    use crate::core::propagation::tests::truth;
     use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
-
-    /// The task state of a camera at `pose` in the desired camera's frame, for the reference
-    /// point `p_star` on the plane z = d* of F*, from the definitions (as in propagation.rs).
-    fn truth(pose: &Isometry3<f64>, p_star: &Point3<f64>, d_star: f64) -> TaskState {
-        let p = pose.inverse_transform_point(p_star);
-        let m = Vector2::new(p.x / p.z, p.y / p.z);
-        let m_star = Vector2::new(p_star.x / p_star.z, p_star.y / p_star.z);
-        let tu = pose.rotation.scaled_axis();
-        let rho2 = p.z / p_star.z;
-        TaskState {
-            e: Vector6::new(m.x - m_star.x, m.y - m_star.y, rho2.ln(), tu.x, tu.y, tu.z),
-            m,
-            r: (d_star - pose.translation.vector.z) / d_star,
-            rho1: p.z / d_star,
-            rho2,
-            normal: pose.rotation.inverse() * Vector3::z(),
-        }
-    }
 
     const D_STAR: f64 = 0.6;
 

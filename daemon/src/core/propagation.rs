@@ -63,14 +63,14 @@ pub fn propagate(task: &TaskState, motion: &Isometry3<f64>, d_hat_star: f64) -> 
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use nalgebra::{Point3, Translation3, UnitQuaternion};
 
     /// The task state of the camera at `pose` (camera → F*, i.e. the camera's pose in the
     /// desired camera's frame) for the reference point `p_star` (in F*) on the plane z = d*
     /// of F*, straight from its definition.
-    fn truth(pose: &Isometry3<f64>, p_star: &Point3<f64>, d_star: f64) -> TaskState {
+    pub(in crate::core) fn truth(pose: &Isometry3<f64>, p_star: &Point3<f64>, d_star: f64) -> TaskState {
         let p = pose.inverse_transform_point(p_star);
         let m = Vector2::new(p.x / p.z, p.y / p.z);
         let m_star = Vector2::new(p_star.x / p_star.z, p_star.y / p_star.z);
