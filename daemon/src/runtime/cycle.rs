@@ -130,10 +130,12 @@ impl Cycle<'_> {
         interval: &mut Interval,
     ) -> crate::cycle::pipeline::Command {
         // The camera's measured pose (latest value: at most one new state per cycle).
+        // "From the future" is judged against the clock read after the state was received:
+        // a state published while this cycle was preempted after `now` is not early.
         if let Some(states) = self.states {
             while let Ok(Some(s)) = states.receive() {
                 let sample = wire::robot_from_wire(&s, s.header().publisher_id().value());
-                let _ = self.pipeline.observe_robot(now, &sample);
+                let _ = self.pipeline.observe_robot(now_ns().max(now), &sample);
             }
         }
         let cmd = self.pipeline.tick(now, published.is_some().then_some(&self.frame));
