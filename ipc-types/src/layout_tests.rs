@@ -39,7 +39,7 @@ fn robot_state_layout_is_as_documented() {
 
 #[test]
 fn status_layout_is_as_documented() {
-    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1616, 8));
+    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1648, 8));
     assert_eq!(offset_of!(Status, command_subscribers), 72);
     assert_eq!(offset_of!(Status, loop_rate_hz), 80);
     assert_eq!(offset_of!(Status, error_norm), 88);
@@ -70,6 +70,10 @@ fn status_layout_is_as_documented() {
     assert_eq!(offset_of!(Status, normal_star_sigma_rad), 768);
     assert_eq!(offset_of!(Status, bucket_counts), 776);
     assert_eq!(offset_of!(Status, histogram_sums_ns), 1576);
+    assert_eq!(offset_of!(Status, frames_fused), 1616);
+    assert_eq!(offset_of!(Status, frame_weight), 1624);
+    assert_eq!(offset_of!(Status, d_star_m), 1632);
+    assert_eq!(offset_of!(Status, d_star_relative), 1640);
 }
 
 #[test]

@@ -164,7 +164,7 @@ pub mod rt_flags {
 
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
-/// Layout (size 1616, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// Layout (size 1648, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
 /// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
 /// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
@@ -175,7 +175,8 @@ pub mod rt_flags {
 /// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680,
 /// `compensated_age_ns` u64 @688, `robot_states_used` u64 @696, `robot_rejects` [u64; 8] @704,
 /// `normal_star_sigma_rad` f64 @768, `bucket_counts` [[u64; 20]; 5] @776,
-/// `histogram_sums_ns` [u64; 5] @1576.
+/// `histogram_sums_ns` [u64; 5] @1576, `frames_fused` u64 @1616, `frame_weight` f64 @1624,
+/// `d_star_m` f64 @1632, `d_star_relative` f64 @1640.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]
@@ -267,6 +268,15 @@ pub struct Status {
     pub bucket_counts: [[u64; histogram::BUCKETS]; histogram::COUNT],
     /// For each [`histogram`], the sum of its samples since start, ns.
     pub histogram_sums_ns: [u64; histogram::COUNT],
+    /// Frames fused with the earlier ones brought to their capture by the robot's measured
+    /// motion (`robot.frame_weight` < 1), since start.
+    pub frames_fused: u64,
+    /// The last frame's share of the task state it steered with (1: it steered alone).
+    pub frame_weight: f64,
+    /// d* in metres as the frames' motion and the robot's showed it (0 until they have).
+    pub d_star_m: f64,
+    /// That d*'s relative 1-σ uncertainty (0.5 until shown).
+    pub d_star_relative: f64,
 }
 
 impl Default for Status {
@@ -312,6 +322,10 @@ impl Default for Status {
             normal_star_sigma_rad: f64::INFINITY,
             bucket_counts: [[0; histogram::BUCKETS]; histogram::COUNT],
             histogram_sums_ns: [0; histogram::COUNT],
+            frames_fused: 0,
+            frame_weight: 1.0,
+            d_star_m: 0.0,
+            d_star_relative: 0.5,
         }
     }
 }

@@ -130,6 +130,8 @@ fn ten_thousand_cycles_allocate_nothing() {
         "{c:?}"
     );
     assert_eq!(n, 0, "{n} allocations in 10 000 cycles");
+    // The fusion ran on most frames (it restarts after each gap and each refused state).
+    assert!(c.frames_fused > 3000, "{c:?}");
     // Both sources of the compensation ran (1: robot state, 2: commands).
     assert!(sources[1] > 1000 && sources[2] > 10, "{sources:?}");
 

@@ -6,7 +6,7 @@ use ipc_types::{histogram, rt_flags, DriverHealth, Status};
 /// A servod counter: name (without `_total`), help, and how to read it.
 pub(crate) type CounterField = (&'static str, &'static str, fn(&Status) -> u64);
 
-pub(crate) const SERVOD_COUNTERS: [CounterField; 10] = [
+pub(crate) const SERVOD_COUNTERS: [CounterField; 11] = [
     ("servod_cycles", "Loop cycles since servod started.", |s| s.cycles),
     ("servod_overruns", "Cycles that woke more than one period late.", |s| {
         s.overruns
@@ -18,6 +18,11 @@ pub(crate) const SERVOD_COUNTERS: [CounterField; 10] = [
     ("servod_frames_used", "Frames that produced a fresh screw.", |s| {
         s.frames_used
     }),
+    (
+        "servod_frames_fused",
+        "Frames fused with the earlier ones brought to their capture by the robot's motion.",
+        |s| s.frames_fused,
+    ),
     ("servod_seq_gaps", "Tracker sequence numbers never seen.", |s| {
         s.seq_gaps
     }),
@@ -39,7 +44,7 @@ pub(crate) const SERVOD_COUNTERS: [CounterField; 10] = [
 
 pub(crate) type GaugeField = (&'static str, &'static str, fn(&Status) -> f64);
 
-pub(crate) const SERVOD_GAUGES: [GaugeField; 9] = [
+pub(crate) const SERVOD_GAUGES: [GaugeField; 11] = [
     (
         "servod_status_code",
         "Status code of servod's last command (0 ok, 1 converged, 2 saturated, 3 stale, 4 invalid_frame, \
@@ -72,6 +77,16 @@ pub(crate) const SERVOD_GAUGES: [GaugeField; 9] = [
         "servod_normal_star_sigma_radians",
         "1-sigma angular uncertainty of the n* in use, rad (0 configured, +Inf unknown).",
         |s| s.normal_star_sigma_rad,
+    ),
+    (
+        "servod_frame_weight",
+        "The last frame's share of the task state it steered with (1: alone).",
+        |s| s.frame_weight,
+    ),
+    (
+        "servod_d_star_meters",
+        "d* as the frames' and the robot's motion showed it, m (0 until shown).",
+        |s| s.d_star_m,
     ),
     (
         "servod_compensated_age_seconds",

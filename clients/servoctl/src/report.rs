@@ -88,6 +88,7 @@ pub fn full(s: &Status) -> String {
             .join(", ")
     );
     out += &compensation_line(s);
+    out += &fusion_line(s);
     let codes: Vec<String> = (0..status_code::COUNT)
         .map(|i| format!("{}={}", status_name(i as u8), s.status_counts[i]))
         .collect();
@@ -159,6 +160,19 @@ pub fn compensation_line(s: &Status) -> String {
     )
 }
 
+/// What the frame fusion did: "frames fused: 812 of 930, last at 0.20; d* 0.612 m ±5.0 %".
+pub fn fusion_line(s: &Status) -> String {
+    let d_star = if s.d_star_m > 0.0 {
+        format!("d* {:.3} m ±{:.1} %", s.d_star_m, 100.0 * s.d_star_relative)
+    } else {
+        "d* not yet shown by the motion".to_string()
+    };
+    format!(
+        "frames fused: {} of {}, last at {:.2}; {d_star}\n",
+        s.frames_fused, s.frames_used, s.frame_weight
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -178,5 +192,23 @@ mod tests {
         s.normal_star_source = PRIOR;
         s.normal_star_sigma_rad = 0.0;
         assert_eq!(normal_star(&s), "n* from prior");
+    }
+
+    #[test]
+    fn the_status_says_how_many_frames_were_fused_and_what_d_star_the_motion_showed() {
+        let mut s = Status {
+            frames_used: 930,
+            ..Status::default()
+        };
+        assert_eq!(
+            fusion_line(&s),
+            "frames fused: 0 of 930, last at 1.00; d* not yet shown by the motion\n"
+        );
+        (s.frames_fused, s.frame_weight, s.d_star_m, s.d_star_relative) = (812, 0.2, 0.6124, 0.05);
+        assert!(
+            full(&s).contains("frames fused: 812 of 930, last at 0.20; d* 0.612 m ±5.0 %"),
+            "{}",
+            full(&s)
+        );
     }
 }

@@ -55,3 +55,49 @@ impl DepthScale {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The task state of a reference point at `p` (camera frame, m) seen with d* = `d_star`.
+    fn task_at(p: nalgebra::Vector3<f64>, d_star: f64) -> TaskState {
+        TaskState {
+            e: nalgebra::Vector6::zeros(),
+            m: nalgebra::Vector2::new(p.x / p.z, p.y / p.z),
+            r: 1.0,
+            rho1: p.z / d_star,
+            rho2: 1.0,
+            normal: nalgebra::Vector3::z(),
+        }
+    }
+
+    #[test]
+    fn the_depth_scale_is_the_d_star_that_the_points_motion_shows() {
+        let d_star = 0.63;
+        let mut depth = DepthScale::default();
+        assert_eq!(depth.d_star(0.5), None, "no motion seen yet");
+        let mut p = nalgebra::Vector3::new(0.05, -0.02, 0.7);
+        for k in 0..5 {
+            // The camera moves by `motion` (its later pose in the earlier frame).
+            let motion = nalgebra::Isometry3::new(
+                nalgebra::Vector3::new(0.004 * k as f64, -0.003, 0.006),
+                nalgebra::Vector3::new(0.01, -0.02 * k as f64, 0.015),
+            );
+            let later = motion.inverse_transform_point(&p.into()).coords;
+            depth.observe(&task_at(p, d_star), &task_at(later, d_star), &motion, 1e-3);
+            p = later;
+        }
+        let (d, relative) = depth.scale(0.5);
+        assert!((d - d_star).abs() < 1e-12, "{d}");
+        assert!((0.05..0.5).contains(&relative), "{relative}");
+        // A scale beyond a factor of two of d̂* is not believed.
+        assert_eq!(depth.d_star(0.3), None);
+        // Motion below a millimetre says nothing.
+        let mut still = DepthScale::default();
+        let tiny = nalgebra::Isometry3::translation(2e-4, 0.0, 0.0);
+        let later = tiny.inverse_transform_point(&p.into()).coords;
+        still.observe(&task_at(p, d_star), &task_at(later, d_star), &tiny, 1e-3);
+        assert_eq!(still.d_star(0.5), None);
+    }
+}

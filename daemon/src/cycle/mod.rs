@@ -5,6 +5,7 @@
 
 pub mod depth_scale;
 pub mod frame;
+pub mod frame_fusion;
 pub mod motion;
 pub mod pipeline;
 pub mod pose_history;

@@ -4,13 +4,11 @@
 //! injected (`now_ns`), which is what makes replay deterministic.
 
 use crate::config::{Compensation, Config};
-use crate::core::fusion::fuse;
 use crate::core::propagation::propagate;
 use crate::core::step::NormalPrior;
-use crate::core::task_function::TaskState;
 use crate::core::{Controller, Law, PointSet, Screw, StepOutput};
-use crate::cycle::depth_scale::DepthScale;
 use crate::cycle::frame::{validate, Frame, FrameReject, FrameRules};
+use crate::cycle::frame_fusion::{FrameFusion, FusionState};
 use crate::cycle::motion::{CameraMotion, MotionCounters, MotionSource, RobotReject, RobotSample};
 use crate::cycle::safety::{limit_acceleration, ramp_factor, saturate, SafetyLimits};
 use crate::cycle::stall::{moves_a_camera, same_points, StallWatch};
@@ -35,6 +33,8 @@ pub struct Command {
     pub normal_prior: NormalPrior,
     /// How the frame was brought to now, and its age then, ns.
     pub compensation: (MotionSource, u64),
+    /// The last frame's share of its fused task state, and d* as the run showed it.
+    pub fusion: FusionState,
 }
 
 /// The pipeline's state between cycles.
@@ -70,15 +70,8 @@ pub struct Pipeline {
     steered_from: Option<u64>,
     /// This cycle's compensation: where the displacement came from, the age it covered.
     compensated: (MotionSource, u64),
-    /// `robot.frame_weight`: a new frame's share of the fused task state.
-    frame_weight: f64,
-    /// The fused task state of the last frame used, its capture stamp and reference point,
-    /// and its error variance (units of d*²).
-    fused: Option<(TaskState, u64, usize, f64)>,
-    /// That frame's own task state.
-    measured: Option<TaskState>,
-    /// d* in metres as the frames' motion shows it (see [`DepthScale`]).
-    depth: DepthScale,
+    /// Each frame fused with the earlier ones (`robot.frame_weight`).
+    fusion: FrameFusion,
 }
 
 /// The compensation in force: only the 2½D law's inputs form a task state that can be
@@ -123,10 +116,7 @@ impl Pipeline {
             compensation: compensation_for(cfg),
             steered_from: None,
             compensated: (MotionSource::Off, 0),
-            frame_weight: cfg.compensation.frame_weight,
-            fused: None,
-            measured: None,
-            depth: DepthScale::default(),
+            fusion: FrameFusion::new(cfg.compensation.frame_weight),
         }
     }
 
@@ -169,8 +159,7 @@ impl Pipeline {
         self.controller.set_gain(n.gain, n.visibility);
         self.compensation = compensation_for(cfg);
         self.motion.set_rules(cfg.compensation.rules);
-        self.frame_weight = cfg.compensation.frame_weight;
-        self.fused = None;
+        self.fusion.set_frame_weight(cfg.compensation.frame_weight);
         self.limits = cfg.safety;
         self.rules.max_age_ns = cfg.safety.frame_timeout_ns;
         self.tolerance = cfg.converged_tolerance;
@@ -212,6 +201,7 @@ impl Pipeline {
             frame_seq: self.frame_seq,
             normal_prior: self.controller.normal_prior(),
             compensation: self.compensated,
+            fusion: self.fusion.state(),
         }
     }
 
@@ -226,11 +216,7 @@ impl Pipeline {
         let (out, from) = (self.last_output.as_ref()?, self.steered_from?);
         let age = now_ns.saturating_sub(from);
         // The translation's scale: d* as the run measured it, where it did (DepthScale).
-        let d_hat_star = self.controller.config().d_hat_star;
-        let d_hat_star = match self.depth.scale(d_hat_star) {
-            (d, r) if r < 0.5 => d,
-            _ => d_hat_star,
-        };
+        let d_hat_star = self.fusion.d_star(self.controller.config().d_hat_star);
         let moved = self.motion.displacement(from, now_ns).and_then(|(d, source)| {
             let task = propagate(&out.task, &d, d_hat_star).ok()?;
             Some((self.controller.law_at(&task, &out.factors)?, source))
@@ -247,58 +233,6 @@ impl Pipeline {
         }
     }
 
-    /// The frame's task state fused with the earlier frames' brought to its capture by the
-    /// robot's measured motion (core/fusion.rs); `out` then carries the fused state, and the
-    /// screw of the fused state is returned. `None` (the frame steers alone, and starts the
-    /// next fusion) when fusion is off, for a first frame, after a gap longer than the frame
-    /// timeout or a change of reference point, where no robot state measured the motion
-    /// between the two captures (commanded screws are not evidence of where the camera
-    /// went), and until the frames' motion has shown d* ([`DepthScale`]).
-    fn fuse(&mut self, out: &mut StepOutput, stamp_ns: u64) -> Option<Screw> {
-        let (earlier, earlier_measured) = (self.fused.take(), self.measured.replace(out.task));
-        if self.frame_weight >= 1.0 || self.compensation == Compensation::Off {
-            return None;
-        }
-        // The frame's noise in P (units of d*): its transfer RMS through the focal length,
-        // at the reference point's depth; 0.1 px at least (four points fit exactly).
-        let fx = self.controller.config().camera.fx;
-        let sigma2 = (out.fit.rms_px.max(0.1) / fx * out.task.rho1).powi(2);
-        self.fused = Some((out.task, stamp_ns, out.reference_point, sigma2));
-        let (task, t, k, variance) = earlier?;
-        if k != out.reference_point || stamp_ns <= t || stamp_ns - t > self.limits.frame_timeout_ns {
-            return None;
-        }
-        let (d, source) = self.motion.displacement(t, stamp_ns)?;
-        if source != MotionSource::RobotState {
-            return None;
-        }
-        if let Some(m) = earlier_measured {
-            self.depth.observe(&m, &out.task, &d, sigma2.sqrt());
-        }
-        // A scalar Kalman filter on P: the prediction's variance grows by what the scale's
-        // uncertainty makes of the translation, so a moving camera trusts the new frame and
-        // one at rest averages, down to `robot.frame_weight`.
-        let (d_star, relative) = self.depth.scale(self.controller.config().d_hat_star);
-        let predicted = propagate(&task, &d, d_star).ok()?;
-        let mut p = variance + (d.translation.vector.norm() / d_star * relative).powi(2);
-        // A frame whose reference point's image disagrees with the prediction beyond the
-        // variances (χ² of 2 dof at 99 %; the image, whose noise σ is) shows a model error
-        // they do not hold (the intrinsics, the hand-eye transform, the robot's state): its
-        // disagreement is taken for the prediction's error.
-        let nu2 = (out.task.m - predicted.m).norm_squared() * out.task.rho1.powi(2);
-        if nu2 > 9.21 * (p + sigma2) {
-            p = p.max(nu2 / 2.0);
-        }
-        let w = (p / (p + sigma2)).max(self.frame_weight);
-        let fused = fuse(&predicted, &out.task, w)?;
-        let screw = self.controller.law_at(&fused, &out.factors)?;
-        out.task = fused;
-        out.e_norm = fused.e.norm();
-        let variance = (1.0 - w).powi(2) * p + w * w * sigma2;
-        self.fused = Some((fused, stamp_ns, out.reference_point, variance));
-        Some(screw)
-    }
-
     /// The command sent at shutdown.
     pub fn stop(&mut self) -> Command {
         self.last_sent = Screw::zeros();
@@ -312,6 +246,7 @@ impl Pipeline {
             frame_seq: self.frame_seq,
             normal_prior: self.controller.normal_prior(),
             compensation: (MotionSource::Off, 0),
+            fusion: self.fusion.state(),
         }
     }
 
@@ -373,10 +308,15 @@ impl Pipeline {
                     self.count_reason(Reason::StructureRefuted);
                 }
                 let fused = if frozen {
-                    self.fused = None;
+                    self.fusion.forget();
                     None
                 } else {
-                    self.fuse(&mut out, f.stamp_ns)
+                    let (timeout, on) = (self.limits.frame_timeout_ns, self.compensation != Compensation::Off);
+                    let fused = self
+                        .fusion
+                        .fuse(&mut out, f.stamp_ns, &self.controller, &self.motion, timeout, on);
+                    self.counters.frames_fused += u64::from(fused.is_some());
+                    fused
                 };
                 self.held = fused.unwrap_or(out.screw);
                 self.e_norm = out.e_norm;
@@ -397,7 +337,7 @@ impl Pipeline {
                 }
             }
             Err(e) => {
-                self.fused = None;
+                self.fusion.forget();
                 let r = Reason::Step(e);
                 self.count_reason(r);
                 self.frame_status = r.status();

@@ -136,6 +136,8 @@ pub struct Counters {
     pub frames_seen: u64,
     /// Frames that produced a fresh screw.
     pub frames_used: u64,
+    /// Of those, frames fused with the earlier ones (`robot.frame_weight` < 1).
+    pub frames_fused: u64,
     /// Sequence numbers skipped by the tracker (sum of gaps).
     pub seq_gaps: u64,
     /// New tracker sessions accepted after a timeout (seq started again).

@@ -178,6 +178,10 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.normal_star_sigma_rad = p.sigma_rad;
         s.compensation_source = snap.last.compensation.0 as u8;
         s.compensated_age_ns = snap.last.compensation.1;
+        s.frames_fused = snap.counters.frames_fused;
+        s.frame_weight = snap.last.fusion.weight;
+        s.d_star_m = snap.last.fusion.d_star_m;
+        s.d_star_relative = snap.last.fusion.d_star_relative;
         s.robot_states_used = snap.motion.states_used;
         s.robot_rejects[..snap.motion.rejected.len()].copy_from_slice(&snap.motion.rejected);
         s.last_robot_reject = snap.motion.last_reject.map_or(0, |r| r as u8 + 1);
