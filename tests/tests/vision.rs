@@ -100,15 +100,15 @@ fn detected_corners_are_within_the_claimed_accuracy_of_the_ground_truth() {
 }
 
 fn vision_cell(dir: &Path, occlude: Option<&str>) -> (Scenario, Cell, Monitor) {
-    let board = Board::load(&board_file()).unwrap();
-    let scenario = vision::scenario(&board);
+    let target = board_file();
+    let scenario = vision::Target::load(&target).unwrap().scenario();
     let prefix = format!(
         "vision-test/{}/{}",
         std::process::id(),
         N.fetch_add(1, Ordering::SeqCst)
     );
     let mut cell = Cell::new(&scenario, dir, &prefix).unwrap();
-    cell.use_vision(&board_file(), 0.5, 1.0).unwrap();
+    cell.use_vision(&target, 0.5, 1.0).unwrap();
     if let Some(o) = occlude {
         cell.extra[Role::Tracker as usize].extend(["--occlude".to_string(), o.to_string()]);
     }

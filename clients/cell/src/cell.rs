@@ -169,17 +169,26 @@ impl Cell {
         })
     }
 
-    /// Plays the camera with servod-vision on `board` (the scenario's target must be the
-    /// board's corners: [`crate::vision::scenario`]), images blurred by `blur_px` with
-    /// `noise_grey` of noise.
+    /// Plays the camera with servod-vision on `board`, a board or a mark target file (the
+    /// scenario's target must be its points: [`crate::vision::Target::scenario`]), images
+    /// blurred by `blur_px` with `noise_grey` of noise. Marks are seeded with where they
+    /// are in the first image, as a user clicks on them (a copy in the cell's directory).
     pub fn use_vision(&mut self, board: &Path, blur_px: f64, noise_grey: f64) -> anyhow::Result<()> {
         let scenario = Scenario::load(&self.scenario_file)?;
+        let target = crate::vision::Target::load(board)?;
         let sim = self.dir.join("vision-sim.json");
-        std::fs::write(&sim, crate::vision::sim_description(&scenario, blur_px, noise_grey))?;
-        self.tracker = Tracker::Vision {
-            board: board.to_path_buf(),
-            sim,
+        let description = crate::vision::sim_description(&scenario, &target.to_world(), blur_px, noise_grey);
+        std::fs::write(&sim, description)?;
+        let board = match &target {
+            crate::vision::Target::Tags(_) => board.to_path_buf(),
+            crate::vision::Target::Marks(m) => {
+                let seeded = self.dir.join("marks.ron");
+                let text = ron::ser::to_string_pretty(&m.seeded_for(&scenario)?, Default::default())?;
+                std::fs::write(&seeded, text)?;
+                seeded
+            }
         };
+        self.tracker = Tracker::Vision { board, sim };
         Ok(())
     }
 

@@ -80,19 +80,23 @@ impl Monitor {
     /// Largest distance (px) between where the points truly are now (noise-free) and the
     /// desired image; `None` before the first state or when a point is out of view.
     pub fn pixel_error(&self, scenario: &Scenario) -> Option<f64> {
-        let pose = self.camera_pose()?;
-        let mut cam = scenario.true_camera(0);
-        cam.imperfections = servod_sim::world::Imperfections::NONE;
-        let now = cam.render(&pose, &scenario.world());
+        let now = self.true_pixels(scenario)?;
         let want = scenario.desired_pixels();
-        if now.count_valid() != scenario.target.len() {
-            return None;
-        }
         Some(
             (0..now.len)
                 .map(|i| (now.xy[i] - want.xy[i]).norm())
                 .fold(0.0, f64::max),
         )
+    }
+
+    /// Where the points truly are now (noise-free, the true camera at the robot's pose);
+    /// `None` before the first state or when a point is out of view.
+    pub fn true_pixels(&self, scenario: &Scenario) -> Option<servod::core::PointSet> {
+        let pose = self.camera_pose()?;
+        let mut cam = scenario.true_camera(0);
+        cam.imperfections = servod_sim::world::Imperfections::NONE;
+        let now = cam.render(&pose, &scenario.world());
+        (now.count_valid() == scenario.target.len()).then_some(now)
     }
 
     /// Polls until `pred` holds (every 2 ms), up to `limit`; how long it took.

@@ -1,11 +1,11 @@
 //! The camera tracker of a simulated cell as a real vision pipeline: servod-vision
-//! (clients/python) renders the printed board from the robot's camera pose and detects its
-//! tags. This module reads the same board file, places the board in the simulated world and
-//! describes the simulated camera for it.
+//! (clients/python) renders the printed board (or the white marks) from the robot's camera
+//! pose and detects its tags (or tracks its marks). This module reads the same target file,
+//! places the target in the simulated world and describes the simulated camera for it.
 
 use std::path::{Path, PathBuf};
 
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 
 use servod_sim::scenario::Scenario;
 
@@ -51,6 +51,142 @@ impl Board {
     }
 }
 
+/// A mark's centre on its plane: (x, y), or (x, y, z) for marks on several planes, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Centre {
+    /// On the plane z = 0.
+    Plane((f64, f64)),
+    /// On the plane z.
+    Space((f64, f64, f64)),
+}
+
+/// One mark of a mark target file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Mark {
+    /// Centre, metres.
+    pub center: Centre,
+    /// Radius, metres.
+    pub radius: f64,
+}
+
+/// A mark target file (servod-vision's marks.py: white marks whose centres of gravity are
+/// the points; point i is mark i).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Marks {
+    /// The marks.
+    pub marks: Vec<Mark>,
+    /// Where the marks are in the first image, pixels (what a user clicks on).
+    #[serde(default)]
+    pub seeds: Option<Vec<(f64, f64)>>,
+}
+
+impl Marks {
+    /// Reads a mark target file.
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        ron::from_str(&text).map_err(|e| anyhow::anyhow!("{}:{}: {}", path.display(), e.span.start, e.code))
+    }
+
+    /// Mark centres, metres (z = 0 for a planar file).
+    pub fn centres(&self) -> Vec<(f64, f64, f64)> {
+        self.marks
+            .iter()
+            .map(|m| match m.center {
+                Centre::Plane((x, y)) => (x, y, 0.0),
+                Centre::Space(c) => c,
+            })
+            .collect()
+    }
+
+    /// The same marks seeded with where the scenario's true camera sees their centres from
+    /// the initial pose (what a user would click on in the first image).
+    pub fn seeded_for(&self, s: &Scenario) -> anyhow::Result<Self> {
+        let mut camera = s.true_camera(0);
+        camera.imperfections = servod_sim::world::Imperfections::NONE;
+        let seen = camera.render(&s.initial.pose(), &s.world());
+        anyhow::ensure!(
+            seen.count_valid() == self.marks.len(),
+            "a mark is not in view at the initial pose"
+        );
+        Ok(Self {
+            seeds: Some((0..seen.len).map(|i| (seen.xy[i].x, seen.xy[i].y)).collect()),
+            ..self.clone()
+        })
+    }
+}
+
+/// The demo's scenario with the marks' centres as the target (the marks file's frame is the
+/// world's): the Table I displacement for marks on several planes (the virtual plane
+/// through marks 0, 1, 2), the default demo's for a planar file.
+pub fn marks_scenario(m: &Marks) -> Scenario {
+    let centres = m.centres();
+    let planar = centres.iter().all(|c| c.2 == 0.0);
+    let mut s = if planar {
+        Scenario::default_demo()
+    } else {
+        Scenario::twelve_marks_table_i()
+    };
+    s.target = centres;
+    s.plane_points = (!planar).then(|| vec![0, 1, 2]);
+    s.noise_px = 0.0; // the noise is in the image now
+    s.description = format!(
+        "{} tracked through images: servod-vision renders {} white marks{} from the robot's camera pose \
+         (blur, noise) and tracks their centres of gravity.",
+        if planar {
+            "The demo's displacement and coarse calibration"
+        } else {
+            "The paper's Table I displacement, coarse calibration"
+        },
+        m.marks.len(),
+        if planar { "" } else { " on their planes" }
+    );
+    s
+}
+
+/// A target file as servod-vision reads it: a tag board or marks.
+pub enum Target {
+    /// A board of tags.
+    Tags(Board),
+    /// White marks.
+    Marks(Marks),
+}
+
+impl Target {
+    /// Reads a board or a mark target file (marks files have `marks:`).
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        match Marks::load(path) {
+            Ok(m) => Ok(Self::Marks(m)),
+            Err(_) => Ok(Self::Tags(Board::load(path)?)),
+        }
+    }
+
+    /// The demo's scenario for this target.
+    pub fn scenario(&self) -> Scenario {
+        match self {
+            Self::Tags(b) => scenario(b),
+            Self::Marks(m) => marks_scenario(m),
+        }
+    }
+
+    /// The target's pose in the simulated world (target → world).
+    pub fn to_world(&self) -> [[f64; 4]; 4] {
+        match self {
+            Self::Tags(_) => BOARD_TO_WORLD,
+            Self::Marks(_) => IDENTITY,
+        }
+    }
+}
+
+const IDENTITY: [[f64; 4]; 4] = [
+    [1.0, 0.0, 0.0, 0.0],
+    [0.0, 1.0, 0.0, 0.0],
+    [0.0, 0.0, 1.0, 0.0],
+    [0.0, 0.0, 0.0, 1.0],
+];
+
 /// The board's pose in the simulated world (board → world, row-major 4×4): the board lies in
 /// the plane z = 0 facing the demo's cameras, which look along +z with image x along world
 /// −x and image y along world −y, so the board appears upright from the desired pose.
@@ -64,6 +200,11 @@ pub const BOARD_TO_WORLD: [[f64; 4]; 4] = [
 /// The shipped board (deploy/board.ron).
 pub fn shipped_board_file() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/board.ron")
+}
+
+/// The shipped twelve marks on three planes (deploy/marks-table-i.ron).
+pub fn shipped_marks_file() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/marks-table-i.ron")
 }
 
 /// servod-vision's entry point in this checkout (it runs in the project's Python environment).
@@ -92,11 +233,11 @@ pub fn scenario(board: &Board) -> Scenario {
 }
 
 /// The sim description servod-vision's `sim` source reads (JSON): the true camera and its
-/// lens, the board's pose, the image's blur and noise, and the scenario's capture →
-/// publication latency.
-pub fn sim_description(s: &Scenario, blur_px: f64, noise_grey: f64) -> String {
+/// lens, the target's pose `to_world`, the image's blur and noise, and the scenario's
+/// capture → publication latency.
+pub fn sim_description(s: &Scenario, to_world: &[[f64; 4]; 4], blur_px: f64, noise_grey: f64) -> String {
     let c = &s.camera;
-    let rows: Vec<String> = BOARD_TO_WORLD
+    let rows: Vec<String> = to_world
         .iter()
         .map(|r| format!("[{:?}, {:?}, {:?}, {:?}]", r[0], r[1], r[2], r[3]))
         .collect();
@@ -149,5 +290,29 @@ mod tests {
         // Upright from the desired pose: tag 0's top-left is left of its top-right and above
         // its bottom-left in the image.
         assert!(d.xy[0].x < d.xy[1].x && d.xy[0].y < d.xy[3].y, "{:?}", &d.xy[..4]);
+    }
+
+    #[test]
+    fn the_shipped_mark_targets_are_the_twelve_mark_scenarios_and_seeded_in_view() {
+        let m = Marks::load(&shipped_marks_file()).unwrap();
+        let s = marks_scenario(&m);
+        // The same marks as the mock cell's twelve-mark scenario (which sums its offsets).
+        let mock = Scenario::twelve_marks_table_i().target;
+        assert_eq!(s.target.len(), mock.len());
+        for (a, b) in s.target.iter().zip(&mock) {
+            assert!(
+                (a.0 - b.0).abs() + (a.1 - b.1).abs() + (a.2 - b.2).abs() < 1e-12,
+                "{a:?} {b:?}"
+            );
+        }
+        assert_eq!(s.plane_points, Some(vec![0, 1, 2]));
+        let seeded = m.seeded_for(&s).unwrap();
+        let text = ron::ser::to_string_pretty(&seeded, Default::default()).unwrap();
+        let back: Marks = ron::from_str(&text).unwrap();
+        assert_eq!(back.seeds.as_ref().map(Vec::len), Some(12));
+        assert_eq!(back.marks, m.marks);
+        let four = Marks::load(&shipped_board_file().with_file_name("marks-four.ron")).unwrap();
+        assert_eq!(marks_scenario(&four).plane_points, None);
+        assert!(matches!(Target::load(&shipped_board_file()).unwrap(), Target::Tags(_)));
     }
 }

@@ -11,7 +11,7 @@ import pytest
 from common import REPO, VISP, vision
 
 from servod_py.vision.marks import MarkTarget, MarkTracker, ellipse_centre
-from servod_py.vision.sim import Renderer, apply_homography, intrinsics, plane_homography
+from servod_py.vision.sim import PlatesRenderer, Renderer, apply_homography, intrinsics, plane_homography
 
 MIRE2 = VISP / "mire-2"
 # Where a user clicks on the four dots of the first frame (to a pixel or two).
@@ -177,3 +177,96 @@ def test_marks_without_seeds_or_lost_are_refused_or_masked_never_guessed(tmp_pat
 def test_the_shipped_mark_targets_load(name):
     t = MarkTarget.load(str(REPO / "deploy" / name))
     assert t.point_count == (4 if name == "marks-four.ron" else 12) and t.seeds is None
+
+
+def twelve_mark_paths(rng, paths, frames):
+    """Camera paths (camera → world poses), each from the Table I goal (0.6 m in front of
+    the target, looking along +z, every mark clear of the others) to a pose tilted up to
+    25° and moved a few centimetres, in equal steps."""
+    for _ in range(paths):
+        axis = rng.uniform(-1, 1, 3)
+        axis *= math.radians(rng.uniform(10, 25)) / np.linalg.norm(axis)
+        shift = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), 0.0])
+        path = []
+        for s in np.linspace(0.0, 1.0, frames):
+            r = cv2.Rodrigues(s * axis)[0]
+            path.append((r, s * shift - r @ np.array([0.0, 0.0, 0.6])))
+        yield path
+
+
+def test_the_twelve_marks_on_three_plates_are_rendered_and_tracked_to_the_images_of_their_centres():
+    # The truth: each mark's 3-D centre through the pinhole, not the plates' homographies
+    # the renderer used. One tracker per path, seeded a pixel or two off in its first view.
+    target = MarkTarget.load(str(REPO / "deploy/marks-table-i.ron"))
+    plates = target.plates(8.0)
+    assert [z for z, _, _ in plates] == [-0.04, 0.0, 0.04]
+    renderer = PlatesRenderer([(img, to_px) for _, img, to_px in plates], (640, 480))
+    raised = [np.eye(4) for _ in plates]
+    for m, (z, _, _) in zip(raised, plates, strict=True):
+        m[2, 3] = z
+    k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
+    rng = np.random.default_rng(11)
+    err: list[float] = []
+    overlapped = clear_missed = 0
+    for path in twelve_mark_paths(rng, 6, 30):
+        tracker = None
+        for r, p in path:
+            frame = renderer.render([plane_homography(k, r, p, m) for m in raised], blur_px=0.5, noise_grey=1.0, rng=rng)
+            cam = (target.centres - p) @ r  # world → camera: rᵀ (x − p), row-wise
+            truth = (cam @ k.T)[:, :2] / cam[:, 2:3]
+            if tracker is None:
+                seeds = truth + rng.uniform(-1.5, 1.5, truth.shape)
+                tracker = MarkTracker(MarkTarget(target.centres, target.radii, seeds))
+            pts, mask, _ = tracker.track(frame)
+            # Marks of different planes overlap in some views (parallax): such a mark may
+            # be masked, never misplaced; one clear of the others by 4 px is found.
+            radius = 800.0 * target.radii / cam[:, 2]
+            gap = np.hypot(*(truth[:, None] - truth[None]).T) - radius[:, None] - radius[None]
+            np.fill_diagonal(gap, np.inf)
+            clear = gap.min(axis=1) > 4.0
+            seen = np.array([bool(mask >> i & 1) for i in range(12)])
+            overlapped += int((~clear).sum())
+            clear_missed += int((clear & ~seen).sum())
+            err.extend(np.hypot(*(pts[seen] - truth[seen]).T).tolist())
+    rms = float(np.sqrt(np.mean(np.square(err))))
+    print(
+        f"twelve marks on three plates: {rms:.4f} px RMS, {max(err):.3f} px max from the images of the centres "
+        f"({len(err)} marks seen; {overlapped} overlapping another in the image, {clear_missed} clear but missed)"
+    )
+    assert rms <= 0.05 and max(err) <= 0.2
+    assert clear_missed == 0
+
+
+def test_marks_merged_in_the_first_image_are_found_once_they_part():
+    # Mark 0 (plane z = 0) hides mark 4 (z = 0.08) exactly in the first view; the camera
+    # then slides sideways and parallax parts them. Merged, neither is reported; parted,
+    # both are found where their centres project, carried from their seeds by the motion
+    # of the other marks of their planes.
+    near = [(0.0, 0.0), (-0.06, -0.05), (0.06, -0.05), (0.0, 0.06)]
+    far = [(0.0, 0.0), (-0.08, 0.07), (0.08, 0.07), (0.0, -0.09)]
+    centres = np.array([(x, y, 0.0) for x, y in near] + [(x * 1.16, y * 1.16, 0.08) for x, y in far])
+    target = MarkTarget(centres, np.full(8, 0.005), None)
+    plates = target.plates(8.0)
+    renderer = PlatesRenderer([(img, to_px) for _, img, to_px in plates], (640, 480))
+    raised = [np.eye(4) for _ in plates]
+    for m, (z, _, _) in zip(raised, plates, strict=True):
+        m[2, 3] = z
+    k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
+    rng = np.random.default_rng(3)
+    tracker = None
+    masks, errs = [], []
+    for cx in np.linspace(0.0, 0.12, 41):
+        p = np.array([cx, 0.0, -0.5])
+        frame = renderer.render([plane_homography(k, np.eye(3), p, m) for m in raised], blur_px=0.5, noise_grey=1.0, rng=rng)
+        cam = centres - p
+        truth = (cam @ k.T)[:, :2] / cam[:, 2:3]
+        if tracker is None:
+            assert np.hypot(*(truth[0] - truth[4])) < 1e-9  # one blob in the first image
+            tracker = MarkTracker(MarkTarget(centres, target.radii, truth.copy()))
+        pts, mask, _ = tracker.track(frame)
+        masks.append(mask)
+        seen = np.array([bool(mask >> i & 1) for i in range(8)])
+        errs.extend(np.hypot(*(pts[seen] - truth[seen]).T).tolist())
+    assert masks[0] & 0b10001 == 0, "a merged blob was reported as a mark"
+    assert all(m == 0xFF for m in masks[-10:]), [bin(m) for m in masks]
+    assert max(errs) <= 0.2, max(errs)

@@ -56,7 +56,8 @@ struct Args {
     /// needs the Python environment of README's install step).
     #[arg(long, value_enum, default_value_t = Camera::Mock)]
     tracker: Camera,
-    /// The board file for `--tracker vision`.
+    /// The target file for `--tracker vision`: a tag board (default deploy/board.ron) or
+    /// marks (with `--twelve-marks`, default deploy/marks-table-i.ron).
     #[arg(long)]
     board: Option<PathBuf>,
     /// Hide a tag in the rendered images for a while: TAG_ID:START_S:DURATION_S (`--tracker vision`).
@@ -89,11 +90,15 @@ pub fn main() -> ExitCode {
 fn run(args: Args) -> anyhow::Result<ExitCode> {
     let franka = args.cell == Arm::FrankaSim;
     let vision = args.tracker == Camera::Vision || franka;
-    let board_file = args.board.clone().unwrap_or_else(crate::vision::shipped_board_file);
+    let board_file = match &args.board {
+        Some(b) => b.clone(),
+        None if args.twelve_marks => crate::vision::shipped_marks_file(),
+        None => crate::vision::shipped_board_file(),
+    };
     let scenario = match &args.scenario {
         Some(p) => Scenario::load(p)?,
+        None if vision => crate::vision::Target::load(&board_file)?.scenario(),
         None if args.twelve_marks => Scenario::twelve_marks_table_i(),
-        None if vision => crate::vision::scenario(&crate::vision::Board::load(&board_file)?),
         None => Scenario::default_demo(),
     };
     if args.print_scenario {
@@ -127,6 +132,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let exits = cell.stop_all();
     summarize(
         &watched,
+        &scenario.desired_pixels(),
         final_error,
         monitor.last_status.as_ref(),
         fastest,
@@ -224,6 +230,10 @@ struct Watched {
     elapsed_s: f64,
     /// The flange's path in the world (franka-sim), s and metres.
     path: Vec<(f64, nalgebra::Vector3<f64>)>,
+    /// When the camera first moved, s.
+    moving_at: Option<f64>,
+    /// Where the points truly were at each poll (the true camera at the robot's pose), px.
+    pixels: Vec<servod::core::PointSet>,
 }
 
 /// Watches the cell until every point has been within the tolerance for a second, the time
@@ -244,6 +254,8 @@ fn watch(
         initial_error: None,
         elapsed_s: 0.0,
         path: Vec::new(),
+        moving_at: None,
+        pixels: Vec::new(),
     };
     let mut last_print = Instant::now() - Duration::from_secs(1);
     watched.outcome = loop {
@@ -257,6 +269,10 @@ fn watch(
         }
         let err_px = monitor.pixel_error(scenario);
         watched.initial_error = watched.initial_error.or(err_px);
+        if watched.moving_at.is_none() && monitor.speed() > 1e-3 {
+            watched.moving_at = Some(t0.elapsed().as_secs_f64());
+        }
+        watched.pixels.extend(monitor.true_pixels(scenario));
         let now = Instant::now();
         match err_px {
             Some(e) if e < args.tolerance_px => {

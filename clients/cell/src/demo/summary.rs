@@ -3,6 +3,7 @@
 
 use ipc_types::Status;
 use servoctl::report;
+use servod::core::PointSet;
 use servod_sim::scenario::Scenario;
 
 use super::{Args, Watched};
@@ -13,6 +14,7 @@ use crate::monitor::Monitor;
 /// The run's outcome, its point errors, and servod's own figures.
 pub(super) fn summarize(
     watched: &Watched,
+    goal: &PointSet,
     final_error: Option<f64>,
     status: Option<&Status>,
     fastest: (f64, f64),
@@ -20,10 +22,22 @@ pub(super) fn summarize(
 ) {
     println!("\nservo-demo: {} after {:.1} s", watched.outcome, watched.elapsed_s);
     if let Some((t, frames)) = watched.converged_at.filter(|_| watched.outcome == "converged") {
+        let least = fastest.0.max(fastest.1);
         println!(
             "  converged (every point within {} px) at t = {t:.1} s, after {frames} camera frames: {:.2}× the fastest move",
             tolerance_px,
-            t / fastest.0.max(fastest.1)
+            t / least
+        );
+        if let Some(m) = watched.moving_at {
+            println!(
+                "  from the first motion (t = {m:.2} s, after the processes started): {:.2} s, {:.2}× the fastest move",
+                t - m,
+                (t - m) / least
+            );
+        }
+        println!(
+            "  overshoot: {:.2} px at most (a point past its goal along its final approach)",
+            overshoot_px(&watched.pixels, goal)
         );
     }
     println!(
@@ -49,6 +63,25 @@ pub(super) fn summarize(
     );
     print!("  {}", report::compensation_line(s));
     println!("  {}", report::normal_star(s));
+}
+
+/// How far a point went past its goal, px, at most over the points: each point's final
+/// approach is its direction from the goal when it came within 5 px for good, and its
+/// overshoot the largest distance beyond the goal along that direction afterwards.
+pub(super) fn overshoot_px(pixels: &[PointSet], goal: &PointSet) -> f64 {
+    let mut worst = 0.0f64;
+    for i in 0..goal.len {
+        let off: Vec<nalgebra::Vector2<f64>> = pixels.iter().map(|p| p.xy[i] - goal.xy[i]).collect();
+        let Some(enter) = off.iter().rposition(|d| d.norm() >= 5.0).map(|k| k + 1) else {
+            continue; // never 5 px away: no approach to overshoot
+        };
+        let Some(u) = off.get(enter).and_then(|d| d.try_normalize(1e-9)) else {
+            continue;
+        };
+        let past = off[enter..].iter().map(|d| -d.dot(&u)).fold(0.0, f64::max);
+        worst = worst.max(past);
+    }
+    worst
 }
 
 /// The Franka bridge's own summary; returns its count of reflexes and unrecovered errors
@@ -137,4 +170,24 @@ pub(super) fn write_plots(
     std::fs::write(&file, svg)?;
     println!("  image trajectories: {}", file.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn track(xs: &[f64]) -> Vec<PointSet> {
+        xs.iter().map(|&x| PointSet::from_slice(&[[100.0 + x, 50.0]])).collect()
+    }
+
+    #[test]
+    fn the_overshoot_is_how_far_a_point_went_past_its_goal() {
+        let goal = PointSet::from_slice(&[[100.0, 50.0]]);
+        // Approaching from +x, past the goal by 1.5 px, back.
+        assert!((overshoot_px(&track(&[40.0, 10.0, 4.0, 1.0, -1.5, -0.5, 0.0]), &goal) - 1.5).abs() < 1e-12);
+        // Straight in: none.
+        assert_eq!(overshoot_px(&track(&[40.0, 10.0, 4.0, 1.0, 0.2, 0.0]), &goal), 0.0);
+        // Never 5 px away: nothing to overshoot.
+        assert_eq!(overshoot_px(&track(&[3.0, -2.0, 0.0]), &goal), 0.0);
+    }
 }

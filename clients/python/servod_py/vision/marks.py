@@ -15,8 +15,11 @@ centre of gravity is the grey-level moment of the component grown by a pixel, th
 level subtracted, so that a pixel half covered by the mark counts half. A mark is not seen in a frame (never guessed)
 when no component is near, when its area changes by more than half, when it touches the
 window's or the image's border (leaving the view, merging with something), or when two
-marks pick the same component. A lost mark is searched for around its last position in a
-window twice as large for a second of frames, then given up.
+marks pick the same component. A lost mark is searched for in a window twice as large,
+around its last position carried by the affine motion of the other marks (of its plane,
+where three are seen) since it was last seen, its area scaled by that motion's; without
+three such marks, around its last position for a second of frames, then given up. A mark
+whose component holds another's predicted position is two marks merged: neither.
 
 The centroid of an imaged disc is not the image of its centre: perspective moves it by
 about f (r/Z)² tan θ (0.08 px on average, 0.26 px at most over the tests' views). Where
@@ -73,6 +76,21 @@ class MarkTarget:
         img = cv2.resize(big, (w, h), interpolation=cv2.INTER_AREA)
         return img, np.array([[s, 0, -x0 * s - 0.5], [0, s, -y0 * s - 0.5], [0, 0, 1]])
 
+    def planes(self) -> list[float]:
+        """The planes' heights z (metres, in the target's frame), in order."""
+        return [float(z) for z in np.unique(self.centres[:, 2])]
+
+    def plates(self, px_per_mm: float) -> list[tuple[float, np.ndarray, np.ndarray]]:
+        """One printable plate per plane: (z, image, map from the plane's (x, y) metres to
+        the image's pixels), as `render` makes them."""
+        out = []
+        for z in self.planes():
+            on = self.centres[:, 2] == z
+            flat = np.column_stack([self.centres[on, :2], np.zeros(int(on.sum()))])
+            img, to_px = MarkTarget(flat, self.radii[on], None, self.path).render(px_per_mm)
+            out.append((z, img, to_px))
+        return out
+
     @staticmethod
     def is_marks_file(path: str) -> bool:
         try:
@@ -94,12 +112,16 @@ class MarkTarget:
         return MarkTarget(centres, radii, seeds, path)
 
 
-def centroid(grey: np.ndarray, near: np.ndarray, half: int, area: float | None = None) -> tuple[np.ndarray, float] | str:
+def centroid(
+    grey: np.ndarray, near: np.ndarray, half: int, area: float | None = None, others: np.ndarray | None = None
+) -> tuple[np.ndarray, float] | str:
     """The white mark nearest `near` in the window of half-size `half` around it, of about
     `area` px when known: (centre of gravity, area), or why there is none. Marks are the
     bright components at a threshold half-way between the window's dark level and its
     brightest; one that runs into the window's edge (merged with something brighter than
-    the surround) is looked for again at three quarters."""
+    the surround) is looked for again at three quarters. A component that also holds one
+    of the `others` (the other marks' predicted positions, (n, 2)) is two marks merged in
+    the image: neither."""
     h, w = grey.shape
     cx, cy = int(round(near[0])), int(round(near[1]))
     x0, y0, x1, y1 = max(cx - half, 0), max(cy - half, 0), min(cx + half + 1, w), min(cy + half + 1, h)
@@ -131,6 +153,11 @@ def centroid(grey: np.ndarray, near: np.ndarray, half: int, area: float | None =
             break
     else:
         return why
+    if others is not None and len(others):
+        o = np.rint(others).astype(int) - (x0, y0)
+        inside = (o[:, 0] >= 0) & (o[:, 1] >= 0) & (o[:, 0] < roi.shape[1]) & (o[:, 1] < roi.shape[0])
+        if np.any(labels[o[inside, 1], o[inside, 0]] == best):
+            return "merged with another mark in the image"
     # The component's box grown by a pixel (its dilation stays inside: it does not touch
     # the window's edge), the grey moments there.
     bx, by, bw, bh, a = stats[best]
@@ -213,11 +240,37 @@ class MarkTracker:
         self.area: list[float | None] = [None] * n
         self.half = [30] * n  # the window's half-size, px; then set from each mark's size
         self.lost_for = [0] * n
+        # Every mark's raw centroid in the last frame (NaN: not seen; before the first
+        # frame, the seeds), and for a lost mark that array as it was in the last frame that
+        # saw it: a mark hidden from the first frame on (merged with another) is carried
+        # from its seed.
+        self.last = np.array(seeds, dtype=np.float64).reshape(n, 2)
+        self.anchor: list[np.ndarray | None] = [None] * n
         self.losses = 0
         self.correct_perspective = correct_perspective
         #: Frames in which the file's geometry disagreed with the marks' image areas, so
         #: that a plane was left uncorrected.
         self.geometry_disagreed = 0
+
+    def carried(self, i: int) -> tuple[np.ndarray, float] | None:
+        """Where lost mark i is now and how its image area changed: its last position
+        carried by the affine map that takes the other marks (those of its plane where three
+        are seen) from the frame that last saw it to the last frame, and that map's
+        determinant; None without three marks seen in both."""
+        anchor = self.anchor[i]
+        if anchor is None:
+            return None
+        common = np.isfinite(anchor[:, 0]) & np.isfinite(self.last[:, 0])
+        common[i] = False
+        # The marks of its own plane where three are seen: another plane's move differently
+        # (parallax), which is when marks overlap in the image.
+        same = common & (self.target.centres[:, 2] == self.target.centres[i, 2])
+        common = same if same.sum() >= 3 else common
+        if common.sum() < 3:
+            return None
+        a = np.column_stack([anchor[common], np.ones(int(common.sum()))])
+        m, *_ = np.linalg.lstsq(a, self.last[common], rcond=None)
+        return np.array([*anchor[i], 1.0]) @ m, abs(float(np.linalg.det(m[:2, :2])))
 
     def track(self, grey: np.ndarray) -> tuple[np.ndarray, int, bool]:
         """(points (n, 2), NaN where not seen; mask; False: marks never run a detector)."""
@@ -225,16 +278,30 @@ class MarkTracker:
             grey = cv2.cvtColor(grey, cv2.COLOR_BGR2GRAY)
         n = len(self.target.centres)
         found: dict[int, tuple[np.ndarray, float]] = {}
+        guesses = np.full((n, 2), np.nan)
+        areas_now = list(self.area)
+        carried = [False] * n
+        for i, h in enumerate(self.history):
+            if h and self.lost_for[i] == 0:
+                guesses[i] = 2.0 * h[-1] - h[-2] if len(h) == 2 else h[-1]
+            elif h:
+                moved = self.carried(i)
+                guesses[i] = h[-1] if moved is None else moved[0]
+                prior = self.area[i]
+                if moved is not None:
+                    carried[i] = True
+                    areas_now[i] = None if prior is None else prior * moved[1]
         for i in range(n):
             h = self.history[i]
             if not h:
                 continue
             moving = len(h) == 2 and self.lost_for[i] == 0
-            guess = 2.0 * h[-1] - h[-2] if moving else h[-1]
+            guess = guesses[i]
             # The window holds the mark, a jump as large as the last motion, and more once lost.
             speed = float(np.hypot(*(h[-1] - h[-2]))) if moving else 0.0
             half = int(min((self.half[i] + 2 * speed) * (2 if self.lost_for[i] else 1), 90))
-            got = centroid(grey, guess, half, self.area[i])
+            others = np.delete(guesses, i, axis=0)
+            got = centroid(grey, guess, half, areas_now[i], others[np.isfinite(others[:, 0])])
             if isinstance(got, str):
                 continue  # another blob, a split or a merge, gone: not this mark
             found[i] = got
@@ -246,6 +313,9 @@ class MarkTracker:
         pts = np.full((n, 2), np.nan)
         areas = np.zeros(n)
         mask = 0
+        for i in range(n):
+            if i not in found and self.lost_for[i] == 0 and self.history[i]:
+                self.anchor[i] = self.last.copy()
         for i in range(n):
             if i in found:
                 c, area = found[i]
@@ -261,8 +331,9 @@ class MarkTracker:
                 self.losses += self.lost_for[i] == 0
                 self.lost_for[i] += 1
                 self.history[i] = self.history[i][-1:]
-                if self.lost_for[i] > 25:
-                    self.history[i] = []  # given up
+                if self.lost_for[i] > 25 and not carried[i]:
+                    self.history[i] = []  # given up: nothing tells where it went
+        self.last = pts.copy()
         if self.lens is not None:
             pts = self.lens.undistort(pts)
         if self.correct_perspective:

@@ -114,10 +114,62 @@ class Renderer:
             if self.lens is not None:
                 poly = self.lens.distort(poly)
             cv2.fillConvexPoly(img, np.round(poly).astype(np.int32), 150.0)
-        if blur_px > 0:
-            img = cv2.GaussianBlur(img, (0, 0), blur_px)
-        img = img * gain + offset
-        if noise_grey > 0:
-            rng = rng or np.random.default_rng()
-            img = img + rng.normal(0.0, noise_grey, img.shape)
-        return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+        return finish(img, blur_px, noise_grey, gain, offset, rng)
+
+
+def finish(img: np.ndarray, blur_px: float, noise_grey: float, gain: float, offset: float, rng) -> np.ndarray:
+    """The sensor after the optics: blur, exposure (gain, offset), noise, 8-bit rounding."""
+    if blur_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+    img = img * gain + offset
+    if noise_grey > 0:
+        rng = rng or np.random.default_rng()
+        img = img + rng.normal(0.0, noise_grey, img.shape)
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+
+class PlatesRenderer:
+    """White shapes on several transparent plates (each plate an image of how much of each
+    pixel its shapes cover, 0–255, with its map `to_px` from the plate's metres to its
+    pixels) rendered into one pinhole camera over a uniform background: marks on three
+    planes that stand clear of each other, so that no plate's ground hides another's marks.
+    Each plate is warped only over its own bounding box in the 4× image, which keeps three
+    small plates cheaper than one full-frame board."""
+
+    def __init__(self, plates: Sequence[tuple[np.ndarray, np.ndarray]], size: tuple[int, int], background: int = 110) -> None:
+        self.plates, self.size, self.background = list(plates), size, background
+        self.supersample = SUPERSAMPLE
+
+    def render(
+        self,
+        homographies: Sequence[np.ndarray],
+        blur_px: float = 0.0,
+        noise_grey: float = 0.0,
+        gain: float = 1.0,
+        offset: float = 0.0,
+        rng: np.random.Generator | None = None,
+    ) -> np.ndarray:
+        """`homographies[k]`: plate k's metres → image pixels. A plate partly behind the
+        camera is not drawn."""
+        w, hgt = self.size
+        f = self.supersample
+        s = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
+        big = np.full((hgt * f, w * f), self.background, np.uint8)
+        for (img, to_px), hk in zip(self.plates, homographies, strict=True):
+            h = s @ hk @ np.linalg.inv(to_px)
+            ph, pw = img.shape
+            corners = np.array([[-0.5, -0.5, 1], [pw - 0.5, -0.5, 1], [pw - 0.5, ph - 0.5, 1], [-0.5, ph - 0.5, 1]]) @ h.T
+            if np.any(corners[:, 2] <= 0):
+                continue
+            xy = corners[:, :2] / corners[:, 2:3]
+            x0, y0 = np.maximum(np.floor(xy.min(axis=0)).astype(int) - 1, 0)
+            x1, y1 = np.minimum(np.ceil(xy.max(axis=0)).astype(int) + 2, [w * f, hgt * f])
+            if x1 <= x0 or y1 <= y0:
+                continue
+            t = np.array([[1.0, 0, -x0], [0, 1.0, -y0], [0, 0, 1]]) @ h
+            cover = cv2.warpPerspective(img, t, (int(x1 - x0), int(y1 - y0)), flags=cv2.INTER_LINEAR, borderValue=0)
+            alpha = cover.astype(np.float32) / 255.0
+            roi = big[y0:y1, x0:x1]
+            roi[:] = np.rint(roi + (255.0 - roi) * alpha).astype(np.uint8)
+        img = cv2.resize(big, (w, hgt), interpolation=cv2.INTER_AREA).astype(np.float32)
+        return finish(img, blur_px, noise_grey, gain, offset, rng)

@@ -14,7 +14,8 @@ from servod_py.bus import ipc_node, latest_value_service
 from servod_py.messages import now_ns
 from servod_py.vision.camera import Camera, CameraError
 from servod_py.vision.errors import InputError
-from servod_py.vision.sim import Renderer, apply_homography, intrinsics, plane_homography, quaternion_matrix
+from servod_py.vision.marks import MarkTarget
+from servod_py.vision.sim import PlatesRenderer, Renderer, apply_homography, intrinsics, plane_homography, quaternion_matrix
 
 IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -105,11 +106,22 @@ class SimSource:
                 raise ValueError(f"latency_ms {self.latency_ms} is not in [0, 1000]")
         except (OSError, ValueError, KeyError, TypeError, CameraError) as e:
             raise InputError(f"{sim_file}: not a servod-vision sim description ({e})") from None
-        img, to_px = board.render(8.0)
-        try:
-            self.renderer = Renderer(img, to_px, self.size, lens=self.lens)
-        except ValueError as e:
-            raise InputError(f"{sim_file}: {e}") from None
+        # Marks on several planes are transparent plates at their heights (through a pinhole
+        # only); anything else is one board.
+        self.plates: PlatesRenderer | None = None
+        self.renderer: Renderer | None = None
+        if isinstance(board, MarkTarget) and len(board.planes()) > 1:
+            if self.lens.has_distortion:
+                raise InputError(f"{sim_file}: marks on several planes are rendered through a pinhole only (no distortion)")
+            plates = board.plates(8.0)
+            self.plate_to_world = [self.board_to_world @ _raised(z) for z, _, _ in plates]
+            self.plates = PlatesRenderer([(img, to_px) for _, img, to_px in plates], self.size)
+        else:
+            img, to_px = board.render(8.0)
+            try:
+                self.renderer = Renderer(img, to_px, self.size, lens=self.lens)
+            except ValueError as e:
+                raise InputError(f"{sim_file}: {e}") from None
         self.board = board
         self.rng = np.random.default_rng(7)
         self.state = latest_value_service(node, state_service, RobotState).subscriber_builder().buffer_size(1).create()
@@ -157,6 +169,11 @@ class SimSource:
                 raise InputError("no RobotState from the robot: is the robot (mock-robot) running?")
             time.sleep(0.005)
         stamp = now_ns()
+        if self.plates is not None:
+            r_wc, p_wc = self.pose
+            hs = [plane_homography(self.k, r_wc, p_wc, m) for m in self.plate_to_world]
+            return stamp, self.plates.render(hs, blur_px=self.blur, noise_grey=self.noise, rng=self.rng)
+        assert self.renderer is not None
         h = plane_homography(self.k, self.pose[0], self.pose[1], self.board_to_world)
         occluders = []
         for tag_id in self.hidden_now():
@@ -168,6 +185,13 @@ class SimSource:
                 occluders.append(apply_homography(h, c + 1.2 * (q - c)))
         img = self.renderer.render(h, blur_px=self.blur, noise_grey=self.noise, occluders=occluders, rng=self.rng)
         return stamp, img
+
+
+def _raised(z: float) -> np.ndarray:
+    """The target frame moved by z along its own normal (4×4): a plate's frame."""
+    m = np.eye(4)
+    m[2, 3] = z
+    return m
 
 
 def parse_occlusions(items):
