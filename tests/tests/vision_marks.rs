@@ -2,8 +2,8 @@
 //! renders twelve white marks on three plates from the robot's camera pose and tracks their
 //! centres of gravity from seeds in the first image; servod steers with the non-planar law.
 //! A binary of its own, so that it runs alone: beside six other rendering cells on two
-//! cores the tracker falls to 9–12 fps in the Table I rotation, loses two marks, and
-//! servod's virtual-plane learner refuses the ten left (see the note in docs/vision.md).
+//! cores the tracker falls to 9–12 fps in the Table I rotation, can lose two marks, and
+//! servod's virtual-plane learner, once refuted, refuses the ten left (docs/vision.md).
 
 use std::time::{Duration, Instant};
 
