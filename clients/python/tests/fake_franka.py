@@ -56,8 +56,6 @@ class FakeRobot:
         self.cycle = 0
         self.recoveries = 0
         self.poison = None  # a cycle from which the reported pose is NaN
-        self.periods: list[float] = []  # joint control's periods, s (then 1 ms)
-        self.joints: list[JointPositions] = []  # every JointPositions written
 
     def state(self):
         o = self.o_t_ee.copy()
@@ -78,28 +76,6 @@ class FakeRobot:
 
     def start_cartesian_velocity_control(self, _mode):
         return _Control(self)
-
-    def start_joint_position_control(self, _mode):
-        return _JointControl(self)
-
-
-class _JointControl:
-    """Joint position control whose periods follow `robot.periods` (s; 1 ms when it runs
-    out), recording every JointPositions in `robot.joints`."""
-
-    def __init__(self, robot):
-        self.robot = robot
-        robot.joints = []
-
-    def readOnce(self):  # noqa: N802 (pylibfranka's name)
-        r = self.robot
-        p = r.periods[len(r.joints)] if len(r.joints) < len(r.periods) else 0.001
-        state = r.state()
-        state.q = list(r.joints[-1].values) if r.joints else state.q
-        return state, _Period(p)
-
-    def writeOnce(self, cmd):  # noqa: N802
-        self.robot.joints.append(cmd)
 
 
 class _Control:

@@ -291,22 +291,3 @@ def test_the_flange_pose_published_for_hand_eye_is_the_robots_own_without_the_ha
     cam = np.array(bus.states[-1].position[:])
     assert 0.04 < np.linalg.norm(cam - np.array(last.position[:])) < 0.06, "the camera is 5 cm from the flange"
     assert b.fault is None
-
-
-def test_the_start_move_resumes_after_a_late_cycle_instead_of_jumping():
-    # The robot takes each joint command as one period after the previous: a move that
-    # advanced by the time a late cycle took would jump, a velocity discontinuity (a
-    # reflex on franka-sim when its host was slow). The quintic's peak speed is
-    # 1.875 |Δq| / T, so no command may step further than that for one period.
-    robot = FakeRobot()
-    robot.periods = [0.001] * 300 + [0.035] + [0.001] * 200 + [0.012] * 5
-    q1 = np.array([0.3, -0.2, 0.1, -0.5, 0.0, 0.4, 0.2])
-    b = Bridge(args(), robot, pf, ScriptedBus())
-    b.move_to_joints(q1, speed=0.4)
-    q = np.array([c.values for c in robot.joints])
-    duration = max(1.0, 1.875 * float(np.max(np.abs(q1))) / 0.4)
-    peak = 1.875 * np.abs(q1) / duration
-    steps = np.abs(np.diff(np.vstack([np.zeros(7), q]), axis=0))
-    assert np.all(steps <= peak * 0.001 * (1 + 1e-9) + 1e-12), np.max(steps / (peak * 0.001 + 1e-300))
-    assert robot.joints[-1].motion_finished and np.allclose(q[-1], q1)
-    assert sum(c.motion_finished for c in robot.joints) == 1

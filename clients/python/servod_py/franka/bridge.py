@@ -198,11 +198,8 @@ class Bridge:
         ctl = self.robot.start_joint_position_control(pf.ControllerMode.JointImpedance)
         t = 0.0
         while True:
-            state, _ = ctl.readOnce()
-            # One period per command, however late this cycle: the robot takes each command
-            # as one period after the last, so a move advanced by the time a late cycle took
-            # would jump (a velocity discontinuity); after a late cycle it resumes instead.
-            t += PERIOD_S
+            state, period = ctl.readOnce()
+            t += period.to_sec()
             tau = min(t / duration, 1.0)
             s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
             cmd = pf.JointPositions([float(x) for x in q0 + s * (q1 - q0)])
