@@ -56,8 +56,9 @@ fn bridge_cell(dir: &std::path::Path, name: &str, servo: bool, bridge_extra: &[S
     });
     assert!(
         at_start,
-        "the bridge never reached its start pose:\n{}",
-        cell.log(Role::Robot, 1)
+        "the bridge never reached its start pose:\n{}\nfranka-sim's aborts: {:?}",
+        cell.log(Role::Robot, 1),
+        sim.aborts()
     );
     if servo {
         cell.start(Role::Tracker).unwrap();

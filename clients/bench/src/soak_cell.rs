@@ -94,7 +94,7 @@ pub(super) fn soak_franka(
                     ("servod", rig.cell.pid(Role::Servod)),
                     ("bridge", rig.cell.pid(Role::Robot)),
                     ("tracker", rig.cell.pid(Role::Tracker)),
-                    ("franka-sim", rig._sim.pid()),
+                    ("franka-sim", rig.sim.pid()),
                 ];
                 for (name, pid) in running {
                     if let Some((pid, kib)) = pid.and_then(|p| rss_kib(p).map(|k| (p, k))) {
@@ -163,7 +163,7 @@ pub(super) fn soak_franka(
             }
         }
     }
-    let aborts = rig._sim.aborts();
+    let aborts = rig.sim.aborts();
     println!(
         "\nservo-bench soak --cell franka-sim: {:.1} s",
         t0.elapsed().as_secs_f64()

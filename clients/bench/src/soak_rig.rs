@@ -31,7 +31,7 @@ pub(super) struct Rig {
     pub(super) health: Subscriber<ipc::Service, DriverHealth, ()>,
     pub(super) last_health: Option<DriverHealth>,
     pub(super) sim_file: PathBuf,
-    pub(super) _sim: FrankaSim,
+    pub(super) sim: FrankaSim,
 }
 
 impl Rig {
@@ -192,7 +192,7 @@ pub(super) fn setup(dir: &Path) -> anyhow::Result<Rig> {
         health,
         last_health: None,
         sim_file,
-        _sim: sim,
+        sim,
     })
 }
 
@@ -213,8 +213,9 @@ pub(super) fn start_bridge(rig: &mut Rig) -> anyhow::Result<()> {
         std::thread::sleep(Duration::from_millis(20));
     }
     anyhow::bail!(
-        "the bridge never reached its start pose:\n{}",
-        rig.cell.log(Role::Robot, 1)
+        "the bridge never reached its start pose:\n{}\nfranka-sim's aborts: {:?}",
+        rig.cell.log(Role::Robot, 1),
+        rig.sim.aborts()
     )
 }
 
