@@ -4,7 +4,6 @@
 
 pub mod prometheus;
 
-use nalgebra::Vector2;
 use servod::core::PointSet;
 /// The Python interpreter of the project's virtual environment (`.venv` at the repository
 /// root, made by README's install step and by `.ci/run`); `$SERVOD_PYTHON` overrides it.
@@ -104,32 +103,4 @@ impl<'a> Sender<'a> {
     }
 }
 
-/// Each point's final approach to its goal in the image: once a point comes within 5 px,
-/// the direction it came from is kept, and the most it then goes past the goal along that
-/// direction is its overshoot.
-#[derive(Debug, Clone)]
-pub struct Overshoot {
-    approach: Vec<Option<Vector2<f64>>>,
-    /// The largest overshoot of any point so far, px.
-    pub worst_px: f64,
-}
-
-impl Overshoot {
-    /// For `points` points.
-    pub fn new(points: usize) -> Self {
-        Self {
-            approach: vec![None; points],
-            worst_px: 0.0,
-        }
-    }
-
-    /// Point `i` is `d` (px) from its goal now.
-    pub fn observe(&mut self, i: usize, d: Vector2<f64>) {
-        if self.approach[i].is_none() && d.norm() < 5.0 {
-            self.approach[i] = Some(d.normalize());
-        }
-        if let Some(u) = self.approach[i] {
-            self.worst_px = self.worst_px.max(-d.dot(&u));
-        }
-    }
-}
+pub use servod_cell::overshoot::Overshoot;

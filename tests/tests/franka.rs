@@ -92,6 +92,22 @@ fn time_to_rest(m: &mut Monitor, limit: Duration) -> Option<f64> {
     m.time_to_rest(Instant::now(), limit)
 }
 
+/// Sends for `robot_ms` of franka-sim's time (the bridge publishes a RobotState every 4
+/// robot cycles), 10 s of wall time at most.
+fn send_for_robot_ms(
+    sender: &mut servod_tests::Sender<'_>,
+    monitor: &mut Monitor,
+    robot_ms: u64,
+    make: &dyn Fn(u64, u64) -> VelocityCommand,
+) {
+    monitor.poll();
+    let seq0 = monitor.last_state.map_or(0, |s| s.seq);
+    sender.send_until(10_000, make, || {
+        monitor.poll();
+        monitor.last_state.map_or(0, |s| s.seq) >= seq0 + robot_ms / 4
+    });
+}
+
 fn bridge_summary(run: &mut Run) -> BridgeSummary {
     run.cell.signal(Role::Robot, libc::SIGTERM);
     BridgeSummary::load(&run.cell.bridge_stats(1)).unwrap_or_else(|e| panic!("{e}\n{}", run.cell.log(Role::Robot, 1)))
@@ -113,7 +129,9 @@ fn the_cell_converges_from_30_cm_and_40_degrees_three_runs_of_three() {
     for run_no in 1..=3 {
         let dir = tempfile::tempdir().unwrap();
         let mut run = franka_cell(dir.path(), &format!("converge-{run_no}"), true);
-        let t = converge(&mut run, Duration::from_secs(60));
+        // The claim is convergence, not its time (the demo measures that): franka-sim runs
+        // at a quarter of real time on a contended 2-core machine.
+        let t = converge(&mut run, Duration::from_secs(180));
         let summary = bridge_summary(&mut run);
         let logs = format!("{}\n{}", run.cell.log(Role::Robot, 1), run.cell.log(Role::Servod, 1));
         assert!(t.is_some(), "run {run_no} did not converge\n{logs}");
@@ -200,7 +218,7 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
             );
         }
     }
-    let t = converge(&mut run, Duration::from_secs(60));
+    let t = converge(&mut run, Duration::from_secs(180));
     let summary = bridge_summary(&mut run);
     assert!(
         t.is_some(),
@@ -442,9 +460,12 @@ fn what_the_bridge_sends_never_exceeds_its_limits_with_a_20_cm_hand_eye_and_a_10
         if k == 0 {
             screw = [0.02, 0.0, 0.0, 0.0, 0.0, 0.05]; // honest, to see who is obeyed
         }
-        // 450 ms a screw: from rest the follower (0.5 m/s², 5 m/s³) passes 0.09 m/s after
-        // 0.28 s, so a bridge whose cycles a busy machine delays still nears the limit.
-        sender.send_for(450, &|s, now| camera_command(s, now, now + 50 * ms, screw));
+        // 450 ms of robot time a screw: from rest the follower (0.5 m/s², 5 m/s³) passes
+        // 0.09 m/s after 0.28 s, so a bridge whose cycles a busy machine delays still nears
+        // the limit; robot time, because franka-sim runs slower than real time then.
+        send_for_robot_ms(&mut sender, &mut run.monitor, 450, &|s, now| {
+            camera_command(s, now, now + 50 * ms, screw)
+        });
         if k == 0 {
             run.monitor.poll();
             let obeyed = run.monitor.last_state.unwrap().last_command_seq;
@@ -455,10 +476,10 @@ fn what_the_bridge_sends_never_exceeds_its_limits_with_a_20_cm_hand_eye_and_a_10
         }
     }
     // A moving command, then NaN: the target must be zero from that cycle on.
-    sender.send_for(600, &|s, now| {
+    send_for_robot_ms(&mut sender, &mut run.monitor, 600, &|s, now| {
         camera_command(s, now, now + 50 * ms, [0.0, 0.05, 0.0, 0.0, 0.0, 0.25])
     });
-    sender.send_for(300, &|s, now| {
+    send_for_robot_ms(&mut sender, &mut run.monitor, 300, &|s, now| {
         camera_command(s, now, now + 50 * ms, [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0])
     });
     std::thread::sleep(Duration::from_millis(1500));
@@ -545,16 +566,22 @@ fn killing_the_bridges_relay_mid_motion_rests_the_arm_and_the_bridge_exits_non_z
     let t0 = Instant::now();
     let mut seq = 0;
     let mut killed = false;
-    // servod keeps sending throughout: only the relay's death can stop the arm.
-    while t0.elapsed() < Duration::from_secs(3) {
+    // servod keeps sending throughout: only the relay's death can stop the arm. The relay
+    // dies once the arm is at the commanded speed (its state says so: franka-sim may run
+    // slower than real time), 10 s at most, and servod goes on for 1.8 s after.
+    let mut killed_at: Option<Instant> = None;
+    while killed_at.is_none_or(|k| k.elapsed() < Duration::from_millis(1800)) && t0.elapsed() < Duration::from_secs(12)
+    {
         seq += 1;
         let now = servod_ipc::clock::now_ns();
         tx.send_copy(command(seq, now, now + 50_000_000, [0.0, 0.15, 0.0, 0.0, 0.0, 0.0]))
             .unwrap();
-        if !killed && t0.elapsed() > Duration::from_millis(1200) {
+        run.monitor.poll();
+        if !killed && (run.monitor.speed() > 0.145 || t0.elapsed() > Duration::from_secs(10)) {
             // SAFETY: kill(2) on the relay's pid.
             unsafe { libc::kill(relay, libc::SIGKILL) };
             killed = true;
+            killed_at = Some(Instant::now());
         }
         std::thread::sleep(Duration::from_millis(2));
     }

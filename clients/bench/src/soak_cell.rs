@@ -63,7 +63,7 @@ pub(super) fn soak_franka(
     rig.cell.start(Role::Tracker)?;
     rig.cell.start(Role::Servod)?;
     let mut tally = Tally::default();
-    let first = rig.converge(Duration::from_secs(90)).ok_or_else(|| {
+    let first = rig.converge(Duration::from_secs(180)).ok_or_else(|| {
         anyhow::anyhow!(
             "the cell never converged at the start:\n{}",
             rig.cell.log(Role::Servod, 1)
@@ -117,7 +117,7 @@ pub(super) fn soak_franka(
         // Then the cell re-targets and converges again, also after the fault.
         let converged = ok && {
             retarget(&mut rig, &mut rng)?;
-            let c = rig.converge(Duration::from_secs(60));
+            let c = rig.converge(Duration::from_secs(120));
             if c.is_some() {
                 tally.convergences += 1;
             }

@@ -9,5 +9,6 @@ pub mod demo;
 pub mod franka;
 pub mod least_time;
 pub mod monitor;
+pub mod overshoot;
 pub mod roles;
 pub mod vision;

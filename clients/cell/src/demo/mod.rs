@@ -132,7 +132,6 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let exits = cell.stop_all();
     summarize(
         &watched,
-        &scenario.desired_pixels(),
         final_error,
         monitor.last_status.as_ref(),
         fastest,
@@ -232,8 +231,8 @@ struct Watched {
     path: Vec<(f64, nalgebra::Vector3<f64>)>,
     /// When the camera first moved, s.
     moving_at: Option<f64>,
-    /// Where the points truly were at each poll (the true camera at the robot's pose), px.
-    pixels: Vec<servod::core::PointSet>,
+    /// How far the points (the true camera at the robot's pose) went past their goals.
+    overshoot: crate::overshoot::Overshoot,
 }
 
 /// Watches the cell until every point has been within the tolerance for a second, the time
@@ -255,8 +254,9 @@ fn watch(
         elapsed_s: 0.0,
         path: Vec::new(),
         moving_at: None,
-        pixels: Vec::new(),
+        overshoot: crate::overshoot::Overshoot::new(scenario.target.len()),
     };
+    let goal = scenario.desired_pixels();
     let mut last_print = Instant::now() - Duration::from_secs(1);
     watched.outcome = loop {
         std::thread::sleep(Duration::from_millis(10));
@@ -272,7 +272,11 @@ fn watch(
         if watched.moving_at.is_none() && monitor.speed() > 1e-3 {
             watched.moving_at = Some(t0.elapsed().as_secs_f64());
         }
-        watched.pixels.extend(monitor.true_pixels(scenario));
+        if let Some(now) = monitor.true_pixels(scenario) {
+            for i in 0..goal.len {
+                watched.overshoot.observe(i, now.xy[i] - goal.xy[i]);
+            }
+        }
         let now = Instant::now();
         match err_px {
             Some(e) if e < args.tolerance_px => {

@@ -3,7 +3,6 @@
 
 use ipc_types::Status;
 use servoctl::report;
-use servod::core::PointSet;
 use servod_sim::scenario::Scenario;
 
 use super::{Args, Watched};
@@ -14,7 +13,6 @@ use crate::monitor::Monitor;
 /// The run's outcome, its point errors, and servod's own figures.
 pub(super) fn summarize(
     watched: &Watched,
-    goal: &PointSet,
     final_error: Option<f64>,
     status: Option<&Status>,
     fastest: (f64, f64),
@@ -37,7 +35,7 @@ pub(super) fn summarize(
         }
         println!(
             "  overshoot: {:.2} px at most (a point past its goal along its final approach)",
-            overshoot_px(&watched.pixels, goal)
+            watched.overshoot.worst_px
         );
     }
     println!(
@@ -63,25 +61,6 @@ pub(super) fn summarize(
     );
     print!("  {}", report::compensation_line(s));
     println!("  {}", report::normal_star(s));
-}
-
-/// How far a point went past its goal, px, at most over the points: each point's final
-/// approach is its direction from the goal when it came within 5 px for good, and its
-/// overshoot the largest distance beyond the goal along that direction afterwards.
-pub(super) fn overshoot_px(pixels: &[PointSet], goal: &PointSet) -> f64 {
-    let mut worst = 0.0f64;
-    for i in 0..goal.len {
-        let off: Vec<nalgebra::Vector2<f64>> = pixels.iter().map(|p| p.xy[i] - goal.xy[i]).collect();
-        let Some(enter) = off.iter().rposition(|d| d.norm() >= 5.0).map(|k| k + 1) else {
-            continue; // never 5 px away: no approach to overshoot
-        };
-        let Some(u) = off.get(enter).and_then(|d| d.try_normalize(1e-9)) else {
-            continue;
-        };
-        let past = off[enter..].iter().map(|d| -d.dot(&u)).fold(0.0, f64::max);
-        worst = worst.max(past);
-    }
-    worst
 }
 
 /// The Franka bridge's own summary; returns its count of reflexes and unrecovered errors
@@ -170,24 +149,4 @@ pub(super) fn write_plots(
     std::fs::write(&file, svg)?;
     println!("  image trajectories: {}", file.display());
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn track(xs: &[f64]) -> Vec<PointSet> {
-        xs.iter().map(|&x| PointSet::from_slice(&[[100.0 + x, 50.0]])).collect()
-    }
-
-    #[test]
-    fn the_overshoot_is_how_far_a_point_went_past_its_goal() {
-        let goal = PointSet::from_slice(&[[100.0, 50.0]]);
-        // Approaching from +x, past the goal by 1.5 px, back.
-        assert!((overshoot_px(&track(&[40.0, 10.0, 4.0, 1.0, -1.5, -0.5, 0.0]), &goal) - 1.5).abs() < 1e-12);
-        // Straight in: none.
-        assert_eq!(overshoot_px(&track(&[40.0, 10.0, 4.0, 1.0, 0.2, 0.0]), &goal), 0.0);
-        // Never 5 px away: nothing to overshoot.
-        assert_eq!(overshoot_px(&track(&[3.0, -2.0, 0.0]), &goal), 0.0);
-    }
 }
