@@ -126,8 +126,11 @@ fn through_a_distorting_lens_the_undistorted_cell_converges_as_fast_and_without_
         undistorted.final_px,
         undistorted.final_mm
     );
+    // 1.00–1.04× on an idle machine; a contended one (franka-sim at a quarter of real time
+    // the same hour) gave 1.11×, so the bound leaves room for the machine, not the lens:
+    // without the undistortion the goal is not reached at all (below).
     assert!(
-        t1 <= 1.1 * t0,
+        t1 <= 1.25 * t0,
         "through the lens {t1:.2} s, through a pinhole {t0:.2} s"
     );
 
