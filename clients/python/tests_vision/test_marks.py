@@ -179,6 +179,15 @@ def test_the_shipped_mark_targets_load(name):
     assert t.point_count == (4 if name == "marks-four.ron" else 12) and t.seeds is None
 
 
+def plates_in_view(plates):
+    """A renderer of `plates` (MarkTarget.plates) into a 640×480 camera, and each plate's
+    frame in the target's (moved by its height along z)."""
+    raised = [np.eye(4) for _ in plates]
+    for m, (z, _, _) in zip(raised, plates, strict=True):
+        m[2, 3] = z
+    return PlatesRenderer([(img, to_px) for _, img, to_px in plates], (640, 480)), raised
+
+
 def twelve_mark_paths(rng, paths, frames):
     """Camera paths (camera → world poses), each from the Table I goal (0.6 m in front of
     the target, looking along +z, every mark clear of the others) to a pose tilted up to
@@ -200,10 +209,7 @@ def test_the_twelve_marks_on_three_plates_are_rendered_and_tracked_to_the_images
     target = MarkTarget.load(str(REPO / "deploy/marks-table-i.ron"))
     plates = target.plates(8.0)
     assert [z for z, _, _ in plates] == [-0.04, 0.0, 0.04]
-    renderer = PlatesRenderer([(img, to_px) for _, img, to_px in plates], (640, 480))
-    raised = [np.eye(4) for _ in plates]
-    for m, (z, _, _) in zip(raised, plates, strict=True):
-        m[2, 3] = z
+    renderer, raised = plates_in_view(plates)
     k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
     rng = np.random.default_rng(11)
     err: list[float] = []
@@ -247,10 +253,7 @@ def test_marks_merged_in_the_first_image_are_found_once_they_part():
     centres = np.array([(x, y, 0.0) for x, y in near] + [(x * 1.16, y * 1.16, 0.08) for x, y in far])
     target = MarkTarget(centres, np.full(8, 0.005), None)
     plates = target.plates(8.0)
-    renderer = PlatesRenderer([(img, to_px) for _, img, to_px in plates], (640, 480))
-    raised = [np.eye(4) for _ in plates]
-    for m, (z, _, _) in zip(raised, plates, strict=True):
-        m[2, 3] = z
+    renderer, raised = plates_in_view(plates)
     k = intrinsics(800.0, 800.0, 0.0, 320.0, 240.0)
     rng = np.random.default_rng(3)
     tracker = None
