@@ -292,6 +292,73 @@ fn the_first_frame_at_the_table_i_pose_is_estimated_within_the_noise() {
     assert!(worst < 0.03, "worst rotation error {worst} rad");
 }
 
+/// Near the goal, a few pixels of parallax and some noise: the frames along the Table I
+/// path where one homography leaves 3–6 px (from three quarters of the way on) at
+/// 0.2 px noise, coarse calibration, each a run's first frame. Most of them must teach the
+/// structure, and what they teach must give the true rotation. With only the essential
+/// matrix's and the all-points homography's own starts, 11 of 30 taught (the refinement
+/// stopped at about a third of the homography's residual); the rest were refused.
+#[test]
+fn frames_near_the_goal_with_a_few_pixels_of_parallax_teach_the_true_structure() {
+    let k = Intrinsics {
+        fx: 812.0,
+        fy: 795.0,
+        skew: 0.0,
+        cx: 331.0,
+        cy: 247.0,
+    };
+    let coarse = Intrinsics {
+        fx: 800.0,
+        fy: 800.0,
+        skew: 0.0,
+        cx: 320.0,
+        cy: 240.0,
+    };
+    let world = twelve_marks();
+    let (desired_pose, start, _) = table_i_poses();
+    let desired_px = Camera::new(k, SIZE, Imperfections::NONE, 0).render(&desired_pose, &world);
+    let mut file = config_file(&desired_px, &coarse, 0.5, constant(0.1));
+    file.target.plane_points = Some(vec![0, 1, 2]);
+    let cfg = config(&file);
+    let (mut taught, mut frames, mut errors) = (0, 0, Vec::new());
+    for (j, f) in [0.75, 0.8, 0.85].into_iter().enumerate() {
+        let pose = start.lerp_slerp(&desired_pose, f);
+        let truth = (pose.inverse() * desired_pose).rotation.to_rotation_matrix();
+        for seed in 0..10 {
+            let noise = Imperfections {
+                noise_px: 0.2,
+                dropout: 0.0,
+            };
+            let frame = Camera::new(k, SIZE, noise, 100 * j as u64 + seed).render(&pose, &world);
+            let mut ctl = Controller::new(cfg.controller);
+            frames += 1;
+            let Ok(out) = ctl.step(&frame) else { continue };
+            let p = out.plane.expect("non-planar path");
+            assert!(
+                (2.5..6.0).contains(&p.parallax_rms_px),
+                "f {f}: parallax {} px",
+                p.parallax_rms_px
+            );
+            if p.learned {
+                taught += 1;
+                let r = nalgebra::Rotation3::from_matrix_unchecked(out.selected.solution.r);
+                errors.push((r * truth.inverse()).angle().to_degrees());
+            }
+        }
+    }
+    errors.sort_by(f64::total_cmp);
+    let (median, worst) = (errors.get(errors.len() / 2).copied(), errors.last().copied());
+    eprintln!(
+        "near the goal, 0.2 px: {taught} of {frames} frames taught; rotation error median {median:?} max {worst:?} deg"
+    );
+    assert!(taught >= 27, "{taught} of {frames} frames taught");
+    // One homography for all points is off by 5–9 degrees on these frames.
+    assert!(
+        median.is_some_and(|m| m < 1.5) && worst.is_some_and(|w| w < 5.0),
+        "{errors:?}"
+    );
+}
+
 #[test]
 fn with_pixel_noise_the_closed_loop_on_twelve_marks_converges_to_within_the_noise() {
     twelve_mark_loop(0.2, 1.0);

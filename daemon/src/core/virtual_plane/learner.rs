@@ -133,7 +133,6 @@ pub(super) fn observe_structure(
     }
     // Normalized homogeneous points (eq. 4), once: the refinement evaluates them many times.
     let views = Views::new(desired, current, usable, camera);
-    let (starts, count) = motion_starts(desired, current, usable, camera, all_points);
     let idx = usable & mask_of_len(current.len);
     let fit = Fit {
         n_usable: usable.count_ones() as usize,
@@ -141,7 +140,11 @@ pub(super) fn observe_structure(
         all_points_rms_px: all_points.rms_px,
         tolerance_px,
     };
-    let (r, t) = best_motion(&views, &starts[..count], idx, &fit)?;
+    // The usual starts first; only a frame they fail on pays for the wide ones.
+    let (r, t) = [false, true].into_iter().find_map(|wide| {
+        let (starts, count) = motion_starts(desired, current, usable, camera, all_points, wide);
+        best_motion(&views, &starts[..count], idx, &fit)
+    })?;
     structure_from(&views, &r, &t, idx, plane)
 }
 
@@ -181,17 +184,27 @@ fn in_front(views: &Views, r: &Matrix3<f64>, t: &Vector3<f64>, idx: u64) -> usiz
         .count()
 }
 
+/// The most starts [`motion_starts`] gives: E's four, and each of the homography's (at most
+/// four) rotations with its own translation and, when `wide`, the six axis directions.
+const MAX_STARTS: usize = 4 + 4 * 7;
+
 /// Starts for the motion: the essential matrix's four (R, t), and the decompositions of the
 /// all-points homography (a nearly planar target makes the linear E poor and that H good).
+/// `wide` adds, to each of the homography's rotations, a translation along each camera axis:
+/// with little parallax and some noise (a few px of parallax at 0.2 px), the linear E is
+/// poor, and from H's own translation the refinement stops in a local minimum at about a
+/// third of one homography's residual. On the Table I path at 3–6 px of parallax and
+/// 0.2 px, 11 of 30 frames taught without them, 30 of 30 with (tests/tests/nonplanar.rs).
 fn motion_starts(
     desired: &PointSet,
     current: &PointSet,
     usable: u64,
     camera: &Intrinsics,
     all_points: &HomographyFit,
-) -> ([Motion; 8], usize) {
+    wide: bool,
+) -> ([Motion; MAX_STARTS], usize) {
     let a = camera.matrix();
-    let mut starts = [(Matrix3::identity(), Vector3::z()); 8];
+    let mut starts = [(Matrix3::identity(), Vector3::z()); MAX_STARTS];
     let mut count = 0;
     if let Ok(NormalizedFundamental { f, td, tc }) = fundamental(desired, current, usable) {
         // E = Âᵀ F Â, F in pixels; E = [t]× R for x = R x* + t (mᵀ E m* = 0), so
@@ -222,6 +235,14 @@ fn motion_starts(
                 starts[count] = (sol.r, t);
                 count += 1;
             }
+            if wide {
+                for axis in [Vector3::x(), Vector3::y(), Vector3::z()] {
+                    for t in [axis, -axis] {
+                        starts[count] = (sol.r, t);
+                        count += 1;
+                    }
+                }
+            }
         }
     }
     (starts, count)
@@ -240,7 +261,7 @@ fn best_motion(views: &Views, starts: &[Motion], idx: u64, fit: &Fit) -> Option<
         all_points_rms_px,
         tolerance_px,
     } = *fit;
-    let mut refined = [(f64::INFINITY, Matrix3::identity(), Vector3::z()); 8];
+    let mut refined = [(f64::INFINITY, Matrix3::identity(), Vector3::z()); MAX_STARTS];
     let mut n_refined = 0;
     for &(r0, t0) in starts {
         if 2 * in_front(views, &r0, &t0, idx) < n_usable {
