@@ -158,6 +158,20 @@ fn the_cell_converges_through_rendered_images_with_coarse_calibration() {
     assert!(st.frames_used > 40, "{st:?}");
     let exits = cell.stop_all();
     assert!(exits.iter().all(|e| e.is_some_and(|e| e.success())), "{exits:?}");
+    // servod-vision's closing account: every frame servod used was one it published, held
+    // for the sim camera's latency after its capture, which its own processing is not.
+    let log = cell.log(Role::Tracker, 1);
+    let t = servod_cell::vision::TrackerSummary::from_log(&log).unwrap_or_else(|| panic!("no summary:\n{log}"));
+    eprintln!("the vision cell's tracker: {t:?}");
+    assert!(t.frames >= st.frames_used, "{t:?} {st:?}");
+    assert!(
+        t.latency_ms > 0.0 && t.capture_to_publish_ms_p50 >= t.latency_ms,
+        "{t:?}"
+    );
+    assert!(
+        t.processing_ms_p50 < t.latency_ms && t.detection_ms_p50 <= t.processing_ms_p50,
+        "{t:?}"
+    );
 }
 
 #[test]

@@ -3,7 +3,7 @@
 //! the demo, the bench and the end-to-end tests.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Command};
 use std::time::Duration;
 
 use servod_sim::scenario::Scenario;
@@ -305,14 +305,15 @@ impl Cell {
         c
     }
 
-    /// Starts (or restarts) a process; its stderr goes to `<role>.<n>.log` in the directory.
+    /// Starts (or restarts) a process; its stderr and stdout go to `<role>.<n>.log` in the
+    /// directory (servod-vision closes a run with a JSON summary on stdout).
     pub fn start(&mut self, role: Role) -> anyhow::Result<()> {
         let i = idx(role);
         self.starts[i] += 1;
         let log = std::fs::File::create(self.dir.join(format!("{}.{}.log", self.label(role), self.starts[i])))?;
         let child = self
             .command(role)
-            .stdout(Stdio::null())
+            .stdout(log.try_clone()?)
             .stderr(log)
             .spawn()
             .map_err(|e| anyhow::anyhow!("starting {}: {e}", self.label(role)))?;

@@ -212,6 +212,38 @@ pub fn servod_vision() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../python/servod-vision")
 }
 
+/// The JSON line servod-vision's `run` closes with: per frame, ms (p50 and p99).
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[allow(missing_docs)] // the p99 beside each documented p50
+pub struct TrackerSummary {
+    /// Frames published.
+    pub frames: u64,
+    /// The camera latency modelled (each frame held until this long after its capture).
+    pub latency_ms: f64,
+    /// The tracker's own call (tracking, or detection).
+    pub detection_ms_p50: f64,
+    pub detection_ms_p99: f64,
+    /// Capture -> image in hand: the sim source's rendering.
+    pub source_ms_p50: f64,
+    pub source_ms_p99: f64,
+    /// Image in hand -> handed to the bus: what servod-vision adds to a camera's latency.
+    pub processing_ms_p50: f64,
+    pub processing_ms_p99: f64,
+    /// Capture -> publication, as the frames' stamps say (the source and the latency in).
+    pub capture_to_publish_ms_p50: f64,
+    pub capture_to_publish_ms_p99: f64,
+}
+
+impl TrackerSummary {
+    /// The last summary in a tracker's log, if it wrote one.
+    pub fn from_log(log: &str) -> Option<Self> {
+        log.lines()
+            .rev()
+            .find(|l| l.starts_with('{'))
+            .and_then(|l| serde_json::from_str(l).ok())
+    }
+}
+
 /// The demo's scenario with the board's corners as the target: servod sees what
 /// servod-vision detects in rendered images, not exact points.
 pub fn scenario(board: &Board) -> Scenario {

@@ -26,10 +26,11 @@ CAMERA = {"fx": 600.0, "fy": 600.0, "skew": 0.0, "cx": 320.0, "cy": 240.0, "widt
 BOARD_TO_WORLD = [[-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
 
 
-def run_sim(tmp_path, latency_ms=None, extra=(), seconds=3.0, during=None, masks=None):
+def run_sim(tmp_path, latency_ms=None, extra=(), seconds=3.0, during=None, masks=None, summary=None):
     """Runs the tracker on the sim source for `seconds` while publishing a fixed robot state;
     returns (exit code, stderr, [(capture ns, publish ns, seen ns)]). `during(sim_path)` is
-    called on every round of the loop; `masks` collects (capture ns, valid mask)."""
+    called on every round of the loop; `masks` collects (capture ns, valid mask); `summary`
+    (a dict) gets the run's closing JSON line."""
     import iceoryx2 as iox2
 
     from servod_py.bus import latest_value_service
@@ -79,7 +80,9 @@ def run_sim(tmp_path, latency_ms=None, extra=(), seconds=3.0, during=None, masks
         time.sleep(0.002)
     if proc.poll() is None:
         proc.kill()
-    _, err = proc.communicate(timeout=10)
+    out, err = proc.communicate(timeout=10)
+    if summary is not None and out.strip():
+        summary.update(json.loads(out.strip().splitlines()[-1]))
     return proc.returncode, err, seen
 
 
@@ -166,3 +169,27 @@ def test_a_tag_hidden_while_running_leaves_the_mask_for_that_time_only(tmp_path)
     assert len(inside) >= 10 and len(outside) >= 20, (len(inside), len(outside))
     assert all(m & tag_2 == 0 for m in inside), [hex(m) for m in inside]
     assert all(m == 0xFFFF for m in outside), [hex(m) for m in outside]
+
+
+@pytest.mark.parametrize("latency_ms", [0.0, 70.0])
+def test_the_closing_summary_splits_capture_to_publication_into_source_processing_and_the_held_latency(
+    tmp_path, latency_ms
+):
+    """The run's own account of each frame's time against the stamps the frames carry on the
+    bus: capture -> publication as the subscriber sees it, of which the held latency is no
+    part of the processing."""
+    summary: dict = {}
+    code, err, seen = run_sim(tmp_path, latency_ms=latency_ms, extra=("--latency-ms", str(latency_ms)), summary=summary)
+    assert code == 0, err
+    assert summary["frames"] >= len(seen) > 40, (summary, len(seen))
+    bus = ages_ms(seen)
+    assert abs(summary["capture_to_publish_ms_p50"] - bus[len(bus) // 2]) < 1.0, (summary, bus[len(bus) // 2])
+    assert summary["latency_ms"] == latency_ms
+    assert 0.0 < summary["processing_ms_p50"] < 40.0 and 0.0 < summary["source_ms_p50"] < 40.0, summary
+    assert summary["detection_ms_p50"] <= summary["processing_ms_p50"], summary
+    if latency_ms:
+        assert summary["capture_to_publish_ms_p50"] >= latency_ms > summary["processing_ms_p50"], summary
+    else:
+        # Published at once: capture -> publication is the source's time and the processing.
+        total = summary["source_ms_p50"] + summary["processing_ms_p50"]
+        assert abs(summary["capture_to_publish_ms_p50"] - total) < 0.25 * total + 0.5, summary

@@ -18,7 +18,7 @@ use crate::least_time::fastest_move;
 use crate::monitor::Monitor;
 use servoctl::report;
 use servod_sim::scenario::Scenario;
-use summary::{summarize, summarize_bridge, summarize_exits, write_plots};
+use summary::{summarize, summarize_bridge, summarize_exits, summarize_tracker, write_plots};
 
 mod summary;
 
@@ -145,6 +145,9 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
         None => 0,
     };
     summarize_exits(&cell, &exits);
+    if vision {
+        summarize_tracker(&cell);
+    }
     write_plots(&args, &scenario, &monitor, &watched, franka)?;
     if args.keep {
         let kept = dir.keep();

@@ -87,6 +87,25 @@ pub(super) fn summarize_bridge(cell: &Cell) -> u64 {
     }
 }
 
+/// servod-vision's own account of its frames: the time it adds to the camera's, apart from
+/// the renderer's and from the latency the sim models.
+pub(super) fn summarize_tracker(cell: &Cell) {
+    match crate::vision::TrackerSummary::from_log(&cell.log(Role::Tracker, 1)) {
+        Some(t) => println!(
+            "  servod-vision: {} frames; image in hand -> on the bus {:.2} ms p50, {:.2} ms p99 (tracking {:.2} ms p50); \
+             the renderer {:.2} ms p50; capture -> publication {:.1} ms p50 with {:.0} ms of camera latency modelled",
+            t.frames,
+            t.processing_ms_p50,
+            t.processing_ms_p99,
+            t.detection_ms_p50,
+            t.source_ms_p50,
+            t.capture_to_publish_ms_p50,
+            t.latency_ms
+        ),
+        None => println!("  servod-vision: no summary in its log"),
+    }
+}
+
 /// Whether every process stopped cleanly, and the last words of those that did not.
 pub(super) fn summarize_exits(cell: &Cell, exits: &[Option<std::process::ExitStatus>]) {
     let clean = exits.iter().all(|e| e.is_some_and(|s| s.success()));

@@ -164,6 +164,8 @@ class Publication:
 
     def __init__(self, publisher, arrived, latency_ns: int) -> None:
         self.publisher, self.arrived, self.latency_ns = publisher, arrived, latency_ns
+        #: Per frame sent, capture -> publication, ms (the source's and the modelled latency in).
+        self.capture_to_publish_ms: list[float] = []
         self.queue: queue.Queue = queue.Queue()
         self.thread = None
         if latency_ns > 0:
@@ -194,6 +196,7 @@ class Publication:
         f.publish_stamp_ns = now_ns()
         self.publisher.loan_uninit().write_payload(f).send()
         self.arrived.notify()
+        self.capture_to_publish_ms.append((f.publish_stamp_ns - f.capture_stamp_ns) * 1e-6)
 
 
 def cmd_run(args):
@@ -216,12 +219,17 @@ def cmd_run(args):
     publication = Publication(publisher, arrived, round(1e6 * latency_ms(args, source)))
     seq, t0, last_print = 0, time.monotonic(), time.monotonic()
     det_ms, tags_seen, frames_since = [], 0, 0
+    # Per frame: capture -> image in hand (a sim source's rendering), and image in hand ->
+    # handed to the bus (tracking and packing: what servod-vision adds to a camera's latency).
+    source_ms, processing_ms = [], []
     try:
         while not stop and (args.duration is None or time.monotonic() - t0 < args.duration):
             started = time.monotonic()
             stamp, img = source.grab()
             if img is None:
                 break
+            in_hand = now_ns()
+            source_ms.append((in_hand - stamp) * 1e-6)
             check_image(camera, img, f"the image from {args.source}")
             t = time.perf_counter()
             pts, mask, _ = tracker.track(img)
@@ -233,6 +241,7 @@ def cmd_run(args):
                 if (mask >> i) & 1:  # a corner not seen stays (0, 0) with its bit clear: never a guess
                     f.points[i][0], f.points[i][1] = float(pts[i, 0]), float(pts[i, 1])
             publication.submit(f)
+            processing_ms.append((now_ns() - in_hand) * 1e-6)
             tags_seen += bin(mask).count("1")
             frames_since += 1
             if time.monotonic() - last_print >= 1.0 and not args.quiet:
@@ -255,11 +264,17 @@ def cmd_run(args):
     finally:
         publication.close()
     if det_ms:
-        d = np.array(det_ms)
-        print(
-            json.dumps({"frames": seq, "detection_ms_p50": float(np.median(d)), "detection_ms_p99": float(np.percentile(d, 99))}),
-            flush=True,
-        )
+        summary: dict[str, float | int] = {"frames": seq, "latency_ms": publication.latency_ns * 1e-6}
+        for name, v in (
+            ("detection_ms", det_ms),
+            ("source_ms", source_ms),
+            ("processing_ms", processing_ms),
+            ("capture_to_publish_ms", publication.capture_to_publish_ms),
+        ):
+            if v:
+                summary[f"{name}_p50"] = float(np.median(v))
+                summary[f"{name}_p99"] = float(np.percentile(v, 99))
+        print(json.dumps(summary), flush=True)
 
 
 def cmd_teach(args):
