@@ -172,9 +172,7 @@ def test_a_tag_hidden_while_running_leaves_the_mask_for_that_time_only(tmp_path)
 
 
 @pytest.mark.parametrize("latency_ms", [0.0, 70.0])
-def test_the_closing_summary_splits_capture_to_publication_into_source_processing_and_the_held_latency(
-    tmp_path, latency_ms
-):
+def test_the_closing_summary_splits_capture_to_publication_into_source_processing_and_the_held_latency(tmp_path, latency_ms):
     """The run's own account of each frame's time against the stamps the frames carry on the
     bus: capture -> publication as the subscriber sees it, of which the held latency is no
     part of the processing."""

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from common import REPO, VISP, vision
 
-from servod_py.vision.marks import MarkTarget, MarkTracker, ellipse_centre
+from servod_py.vision.marks import MarkTarget, MarkTracker, consistent, ellipse_centre, project
 from servod_py.vision.sim import PlatesRenderer, Renderer, apply_homography, intrinsics, plane_homography
 
 MIRE2 = VISP / "mire-2"
@@ -273,3 +273,100 @@ def test_marks_merged_in_the_first_image_are_found_once_they_part():
     assert masks[0] & 0b10001 == 0, "a merged blob was reported as a mark"
     assert all(m == 0xFF for m in masks[-10:]), [bin(m) for m in masks]
     assert max(errs) <= 0.2, max(errs)
+
+
+def table_i_path(frames):
+    """Camera poses (camera → world) in equal steps from the Table I start to the goal of
+    servo-demo --twelve-marks: the goal 0.6 m in front of the target, upside down as
+    servod_sim's look_at makes it; the start x = R x* + t away, uθ = (28.1, −33.8, 96.1)°,
+    t = 0.4 m along (−0.11, 0.99, 0.10) (paper Table I)."""
+    rot = cv2.Rodrigues(np.radians([28.1, -33.8, 96.1]))[0]
+    t = np.array([-0.11, 0.99, 0.10])
+    t *= 0.4 / np.linalg.norm(t)
+    r_goal, p_goal = np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 0.0, -0.6])
+    r_start, p_start = r_goal @ rot.T, p_goal - r_goal @ rot.T @ t
+    turn = cv2.Rodrigues(r_start.T @ r_goal)[0].ravel()
+    for s in np.linspace(0.0, 1.0, frames):
+        yield r_start @ cv2.Rodrigues(s * turn)[0], (1 - s) * p_start + s * p_goal
+
+
+def test_along_the_table_i_motion_marks_that_cross_by_parallax_are_masked_never_swapped():
+    # From the Table I start to the goal, marks of different planes pass over one another
+    # (5 and 8, 7 and 10 for a second) and mark 11 leaves the image. A mark that lost its
+    # own blob used to take a neighbour's (mark 8 5-7 px off, 7 and 10 swapped, 36 px):
+    # each found mark must now be its centre's image through the one projective camera
+    # that explains the others, and a lost mark is looked for where the last frame's camera
+    # puts it.
+    target = MarkTarget.load(str(REPO / "deploy/marks-table-i.ron"))
+    renderer, raised = plates_in_view(target.plates(8.0))
+    k = intrinsics(812.0, 795.0, 0.0, 331.0, 247.0)
+    rng = np.random.default_rng(5)
+    tracker = None
+    misplaced, masks = [], []
+    for j, (r, p) in enumerate(table_i_path(90)):
+        frame = renderer.render([plane_homography(k, r, p, m) for m in raised], blur_px=0.5, noise_grey=1.0, rng=rng)
+        cam = (target.centres - p) @ r
+        truth = (cam @ k.T)[:, :2] / cam[:, 2:3]
+        if tracker is None:
+            tracker = MarkTracker(MarkTarget(target.centres, target.radii, truth + rng.uniform(-1.5, 1.5, truth.shape)))
+        pts, mask, _ = tracker.track(frame)
+        masks.append(mask)
+        err = np.hypot(*(pts - truth).T)
+        misplaced += [(j, i, round(float(err[i]), 2)) for i in range(12) if mask >> i & 1 and err[i] > 0.5]
+    assert tracker is not None
+    print(f"Table I path: {tracker.inconsistent} marks dropped as inconsistent, {tracker.losses} losses")
+    assert not misplaced, misplaced
+    # Found again once they part, and at the goal all of them.
+    assert all(m == 0xFFF for m in masks[-15:]), [bin(m) for m in masks[-15:]]
+    assert sum(bin(m).count("1") for m in masks) > 0.8 * 12 * len(masks)
+
+
+def test_one_projective_camera_must_explain_the_marks_found():
+    # Twelve marks on three planes through a known camera: exact, every mark kept and P
+    # projects them; one moved by 5 px (a neighbour's blob) is the one dropped.
+    target = MarkTarget.load(str(REPO / "deploy/marks-table-i.ron"))
+    k = intrinsics(812.0, 795.0, 0.0, 331.0, 247.0)
+    r, p = next(iter(table_i_path(90)))
+    cam = (target.centres - p) @ r
+    truth = (cam @ k.T)[:, :2] / cam[:, 2:3]
+    keep, cam_p = consistent(target.centres, truth, list(range(12)))
+    assert keep == list(range(12)) and cam_p is not None
+    assert np.abs(project(cam_p, target.centres) - truth).max() < 1e-6
+    moved = truth.copy()
+    moved[7] += (3.0, 4.0)
+    keep, _ = consistent(target.centres, moved, list(range(12)))
+    assert keep == [i for i in range(12) if i != 7], keep
+    # Marks on one plane cannot test one another this way: all kept, no camera.
+    flat = target.centres[:4]
+    assert consistent(np.vstack([flat, flat + (0.2, 0.0, 0.0)]), np.vstack([truth[:4], truth[:4] + 50.0]), list(range(8))) == (
+        list(range(8)),
+        None,
+    )
+
+
+def test_a_blob_beside_a_hidden_mark_is_not_taken_for_it():
+    # The goal view; mark 9's disc painted over and a disc of its size drawn 6 px off (as a
+    # neighbouring mark that crossed it would be): the tracker masks mark 9 rather than
+    # report the other blob, and finds it again when its disc is back.
+    target = MarkTarget.load(str(REPO / "deploy/marks-table-i.ron"))
+    renderer, raised = plates_in_view(target.plates(8.0))
+    k = intrinsics(812.0, 795.0, 0.0, 331.0, 247.0)
+    rng = np.random.default_rng(2)
+    r, p = np.diag([-1.0, -1.0, 1.0]), np.array([0.0, 0.0, -0.6])
+    cam = (target.centres - p) @ r
+    truth = (cam @ k.T)[:, :2] / cam[:, 2:3]
+    radius_px = 812.0 * float(target.radii[9]) / float(cam[9, 2])
+    tracker = MarkTracker(MarkTarget(target.centres, target.radii, truth.copy()))
+    masks = []
+    for j in range(12):
+        frame = renderer.render([plane_homography(k, r, p, m) for m in raised], blur_px=0.5, noise_grey=1.0, rng=rng)
+        if 3 <= j < 8:
+            c = tuple(int(v) for v in np.rint(truth[9]))
+            cv2.circle(frame, c, int(radius_px) + 3, int(np.median(frame)), -1)
+            cv2.circle(frame, (c[0] + 6, c[1]), int(radius_px), 255, -1)
+        pts, mask, _ = tracker.track(frame)
+        masks.append(mask)
+        if mask >> 9 & 1:
+            assert np.hypot(*(pts[9] - truth[9])) < 0.5, (j, pts[9], truth[9])
+    assert all(m >> 9 & 1 == 0 for m in masks[3:8]), [bin(m) for m in masks]
+    assert masks[-1] == 0xFFF and tracker.inconsistent >= 1, (bin(masks[-1]), tracker.inconsistent)

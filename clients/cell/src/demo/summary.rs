@@ -55,8 +55,16 @@ pub(super) fn summarize(
         println!("    {line}");
     }
     let rejected: u64 = s.reason_counts.iter().sum();
+    let why: Vec<String> = s
+        .reason_counts
+        .iter()
+        .zip(ipc_types::reason::NAMES)
+        .filter(|(n, _)| **n > 0)
+        .map(|(n, name)| format!("{name} {n}"))
+        .collect();
+    let why = if why.is_empty() { String::new() } else { format!(" ({})", why.join(", ")) };
     println!(
-        "  faults: {rejected} frames rejected, loop-thread heap allocations {}",
+        "  faults: {rejected} frames rejected{why}, loop-thread heap allocations {}",
         s.rt_heap_allocations
     );
     print!("  {}", report::compensation_line(s));

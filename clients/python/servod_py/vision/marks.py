@@ -21,6 +21,13 @@ where three are seen) since it was last seen, its area scaled by that motion's; 
 three such marks, around its last position for a second of frames, then given up. A mark
 whose component holds another's predicted position is two marks merged: neither.
 
+Marks on several planes cross in the image by parallax, and a mark that lost its own blob
+may find a neighbour's. The target's 3-D geometry is known, so every frame the found marks
+must be the images of their centres through one projective camera P (3×4, the direct
+linear transform of seven or more marks, no intrinsics needed): the mark farthest from P
+fitted to the others is dropped while it is more than `CONSISTENT_PX` off, and P of the
+last frame gives each lost mark's predicted position, however long it has been lost.
+
 The centroid of an imaged disc is not the image of its centre: perspective moves it by
 about f (r/Z)² tan θ (0.08 px on average, 0.26 px at most over the tests' views). Where
 four or more marks of one plane are seen, the tracker corrects it: the plane's homography
@@ -226,6 +233,79 @@ def perspective_offsets(target: MarkTarget, pts: np.ndarray, seen: np.ndarray, a
     return offsets, disagrees
 
 
+#: A found mark farther than this from the image of its centre through the projective
+#: camera fitted to the other marks is not that mark (px; the raw centroids' perspective
+#: bias is at most 0.3 px, a neighbour's blob several px away).
+CONSISTENT_PX = 1.0
+
+#: The fewest marks that test one another: P has 11 degrees of freedom, six marks fix it.
+CONSISTENT_MIN = 7
+
+
+def projective_camera(centres: np.ndarray, pts: np.ndarray) -> np.ndarray | None:
+    """P (3×4) with pts ∝ P [centres; 1] in least squares of the algebraic error, the points
+    and centres normalised first (Hartley & Zisserman Alg. 7.1); None when degenerate."""
+
+    def normaliser(x: np.ndarray) -> np.ndarray:
+        c = x.mean(axis=0)
+        d = float(np.sqrt(np.mean(np.sum((x - c) ** 2, axis=1))))
+        if not d > 1e-12:
+            raise np.linalg.LinAlgError
+        t = np.eye(x.shape[1] + 1)
+        t[:-1, :-1] *= math.sqrt(x.shape[1]) / d
+        t[:-1, -1] = -c * math.sqrt(x.shape[1]) / d
+        return t
+
+    try:
+        tx, tp = normaliser(centres), normaliser(pts)
+    except np.linalg.LinAlgError:
+        return None
+    xh = (tx @ np.column_stack([centres, np.ones(len(centres))]).T).T
+    ph = (tp @ np.column_stack([pts, np.ones(len(pts))]).T).T
+    rows = []
+    for x, (u, v, _) in zip(xh, ph, strict=True):
+        rows.append(np.concatenate([np.zeros(4), -x, v * x]))
+        rows.append(np.concatenate([x, np.zeros(4), -u * x]))
+    _, sv, vt = np.linalg.svd(np.array(rows))
+    if not sv[-2] > 1e-9 * sv[0]:
+        return None  # the centres do not fix P (coplanar, or too few)
+    p = np.linalg.inv(tp) @ vt[-1].reshape(3, 4) @ tx
+    return p if np.all(np.isfinite(p)) else None
+
+
+def project(p: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    q = np.column_stack([centres, np.ones(len(centres))]) @ p.T
+    return q[:, :2] / q[:, 2:3]
+
+
+def consistent(centres: np.ndarray, pts: np.ndarray, found: list[int]) -> tuple[list[int], np.ndarray | None]:
+    """The marks of `found` that one projective camera explains to within `CONSISTENT_PX`
+    (each judged against P fitted to the others, the worst dropped first), and that P; all
+    of `found` and None when too few marks, or coplanar ones, cannot test one another."""
+    keep = list(found)
+    if len(keep) >= CONSISTENT_MIN:
+        # Most frames: P through all of them leaves every one well within the bound.
+        p = projective_camera(centres[keep], pts[keep])
+        if p is None:
+            return keep, None
+        if np.all(np.hypot(*(project(p, centres[keep]) - pts[keep]).T) <= 0.5 * CONSISTENT_PX):
+            return keep, p
+    while len(keep) >= CONSISTENT_MIN:
+        worst, worst_px = -1, CONSISTENT_PX
+        for k, i in enumerate(keep):
+            others = keep[:k] + keep[k + 1 :]
+            p = projective_camera(centres[others], pts[others])
+            if p is None:
+                return list(found), None
+            e = float(np.hypot(*(project(p, centres[[i]])[0] - pts[i])))
+            if e > worst_px:
+                worst, worst_px = i, e
+        if worst < 0:
+            return keep, projective_camera(centres[keep], pts[keep])
+        keep.remove(worst)
+    return list(found), None
+
+
 class MarkTracker:
     def __init__(
         self, target: MarkTarget, camera=None, seeds: np.ndarray | None = None, correct_perspective: bool = True
@@ -247,6 +327,10 @@ class MarkTracker:
         self.last = np.array(seeds, dtype=np.float64).reshape(n, 2)
         self.anchor: list[np.ndarray | None] = [None] * n
         self.losses = 0
+        #: The projective camera of the last frame (marks on several planes, seven seen), or None.
+        self.camera_p: np.ndarray | None = None
+        #: Marks found but dropped as inconsistent with the others.
+        self.inconsistent = 0
         self.correct_perspective = correct_perspective
         #: Frames in which the file's geometry disagreed with the marks' image areas, so
         #: that a plane was left uncorrected.
@@ -284,6 +368,11 @@ class MarkTracker:
         for i, h in enumerate(self.history):
             if h and self.lost_for[i] == 0:
                 guesses[i] = 2.0 * h[-1] - h[-2] if len(h) == 2 else h[-1]
+            elif h and self.camera_p is not None and self.lens is None:
+                # Where the last frame's camera puts it: exact however long it was lost.
+                guesses[i] = project(self.camera_p, self.target.centres[[i]])[0]
+                carried[i] = True
+                areas_now[i] = None  # its size through P is not tracked: any of ±50 %
             elif h:
                 moved = self.carried(i)
                 guesses[i] = h[-1] if moved is None else moved[0]
@@ -310,6 +399,16 @@ class MarkTracker:
             for j in list(found):
                 if i < j and i in found and j in found and np.hypot(*(found[i][0] - found[j][0])) < 1.0:
                     del found[i], found[j]
+        # One projective camera must explain the marks found (those on several planes).
+        raw = np.full((n, 2), np.nan)
+        for i, (c, _) in found.items():
+            raw[i] = c
+        if self.lens is not None:
+            raw = self.lens.undistort(raw)  # P is a pinhole's
+        keep, self.camera_p = consistent(self.target.centres, raw, sorted(found))
+        for i in set(found) - set(keep):
+            del found[i]
+            self.inconsistent += 1
         pts = np.full((n, 2), np.nan)
         areas = np.zeros(n)
         mask = 0
