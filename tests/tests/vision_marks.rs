@@ -2,11 +2,12 @@
 //! renders twelve white marks on three plates from the robot's camera pose and tracks their
 //! centres of gravity from seeds in the first image; servod steers with the non-planar law.
 //! Ignored by the default run, run on demand (`cargo test --release -p servod-tests --test
-//! vision_marks -- --ignored`) on a machine it has to itself: on a loaded 2-core machine
-//! the tracker falls to 8–12 fps in the Table I rotation, can lose two marks, and servod's
-//! virtual-plane learner, once refuted near the goal, refuses the ten left and the robot
-//! rests (docs/vision.md). It passes alone on an idle machine; until that deadlock is
-//! mended it would make the suite fail with the machine's load, not the code.
+//! vision_marks -- --ignored`): rendering and tracking twelve marks takes 40-50 ms a frame
+//! on a 2-core machine, so with more load than cores beside it the niced tracker falls to
+//! 1-2 fps and servod rightly refuses its frames as too old. It passed 5 of 5 with one busy
+//! loop beside it (5.2-6.2 s). It used to fail now and then on an idle machine too: marks
+//! crossing by parallax were re-acquired on a neighbour's blob, and servod refused the
+//! swapped points; the tracker's projective-camera check mends that (test_marks.py).
 
 use std::time::{Duration, Instant};
 
@@ -18,7 +19,7 @@ use servod_cell::vision;
 /// virtual plane through marks 0, 1, 2), the Table I displacement, coarse calibration,
 /// rendered plates tracked by their centres of gravity from seeds in the first image.
 #[test]
-#[ignore = "needs an idle machine: under load the virtual-plane learner deadlocks near the goal (docs/vision.md)"]
+#[ignore = "needs a machine without more load than cores: the niced tracker then starves (docs/vision.md)"]
 fn the_cell_converges_on_twelve_marks_on_three_planes_through_rendered_images() {
     let dir = tempfile::tempdir().unwrap();
     let target = vision::shipped_marks_file();

@@ -62,7 +62,11 @@ pub(super) fn summarize(
         .filter(|(n, _)| **n > 0)
         .map(|(n, name)| format!("{name} {n}"))
         .collect();
-    let why = if why.is_empty() { String::new() } else { format!(" ({})", why.join(", ")) };
+    let why = if why.is_empty() {
+        String::new()
+    } else {
+        format!(" ({})", why.join(", "))
+    };
     println!(
         "  faults: {rejected} frames rejected{why}, loop-thread heap allocations {}",
         s.rt_heap_allocations
