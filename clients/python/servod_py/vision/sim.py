@@ -97,14 +97,22 @@ class Renderer:
         if self.lens is None:
             s = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
             h = s @ h_board_to_img @ np.linalg.inv(self.to_px)
-            big = cv2.warpPerspective(
-                self.board_img,
-                h,
-                (w * f, hgt * f),
-                flags=cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=self.background,
-            )
+            box = bounding_box(h, self.board_img.shape, (w * f, hgt * f))
+            if box is None:  # partly behind the camera: the whole frame through h
+                box = (0, 0, w * f, hgt * f)
+            # Only the board's bounding box is warped (most of the cost), the rest is ground:
+            # each pixel maps on its own, so the image is the full-frame warp's.
+            x0, y0, x1, y1 = box
+            big = np.full((hgt * f, w * f), self.background, np.uint8)
+            if x1 > x0 and y1 > y0:
+                big[y0:y1, x0:x1] = cv2.warpPerspective(
+                    self.board_img,
+                    np.array([[1.0, 0, -x0], [0, 1.0, -y0], [0, 0, 1]]) @ h,
+                    (x1 - x0, y1 - y0),
+                    flags=cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_CONSTANT,
+                    borderValue=self.background,
+                )
         else:
             to_board = cv2.perspectiveTransform(self.ideal_grid, self.to_px @ np.linalg.inv(h_board_to_img))
             big = cv2.remap(self.board_img, to_board, None, cv2.INTER_LINEAR, borderValue=self.background)
@@ -115,6 +123,20 @@ class Renderer:
                 poly = self.lens.distort(poly)
             cv2.fillConvexPoly(img, np.round(poly).astype(np.int32), 150.0)
         return finish(img, blur_px, noise_grey, gain, offset, rng)
+
+
+def bounding_box(h: np.ndarray, shape: tuple[int, ...], size: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1): the pixels of an image of `size` (w, h) that the source image of
+    `shape` covers through the homography `h`, a pixel of margin kept, clipped to the image;
+    None when part of the source is behind the camera."""
+    ph, pw = shape[:2]
+    corners = np.array([[-0.5, -0.5, 1], [pw - 0.5, -0.5, 1], [pw - 0.5, ph - 0.5, 1], [-0.5, ph - 0.5, 1]]) @ h.T
+    if np.any(corners[:, 2] <= 0):
+        return None
+    xy = corners[:, :2] / corners[:, 2:3]
+    x0, y0 = np.maximum(np.floor(xy.min(axis=0)).astype(int) - 1, 0)
+    x1, y1 = np.minimum(np.ceil(xy.max(axis=0)).astype(int) + 2, size)
+    return int(x0), int(y0), int(x1), int(y1)
 
 
 def finish(img: np.ndarray, blur_px: float, noise_grey: float, gain: float, offset: float, rng) -> np.ndarray:
@@ -157,15 +179,10 @@ class PlatesRenderer:
         big = np.full((hgt * f, w * f), self.background, np.uint8)
         for (img, to_px), hk in zip(self.plates, homographies, strict=True):
             h = s @ hk @ np.linalg.inv(to_px)
-            ph, pw = img.shape
-            corners = np.array([[-0.5, -0.5, 1], [pw - 0.5, -0.5, 1], [pw - 0.5, ph - 0.5, 1], [-0.5, ph - 0.5, 1]]) @ h.T
-            if np.any(corners[:, 2] <= 0):
+            box = bounding_box(h, img.shape, (w * f, hgt * f))
+            if box is None or box[2] <= box[0] or box[3] <= box[1]:
                 continue
-            xy = corners[:, :2] / corners[:, 2:3]
-            x0, y0 = np.maximum(np.floor(xy.min(axis=0)).astype(int) - 1, 0)
-            x1, y1 = np.minimum(np.ceil(xy.max(axis=0)).astype(int) + 2, [w * f, hgt * f])
-            if x1 <= x0 or y1 <= y0:
-                continue
+            x0, y0, x1, y1 = box
             t = np.array([[1.0, 0, -x0], [0, 1.0, -y0], [0, 0, 1]]) @ h
             cover = cv2.warpPerspective(img, t, (int(x1 - x0), int(y1 - y0)), flags=cv2.INTER_LINEAR, borderValue=0)
             alpha = cover.astype(np.float32) / 255.0
