@@ -262,6 +262,22 @@ impl Scenario {
         }
     }
 
+    /// The law for a camera whose points jitter by hundredths of a pixel (servod-vision's
+    /// corners: 0.017 px RMS tracked): the demo's braking law with λ 12 at the goal. The
+    /// gain at the goal is bounded by the tracker's noise, not by the frames' age once that
+    /// is compensated: with the mock tracker's 0.2 px a λ of 8 already settles later than 4,
+    /// at 0.02 px λ 12 lands within 1.4× the least time (tests/tests/at_the_limits.rs).
+    pub fn vision_law() -> LawSection {
+        LawSection {
+            converged_tolerance: 1e-3,
+            ..LawSection::with_gain(GainSection::Braking {
+                at_goal: 12.0,
+                decel_linear: 2.0,
+                decel_angular: 6.0,
+            })
+        }
+    }
+
     /// The servod configuration of this scenario as a typed file, with the given `law`.
     pub fn servod_config_file(&self, services: ServicesSection, law: LawSection) -> anyhow::Result<ConfigFile> {
         let d = self.desired_pixels();

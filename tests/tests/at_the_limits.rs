@@ -130,3 +130,23 @@ fn noise_free_a_high_gain_at_the_goal_lands_within_1_4_times_the_least_time() {
     assert!(r.overshoot_px < 1.0, "{r:?}");
     assert!(r.settling_s <= 1.4 * r.fastest_s, "{r:?}");
 }
+
+/// A tracker of hundredths of a pixel (servod-vision's corners are 0.017 px RMS) lets the
+/// gain at the goal be high: servo-demo's vision cell steers with `Scenario::vision_law`.
+#[test]
+fn at_two_hundredths_of_a_pixel_the_vision_law_lands_within_1_45_times_the_least_time() {
+    let vision = Scenario::vision_law().gain;
+    assert!(matches!(vision, GainSection::Braking { at_goal, .. } if at_goal == 12.0));
+    let fast = run(vision, true, 0.02);
+    let demo = run(braking(4.0), true, 0.02);
+    eprintln!(
+        "vision law, 0.02 px: {fast:?}, ×{:.2}",
+        fast.settling_s / fast.fastest_s
+    );
+    eprintln!("demo law, 0.02 px: {demo:?}, ×{:.2}", demo.settling_s / demo.fastest_s);
+    // Measured ×1.38 (λ 4: ×1.93); the engine counts from the start, 70 ms before the
+    // first frame reaches servod.
+    assert!(fast.settling_s <= 1.45 * fast.fastest_s, "{fast:?}");
+    assert!(fast.overshoot_px < 1.0, "{fast:?}");
+    assert!(fast.settling_s < 0.8 * demo.settling_s, "{fast:?} against {demo:?}");
+}

@@ -189,7 +189,21 @@ impl Cell {
             }
         };
         self.tracker = Tracker::Vision { board, sim };
+        let file = scenario.servod_config_file(self.services.section(), self.law(&scenario))?;
+        std::fs::write(&self.config, file.to_ron())?;
         Ok(())
+    }
+
+    /// servod's law in this cell: with servod-vision on a planar target, the law for a
+    /// tracker that jitters by hundredths of a pixel (λ 12 at the goal: 1.21-1.22× the
+    /// least time in servo-demo, overshoot 0.73-0.76 px); else the demo's (λ 4: the mock
+    /// tracker's 0.2 px; a non-planar target under coarse calibration overshot 3.5-6.6 px
+    /// at λ 12 against 2.6-4.3 at λ 4).
+    fn law(&self, scenario: &Scenario) -> servod::config::LawSection {
+        match self.tracker {
+            Tracker::Vision { .. } if scenario.plane_points.is_none() => Scenario::vision_law(),
+            _ => Scenario::demo_law(),
+        }
     }
 
     /// servod-vision undistorts what it sees with the scenario's true camera and lens (a
@@ -206,7 +220,8 @@ impl Cell {
             lens: servod_sim::world::Lens::NONE,
             ..scenario
         };
-        std::fs::write(&self.config, ideal.servod_config(self.services.section())?)?;
+        let file = ideal.servod_config_file(self.services.section(), self.law(&ideal))?;
+        std::fs::write(&self.config, file.to_ron())?;
         Ok(())
     }
 
