@@ -369,10 +369,13 @@ class MarkTracker:
             if h and self.lost_for[i] == 0:
                 guesses[i] = 2.0 * h[-1] - h[-2] if len(h) == 2 else h[-1]
             elif h and self.camera_p is not None and self.lens is None:
-                # Where the last frame's camera puts it: exact however long it was lost.
+                # Where the last frame's camera puts it, however long it was lost, and the
+                # size it gives its disc (through the homography P makes of its plane).
                 guesses[i] = project(self.camera_p, self.target.centres[[i]])[0]
                 carried[i] = True
-                areas_now[i] = None  # its size through P is not tracked: any of ±50 %
+                p, (x, y, z) = self.camera_p, self.target.centres[i]
+                plane = np.column_stack([p[:, 0], p[:, 1], z * p[:, 2] + p[:, 3]])
+                areas_now[i] = image_area(plane, np.array([x, y]), float(self.target.radii[i]))
             elif h:
                 moved = self.carried(i)
                 guesses[i] = h[-1] if moved is None else moved[0]
