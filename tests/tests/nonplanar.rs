@@ -174,6 +174,15 @@ fn the_closed_loop_converges_on_twelve_marks_on_three_planes_from_the_table_i_di
     twelve_mark_loop(0.0, 1e-6);
 }
 
+/// The true camera of servod_sim's scenarios (812/795 px, centre (331, 247)).
+const TRUE_CAMERA: Intrinsics = Intrinsics {
+    fx: 812.0,
+    fy: 795.0,
+    skew: 0.0,
+    cx: 331.0,
+    cy: 247.0,
+};
+
 /// The desired pose 0.6 m in front of the twelve marks, the Table I start, and the
 /// displacement between them. Table I: uθ = (28.1, −33.8, 96.1)°, t/‖t‖ = (−0.11, 0.99, 0.10)
 /// for x = R x* + t; ‖t‖ is not given: with this target and camera, 0.4 m is the smallest of
@@ -252,13 +261,7 @@ fn twelve_mark_loop(noise_px: f64, tolerance_px: f64) {
 /// source is the pixel noise.
 #[test]
 fn the_first_frame_at_the_table_i_pose_is_estimated_within_the_noise() {
-    let k = Intrinsics {
-        fx: 812.0,
-        fy: 795.0,
-        skew: 0.0,
-        cx: 331.0,
-        cy: 247.0,
-    };
+    let k = TRUE_CAMERA;
     let world = twelve_marks();
     let (desired_pose, start, current_from_desired) = table_i_poses();
     let truth = current_from_desired.rotation.to_rotation_matrix().into_inner();
@@ -300,13 +303,7 @@ fn the_first_frame_at_the_table_i_pose_is_estimated_within_the_noise() {
 /// stopped at about a third of the homography's residual); the rest were refused.
 #[test]
 fn frames_near_the_goal_with_a_few_pixels_of_parallax_teach_the_true_structure() {
-    let k = Intrinsics {
-        fx: 812.0,
-        fy: 795.0,
-        skew: 0.0,
-        cx: 331.0,
-        cy: 247.0,
-    };
+    let k = TRUE_CAMERA;
     let coarse = Intrinsics {
         fx: 800.0,
         fy: 800.0,

@@ -113,6 +113,10 @@ pub struct Cell {
     /// Which process drives the arm: mock-robot, or the Franka bridge with these arguments
     /// ([`crate::franka::FrankaSetup::bridge_args`]).
     pub franka: Option<Vec<String>>,
+    /// servod's law when set by [`Cell::use_law`], else the cell's own ([`Cell::law`]).
+    law: Option<servod::config::LawSection>,
+    /// servod's goal is the ideal pinhole image ([`Cell::undistort_with_true_camera`]).
+    ideal_goal: bool,
     children: [Option<Child>; 3],
     starts: [u32; 3],
 }
@@ -164,6 +168,8 @@ impl Cell {
             extra: Default::default(),
             tracker: Tracker::Mock,
             franka: None,
+            law: None,
+            ideal_goal: false,
             children: [None, None, None],
             starts: [0; 3],
         })
@@ -189,19 +195,44 @@ impl Cell {
             }
         };
         self.tracker = Tracker::Vision { board, sim };
-        let file = scenario.servod_config_file(self.services.section(), self.law(&scenario))?;
-        std::fs::write(&self.config, file.to_ron())?;
+        self.write_config()
+    }
+
+    /// servod steers with `law` (instead of the cell's own, [`Cell::law`]).
+    pub fn use_law(&mut self, law: servod::config::LawSection) -> anyhow::Result<()> {
+        self.law = Some(law);
+        self.write_config()
+    }
+
+    /// servod.ron from the scenario, the law, and the goal (ideal or through the lens).
+    fn write_config(&self) -> anyhow::Result<()> {
+        let scenario = Scenario::load(&self.scenario_file)?;
+        let law = self.law.clone().unwrap_or_else(|| self.law(&scenario));
+        let goal = match self.ideal_goal {
+            true => Scenario {
+                lens: servod_sim::world::Lens::NONE,
+                ..scenario
+            },
+            false => scenario,
+        };
+        std::fs::write(
+            &self.config,
+            goal.servod_config_file(self.services.section(), law)?.to_ron(),
+        )?;
         Ok(())
     }
 
-    /// servod's law in this cell: with servod-vision on a planar target, the law for a
-    /// tracker that jitters by hundredths of a pixel (λ 12 at the goal: 1.21-1.22× the
-    /// least time in servo-demo, overshoot 0.73-0.76 px); else the demo's (λ 4: the mock
-    /// tracker's 0.2 px; a non-planar target under coarse calibration overshot 3.5-6.6 px
-    /// at λ 12 against 2.6-4.3 at λ 4).
+    /// servod's own law in this cell: with servod-vision on a planar target through a
+    /// pinhole, the law for a tracker that jitters by hundredths of a pixel (λ 12 at the
+    /// goal: 1.21-1.22× the least time in servo-demo, overshoot 0.72-0.76 px); else the
+    /// demo's (λ 4: the mock tracker's 0.2 px). At λ 12 a non-planar target under coarse
+    /// calibration overshot by 3.5-6.6 px (2.6-4.3 at λ 4), and through the lens test's
+    /// k1 = -0.3, undistorted, the cell settled in 0.95-1.58× the time of the same cell
+    /// through a pinhole (three runs; 1.00-1.04× at λ 4).
     fn law(&self, scenario: &Scenario) -> servod::config::LawSection {
+        let pinhole = scenario.lens == servod_sim::world::Lens::NONE;
         match self.tracker {
-            Tracker::Vision { .. } if scenario.plane_points.is_none() => Scenario::vision_law(),
+            Tracker::Vision { .. } if scenario.plane_points.is_none() && pinhole => Scenario::vision_law(),
             _ => Scenario::demo_law(),
         }
     }
@@ -216,13 +247,8 @@ impl Cell {
         let camera = self.dir.join("camera.ron");
         std::fs::write(&camera, crate::vision::camera_file(&scenario))?;
         self.extra[idx(Role::Tracker)].extend(["--camera".to_string(), camera.display().to_string()]);
-        let ideal = Scenario {
-            lens: servod_sim::world::Lens::NONE,
-            ..scenario
-        };
-        let file = ideal.servod_config_file(self.services.section(), self.law(&ideal))?;
-        std::fs::write(&self.config, file.to_ron())?;
-        Ok(())
+        self.ideal_goal = true;
+        self.write_config()
     }
 
     /// Drives the arm with servod's Franka bridge against franka-sim (which the caller
