@@ -224,7 +224,7 @@ impl Cell {
 
     /// servod's own law in this cell: with servod-vision on a planar target through a
     /// pinhole, the law for a tracker that jitters by hundredths of a pixel (λ 12 at the
-    /// goal: 1.21-1.22× the least time in servo-demo, overshoot 0.72-0.76 px); else the
+    /// goal: 1.21-1.22× the least time in servo-demo, overshoot 0.72-0.97 px); else the
     /// demo's (λ 4: the mock tracker's 0.2 px). At λ 12 a non-planar target under coarse
     /// calibration overshot by 3.5-6.6 px (2.6-4.3 at λ 4), and through the lens test's
     /// k1 = -0.3, undistorted, the cell settled in 0.95-1.58× the time of the same cell
