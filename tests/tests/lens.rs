@@ -129,14 +129,13 @@ fn through_a_distorting_lens_the_undistorted_cell_converges_as_fast_and_without_
         undistorted.final_px,
         undistorted.final_mm
     );
-    // 1.00–1.04× on an idle machine when both renderers warped the whole frame; the
-    // pinhole's now warps the board's box only (about 40 ms a frame where the lens's remap
-    // takes 75, so the lens's frames are older by that), and best-of-two ratios of
-    // 1.09–1.40× were seen; a contended machine gave 1.11× before. The bound leaves room
-    // for the renderer and the machine, not the lens: without the undistortion the goal
-    // is not reached at all (below).
+    // 1.00–1.04× on an idle machine; a contended one (franka-sim at a quarter of real time
+    // the same hour) gave 1.11×, so the bound leaves room for the machine, not the lens:
+    // without the undistortion the goal is not reached at all (below). Both renderers warp
+    // only the board's box: while the pinhole's did and the lens's still remapped the whole
+    // frame (75 ms against 40), the lens cell's older frames gave 1.09–1.40×.
     assert!(
-        t1 <= 1.5 * t0,
+        t1 <= 1.25 * t0,
         "through the lens {t1:.2} s, through a pinhole {t0:.2} s"
     );
 

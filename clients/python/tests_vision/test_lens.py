@@ -105,3 +105,35 @@ def test_tag_corners_through_a_lens_match_the_ground_truth_only_when_the_edges_a
     print(f"through k1 = -0.3: {rms(aware):.3f} px RMS undistorting the edges, {rms(after):.3f} px undistorting the corners")
     assert rms(aware) <= 0.1 and max(aware) <= 0.3
     assert rms(after) > 2 * rms(aware)
+
+
+@pytest.mark.parametrize("k1", [0.0, -0.3, 0.1])
+def test_the_renderer_draws_the_boards_box_only_and_the_image_is_the_whole_frames(k1):
+    # The renderer warps (or, through a lens, remaps) only the supersampled pixels that can
+    # show the board; every pixel maps on its own, so the image must be the one the whole
+    # frame's warp or remap gives, pixel for pixel, wherever the board is (in view, partly
+    # out of it, close, far, tilted).
+    from servod_py.vision.sim import intrinsics, plane_homography
+
+    board = Board.load(str(SHIPPED_BOARD))
+    img, to_px = board.render(8.0)
+    lens = Camera(fx=812.0, fy=795.0, cx=331.0, cy=247.0, skew=0.0, width=640, height=480, distortion=np.array([k1, 0, 0, 0, 0]))
+    r = Renderer(img, to_px, (640, 480), lens=lens)
+    k = intrinsics(812.0, 795.0, 0.0, 331.0, 247.0)
+    f = r.supersample
+    boxed = 0
+    views = [(0.6, (0.0, 0.0, 0.0)), (0.6, (0.05, -0.05, 0.4)), (0.45, (0.3, -0.2, 2.0)), (0.9, (0.2, 0.1, -1.0))]
+    for dist, rv in [*views, (0.25, (0.0, 0.0, 0.3))]:
+        rot = np.diag([-1.0, -1.0, 1.0]) @ cv2.Rodrigues(np.array(rv))[0]
+        h = plane_homography(k, rot, np.array([0.02, 0.01, -dist]), np.eye(4))
+        if k1 == 0.0:
+            s = np.array([[f, 0, 0.5 * f - 0.5], [0, f, 0.5 * f - 0.5], [0, 0, 1.0]])
+            h_big = s @ h @ np.linalg.inv(to_px)
+            big = cv2.warpPerspective(img, h_big, (640 * f, 480 * f), flags=cv2.INTER_LINEAR, borderValue=r.background)
+        else:
+            to_board = cv2.perspectiveTransform(r.ideal_grid, to_px @ np.linalg.inv(h))
+            big = cv2.remap(img, to_board, None, cv2.INTER_LINEAR, borderValue=r.background)
+            boxed += r._lens_box(h) != (0, 0, 640 * f, 480 * f)
+        whole = np.clip(np.rint(cv2.resize(big, (640, 480), interpolation=cv2.INTER_AREA).astype(np.float32)), 0, 255)
+        assert np.array_equal(r.render(h), whole.astype(np.uint8)), (dist, rv)
+    assert k1 == 0.0 or boxed >= 1, boxed  # the box itself was taken, not only the fallback

@@ -79,6 +79,40 @@ class Renderer:
             raise ValueError("the lens's distortion cannot be undone over the image (too strong)")
         ideal = ideal.reshape(hgt + 2, w + 2, 2).astype(np.float32)
         self.ideal_grid = cv2.resize(ideal, ((w + 2) * f, (hgt + 2) * f), interpolation=cv2.INTER_LINEAR)[f:-f, f:-f]
+        # The ideal points the grid covers: where the lens's map was checked.
+        self.ideal_span = (self.ideal_grid.reshape(-1, 2).min(axis=0), self.ideal_grid.reshape(-1, 2).max(axis=0))
+
+    def _lens_box(self, h_board_to_img: np.ndarray) -> tuple[int, int, int, int]:
+        """The supersampled pixels that can show the board through the lens: its outline
+        (grown by a board pixel, 64 points an edge) through `h_board_to_img` and the lens,
+        with two pixels of margin; the whole frame when part of the outline falls outside
+        the ideal points the grid covers (where the lens's map was not checked)."""
+        w, hgt = self.size
+        f = self.supersample
+        whole = (0, 0, w * f, hgt * f)
+        ph, pw = self.board_img.shape[:2]
+        t = np.linspace(0.0, 1.0, 64)
+        x0, y0, x1, y1 = -1.5, -1.5, pw + 0.5, ph + 0.5
+        outline = np.concatenate(
+            [
+                np.column_stack([x0 + t * (x1 - x0), np.full_like(t, y0)]),
+                np.column_stack([np.full_like(t, x1), y0 + t * (y1 - y0)]),
+                np.column_stack([x1 - t * (x1 - x0), np.full_like(t, y1)]),
+                np.column_stack([np.full_like(t, x0), y1 - t * (y1 - y0)]),
+            ]
+        )
+        q = np.column_stack([outline, np.ones(len(outline))]) @ (h_board_to_img @ np.linalg.inv(self.to_px)).T
+        if np.any(q[:, 2] <= 0):
+            return whole
+        ideal = q[:, :2] / q[:, 2:3]
+        lo, hi = self.ideal_span
+        if np.any(ideal < lo) or np.any(ideal > hi):
+            return whole
+        assert self.lens is not None
+        big = f * (self.lens.distort(ideal) + 0.5) - 0.5
+        bx0, by0 = np.maximum(np.floor(big.min(axis=0)).astype(int) - 2, 0)
+        bx1, by1 = np.minimum(np.ceil(big.max(axis=0)).astype(int) + 3, [w * f, hgt * f])
+        return int(bx0), int(by0), int(bx1), int(by1)
 
     def render(
         self,
@@ -114,8 +148,13 @@ class Renderer:
                     borderValue=self.background,
                 )
         else:
-            to_board = cv2.perspectiveTransform(self.ideal_grid, self.to_px @ np.linalg.inv(h_board_to_img))
-            big = cv2.remap(self.board_img, to_board, None, cv2.INTER_LINEAR, borderValue=self.background)
+            # The board's box only, as for a pinhole: each pixel maps on its own.
+            x0, y0, x1, y1 = self._lens_box(h_board_to_img)
+            big = np.full((hgt * f, w * f), self.background, np.uint8)
+            if x1 > x0 and y1 > y0:
+                grid = np.ascontiguousarray(self.ideal_grid[y0:y1, x0:x1])
+                to_board = cv2.perspectiveTransform(grid, self.to_px @ np.linalg.inv(h_board_to_img))
+                big[y0:y1, x0:x1] = cv2.remap(self.board_img, to_board, None, cv2.INTER_LINEAR, borderValue=self.background)
         img = cv2.resize(big, (w, hgt), interpolation=cv2.INTER_AREA).astype(np.float32)
         for poly in occluders:  # ideal image polygons (n, 2), painted a flat grey where the lens shows them
             poly = np.asarray(poly, dtype=np.float64)
