@@ -228,7 +228,8 @@ impl Cell {
     /// demo's (λ 4: the mock tracker's 0.2 px). At λ 12 a non-planar target under coarse
     /// calibration overshot by 3.5-6.6 px (2.6-4.3 at λ 4), and through the lens test's
     /// k1 = -0.3, undistorted, the cell settled in 0.95-1.58× the time of the same cell
-    /// through a pinhole (three runs; 1.00-1.04× at λ 4).
+    /// through a pinhole (three runs; 1.00-1.04× at λ 4), measured while the lens renderer
+    /// still remapped the whole frame (its frames older): worth measuring again.
     fn law(&self, scenario: &Scenario) -> servod::config::LawSection {
         let pinhole = scenario.lens == servod_sim::world::Lens::NONE;
         match self.tracker {
