@@ -47,6 +47,13 @@ done
 (cd "$py_src" && find servod_py -name '*.py' -o -name '*.xml' | while read -r f; do
     install -D -m 0644 "$f" "$DESTDIR$OPT/python/$f"
 done)
+# The mark tracker's compiled part (servod_marks): a wheel built here, by cargo and the
+# maturin its pyproject pins, for this machine's python3; servod-python-setup installs it.
+rm -f "$DESTDIR$OPT/python/wheels"/servod_marks-*.whl
+# One build at a time in this checkout (cargo and maturin share its target directory).
+mkdir -p "$root/target"
+flock "$root/target/.servod-marks-wheel.lock" \
+    python3 -m pip wheel -q --disable-pip-version-check --no-deps -w "$DESTDIR$OPT/python/wheels" "$py_src/native"
 install -D -m 0755 "$here/servod-python-setup" "$DESTDIR$PREFIX/sbin/servod-python-setup"
 install -D -m 0644 "$root/README.md" "$DESTDIR$PREFIX/share/doc/servod/README.md"
 

@@ -92,7 +92,8 @@ fn install_into(root: &Path, bin_dir: &Path) -> std::process::Output {
             .arg(deploy().join("install.sh"))
             .env("DESTDIR", root)
             .env("BIN_DIR", bin_dir),
-        std::time::Duration::from_secs(120),
+        // It builds the mark tracker's wheel (cargo, and pip fetching the pinned maturin).
+        std::time::Duration::from_secs(300),
     )
 }
 
@@ -145,6 +146,17 @@ fn install_sh_stages_every_file() {
     ] {
         assert!(root.path().join(f).exists(), "{f} not installed");
     }
+    // The mark tracker's compiled part, as a wheel for servod-python-setup.
+    let wheels: Vec<_> = std::fs::read_dir(root.path().join("opt/servod/python/wheels"))
+        .expect("no wheels staged")
+        .filter_map(|e| e.ok().map(|e| e.file_name().to_string_lossy().to_string()))
+        .collect();
+    assert!(
+        wheels
+            .iter()
+            .any(|w| w.starts_with("servod_marks-") && w.ends_with(".whl")),
+        "{wheels:?}"
+    );
     // A second run keeps the integrator's configuration.
     std::fs::write(root.path().join("etc/servod/servod.ron"), "// mine").unwrap();
     let o = install_into(root.path(), &bin_dir);
@@ -290,14 +302,14 @@ fn servod_python_setup_makes_the_trackers_venv_from_the_staged_pinned_requiremen
     let o = servod_testkit::output_within(
         Command::new(opt.join("venv/bin/python")).args([
             "-c",
-            "import servod_py, numpy, cv2; print(servod_py.__file__, numpy.__version__, cv2.__version__)",
+            "import servod_py, servod_marks, numpy, cv2; print(servod_py.__file__, servod_marks.__file__, numpy.__version__, cv2.__version__)",
         ]),
         std::time::Duration::from_secs(60),
     );
     let said = String::from_utf8_lossy(&o.stdout).to_string();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(
-        said.contains(&opt.display().to_string()) && said.contains("2.2.6") && said.contains("4.12.0"),
+        said.matches(&opt.display().to_string()).count() == 2 && said.contains("2.2.6") && said.contains("4.12.0"),
         "{said}"
     );
     // A wrong choice is refused.

@@ -43,6 +43,7 @@ import math
 
 import cv2
 import numpy as np
+import servod_marks as native
 
 from servod_py import ron
 from servod_py.vision.errors import InputError
@@ -124,78 +125,31 @@ def centroid(
 ) -> tuple[np.ndarray, float] | str:
     """The white mark nearest `near` in the window of half-size `half` around it, of about
     `area` px when known: (centre of gravity, area), or why there is none. Marks are the
-    bright components at a threshold half-way between the window's dark level and its
-    brightest; one that runs into the window's edge (merged with something brighter than
-    the surround) is looked for again at three quarters. A component that also holds one
-    of the `others` (the other marks' predicted positions, (n, 2)) is two marks merged in
-    the image: neither."""
-    h, w = grey.shape
-    cx, cy = int(round(near[0])), int(round(near[1]))
-    x0, y0, x1, y1 = max(cx - half, 0), max(cy - half, 0), min(cx + half + 1, w), min(cy + half + 1, h)
-    if x1 - x0 < 5 or y1 - y0 < 5 or not (x0 <= cx < x1 and y0 <= cy < y1):
-        return "outside the image"
-    roi = grey[y0:y1, x0:x1].astype(np.float32)
-    # The dark level: the window's lower quartile (the surround is most of the window).
-    flat = roi.ravel()
-    dark = float(np.partition(flat, flat.size // 4)[flat.size // 4])
-    bright = float(cv2.blur(roi, (3, 3)).max())
-    if bright - dark < 30.0:
-        return "no contrast"
-    why = "no mark near the prediction"
-    for level in (0.5, 0.75):
-        binary = (roi > dark + level * (bright - dark)).astype(np.uint8)
-        n, labels, stats, cents = cv2.connectedComponentsWithStats(binary, connectivity=8)
-        best, best_d = 0, math.inf
-        for j in range(1, n):
-            x, y, bw, bh, a = stats[j]
-            if area is not None and not 0.5 <= a / area <= 1.5:
-                continue
-            if x == 0 or y == 0 or x + bw >= roi.shape[1] or y + bh >= roi.shape[0]:
-                why = "touches its window or the image's border"
-                continue
-            d = math.hypot(cents[j, 0] + x0 - near[0], cents[j, 1] + y0 - near[1])
-            if d < best_d:
-                best, best_d = j, d
-        if best:
-            break
-    else:
-        return why
-    if others is not None and len(others):
-        o = np.rint(others).astype(int) - (x0, y0)
-        inside = (o[:, 0] >= 0) & (o[:, 1] >= 0) & (o[:, 0] < roi.shape[1]) & (o[:, 1] < roi.shape[0])
-        if np.any(labels[o[inside, 1], o[inside, 0]] == best):
-            return "merged with another mark in the image"
-    # The component's box grown by a pixel (its dilation stays inside: it does not touch
-    # the window's edge), the grey moments there.
-    bx, by, bw, bh, a = stats[best]
-    sl = (slice(by - 1, by + bh + 1), slice(bx - 1, bx + bw + 1))
-    blob = cv2.dilate((labels[sl] == best).astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    wgt = np.where(blob, np.maximum(roi[sl] - dark, 0.0), 0.0).astype(np.float64)
-    total = float(wgt.sum())
-    cx_ = float((wgt.sum(axis=0) * np.arange(bx - 1, bx + bw + 1)).sum()) / total
-    cy_ = float((wgt.sum(axis=1) * np.arange(by - 1, by + bh + 1)).sum()) / total
-    return np.array([cx_ + x0, cy_ + y0]), float(a)
+    bright components at a threshold half-way between the window's dark level (its lower
+    quartile) and its brightest (3×3 mean); one that runs into the window's edge (merged
+    with something brighter than the surround) is looked for again at three quarters. A
+    component that also holds one of the `others` (the other marks' predicted positions,
+    (n, 2)) is two marks merged in the image: neither. The centre is the grey moment of the
+    component grown by a pixel, the dark level subtracted. Compiled (`servod_marks`, the
+    crate in clients/python/native): the pixels' loops were most of a frame's time."""
+    got = native.centroid(
+        np.ascontiguousarray(grey, dtype=np.uint8),
+        (float(near[0]), float(near[1])),
+        int(half),
+        area,
+        None if others is None else np.ascontiguousarray(others, dtype=np.float64),
+    )
+    if isinstance(got, str):
+        return got
+    return np.array(got[:2]), got[2]
 
 
 def ellipse_centre(h: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray | None:
     """The centre of the ellipse that the homography `h` (plane metres to pixels) makes of
     the circle of `centre` and `radius` on the plane: the circle's conic C mapped to
     H⁻ᵀ C H⁻¹, whose centre x solves C'₂ₓ₂ x = −c'. None for a degenerate image."""
-    cx, cy = float(centre[0]), float(centre[1])
-    c = np.array([[1.0, 0.0, -cx], [0.0, 1.0, -cy], [-cx, -cy, cx * cx + cy * cy - radius * radius]])
-    try:
-        h_inv = np.linalg.inv(h)
-        image = h_inv.T @ c @ h_inv
-        x = np.linalg.solve(image[:2, :2], -image[:2, 2])
-    except np.linalg.LinAlgError:
-        return None
-    return x if np.all(np.isfinite(x)) else None
-
-
-#: The marks' areas in the image against those the file's geometry predicts through the
-#: fitted homography: outside these ratios (median over a plane), the file does not describe
-#: the target seen (radii or spacing wrong) and its plane is not corrected.
-AREA_AGREES = (0.8, 1.25)
+    e = native.ellipse_centre(np.ascontiguousarray(h, dtype=np.float64), (float(centre[0]), float(centre[1])), float(radius))
+    return None if e is None else np.array(e)
 
 
 def image_area(h: np.ndarray, centre: np.ndarray, radius: float) -> float:
@@ -209,28 +163,19 @@ def image_area(h: np.ndarray, centre: np.ndarray, radius: float) -> float:
 
 def perspective_offsets(target: MarkTarget, pts: np.ndarray, seen: np.ndarray, areas: np.ndarray) -> tuple[np.ndarray, bool]:
     """Per mark, centroid − image of the centre under each plane's homography fitted to the
-    seen centroids (zero for a mark whose plane has fewer than four marks seen, or whose
-    marks' areas `areas` (px) disagree with the file's geometry); and whether any plane
-    was left uncorrected for that disagreement."""
-    offsets = np.zeros_like(pts)
-    disagrees = False
-    for z in np.unique(target.centres[:, 2]):
-        on_plane = np.flatnonzero((target.centres[:, 2] == z) & seen)
-        if len(on_plane) < 4:
-            continue
-        h, _ = cv2.findHomography(target.centres[on_plane, :2], pts[on_plane], 0)
-        if h is None:
-            continue
-        ratio = np.median([areas[i] / image_area(h, target.centres[i, :2], float(target.radii[i])) for i in on_plane])
-        if not AREA_AGREES[0] <= ratio <= AREA_AGREES[1]:
-            disagrees = True
-            continue
-        for i in on_plane:
-            e = ellipse_centre(h, target.centres[i, :2], float(target.radii[i]))
-            if e is not None:
-                q = h @ np.array([target.centres[i, 0], target.centres[i, 1], 1.0])
-                offsets[i] = e - q[:2] / q[2]
-    return offsets, disagrees
+    seen centroids (the normalised DLT; zero for a mark whose plane has fewer than four
+    marks seen, or whose marks' areas `areas` (px) disagree with the file's geometry, outside
+    0.8–1.25×); and whether any plane was left uncorrected for that disagreement.
+    Compiled (`servod_marks`)."""
+    bits = sum(1 << i for i in np.flatnonzero(seen))
+    flat, disagrees = native.perspective_offsets(
+        np.ascontiguousarray(target.centres, dtype=np.float64),
+        np.ascontiguousarray(target.radii, dtype=np.float64),
+        np.ascontiguousarray(np.nan_to_num(pts), dtype=np.float64),
+        int(bits),
+        np.ascontiguousarray(areas, dtype=np.float64),
+    )
+    return np.array(flat).reshape(-1, 2), bool(disagrees)
 
 
 #: A found mark farther than this from the image of its centre through the projective
