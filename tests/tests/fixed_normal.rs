@@ -172,3 +172,59 @@ fn the_pipelines_command_says_whether_n_star_constrained_the_fit() {
     assert!(with.normal_prior.in_use && !with.normal_prior.refuted);
     assert!(!without.normal_prior.in_use);
 }
+
+/// Steady frames (core/step.rs, `FULL_FIT_EVERY`): with the true n* given, most frames of a
+/// path are fitted from the last frame's solution alone (one Gauss–Newton step), and their
+/// screws are as close to the truth (eq. 23 at the frame's true pose) as the full fit's (the
+/// 8-dof fit, its decomposition, then two steps with n* fixed) on the same frames, as a fresh
+/// controller makes it.
+#[test]
+fn steady_frames_are_as_accurate_as_the_full_fit() {
+    const FRAMES: usize = 40;
+    let mut rng = StdRng::seed_from_u64(9);
+    let noise = rand_distr::Normal::new(0.0, 0.5).unwrap();
+    let (mut frames_seen, mut refuted) = (0, 0);
+    let (mut steady, mut full) = (vec![], vec![]);
+    for seed in 0..100 {
+        let s = ring_scene(700_000 + seed, 8);
+        let file = file_for(&s, Some(s.n_star));
+        let mut ctl = Controller::new(config(&file).controller);
+        let Some(path) = (0..FRAMES)
+            .map(|k| along_path(&s, k, FRAMES))
+            .collect::<Option<Vec<_>>>()
+        else {
+            continue;
+        };
+        for f in &path {
+            let mut cur = f.current_px;
+            for i in 0..cur.len {
+                cur.xy[i] += nalgebra::Vector2::new(noise.sample(&mut rng), noise.sample(&mut rng));
+            }
+            let before = ctl.steady_frames();
+            let Ok(out) = ctl.step(&cur) else { continue };
+            frames_seen += 1;
+            if ctl.steady_frames() == before {
+                continue;
+            }
+            let Ok(fresh) = Controller::new(config(&file).controller).step(&cur) else {
+                continue;
+            };
+            let truth = servod_truth::paper::eq23(f, f.d_star, LAMBDA);
+            steady.push(relative(&out.screw, &truth));
+            full.push(relative(&fresh.screw, &truth));
+        }
+        refuted += ctl.normal_prior().refuted as u32;
+    }
+    let n = steady.len();
+    let (st, fu) = (median(steady), median(full));
+    eprintln!(
+        "steady frames: {n} of {frames_seen}; median relative screw error {st:.5} against the full fit's {fu:.5} \
+         on the same frames (×{:.3}); the true n* refuted in {refuted} of 100 paths",
+        st / fu
+    );
+    assert!(frames_seen >= 3000, "{frames_seen} frames");
+    assert!(n as f64 >= 0.6 * frames_seen as f64, "{n} steady of {frames_seen}");
+    assert!(st <= 1.02 * fu, "steady frames {st} against the full fit's {fu}");
+    // As often as with the full fit on every frame (one path in a hundred, at 40 frames).
+    assert!(refuted <= 2, "the true n* refuted in {refuted} of 100 paths");
+}

@@ -83,34 +83,98 @@ impl FixedNormal<'_> {
         let (u, v) = (x.x * iz, x.y * iz);
         let residual = self.current_px.xy[i] - camera.project_normalized(Vector2::new(u, v));
         // ∂p/∂x = A₂ · [[1/z, 0, −u/z], [0, 1/z, −v/z]], A₂ the 2×2 upper part of A.
-        let a2 = Matrix2::new(camera.fx, camera.skew, 0.0, camera.fy);
-        let dp_dx = a2 * Matrix2x3::new(iz, 0.0, -u * iz, 0.0, iz, -v * iz);
-        // ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I.
-        let mut j = nalgebra::Matrix2x6::zeros();
-        j.fixed_view_mut::<2, 3>(0, 0).copy_from(&-(dp_dx * rm.cross_matrix()));
-        j.fixed_view_mut::<2, 3>(0, 3).copy_from(&(dp_dx * w));
+        let (a, b) = (
+            Vector3::new(
+                camera.fx * iz,
+                camera.skew * iz,
+                -(camera.fx * u + camera.skew * v) * iz,
+            ),
+            Vector3::new(0.0, camera.fy * iz, -camera.fy * v * iz),
+        );
+        let dp_dx = Matrix2x3::from_rows(&[a.transpose(), b.transpose()]);
+        // ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I; a row aᵀ of ∂p/∂x times −[R m*]× is (R m* × a)ᵀ.
+        let (ra, rb) = (rm.cross(&a), rm.cross(&b));
+        let j = nalgebra::Matrix2x6::new(
+            ra.x,
+            ra.y,
+            ra.z,
+            w * a.x,
+            w * a.y,
+            w * a.z,
+            rb.x,
+            rb.y,
+            rb.z,
+            w * b.x,
+            w * b.y,
+            w * b.z,
+        );
         Some(PointTerms { residual, j, dp_dx, ms })
+    }
+
+    /// Point `i`'s transfer residual (px) at (r, t) alone (the cost of a step, without its
+    /// Jacobians). None if the point falls behind the camera.
+    fn residual(&self, i: usize, r: &Matrix3<f64>, t: &Vector3<f64>) -> Option<Vector2<f64>> {
+        let ms = self.desired.homogeneous(i);
+        let x = r * ms + t * self.n_star.dot(&ms);
+        if !(x.z > 0.0) {
+            return None;
+        }
+        Some(self.current_px.xy[i] - self.camera.project_normalized(Vector2::new(x.x / x.z, x.y / x.z)))
     }
 
     fn fitted(&self, i: usize) -> bool {
         i < self.desired.len.min(self.current_px.len) && selects(self.mask, i)
     }
 
-    /// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal
-    /// equations (JᵀJ, Jᵀr) at (r, t); None if a point falls behind the camera.
+    /// The transfer residuals' cost at (r, t) and, as asked, the Gauss–Newton normal
+    /// matrix JᵀJ and gradient Jᵀr (added to); None if a point falls behind the camera.
     fn evaluate(
         &self,
         r: &Matrix3<f64>,
         t: &Vector3<f64>,
-        mut normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>,
+        jtj: Option<&mut Matrix6<f64>>,
+        jtr: Option<&mut Vector6<f64>>,
     ) -> Option<f64> {
         let mut cost = 0.0;
+        let (normal, gradient) = (jtj.is_some(), jtr.is_some());
+        // JᵀJ's lower triangle, column by column, and Jᵀr: two rows of J a point.
+        let (mut lower, mut g) = ([0.0; 21], [0.0; 6]);
         for i in (0..self.desired.len).filter(|&i| self.fitted(i)) {
+            if !(normal || gradient) {
+                cost += self.residual(i, r, t)?.norm_squared();
+                continue;
+            }
             let p = self.point(i, r, t)?;
             cost += p.residual.norm_squared();
-            if let Some((jtj, jtr)) = normal.as_mut() {
-                **jtj += p.j.transpose() * p.j;
-                **jtr += p.j.transpose() * p.residual;
+            for row in 0..2 {
+                let (j, e) = (p.j.row(row), p.residual[row]);
+                for c in 0..6 {
+                    g[c] += j[c] * e;
+                }
+                if normal {
+                    let mut k = 0;
+                    for c in 0..6 {
+                        for r in c..6 {
+                            lower[k] += j[r] * j[c];
+                            k += 1;
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(jtr) = jtr {
+            *jtr += Vector6::from_column_slice(&g);
+        }
+        if let Some(jtj) = jtj {
+            let mut k = 0;
+            for c in 0..6 {
+                for r in c..6 {
+                    jtj[(r, c)] += lower[k];
+                    if r != c {
+                        jtj[(c, r)] += lower[k];
+                    }
+                    k += 1;
+                }
             }
         }
         cost.is_finite().then_some(cost)
@@ -149,6 +213,18 @@ impl FixedNormal<'_> {
     /// behind the camera or the normal equations are singular (fewer than three points in
     /// general position).
     pub fn fit(&self, r0: &Matrix3<f64>, t0: &Vector3<f64>, iterations: u32) -> Option<FixedNormalFit> {
+        self.fit_until(r0, t0, iterations, CONVERGED_STEP)
+    }
+
+    /// As [`FixedNormal::fit`], ending after a step smaller than `settled` (radians and units
+    /// of t_{d*}).
+    pub fn fit_until(
+        &self,
+        r0: &Matrix3<f64>,
+        t0: &Vector3<f64>,
+        iterations: u32,
+        settled: f64,
+    ) -> Option<FixedNormalFit> {
         // Three points give six equations for the six unknowns.
         if (self.mask & self.current_px.valid & self.desired.valid).count_ones() < 3 {
             return None;
@@ -156,7 +232,7 @@ impl FixedNormal<'_> {
         let (mut r, mut t) = (*r0, *t0);
         let mut jtj = Matrix6::zeros();
         let mut jtr = Vector6::zeros();
-        let mut cost = self.evaluate(&r, &t, Some((&mut jtj, &mut jtr)))?;
+        let mut cost = self.evaluate(&r, &t, Some(&mut jtj), Some(&mut jtr))?;
         let mut taken = 0;
         for k in 0..iterations {
             let delta = jtj.cholesky()?.solve(&jtr);
@@ -165,12 +241,12 @@ impl FixedNormal<'_> {
             }
             let r_next = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])).into_inner() * r;
             let t_next = t + Vector3::new(delta[3], delta[4], delta[5]);
-            let converged = delta.norm() < CONVERGED_STEP;
+            let converged = delta.norm() < settled;
             jtj.fill(0.0);
             jtr.fill(0.0);
             // The last step's normal equations would not be used: its cost is enough.
-            let normal = (k + 1 < iterations).then_some((&mut jtj, &mut jtr));
-            match self.evaluate(&r_next, &t_next, normal) {
+            let more = k + 1 < iterations;
+            match self.evaluate(&r_next, &t_next, more.then_some(&mut jtj), more.then_some(&mut jtr)) {
                 Some(c) if c <= cost => {
                     (r, t, cost) = (r_next, t_next, c);
                     taken += 1;

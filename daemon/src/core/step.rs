@@ -1,17 +1,17 @@
 //! One control step from pixels to screw (DESIGN.md "One cycle", step 3), for the 2½D law
 //! and for the 2D and 3D laws that share its inputs.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 
 use super::control_law::{image_based, position_based, two_and_a_half_d};
 pub use super::controller_config::{ControllerConfig, Law};
-use super::decomposition::{candidates, select, DecompositionError, Selected, Solution};
+use super::decomposition::{candidates, select, Choice, DecompositionError, Selected, Solution};
 use super::fixed_normal::FixedNormal;
 use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit};
 use super::normal_learner::{NormalLearner, USE_BELOW_RAD};
 use super::normal_prior::NormalConstraint;
-pub use super::normal_prior::{NormalPrior, RELEARN_AT_MOST};
+pub use super::normal_prior::{NormalPrior, PRIOR_DRIFT, RELEARN_AT_MOST};
 use super::points::{PointSet, PointsError, MAX_POINTS};
 use super::task_function::{task_state, TaskError, TaskState};
 use super::virtual_plane::{estimate_plane, PlaneError, PlaneFit, Structure};
@@ -83,12 +83,61 @@ pub struct Controller {
     learner: NormalLearner,
     /// Consecutive steps with D's f_u·f_v below [`SWITCH_BELOW`].
     damped_steps: u32,
+    /// The last frame's fit with a configured n* fixed, which the next frame's starts from.
+    steady: Option<Steady>,
+    /// Steady frames over the run (see [`FULL_FIT_EVERY`]).
+    steady_frames: u64,
+}
+
+/// A configured n* in use: the last frame's (R, t/d*) and the one's before, and the points of
+/// the last full fit.
+#[derive(Debug, Clone, Copy)]
+struct Steady {
+    r: Matrix3<f64>,
+    t_over_d: Vector3<f64>,
+    before: Option<(Matrix3<f64>, Vector3<f64>)>,
+    /// The last full fit's inliers, and the points valid in its frame.
+    inliers: u64,
+    valid: u64,
+    /// Frames fitted from the last one's (R, t/d*) since the last full fit.
+    since_full: u32,
+}
+
+/// One frame's homography and the solution chosen from it.
+struct Fitted {
+    fit: HomographyFit,
+    plane: Option<PlaneFit>,
+    /// The points the solution was judged on.
+    visibility_mask: u64,
+    selected: Selected,
+    /// The homography the task function is taken from (with n* fixed when it holds).
+    h: Matrix3<f64>,
+    /// The decomposition's homography (the unconstrained fit's).
+    h_free: Matrix3<f64>,
 }
 
 /// Gauss–Newton steps of the fit with n* held fixed, from the decomposition's seed. Two
 /// give the estimation study's screw errors within 0.5 % of three's; one is not enough (the
 /// unconverged cost then counts as evidence against a true prior).
 pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
+
+/// With a configured n* in use and less than one frame's allowance of evidence against it
+/// (normal_prior.rs), a frame with the same points as the last full fit's is fitted with n*
+/// fixed from the last frames' (R, t/d*) alone, without the 8-dof fit and its decomposition
+/// (a steady frame); every this many frames the full fit runs again: the 8-dof fit that
+/// finds outliers, pools the tracker's noise and judges n*.
+pub const FULL_FIT_EVERY: u32 = 16;
+
+/// A steady frame is accepted when the fit's cost (px²) is within the χ²(2N − 6) mean at the
+/// pooled noise plus this many of its standard deviations; else the full fit runs on the
+/// frame (an outlier, a target moved, an n* that stops fitting: the evidence is the full
+/// fit's to judge).
+pub const STEADY_SIGMAS: f64 = 2.0;
+
+/// A steady frame's fit starts from the last frame's solution moved on by the last frame's
+/// motion, and takes its second Gauss–Newton step only when the first moved it by more than
+/// this (radians and units of t/d*: the motion changed; a tracker's noise moves it by less).
+pub const STEADY_SETTLED: f64 = 5e-3;
 
 /// D's reference switch: f_u·f_v below this for [`SWITCH_AFTER`] steps (1 s of a 25 Hz
 /// camera) makes the point nearest the border the reference point, whose image the
@@ -111,6 +160,8 @@ impl Controller {
             damped_steps: 0,
             prior: NormalPrior::default(),
             learner: NormalLearner::default(),
+            steady: None,
+            steady_frames: 0,
             cfg,
         }
     }
@@ -144,12 +195,19 @@ impl Controller {
         self.damped_steps = 0;
         self.prior = NormalPrior::default();
         self.learner = NormalLearner::default();
+        self.steady = None;
     }
 
     /// Where the n* that constrains the planar homography comes from, and the evidence
     /// against it.
     pub fn normal_prior(&self) -> NormalPrior {
         self.prior
+    }
+
+    /// Frames fitted from the last one's solution with the configured n* fixed, without the
+    /// full fit (see [`FULL_FIT_EVERY`]).
+    pub fn steady_frames(&self) -> u64 {
+        self.steady_frames
     }
 
     /// The n* learned so far (desired frame), whether or not it constrains the fit yet.
@@ -174,12 +232,58 @@ impl Controller {
     pub fn step(&mut self, current_px: &PointSet) -> Result<StepOutput, StepError> {
         let k = self.reference;
         current_px.check(k)?;
+        self.cfg.camera.normalize_set(current_px, &mut self.current_norm);
+        let normal = self.normal_constraint();
+        let fitted = match self.steady_fit(current_px, &normal) {
+            Some(f) => f,
+            None => self.full_fit(current_px, &normal)?,
+        };
+        self.report_normal(&normal);
+        let Fitted {
+            fit,
+            plane,
+            visibility_mask,
+            selected,
+            h,
+            h_free,
+        } = fitted;
+        // Eqs. (7)–(9), (14), (19).
+        let m_ref = self.reference_image(&h, plane.is_some(), k)?;
+        let task = task_state(&selected, m_ref, self.desired_norm.xy[k])?;
+        self.previous_n_star = Some(selected.solution.n_star);
+        let e_norm = task.e.norm();
+        let factors = match &self.cfg.visibility {
+            Some(v) => v.factors(current_px, task.rho1 * self.cfg.d_hat_star),
+            None => VisibilityFactors::ONE,
+        };
+        self.watch_reference(&factors, current_px, visibility_mask);
+        // Every law is linear in λ: its screw for λ = 1 (the camera's remaining motion), then
+        // λ, which the braking schedule takes from that.
+        let unit = self.unit_screw(&task, &factors, &selected, &h_free, plane.is_some())?;
+        let lambda = self.cfg.gain.value(e_norm, &unit);
+        let screw = unit * lambda;
+        if !screw.iter().all(|v| v.is_finite()) {
+            return Err(StepError::NonFiniteOutput);
+        }
+        Ok(StepOutput {
+            screw,
+            task,
+            e_norm,
+            lambda,
+            factors,
+            fit,
+            selected,
+            plane,
+            reference_point: k,
+        })
+    }
+
+    /// The frame's homography, its decomposition (eq. 6) and solution choice over the
+    /// homography's inliers; with n* fixed where it holds.
+    fn full_fit(&mut self, current_px: &PointSet, normal: &NormalConstraint) -> Result<Fitted, StepError> {
         let (fit, plane, visibility_mask) = self.homography(current_px)?;
         let h = self.cfg.camera.inverse_matrix() * fit.g * self.cfg.camera.matrix();
-        self.cfg.camera.normalize_set(current_px, &mut self.current_norm);
-        // Decomposition (eq. 6) and solution choice, over the homography's inliers.
         let cands = candidates(&h)?;
-        let normal = self.normal_constraint();
         // A non-planar target's learned π tells the two solutions apart; else that n*.
         let prior = plane
             .filter(|p| !p.low_parallax)
@@ -196,39 +300,92 @@ impl Controller {
         self.prior.in_use = false;
         let mut h = cands.h;
         if let (None, false) = (self.cfg.plane_points, selected.pure_rotation) {
-            if let Some(constrained) = self.fit_with_normal(current_px, &fit, &normal, &mut selected) {
+            if let Some(constrained) = self.fit_with_normal(current_px, &fit, normal, &mut selected) {
                 h = constrained;
             }
         }
-        self.report_normal(&normal);
-        // Eqs. (7)–(9), (14), (19).
-        let m_ref = self.reference_image(&h, plane.is_some(), k)?;
-        let task = task_state(&selected, m_ref, self.desired_norm.xy[k])?;
-        self.previous_n_star = Some(selected.solution.n_star);
-        let e_norm = task.e.norm();
-        let factors = match &self.cfg.visibility {
-            Some(v) => v.factors(current_px, task.rho1 * self.cfg.d_hat_star),
-            None => VisibilityFactors::ONE,
-        };
-        self.watch_reference(&factors, current_px, visibility_mask);
-        // Every law is linear in λ: its screw for λ = 1 (the camera's remaining motion), then
-        // λ, which the braking schedule takes from that.
-        let unit = self.unit_screw(&task, &factors, &selected, &cands.h, plane.is_some())?;
-        let lambda = self.cfg.gain.value(e_norm, &unit);
-        let screw = unit * lambda;
-        if !screw.iter().all(|v| v.is_finite()) {
-            return Err(StepError::NonFiniteOutput);
-        }
-        Ok(StepOutput {
-            screw,
-            task,
-            e_norm,
-            lambda,
-            factors,
+        self.steady = (self.prior.in_use && normal.configured.is_some()).then_some(Steady {
+            r: selected.solution.r,
+            t_over_d: selected.solution.t_over_d,
+            before: self.steady.map(|s| (s.r, s.t_over_d)),
+            inliers: fit.inliers,
+            valid: current_px.valid,
+            since_full: 0,
+        });
+        Ok(Fitted {
             fit,
-            selected,
             plane,
-            reference_point: k,
+            visibility_mask,
+            selected,
+            h,
+            h_free: cands.h,
+        })
+    }
+
+    /// A steady frame (see [`FULL_FIT_EVERY`]): the fit with the configured n* fixed, from
+    /// the last frame's (R, t/d*), over the last full fit's inliers. None when the frame
+    /// needs the full fit.
+    fn steady_fit(&mut self, current_px: &PointSet, normal: &NormalConstraint) -> Option<Fitted> {
+        let n_star = normal.configured?;
+        let last = self
+            .steady
+            .filter(|s| self.prior.in_use && s.since_full + 1 < FULL_FIT_EVERY && s.valid == current_px.valid)
+            // Evidence against n* (normal_prior.rs) is judged on every frame while one frame's
+            // worth of it stands.
+            .filter(|_| self.prior.evidence < PRIOR_DRIFT)?;
+        let variance = self.prior.noise_variance()?;
+        let problem = FixedNormal {
+            camera: &self.cfg.camera,
+            desired: &self.desired_norm,
+            current_px,
+            mask: last.inliers,
+            n_star,
+        };
+        // From the last two frames' solutions moved on by their motion (the camera moves
+        // smoothly from frame to frame).
+        let (r0, t0) = match last.before {
+            Some((r, t)) => (last.r * r.transpose() * last.r, 2.0 * last.t_over_d - t),
+            None => (last.r, last.t_over_d),
+        };
+        let f = problem.fit_until(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED)?;
+        let n = (last.inliers & current_px.valid & self.desired_norm.valid).count_ones() as f64;
+        let dof = 2.0 * n - 6.0;
+        if !(f.cost_px2 <= variance * (dof + STEADY_SIGMAS * (2.0 * dof).sqrt())) {
+            return None;
+        }
+        let h = f.h(&n_star);
+        self.steady = Some(Steady {
+            r: f.r,
+            t_over_d: f.t_over_d,
+            before: Some((last.r, last.t_over_d)),
+            since_full: last.since_full + 1,
+            ..last
+        });
+        self.steady_frames += 1;
+        let camera = &self.cfg.camera;
+        Some(Fitted {
+            fit: HomographyFit {
+                g: camera.matrix() * h * camera.inverse_matrix(), // at H's own scale
+                rms_px: (f.cost_px2 / n).sqrt(),
+                conditioning: f64::NAN,
+                inliers: last.inliers,
+                iterations: f.iterations,
+            },
+            plane: None,
+            visibility_mask: last.inliers,
+            selected: Selected {
+                solution: Solution {
+                    r: f.r,
+                    t_over_d: f.t_over_d,
+                    n_star,
+                },
+                r: h.determinant(), // eq. (7)
+                admissible: 1,
+                choice: Choice::Prior,
+                pure_rotation: false,
+            },
+            h,
+            h_free: h,
         })
     }
 
