@@ -216,14 +216,14 @@ fn steady_frames_are_as_accurate_as_the_full_fit() {
         refuted += ctl.normal_prior().refuted as u32;
     }
     let n = steady.len();
+    assert!(frames_seen >= 3000, "{frames_seen} frames");
+    assert!(n as f64 >= 0.6 * frames_seen as f64, "{n} steady of {frames_seen}");
     let (st, fu) = (median(steady), median(full));
     eprintln!(
         "steady frames: {n} of {frames_seen}; median relative screw error {st:.5} against the full fit's {fu:.5} \
          on the same frames (×{:.3}); the true n* refuted in {refuted} of 100 paths",
         st / fu
     );
-    assert!(frames_seen >= 3000, "{frames_seen} frames");
-    assert!(n as f64 >= 0.6 * frames_seen as f64, "{n} steady of {frames_seen}");
     assert!(st <= 1.02 * fu, "steady frames {st} against the full fit's {fu}");
     // As often as with the full fit on every frame (one path in a hundred, at 40 frames).
     assert!(refuted <= 2, "the true n* refuted in {refuted} of 100 paths");
