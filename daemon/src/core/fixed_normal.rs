@@ -126,21 +126,19 @@ impl FixedNormal<'_> {
         i < self.desired.len.min(self.current_px.len) && selects(self.mask, i)
     }
 
-    /// The transfer residuals' cost at (r, t) and, as asked, the Gauss–Newton normal
-    /// matrix JᵀJ and gradient Jᵀr (added to); None if a point falls behind the camera.
+    /// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal
+    /// equations (JᵀJ, Jᵀr) at (r, t), added to; None if a point falls behind the camera.
     fn evaluate(
         &self,
         r: &Matrix3<f64>,
         t: &Vector3<f64>,
-        jtj: Option<&mut Matrix6<f64>>,
-        jtr: Option<&mut Vector6<f64>>,
+        normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>,
     ) -> Option<f64> {
         let mut cost = 0.0;
-        let (normal, gradient) = (jtj.is_some(), jtr.is_some());
         // JᵀJ's lower triangle, column by column, and Jᵀr: two rows of J a point.
         let (mut lower, mut g) = ([0.0; 21], [0.0; 6]);
         for i in (0..self.desired.len).filter(|&i| self.fitted(i)) {
-            if !(normal || gradient) {
+            if normal.is_none() {
                 cost += self.residual(i, r, t)?.norm_squared();
                 continue;
             }
@@ -148,24 +146,18 @@ impl FixedNormal<'_> {
             cost += p.residual.norm_squared();
             for row in 0..2 {
                 let (j, e) = (p.j.row(row), p.residual[row]);
+                let mut k = 0;
                 for c in 0..6 {
                     g[c] += j[c] * e;
-                }
-                if normal {
-                    let mut k = 0;
-                    for c in 0..6 {
-                        for r in c..6 {
-                            lower[k] += j[r] * j[c];
-                            k += 1;
-                        }
+                    for r in c..6 {
+                        lower[k] += j[r] * j[c];
+                        k += 1;
                     }
                 }
             }
         }
-        if let Some(jtr) = jtr {
+        if let Some((jtj, jtr)) = normal {
             *jtr += Vector6::from_column_slice(&g);
-        }
-        if let Some(jtj) = jtj {
             let mut k = 0;
             for c in 0..6 {
                 for r in c..6 {
@@ -232,7 +224,7 @@ impl FixedNormal<'_> {
         let (mut r, mut t) = (*r0, *t0);
         let mut jtj = Matrix6::zeros();
         let mut jtr = Vector6::zeros();
-        let mut cost = self.evaluate(&r, &t, Some(&mut jtj), Some(&mut jtr))?;
+        let mut cost = self.evaluate(&r, &t, Some((&mut jtj, &mut jtr)))?;
         let mut taken = 0;
         for k in 0..iterations {
             let delta = jtj.cholesky()?.solve(&jtr);
@@ -245,8 +237,8 @@ impl FixedNormal<'_> {
             jtj.fill(0.0);
             jtr.fill(0.0);
             // The last step's normal equations would not be used: its cost is enough.
-            let more = k + 1 < iterations;
-            match self.evaluate(&r_next, &t_next, more.then_some(&mut jtj), more.then_some(&mut jtr)) {
+            let normal = (k + 1 < iterations).then_some((&mut jtj, &mut jtr));
+            match self.evaluate(&r_next, &t_next, normal) {
                 Some(c) if c <= cost => {
                     (r, t, cost) = (r_next, t_next, c);
                     taken += 1;

@@ -110,10 +110,21 @@ fn ellipse_centre(h: &Bound<'_, PyAny>, centre: (f64, f64), radius: f64) -> PyRe
     Ok(crate::ellipse_centre(&h, [centre.0, centre.1], radius).map(|e| (e[0], e[1])))
 }
 
+/// image_area(h, centre, radius) -> float
+///
+/// The image area (px²) of a small disc of `centre` (x, y) and `radius` through the
+/// homography `h` ((3, 3) float64, plane to pixels).
+#[pyfunction]
+fn image_area(h: &Bound<'_, PyAny>, centre: (f64, f64), radius: f64) -> PyResult<f64> {
+    let h = nalgebra::Matrix3::from_row_slice(&f64s(h, "h", Some(9))?);
+    Ok(crate::image_area(&h, [centre.0, centre.1], radius))
+}
+
 #[pymodule]
 fn servod_marks(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(centroid, m)?)?;
     m.add_function(wrap_pyfunction!(perspective_offsets, m)?)?;
     m.add_function(wrap_pyfunction!(ellipse_centre, m)?)?;
+    m.add_function(wrap_pyfunction!(image_area, m)?)?;
     Ok(())
 }

@@ -155,10 +155,9 @@ def ellipse_centre(h: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarr
 def image_area(h: np.ndarray, centre: np.ndarray, radius: float) -> float:
     """The image area of a small disc through `h`: π r² |det J| of the homography's
     Jacobian at the disc's centre."""
-    q = h @ np.array([centre[0], centre[1], 1.0])
-    w = q[2]
-    j = (h[:2, :2] * w - np.outer(q[:2], h[2, :2])) / (w * w)
-    return math.pi * radius * radius * abs(float(np.linalg.det(j)))
+    return float(
+        native.image_area(np.ascontiguousarray(h, dtype=np.float64), (float(centre[0]), float(centre[1])), float(radius))
+    )
 
 
 def perspective_offsets(target: MarkTarget, pts: np.ndarray, seen: np.ndarray, areas: np.ndarray) -> tuple[np.ndarray, bool]:
