@@ -243,13 +243,14 @@ fn closed_loop_with(lambda: f64, knows: bool, noise_px: f64, alone: bool) -> Run
     let (mut unsettled_at, mut screw_sq) = (0usize, 0.0);
     for k in 0..ticks {
         let t = sim.tick();
-        for (i, p) in world.iter().enumerate() {
-            let (px, _) = exact.project(&sim.pose, p).expect("in front");
-            let d = px - desired.xy[i];
-            overshoot.observe(i, d);
-            if d.norm() > 0.5 {
-                unsettled_at = k + 1;
-            }
+        let d: Vec<_> = world
+            .iter()
+            .enumerate()
+            .map(|(i, p)| exact.project(&sim.pose, p).expect("in front").0 - desired.xy[i])
+            .collect();
+        overshoot.observe(&d);
+        if d.iter().any(|d| d.norm() > 0.5) {
+            unsettled_at = k + 1;
         }
         if k >= last_2s {
             screw_sq += t.command.screw.norm_squared();

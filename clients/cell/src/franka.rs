@@ -50,6 +50,37 @@ pub fn realtime_prefix() -> Option<Vec<String>> {
     allowed.then(|| vec!["chrt".into(), "-f".into(), priority])
 }
 
+/// The bridge's follower limits (`servod-franka bridge --max-linear …`): how fast, and how
+/// quickly, the arm follows what servod asks. The bridge checks and limits on its own; the
+/// cell tells servod the same figures so that what it commands is what the arm does.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FollowerLimits {
+    /// ‖v‖, m/s.
+    pub linear: f64,
+    /// ‖ω‖, rad/s.
+    pub angular: f64,
+    /// ‖a‖, m/s².
+    pub linear_accel: f64,
+    /// ‖α‖, rad/s².
+    pub angular_accel: f64,
+    /// m/s³.
+    pub linear_jerk: f64,
+    /// rad/s³.
+    pub angular_jerk: f64,
+}
+
+impl FollowerLimits {
+    /// The bridge's defaults (servod-franka's `--help`), well inside Franka's own.
+    pub const BRIDGE_DEFAULTS: Self = Self {
+        linear: 0.5,
+        angular: 1.0,
+        linear_accel: 0.5,
+        angular_accel: 1.0,
+        linear_jerk: 5.0,
+        angular_jerk: 10.0,
+    };
+}
+
 /// What the cell's arm is told and what servod is told.
 #[derive(Debug, Clone)]
 pub struct FrankaSetup {
@@ -61,6 +92,8 @@ pub struct FrankaSetup {
     pub assumed_hand_eye: Isometry3<f64>,
     /// The camera's pose in the scenario's world at the start (row-major 4×4).
     pub anchor: [[f64; 4]; 4],
+    /// How the bridge follows servod's commands.
+    pub follower: FollowerLimits,
 }
 
 impl FrankaSetup {
@@ -80,14 +113,45 @@ impl FrankaSetup {
             true_hand_eye: assumed * s.hand_eye_error.isometry(),
             assumed_hand_eye: assumed,
             anchor,
+            follower: FollowerLimits::BRIDGE_DEFAULTS,
         }
     }
 
-    /// servod's configuration for the scenario, with the assumed hand-eye transform.
+    /// servod's configuration for the scenario, with the assumed hand-eye transform, and
+    /// servod's limits no wider than the follower's: the norms of its speeds and of its
+    /// accelerations capped by the follower's (servod's per-axis bounds stay), and its
+    /// braking law ([`Self::law`]) within them.
     pub fn servod_config(&self, s: &Scenario, services: servod::config::ServicesSection) -> anyhow::Result<ConfigFile> {
-        let mut file = s.servod_config_file(services, Scenario::demo_law())?;
+        let mut file = s.servod_config_file(services, self.law())?;
         file.robot.camera_in_flange = Some(hand_eye_section(&self.assumed_hand_eye));
+        let f = &self.follower;
+        let safety = &mut file.safety;
+        let capped = |x: Option<f64>, cap: f64| Some(x.map_or(cap, |x| x.min(cap)));
+        safety.max_linear_norm = capped(safety.max_linear_norm, f.linear);
+        safety.max_angular_norm = capped(safety.max_angular_norm, f.angular);
+        safety.max_linear_accel_norm = capped(safety.max_linear_accel_norm, f.linear_accel);
+        safety.max_angular_accel_norm = capped(safety.max_angular_accel_norm, f.angular_accel);
         Ok(file)
+    }
+
+    /// servod's law in this cell: the demo's braking law, braking at `BRAKE_SHARE` of the
+    /// follower's accelerations. The follower reaches an acceleration at its jerk limit (in
+    /// 0.1 s) and the camera's offset on the flange adds ω̇ × r to the flange's linear
+    /// acceleration, so a law that braked at the follower's full acceleration would be
+    /// followed late and overshoot.
+    pub fn law(&self) -> servod::config::LawSection {
+        const BRAKE_SHARE: f64 = 0.5;
+        let mut law = Scenario::demo_law();
+        if let servod::config::GainSection::Braking {
+            decel_linear,
+            decel_angular,
+            ..
+        } = &mut law.gain
+        {
+            *decel_linear = decel_linear.min(BRAKE_SHARE * self.follower.linear_accel);
+            *decel_angular = decel_angular.min(BRAKE_SHARE * self.follower.angular_accel);
+        }
+        law
     }
 
     /// The bridge's arguments (`servod-franka bridge …`) besides services and stats.
@@ -110,6 +174,18 @@ impl FrankaSetup {
             join(&self.start_q),
             "--anchor".into(),
             join(&self.anchor.concat()),
+            "--max-linear".into(),
+            format!("{:?}", self.follower.linear),
+            "--max-angular".into(),
+            format!("{:?}", self.follower.angular),
+            "--linear-accel".into(),
+            format!("{:?}", self.follower.linear_accel),
+            "--angular-accel".into(),
+            format!("{:?}", self.follower.angular_accel),
+            "--linear-jerk".into(),
+            format!("{:?}", self.follower.linear_jerk),
+            "--angular-jerk".into(),
+            format!("{:?}", self.follower.angular_jerk),
         ]
     }
 }
@@ -233,6 +309,12 @@ pub struct BridgeSummary {
     pub max_linear_sent: f64,
     /// The largest rotational speed sent, rad/s.
     pub max_angular_sent: f64,
+    /// How long the Cartesian motions ran by the robot's clock (its periods), s.
+    #[serde(default)]
+    pub motion_robot_s: f64,
+    /// The same by the bridge's clock, s.
+    #[serde(default)]
+    pub motion_wall_s: f64,
 }
 
 impl BridgeSummary {
@@ -240,6 +322,13 @@ impl BridgeSummary {
     pub fn load(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         Ok(serde_json::from_str(&text)?)
+    }
+
+    /// The robot's seconds per second of the bridge's during the motions: 1 for a real arm,
+    /// less for a simulator that cannot keep up with its 1 kHz on a loaded host (None
+    /// before a second of motion).
+    pub fn realtime_factor(&self) -> Option<f64> {
+        (self.motion_wall_s >= 1.0).then(|| self.motion_robot_s / self.motion_wall_s)
     }
 
     /// Errors the robot reported.

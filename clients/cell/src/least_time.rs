@@ -15,29 +15,32 @@ pub fn rest_to_rest_time(d: f64, v: f64, a: Option<f64>) -> f64 {
 /// The least time servod's limits allow for a displacement of the camera (its own initial
 /// frame), translation and rotation each taken alone along a straight line: the per-axis
 /// limits scaled to the line's direction (servod keeps the direction when it saturates), and
-/// the norm limits. The cell cannot converge faster than the larger of the two.
+/// the norm limits, of speed and of acceleration. The cell cannot converge faster than the larger of the two.
 pub fn fastest_move(d: &nalgebra::Isometry3<f64>, safety: &servod::config::SafetySection) -> (f64, f64) {
-    let along = |x: nalgebra::Vector3<f64>, per_axis: f64, norm: Option<f64>, accel: Option<f64>| -> f64 {
+    let along = |x: nalgebra::Vector3<f64>, speed: (f64, Option<f64>), accel: (Option<f64>, Option<f64>)| -> f64 {
         let len = x.norm();
         if len == 0.0 {
             return 0.0;
         }
         let widest = x.iter().fold(0.0f64, |m, c| m.max(c.abs())) / len;
-        let v = (per_axis / widest).min(norm.unwrap_or(f64::INFINITY));
-        rest_to_rest_time(len, v, accel.map(|a| a / widest))
+        // The tighter of the per-axis bound (on the widest component) and the norm bound.
+        let bound = |per_axis: Option<f64>, norm: Option<f64>| match (per_axis.map(|a| a / widest), norm) {
+            (Some(a), Some(n)) => Some(a.min(n)),
+            (a, n) => a.or(n),
+        };
+        let v = bound(Some(speed.0), speed.1).expect("a per-axis speed bound is always set");
+        rest_to_rest_time(len, v, bound(accel.0, accel.1))
     };
     (
         along(
             d.translation.vector,
-            safety.max_linear,
-            safety.max_linear_norm,
-            safety.max_linear_accel,
+            (safety.max_linear, safety.max_linear_norm),
+            (safety.max_linear_accel, safety.max_linear_accel_norm),
         ),
         along(
             d.rotation.scaled_axis(),
-            safety.max_angular,
-            safety.max_angular_norm,
-            safety.max_angular_accel,
+            (safety.max_angular, safety.max_angular_norm),
+            (safety.max_angular_accel, safety.max_angular_accel_norm),
         ),
     )
 }

@@ -3,6 +3,7 @@ is sent: a refused command, a dead relay or a non-finite pose stops the arm thro
 follower; a reflex waits for the operator; the bounds hold on what is sent."""
 
 import math
+import time
 import types
 
 import numpy as np
@@ -95,6 +96,23 @@ def test_a_nan_after_a_moving_command_zeroes_the_target_at_once_and_the_arm_rest
     assert (rest - nan_at) * 1e-3 <= bound, ((rest - nan_at) * 1e-3, bound)
     assert b.gate.refused["non_finite"] == 1
     assert np.all(np.isfinite(out))
+
+
+def test_a_robot_behind_real_time_shows_in_the_summary_as_its_clock_against_the_bridges():
+    bus = ScriptedBus()
+    s = Sender(bus)
+
+    def script(cycle):
+        time.sleep(0.002)  # each 1 ms period of the robot's takes at least 2 ms
+        if cycle < 200:
+            s.send((0.05, 0.0, 0.0, 0.0, 0.0, 0.0))
+
+    robot = FakeRobot(on_cycle=script)
+    b = one_motion(s, robot, (0.05, 0.0, 0.0, 0.0, 0.0, 0.0))
+    summary = b.summary()
+    # The robot's clock is its periods: one per cycle of the motion.
+    assert summary["motion_robot_s"] == pytest.approx(robot.cycle * 1e-3, abs=1.5e-3)
+    assert summary["motion_wall_s"] >= 2.0 * summary["motion_robot_s"] - 2e-3, summary
 
 
 def test_a_refused_command_stops_the_arm_instead_of_leaving_the_previous_one_in_force():

@@ -87,6 +87,10 @@ pub struct SafetySection {
     pub max_linear_accel: Option<f64>,
     #[serde(default)]
     pub max_angular_accel: Option<f64>,
+    #[serde(default)]
+    pub max_linear_accel_norm: Option<f64>,
+    #[serde(default)]
+    pub max_angular_accel_norm: Option<f64>,
     #[serde(default = "default_stall")]
     pub stall_time_ms: Option<f64>,
 }
@@ -233,6 +237,8 @@ impl SafetySection {
             max_angular_norm: None,
             max_linear_accel: None,
             max_angular_accel: None,
+            max_linear_accel_norm: None,
+            max_angular_accel_norm: None,
             stall_time_ms: default_stall(),
         }
     }

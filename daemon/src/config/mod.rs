@@ -316,6 +316,10 @@ mod tests {
                 Box::new(|f| f.safety.max_linear_accel = Some(1e9)),
                 "safety.max_linear_accel",
             ),
+            (
+                Box::new(|f| f.safety.max_angular_accel_norm = Some(-1.0)),
+                "safety.max_angular_accel_norm",
+            ),
             (Box::new(|f| f.law.gain = GainSection::Constant(1e300)), "law.gain"),
             (
                 Box::new(|f| {

@@ -132,6 +132,20 @@ fn safety(c: &Checker, s: &SafetySection) -> Result<SafetyLimits, ConfigError> {
         max_angular_norm: opt("safety.max_angular_norm", s.max_angular_norm, 5.0, "rad/s", ang)?,
         max_linear_accel: opt("safety.max_linear_accel", s.max_linear_accel, 100.0, "m/s²", acc)?,
         max_angular_accel: opt("safety.max_angular_accel", s.max_angular_accel, 200.0, "rad/s²", acc)?,
+        max_linear_accel_norm: opt(
+            "safety.max_linear_accel_norm",
+            s.max_linear_accel_norm,
+            100.0,
+            "m/s²",
+            acc,
+        )?,
+        max_angular_accel_norm: opt(
+            "safety.max_angular_accel_norm",
+            s.max_angular_accel_norm,
+            200.0,
+            "rad/s²",
+            acc,
+        )?,
         stall_time_ns: opt(
             "safety.stall_time_ms",
             s.stall_time_ms,

@@ -22,6 +22,11 @@ pub struct SafetyLimits {
     pub max_linear_accel: Option<f64>,
     /// Optional per-axis bound on the angular acceleration, rad/s².
     pub max_angular_accel: Option<f64>,
+    /// Optional bound on the linear acceleration's norm, m/s² (an arm's Cartesian limits are
+    /// norms: Franka's, the bridge's follower).
+    pub max_linear_accel_norm: Option<f64>,
+    /// Optional bound on the angular acceleration's norm, rad/s².
+    pub max_angular_accel_norm: Option<f64>,
     /// Motion commanded this long without ‖e‖ falling by 1 % ⇒ `stalled`, ns (None: off).
     pub stall_time_ns: Option<u64>,
 }
@@ -67,14 +72,20 @@ pub fn saturate(v: &Screw, lim: &SafetyLimits) -> (Screw, bool) {
 }
 
 /// Limits the change from `previous` over `dt_s` seconds: the change vector is scaled by one
-/// factor so that each axis respects its acceleration bound (the direction of the change is
-/// kept). Returns the screw and whether it was limited.
+/// factor so that each axis and each norm respects its acceleration bound (the direction of
+/// the change is kept). Returns the screw and whether it was limited.
 pub fn limit_acceleration(v: &Screw, previous: &Screw, dt_s: f64, lim: &SafetyLimits) -> (Screw, bool) {
     // Non-finite input is a caller's bug; it must still never reach the robot.
     if !(v.iter().chain(previous.iter()).all(|x| x.is_finite()) && dt_s.is_finite()) {
         return (Screw::zeros(), true);
     }
-    if lim.max_linear_accel.is_none() && lim.max_angular_accel.is_none() {
+    let bounds = [
+        lim.max_linear_accel,
+        lim.max_angular_accel,
+        lim.max_linear_accel_norm,
+        lim.max_angular_accel_norm,
+    ];
+    if bounds.iter().all(Option::is_none) {
         return (*v, false);
     }
     let dv = v - previous;
@@ -85,6 +96,8 @@ pub fn limit_acceleration(v: &Screw, previous: &Screw, dt_s: f64, lim: &SafetyLi
     if let Some(a) = lim.max_angular_accel {
         k = axis_scale(&dv, 3, a * dt_s, k);
     }
+    k = norm_scale(&dv, 0, lim.max_linear_accel_norm.map(|a| a * dt_s), k);
+    k = norm_scale(&dv, 3, lim.max_angular_accel_norm.map(|a| a * dt_s), k);
     if k < 1.0 {
         (previous + dv * k, true)
     } else {
@@ -117,6 +130,8 @@ mod tests {
             max_angular_norm: None,
             max_linear_accel: Some(1.0),
             max_angular_accel: Some(2.0),
+            max_linear_accel_norm: None,
+            max_angular_accel_norm: None,
             stall_time_ns: None,
         }
     }
@@ -166,6 +181,25 @@ mod tests {
             v = limit_acceleration(&target, &v, 0.001, &l).0;
         }
         assert!((v - target).norm() < 1e-12);
+    }
+
+    #[test]
+    fn the_acceleration_norm_bound_holds_where_every_axis_is_within_its_own() {
+        let mut l = limits();
+        l.max_angular_accel_norm = Some(1.0);
+        // 2 rad/s² per axis allows ‖Δω‖ = 2√3 · dt along (1, 1, 1); the norm bound, 1 · dt.
+        let target = Screw::new(0.0, 0.0, 0.0, 0.5, 0.5, 0.5);
+        let (s, hit) = limit_acceleration(&target, &Screw::zeros(), 0.001, &l);
+        assert!(hit);
+        let dw = s.fixed_rows::<3>(3);
+        assert!((dw.norm() - 0.001).abs() < 1e-15, "{s:?}");
+        assert!((dw.normalize() - target.fixed_rows::<3>(3).normalize()).norm() < 1e-12);
+        // The linear norm bound acts alone too (no per-axis bound on it).
+        l.max_linear_accel = None;
+        l.max_linear_accel_norm = Some(0.5);
+        let target = Screw::new(0.3, -0.4, 0.0, 0.0, 0.0, 0.0);
+        let (s, _) = limit_acceleration(&target, &Screw::zeros(), 0.01, &l);
+        assert!((s.fixed_rows::<3>(0).norm() - 0.005).abs() < 1e-15, "{s:?}");
     }
 
     #[test]

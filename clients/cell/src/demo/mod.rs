@@ -140,7 +140,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let franka_errors = match sim {
         Some(sim) => {
             drop(sim);
-            summarize_bridge(&cell)
+            summarize_bridge(&cell, &watched, fastest)
         }
         None => 0,
     };
@@ -170,12 +170,17 @@ fn introduce(scenario: &Scenario, cell: &Cell, franka: bool, vision: bool, prefi
         displacement.translation.vector.norm(),
         displacement.rotation.angle().to_degrees()
     );
-    let safety = scenario
-        .servod_config_file(cell.services.section(), Scenario::demo_law())?
-        .safety;
+    // The limits servod runs with (in the Franka cell, capped by the bridge's follower).
+    let text = std::fs::read_to_string(&cell.config)?;
+    let safety = servod::config::ConfigFile::from_ron(&text, &cell.config)?.safety;
     let fastest = fastest_move(&displacement, &safety);
     println!(
-        "  the fastest move servod's limits allow: {:.2} s ({:.2} s for the translation, {:.2} s for the rotation, rest to rest)",
+        "  the fastest move {} limits allow: {:.2} s ({:.2} s for the translation, {:.2} s for the rotation, rest to rest)",
+        if franka {
+            "servod's and the bridge's"
+        } else {
+            "servod's"
+        },
         fastest.0.max(fastest.1),
         fastest.0,
         fastest.1
@@ -224,8 +229,9 @@ fn start(
 struct Watched {
     /// How it ended: "converged", "interrupted", "time limit", or which process exited.
     outcome: &'static str,
-    /// When every point came within the tolerance for good, s, and servod's frames used then.
-    converged_at: Option<(f64, u64)>,
+    /// When every point came within the tolerance for good, s, servod's frames used then, and
+    /// the robot's last state (seq).
+    converged_at: Option<(f64, u64, u64)>,
     /// The first point error seen, px.
     initial_error: Option<f64>,
     /// Seconds taken.
@@ -234,6 +240,8 @@ struct Watched {
     path: Vec<(f64, nalgebra::Vector3<f64>)>,
     /// When the camera first moved, s.
     moving_at: Option<f64>,
+    /// The robot's last state then (seq).
+    state_at_motion: u64,
     /// How far the points (the true camera at the robot's pose) went past their goals.
     overshoot: crate::overshoot::Overshoot,
 }
@@ -257,6 +265,7 @@ fn watch(
         elapsed_s: 0.0,
         path: Vec::new(),
         moving_at: None,
+        state_at_motion: 0,
         overshoot: crate::overshoot::Overshoot::new(scenario.target.len()),
     };
     let goal = scenario.desired_pixels();
@@ -274,11 +283,11 @@ fn watch(
         watched.initial_error = watched.initial_error.or(err_px);
         if watched.moving_at.is_none() && monitor.speed() > 1e-3 {
             watched.moving_at = Some(t0.elapsed().as_secs_f64());
+            watched.state_at_motion = monitor.last_state.map_or(0, |s| s.seq);
         }
         if let Some(now) = monitor.true_pixels(scenario) {
-            for i in 0..goal.len {
-                watched.overshoot.observe(i, now.xy[i] - goal.xy[i]);
-            }
+            let d: Vec<_> = (0..goal.len).map(|i| now.xy[i] - goal.xy[i]).collect();
+            watched.overshoot.observe(&d);
         }
         let now = Instant::now();
         match err_px {
@@ -287,6 +296,7 @@ fn watch(
                 watched.converged_at = watched.converged_at.or(Some((
                     since.duration_since(t0).as_secs_f64(),
                     monitor.last_status.map_or(0, |s| s.frames_used),
+                    monitor.last_state.map_or(0, |s| s.seq),
                 )));
                 if now.duration_since(since) >= Duration::from_secs(1) {
                     break "converged";

@@ -232,6 +232,7 @@ class Bridge:
         self.publish_health(now_ns(), DRIVER_MOVING, at_once=True)
         self.new_followers()
         last_valid = time.monotonic()
+        robot_start, wall_start = self.t_robot, time.monotonic()
         publish_every = max(1, int(round(1000.0 / a.state_rate_hz)))
         cycle = 0
         zero = np.zeros(3)
@@ -243,6 +244,7 @@ class Bridge:
                 self.timing.late += 1
                 self.timing.missed += periods - 1
             self.t_robot += periods * PERIOD_S
+            self.timing.motion_clock(self.motions, self.t_robot - robot_start, time.monotonic() - wall_start)
             if cycle >= 100:  # libfranka's rate is over the last 100 cycles
                 self.timing.success_rate(state.control_command_success_rate)
             now = now_ns()

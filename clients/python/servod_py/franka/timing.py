@@ -21,6 +21,12 @@ class Timing:
         self.late = 0  # robot time advanced by more than one period between two reads
         self.missed = 0  # periods the robot had to extrapolate
         self.min_success_rate = 1.0
+        self.clocks: dict[int, tuple[float, float]] = {}  # motion -> (robot s, wall s) so far
+
+    def motion_clock(self, motion: int, robot_s: float, wall_s: float) -> None:
+        """How long motion `motion` has run by the robot's clock and by the bridge's: a
+        simulator that runs slower than real time shows it here."""
+        self.clocks[motion] = (robot_s, wall_s)
 
     def record(self, us: float) -> None:
         self.histogram[min(int(us), self.BINS)] += 1
@@ -46,6 +52,8 @@ class Timing:
             "callback_us_p99": self.percentile(99),
             "callback_us_max": self.max_us,
             "min_command_success_rate": self.min_success_rate,
+            "motion_robot_s": sum(r for r, _ in self.clocks.values()),
+            "motion_wall_s": sum(w for _, w in self.clocks.values()),
         }
 
 
