@@ -236,8 +236,9 @@ impl FixedNormal<'_> {
             let converged = delta.norm() < settled;
             jtj.fill(0.0);
             jtr.fill(0.0);
-            // The last step's normal equations would not be used: its cost is enough.
-            let normal = (k + 1 < iterations).then_some((&mut jtj, &mut jtr));
+            // After the last step, or one that settles the fit, no normal equations are used:
+            // the cost is enough.
+            let normal = (k + 1 < iterations && !converged).then_some((&mut jtj, &mut jtr));
             match self.evaluate(&r_next, &t_next, normal) {
                 Some(c) if c <= cost => {
                     (r, t, cost) = (r_next, t_next, c);

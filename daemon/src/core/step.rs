@@ -136,8 +136,13 @@ pub const STEADY_SIGMAS: f64 = 2.0;
 
 /// A steady frame's fit starts from the last frame's solution moved on by the last frame's
 /// motion, and takes its second Gauss–Newton step only when the first moved it by more than
-/// this (radians and units of t/d*: the motion changed; a tracker's noise moves it by less).
-pub const STEADY_SETTLED: f64 = 5e-3;
+/// this (radians and units of t/d*: the motion changed). At 0.5 px the noise alone moves it
+/// by 1e-2 to 5e-2 (8 points; t/d* along the depth is the least observed): at 5e-3 nearly
+/// every steady frame took two steps (153 062 of 156 187 in the bench's frames), at 5e-2 one
+/// in 25, and the steady frames stayed as accurate (×1.003 of the full fit's screw error
+/// against ×0.997, tests/tests/fixed_normal.rs). Exact data moving smoothly: the moved-on
+/// start is within about 1e-4, and one step lands on the fit.
+pub const STEADY_SETTLED: f64 = 5e-2;
 
 /// D's reference switch: f_u·f_v below this for [`SWITCH_AFTER`] steps (1 s of a 25 Hz
 /// camera) makes the point nearest the border the reference point, whose image the
