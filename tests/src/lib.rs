@@ -104,3 +104,18 @@ impl<'a> Sender<'a> {
 }
 
 pub use servod_cell::overshoot::Overshoot;
+
+/// Each world point's image offset from its goal (px) through `camera` at `pose`: what
+/// [`Overshoot::observe`] takes. The closed-loop studies keep the target in front.
+pub fn goal_offsets(
+    camera: &servod_sim::world::Camera,
+    pose: &nalgebra::Isometry3<f64>,
+    world: &[nalgebra::Point3<f64>],
+    desired: &servod::core::PointSet,
+) -> Vec<nalgebra::Vector2<f64>> {
+    world
+        .iter()
+        .enumerate()
+        .map(|(i, p)| camera.project(pose, p).expect("in front").0 - desired.xy[i])
+        .collect()
+}

@@ -57,11 +57,7 @@ fn run(gain: GainSection, compensated: bool, noise_px: f64) -> Run {
         let v = t.command.screw;
         peak.0 = peak.0.max(v.fixed_rows::<3>(0).amax() / safety.max_linear);
         peak.1 = peak.1.max(v.fixed_rows::<3>(3).amax() / safety.max_angular);
-        let d: Vec<_> = world
-            .iter()
-            .enumerate()
-            .map(|(i, p)| exact.project(&sim.pose, p).expect("in front").0 - desired.xy[i])
-            .collect();
+        let d = servod_tests::goal_offsets(&exact, &sim.pose, &world, &desired);
         overshoot.observe(&d);
         let within = d.iter().all(|d| d.norm() <= 0.5);
         within_since = if within { within_since.or(Some(k)) } else { None };

@@ -243,11 +243,7 @@ fn closed_loop_with(lambda: f64, knows: bool, noise_px: f64, alone: bool) -> Run
     let (mut unsettled_at, mut screw_sq) = (0usize, 0.0);
     for k in 0..ticks {
         let t = sim.tick();
-        let d: Vec<_> = world
-            .iter()
-            .enumerate()
-            .map(|(i, p)| exact.project(&sim.pose, p).expect("in front").0 - desired.xy[i])
-            .collect();
+        let d = servod_tests::goal_offsets(&exact, &sim.pose, &world, &desired);
         overshoot.observe(&d);
         if d.iter().any(|d| d.norm() > 0.5) {
             unsettled_at = k + 1;

@@ -164,7 +164,7 @@ impl FrankaSetup {
             } = hand_eye_section(h);
             join(&[r.0, r.1, r.2, t.0, t.1, t.2])
         };
-        vec![
+        let mut args = vec![
             // The calibration converts commands; the true mount renders the camera.
             "--camera-in-flange".into(),
             pose(&self.assumed_hand_eye),
@@ -174,19 +174,19 @@ impl FrankaSetup {
             join(&self.start_q),
             "--anchor".into(),
             join(&self.anchor.concat()),
-            "--max-linear".into(),
-            format!("{:?}", self.follower.linear),
-            "--max-angular".into(),
-            format!("{:?}", self.follower.angular),
-            "--linear-accel".into(),
-            format!("{:?}", self.follower.linear_accel),
-            "--angular-accel".into(),
-            format!("{:?}", self.follower.angular_accel),
-            "--linear-jerk".into(),
-            format!("{:?}", self.follower.linear_jerk),
-            "--angular-jerk".into(),
-            format!("{:?}", self.follower.angular_jerk),
-        ]
+        ];
+        let f = &self.follower;
+        for (flag, value) in [
+            ("--max-linear", f.linear),
+            ("--max-angular", f.angular),
+            ("--linear-accel", f.linear_accel),
+            ("--angular-accel", f.angular_accel),
+            ("--linear-jerk", f.linear_jerk),
+            ("--angular-jerk", f.angular_jerk),
+        ] {
+            args.extend([flag.to_string(), format!("{value:?}")]);
+        }
+        args
     }
 }
 
