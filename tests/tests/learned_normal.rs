@@ -198,9 +198,8 @@ fn study(how: Path) -> Vec<Outcome> {
                 o.interval.0,
                 o.interval.1
             );
-            // Once the learned n* is known within 1°, frames are fitted from the last ones'
-            // solution alone (28–69 % of all frames, the fewest along converging 1 px paths).
-            assert!(steady as usize * 4 > frames, "{}: {steady} steady of {frames}", o.name);
+            // Once learned, most frames are fitted from the last ones' solution alone.
+            assert!(steady as usize * 2 > after.len(), "{}: {steady} steady", o.name);
             assert!(
                 after.len() * 2 > frames,
                 "{}: learned on {} of {frames}",

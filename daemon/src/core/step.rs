@@ -145,13 +145,6 @@ pub const STEADY_SIGMAS: f64 = 2.0;
 /// start is within about 1e-4, and one step lands on the fit.
 pub const STEADY_SETTLED: f64 = 5e-2;
 
-/// A learned n* has steady frames once its 1-σ uncertainty is below this. From its first
-/// use (3°, [`USE_BELOW_RAD`]) the full fit still judges it on every frame: with steady
-/// frames from 3° on, the learned-normal study's half-way 1 px ring came to ×1.249 of the
-/// true n*'s screw error (×1.193 with this), as a learned n* still a few degrees off stood
-/// longer unjudged.
-pub const STEADY_LEARNED_RAD: f64 = 1.0 * std::f64::consts::PI / 180.0;
-
 /// D's reference switch: f_u·f_v below this for [`SWITCH_AFTER`] steps (1 s of a 25 Hz
 /// camera) makes the point nearest the border the reference point, whose image the
 /// translation then drives straight to its desired position, away from the border.
@@ -340,11 +333,6 @@ impl Controller {
     /// fit's inliers. None when the frame needs the full fit.
     fn steady_fit(&mut self, current_px: &PointSet, normal: &NormalConstraint) -> Option<Fitted> {
         let n_star = normal.fixed?;
-        // A learned n* is judged by the full fit until it is known within STEADY_LEARNED_RAD.
-        let sigma = normal.variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v));
-        if normal.learned.is_some() && !(sigma < STEADY_LEARNED_RAD) {
-            return None;
-        }
         let last = self
             .steady
             .filter(|s| self.prior.in_use && s.since_full + 1 < FULL_FIT_EVERY && s.valid == current_px.valid)
