@@ -78,11 +78,9 @@ struct Errors {
 
 type PathErrors = Vec<Errors>;
 
-/// The paths' errors, and how many of the learning controller's frames were steady (fitted
-/// with the learned n* from the last frames' solution, without the full fit).
-fn run(make: fn(u64) -> Scene, sigma: f64, how: Path) -> (Vec<PathErrors>, u64) {
+fn run(make: fn(u64) -> Scene, sigma: f64, how: Path) -> Vec<PathErrors> {
     let mut rng = StdRng::seed_from_u64(23);
-    let (mut paths, mut steady) = (vec![], 0);
+    let mut paths = vec![];
     for seed in 0..PATHS * 20 {
         if paths.len() as u64 == PATHS {
             break;
@@ -112,10 +110,9 @@ fn run(make: fn(u64) -> Scene, sigma: f64, how: Path) -> (Vec<PathErrors>, u64) 
             });
         }
         paths.push(errors);
-        steady += learn.steady_frames();
     }
     assert_eq!(paths.len() as u64, PATHS, "too few paths in view");
-    (paths, steady)
+    paths
 }
 
 /// The 95 % interval of the mean over paths of (learned − one-frame) / one-frame per path
@@ -162,7 +159,7 @@ fn study(how: Path) -> Vec<Outcome> {
     let mut out = vec![];
     for (name, make) in FAMILIES {
         for sigma in [0.5, 1.0] {
-            let (paths, steady) = run(make, sigma, how);
+            let paths = run(make, sigma, how);
             let after: Vec<&Errors> = paths
                 .iter()
                 .flat_map(|p| p.iter().skip(FRAMES / 4))
@@ -185,7 +182,7 @@ fn study(how: Path) -> Vec<Outcome> {
                 interval: bootstrap_interval(&paths),
             };
             eprintln!(
-                "{}: learned n* used on {} of {frames} frames (median from frame {from}, {steady} steady); after learning the median \
+                "{}: learned n* used on {} of {frames} frames (median from frame {from}); after learning the median \
                  screw error {:.5}, one-frame {:.5}, true n* given {:.5} (learned ×{:.3} of one-frame, ×{:.3} of the \
                  true n*'s); whole paths, learned vs one-frame: [{:+.3}, {:+.3}] (95 % bootstrap)",
                 o.name,
@@ -198,8 +195,6 @@ fn study(how: Path) -> Vec<Outcome> {
                 o.interval.0,
                 o.interval.1
             );
-            // Once learned, most frames are fitted from the last ones' solution alone.
-            assert!(steady as usize * 2 > after.len(), "{}: {steady} steady", o.name);
             assert!(
                 after.len() * 2 > frames,
                 "{}: learned on {} of {frames}",

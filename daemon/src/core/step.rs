@@ -83,15 +83,14 @@ pub struct Controller {
     learner: NormalLearner,
     /// Consecutive steps with D's f_u·f_v below [`SWITCH_BELOW`].
     damped_steps: u32,
-    /// The last frame's fit with n* fixed (configured or learned), which the next frame's
-    /// starts from.
+    /// The last frame's fit with a configured n* fixed, which the next frame's starts from.
     steady: Option<Steady>,
     /// Steady frames over the run (see [`FULL_FIT_EVERY`]).
     steady_frames: u64,
 }
 
-/// An n* in use (configured or learned): the last frame's (R, t/d*) and the one's before,
-/// and the points of the last full fit.
+/// A configured n* in use: the last frame's (R, t/d*) and the one's before, and the points of
+/// the last full fit.
 #[derive(Debug, Clone, Copy)]
 struct Steady {
     r: Matrix3<f64>,
@@ -122,8 +121,8 @@ struct Fitted {
 /// unconverged cost then counts as evidence against a true prior).
 pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
 
-/// With an n* in use (configured, or learned and known within 3°) and less than one frame's
-/// allowance of evidence against it (normal_prior.rs), a frame with the same points as the last full fit's is fitted with n*
+/// With a configured n* in use and less than one frame's allowance of evidence against it
+/// (normal_prior.rs), a frame with the same points as the last full fit's is fitted with n*
 /// fixed from the last frames' (R, t/d*) alone, without the 8-dof fit and its decomposition
 /// (a steady frame); every this many frames the full fit runs again: the 8-dof fit that
 /// finds outliers, pools the tracker's noise and judges n*.
@@ -210,7 +209,7 @@ impl Controller {
         self.prior
     }
 
-    /// Frames fitted from the last one's solution with n* fixed, without the
+    /// Frames fitted from the last one's solution with the configured n* fixed, without the
     /// full fit (see [`FULL_FIT_EVERY`]).
     pub fn steady_frames(&self) -> u64 {
         self.steady_frames
@@ -310,7 +309,7 @@ impl Controller {
                 h = constrained;
             }
         }
-        self.steady = (self.prior.in_use && normal.fixed.is_some()).then_some(Steady {
+        self.steady = (self.prior.in_use && normal.configured.is_some()).then_some(Steady {
             r: selected.solution.r,
             t_over_d: selected.solution.t_over_d,
             before: self.steady.map(|s| (s.r, s.t_over_d)),
@@ -328,11 +327,11 @@ impl Controller {
         })
     }
 
-    /// A steady frame (see [`FULL_FIT_EVERY`]): the fit with the n* in use fixed (a learned
-    /// one goes on learning from it), from the last frame's (R, t/d*), over the last full
-    /// fit's inliers. None when the frame needs the full fit.
+    /// A steady frame (see [`FULL_FIT_EVERY`]): the fit with the configured n* fixed, from
+    /// the last frame's (R, t/d*), over the last full fit's inliers. None when the frame
+    /// needs the full fit.
     fn steady_fit(&mut self, current_px: &PointSet, normal: &NormalConstraint) -> Option<Fitted> {
-        let n_star = normal.fixed?;
+        let n_star = normal.configured?;
         let last = self
             .steady
             .filter(|s| self.prior.in_use && s.since_full + 1 < FULL_FIT_EVERY && s.valid == current_px.valid)
@@ -358,11 +357,6 @@ impl Controller {
         let dof = 2.0 * n - 6.0;
         if !(f.cost_px2 <= variance * (dof + STEADY_SIGMAS * (2.0 * dof).sqrt())) {
             return None;
-        }
-        if normal.learning {
-            // A learned n* in use goes on learning from every frame: the learner takes what
-            // this fit (at its estimate) says of n*.
-            self.learner.learn(&problem, &f.r, &f.t_over_d, Some(f));
         }
         let h = f.h(&n_star);
         self.steady = Some(Steady {
