@@ -15,7 +15,9 @@
 //!
 //! Everything is on fixed-size stack storage.
 
-use nalgebra::{Matrix2, Matrix2x3, Matrix3, Matrix3x2, Matrix6, Matrix6x2, Rotation3, Vector2, Vector3, Vector6};
+use nalgebra::{
+    Matrix2, Matrix2x3, Matrix3, Matrix3x2, Matrix6, Matrix6x2, Rotation3, RowVector6, Vector2, Vector3, Vector6,
+};
 
 use super::camera::Intrinsics;
 use super::points::selects;
@@ -49,6 +51,89 @@ struct PointTerms {
     ms: Vector3<f64>,
 }
 
+/// A point's transfer residual (px) and the rows of ∂p/∂x (A₂ · [[1/z, 0, −u/z],
+/// [0, 1/z, −v/z]], A₂ the 2×2 upper part of A), with R m*ᵢ and wᵢ = n*ᵀm*ᵢ.
+struct PointRows {
+    residual: Vector2<f64>,
+    a: Vector3<f64>,
+    b: Vector3<f64>,
+    rm: Vector3<f64>,
+    w: f64,
+    ms: Vector3<f64>,
+}
+
+impl PointRows {
+    /// The two rows of ∂p/∂(δθ, t_{d*}): ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I, and a row aᵀ of
+    /// ∂p/∂x times −[R m*]× is (R m* × a)ᵀ.
+    #[inline(always)]
+    fn jacobian_rows(&self) -> ([f64; 6], [f64; 6]) {
+        let (ra, rb, w) = (self.rm.cross(&self.a), self.rm.cross(&self.b), self.w);
+        let (a, b) = (&self.a, &self.b);
+        (
+            [ra.x, ra.y, ra.z, w * a.x, w * a.y, w * a.z],
+            [rb.x, rb.y, rb.z, w * b.x, w * b.y, w * b.z],
+        )
+    }
+}
+
+/// The Gauss–Newton normal equations JᵀJ δ = Jᵀr over the six parameters, JᵀJ's lower
+/// triangle packed column by column. Solved here rather than through a `Matrix6`:
+/// nalgebra's general Cholesky and triangular solves took a fifth of the step with n*
+/// fixed (perf, `control_step/full_fixed_normal/8`), and the steady frame solves once.
+#[derive(Clone, Copy, Default)]
+struct NormalEquations6 {
+    lower: [f64; 21],
+    g: [f64; 6],
+}
+
+/// Where (r, c), r ≥ c, lies in the packed lower triangle.
+#[inline(always)]
+const fn packed(r: usize, c: usize) -> usize {
+    6 * c - c * (c.saturating_sub(1)) / 2 + r - c
+}
+
+impl NormalEquations6 {
+    #[inline(always)]
+    fn add_row(&mut self, j: &[f64; 6], e: f64) {
+        let mut k = 0;
+        for c in 0..6 {
+            self.g[c] += j[c] * e;
+            for r in c..6 {
+                self.lower[k] += j[r] * j[c];
+                k += 1;
+            }
+        }
+    }
+
+    /// δ = (JᵀJ)⁻¹ Jᵀr by Cholesky (LLᵀ); None unless JᵀJ is positive definite.
+    fn solve(&self) -> Option<Vector6<f64>> {
+        let mut l = [[0.0f64; 6]; 6];
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        for c in 0..6 {
+            let d = self.lower[packed(c, c)] - dot(&l[c][..c], &l[c][..c]);
+            if !(d > 0.0) {
+                return None;
+            }
+            let d = d.sqrt();
+            l[c][c] = d;
+            for r in c + 1..6 {
+                l[r][c] = (self.lower[packed(r, c)] - dot(&l[r][..c], &l[c][..c])) / d;
+            }
+        }
+        // L y = g, then Lᵀ δ = y.
+        let mut y = self.g;
+        for r in 0..6 {
+            y[r] = (y[r] - dot(&l[r][..r], &y[..r])) / l[r][r];
+        }
+        for r in (0..6).rev() {
+            let below: f64 = (r + 1..6).map(|k| l[k][r] * y[k]).sum();
+            y[r] = (y[r] - below) / l[r][r];
+        }
+        let delta = Vector6::from_column_slice(&y);
+        delta.iter().all(|v| v.is_finite()).then_some(delta)
+    }
+}
+
 /// A step below this (in radians and units of t_{d*}) ends the iteration.
 const CONVERGED_STEP: f64 = 1e-12;
 
@@ -68,9 +153,10 @@ pub struct FixedNormal<'a> {
 }
 
 impl FixedNormal<'_> {
-    /// Point `i`'s transfer residual (px) at (r, t) and its Jacobians: ∂p/∂(δθ, t_{d*})
-    /// (2×6) and ∂p/∂x (2×3), with R m*ᵢ and m*ᵢ. None if the point falls behind the camera.
-    fn point(&self, i: usize, r: &Matrix3<f64>, t: &Vector3<f64>) -> Option<PointTerms> {
+    /// Point `i`'s transfer residual (px) at (r, t) and what its Jacobians are made of.
+    /// None if the point falls behind the camera.
+    #[inline(always)]
+    fn rows(&self, i: usize, r: &Matrix3<f64>, t: &Vector3<f64>) -> Option<PointRows> {
         let camera = self.camera;
         let ms = self.desired.homogeneous(i);
         let w = self.n_star.dot(&ms);
@@ -82,33 +168,34 @@ impl FixedNormal<'_> {
         let iz = 1.0 / x.z;
         let (u, v) = (x.x * iz, x.y * iz);
         let residual = self.current_px.xy[i] - camera.project_normalized(Vector2::new(u, v));
-        // ∂p/∂x = A₂ · [[1/z, 0, −u/z], [0, 1/z, −v/z]], A₂ the 2×2 upper part of A.
-        let (a, b) = (
-            Vector3::new(
-                camera.fx * iz,
-                camera.skew * iz,
-                -(camera.fx * u + camera.skew * v) * iz,
-            ),
-            Vector3::new(0.0, camera.fy * iz, -camera.fy * v * iz),
+        let a = Vector3::new(
+            camera.fx * iz,
+            camera.skew * iz,
+            -(camera.fx * u + camera.skew * v) * iz,
         );
-        let dp_dx = Matrix2x3::from_rows(&[a.transpose(), b.transpose()]);
-        // ∂x/∂δθ = −[R m*]×, ∂x/∂t = w I; a row aᵀ of ∂p/∂x times −[R m*]× is (R m* × a)ᵀ.
-        let (ra, rb) = (rm.cross(&a), rm.cross(&b));
-        let j = nalgebra::Matrix2x6::new(
-            ra.x,
-            ra.y,
-            ra.z,
-            w * a.x,
-            w * a.y,
-            w * a.z,
-            rb.x,
-            rb.y,
-            rb.z,
-            w * b.x,
-            w * b.y,
-            w * b.z,
-        );
-        Some(PointTerms { residual, j, dp_dx, ms })
+        let b = Vector3::new(0.0, camera.fy * iz, -camera.fy * v * iz);
+        Some(PointRows {
+            residual,
+            a,
+            b,
+            rm,
+            w,
+            ms,
+        })
+    }
+
+    /// Point `i`'s transfer residual (px) at (r, t) and its Jacobians: ∂p/∂(δθ, t_{d*})
+    /// (2×6) and ∂p/∂x (2×3), with m*ᵢ. None if the point falls behind the camera.
+    fn point(&self, i: usize, r: &Matrix3<f64>, t: &Vector3<f64>) -> Option<PointTerms> {
+        let p = self.rows(i, r, t)?;
+        let (ja, jb) = p.jacobian_rows();
+        let j = nalgebra::Matrix2x6::from_rows(&[RowVector6::from_row_slice(&ja), RowVector6::from_row_slice(&jb)]);
+        Some(PointTerms {
+            residual: p.residual,
+            j,
+            dp_dx: Matrix2x3::from_rows(&[p.a.transpose(), p.b.transpose()]),
+            ms: p.ms,
+        })
     }
 
     /// Point `i`'s transfer residual (px) at (r, t) alone (the cost of a step, without its
@@ -127,45 +214,18 @@ impl FixedNormal<'_> {
     }
 
     /// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal
-    /// equations (JᵀJ, Jᵀr) at (r, t), added to; None if a point falls behind the camera.
-    fn evaluate(
-        &self,
-        r: &Matrix3<f64>,
-        t: &Vector3<f64>,
-        normal: Option<(&mut Matrix6<f64>, &mut Vector6<f64>)>,
-    ) -> Option<f64> {
+    /// equations at (r, t), added to; None if a point falls behind the camera.
+    fn evaluate(&self, r: &Matrix3<f64>, t: &Vector3<f64>, mut normal: Option<&mut NormalEquations6>) -> Option<f64> {
         let mut cost = 0.0;
-        // JᵀJ's lower triangle, column by column, and Jᵀr: two rows of J a point.
-        let (mut lower, mut g) = ([0.0; 21], [0.0; 6]);
         for i in (0..self.desired.len).filter(|&i| self.fitted(i)) {
-            if normal.is_none() {
-                cost += self.residual(i, r, t)?.norm_squared();
-                continue;
-            }
-            let p = self.point(i, r, t)?;
-            cost += p.residual.norm_squared();
-            for row in 0..2 {
-                let (j, e) = (p.j.row(row), p.residual[row]);
-                let mut k = 0;
-                for c in 0..6 {
-                    g[c] += j[c] * e;
-                    for r in c..6 {
-                        lower[k] += j[r] * j[c];
-                        k += 1;
-                    }
-                }
-            }
-        }
-        if let Some((jtj, jtr)) = normal {
-            *jtr += Vector6::from_column_slice(&g);
-            let mut k = 0;
-            for c in 0..6 {
-                for r in c..6 {
-                    jtj[(r, c)] += lower[k];
-                    if r != c {
-                        jtj[(c, r)] += lower[k];
-                    }
-                    k += 1;
+            match normal.as_deref_mut() {
+                None => cost += self.residual(i, r, t)?.norm_squared(),
+                Some(ne) => {
+                    let p = self.rows(i, r, t)?;
+                    cost += p.residual.norm_squared();
+                    let (ja, jb) = p.jacobian_rows();
+                    ne.add_row(&ja, p.residual.x);
+                    ne.add_row(&jb, p.residual.y);
                 }
             }
         }
@@ -222,23 +282,18 @@ impl FixedNormal<'_> {
             return None;
         }
         let (mut r, mut t) = (*r0, *t0);
-        let mut jtj = Matrix6::zeros();
-        let mut jtr = Vector6::zeros();
-        let mut cost = self.evaluate(&r, &t, Some((&mut jtj, &mut jtr)))?;
+        let mut ne = NormalEquations6::default();
+        let mut cost = self.evaluate(&r, &t, Some(&mut ne))?;
         let mut taken = 0;
         for k in 0..iterations {
-            let delta = jtj.cholesky()?.solve(&jtr);
-            if !delta.iter().all(|v| v.is_finite()) {
-                return None;
-            }
+            let delta = ne.solve()?;
             let r_next = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])).into_inner() * r;
             let t_next = t + Vector3::new(delta[3], delta[4], delta[5]);
             let converged = delta.norm() < settled;
-            jtj.fill(0.0);
-            jtr.fill(0.0);
+            ne = NormalEquations6::default();
             // After the last step, or one that settles the fit, no normal equations are used:
             // the cost is enough.
-            let normal = (k + 1 < iterations && !converged).then_some((&mut jtj, &mut jtr));
+            let normal = (k + 1 < iterations && !converged).then_some(&mut ne);
             match self.evaluate(&r_next, &t_next, normal) {
                 Some(c) if c <= cost => {
                     (r, t, cost) = (r_next, t_next, c);
@@ -315,6 +370,33 @@ mod tests {
         desired.valid = (1 << k) - 1;
         current.valid = desired.valid;
         (desired, current, r, t / d_star, n_star)
+    }
+
+    #[test]
+    fn the_packed_normal_equations_solve_as_the_dense_ones() {
+        // Eight rows of a made-up Jacobian: JᵀJ is positive definite.
+        let mut ne = NormalEquations6::default();
+        let (mut jtj, mut jtr) = (Matrix6::zeros(), Vector6::zeros());
+        for k in 0..8 {
+            let row: [f64; 6] = std::array::from_fn(|c| ((k * 7 + c * 3) % 11) as f64 - 5.0 + 0.1 * c as f64);
+            let e = (k as f64 - 3.5) * 0.3;
+            ne.add_row(&row, e);
+            let j = RowVector6::from_row_slice(&row);
+            jtj += j.transpose() * j;
+            jtr += j.transpose() * e;
+        }
+        let delta = ne.solve().unwrap();
+        assert!(
+            (jtj * delta - jtr).norm() < 1e-9 * jtr.norm(),
+            "{}",
+            (jtj * delta - jtr).norm()
+        );
+        // Rank five (one row direction never seen): no solution.
+        let mut singular = NormalEquations6::default();
+        for k in 0..8 {
+            singular.add_row(&[k as f64, 1.0, (k * k) as f64, 2.0, -1.0, 0.0], 1.0);
+        }
+        assert!(singular.solve().is_none());
     }
 
     #[test]
