@@ -15,9 +15,7 @@
 //!
 //! Everything is on fixed-size stack storage.
 
-use nalgebra::{
-    Matrix2, Matrix2x3, Matrix3, Matrix3x2, Matrix6, Matrix6x2, Rotation3, RowVector6, Vector2, Vector3, Vector6,
-};
+use nalgebra::{Matrix2, Matrix3, Matrix3x2, Matrix6x2, Rotation3, Vector2, Vector3, Vector6};
 
 use super::camera::Intrinsics;
 use super::points::selects;
@@ -41,14 +39,6 @@ impl FixedNormalFit {
     pub fn h(&self, n_star: &Vector3<f64>) -> Matrix3<f64> {
         self.r + self.t_over_d * n_star.transpose()
     }
-}
-
-/// One point's part of the fit: residual and Jacobians (see [`FixedNormal::point`]).
-struct PointTerms {
-    residual: Vector2<f64>,
-    j: nalgebra::Matrix2x6<f64>,
-    dp_dx: Matrix2x3<f64>,
-    ms: Vector3<f64>,
 }
 
 /// A point's transfer residual (px) and the rows of ∂p/∂x (A₂ · [[1/z, 0, −u/z],
@@ -107,8 +97,13 @@ impl NormalEquations6 {
 
     /// δ = (JᵀJ)⁻¹ Jᵀr by Cholesky (LLᵀ); None unless JᵀJ is positive definite.
     fn solve(&self) -> Option<Vector6<f64>> {
+        let delta = Vector6::from(solve_factored(&self.factor()?, self.g));
+        delta.iter().all(|v| v.is_finite()).then_some(delta)
+    }
+
+    /// L of JᵀJ = L Lᵀ (rows of the lower triangle); None unless positive definite.
+    fn factor(&self) -> Option<Factor6> {
         let mut l = [[0.0f64; 6]; 6];
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
         for c in 0..6 {
             let d = self.lower[packed(c, c)] - dot(&l[c][..c], &l[c][..c]);
             if !(d > 0.0) {
@@ -120,18 +115,28 @@ impl NormalEquations6 {
                 l[r][c] = (self.lower[packed(r, c)] - dot(&l[r][..c], &l[c][..c])) / d;
             }
         }
-        // L y = g, then Lᵀ δ = y.
-        let mut y = self.g;
-        for r in 0..6 {
-            y[r] = (y[r] - dot(&l[r][..r], &y[..r])) / l[r][r];
-        }
-        for r in (0..6).rev() {
-            let below: f64 = (r + 1..6).map(|k| l[k][r] * y[k]).sum();
-            y[r] = (y[r] - below) / l[r][r];
-        }
-        let delta = Vector6::from_column_slice(&y);
-        delta.iter().all(|v| v.is_finite()).then_some(delta)
+        Some(l)
     }
+}
+
+/// A Cholesky factor L of [`NormalEquations6`].
+type Factor6 = [[f64; 6]; 6];
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// x with L Lᵀ x = b: L y = b, then Lᵀ x = y.
+fn solve_factored(l: &Factor6, b: [f64; 6]) -> [f64; 6] {
+    let mut y = b;
+    for r in 0..6 {
+        y[r] = (y[r] - dot(&l[r][..r], &y[..r])) / l[r][r];
+    }
+    for r in (0..6).rev() {
+        let below: f64 = (r + 1..6).map(|k| l[k][r] * y[k]).sum();
+        y[r] = (y[r] - below) / l[r][r];
+    }
+    y
 }
 
 /// A step below this (in radians and units of t_{d*}) ends the iteration.
@@ -184,20 +189,6 @@ impl FixedNormal<'_> {
         })
     }
 
-    /// Point `i`'s transfer residual (px) at (r, t) and its Jacobians: ∂p/∂(δθ, t_{d*})
-    /// (2×6) and ∂p/∂x (2×3), with m*ᵢ. None if the point falls behind the camera.
-    fn point(&self, i: usize, r: &Matrix3<f64>, t: &Vector3<f64>) -> Option<PointTerms> {
-        let p = self.rows(i, r, t)?;
-        let (ja, jb) = p.jacobian_rows();
-        let j = nalgebra::Matrix2x6::from_rows(&[RowVector6::from_row_slice(&ja), RowVector6::from_row_slice(&jb)]);
-        Some(PointTerms {
-            residual: p.residual,
-            j,
-            dp_dx: Matrix2x3::from_rows(&[p.a.transpose(), p.b.transpose()]),
-            ms: p.ms,
-        })
-    }
-
     /// Point `i`'s transfer residual (px) at (r, t) alone (the cost of a step, without its
     /// Jacobians). None if the point falls behind the camera.
     fn residual(&self, i: usize, r: &Matrix3<f64>, t: &Vector3<f64>) -> Option<Vector2<f64>> {
@@ -242,21 +233,32 @@ impl FixedNormal<'_> {
         fit: &FixedNormalFit,
         dn_dalpha: &Matrix3x2<f64>,
     ) -> Option<(Matrix2<f64>, Vector2<f64>)> {
-        let (mut a, mut c, mut n) = (Matrix6::zeros(), Matrix6x2::zeros(), Matrix2::zeros());
-        let (mut ga, mut gn) = (Vector6::zeros(), Vector2::zeros());
+        // JᵀJ and Jᵀr of R and t_{d*} (packed), their cross terms C = Jᵀ J_n with n*'s, and n*'s own.
+        let mut a = NormalEquations6::default();
+        let (mut c, mut n, mut gn) = (Matrix6x2::zeros(), Matrix2::zeros(), Vector2::zeros());
         for i in (0..self.desired.len).filter(|&i| self.fitted(i)) {
-            let p = self.point(i, &fit.r, &fit.t_over_d)?;
-            // x = R m* + t (n*ᵀ m*): ∂x/∂α = t m*ᵀ ∂n*/∂α.
-            let j_n = p.dp_dx * fit.t_over_d * (p.ms.transpose() * dn_dalpha);
-            a += p.j.transpose() * p.j;
-            c += p.j.transpose() * j_n;
+            let p = self.rows(i, &fit.r, &fit.t_over_d)?;
+            let (ja, jb) = p.jacobian_rows();
+            a.add_row(&ja, p.residual.x);
+            a.add_row(&jb, p.residual.y);
+            // x = R m* + t (n*ᵀ m*): ∂x/∂α = t m*ᵀ ∂n*/∂α, and ∂p/∂x has the rows a, b.
+            let dx = fit.t_over_d * (p.ms.transpose() * dn_dalpha);
+            let j_n = Matrix2::from_rows(&[p.a.transpose() * dx, p.b.transpose() * dx]);
+            for k in 0..6 {
+                for m in 0..2 {
+                    c[(k, m)] += ja[k] * j_n[(0, m)] + jb[k] * j_n[(1, m)];
+                }
+            }
             n += j_n.transpose() * j_n;
-            ga += p.j.transpose() * p.residual;
             gn += j_n.transpose() * p.residual;
         }
-        let a_inv_c = a.cholesky()?.solve(&c);
+        let l = a.factor()?;
+        let a_inv_c = Matrix6x2::from_columns(&[
+            Vector6::from(solve_factored(&l, c.column(0).into())),
+            Vector6::from(solve_factored(&l, c.column(1).into())),
+        ]);
         let information = n - c.transpose() * a_inv_c;
-        let gradient = gn - a_inv_c.transpose() * ga;
+        let gradient = gn - a_inv_c.transpose() * Vector6::from(a.g);
         (information.iter().chain(gradient.iter()).all(|v| v.is_finite())).then_some((information, gradient))
     }
 
@@ -317,6 +319,7 @@ impl FixedNormal<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Matrix6, RowVector6};
 
     const K: Intrinsics = Intrinsics {
         fx: 800.0,
@@ -397,6 +400,53 @@ mod tests {
             singular.add_row(&[k as f64, 1.0, (k * k) as f64, 2.0, -1.0, 0.0], 1.0);
         }
         assert!(singular.solve().is_none());
+    }
+
+    #[test]
+    fn what_a_frame_says_about_n_star_is_the_schur_complement_of_the_eight_parameter_problem() {
+        // The truth: the 16×8 Jacobian over (δθ, t_{d*}, α) by central differences of the
+        // residuals, and R, t eliminated from its normal equations.
+        let (des, cur, r, t, n) = scene(0.5);
+        let p = problem(&des, &cur, des.valid, n);
+        let f = p.fit(&r, &t, 10).unwrap();
+        let b1 = n.cross(&Vector3::x()).normalize();
+        let basis = Matrix3x2::from_columns(&[b1, n.cross(&b1)]);
+        let residuals = |x: &[f64; 8]| -> [f64; 12] {
+            let r = Rotation3::from_scaled_axis(Vector3::new(x[0], x[1], x[2])).into_inner() * f.r;
+            let t = f.t_over_d + Vector3::new(x[3], x[4], x[5]);
+            let q = FixedNormal {
+                n_star: (n + basis * Vector2::new(x[6], x[7])).normalize(),
+                ..p
+            };
+            let mut out = [0.0; 12];
+            for i in 0..6 {
+                let e = q.residual(i, &r, &t).unwrap();
+                (out[2 * i], out[2 * i + 1]) = (e.x, e.y);
+            }
+            out
+        };
+        let mut j = nalgebra::SMatrix::<f64, 12, 8>::zeros();
+        let h = 1e-6;
+        for k in 0..8 {
+            let (mut up, mut down) = ([0.0; 8], [0.0; 8]);
+            up[k] = h;
+            down[k] = -h;
+            let (ru, rd) = (residuals(&up), residuals(&down));
+            for row in 0..12 {
+                // The residual is observed − projected: ∂p/∂x is its negative.
+                j[(row, k)] = -(ru[row] - rd[row]) / (2.0 * h);
+            }
+        }
+        let e = nalgebra::SVector::<f64, 12>::from(residuals(&[0.0; 8]));
+        let (jtj, jte) = (j.transpose() * j, j.transpose() * e);
+        let a = jtj.fixed_view::<6, 6>(0, 0).into_owned();
+        let c = jtj.fixed_view::<6, 2>(0, 6).into_owned();
+        let a_inv = a.try_inverse().unwrap();
+        let info_truth = jtj.fixed_view::<2, 2>(6, 6) - c.transpose() * a_inv * c;
+        let grad_truth = jte.fixed_rows::<2>(6) - c.transpose() * a_inv * jte.fixed_rows::<6>(0);
+        let (info, grad) = p.normal_information(&f, &basis).unwrap();
+        assert!((info - info_truth).norm() < 1e-5 * info_truth.norm(), "{info} {info_truth}");
+        assert!((grad - grad_truth).norm() < 1e-5 * (1.0 + grad_truth.norm()), "{grad} {grad_truth}");
     }
 
     #[test]
