@@ -228,3 +228,28 @@ fn steady_frames_are_as_accurate_as_the_full_fit() {
     // As often as with the full fit on every frame (one path in a hundred, at 40 frames).
     assert!(refuted <= 2, "the true n* refuted in {refuted} of 100 paths");
 }
+
+/// Exact frames along a long smooth path (400 frames, 16 s at 25 fps), the true n* given:
+/// every steady frame's fit with n* fixed stays exact. The steady frames start from the last
+/// two frames' rotations moved on by their turn; a product of rotation matrices there, kept
+/// from frame to frame, drifts off the rotations (its rounding doubles at each frame), and
+/// the fit then stops fitting exact points.
+#[test]
+fn steady_frames_stay_exact_along_a_long_path() {
+    const FRAMES: usize = 400;
+    let s = ring_scene(800_001, 8);
+    let mut ctl = Controller::new(config(&file_for(&s, Some(s.n_star))).controller);
+    let (mut steady, mut worst) = (0, 0.0f64);
+    for k in 0..FRAMES {
+        let f = along_path(&s, k, FRAMES).expect("the path stays in view");
+        let before = ctl.steady_frames();
+        let out = ctl.step(&f.current_px).unwrap();
+        if ctl.steady_frames() > before {
+            steady += 1;
+            worst = worst.max(out.fit.rms_px);
+        }
+    }
+    assert!(steady >= FRAMES * 3 / 4, "{steady} steady frames");
+    assert!(worst < 1e-9, "a steady frame's fit left {worst} px RMS on exact points");
+    assert!(!ctl.normal_prior().refuted);
+}

@@ -445,8 +445,14 @@ mod tests {
         let info_truth = jtj.fixed_view::<2, 2>(6, 6) - c.transpose() * a_inv * c;
         let grad_truth = jte.fixed_rows::<2>(6) - c.transpose() * a_inv * jte.fixed_rows::<6>(0);
         let (info, grad) = p.normal_information(&f, &basis).unwrap();
-        assert!((info - info_truth).norm() < 1e-5 * info_truth.norm(), "{info} {info_truth}");
-        assert!((grad - grad_truth).norm() < 1e-5 * (1.0 + grad_truth.norm()), "{grad} {grad_truth}");
+        assert!(
+            (info - info_truth).norm() < 1e-5 * info_truth.norm(),
+            "{info} {info_truth}"
+        );
+        assert!(
+            (grad - grad_truth).norm() < 1e-5 * (1.0 + grad_truth.norm()),
+            "{grad} {grad_truth}"
+        );
     }
 
     #[test]

@@ -83,14 +83,15 @@ pub struct Controller {
     learner: NormalLearner,
     /// Consecutive steps with D's f_u·f_v below [`SWITCH_BELOW`].
     damped_steps: u32,
-    /// The last frame's fit with a configured n* fixed, which the next frame's starts from.
+    /// The last frame's fit with n* fixed (configured or learned), which the next frame's
+    /// starts from.
     steady: Option<Steady>,
     /// Steady frames over the run (see [`FULL_FIT_EVERY`]).
     steady_frames: u64,
 }
 
-/// A configured n* in use: the last frame's (R, t/d*) and the one's before, and the points of
-/// the last full fit.
+/// An n* in use (configured or learned): the last frame's (R, t/d*) and the one's before, and
+/// the points of the last full fit.
 #[derive(Debug, Clone, Copy)]
 struct Steady {
     r: Matrix3<f64>,
@@ -121,7 +122,8 @@ struct Fitted {
 /// unconverged cost then counts as evidence against a true prior).
 pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
 
-/// With a configured n* in use and less than one frame's allowance of evidence against it
+/// With an n* in use (configured, or learned and known within [`USE_BELOW_RAD`]) and less than
+/// one frame's allowance of evidence against it
 /// (normal_prior.rs), a frame with the same points as the last full fit's is fitted with n*
 /// fixed from the last frames' (R, t/d*) alone, without the 8-dof fit and its decomposition
 /// (a steady frame); every this many frames the full fit runs again: the 8-dof fit that
@@ -209,8 +211,8 @@ impl Controller {
         self.prior
     }
 
-    /// Frames fitted from the last one's solution with the configured n* fixed, without the
-    /// full fit (see [`FULL_FIT_EVERY`]).
+    /// Frames fitted from the last one's solution with n* fixed, without the full fit (see
+    /// [`FULL_FIT_EVERY`]).
     pub fn steady_frames(&self) -> u64 {
         self.steady_frames
     }
@@ -309,7 +311,7 @@ impl Controller {
                 h = constrained;
             }
         }
-        self.steady = (self.prior.in_use && normal.configured.is_some()).then_some(Steady {
+        self.steady = (self.prior.in_use && normal.fixed.is_some()).then_some(Steady {
             r: selected.solution.r,
             t_over_d: selected.solution.t_over_d,
             before: self.steady.map(|s| (s.r, s.t_over_d)),
@@ -327,11 +329,11 @@ impl Controller {
         })
     }
 
-    /// A steady frame (see [`FULL_FIT_EVERY`]): the fit with the configured n* fixed, from
-    /// the last frame's (R, t/d*), over the last full fit's inliers. None when the frame
-    /// needs the full fit.
+    /// A steady frame (see [`FULL_FIT_EVERY`]): the fit with the n* in use fixed (a learned
+    /// one goes on learning from it), from the last frame's (R, t/d*), over the last full
+    /// fit's inliers. None when the frame needs the full fit.
     fn steady_fit(&mut self, current_px: &PointSet, normal: &NormalConstraint) -> Option<Fitted> {
-        let n_star = normal.configured?;
+        let n_star = normal.fixed?;
         let last = self
             .steady
             .filter(|s| self.prior.in_use && s.since_full + 1 < FULL_FIT_EVERY && s.valid == current_px.valid)
@@ -347,9 +349,18 @@ impl Controller {
             n_star,
         };
         // From the last two frames' solutions moved on by their motion (the camera moves
-        // smoothly from frame to frame).
+        // smoothly from frame to frame): R_last R_beforeᵀ R_last, brought back onto the
+        // rotations by one Newton step of the polar decomposition, M (3I − MᵀM) / 2. Without it
+        // the product doubles its factors' rounding off the rotations at each frame (1e-15 to
+        // 1e-3 in a 30 s run), and the fit with n* fixed then fits a sheared R.
         let (r0, t0) = match last.before {
-            Some((r, t)) => (last.r * r.transpose() * last.r, 2.0 * last.t_over_d - t),
+            Some((r, t)) => {
+                let m = last.r * r.transpose() * last.r;
+                (
+                    m * (Matrix3::identity() * 1.5 - m.transpose() * m * 0.5),
+                    2.0 * last.t_over_d - t,
+                )
+            }
             None => (last.r, last.t_over_d),
         };
         let f = problem.fit_until(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED)?;
@@ -357,6 +368,11 @@ impl Controller {
         let dof = 2.0 * n - 6.0;
         if !(f.cost_px2 <= variance * (dof + STEADY_SIGMAS * (2.0 * dof).sqrt())) {
             return None;
+        }
+        if normal.learning {
+            // A learned n* in use goes on learning from every frame: from this fit at its
+            // estimate, what the frame says of n*.
+            self.learner.learn(&problem, &f.r, &f.t_over_d, Some(f));
         }
         let h = f.h(&n_star);
         self.steady = Some(Steady {
