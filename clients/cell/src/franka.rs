@@ -368,3 +368,72 @@ impl BridgeSummary {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use servod::config::ServicesSection;
+    use servod::core::gain::Gain;
+
+    /// servod in the Franka cell asks no more than the bridge's follower does: its speed and
+    /// acceleration norms within the follower's, braking at half the follower's accelerations,
+    /// and the bridge told the same figures. A follower wider than servod's own limits leaves
+    /// them as they are.
+    #[test]
+    fn servod_in_the_franka_cell_stays_within_the_followers_limits() {
+        let s = Scenario::default_demo();
+        let own = s
+            .servod_config_file(ServicesSection::under("own"), Scenario::demo_law())
+            .unwrap();
+        let wide = FollowerLimits {
+            linear: 1.5,
+            angular: 4.0,
+            linear_accel: 10.0,
+            angular_accel: 30.0,
+            ..FollowerLimits::BRIDGE_DEFAULTS
+        };
+        for follower in [FollowerLimits::BRIDGE_DEFAULTS, wide] {
+            let setup = FrankaSetup {
+                follower,
+                ..FrankaSetup::for_scenario(&s)
+            };
+            let file = setup.servod_config(&s, ServicesSection::under("franka")).unwrap();
+            // What servod runs with, as it reads the file.
+            let cfg = servod::config::parse(&file.to_ron(), Path::new("franka.ron")).unwrap();
+            let l = &cfg.safety;
+            assert_eq!(l.max_linear_norm, Some(follower.linear));
+            assert_eq!(l.max_angular_norm, Some(follower.angular));
+            assert_eq!(l.max_linear_accel_norm, Some(follower.linear_accel));
+            assert_eq!(l.max_angular_accel_norm, Some(follower.angular_accel));
+            // servod's own per-axis bounds stay.
+            assert_eq!(
+                (l.max_linear, l.max_angular),
+                (own.safety.max_linear, own.safety.max_angular)
+            );
+            assert_eq!(l.max_linear_accel, own.safety.max_linear_accel);
+            let Gain::Braking {
+                decel_linear,
+                decel_angular,
+                ..
+            } = cfg.controller.gain
+            else {
+                panic!("the cell's law brakes: {:?}", cfg.controller.gain);
+            };
+            // Half the follower's accelerations, and never beyond the demo's own 2 m/s², 6 rad/s².
+            assert_eq!(decel_linear, (0.5 * follower.linear_accel).min(2.0));
+            assert_eq!(decel_angular, (0.5 * follower.angular_accel).min(6.0));
+            // The bridge is told the same follower.
+            let args = setup.bridge_args();
+            let value = |flag: &str| -> f64 {
+                let i = args.iter().position(|a| a == flag).unwrap();
+                args[i + 1].parse().unwrap()
+            };
+            assert_eq!(value("--max-linear"), follower.linear);
+            assert_eq!(value("--max-angular"), follower.angular);
+            assert_eq!(value("--linear-accel"), follower.linear_accel);
+            assert_eq!(value("--angular-accel"), follower.angular_accel);
+            assert_eq!(value("--linear-jerk"), follower.linear_jerk);
+            assert_eq!(value("--angular-jerk"), follower.angular_jerk);
+        }
+    }
+}
