@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use servod_cell::cell::{Cell, Role};
@@ -15,6 +16,15 @@ use servod_sim::scenario::Scenario;
 use servod_testkit::output_within;
 
 static N: AtomicU32 = AtomicU32::new(0);
+
+/// The closed cells judge frames by their age (servod's 100 ms frame timeout) and the
+/// accuracy study renders hundreds of images: on two cores, run alongside each other, the
+/// cells' frames come too late. These tests take turns.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+fn my_turn() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
 
 fn servod_vision(args: &[&str]) -> Output {
     output_within(
@@ -50,6 +60,7 @@ fn num_after(text: &str, after: &str, key: &str) -> f64 {
 
 #[test]
 fn detected_corners_are_within_the_claimed_accuracy_of_the_ground_truth() {
+    let _turn = my_turn();
     let out = servod_vision(&[
         "accuracy",
         "--target",
@@ -142,6 +153,7 @@ fn converge(m: &mut Monitor, s: &Scenario, limit: Duration, mut each: impl FnMut
 
 #[test]
 fn the_cell_converges_through_rendered_images_with_coarse_calibration() {
+    let _turn = my_turn();
     let dir = tempfile::tempdir().unwrap();
     let (s, mut cell, mut m) = vision_cell(dir.path(), None);
     assert_ne!(s.camera, s.servod_camera, "coarse calibration");
@@ -180,6 +192,7 @@ fn the_cell_converges_through_rendered_images_with_coarse_calibration() {
 
 #[test]
 fn a_hidden_tag_drops_out_of_the_mask_and_the_run_still_converges() {
+    let _turn = my_turn();
     let dir = tempfile::tempdir().unwrap();
     // Tag id 1 (points 4-7) hidden from 1.5 s to 2.5 s after the tracker starts.
     let (s, cell, mut m) = vision_cell(dir.path(), Some("1:1.5:1.0"));
@@ -205,6 +218,7 @@ fn a_hidden_tag_drops_out_of_the_mask_and_the_run_still_converges() {
 
 #[test]
 fn recorded_images_go_through_detect_and_servod_replay() {
+    let _turn = my_turn();
     let dir = tempfile::tempdir().unwrap();
     let images = dir.path().join("images");
     std::fs::create_dir(&images).unwrap();
