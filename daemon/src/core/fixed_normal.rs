@@ -95,12 +95,6 @@ impl NormalEquations6 {
         }
     }
 
-    /// δ = (JᵀJ)⁻¹ Jᵀr by Cholesky (LLᵀ); None unless JᵀJ is positive definite.
-    fn solve(&self) -> Option<Vector6<f64>> {
-        let delta = Vector6::from(solve_factored(&self.factor()?, self.g));
-        delta.iter().all(|v| v.is_finite()).then_some(delta)
-    }
-
     /// L of JᵀJ = L Lᵀ (rows of the lower triangle); None unless positive definite.
     fn factor(&self) -> Option<Factor6> {
         let mut l = [[0.0f64; 6]; 6];
@@ -140,7 +134,7 @@ fn solve_factored(l: &Factor6, b: [f64; 6]) -> [f64; 6] {
 }
 
 /// A step below this (in radians and units of t_{d*}) ends the iteration.
-const CONVERGED_STEP: f64 = 1e-12;
+pub const CONVERGED_STEP: f64 = 1e-12;
 
 /// The points and the fixed normal of one fit.
 #[derive(Debug, Clone, Copy)]
@@ -205,8 +199,15 @@ impl FixedNormal<'_> {
     }
 
     /// The transfer residuals' cost and, when `normal` is given, the Gauss–Newton normal
-    /// equations at (r, t), added to; None if a point falls behind the camera.
-    fn evaluate(&self, r: &Matrix3<f64>, t: &Vector3<f64>, mut normal: Option<&mut NormalEquations6>) -> Option<f64> {
+    /// equations at (r, t), added to, and with them `cross`'s terms for n*; None if a point
+    /// falls behind the camera.
+    fn evaluate(
+        &self,
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+        mut normal: Option<&mut NormalEquations6>,
+        mut cross: Option<&mut NormalCross<'_>>,
+    ) -> Option<f64> {
         let mut cost = 0.0;
         for i in (0..self.desired.len).filter(|&i| self.fitted(i)) {
             match normal.as_deref_mut() {
@@ -217,6 +218,9 @@ impl FixedNormal<'_> {
                     let (ja, jb) = p.jacobian_rows();
                     ne.add_row(&ja, p.residual.x);
                     ne.add_row(&jb, p.residual.y);
+                    if let Some(c) = cross.as_deref_mut() {
+                        c.add(&p, t, &ja, &jb);
+                    }
                 }
             }
         }
@@ -228,38 +232,28 @@ impl FixedNormal<'_> {
     /// of n* with ∂n*/∂α = `dn_dalpha`, R and t_{d*} eliminated (the Schur complement of
     /// the full 8-parameter normal equations: R and t are this frame's own, n* is the run's).
     /// A Gauss–Newton step for n* alone is δα = Λ⁻¹ g. None if a point is behind the camera.
-    pub fn normal_information(
+    pub fn normal_information(&self, fit: &FixedNormalFit, dn_dalpha: &Matrix3x2<f64>) -> Option<NormalInformation> {
+        let (mut a, mut cross) = (NormalEquations6::default(), NormalCross::new(dn_dalpha));
+        self.evaluate(&fit.r, &fit.t_over_d, Some(&mut a), Some(&mut cross))?;
+        cross.eliminate(&a.factor()?, &a.g)
+    }
+
+    /// As [`FixedNormal::fit_until`], and with it [`FixedNormal::normal_information`] at the
+    /// seed, from the fit's own first pass and factor: eliminating R and t_{d*} from the
+    /// Gauss–Newton model at the seed gives n*'s step of the joint 8-parameter step, as at
+    /// the fit, without a pass of its own.
+    pub fn fit_informed(
         &self,
-        fit: &FixedNormalFit,
+        r0: &Matrix3<f64>,
+        t0: &Vector3<f64>,
+        iterations: u32,
+        settled: f64,
         dn_dalpha: &Matrix3x2<f64>,
-    ) -> Option<(Matrix2<f64>, Vector2<f64>)> {
-        // JᵀJ and Jᵀr of R and t_{d*} (packed), their cross terms C = Jᵀ J_n with n*'s, and n*'s own.
-        let mut a = NormalEquations6::default();
-        let (mut c, mut n, mut gn) = (Matrix6x2::zeros(), Matrix2::zeros(), Vector2::zeros());
-        for i in (0..self.desired.len).filter(|&i| self.fitted(i)) {
-            let p = self.rows(i, &fit.r, &fit.t_over_d)?;
-            let (ja, jb) = p.jacobian_rows();
-            a.add_row(&ja, p.residual.x);
-            a.add_row(&jb, p.residual.y);
-            // x = R m* + t (n*ᵀ m*): ∂x/∂α = t m*ᵀ ∂n*/∂α, and ∂p/∂x has the rows a, b.
-            let dx = fit.t_over_d * (p.ms.transpose() * dn_dalpha);
-            let j_n = Matrix2::from_rows(&[p.a.transpose() * dx, p.b.transpose() * dx]);
-            for k in 0..6 {
-                for m in 0..2 {
-                    c[(k, m)] += ja[k] * j_n[(0, m)] + jb[k] * j_n[(1, m)];
-                }
-            }
-            n += j_n.transpose() * j_n;
-            gn += j_n.transpose() * p.residual;
-        }
-        let l = a.factor()?;
-        let a_inv_c = Matrix6x2::from_columns(&[
-            Vector6::from(solve_factored(&l, c.column(0).into())),
-            Vector6::from(solve_factored(&l, c.column(1).into())),
-        ]);
-        let information = n - c.transpose() * a_inv_c;
-        let gradient = gn - a_inv_c.transpose() * Vector6::from(a.g);
-        (information.iter().chain(gradient.iter()).all(|v| v.is_finite())).then_some((information, gradient))
+    ) -> Option<(FixedNormalFit, Option<NormalInformation>)> {
+        let mut cross = NormalCross::new(dn_dalpha);
+        let mut information = None;
+        let fit = self.fit_from(r0, t0, iterations, settled, Some((&mut cross, &mut information)))?;
+        Some((fit, information))
     }
 
     /// Fits (R, t_{d*}) from the seed (r0, t0) in at most `iterations` Gauss–Newton steps;
@@ -279,16 +273,40 @@ impl FixedNormal<'_> {
         iterations: u32,
         settled: f64,
     ) -> Option<FixedNormalFit> {
+        self.fit_from(r0, t0, iterations, settled, None)
+    }
+
+    /// The Gauss–Newton iteration; with `informed`, n*'s information at the seed is
+    /// eliminated from the first pass's normal equations into its second member.
+    fn fit_from(
+        &self,
+        r0: &Matrix3<f64>,
+        t0: &Vector3<f64>,
+        iterations: u32,
+        settled: f64,
+        informed: Option<(&mut NormalCross<'_>, &mut Option<NormalInformation>)>,
+    ) -> Option<FixedNormalFit> {
         // Three points give six equations for the six unknowns.
         if (self.mask & self.current_px.valid & self.desired.valid).count_ones() < 3 {
             return None;
         }
         let (mut r, mut t) = (*r0, *t0);
         let mut ne = NormalEquations6::default();
-        let mut cost = self.evaluate(&r, &t, Some(&mut ne))?;
+        let (mut cross, mut information) = match informed {
+            Some((c, i)) => (Some(c), Some(i)),
+            None => (None, None),
+        };
+        let mut cost = self.evaluate(&r, &t, Some(&mut ne), cross.as_deref_mut())?;
         let mut taken = 0;
         for k in 0..iterations {
-            let delta = ne.solve()?;
+            let l = ne.factor()?;
+            let delta = Vector6::from(solve_factored(&l, ne.g));
+            if !delta.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+            if let (Some(c), Some(out)) = (cross.take(), information.take()) {
+                *out = c.eliminate(&l, &ne.g);
+            }
             let r_next = Rotation3::from_scaled_axis(Vector3::new(delta[0], delta[1], delta[2])).into_inner() * r;
             let t_next = t + Vector3::new(delta[3], delta[4], delta[5]);
             let converged = delta.norm() < settled;
@@ -296,7 +314,7 @@ impl FixedNormal<'_> {
             // After the last step, or one that settles the fit, no normal equations are used:
             // the cost is enough.
             let normal = (k + 1 < iterations && !converged).then_some(&mut ne);
-            match self.evaluate(&r_next, &t_next, normal) {
+            match self.evaluate(&r_next, &t_next, normal, None) {
                 Some(c) if c <= cost => {
                     (r, t, cost) = (r_next, t_next, c);
                     taken += 1;
@@ -313,6 +331,58 @@ impl FixedNormal<'_> {
             cost_px2: cost,
             iterations: taken,
         })
+    }
+}
+
+/// n*'s information and gradient over its two coordinates α (see
+/// [`FixedNormal::normal_information`]).
+pub type NormalInformation = (Matrix2<f64>, Vector2<f64>);
+
+/// What a pass over the points says about n* beside the six parameters' normal equations:
+/// the cross terms C = Jᵀ J_n with n*'s coordinates α, J_nᵀ J_n and J_nᵀ r.
+struct NormalCross<'d> {
+    dn_dalpha: &'d Matrix3x2<f64>,
+    c: Matrix6x2<f64>,
+    n: Matrix2<f64>,
+    gn: Vector2<f64>,
+}
+
+impl<'d> NormalCross<'d> {
+    fn new(dn_dalpha: &'d Matrix3x2<f64>) -> Self {
+        Self {
+            dn_dalpha,
+            c: Matrix6x2::zeros(),
+            n: Matrix2::zeros(),
+            gn: Vector2::zeros(),
+        }
+    }
+
+    /// One point, with its rows `ja`, `jb` of the six parameters at translation `t`.
+    #[inline(always)]
+    fn add(&mut self, p: &PointRows, t: &Vector3<f64>, ja: &[f64; 6], jb: &[f64; 6]) {
+        // x = R m* + t (n*ᵀ m*): ∂x/∂α = t vᵀ with v = (∂n*/∂α)ᵀ m*, and ∂p/∂x has the rows
+        // a, b; so the point's 2×2 J_n = u vᵀ with u = (a·t, b·t), of rank one.
+        let v = self.dn_dalpha.transpose() * p.ms;
+        let (u0, u1) = (p.a.dot(t), p.b.dot(t));
+        for k in 0..6 {
+            let q = ja[k] * u0 + jb[k] * u1;
+            self.c[(k, 0)] += q * v.x;
+            self.c[(k, 1)] += q * v.y;
+        }
+        self.n += v * v.transpose() * (u0 * u0 + u1 * u1);
+        self.gn += v * (u0 * p.residual.x + u1 * p.residual.y);
+    }
+
+    /// R and t_{d*} eliminated through the factor `l` of their JᵀJ and their Jᵀr `g`:
+    /// Λ = N − Cᵀ A⁻¹ C and g_n − Cᵀ A⁻¹ g.
+    fn eliminate(&self, l: &Factor6, g: &[f64; 6]) -> Option<NormalInformation> {
+        let a_inv_c = Matrix6x2::from_columns(&[
+            Vector6::from(solve_factored(l, self.c.column(0).into())),
+            Vector6::from(solve_factored(l, self.c.column(1).into())),
+        ]);
+        let information = self.n - self.c.transpose() * a_inv_c;
+        let gradient = self.gn - a_inv_c.transpose() * Vector6::from(*g);
+        (information.iter().chain(gradient.iter()).all(|v| v.is_finite())).then_some((information, gradient))
     }
 }
 
@@ -388,7 +458,7 @@ mod tests {
             jtj += j.transpose() * j;
             jtr += j.transpose() * e;
         }
-        let delta = ne.solve().unwrap();
+        let delta = Vector6::from(solve_factored(&ne.factor().unwrap(), ne.g));
         assert!(
             (jtj * delta - jtr).norm() < 1e-9 * jtr.norm(),
             "{}",
@@ -399,24 +469,73 @@ mod tests {
         for k in 0..8 {
             singular.add_row(&[k as f64, 1.0, (k * k) as f64, 2.0, -1.0, 0.0], 1.0);
         }
-        assert!(singular.solve().is_none());
+        assert!(singular.factor().is_none());
     }
 
     #[test]
     fn what_a_frame_says_about_n_star_is_the_schur_complement_of_the_eight_parameter_problem() {
-        // The truth: the 16×8 Jacobian over (δθ, t_{d*}, α) by central differences of the
-        // residuals, and R, t eliminated from its normal equations.
         let (des, cur, r, t, n) = scene(0.5);
         let p = problem(&des, &cur, des.valid, n);
         let f = p.fit(&r, &t, 10).unwrap();
+        let basis = tangent_basis(&n);
+        let (info_truth, grad_truth) = schur_by_differences(&p, &f.r, &f.t_over_d, &basis);
+        let (info, grad) = p.normal_information(&f, &basis).unwrap();
+        assert!(
+            (info - info_truth).norm() < 1e-5 * info_truth.norm(),
+            "{info} {info_truth}"
+        );
+        assert!(
+            (grad - grad_truth).norm() < 1e-5 * (1.0 + grad_truth.norm()),
+            "{grad} {grad_truth}"
+        );
+    }
+
+    #[test]
+    fn the_informed_fit_says_about_n_star_what_the_eight_parameter_problem_says_at_its_seed() {
+        let (des, cur, r, t, n) = scene(0.5);
+        let p = problem(&des, &cur, des.valid, n);
+        let r0 = Rotation3::from_scaled_axis(Vector3::new(0.01, -0.02, 0.015)).into_inner() * r;
+        let t0 = t + Vector3::new(-0.01, 0.02, 0.01);
+        let basis = tangent_basis(&n);
+        let (f, informed) = p.fit_informed(&r0, &t0, 3, CONVERGED_STEP, &basis).unwrap();
+        // The fit itself is the plain one's.
+        assert_eq!(f, p.fit_until(&r0, &t0, 3, CONVERGED_STEP).unwrap());
+        let (info, grad) = informed.unwrap();
+        let (info_truth, grad_truth) = schur_by_differences(&p, &r0, &t0, &basis);
+        assert!(
+            (info - info_truth).norm() < 1e-5 * info_truth.norm(),
+            "{info} {info_truth}"
+        );
+        assert!(
+            (grad - grad_truth).norm() < 1e-5 * (1.0 + grad_truth.norm()),
+            "{grad} {grad_truth}"
+        );
+        // Away from the fit, the seed's gradient is not the fit's.
+        let at_fit = p.normal_information(&f, &basis).unwrap().1;
+        assert!((grad - at_fit).norm() > 1e-3 * at_fit.norm(), "{grad} {at_fit}");
+    }
+
+    fn tangent_basis(n: &Vector3<f64>) -> Matrix3x2<f64> {
         let b1 = n.cross(&Vector3::x()).normalize();
-        let basis = Matrix3x2::from_columns(&[b1, n.cross(&b1)]);
+        Matrix3x2::from_columns(&[b1, n.cross(&b1)])
+    }
+
+    /// The truth for n*'s information and gradient at (r, t): the 12×8 Jacobian over
+    /// (δθ, t_{d*}, α) by central differences of the residuals, and R, t eliminated from its
+    /// normal equations by hand.
+    fn schur_by_differences(
+        p: &FixedNormal<'_>,
+        r: &Matrix3<f64>,
+        t: &Vector3<f64>,
+        basis: &Matrix3x2<f64>,
+    ) -> (Matrix2<f64>, Vector2<f64>) {
+        let n = p.n_star;
         let residuals = |x: &[f64; 8]| -> [f64; 12] {
-            let r = Rotation3::from_scaled_axis(Vector3::new(x[0], x[1], x[2])).into_inner() * f.r;
-            let t = f.t_over_d + Vector3::new(x[3], x[4], x[5]);
+            let r = Rotation3::from_scaled_axis(Vector3::new(x[0], x[1], x[2])).into_inner() * r;
+            let t = t + Vector3::new(x[3], x[4], x[5]);
             let q = FixedNormal {
                 n_star: (n + basis * Vector2::new(x[6], x[7])).normalize(),
-                ..p
+                ..*p
             };
             let mut out = [0.0; 12];
             for i in 0..6 {
@@ -442,17 +561,10 @@ mod tests {
         let a = jtj.fixed_view::<6, 6>(0, 0).into_owned();
         let c = jtj.fixed_view::<6, 2>(0, 6).into_owned();
         let a_inv = a.try_inverse().unwrap();
-        let info_truth = jtj.fixed_view::<2, 2>(6, 6) - c.transpose() * a_inv * c;
-        let grad_truth = jte.fixed_rows::<2>(6) - c.transpose() * a_inv * jte.fixed_rows::<6>(0);
-        let (info, grad) = p.normal_information(&f, &basis).unwrap();
-        assert!(
-            (info - info_truth).norm() < 1e-5 * info_truth.norm(),
-            "{info} {info_truth}"
-        );
-        assert!(
-            (grad - grad_truth).norm() < 1e-5 * (1.0 + grad_truth.norm()),
-            "{grad} {grad_truth}"
-        );
+        (
+            jtj.fixed_view::<2, 2>(6, 6) - c.transpose() * a_inv * c,
+            jte.fixed_rows::<2>(6) - c.transpose() * a_inv * jte.fixed_rows::<6>(0),
+        )
     }
 
     #[test]

@@ -14,7 +14,7 @@
 
 use nalgebra::{Matrix2, Matrix3, Matrix3x2, Vector2, Vector3};
 
-use super::fixed_normal::{FixedNormal, FixedNormalFit};
+use super::fixed_normal::{FixedNormal, FixedNormalFit, NormalInformation};
 use super::step::FIXED_NORMAL_ITERATIONS;
 
 /// Frames whose ‖t/d*‖ is below this teach nothing (and are never learned from): 1.5 cm at
@@ -94,6 +94,11 @@ impl NormalLearner {
         (noise_variance_px2 / smallest).sqrt()
     }
 
+    /// ∂n*/∂α at the current estimate, once a chart is started.
+    pub fn tangent(&self) -> Option<Matrix3x2<f64>> {
+        self.chart.map(|c| c.jacobian(&self.alpha))
+    }
+
     /// Starts the chart at a frame's own n* (from its decomposition) when nothing is known.
     /// `t_over_d` is that frame's translation: a near-zero one is refused.
     pub fn start_at(&mut self, n_star: &Vector3<f64>, t_over_d: &Vector3<f64>) {
@@ -107,7 +112,8 @@ impl NormalLearner {
 
     /// Learns from one frame: `problem` is the frame's fit with n* fixed (its `n_star` is
     /// replaced by the learner's), seeded from (r0, t0); `first` is that fit at
-    /// [`Self::estimate`] if the caller has it. The update is iterated (Gauss–Newton on
+    /// [`Self::estimate`] if the caller has it, and `informed` what the frame says of n*
+    /// there, at [`Self::tangent`] ([`FixedNormal::fit_informed`]). The update is iterated (Gauss–Newton on
     /// what is known plus the frame, re-fitting R and t_{d*} at each new n*) while it moves
     /// n* by more than [`ITERATE_ABOVE_RAD`]: the first frames move it most, and a single
     /// linearized step there would leave a bias that later frames only average down. A
@@ -119,6 +125,7 @@ impl NormalLearner {
         r0: &Matrix3<f64>,
         t0: &Vector3<f64>,
         first: Option<FixedNormalFit>,
+        mut informed: Option<NormalInformation>,
     ) -> bool {
         let Some(chart) = self.chart else {
             return false;
@@ -137,7 +144,10 @@ impl NormalLearner {
             if f.t_over_d.norm() < MIN_PARALLAX {
                 break;
             }
-            let Some((lambda_k, g_k)) = at.normal_information(&f, &chart.jacobian(&alpha)) else {
+            let frame = informed
+                .take()
+                .or_else(|| at.normal_information(&f, &chart.jacobian(&alpha)));
+            let Some((lambda_k, g_k)) = frame else {
                 break;
             };
             // Minimizes ½(α − α₀)ᵀ Λ (α − α₀) + the frame's cost, linearized at α.
@@ -223,7 +233,7 @@ mod tests {
             n_star: learner.estimate().unwrap(),
         };
         let fit = p.fit(r, t, 10).unwrap();
-        learner.learn(&p, r, t, Some(fit))
+        learner.learn(&p, r, t, Some(fit), None)
     }
 
     fn learn_exact(learner: &mut NormalLearner, n_true: &Vector3<f64>, k: usize) -> bool {
@@ -273,7 +283,7 @@ mod tests {
             n_star: n,
         };
         let fit = p.fit(&r, &still, 5).unwrap();
-        assert!(!learner.learn(&p, &r, &still, Some(fit)) && learner.frames == 0);
+        assert!(!learner.learn(&p, &r, &still, Some(fit), None) && learner.frames == 0);
     }
 
     #[test]

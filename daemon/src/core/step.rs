@@ -6,7 +6,7 @@ use nalgebra::{Matrix3, Vector3};
 use super::control_law::{image_based, position_based, two_and_a_half_d};
 pub use super::controller_config::{ControllerConfig, Law};
 use super::decomposition::{candidates, select, Choice, DecompositionError, Selected, Solution};
-use super::fixed_normal::FixedNormal;
+use super::fixed_normal::{FixedNormal, CONVERGED_STEP};
 use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit};
 use super::normal_learner::{NormalLearner, USE_BELOW_RAD};
@@ -363,16 +363,23 @@ impl Controller {
             }
             None => (last.r, last.t_over_d),
         };
-        let f = problem.fit_until(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED)?;
+        // A learned n* in use goes on learning from every frame: what the frame says of n*
+        // comes from the fit's own first pass.
+        let tangent = self.learner.tangent().filter(|_| normal.learning);
+        let (f, informed) = match &tangent {
+            Some(dn) => problem.fit_informed(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED, dn)?,
+            None => (
+                problem.fit_until(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED)?,
+                None,
+            ),
+        };
         let n = (last.inliers & current_px.valid & self.desired_norm.valid).count_ones() as f64;
         let dof = 2.0 * n - 6.0;
         if !(f.cost_px2 <= variance * (dof + STEADY_SIGMAS * (2.0 * dof).sqrt())) {
             return None;
         }
-        if normal.learning {
-            // A learned n* in use goes on learning from every frame: from this fit at its
-            // estimate, what the frame says of n*.
-            self.learner.learn(&problem, &f.r, &f.t_over_d, Some(f));
+        if tangent.is_some() {
+            self.learner.learn(&problem, &f.r, &f.t_over_d, Some(f), informed);
         }
         let h = f.h(&n_star);
         self.steady = Some(Steady {
@@ -482,8 +489,15 @@ impl Controller {
         let mut constrained = None;
         let mut fitted = None;
         if let Some(n_star) = normal.fixed {
-            if let Some(f) = problem(n_star).fit(&seed.r, &seed.t_over_d, FIXED_NORMAL_ITERATIONS) {
-                fitted = Some((n_star, f));
+            // A learned n* in use: what the frame says of it from the fit's own first pass.
+            let p = problem(n_star);
+            let (s_r, s_t) = (&seed.r, &seed.t_over_d);
+            let informed = match self.learner.tangent().filter(|_| normal.learned.is_some()) {
+                Some(dn) => p.fit_informed(s_r, s_t, FIXED_NORMAL_ITERATIONS, CONVERGED_STEP, &dn),
+                None => p.fit(s_r, s_t, FIXED_NORMAL_ITERATIONS).map(|f| (f, None)),
+            };
+            if let Some((f, information)) = informed {
+                fitted = Some((n_star, f, information));
                 if !self.prior.judge(f.cost_px2, fit.rms_px, fit.inliers.count_ones()) {
                     let h = f.h(&n_star);
                     selected.solution = Solution {
@@ -508,8 +522,12 @@ impl Controller {
             self.learner.start_at(&seed.n_star, &seed.t_over_d);
             if let Some(n_star) = self.learner.estimate() {
                 // The fit at the learner's estimate: the one above when that is in use.
-                let first = fitted.filter(|(n, _)| *n == n_star).map(|(_, f)| f);
-                self.learner.learn(&problem(n_star), &seed.r, &seed.t_over_d, first);
+                let (first, information) = match fitted.filter(|(n, _, _)| *n == n_star) {
+                    Some((_, f, information)) => (Some(f), information),
+                    None => (None, None),
+                };
+                self.learner
+                    .learn(&problem(n_star), &seed.r, &seed.t_over_d, first, information);
             }
         }
         constrained
