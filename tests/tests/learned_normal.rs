@@ -299,3 +299,74 @@ fn a_learned_n_star_that_stops_fitting_is_refuted_and_learned_again() {
     });
     assert!(relearned, "{:?}", ctl.normal_prior());
 }
+
+/// Past `SPARSE_AFTER` frames learned, the learner takes one frame in `SPARSE_STRIDE`: over a
+/// long run (1200 frames, 0.5 px, along the first half of the way from a start 15–35° /
+/// 8–20 cm off the goal, so that every frame has parallax), the learned n* must stay within
+/// 10 % of the true one given. Measured: ×1.064 with the stride, ×1.064 learning from every
+/// frame. What is left is one run of the twelve, whose first frames' two decompositions
+/// lie 13° apart: the learner took the wrong one and holds it, 10° off with a σ of 0.6°,
+/// never refuted. (Held at one pose, the frames could not tell them apart at all: the same
+/// homography, the same cost.)
+#[test]
+fn over_a_long_run_the_learned_n_star_is_as_good_as_the_true_one() {
+    use servod::core::normal_learner::{SPARSE_AFTER, SPARSE_STRIDE};
+    const LONG: usize = 1200;
+    let mut rng = StdRng::seed_from_u64(31);
+    let (mut learned, mut exact) = (vec![], vec![]);
+    let mut runs = 0;
+    for seed in 0..200 {
+        if runs == 12 {
+            break;
+        }
+        let base = ring_scene(2_000_000 + seed, 8);
+        let Some(frames) = path(&base, &mut rng, Path::HalfWay) else {
+            continue;
+        };
+        let (from, to) = (frames[0].current_pose, frames[FRAMES - 1].current_pose);
+        let Some(long) = (0..LONG)
+            .map(|k| {
+                scene_from(
+                    base.intrinsics,
+                    base.world.clone(),
+                    base.desired_pose,
+                    from.lerp_slerp(&to, k as f64 / LONG as f64),
+                )
+            })
+            .collect::<Option<Vec<_>>>()
+        else {
+            continue;
+        };
+        let mut learn = Controller::new(config(&file_for(&base, true)).controller);
+        let mut given = file_for(&base, false);
+        given.target.normal_star = Some((base.n_star.x, base.n_star.y, base.n_star.z));
+        let mut true_n = Controller::new(config(&given).controller);
+        for (k, f) in long.iter().enumerate() {
+            let cur = noisy(f, &mut rng, 0.5);
+            let truth = servod_truth::paper::eq23(f, f.d_star, LAMBDA);
+            let (Ok(a), Ok(b)) = (learn.step(&cur), true_n.step(&cur)) else {
+                continue;
+            };
+            if k >= LONG - 400 {
+                learned.push(relative(&a.screw, &truth));
+                exact.push(relative(&b.screw, &truth));
+            }
+        }
+        // The run reached the sparse phase, and learned on in it.
+        let p = learn.normal_prior();
+        let sparse = (LONG as u32).saturating_sub(SPARSE_AFTER) / SPARSE_STRIDE;
+        assert!(p.in_use, "{p:?}");
+        assert!(
+            p.learned_frames > SPARSE_AFTER + sparse / 2 && p.learned_frames < LONG as u32 - sparse,
+            "{p:?}"
+        );
+        runs += 1;
+    }
+    assert_eq!(runs, 12, "too few paths in view");
+    let (l, e) = (median(learned), median(exact));
+    eprintln!(
+        "long run: median screw error over the last 400 of {LONG} frames: learned n* {l:.5}, true n* {e:.5} (×{:.3})",
+        l / e
+    );
+    assert!(l <= 1.10 * e, "learned {l} against the true n*'s {e}");
+}

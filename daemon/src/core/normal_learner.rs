@@ -69,6 +69,8 @@ pub struct NormalLearner {
     information: Matrix2<f64>,
     /// Frames learned from.
     pub frames: u32,
+    /// Frames offered since the start (see [`Self::takes_frame`]).
+    offered: u32,
 }
 
 impl NormalLearner {
@@ -92,6 +94,13 @@ impl NormalLearner {
             return f64::INFINITY;
         }
         (noise_variance_px2 / smallest).sqrt()
+    }
+
+    /// Whether to learn from this frame (called once a frame): every frame until
+    /// [`SPARSE_AFTER`] are learned, then one in [`SPARSE_STRIDE`].
+    pub fn takes_frame(&mut self) -> bool {
+        self.offered = self.offered.wrapping_add(1);
+        self.frames < SPARSE_AFTER || self.offered.is_multiple_of(SPARSE_STRIDE)
     }
 
     /// ∂n*/∂α at the current estimate, once a chart is started.
@@ -183,6 +192,16 @@ impl NormalLearner {
 pub const ITERATE_ABOVE_RAD: f64 = 0.05 * std::f64::consts::PI / 180.0;
 /// The most Gauss–Newton iterations on one frame.
 pub const LEARN_ITERATIONS: u32 = 4;
+
+/// Once this many frames are learned from, the learner takes one frame in
+/// [`SPARSE_STRIDE`]. By then one more frame lowers n*'s variance by 1/256, and n*'s own
+/// share of a frame's screw error (about three quarters of the one-frame estimate's
+/// squared error) is below 0.3 % of it: learning on from every frame would cost 0.1–0.2 µs a
+/// frame for nothing measurable (tests/tests/learned_normal.rs, the long run). 10 s of a
+/// 25 Hz camera.
+pub const SPARSE_AFTER: u32 = 256;
+/// See [`SPARSE_AFTER`].
+pub const SPARSE_STRIDE: u32 = 4;
 
 #[cfg(test)]
 mod tests {
@@ -302,5 +321,14 @@ mod tests {
         assert!(sigmas.windows(2).all(|w| w[1] < w[0]), "{sigmas:?}");
         // Four frames of 10 % parallax at 0.5 px: about a degree.
         assert!(sigmas[3] < 3f64.to_radians(), "{sigmas:?}");
+    }
+
+    #[test]
+    fn every_frame_is_taken_until_n_star_is_known_well_then_one_in_four() {
+        let mut learner = NormalLearner::default();
+        assert!((0..100).all(|_| learner.takes_frame()));
+        learner.frames = SPARSE_AFTER;
+        let taken = (0..400).filter(|_| learner.takes_frame()).count();
+        assert_eq!(taken as u32, 400 / SPARSE_STRIDE);
     }
 }

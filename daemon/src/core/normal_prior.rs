@@ -90,6 +90,9 @@ pub(super) struct NormalConstraint {
     pub(super) configured: Option<nalgebra::Vector3<f64>>,
     /// n* is learned over the run.
     pub(super) learning: bool,
+    /// ... and from this frame (the learner takes one frame in four once it knows n* well:
+    /// normal_learner.rs).
+    pub(super) learn_now: bool,
     /// The learned n*, once known well enough to constrain the fit.
     pub(super) learned: Option<nalgebra::Vector3<f64>>,
     /// The n* the fit holds fixed: the configured one, else the learned one.

@@ -240,7 +240,8 @@ impl Controller {
         let k = self.reference;
         current_px.check(k)?;
         self.cfg.camera.normalize_set(current_px, &mut self.current_norm);
-        let normal = self.normal_constraint();
+        let mut normal = self.normal_constraint();
+        normal.learn_now = normal.learning && self.learner.takes_frame();
         let fitted = match self.steady_fit(current_px, &normal) {
             Some(f) => f,
             None => self.full_fit(current_px, &normal)?,
@@ -363,9 +364,9 @@ impl Controller {
             }
             None => (last.r, last.t_over_d),
         };
-        // A learned n* in use goes on learning from every frame: what the frame says of n*
+        // A learned n* in use goes on learning from the frames: what the frame says of n*
         // comes from the fit's own first pass.
-        let tangent = self.learner.tangent().filter(|_| normal.learning);
+        let tangent = if normal.learn_now { self.learner.tangent() } else { None };
         let (f, informed) = match &tangent {
             Some(dn) => problem.fit_informed(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED, dn)?,
             None => (
@@ -460,6 +461,7 @@ impl Controller {
         NormalConstraint {
             configured,
             learning,
+            learn_now: false,
             learned,
             fixed: configured.or(learned),
             variance,
@@ -492,7 +494,8 @@ impl Controller {
             // A learned n* in use: what the frame says of it from the fit's own first pass.
             let p = problem(n_star);
             let (s_r, s_t) = (&seed.r, &seed.t_over_d);
-            let informed = match self.learner.tangent().filter(|_| normal.learned.is_some()) {
+            let learn_here = normal.learn_now && normal.learned.is_some();
+            let informed = match if learn_here { self.learner.tangent() } else { None } {
                 Some(dn) => p.fit_informed(s_r, s_t, FIXED_NORMAL_ITERATIONS, CONVERGED_STEP, &dn),
                 None => p.fit(s_r, s_t, FIXED_NORMAL_ITERATIONS).map(|f| (f, None)),
             };
@@ -518,7 +521,7 @@ impl Controller {
                 }
             }
         }
-        if normal.learning {
+        if normal.learn_now {
             self.learner.start_at(&seed.n_star, &seed.t_over_d);
             if let Some(n_star) = self.learner.estimate() {
                 // The fit at the learner's estimate: the one above when that is in use.
