@@ -478,16 +478,8 @@ mod tests {
         let p = problem(&des, &cur, des.valid, n);
         let f = p.fit(&r, &t, 10).unwrap();
         let basis = tangent_basis(&n);
-        let (info_truth, grad_truth) = schur_by_differences(&p, &f.r, &f.t_over_d, &basis);
-        let (info, grad) = p.normal_information(&f, &basis).unwrap();
-        assert!(
-            (info - info_truth).norm() < 1e-5 * info_truth.norm(),
-            "{info} {info_truth}"
-        );
-        assert!(
-            (grad - grad_truth).norm() < 1e-5 * (1.0 + grad_truth.norm()),
-            "{grad} {grad_truth}"
-        );
+        let truth = schur_by_differences(&p, &f.r, &f.t_over_d, &basis);
+        assert_matches_truth(p.normal_information(&f, &basis).unwrap(), truth);
     }
 
     #[test]
@@ -501,7 +493,14 @@ mod tests {
         // The fit itself is the plain one's.
         assert_eq!(f, p.fit_until(&r0, &t0, 3, CONVERGED_STEP).unwrap());
         let (info, grad) = informed.unwrap();
-        let (info_truth, grad_truth) = schur_by_differences(&p, &r0, &t0, &basis);
+        assert_matches_truth((info, grad), schur_by_differences(&p, &r0, &t0, &basis));
+        // Away from the fit, the seed's gradient is not the fit's.
+        let at_fit = p.normal_information(&f, &basis).unwrap().1;
+        assert!((grad - at_fit).norm() > 1e-3 * at_fit.norm(), "{grad} {at_fit}");
+    }
+
+    /// n*'s information and gradient within 1e-5 of the central differences' (relative).
+    fn assert_matches_truth((info, grad): NormalInformation, (info_truth, grad_truth): NormalInformation) {
         assert!(
             (info - info_truth).norm() < 1e-5 * info_truth.norm(),
             "{info} {info_truth}"
@@ -510,9 +509,6 @@ mod tests {
             (grad - grad_truth).norm() < 1e-5 * (1.0 + grad_truth.norm()),
             "{grad} {grad_truth}"
         );
-        // Away from the fit, the seed's gradient is not the fit's.
-        let at_fit = p.normal_information(&f, &basis).unwrap().1;
-        assert!((grad - at_fit).norm() > 1e-3 * at_fit.norm(), "{grad} {at_fit}");
     }
 
     fn tangent_basis(n: &Vector3<f64>) -> Matrix3x2<f64> {
