@@ -241,15 +241,19 @@ impl FixedNormal<'_> {
     /// As [`FixedNormal::fit_until`], and with it [`FixedNormal::normal_information`] at the
     /// seed, from the fit's own first pass and factor: eliminating R and t_{d*} from the
     /// Gauss–Newton model at the seed gives n*'s step of the joint 8-parameter step, as at
-    /// the fit, without a pass of its own.
+    /// the fit, without a pass of its own. Without `dn_dalpha`, the plain fit and no
+    /// information.
     pub fn fit_informed(
         &self,
         r0: &Matrix3<f64>,
         t0: &Vector3<f64>,
         iterations: u32,
         settled: f64,
-        dn_dalpha: &Matrix3x2<f64>,
+        dn_dalpha: Option<&Matrix3x2<f64>>,
     ) -> Option<(FixedNormalFit, Option<NormalInformation>)> {
+        let Some(dn_dalpha) = dn_dalpha else {
+            return Some((self.fit_from(r0, t0, iterations, settled, None)?, None));
+        };
         let mut cross = NormalCross::new(dn_dalpha);
         let mut information = None;
         let fit = self.fit_from(r0, t0, iterations, settled, Some((&mut cross, &mut information)))?;
@@ -489,7 +493,7 @@ mod tests {
         let r0 = Rotation3::from_scaled_axis(Vector3::new(0.01, -0.02, 0.015)).into_inner() * r;
         let t0 = t + Vector3::new(-0.01, 0.02, 0.01);
         let basis = tangent_basis(&n);
-        let (f, informed) = p.fit_informed(&r0, &t0, 3, CONVERGED_STEP, &basis).unwrap();
+        let (f, informed) = p.fit_informed(&r0, &t0, 3, CONVERGED_STEP, Some(&basis)).unwrap();
         // The fit itself is the plain one's.
         assert_eq!(f, p.fit_until(&r0, &t0, 3, CONVERGED_STEP).unwrap());
         let (info, grad) = informed.unwrap();

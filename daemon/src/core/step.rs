@@ -367,13 +367,8 @@ impl Controller {
         // A learned n* in use goes on learning from the frames: what the frame says of n*
         // comes from the fit's own first pass.
         let tangent = if normal.learn_now { self.learner.tangent() } else { None };
-        let (f, informed) = match &tangent {
-            Some(dn) => problem.fit_informed(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED, dn)?,
-            None => (
-                problem.fit_until(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED)?,
-                None,
-            ),
-        };
+        let (f, informed) =
+            problem.fit_informed(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED, tangent.as_ref())?;
         let n = (last.inliers & current_px.valid & self.desired_norm.valid).count_ones() as f64;
         let dof = 2.0 * n - 6.0;
         if !(f.cost_px2 <= variance * (dof + STEADY_SIGMAS * (2.0 * dof).sqrt())) {
@@ -492,13 +487,11 @@ impl Controller {
         let mut fitted = None;
         if let Some(n_star) = normal.fixed {
             // A learned n* in use: what the frame says of it from the fit's own first pass.
-            let p = problem(n_star);
-            let (s_r, s_t) = (&seed.r, &seed.t_over_d);
             let learn_here = normal.learn_now && normal.learned.is_some();
-            let informed = match if learn_here { self.learner.tangent() } else { None } {
-                Some(dn) => p.fit_informed(s_r, s_t, FIXED_NORMAL_ITERATIONS, CONVERGED_STEP, &dn),
-                None => p.fit(s_r, s_t, FIXED_NORMAL_ITERATIONS).map(|f| (f, None)),
-            };
+            let tangent = if learn_here { self.learner.tangent() } else { None };
+            let (s_r, s_t) = (&seed.r, &seed.t_over_d);
+            let informed =
+                problem(n_star).fit_informed(s_r, s_t, FIXED_NORMAL_ITERATIONS, CONVERGED_STEP, tangent.as_ref());
             if let Some((f, information)) = informed {
                 fitted = Some((n_star, f, information));
                 if !self.prior.judge(f.cost_px2, fit.rms_px, fit.inliers.count_ones()) {
