@@ -95,40 +95,60 @@ impl NormalEquations6 {
         }
     }
 
-    /// L of JᵀJ = L Lᵀ (rows of the lower triangle); None unless positive definite.
+    /// JᵀJ = L D Lᵀ with L unit lower triangular; None unless positive definite. Without
+    /// square roots, and with one reciprocal per column: the factor is a chain of six
+    /// dependent columns, and a square root and a division in each were most of its time.
+    /// (Triangular loops read best with their indices.)
+    #[allow(clippy::needless_range_loop)]
     fn factor(&self) -> Option<Factor6> {
-        let mut l = [[0.0f64; 6]; 6];
+        let mut f = Factor6 {
+            l: [[0.0; 6]; 6],
+            inv_d: [0.0; 6],
+        };
+        // w[r][k] = L(r, k) D(k), kept for the dot products of later columns.
+        let mut w = [[0.0f64; 6]; 6];
         for c in 0..6 {
-            let d = self.lower[packed(c, c)] - dot(&l[c][..c], &l[c][..c]);
+            let mut d = self.lower[packed(c, c)];
+            for k in 0..c {
+                d -= w[c][k] * f.l[c][k];
+            }
             if !(d > 0.0) {
                 return None;
             }
-            let d = d.sqrt();
-            l[c][c] = d;
+            let inv = 1.0 / d;
+            f.inv_d[c] = inv;
             for r in c + 1..6 {
-                l[r][c] = (self.lower[packed(r, c)] - dot(&l[r][..c], &l[c][..c])) / d;
+                let mut x = self.lower[packed(r, c)];
+                for k in 0..c {
+                    x -= w[r][k] * f.l[c][k];
+                }
+                w[r][c] = x;
+                f.l[r][c] = x * inv;
             }
         }
-        Some(l)
+        Some(f)
     }
 }
 
-/// A Cholesky factor L of [`NormalEquations6`].
-type Factor6 = [[f64; 6]; 6];
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+/// The factor L D Lᵀ of [`NormalEquations6`]: L's strict lower part and D⁻¹.
+struct Factor6 {
+    l: [[f64; 6]; 6],
+    inv_d: [f64; 6],
 }
 
-/// x with L Lᵀ x = b: L y = b, then Lᵀ x = y.
-fn solve_factored(l: &Factor6, b: [f64; 6]) -> [f64; 6] {
-    let mut y = b;
-    for r in 0..6 {
-        y[r] = (y[r] - dot(&l[r][..r], &y[..r])) / l[r][r];
+/// x with L D Lᵀ x = b: L y = b, then Lᵀ x = D⁻¹ y.
+fn solve_factored(f: &Factor6, b: [f64; 6]) -> [f64; 6] {
+    let (l, mut y) = (&f.l, b);
+    for r in 1..6 {
+        for k in 0..r {
+            y[r] -= l[r][k] * y[k];
+        }
     }
     for r in (0..6).rev() {
-        let below: f64 = (r + 1..6).map(|k| l[k][r] * y[k]).sum();
-        y[r] = (y[r] - below) / l[r][r];
+        y[r] *= f.inv_d[r];
+        for k in r + 1..6 {
+            y[r] -= l[k][r] * y[k];
+        }
     }
     y
 }
