@@ -633,4 +633,43 @@ mod tests {
         let behind = t - Vector3::new(0.0, 0.0, 10.0);
         assert!(problem(&des, &cur, des.valid, n).fit(&r, &behind, 3).is_none());
     }
+
+    /// The score test's cost (normal_prior.rs) is what freeing n* sheds. On exact points the
+    /// 8-dof fit leaves nothing, so a wrong n*'s excess is the fit's own cost: the score must
+    /// give it, nothing for the true n*, and the same in any coordinates of n*.
+    #[test]
+    fn the_score_is_the_cost_that_freeing_n_star_would_shed() {
+        use crate::core::normal_prior::score;
+        let (des, cur, r, t, n) = scene(0.0);
+        let truth = problem(&des, &cur, des.valid, n).fit(&r, &t, 10).unwrap();
+        assert!(
+            score(
+                &problem(&des, &cur, des.valid, n)
+                    .normal_information(&truth, &tangent_basis(&n))
+                    .unwrap()
+            )
+            .unwrap()
+                < 1e-12
+        );
+        for degrees in [0.5, 1.0, 2.0, 5.0, 10.0, 20.0] {
+            let axis = nalgebra::Unit::new_normalize(n.cross(&Vector3::x()));
+            let wrong = Rotation3::from_axis_angle(&axis, f64::to_radians(degrees)) * n;
+            let p = problem(&des, &cur, des.valid, wrong);
+            let f = p.fit(&r, &t, 20).unwrap();
+            let basis = tangent_basis(&wrong);
+            let s = score(&p.normal_information(&f, &basis).unwrap()).unwrap();
+            assert!(
+                f.cost_px2 > 1e-3,
+                "{degrees}°: {} px² is too little to test by",
+                f.cost_px2
+            );
+            // Measured: within 1e-6 up to 20°, where the cost is 2 px².
+            let relative = (s - f.cost_px2).abs() / f.cost_px2;
+            assert!(relative < 1e-4, "{degrees}°: score {s}, cost {}", f.cost_px2);
+            // Other coordinates of the tangent plane, neither unit nor orthogonal.
+            let skewed = basis * Matrix2::new(2.0, 0.5, -0.3, 0.7);
+            let other = score(&p.normal_information(&f, &skewed).unwrap()).unwrap();
+            assert!((other - s).abs() < 1e-9 * s, "{other} against {s}");
+        }
+    }
 }

@@ -37,13 +37,9 @@ struct Chart {
 
 impl Chart {
     fn at(n0: Vector3<f64>) -> Self {
-        // Any vector not along n₀ gives the first tangent direction.
-        let other = if n0.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-        let b1 = n0.cross(&other).normalize();
-        let b2 = n0.cross(&b1);
         Self {
             n0,
-            basis: Matrix3x2::from_columns(&[b1, b2]),
+            basis: tangent_basis(&n0),
         }
     }
 
@@ -58,6 +54,14 @@ impl Chart {
         let n = v / len;
         (nalgebra::Matrix3::identity() - n * n.transpose()) * self.basis / len
     }
+}
+
+/// An orthonormal basis of a unit n's tangent plane.
+pub(super) fn tangent_basis(n: &Vector3<f64>) -> Matrix3x2<f64> {
+    // Any vector not along n gives the first tangent direction.
+    let other = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let b1 = n.cross(&other).normalize();
+    Matrix3x2::from_columns(&[b1, n.cross(&b1)])
 }
 
 /// The run's n* as learned so far.

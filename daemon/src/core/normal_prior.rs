@@ -1,11 +1,15 @@
 //! The standing of the n* that constrains a planar fit over the run: the noise pooled
 //! from the unconstrained fits, and the CUSUM of the evidence against the n* in use.
 
+use super::fixed_normal::NormalInformation;
+
 /// The standing of the n* that constrains a planar fit (configured, or learned over the run):
 /// whether it constrains it, how well it is known, and the evidence against it.
 ///
 /// Each frame compares the fit with n* fixed (6 dof) against the unconstrained one (8): with
-/// the right n* their cost difference over the noise variance is χ²(2), of mean 2. The
+/// the right n* their cost difference over the noise variance is χ²(2), of mean 2. A steady
+/// frame (step.rs) has no unconstrained fit; while the evidence stands at one frame's
+/// allowance or more it takes the score test instead ([`score`]), of the same law. The
 /// noise variance is the unconstrained fits' residual pooled over the run's frames (a
 /// tracker's noise is a property of the tracker; one frame's 2N − 8 degrees of freedom make
 /// too noisy an estimate), with a floor of [`NOISE_FLOOR_PX`] so that exact data cannot
@@ -73,15 +77,59 @@ impl NormalPrior {
     /// unconstrained fit's RMS (px) over `n` points. Returns whether it is now refuted.
     pub(super) fn judge(&mut self, constrained_cost_px2: f64, unconstrained_rms_px: f64, n: u32) -> bool {
         let unconstrained_cost = unconstrained_rms_px * unconstrained_rms_px * n as f64;
+        self.add_evidence(constrained_cost_px2 - unconstrained_cost)
+    }
+
+    /// Adds a steady frame's evidence (step.rs) from what it says of n* ([`score`]) when that
+    /// is within the CUSUM's allowance (the evidence then falls or holds); returns false,
+    /// adding nothing, when it is not: the frame is then fitted in full, and the likelihood
+    /// ratio judges it. The score's tail is a little heavier than the likelihood ratio's,
+    /// and it judged a wrong n* less sharply: taking it for every frame it is at hand, a
+    /// configured n* 10° off was refuted in 80 of tests/tests/fixed_normal.rs's 200 paths
+    /// (84 with the likelihood ratio), 82 with the frames past the allowance fitted in full.
+    /// A frame that says nothing of n* (no parallax) adds nothing.
+    pub(super) fn weigh_steady(&mut self, information: &NormalInformation) -> bool {
+        let Some(excess) = score(information) else {
+            return true;
+        };
+        let within = self.noise_variance().is_some_and(|v| excess <= PRIOR_DRIFT * v);
+        if within {
+            self.add_evidence(excess);
+        }
+        within
+    }
+
+    /// The CUSUM's step for a frame whose fit with n* fixed costs `excess_px2` more than
+    /// with n* free. Returns whether the n* is now refuted.
+    fn add_evidence(&mut self, excess_px2: f64) -> bool {
         let Some(variance) = self.noise_variance() else {
             return false; // too little seen yet to know the noise
         };
-        let statistic = ((constrained_cost_px2 - unconstrained_cost) / variance).clamp(0.0, PRIOR_STATISTIC_CAP);
+        let statistic = (excess_px2 / variance).clamp(0.0, PRIOR_STATISTIC_CAP);
         if statistic.is_finite() {
             self.evidence = (self.evidence + statistic - PRIOR_DRIFT).max(0.0);
         }
         self.evidence > PRIOR_REFUTED_AT
     }
+}
+
+/// What freeing n* would take off a fit's cost (px²), from what the frame says of n*
+/// (`FixedNormal::fit_informed`): gᵀ Λ⁻¹ g, the Gauss–Newton decrease of the joint
+/// 8-parameter step over n*'s part. This is the score (Lagrange multiplier) test of the fixed
+/// n*; with (R, t_{d*}, n*) spanning the homographies it is, to first order, the cost
+/// difference the full fit measures against the 8-dof fit, and like it χ²(2) times the noise
+/// variance for the right n*, whatever coordinates α of n* the information is in. None
+/// unless Λ is positive definite (no parallax: the frame says nothing of n*).
+pub(super) fn score(information: &NormalInformation) -> Option<f64> {
+    let (lambda, g) = information;
+    let (a, b, d) = (lambda[(0, 0)], 0.5 * (lambda[(0, 1)] + lambda[(1, 0)]), lambda[(1, 1)]);
+    let det = a * d - b * b;
+    if !(a > 0.0 && det > 0.0) {
+        return None;
+    }
+    // gᵀ Λ⁻¹ g with Λ⁻¹ by cofactors.
+    let excess = (d * g.x * g.x - 2.0 * b * g.x * g.y + a * g.y * g.y) / det;
+    excess.is_finite().then_some(excess.max(0.0))
 }
 
 /// This frame's n* constraint of a planar fit (see `Controller::normal_constraint`).

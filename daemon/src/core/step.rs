@@ -9,7 +9,7 @@ use super::decomposition::{candidates, select, Choice, DecompositionError, Selec
 use super::fixed_normal::{FixedNormal, CONVERGED_STEP};
 use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit};
-use super::normal_learner::{NormalLearner, USE_BELOW_RAD};
+use super::normal_learner::{tangent_basis, NormalLearner, USE_BELOW_RAD};
 use super::normal_prior::NormalConstraint;
 pub use super::normal_prior::{NormalPrior, PRIOR_DRIFT, RELEARN_AT_MOST};
 use super::points::{PointSet, PointsError, MAX_POINTS};
@@ -102,6 +102,8 @@ struct Steady {
     valid: u64,
     /// Frames fitted from the last one's (R, t/d*) since the last full fit.
     since_full: u32,
+    /// A basis of the tangent plane of the n* in use, for what a steady frame says of it.
+    tangent: nalgebra::Matrix3x2<f64>,
 }
 
 /// One frame's homography and the solution chosen from it.
@@ -122,12 +124,13 @@ struct Fitted {
 /// unconverged cost then counts as evidence against a true prior).
 pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
 
-/// With an n* in use (configured, or learned and known within [`USE_BELOW_RAD`]) and less than
-/// one frame's allowance of evidence against it
-/// (normal_prior.rs), a frame with the same points as the last full fit's is fitted with n*
-/// fixed from the last frames' (R, t/d*) alone, without the 8-dof fit and its decomposition
-/// (a steady frame); every this many frames the full fit runs again: the 8-dof fit that
-/// finds outliers, pools the tracker's noise and judges n*.
+/// With an n* in use (configured, or learned and known within [`USE_BELOW_RAD`]), a frame
+/// with the same points as the last full fit's is fitted with n* fixed from the last frames'
+/// (R, t/d*) alone, without the 8-dof fit and its decomposition (a steady frame); every this
+/// many frames the full fit runs again: the 8-dof fit that finds outliers, pools the
+/// tracker's noise and judges n*. While evidence against n* stands, a steady frame judges it
+/// by the score test and hands the frames that add to the evidence to the full fit
+/// (normal_prior.rs).
 pub const FULL_FIT_EVERY: u32 = 16;
 
 /// A steady frame is accepted when the fit's cost (px²) is within the χ²(2N − 6) mean at the
@@ -312,13 +315,14 @@ impl Controller {
                 h = constrained;
             }
         }
-        self.steady = (self.prior.in_use && normal.fixed.is_some()).then_some(Steady {
+        self.steady = normal.fixed.filter(|_| self.prior.in_use).map(|n_star| Steady {
             r: selected.solution.r,
             t_over_d: selected.solution.t_over_d,
             before: self.steady.map(|s| (s.r, s.t_over_d)),
             inliers: fit.inliers,
             valid: current_px.valid,
             since_full: 0,
+            tangent: tangent_basis(&n_star),
         });
         Ok(Fitted {
             fit,
@@ -337,10 +341,7 @@ impl Controller {
         let n_star = normal.fixed?;
         let last = self
             .steady
-            .filter(|s| self.prior.in_use && s.since_full + 1 < FULL_FIT_EVERY && s.valid == current_px.valid)
-            // Evidence against n* (normal_prior.rs) is judged on every frame while one frame's
-            // worth of it stands.
-            .filter(|_| self.prior.evidence < PRIOR_DRIFT)?;
+            .filter(|s| self.prior.in_use && s.since_full + 1 < FULL_FIT_EVERY && s.valid == current_px.valid)?;
         let variance = self.prior.noise_variance()?;
         let problem = FixedNormal {
             camera: &self.cfg.camera,
@@ -364,9 +365,17 @@ impl Controller {
             }
             None => (last.r, last.t_over_d),
         };
-        // A learned n* in use goes on learning from the frames: what the frame says of n*
-        // comes from the fit's own first pass.
-        let tangent = if normal.learn_now { self.learner.tangent() } else { None };
+        // While one frame's allowance of evidence against n* stands (normal_prior.rs), every
+        // frame is judged: a steady one by the score test, from what it says of n* (in any
+        // coordinates of n*). One that would also teach a learned n* is fitted in full: the
+        // learned-normal study's 1 px ring lost 1 % of its accuracy with such frames steady.
+        let judging = self.prior.evidence >= PRIOR_DRIFT;
+        if judging && normal.learn_now {
+            return None;
+        }
+        // A learned n* in use goes on learning from the frames, from the fit's first pass.
+        let learning = if normal.learn_now { self.learner.tangent() } else { None };
+        let tangent = learning.or(judging.then_some(last.tangent));
         let (f, informed) =
             problem.fit_informed(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED, tangent.as_ref())?;
         let n = (last.inliers & current_px.valid & self.desired_norm.valid).count_ones() as f64;
@@ -374,7 +383,10 @@ impl Controller {
         if !(f.cost_px2 <= variance * (dof + STEADY_SIGMAS * (2.0 * dof).sqrt())) {
             return None;
         }
-        if tangent.is_some() {
+        if judging && !self.prior.weigh_steady(informed.as_ref()?) {
+            return None;
+        }
+        if learning.is_some() {
             self.learner.learn(&problem, &f.r, &f.t_over_d, Some(f), informed);
         }
         let h = f.h(&n_star);
