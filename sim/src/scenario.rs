@@ -258,6 +258,7 @@ impl Scenario {
                 at_goal: 4.0,
                 decel_linear: 2.0,
                 decel_angular: 6.0,
+                lag_s: 0.0,
             })
         }
     }
@@ -274,6 +275,7 @@ impl Scenario {
                 at_goal: 12.0,
                 decel_linear: 2.0,
                 decel_angular: 6.0,
+                lag_s: 0.0,
             })
         }
     }

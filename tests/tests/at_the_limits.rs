@@ -81,6 +81,7 @@ fn braking(at_goal: f64) -> GainSection {
         at_goal,
         decel_linear: 2.0,
         decel_angular: 6.0,
+        lag_s: 0.0,
     }
 }
 

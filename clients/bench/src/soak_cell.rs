@@ -360,6 +360,7 @@ fn inject(rig: &mut Rig, kind: u32, rng: &mut StdRng, tally: &mut Tally) -> anyh
                 at_goal: gain,
                 decel_linear: 2.0,
                 decel_angular: 6.0,
+                lag_s: 0.0,
             };
             std::fs::write(&rig.cell.config, file.to_ron())?;
             if let Some(pid) = rig.cell.pid(Role::Servod) {

@@ -81,6 +81,11 @@ impl FollowerLimits {
     };
 }
 
+/// How long the follower takes to reach its acceleration limits at its jerk limits, s.
+fn follower_ramp_s(f: &FollowerLimits) -> f64 {
+    (f.linear_accel / f.linear_jerk).max(f.angular_accel / f.angular_jerk)
+}
+
 /// What the cell's arm is told and what servod is told.
 #[derive(Debug, Clone)]
 pub struct FrankaSetup {
@@ -135,21 +140,27 @@ impl FrankaSetup {
     }
 
     /// servod's law in this cell: the demo's braking law, braking at `BRAKE_SHARE` of the
-    /// follower's accelerations. The follower reaches an acceleration at its jerk limit (in
-    /// 0.1 s) and the camera's offset on the flange adds ω̇ × r to the flange's linear
-    /// acceleration, so a law that braked at the follower's full acceleration would be
-    /// followed late and overshoot.
+    /// follower's accelerations, with a reserve for the follower's lag: it reaches an
+    /// acceleration only at its jerk limit (a/j, 0.1 s with the bridge's defaults), and the
+    /// camera's offset on the flange adds ω̇ × r to the flange's linear acceleration, so a
+    /// law that braked at the follower's full acceleration, without the reserve, would be
+    /// followed late and overshoot (docs/franka.md: 2.0–9.6 px at 0.7 without it).
     pub fn law(&self) -> servod::config::LawSection {
-        const BRAKE_SHARE: f64 = 0.5;
+        const BRAKE_SHARE: f64 = 0.7;
+        let f = &self.follower;
         let mut law = Scenario::demo_law();
         if let servod::config::GainSection::Braking {
+            at_goal,
             decel_linear,
             decel_angular,
-            ..
+            lag_s,
         } = &mut law.gain
         {
-            *decel_linear = decel_linear.min(BRAKE_SHARE * self.follower.linear_accel);
-            *decel_angular = decel_angular.min(BRAKE_SHARE * self.follower.angular_accel);
+            *decel_linear = decel_linear.min(BRAKE_SHARE * f.linear_accel);
+            *decel_angular = decel_angular.min(BRAKE_SHARE * f.angular_accel);
+            // At most half the time constant at the goal, where the curve still meets the
+            // line λ_goal·x (a follower that takes longer is mostly exponential there).
+            *lag_s = follower_ramp_s(f).min(0.5 / *at_goal);
         }
         law
     }
@@ -376,7 +387,7 @@ mod tests {
     use servod::core::gain::Gain;
 
     /// servod in the Franka cell asks no more than the bridge's follower does: its speed and
-    /// acceleration norms within the follower's, braking at half the follower's accelerations,
+    /// acceleration norms within the follower's, braking at 0.7 of the follower's accelerations with a reserve for its lag,
     /// and the bridge told the same figures. A follower wider than servod's own limits leaves
     /// them as they are.
     #[test]
@@ -414,14 +425,19 @@ mod tests {
             let Gain::Braking {
                 decel_linear,
                 decel_angular,
+                lag_s,
                 ..
             } = cfg.controller.gain
             else {
                 panic!("the cell's law brakes: {:?}", cfg.controller.gain);
             };
-            // Half the follower's accelerations, and never beyond the demo's own 2 m/s², 6 rad/s².
-            assert_eq!(decel_linear, (0.5 * follower.linear_accel).min(2.0));
-            assert_eq!(decel_angular, (0.5 * follower.angular_accel).min(6.0));
+            // 0.7 of the follower's accelerations, and never beyond the demo's own 2 m/s²,
+            // 6 rad/s², with a reserve for the time the follower takes to reach them.
+            assert_eq!(decel_linear, (0.7 * follower.linear_accel).min(2.0));
+            assert_eq!(decel_angular, (0.7 * follower.angular_accel).min(6.0));
+            let ramp =
+                (follower.linear_accel / follower.linear_jerk).max(follower.angular_accel / follower.angular_jerk);
+            assert_eq!(lag_s, ramp.min(0.5 / 4.0));
             // The bridge is told the same follower.
             let args = setup.bridge_args();
             let value = |flag: &str| -> f64 {

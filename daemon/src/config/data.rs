@@ -308,7 +308,7 @@ mod tests {
             ("target.normal_star", "[0.0, 0.0, 1.0]"),
             (
                 "law.gain",
-                r#"{"Braking": {"at_goal": 3.0, "decel_linear": 1.5, "decel_angular": 5.0}}"#,
+                r#"{"Braking": {"at_goal": 3.0, "decel_linear": 1.5, "decel_angular": 5.0, "lag_s": 0.1}}"#,
             ),
             ("services.status", r#""cell-a/status""#),
             (

@@ -87,6 +87,10 @@ pub enum GainSection {
         decel_linear: f64,
         /// Deceleration bound of the rotation, rad/s².
         decel_angular: f64,
+        /// The lag the braking curve keeps a reserve for, s (0 if absent): how long the arm
+        /// takes to reach a new acceleration (its acceleration over its jerk limit).
+        #[serde(default)]
+        lag_s: f64,
     },
 }
 

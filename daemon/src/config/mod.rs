@@ -331,6 +331,17 @@ mod tests {
                 }),
                 "law.gain.at_zero",
             ),
+            (
+                Box::new(|f| {
+                    f.law.gain = GainSection::Braking {
+                        at_goal: 4.0,
+                        decel_linear: 2.0,
+                        decel_angular: 6.0,
+                        lag_s: 0.25,
+                    }
+                }),
+                "law.gain.lag_s",
+            ),
             (Box::new(|f| f.target.d_star = 1e9), "target.d_star"),
             (
                 Box::new(|f| f.run.command_validity_ms = 1e300),

@@ -217,12 +217,23 @@ pub(super) fn law(c: &Checker, l: &LawSection, cam: &CameraSection) -> Result<La
             at_goal,
             decel_linear,
             decel_angular,
+            lag_s,
         } => {
             let why = "the deceleration the camera brakes at: at most safety's bound on any arm";
+            let at_goal = c.up_to("law.gain.at_goal", at_goal, MAX_GAIN, "1/s", GAIN_WHY)?;
+            if !(lag_s >= 0.0 && lag_s * at_goal < 1.0) {
+                let why = "the braking curve meets the line at_goal·x only if lag_s·at_goal < 1";
+                return Err(c.fail(
+                    "law.gain.lag_s",
+                    lag_s,
+                    &format!("must be in [0, {}) s ({why})", 1.0 / at_goal),
+                ));
+            }
             Gain::Braking {
-                at_goal: c.up_to("law.gain.at_goal", at_goal, MAX_GAIN, "1/s", GAIN_WHY)?,
+                at_goal,
                 decel_linear: c.up_to("law.gain.decel_linear", decel_linear, 100.0, "m/s²", why)?,
                 decel_angular: c.up_to("law.gain.decel_angular", decel_angular, 200.0, "rad/s²", why)?,
+                lag_s,
             }
         }
     };

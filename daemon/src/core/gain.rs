@@ -27,6 +27,12 @@ pub enum Gain {
     /// deceleration a that meets that line with the same slope. Far from the goal the screw
     /// is large and the velocity limits (safety.rs) cut it, so the camera moves at those
     /// limits; then it decelerates at most at a_v and a_ω, and lands without overshoot.
+    ///
+    /// With a lag τ (an arm that reaches a new acceleration only through its jerk limit,
+    /// a/j later), the curve keeps in reserve the distance the camera covers before it
+    /// brakes: s τ + s²/(2a) = x − k, so s = a(√(τ² + 2(x − k)/a) − τ), meeting the line
+    /// λ_goal·x with the same slope at x_c = a(1 − τλ_goal)/λ_goal², which fixes
+    /// k = a(1 − τλ_goal)²/(2λ_goal²) (τ = 0 gives the curve above). Needs τλ_goal < 1.
     Braking {
         /// λ_goal, the gain near the goal.
         at_goal: f64,
@@ -34,6 +40,8 @@ pub enum Gain {
         decel_linear: f64,
         /// a_ω, rad/s².
         decel_angular: f64,
+        /// τ, s.
+        lag_s: f64,
     },
 }
 
@@ -47,10 +55,15 @@ impl Gain {
                 at_goal,
                 decel_linear,
                 decel_angular,
+                lag_s: tau,
             } => {
-                let braking = |a: f64, x: f64| match x > a / (at_goal * at_goal) {
-                    true => (2.0 * a * x - (a / at_goal).powi(2)).sqrt() / x,
-                    false => at_goal,
+                let q = 1.0 - tau * at_goal;
+                let braking = |a: f64, x: f64| {
+                    let x_c = a * q / (at_goal * at_goal);
+                    match x > x_c {
+                        true => a * ((tau * tau + 2.0 * (x - 0.5 * q * x_c) / a).sqrt() - tau) / x,
+                        false => at_goal,
+                    }
                 };
                 at_goal
                     .min(braking(decel_linear, unit.fixed_rows::<3>(0).norm()))
@@ -99,6 +112,7 @@ mod tests {
             at_goal: 10.0,
             decel_linear: 2.0,
             decel_angular: 6.0,
+            lag_s: 0.0,
         };
         let (v_max, dt) = (0.25, 1e-5);
         let mut x = 0.5f64; // metres to go, along one axis
@@ -121,5 +135,45 @@ mod tests {
         assert!((at_limit - 1.897).abs() < 0.01, "{at_limit} s at the limit");
         assert!(worst_decel < 2.0 * 1.001, "deceleration {worst_decel}");
         assert!((t - (1.897 + 0.025 + 0.99)).abs() < 0.02, "{t} s");
+    }
+
+    /// With a lag τ, a camera that keeps its speed for τ before it brakes at a still stops
+    /// short of the goal from anywhere on the curve, by k = a(1 − τλ_goal)²/(2λ_goal²); the
+    /// curve without the lag reserve, followed so, overshoots; and the curve meets the line
+    /// λ_goal·x with the same slope.
+    #[test]
+    fn with_a_lag_the_braking_curve_keeps_the_distance_covered_before_braking() {
+        let (at_goal, a, tau) = (4.0, 0.7, 0.1);
+        let gain = |lag_s: f64| Gain::Braking {
+            at_goal,
+            decel_linear: 10.0,
+            decel_angular: a,
+            lag_s,
+        };
+        let speed = |g: &Gain, x: f64| g.value(0.0, &Screw::new(0.0, 0.0, 0.0, x, 0.0, 0.0)) * x;
+        // The stop, integrated: the speed kept for τ, then falling at a.
+        let stop = |s: f64| {
+            let (mut covered, mut v, dt) = (s * tau, s, 1e-6);
+            while v > 0.0 {
+                covered += v * dt;
+                v -= a * dt;
+            }
+            covered
+        };
+        let k = a * (1.0 - tau * at_goal).powi(2) / (2.0 * at_goal * at_goal);
+        for x in [0.2, 0.5, 1.2] {
+            let left = x - stop(speed(&gain(tau), x));
+            assert!((left - k).abs() < 1e-4, "from {x} rad: {left} left, k = {k}");
+            assert!(x - stop(speed(&gain(0.0), x)) < 0.0, "from {x} rad without the reserve");
+        }
+        let x_c = a * (1.0 - tau * at_goal) / (at_goal * at_goal);
+        let (below, above) = (
+            speed(&gain(tau), x_c * (1.0 - 1e-6)),
+            speed(&gain(tau), x_c * (1.0 + 1e-6)),
+        );
+        let line = at_goal * x_c;
+        assert!((above - line).abs() < 1e-5 * line && (below - line).abs() < 1e-5 * line);
+        let slope = (speed(&gain(tau), x_c * 1.001) - above) / (x_c * 0.001 - x_c * 1e-6);
+        assert!((slope - at_goal).abs() < 1e-2, "slope {slope} at the junction");
     }
 }
