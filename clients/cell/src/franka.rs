@@ -387,8 +387,8 @@ mod tests {
     use servod::core::gain::Gain;
 
     /// servod in the Franka cell asks no more than the bridge's follower does: its speed and
-    /// acceleration norms within the follower's, braking at 0.7 of the follower's accelerations with a reserve for its lag,
-    /// and the bridge told the same figures. A follower wider than servod's own limits leaves
+    /// acceleration norms within the follower's, braking at 0.7 of the follower's
+    /// accelerations with a reserve for its lag, and the bridge told the same figures. A follower wider than servod's own limits leaves
     /// them as they are.
     #[test]
     fn servod_in_the_franka_cell_stays_within_the_followers_limits() {

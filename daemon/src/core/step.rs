@@ -102,8 +102,6 @@ struct Steady {
     valid: u64,
     /// Frames fitted from the last one's (R, t/d*) since the last full fit.
     since_full: u32,
-    /// A basis of the tangent plane of the n* in use, for what a steady frame says of it.
-    tangent: nalgebra::Matrix3x2<f64>,
 }
 
 /// One frame's homography and the solution chosen from it.
@@ -315,14 +313,13 @@ impl Controller {
                 h = constrained;
             }
         }
-        self.steady = normal.fixed.filter(|_| self.prior.in_use).map(|n_star| Steady {
+        self.steady = (self.prior.in_use && normal.fixed.is_some()).then_some(Steady {
             r: selected.solution.r,
             t_over_d: selected.solution.t_over_d,
             before: self.steady.map(|s| (s.r, s.t_over_d)),
             inliers: fit.inliers,
             valid: current_px.valid,
             since_full: 0,
-            tangent: tangent_basis(&n_star),
         });
         Ok(Fitted {
             fit,
@@ -375,7 +372,7 @@ impl Controller {
         }
         // A learned n* in use goes on learning from the frames, from the fit's first pass.
         let learning = if normal.learn_now { self.learner.tangent() } else { None };
-        let tangent = learning.or(judging.then_some(last.tangent));
+        let tangent = learning.or_else(|| judging.then(|| tangent_basis(&n_star)));
         let (f, informed) =
             problem.fit_informed(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED, tangent.as_ref())?;
         let n = (last.inliers & current_px.valid & self.desired_norm.valid).count_ones() as f64;
