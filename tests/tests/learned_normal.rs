@@ -76,7 +76,27 @@ struct Errors {
     used: bool,
 }
 
-type PathErrors = Vec<Errors>;
+/// One path's frames, and whether its first frame's one-frame estimate took the right one of
+/// the decomposition's two readings (eq. 6 gives two admissible (R, t/d*, n*) per frame).
+/// Along a path whose camera centre moves on a line, as here, the frames cannot tell the two
+/// readings apart: the other reading's n* stays within a degree or two of one constant
+/// (docs/design.md), so a path that starts on the wrong one stays on it, learned or not.
+struct PathErrors {
+    frames: Vec<Errors>,
+    reads_right: bool,
+}
+
+/// Whether an estimated n* is nearer the true one than the other readings of the exact
+/// homography of `s`.
+fn right_reading(s: &Scene, n_star: &Vector3<f64>) -> bool {
+    let h = s.r + s.t_over_d * s.n_star.transpose();
+    let c = servod::core::decomposition::candidates(&h).expect("an exact homography decomposes");
+    let to_truth = n_star.angle(&s.n_star);
+    c.solutions[..c.count]
+        .iter()
+        .filter(|o| o.n_star.angle(&s.n_star) > 1e-6)
+        .all(|o| n_star.angle(&o.n_star) > to_truth)
+}
 
 fn run(make: fn(u64) -> Scene, sigma: f64, how: Path) -> Vec<PathErrors> {
     let mut rng = StdRng::seed_from_u64(23);
@@ -95,6 +115,7 @@ fn run(make: fn(u64) -> Scene, sigma: f64, how: Path) -> Vec<PathErrors> {
         given.target.normal_star = Some((base.n_star.x, base.n_star.y, base.n_star.z));
         let mut exact = Controller::new(config(&given).controller);
         let mut errors = vec![];
+        let mut reads_right = None;
         for f in &frames {
             let cur = noisy(f, &mut rng, sigma);
             let truth = servod_truth::paper::eq23(f, f.d_star, LAMBDA);
@@ -102,6 +123,7 @@ fn run(make: fn(u64) -> Scene, sigma: f64, how: Path) -> Vec<PathErrors> {
                 continue;
             };
             assert!(!one.normal_prior().in_use && !one.normal_prior().learning);
+            reads_right = reads_right.or(Some(right_reading(f, &b.selected.solution.n_star)));
             errors.push(Errors {
                 learned: relative(&a.screw, &truth),
                 one_frame: relative(&b.screw, &truth),
@@ -109,7 +131,10 @@ fn run(make: fn(u64) -> Scene, sigma: f64, how: Path) -> Vec<PathErrors> {
                 used: learn.normal_prior().in_use,
             });
         }
-        paths.push(errors);
+        paths.push(PathErrors {
+            frames: errors,
+            reads_right: reads_right.unwrap_or(false),
+        });
     }
     assert_eq!(paths.len() as u64, PATHS, "too few paths in view");
     paths
@@ -121,8 +146,8 @@ fn bootstrap_interval(paths: &[PathErrors]) -> (f64, f64) {
     let d: Vec<f64> = paths
         .iter()
         .map(|p| {
-            let l = median(p.iter().map(|e| e.learned).collect());
-            let o = median(p.iter().map(|e| e.one_frame).collect());
+            let l = median(p.frames.iter().map(|e| e.learned).collect());
+            let o = median(p.frames.iter().map(|e| e.one_frame).collect());
             (l - o) / o
         })
         .collect();
@@ -142,16 +167,40 @@ const FAMILIES: [Family; 3] = [
     ("spread quadrilateral, 8 points", |k| random_scene(900_000 + k, 8)),
 ];
 
-/// One family at one noise along one kind of path.
-struct Outcome {
-    name: String,
-    /// Median screw errors after learning (from a quarter of the way on, on the frames the
-    /// learned n* constrained): learned, one-frame, true n* given.
+/// Median screw errors after learning (from a quarter of the way on, on the frames the
+/// learned n* constrained): learned, one-frame, true n* given.
+#[derive(Debug, Clone, Copy)]
+struct Medians {
     learned: f64,
     one_frame: f64,
     exact: f64,
+}
+
+impl Medians {
+    fn of<'a>(frames: impl Iterator<Item = &'a Errors> + Clone) -> Self {
+        let m = |f: fn(&Errors) -> f64| median(frames.clone().map(f).collect());
+        Self {
+            learned: m(|e| e.learned),
+            one_frame: m(|e| e.one_frame),
+            exact: m(|e| e.exact),
+        }
+    }
+}
+
+/// One family at one noise along one kind of path.
+struct Outcome {
+    name: String,
+    /// Over every path.
+    all: Medians,
+    /// Over the paths whose first frame took the decomposition's right reading.
+    right: Medians,
     /// 95 % bootstrap interval of the whole paths' relative difference, learned − one-frame.
     interval: (f64, f64),
+}
+
+/// The frames after learning: from a quarter of the way on, where the learned n* was used.
+fn after_learning(p: &PathErrors) -> impl Iterator<Item = &Errors> + Clone {
+    p.frames.iter().skip(FRAMES / 4).filter(|e| e.used)
 }
 
 /// Runs every family at 0.5 and 1 px along `how`.
@@ -160,47 +209,41 @@ fn study(how: Path) -> Vec<Outcome> {
     for (name, make) in FAMILIES {
         for sigma in [0.5, 1.0] {
             let paths = run(make, sigma, how);
-            let after: Vec<&Errors> = paths
-                .iter()
-                .flat_map(|p| p.iter().skip(FRAMES / 4))
-                .filter(|e| e.used)
-                .collect();
-            let m = |f: fn(&Errors) -> f64| median(after.iter().map(|e| f(e)).collect());
-            let frames = paths.iter().map(Vec::len).sum::<usize>();
+            let used = paths.iter().map(|p| after_learning(p).count()).sum::<usize>();
+            let frames = paths.iter().map(|p| p.frames.len()).sum::<usize>();
+            let right = paths.iter().filter(|p| p.reads_right).count();
             // The frame from which each path used the learned n*.
             let from = median(
                 paths
                     .iter()
-                    .filter_map(|p| p.iter().position(|e| e.used).map(|k| k as f64))
+                    .filter_map(|p| p.frames.iter().position(|e| e.used).map(|k| k as f64))
                     .collect(),
             );
             let o = Outcome {
                 name: format!("{how:?}, {name} σ={sigma}"),
-                learned: m(|e| e.learned),
-                one_frame: m(|e| e.one_frame),
-                exact: m(|e| e.exact),
+                all: Medians::of(paths.iter().flat_map(after_learning)),
+                right: Medians::of(paths.iter().filter(|p| p.reads_right).flat_map(after_learning)),
                 interval: bootstrap_interval(&paths),
             };
+            let (a, r) = (o.all, o.right);
             eprintln!(
-                "{}: learned n* used on {} of {frames} frames (median from frame {from}); after learning the median \
+                "{}: learned n* used on {used} of {frames} frames (median from frame {from}); after learning the median \
                  screw error {:.5}, one-frame {:.5}, true n* given {:.5} (learned ×{:.3} of one-frame, ×{:.3} of the \
-                 true n*'s); whole paths, learned vs one-frame: [{:+.3}, {:+.3}] (95 % bootstrap)",
+                 true n*'s); on the {right} of {PATHS} paths whose first frame reads the decomposition right ×{:.3} \
+                 of one-frame, ×{:.3} of the true n*'s; whole paths, learned vs one-frame: [{:+.3}, {:+.3}] (95 % \
+                 bootstrap)",
                 o.name,
-                after.len(),
-                o.learned,
-                o.one_frame,
-                o.exact,
-                o.learned / o.one_frame,
-                o.learned / o.exact,
+                a.learned,
+                a.one_frame,
+                a.exact,
+                a.learned / a.one_frame,
+                a.learned / a.exact,
+                r.learned / r.one_frame,
+                r.learned / r.exact,
                 o.interval.0,
                 o.interval.1
             );
-            assert!(
-                after.len() * 2 > frames,
-                "{}: learned on {} of {frames}",
-                o.name,
-                after.len()
-            );
+            assert!(used * 2 > frames, "{}: learned on {used} of {frames}", o.name);
             out.push(o);
         }
     }
@@ -220,20 +263,24 @@ fn assert_never_worse(o: &Outcome) {
 #[test]
 fn learned_n_star_cuts_the_screw_error_after_learning_and_is_never_worse_than_one_frame() {
     for o in study(Path::HalfWay) {
-        // The ring families (the estimation study's): at most 0.6× one-frame. On the spread
-        // quadrilateral even the true n* gives only 0.53–0.55× (measured here); there,
-        // learning must come within 25 % of what the true n* gives, as everywhere.
+        // Over every path, those that stay on the decomposition's wrong reading included
+        // (one-frame stays on it too): the ring families (the estimation study's) at most
+        // 0.6× one-frame. On the spread quadrilateral even the true n* gives only 0.53–0.55×
+        // there (measured here); there, learning must come within 25 % of what the true n*
+        // gives, as everywhere. The paths that start on the right reading are reported: about
+        // half of the learned n*'s gap to the true one is the others'.
+        let a = o.all;
         let bound = match o.name.contains("ring") {
-            true => 0.6 * o.one_frame,
-            false => 1.25 * o.exact,
+            true => 0.6 * a.one_frame,
+            false => 1.25 * a.exact,
         };
-        assert!(o.learned <= bound, "{}: {} against {}", o.name, o.learned, bound);
+        assert!(a.learned <= bound, "{}: {} against {}", o.name, a.learned, bound);
         assert!(
-            o.learned <= 1.25 * o.exact,
+            a.learned <= 1.25 * a.exact,
             "{}: {} against the true n*'s {}",
             o.name,
-            o.learned,
-            o.exact
+            a.learned,
+            a.exact
         );
         assert_never_worse(&o);
     }
@@ -245,11 +292,11 @@ fn learned_n_star_cuts_the_screw_error_after_learning_and_is_never_worse_than_on
 fn along_a_converging_path_learned_n_star_is_no_worse_than_one_frame() {
     for o in study(Path::Converging) {
         assert!(
-            o.learned <= o.one_frame,
+            o.all.learned <= o.all.one_frame,
             "{}: {} against {}",
             o.name,
-            o.learned,
-            o.one_frame
+            o.all.learned,
+            o.all.one_frame
         );
         assert_never_worse(&o);
     }
