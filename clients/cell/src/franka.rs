@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use servod::config::{ConfigFile, HandEyeSection};
 
-use servod_sim::scenario::Scenario;
+use servod_sim::scenario::{Offset, Scenario};
 
 /// libfranka connects to this port, always.
 pub const FRANKA_PORT: u16 = 1337;
@@ -79,7 +79,44 @@ impl FollowerLimits {
         linear_jerk: 5.0,
         angular_jerk: 10.0,
     };
+
+    /// The bridge's defaults with eight times their jerk (40 m/s³, 80 rad/s³, about 1 % of
+    /// Franka's own): the follower reaches its accelerations in 12.5 ms instead of 0.1 s,
+    /// well inside the time constant of a calibrated cell's gain at the goal
+    /// ([`CALIBRATED_AT_GOAL`]). With the defaults' 0.1 s, λ_goal 12 oscillated (5–8 px of
+    /// overshoot, 14–26 s in two runs of three) where 10 still landed (docs/franka.md).
+    pub const STIFF: Self = Self {
+        linear_jerk: 40.0,
+        angular_jerk: 80.0,
+        ..Self::BRIDGE_DEFAULTS
+    };
 }
+
+/// How well servod knows where the camera sits on the flange.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum HandEye {
+    /// Off by the scenario's `hand_eye_error` (the demo's: 1 cm and 3°).
+    #[default]
+    Coarse,
+    /// As `servod-vision hand-eye` leaves it: off by [`CALIBRATED_RESIDUAL`].
+    Calibrated,
+}
+
+/// What `servod-vision hand-eye` leaves of the mount's error (docs/calibration.md): 0.37 mm
+/// and 0.003° in franka-sim, 0.18 mm and 0.05° from recorded views through a lens; the
+/// larger of each, rounded up.
+pub const CALIBRATED_RESIDUAL: Offset = Offset {
+    translation: (0.0004, 0.0, 0.0),
+    rotation_deg: (0.0, 0.05, 0.0),
+};
+
+/// The gain at the goal (λ_goal) of a cell whose hand-eye is calibrated. A hand-eye error
+/// bounds it: the bridge converts servod's camera screws to the flange with servod's
+/// transform, so the camera moves off what servod asks by that error, and a high gain at the
+/// goal turns that into overshoot. With the demo's 1 cm and 3° the cell keeps the demo's 4
+/// (at 8 it overshot by 6–40 px with the bridge's default follower, 0.6–3.6 px with the
+/// stiff one); calibrated, 10 lands in 1.25× the least time with 0.08 px (docs/franka.md).
+pub const CALIBRATED_AT_GOAL: f64 = 10.0;
 
 /// How long the follower takes to reach its acceleration limits at its jerk limits, s.
 fn follower_ramp_s(f: &FollowerLimits) -> f64 {
@@ -99,6 +136,8 @@ pub struct FrankaSetup {
     pub anchor: [[f64; 4]; 4],
     /// How the bridge follows servod's commands.
     pub follower: FollowerLimits,
+    /// How well `assumed_hand_eye` knows `true_hand_eye`; the law's gain at the goal follows.
+    pub hand_eye: HandEye,
 }
 
 impl FrankaSetup {
@@ -119,6 +158,20 @@ impl FrankaSetup {
             assumed_hand_eye: assumed,
             anchor,
             follower: FollowerLimits::BRIDGE_DEFAULTS,
+            hand_eye: HandEye::Coarse,
+        }
+    }
+
+    /// The same cell after `servod-vision hand-eye`: the camera where [`Self::for_scenario`]
+    /// mounts it, servod's transform off by [`CALIBRATED_RESIDUAL`] only, a stiffer follower
+    /// ([`FollowerLimits::STIFF`]) and the law at [`CALIBRATED_AT_GOAL`].
+    pub fn calibrated(s: &Scenario) -> Self {
+        let coarse = Self::for_scenario(s);
+        Self {
+            assumed_hand_eye: coarse.true_hand_eye * CALIBRATED_RESIDUAL.isometry().inverse(),
+            follower: FollowerLimits::STIFF,
+            hand_eye: HandEye::Calibrated,
+            ..coarse
         }
     }
 
@@ -139,12 +192,13 @@ impl FrankaSetup {
         Ok(file)
     }
 
-    /// servod's law in this cell: the demo's braking law, braking at `BRAKE_SHARE` of the
-    /// follower's accelerations, with a reserve for the follower's lag: it reaches an
-    /// acceleration only at its jerk limit (a/j, 0.1 s with the bridge's defaults), and the
-    /// camera's offset on the flange adds ω̇ × r to the flange's linear acceleration, so a
-    /// law that braked at the follower's full acceleration, without the reserve, would be
-    /// followed late and overshoot (docs/franka.md: 2.0–9.6 px at 0.7 without it).
+    /// servod's law in this cell: the demo's braking law (with [`CALIBRATED_AT_GOAL`] at the
+    /// goal once the hand-eye is calibrated), braking at `BRAKE_SHARE` of the follower's
+    /// accelerations, with a reserve for the follower's lag: it reaches an acceleration only
+    /// at its jerk limit (a/j, 0.1 s with the bridge's defaults), and the camera's offset on
+    /// the flange adds ω̇ × r to the flange's linear acceleration, so a law that braked at
+    /// the follower's full acceleration, without the reserve, would be followed late and
+    /// overshoot (docs/franka.md: 2.0–9.6 px at 0.7 without it).
     pub fn law(&self) -> servod::config::LawSection {
         const BRAKE_SHARE: f64 = 0.7;
         let f = &self.follower;
@@ -156,6 +210,9 @@ impl FrankaSetup {
             lag_s,
         } = &mut law.gain
         {
+            if self.hand_eye == HandEye::Calibrated {
+                *at_goal = CALIBRATED_AT_GOAL;
+            }
             *decel_linear = decel_linear.min(BRAKE_SHARE * f.linear_accel);
             *decel_angular = decel_angular.min(BRAKE_SHARE * f.angular_accel);
             // At most half the time constant at the goal, where the curve still meets the
@@ -451,5 +508,38 @@ mod tests {
             assert_eq!(value("--linear-jerk"), follower.linear_jerk);
             assert_eq!(value("--angular-jerk"), follower.angular_jerk);
         }
+    }
+
+    /// After calibration the camera sits where it did, servod knows it to the tool's residual,
+    /// and the cell steers with the calibrated gain through the stiffer follower.
+    #[test]
+    fn a_calibrated_cell_knows_its_mount_and_steers_with_a_higher_gain_at_the_goal() {
+        let s = Scenario::default_demo();
+        let (coarse, calibrated) = (FrankaSetup::for_scenario(&s), FrankaSetup::calibrated(&s));
+        assert_eq!(calibrated.true_hand_eye, coarse.true_hand_eye);
+        let off = |x: &FrankaSetup| {
+            let e = x.assumed_hand_eye.inverse() * x.true_hand_eye;
+            (e.translation.vector.norm(), e.rotation.angle().to_degrees())
+        };
+        let (mm, deg) = off(&calibrated);
+        assert!(mm < 0.5e-3 && deg < 0.06, "{mm} m, {deg}°");
+        let (mm, deg) = off(&coarse);
+        assert!(mm > 5e-3 && deg > 2.0, "the demo's coarse mount: {mm} m, {deg}°");
+        let gain = |x: &FrankaSetup| {
+            let file = x.servod_config(&s, ServicesSection::under("franka")).unwrap();
+            let cfg = servod::config::parse(&file.to_ron(), Path::new("franka.ron")).unwrap();
+            match cfg.controller.gain {
+                Gain::Braking { at_goal, lag_s, .. } => (at_goal, lag_s),
+                other => panic!("the cell's law brakes: {other:?}"),
+            }
+        };
+        assert_eq!(gain(&coarse).0, 4.0);
+        let (at_goal, lag_s) = gain(&calibrated);
+        assert_eq!(at_goal, CALIBRATED_AT_GOAL);
+        // The stiff follower reaches 1 rad/s² at 80 rad/s³ in 12.5 ms: that is the reserve.
+        assert!((lag_s - 1.0 / 80.0).abs() < 1e-12, "{lag_s}");
+        let args = calibrated.bridge_args();
+        let i = args.iter().position(|a| a == "--angular-jerk").unwrap();
+        assert_eq!(args[i + 1].parse::<f64>().unwrap(), 80.0);
     }
 }

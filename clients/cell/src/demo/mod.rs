@@ -13,7 +13,7 @@ use clap::Parser;
 /// servod's allocator, for when this executable runs the `servod` role (it counts the
 /// loop thread's allocations that the summary reports).
 use crate::cell::{Arm, Cell, Role};
-use crate::franka::{FrankaSetup, FrankaSim};
+use crate::franka::{FrankaSetup, FrankaSim, HandEye};
 use crate::least_time::fastest_move;
 use crate::monitor::Monitor;
 use servoctl::report;
@@ -71,6 +71,21 @@ struct Args {
     /// then servod-vision; needs README's `.venv-franka`).
     #[arg(long, value_enum, default_value_t = Arm::Mock)]
     cell: Arm,
+    /// With `--cell franka-sim`: how well servod knows the camera's mount on the flange.
+    /// `coarse`: off by the scenario's hand-eye error (the demo's 1 cm and 3°), servod
+    /// steering with the demo's gain at the goal; `calibrated`: as `servod-vision hand-eye`
+    /// leaves it (0.4 mm, 0.05°), with the higher gain that allows and a stiffer follower.
+    #[arg(long, value_enum, default_value_t = HandEyeArg::Coarse)]
+    hand_eye: HandEyeArg,
+}
+
+/// How well servod knows the camera's mount (`--hand-eye`).
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum HandEyeArg {
+    /// Off by the scenario's hand-eye error.
+    Coarse,
+    /// Off by what servod-vision's hand-eye tool leaves.
+    Calibrated,
 }
 
 /// Who plays the camera.
@@ -89,6 +104,10 @@ pub fn main() -> ExitCode {
 
 fn run(args: Args) -> anyhow::Result<ExitCode> {
     let franka = args.cell == Arm::FrankaSim;
+    anyhow::ensure!(
+        franka || args.hand_eye == HandEyeArg::Coarse,
+        "--hand-eye calibrated is for the Franka cell (--cell franka-sim)"
+    );
     let vision = args.tracker == Camera::Vision || franka;
     let board_file = match &args.board {
         Some(b) => b.clone(),
@@ -119,11 +138,30 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             cell.extra[Role::Tracker as usize].extend(["--occlude".to_string(), o.clone()]);
         }
     }
-    let setup = franka.then(|| FrankaSetup::for_scenario(&scenario));
+    let setup = franka.then(|| match args.hand_eye {
+        HandEyeArg::Coarse => FrankaSetup::for_scenario(&scenario),
+        HandEyeArg::Calibrated => FrankaSetup::calibrated(&scenario),
+    });
     if let Some(setup) = &setup {
         cell.use_franka(setup)?;
     }
     let fastest = introduce(&scenario, &cell, franka, vision, &prefix)?;
+    if let Some(s) = &setup {
+        let off = s.assumed_hand_eye.inverse() * s.true_hand_eye;
+        let at_goal = match s.law().gain {
+            servod::config::GainSection::Braking { at_goal, .. } => at_goal,
+            _ => f64::NAN,
+        };
+        println!(
+            "  servod's hand-eye: {:.1} mm, {:.2}° off the camera's mount ({}); gain at the goal {at_goal}",
+            1e3 * off.translation.vector.norm(),
+            off.rotation.angle().to_degrees(),
+            match s.hand_eye {
+                HandEye::Coarse => "coarse",
+                HandEye::Calibrated => "as servod-vision hand-eye leaves it",
+            }
+        );
+    }
     let mut monitor = Monitor::new(&cell.services, scenario.target.len())?;
     let sim = start(&mut cell, &mut monitor, &scenario, franka)?;
     let watched = watch(&args, &mut cell, &mut monitor, &scenario, setup.as_ref(), &stop);
