@@ -9,8 +9,9 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use servod_cell::cell::{binary, Cell, Role};
-use servod_cell::franka::{BridgeSummary, FrankaSetup, FrankaSim};
+use servod_cell::franka::{BridgeSummary, FrankaSetup, FrankaSim, CALIBRATED_AT_GOAL};
 use servod_cell::monitor::Monitor;
+use servod_cell::overshoot::Overshoot;
 use servod_cell::vision;
 use servod_testkit::output_within;
 
@@ -40,7 +41,12 @@ fn hand_eye_in_franka_sim_recovers_the_mount_within_a_millimetre_and_the_cell_th
     let prefix = format!("hand-eye-test/{}", std::process::id());
     let mut cell = Cell::new(&scenario, dir.path(), &prefix).unwrap();
     cell.use_vision(&vision::shipped_board_file(), 0.5, 1.0).unwrap();
-    let setup = FrankaSetup::for_scenario(&scenario);
+    // servod starts with the demo's coarse mount, and the follower and law of a calibrated
+    // cell: the tool calibrates the mount, and servod then steers at the calibrated gain.
+    let setup = FrankaSetup {
+        assumed_hand_eye: FrankaSetup::for_scenario(&scenario).assumed_hand_eye,
+        ..FrankaSetup::calibrated(&scenario)
+    };
     cell.use_franka(&setup).unwrap();
     let truth = setup.true_hand_eye;
     let before = camera_in_flange(&cell.config);
@@ -117,10 +123,30 @@ fn hand_eye_in_franka_sim_recovers_the_mount_within_a_millimetre_and_the_cell_th
     assert!(std::fs::read_to_string(&out_file).unwrap().contains("method:"));
     assert!(record.join("views.json").exists());
 
-    // The cell with the calibrated transform: converges, and the robot reports no error.
+    // The cell with the calibrated transform: converges, and the robot reports no error. How
+    // far a point went past its goal is reported (the demo's measure).
     cell.start(Role::Tracker).unwrap();
     cell.start(Role::Servod).unwrap();
-    let settled = monitor.settle(&scenario, 0.5, Duration::from_secs(60));
+    let goal = scenario.desired_pixels();
+    let mut overshoot = Overshoot::new(scenario.target.len());
+    let (t0, mut since, mut settled) = (Instant::now(), None::<Instant>, None);
+    while settled.is_none() && t0.elapsed() < Duration::from_secs(60) {
+        monitor.poll();
+        if let Some(now) = monitor.true_pixels(&scenario) {
+            let d: Vec<_> = (0..goal.len).map(|i| now.xy[i] - goal.xy[i]).collect();
+            overshoot.observe(&d);
+        }
+        match monitor.pixel_error(&scenario) {
+            Some(e) if e < 0.5 => {
+                let s = *since.get_or_insert_with(Instant::now);
+                if s.elapsed() >= Duration::from_secs(1) {
+                    settled = Some(s.duration_since(t0).as_secs_f64());
+                }
+            }
+            _ => since = None,
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
     cell.signal(Role::Robot, libc::SIGTERM);
     let summary = BridgeSummary::load(&cell.bridge_stats(1)).unwrap();
     assert!(
@@ -129,5 +155,9 @@ fn hand_eye_in_franka_sim_recovers_the_mount_within_a_millimetre_and_the_cell_th
         cell.log(Role::Servod, 1)
     );
     summary.no_reflex().unwrap();
-    eprintln!("then converged in {:.1} s, no reflex", settled.unwrap());
+    eprintln!(
+        "then converged in {:.1} s after servod started (λ_goal {CALIBRATED_AT_GOAL}), {:.2} px past a goal at most, no reflex",
+        settled.unwrap(),
+        overshoot.worst_px
+    );
 }
