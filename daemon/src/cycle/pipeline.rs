@@ -378,8 +378,38 @@ impl Pipeline {
         }
         let from = *self.ramp_from.get_or_insert(self.last_sent);
         let k = ramp_factor(age - self.limits.frame_timeout_ns, self.limits.stop_time_ns);
-        (from * k, StatusCode::Stale)
+        (self.land_while_blind(now_ns, from * k), StatusCode::Stale)
     }
+
+    /// The stop ramp, slowed where the goal is near: the held frame brought to now by the
+    /// camera's motion since (when compensation covers it) gives the law's screw from there,
+    /// and each part of the ramp (translation, rotation) is slowed to that screw's speed
+    /// where it is lower. A ramp that starts near the goal then lands on it instead of
+    /// coasting past (it covers half the held speed times the stop time, blind). It is never
+    /// faster than the plain ramp, so it ends within the stop time, and it is slowed within
+    /// the acceleration limits where the plain ramp allows.
+    fn land_while_blind(&mut self, now_ns: u64, ramped: Screw) -> Screw {
+        let Some(law) = self.compensate(now_ns) else {
+            return ramped;
+        };
+        let slowed = slower_parts(&ramped, &law);
+        let dt = self.last_sent_ns.map_or(self.period_ns, |t| now_ns.saturating_sub(t)) as f64 * 1e-9;
+        let (limited, _) = limit_acceleration(&slowed, &self.last_sent, dt, &self.limits);
+        slower_parts(&limited, &ramped)
+    }
+}
+
+/// `v` with its translation and its rotation each scaled down to the speed of `than`'s where
+/// that is lower.
+fn slower_parts(v: &Screw, than: &Screw) -> Screw {
+    let mut out = *v;
+    for i in [0, 3] {
+        let (own, other) = (v.fixed_rows::<3>(i).norm(), than.fixed_rows::<3>(i).norm());
+        if other < own {
+            out.fixed_rows_mut::<3>(i).scale_mut(other / own);
+        }
+    }
+    out
 }
 
 #[cfg(test)]

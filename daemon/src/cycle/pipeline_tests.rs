@@ -254,3 +254,52 @@ fn a_reload_switches_the_frame_age_compensation_on_and_off() {
     assert_eq!(after.compensation.0, MotionSource::Off);
     assert_eq!(after.screw, held.screw);
 }
+
+/// The camera displacement (m, camera frame) the commands of `p` add up to from `t0` over
+/// `ms` one-millisecond cycles, the frame `f` arriving at `t0` and none after it.
+fn commanded_path(p: &mut Pipeline, t0: u64, f: &Frame, ms: u64) -> nalgebra::Vector3<f64> {
+    let mut moved = nalgebra::Vector3::zeros();
+    for k in 0..ms {
+        let c = p.tick(t0 + k * MS, (k == 0).then_some(f));
+        moved += c.screw.fixed_rows::<3>(0) * 1e-3;
+    }
+    moved
+}
+
+#[test]
+fn a_stop_ramp_that_starts_near_the_goal_lands_on_it_instead_of_coasting_past() {
+    // The braking law at the vision cell's λ_goal 12, a frame 20 px right and 10 px down of
+    // the goal (a plain image translation of the fronto-parallel square), then no frame:
+    // after a 5 ms timeout the command ramps to zero over the shipped 200 ms. Near the goal
+    // the law asks λ_goal times the distance, and the plain ramp covers half of that times
+    // the stop time, blind: 1.2 times the distance. Brought to now by the commanded motion,
+    // the ramp slows to the law's speed from where the camera is and stops at the goal. The
+    // truth: the square is back on its goal when the camera has moved d̂* (20/fx, 10/fy) =
+    // (12.5, 6.25) mm along x, y.
+    let mut f = example();
+    f.law.gain = crate::config::GainSection::Braking {
+        at_goal: 12.0,
+        decel_linear: 2.0,
+        decel_angular: 6.0,
+        lag_s: 0.0,
+    };
+    f.safety.frame_timeout_ms = 5.0;
+    let goal = nalgebra::Vector3::new(0.5 * 20.0 / 800.0, 0.5 * 10.0 / 800.0, 0.0);
+    let t0 = 10_000 * MS;
+    let mut blind = f.clone();
+    blind.robot.compensation = crate::config::Compensation::Off;
+    let plain = commanded_path(&mut Pipeline::new(&config(&blind)), t0, &frame(1, t0), 400);
+    let landing = commanded_path(&mut Pipeline::new(&config(&f)), t0, &frame(1, t0), 400);
+    eprintln!(
+        "goal {:.2} mm away; the plain ramp moved {:.2} mm, the landing one {:.2} mm",
+        goal.norm() * 1e3,
+        plain.norm() * 1e3,
+        landing.norm() * 1e3
+    );
+    // Without it the camera would coast past the goal.
+    assert!(plain.norm() > 1.1 * goal.norm(), "{plain:?}");
+    // Towards the goal and not past it (2 % allowed); the ramp's end stops it a little short.
+    assert!(landing.normalize().dot(&goal.normalize()) > 0.99, "{landing:?}");
+    assert!(landing.norm() <= 1.02 * goal.norm(), "{landing:?} against {goal:?}");
+    assert!(landing.norm() >= 0.8 * goal.norm(), "{landing:?} against {goal:?}");
+}
