@@ -182,10 +182,15 @@ def finish(img: np.ndarray, blur_px: float, noise_grey: float, gain: float, offs
     """The sensor after the optics: blur, exposure (gain, offset), noise, 8-bit rounding."""
     if blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur_px)
-    img = img * gain + offset
+    img = img.astype(np.float32) * np.float32(gain) + np.float32(offset)
     if noise_grey > 0:
+        # OpenCV's generator, seeded from `rng` (the same noise for the same rng): a fifth of
+        # the time of NumPy's at 640×480, where the noise was a fifth of a sim frame's cost.
         rng = rng or np.random.default_rng()
-        img = img + rng.normal(0.0, noise_grey, img.shape)
+        noise = np.empty(img.shape, np.float32)
+        cv2.setRNGSeed(int(rng.integers(1 << 31)))
+        cv2.randn(noise, 0.0, float(noise_grey))
+        img += noise
     return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
