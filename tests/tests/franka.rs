@@ -33,18 +33,28 @@ struct Run {
 /// The demo's cell (the demo's displacement, coarse calibration) with the bridge at its start
 /// pose; servod and the tracker are started by the caller when `servo` is false.
 fn franka_cell(dir: &std::path::Path, name: &str, servo: bool) -> Run {
-    bridge_cell(dir, name, servo, &[])
+    bridge_cell(dir, name, servo, &[], true)
 }
 
 /// The same, with `bridge_extra` appended to the bridge's arguments (a repeated option
-/// overrides the setup's).
-fn bridge_cell(dir: &std::path::Path, name: &str, servo: bool, bridge_extra: &[String]) -> Run {
+/// overrides the setup's), the follower on the bridge's clock or on the robot's periods.
+fn bridge_cell(
+    dir: &std::path::Path,
+    name: &str,
+    servo: bool,
+    bridge_extra: &[String],
+    follow_wall_clock: bool,
+) -> Run {
     let board = vision::Board::load(&vision::shipped_board_file()).unwrap();
     let scenario = vision::scenario(&board);
     let prefix = format!("franka-test/{}/{name}", std::process::id());
     let mut cell = Cell::new(&scenario, dir, &prefix).unwrap();
     cell.use_vision(&vision::shipped_board_file(), 0.5, 1.0).unwrap();
-    cell.use_franka(&FrankaSetup::for_scenario(&scenario)).unwrap();
+    cell.use_franka(&FrankaSetup {
+        follow_wall_clock,
+        ..FrankaSetup::for_scenario(&scenario)
+    })
+    .unwrap();
     cell.extra[Role::Robot as usize] = bridge_extra.to_vec();
     let mut monitor = Monitor::new(&cell.services, scenario.target.len()).unwrap();
     let sim = FrankaSim::start(dir, Duration::from_secs(60)).unwrap();
@@ -430,7 +440,9 @@ fn what_the_bridge_sends_never_exceeds_its_limits_with_a_20_cm_hand_eye_and_a_10
     ]
     .map(String::from)
     .to_vec();
-    let mut run = bridge_cell(dir.path(), "limits", false, &extra);
+    // The follower on the robot's periods, as on a real robot: what is sent is judged per
+    // period below.
+    let mut run = bridge_cell(dir.path(), "limits", false, &extra, false);
     assert!(run
         .cell
         .log(Role::Robot, 1)
@@ -559,7 +571,7 @@ fn killing_the_bridges_relay_mid_motion_rests_the_arm_and_the_bridge_exits_non_z
     let dir = tempfile::tempdir().unwrap();
     let log = dir.path().join("bridge-cycles.csv");
     let extra = vec!["--log".to_string(), log.display().to_string()];
-    let mut run = bridge_cell(dir.path(), "relay", false, &extra);
+    let mut run = bridge_cell(dir.path(), "relay", false, &extra, false); // its stop, counted in periods
     let relay = relay_of(run.cell.pid(Role::Robot).unwrap()).expect("the bridge's relay process");
     let (_node, svc) = command_service(&run);
     let tx = ports::publisher(&svc).unwrap();
@@ -634,7 +646,7 @@ fn after_a_reflex_the_bridge_obeys_nothing_until_the_operator_acknowledges() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     // The cell runs the bridge with --recover.
-    let mut run = bridge_cell(dir.path(), "reflex", false, &[]);
+    let mut run = bridge_cell(dir.path(), "reflex", false, &[], true);
     let (_node, svc) = command_service(&run);
     let tx = ports::publisher(&svc).unwrap();
     let mut sender = servod_tests::Sender::new(&tx);

@@ -278,15 +278,8 @@ impl Cell {
     fn command(&self, role: Role) -> Command {
         let s = &self.services;
         if let (Role::Robot, Some(args)) = (role, &self.franka) {
-            // Real-time where allowed (chrt execs the bridge: its pid is the bridge's).
-            let mut c = match crate::franka::realtime_prefix() {
-                Some(chrt) => {
-                    let mut c = Command::new(&chrt[0]);
-                    c.args(&chrt[1..]).arg(crate::franka::servod_franka());
-                    c
-                }
-                None => Command::new(crate::franka::servod_franka()),
-            };
+            let mut c =
+                crate::franka::realtime_command(&crate::franka::servod_franka(), crate::franka::BRIDGE_FIFO_PRIORITY);
             c.args([
                 "bridge",
                 "--commands",

@@ -35,19 +35,35 @@ pub fn servod_franka() -> PathBuf {
 /// priority loses its core for that long.
 pub const BRIDGE_FIFO_PRIORITY: u32 = 80;
 
-/// `chrt -f 80`, where this process may give a child real-time priority (root, or an
-/// RLIMIT_RTPRIO of at least 80); None elsewhere, and the bridge runs at normal priority.
-pub fn realtime_prefix() -> Option<Vec<String>> {
+/// servod's SCHED_FIFO priority in the Franka cell, as deploy/servod.ron gives it: above the
+/// bridge (its cycle is a few microseconds), so that neither the bridge nor franka-sim makes
+/// it late (13 overruns at most in four runs, against 42-83 at normal priority).
+pub const SERVOD_FIFO_PRIORITY: i32 = 90;
+
+/// Whether this process may give a child real-time priority (root, or an RLIMIT_RTPRIO of
+/// at least [`BRIDGE_FIFO_PRIORITY`]).
+pub fn realtime_allowed() -> bool {
     static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    let priority = BRIDGE_FIFO_PRIORITY.to_string();
-    let allowed = *ALLOWED.get_or_init(|| {
+    *ALLOWED.get_or_init(|| {
         Command::new("chrt")
-            .args(["-f", &priority, "true"])
+            .args(["-f", &BRIDGE_FIFO_PRIORITY.to_string(), "true"])
             .stderr(Stdio::null())
             .status()
             .is_ok_and(|s| s.success())
-    });
-    allowed.then(|| vec!["chrt".into(), "-f".into(), priority])
+    })
+}
+
+/// `program` run under SCHED_FIFO at `priority` where [`realtime_allowed`] (chrt execs it:
+/// the child's pid is the program's), at normal priority elsewhere.
+pub fn realtime_command(program: &Path, priority: u32) -> Command {
+    match realtime_allowed() {
+        true => {
+            let mut c = Command::new("chrt");
+            c.args(["-f", &priority.to_string()]).arg(program);
+            c
+        }
+        false => Command::new(program),
+    }
 }
 
 /// The bridge's follower limits (`servod-franka bridge --max-linear …`): how fast, and how
@@ -138,6 +154,11 @@ pub struct FrankaSetup {
     pub follower: FollowerLimits,
     /// How well `assumed_hand_eye` knows `true_hand_eye`; the law's gain at the goal follows.
     pub hand_eye: HandEye,
+    /// The bridge's follower keeps the bridge's clock, not franka-sim's periods
+    /// (`--follow-wall-clock`): franka-sim's physics keeps real time while its 1 kHz state
+    /// stream falls behind on a loaded host. Off only where a test checks what the bridge
+    /// sends per period as a real robot judges it.
+    pub follow_wall_clock: bool,
 }
 
 impl FrankaSetup {
@@ -159,6 +180,7 @@ impl FrankaSetup {
             anchor,
             follower: FollowerLimits::BRIDGE_DEFAULTS,
             hand_eye: HandEye::Coarse,
+            follow_wall_clock: true,
         }
     }
 
@@ -182,6 +204,7 @@ impl FrankaSetup {
     pub fn servod_config(&self, s: &Scenario, services: servod::config::ServicesSection) -> anyhow::Result<ConfigFile> {
         let mut file = s.servod_config_file(services, self.law())?;
         file.robot.camera_in_flange = Some(hand_eye_section(&self.assumed_hand_eye));
+        file.run.fifo_priority = realtime_allowed().then_some(SERVOD_FIFO_PRIORITY);
         let f = &self.follower;
         let safety = &mut file.safety;
         let capped = |x: Option<f64>, cap: f64| Some(x.map_or(cap, |x| x.min(cap)));
@@ -243,6 +266,9 @@ impl FrankaSetup {
             "--anchor".into(),
             join(&self.anchor.concat()),
         ];
+        if self.follow_wall_clock {
+            args.push("--follow-wall-clock".into());
+        }
         let f = &self.follower;
         for (flag, value) in [
             ("--max-linear", f.linear),
@@ -507,6 +533,16 @@ mod tests {
             assert_eq!(value("--angular-accel"), follower.angular_accel);
             assert_eq!(value("--linear-jerk"), follower.linear_jerk);
             assert_eq!(value("--angular-jerk"), follower.angular_jerk);
+        }
+    }
+
+    /// franka-sim's physics keeps real time while its state stream may fall behind it: the
+    /// cell's bridge steps its follower by the time that passed, whatever the hand-eye.
+    #[test]
+    fn the_simulated_arm_follows_by_the_wall_clock() {
+        let s = Scenario::default_demo();
+        for setup in [FrankaSetup::for_scenario(&s), FrankaSetup::calibrated(&s)] {
+            assert!(setup.bridge_args().iter().any(|a| a == "--follow-wall-clock"));
         }
     }
 

@@ -11,6 +11,7 @@ import pytest
 from fake_franka import ControlException, FakeRobot, ScriptedBus, pf
 
 from servod_py.franka.bridge import EXIT_FAULT, EXIT_RELAY_GONE, Bridge, now_ns
+from servod_py.franka.follower import JerkLimitedFollower, WallClockPeriod
 from servod_py.messages import DRIVER_WAITING_FOR_OPERATOR, VelocityCommand
 
 LIMITS = dict(max_linear=0.5, max_angular=1.0, linear_accel=0.5, linear_jerk=5.0, angular_accel=1.0, angular_jerk=10.0)
@@ -28,6 +29,7 @@ def args(**kw):
         state_rate_hz=250.0,
         recover=False,
         auto_recover=[],
+        follow_wall_clock=False,
         **LIMITS,
     )
     a.update(kw)
@@ -113,6 +115,42 @@ def test_a_robot_behind_real_time_shows_in_the_summary_as_its_clock_against_the_
     # The robot's clock is its periods: one per cycle of the motion.
     assert summary["motion_robot_s"] == pytest.approx(robot.cycle * 1e-3, abs=1.5e-3)
     assert summary["motion_wall_s"] >= 2.0 * summary["motion_robot_s"] - 2e-3, summary
+
+
+@pytest.mark.parametrize("follow_wall_clock", [False, True])
+def test_behind_real_time_the_follower_keeps_its_limits_per_second_of_real_time_with_follow_wall_clock(
+    follow_wall_clock,
+):
+    # A robot whose 1 ms periods each take 1.5 ms or more (franka-sim's stream behind its
+    # physics), sent 0.5 rad/s about z from rest: how long, by the bridge's clock, until the
+    # arm is sent 0.3 rad/s, against the follower's own 1 kHz steps to get there.
+    bus = ScriptedBus()
+    s = Sender(bus)
+    screw = (0.0, 0.0, 0.0, 0.0, 0.0, 0.5)
+
+    def script(cycle):
+        time.sleep(0.0015)
+        if cycle < 400:
+            s.send(screw)
+
+    robot = FakeRobot(on_cycle=script)
+    b = one_motion(s, robot, screw, follow_wall_clock=follow_wall_clock)
+    log = b.log.rows[: b.log.n]
+    w = np.abs(log[:, 14])
+    reached = int(np.nonzero(w >= 0.3)[0][0])
+    wall_s = log[reached, 22] - log[0, 22]
+    f = JerkLimitedFollower(LIMITS["max_angular"], LIMITS["angular_accel"], LIMITS["angular_jerk"])
+    ideal_s = next(k + 1 for k in range(10_000) if abs(f.step((0.0, 0.0, 0.5))[2]) >= 0.3) * 1e-3
+    if follow_wall_clock:
+        assert wall_s <= 1.15 * ideal_s + 0.005, (wall_s, ideal_s)
+    else:
+        assert wall_s >= 1.4 * ideal_s, (wall_s, ideal_s)
+    # What the robot differences per period: the acceleration at most MAX_S / 1 ms times the
+    # follower's, and no jump in it beyond the follower's jerk at that step.
+    dw = np.diff(sent(robot)[:, 5])
+    top = WallClockPeriod.MAX_S
+    assert np.abs(dw).max() <= LIMITS["angular_accel"] * top * (1 + 1e-9), np.abs(dw).max()
+    assert np.abs(np.diff(dw)).max() <= LIMITS["angular_jerk"] * top * top * (1 + 1e-6), np.abs(np.diff(dw)).max()
 
 
 def test_a_refused_command_stops_the_arm_instead_of_leaving_the_previous_one_in_force():

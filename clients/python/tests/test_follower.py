@@ -7,7 +7,7 @@ import random
 import numpy as np
 import pytest
 
-from servod_py.franka.follower import JerkLimitedFollower
+from servod_py.franka.follower import JerkLimitedFollower, WallClockPeriod
 
 DT = 0.001
 TOL = 1e-3  # the bounds hold to 0.1 %
@@ -114,3 +114,42 @@ def test_limits_must_be_positive_and_finite():
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ValueError):
             JerkLimitedFollower(bad, 1.0, 1.0)
+
+
+def smoothed(arrivals_s, periods=None):
+    """The follower's steps WallClockPeriod gives for states arriving at `arrivals_s` (each
+    reporting one period unless `periods` says otherwise)."""
+    clock = WallClockPeriod()
+    periods = periods or [1] * len(arrivals_s)
+    return np.array([clock.update(t, p) for t, p in zip(arrivals_s, periods, strict=True)])
+
+
+def test_a_stream_behind_real_time_steps_the_follower_by_the_real_time_per_period():
+    # States every 1.4 ms, each one robot period: after half a second the follower steps
+    # 1.4 ms a period, so its limits hold per second of real time.
+    steps = smoothed([k * 0.0014 for k in range(1000)])
+    assert steps[1:] == pytest.approx(0.0014, rel=1e-6)
+    # Then 1.8 ms: at most 1 % of a period a cycle towards it.
+    steps = smoothed([k * 0.0014 for k in range(100)] + [0.1386 + k * 0.0018 for k in range(1, 1000)])
+    assert np.all(np.abs(np.diff(steps[1:])) <= 0.01 * DT + 1e-15)
+    assert steps[-1] == pytest.approx(0.0018, rel=1e-3)
+
+
+def test_a_stream_at_real_time_with_jitter_keeps_the_robots_period():
+    rng = random.Random(3)
+    steps = smoothed([k * 0.001 + rng.uniform(-2e-4, 2e-4) for k in range(5000)])
+    # The first gap, jittered, sets the start (the follower is then at rest); a few hundred
+    # cycles later the step is the robot's period to 1 %.
+    assert steps.min() >= DT and steps[500:].max() <= 1.01 * DT, (steps.min(), steps[500:].max())
+
+
+def test_a_stall_counts_as_two_periods_at_most_and_moves_the_step_by_a_hundredth_of_one():
+    arrivals = [k * 0.001 for k in range(10)] + [0.009 + 0.050 + k * 0.001 for k in range(1, 10)]
+    steps = smoothed(arrivals)
+    assert steps[10] - steps[9] == pytest.approx(0.01 * (WallClockPeriod.MAX_S - DT), abs=1e-12)
+    assert steps.max() <= WallClockPeriod.MAX_S
+
+
+def test_periods_the_robot_reports_missed_share_the_gap():
+    # A gap of 5 ms with 5 periods reported missed: 1 ms per period, the robot's own.
+    assert smoothed([0.0, 0.001, 0.006], periods=[1, 1, 5]) == pytest.approx([DT] * 3)

@@ -178,7 +178,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     let franka_errors = match sim {
         Some(sim) => {
             drop(sim);
-            summarize_bridge(&cell, &watched, fastest)
+            summarize_bridge(&cell)
         }
         None => 0,
     };
@@ -267,9 +267,8 @@ fn start(
 struct Watched {
     /// How it ended: "converged", "interrupted", "time limit", or which process exited.
     outcome: &'static str,
-    /// When every point came within the tolerance for good, s, servod's frames used then, and
-    /// the robot's last state (seq).
-    converged_at: Option<(f64, u64, u64)>,
+    /// When every point came within the tolerance for good, s, and servod's frames used then.
+    converged_at: Option<(f64, u64)>,
     /// The first point error seen, px.
     initial_error: Option<f64>,
     /// Seconds taken.
@@ -278,8 +277,6 @@ struct Watched {
     path: Vec<(f64, nalgebra::Vector3<f64>)>,
     /// When the camera first moved, s.
     moving_at: Option<f64>,
-    /// The robot's last state then (seq).
-    state_at_motion: u64,
     /// How far the points (the true camera at the robot's pose) went past their goals.
     overshoot: crate::overshoot::Overshoot,
 }
@@ -303,7 +300,6 @@ fn watch(
         elapsed_s: 0.0,
         path: Vec::new(),
         moving_at: None,
-        state_at_motion: 0,
         overshoot: crate::overshoot::Overshoot::new(scenario.target.len()),
     };
     let goal = scenario.desired_pixels();
@@ -321,7 +317,6 @@ fn watch(
         watched.initial_error = watched.initial_error.or(err_px);
         if watched.moving_at.is_none() && monitor.speed() > 1e-3 {
             watched.moving_at = Some(t0.elapsed().as_secs_f64());
-            watched.state_at_motion = monitor.last_state.map_or(0, |s| s.seq);
         }
         if let Some(now) = monitor.true_pixels(scenario) {
             let d: Vec<_> = (0..goal.len).map(|i| now.xy[i] - goal.xy[i]).collect();
@@ -334,7 +329,6 @@ fn watch(
                 watched.converged_at = watched.converged_at.or(Some((
                     since.duration_since(t0).as_secs_f64(),
                     monitor.last_status.map_or(0, |s| s.frames_used),
-                    monitor.last_state.map_or(0, |s| s.seq),
                 )));
                 if now.duration_since(since) >= Duration::from_secs(1) {
                     break "converged";

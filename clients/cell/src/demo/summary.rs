@@ -19,7 +19,7 @@ pub(super) fn summarize(
     tolerance_px: f64,
 ) {
     println!("\nservo-demo: {} after {:.1} s", watched.outcome, watched.elapsed_s);
-    if let Some((t, frames, _)) = watched.converged_at.filter(|_| watched.outcome == "converged") {
+    if let Some((t, frames)) = watched.converged_at.filter(|_| watched.outcome == "converged") {
         let least = fastest.0.max(fastest.1);
         println!(
             "  converged (every point within {} px) at t = {t:.1} s, after {frames} camera frames: {:.2}× the fastest move",
@@ -75,31 +75,16 @@ pub(super) fn summarize(
     println!("  {}", report::normal_star(s));
 }
 
-/// The robot's time between two of the bridge's RobotStates in a motion: one every 4 of the
-/// arm's 1 kHz cycles (`--state-rate-hz` 250, the cell's), s.
-const ARM_S_PER_STATE: f64 = 0.004;
-
 /// The Franka bridge's own summary; returns its count of reflexes and unrecovered errors
 /// (`u64::MAX` without a summary).
-pub(super) fn summarize_bridge(cell: &Cell, watched: &Watched, fastest: (f64, f64)) -> u64 {
+pub(super) fn summarize_bridge(cell: &Cell) -> u64 {
     match BridgeSummary::load(&cell.bridge_stats(1)) {
         Ok(b) => {
             if let Some(r) = b.realtime_factor() {
-                print!("  the arm's clock ran at {r:.2}× real time in its motions");
-                // A simulator behind real time moves the arm slower per second of the cell's
-                // clock, which the camera and servod keep; the arm's limits hold in its own
-                // time, which its states count (the bridge publishes one every
-                // `ARM_S_PER_STATE` of it).
-                match (watched.converged_at, watched.moving_at) {
-                    (Some((_, _, seq)), Some(_)) if watched.outcome == "converged" && r < 0.99 => {
-                        let arm_s = seq.saturating_sub(watched.state_at_motion) as f64 * ARM_S_PER_STATE;
-                        println!(
-                            "; in the arm's time, from the first motion: {arm_s:.2} s, {:.2}× the fastest move",
-                            arm_s / fastest.0.max(fastest.1)
-                        )
-                    }
-                    _ => println!(),
-                }
+                // franka-sim's physics keeps real time; its state stream runs as often as it
+                // gets a core, and the bridge's follower steps by the time that passed
+                // (`--follow-wall-clock`), so the arm keeps the cell's clock either way.
+                println!("  franka-sim's state stream ran at {r:.2} of its 1 kHz in the motions (the follower keeps real time)");
             }
             let errors = b.error_count();
             let unrecovered = b.link_error_count().saturating_sub(b.recoveries);

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from servod_py.franka.follower import PERIOD_S, JerkLimitedFollower
+from servod_py.franka.follower import PERIOD_S, JerkLimitedFollower, WallClockPeriod
 from servod_py.franka.gate import Gate, Verdict, cross
 from servod_py.franka.mailbox import RelayGone
 from servod_py.franka.timing import CycleLog, Timing
@@ -79,6 +79,8 @@ class Bridge:
         # ᶠT_c of the camera that RobotState reports (a simulated camera's true mount).
         shown = args.simulated_camera_in_flange or args.camera_in_flange
         self.state_hand_eye = transform(shown[:3], shown[3:]) if shown else np.eye(4)
+        # The follower's step by the bridge's clock (a simulator's stream behind real time).
+        self.pace = WallClockPeriod() if args.follow_wall_clock else None
         self.gate = Gate(
             max_linear=args.max_linear,
             max_angular=args.max_angular,
@@ -254,6 +256,8 @@ class Bridge:
             if self.held is not None and pose is not None and self.running and self.fault is None:
                 last_valid = time.monotonic()
                 target_v, target_w = self.target(*pose)
+            if self.pace is not None:
+                self.linear.dt = self.angular.dt = self.pace.update(t0, periods)
             for _ in range(periods):
                 out_v = self.linear.step(target_v)
                 out_w = self.angular.step(target_w)

@@ -254,6 +254,13 @@ def main(argv: list[str] | None = None) -> int:
         "this camera; commands are still converted with --camera-in-flange",
     )
     b.add_argument(
+        "--follow-wall-clock",
+        action="store_true",
+        help="simulators only: step the follower by the real time per robot period (smoothed, "
+        "1-2 ms) instead of 1 ms (franka-sim's physics keeps real time while its 1 kHz stream may "
+        "not); never on a real robot, whose periods are its clock",
+    )
+    b.add_argument(
         "--end-effector",
         type=pose("--end-effector", MAX_END_EFFECTOR_M),
         default=None,

@@ -117,3 +117,44 @@ class JerkLimitedFollower:
         a = _norm(self.a)
         v = _norm(self.v) + unwind_gain(a, self.jerk, self.dt)
         return a / self.jerk + 2.0 * self.accel / self.jerk + v / self.accel + 2.0 * self.dt
+
+
+class WallClockPeriod:
+    """The follower's step, in seconds, when it keeps the bridge's clock instead of the
+    robot's periods (`--follow-wall-clock`, simulators only).
+
+    franka-sim integrates its physics in real time, but its 1 kHz state stream runs only as
+    often as it gets a core (0.6–0.84 of 1 kHz on a loaded 2-core machine), each state
+    reporting one 1 ms period. A follower that steps 1 ms per period then changes speed at
+    that fraction of its limits per second of real time, while the arm moves at what it is
+    sent in real time: the arm brakes later than the law that drives it counts on. Stepping
+    by the real time per period instead keeps the follower's limits per second of real time,
+    as on a real robot, whose periods are its clock.
+
+    The period starts at the first gap per period and is then smoothed (each cycle moves it
+    `WEIGHT` of the way to the last gap per period, a gap counting as `MAX_S` at most), held
+    within [`PERIOD_S`, `MAX_S`]; one lasts the bridge's life (the stream's rate is the
+    host's, not a motion's), and at the first gap the follower is at rest. So
+    what the robot differences per period changes smoothly: its acceleration is at most
+    `MAX_S / PERIOD_S` times the follower's (2 rad/s² and 1 m/s² with the defaults, against
+    Franka's 17 and 9), and the step moves by at most 1 % of a period a cycle, so the
+    velocity bound, which the follower keeps for its current step, is not left by more than
+    a millionth of it. (Catching up with whole extra steps instead made the robot's joint
+    jerk jump, and franka-sim stopped the arm with cartesian_motion_generator_joint_
+    acceleration_discontinuity.)"""
+
+    WEIGHT = 0.01
+    MAX_S = 2.0 * PERIOD_S
+
+    def __init__(self) -> None:
+        self.last_s: float | None = None
+        self.smoothed_s: float | None = None
+
+    def update(self, now_s: float, robot_periods: int) -> float:
+        """The step for the cycle whose state arrived at `now_s` (the bridge's clock, s), the
+        robot having reported `robot_periods` periods since the last one."""
+        if self.last_s is not None:
+            gap = min((now_s - self.last_s) / max(robot_periods, 1), self.MAX_S)
+            self.smoothed_s = gap if self.smoothed_s is None else self.smoothed_s + self.WEIGHT * (gap - self.smoothed_s)
+        self.last_s = now_s
+        return PERIOD_S if self.smoothed_s is None else min(max(self.smoothed_s, PERIOD_S), self.MAX_S)
