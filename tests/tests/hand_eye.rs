@@ -127,26 +127,8 @@ fn hand_eye_in_franka_sim_recovers_the_mount_within_a_millimetre_and_the_cell_th
     // far a point went past its goal is reported (the demo's measure).
     cell.start(Role::Tracker).unwrap();
     cell.start(Role::Servod).unwrap();
-    let goal = scenario.desired_pixels();
     let mut overshoot = Overshoot::new(scenario.target.len());
-    let (t0, mut since, mut settled) = (Instant::now(), None::<Instant>, None);
-    while settled.is_none() && t0.elapsed() < Duration::from_secs(60) {
-        monitor.poll();
-        if let Some(now) = monitor.true_pixels(&scenario) {
-            let d: Vec<_> = (0..goal.len).map(|i| now.xy[i] - goal.xy[i]).collect();
-            overshoot.observe(&d);
-        }
-        match monitor.pixel_error(&scenario) {
-            Some(e) if e < 0.5 => {
-                let s = *since.get_or_insert_with(Instant::now);
-                if s.elapsed() >= Duration::from_secs(1) {
-                    settled = Some(s.duration_since(t0).as_secs_f64());
-                }
-            }
-            _ => since = None,
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let settled = monitor.settle_watching(&scenario, 0.5, Duration::from_secs(60), &mut overshoot);
     cell.signal(Role::Robot, libc::SIGTERM);
     let summary = BridgeSummary::load(&cell.bridge_stats(1)).unwrap();
     assert!(

@@ -11,6 +11,7 @@ use servod_ipc::ports;
 use servod_sim::scenario::Scenario;
 
 use crate::cell::Services;
+use crate::overshoot::Overshoot;
 
 /// Watches a cell through its services: servod's status, the robot's state, the frames.
 pub struct Monitor {
@@ -115,10 +116,26 @@ impl Monitor {
     /// Seconds until every point stayed within `tol_px` of its goal for 1 s (counted from
     /// now, to the start of that second), or `None` within `limit`.
     pub fn settle(&mut self, scenario: &Scenario, tol_px: f64, limit: Duration) -> Option<f64> {
+        self.settle_watching(scenario, tol_px, limit, &mut Overshoot::new(scenario.target.len()))
+    }
+
+    /// [`Self::settle`], showing `overshoot` where the points truly are at every sample.
+    pub fn settle_watching(
+        &mut self,
+        scenario: &Scenario,
+        tol_px: f64,
+        limit: Duration,
+        overshoot: &mut Overshoot,
+    ) -> Option<f64> {
         let t0 = Instant::now();
+        let goal = scenario.desired_pixels();
         let mut since: Option<Instant> = None;
         while t0.elapsed() < limit {
             self.poll();
+            if let Some(now) = self.true_pixels(scenario) {
+                let d: Vec<_> = (0..goal.len).map(|i| now.xy[i] - goal.xy[i]).collect();
+                overshoot.observe(&d);
+            }
             match self.pixel_error(scenario) {
                 Some(e) if e < tol_px => {
                     let s = *since.get_or_insert_with(Instant::now);

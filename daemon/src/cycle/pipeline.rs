@@ -175,8 +175,7 @@ impl Pipeline {
         let (mut screw, mut status) = self.watchdog(now_ns);
         if !matches!(status, StatusCode::Stale | StatusCode::Stalled) {
             let (s, hit) = saturate(&screw, &self.limits);
-            let dt = self.last_sent_ns.map_or(self.period_ns, |t| now_ns.saturating_sub(t)) as f64 * 1e-9;
-            let (s, limited) = limit_acceleration(&s, &self.last_sent, dt, &self.limits);
+            let (s, limited) = limit_acceleration(&s, &self.last_sent, self.since_last_sent(now_ns), &self.limits);
             screw = s;
             if (hit || limited) && matches!(status, StatusCode::Ok | StatusCode::Converged) {
                 status = StatusCode::Saturated;
@@ -381,6 +380,12 @@ impl Pipeline {
         (self.land_while_blind(now_ns, from * k), StatusCode::Stale)
     }
 
+    /// Seconds since the last command was sent (one period before the first): the interval
+    /// the acceleration limits apply over.
+    fn since_last_sent(&self, now_ns: u64) -> f64 {
+        self.last_sent_ns.map_or(self.period_ns, |t| now_ns.saturating_sub(t)) as f64 * 1e-9
+    }
+
     /// The stop ramp, slowed where the goal is near: the held frame brought to now by the
     /// camera's motion since (when compensation covers it) gives the law's screw from there,
     /// and each part of the ramp (translation, rotation) is slowed to that screw's speed
@@ -393,8 +398,7 @@ impl Pipeline {
             return ramped;
         };
         let slowed = slower_parts(&ramped, &law);
-        let dt = self.last_sent_ns.map_or(self.period_ns, |t| now_ns.saturating_sub(t)) as f64 * 1e-9;
-        let (limited, _) = limit_acceleration(&slowed, &self.last_sent, dt, &self.limits);
+        let (limited, _) = limit_acceleration(&slowed, &self.last_sent, self.since_last_sent(now_ns), &self.limits);
         slower_parts(&limited, &ramped)
     }
 }
