@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use servod::config::{ConfigFile, HandEyeSection};
 
-use servod_sim::scenario::{Offset, Scenario};
+use servod_sim::scenario::{CameraSpec, Offset, Scenario};
 
 /// libfranka connects to this port, always.
 pub const FRANKA_PORT: u16 = 1337;
@@ -108,14 +108,35 @@ impl FollowerLimits {
     };
 }
 
-/// How well servod knows where the camera sits on the flange.
+/// How well servod knows where the camera sits on the flange, and its intrinsics.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum HandEye {
-    /// Off by the scenario's `hand_eye_error` (the demo's: 1 cm and 3°).
+    /// Off by the scenario's `hand_eye_error` (the demo's: 1 cm and 3°), with the
+    /// scenario's coarse intrinsics.
     #[default]
     Coarse,
-    /// As `servod-vision hand-eye` leaves it: off by [`CALIBRATED_RESIDUAL`].
+    /// As `servod-vision calibrate` and `hand-eye` leave them (the hand-eye tool works from
+    /// a calibrated camera): the mount off by [`CALIBRATED_RESIDUAL`], the intrinsics by
+    /// [`CALIBRATED_FOCAL_ERROR`] and [`CALIBRATED_CENTRE_ERROR_PX`].
     Calibrated,
+}
+
+/// What `servod-vision calibrate` leaves of a focal length's error, relative
+/// (docs/calibration.md: 0.004–0.067 % on rendered views), rounded up.
+pub const CALIBRATED_FOCAL_ERROR: f64 = 1e-3;
+
+/// ... and of the principal point's, px (0.01–0.16 px there), rounded up.
+pub const CALIBRATED_CENTRE_ERROR_PX: f64 = 0.2;
+
+/// The intrinsics servod is given after `servod-vision calibrate` on the camera `truth`.
+fn calibrated_camera(truth: &CameraSpec) -> CameraSpec {
+    CameraSpec {
+        fx: truth.fx * (1.0 + CALIBRATED_FOCAL_ERROR),
+        fy: truth.fy * (1.0 - CALIBRATED_FOCAL_ERROR),
+        cx: truth.cx + CALIBRATED_CENTRE_ERROR_PX,
+        cy: truth.cy - CALIBRATED_CENTRE_ERROR_PX,
+        ..*truth
+    }
 }
 
 /// What `servod-vision hand-eye` leaves of the mount's error (docs/calibration.md): 0.37 mm
@@ -184,9 +205,10 @@ impl FrankaSetup {
         }
     }
 
-    /// The same cell after `servod-vision hand-eye`: the camera where [`Self::for_scenario`]
-    /// mounts it, servod's transform off by [`CALIBRATED_RESIDUAL`] only, a stiffer follower
-    /// ([`FollowerLimits::STIFF`]) and the law at [`CALIBRATED_AT_GOAL`].
+    /// The same cell after `servod-vision calibrate` and `hand-eye`: the camera where
+    /// [`Self::for_scenario`] mounts it, servod's transform off by [`CALIBRATED_RESIDUAL`]
+    /// only and its intrinsics by the calibration's residual ([`HandEye::Calibrated`]), a
+    /// stiffer follower ([`FollowerLimits::STIFF`]) and the law at [`CALIBRATED_AT_GOAL`].
     pub fn calibrated(s: &Scenario) -> Self {
         let coarse = Self::for_scenario(s);
         Self {
@@ -205,6 +227,9 @@ impl FrankaSetup {
         let mut file = s.servod_config_file(services, self.law())?;
         file.robot.camera_in_flange = Some(hand_eye_section(&self.assumed_hand_eye));
         file.run.fifo_priority = realtime_allowed().then_some(SERVOD_FIFO_PRIORITY);
+        if self.hand_eye == HandEye::Calibrated {
+            file.camera = calibrated_camera(&s.camera);
+        }
         let f = &self.follower;
         let safety = &mut file.safety;
         let capped = |x: Option<f64>, cap: f64| Some(x.map_or(cap, |x| x.min(cap)));
@@ -577,5 +602,14 @@ mod tests {
         let args = calibrated.bridge_args();
         let i = args.iter().position(|a| a == "--angular-jerk").unwrap();
         assert_eq!(args[i + 1].parse::<f64>().unwrap(), 80.0);
+        // The intrinsics: calibrated within the tool's residual of the camera that renders.
+        let camera = |x: &FrankaSetup| x.servod_config(&s, ServicesSection::under("franka")).unwrap().camera;
+        let (truth, got) = (s.camera, camera(&calibrated));
+        assert!((got.fx / truth.fx - 1.0).abs() <= 1.0001e-3 && (got.fy / truth.fy - 1.0).abs() <= 1.0001e-3);
+        assert!((got.cx - truth.cx).abs() <= 0.2001 && (got.cy - truth.cy).abs() <= 0.2001);
+        assert!(
+            (camera(&coarse).fx / truth.fx - 1.0).abs() > 1e-2,
+            "the coarse cell keeps the scenario's intrinsics"
+        );
     }
 }

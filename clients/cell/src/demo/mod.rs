@@ -72,9 +72,11 @@ struct Args {
     #[arg(long, value_enum, default_value_t = Arm::Mock)]
     cell: Arm,
     /// With `--cell franka-sim`: how well servod knows the camera's mount on the flange.
-    /// `coarse`: off by the scenario's hand-eye error (the demo's 1 cm and 3°), servod
-    /// steering with the demo's gain at the goal; `calibrated`: as `servod-vision hand-eye`
-    /// leaves it (0.4 mm, 0.05°), with the higher gain that allows and a stiffer follower.
+    /// `coarse`: off by the scenario's hand-eye error (the demo's 1 cm and 3°), with the
+    /// scenario's coarse intrinsics, servod steering with the demo's gain at the goal;
+    /// `calibrated`: as `servod-vision hand-eye` leaves it (0.4 mm, 0.05°), the intrinsics as
+    /// `calibrate` leaves them (0.1 %, 0.2 px), with the higher gain that allows and a
+    /// stiffer follower.
     #[arg(long, value_enum, default_value_t = HandEyeArg::Coarse)]
     hand_eye: HandEyeArg,
 }
@@ -84,7 +86,7 @@ struct Args {
 enum HandEyeArg {
     /// Off by the scenario's hand-eye error.
     Coarse,
-    /// Off by what servod-vision's hand-eye tool leaves.
+    /// Off by what servod-vision's calibrate and hand-eye tools leave.
     Calibrated,
 }
 
@@ -158,7 +160,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             off.rotation.angle().to_degrees(),
             match s.hand_eye {
                 HandEye::Coarse => "coarse",
-                HandEye::Calibrated => "as servod-vision hand-eye leaves it",
+                HandEye::Calibrated => "as servod-vision hand-eye leaves it; the intrinsics as calibrate leaves them",
             }
         );
     }
