@@ -150,10 +150,15 @@ pub const CALIBRATED_RESIDUAL: Offset = Offset {
 /// The gain at the goal (λ_goal) of a cell whose hand-eye is calibrated. A hand-eye error
 /// bounds it: the bridge converts servod's camera screws to the flange with servod's
 /// transform, so the camera moves off what servod asks by that error, and a high gain at the
-/// goal turns that into overshoot. With the demo's 1 cm and 3° the cell keeps the demo's 4
-/// (at 8 it overshot by 6–40 px with the bridge's default follower, 0.6–3.6 px with the
-/// stiff one); calibrated, 10 lands in 1.25× the least time with 0.08 px (docs/franka.md).
+/// goal turns that into overshoot. Calibrated, 10 lands in 1.18–1.22× the least time with
+/// at most 0.11 px (docs/franka.md).
 pub const CALIBRATED_AT_GOAL: f64 = 10.0;
+
+/// The gain at the goal with the scenario's coarse hand-eye (the demo's 1 cm and 3°), through
+/// the stiff follower: 8 landed in 1.23–1.28× the least time with 0.37–0.71 px of overshoot
+/// (eight runs), where 10 calibrated gives at most 0.11 px; 6 through the bridge's default
+/// follower overshot by 4.2 px once in three (docs/franka.md).
+pub const COARSE_AT_GOAL: f64 = 8.0;
 
 /// How long the follower takes to reach its acceleration limits at its jerk limits, s.
 fn follower_ramp_s(f: &FollowerLimits) -> f64 {
@@ -199,7 +204,7 @@ impl FrankaSetup {
             true_hand_eye: assumed * s.hand_eye_error.isometry(),
             assumed_hand_eye: assumed,
             anchor,
-            follower: FollowerLimits::BRIDGE_DEFAULTS,
+            follower: FollowerLimits::STIFF,
             hand_eye: HandEye::Coarse,
             follow_wall_clock: true,
         }
@@ -207,13 +212,12 @@ impl FrankaSetup {
 
     /// The same cell after `servod-vision calibrate` and `hand-eye`: the camera where
     /// [`Self::for_scenario`] mounts it, servod's transform off by [`CALIBRATED_RESIDUAL`]
-    /// only and its intrinsics by the calibration's residual ([`HandEye::Calibrated`]), a
-    /// stiffer follower ([`FollowerLimits::STIFF`]) and the law at [`CALIBRATED_AT_GOAL`].
+    /// only and its intrinsics by the calibration's residual ([`HandEye::Calibrated`]), and
+    /// the law at [`CALIBRATED_AT_GOAL`].
     pub fn calibrated(s: &Scenario) -> Self {
         let coarse = Self::for_scenario(s);
         Self {
             assumed_hand_eye: coarse.true_hand_eye * CALIBRATED_RESIDUAL.isometry().inverse(),
-            follower: FollowerLimits::STIFF,
             hand_eye: HandEye::Calibrated,
             ..coarse
         }
@@ -240,8 +244,8 @@ impl FrankaSetup {
         Ok(file)
     }
 
-    /// servod's law in this cell: the demo's braking law (with [`CALIBRATED_AT_GOAL`] at the
-    /// goal once the hand-eye is calibrated), braking at `BRAKE_SHARE` of the follower's
+    /// servod's law in this cell: the demo's braking law (with [`COARSE_AT_GOAL`] at the goal,
+    /// [`CALIBRATED_AT_GOAL`] once the hand-eye is calibrated), braking at `BRAKE_SHARE` of the follower's
     /// accelerations, with a reserve for the follower's lag: it reaches an acceleration only
     /// at its jerk limit (a/j, 0.1 s with the bridge's defaults), and the camera's offset on
     /// the flange adds ω̇ × r to the flange's linear acceleration, so a law that braked at
@@ -258,9 +262,10 @@ impl FrankaSetup {
             lag_s,
         } = &mut law.gain
         {
-            if self.hand_eye == HandEye::Calibrated {
-                *at_goal = CALIBRATED_AT_GOAL;
-            }
+            *at_goal = match self.hand_eye {
+                HandEye::Coarse => COARSE_AT_GOAL,
+                HandEye::Calibrated => CALIBRATED_AT_GOAL,
+            };
             *decel_linear = decel_linear.min(BRAKE_SHARE * f.linear_accel);
             *decel_angular = decel_angular.min(BRAKE_SHARE * f.angular_accel);
             // At most half the time constant at the goal, where the curve still meets the
@@ -545,7 +550,7 @@ mod tests {
             assert_eq!(decel_angular, (0.7 * follower.angular_accel).min(6.0));
             let ramp =
                 (follower.linear_accel / follower.linear_jerk).max(follower.angular_accel / follower.angular_jerk);
-            assert_eq!(lag_s, ramp.min(0.5 / 4.0));
+            assert_eq!(lag_s, ramp.min(0.5 / COARSE_AT_GOAL));
             // The bridge is told the same follower.
             let args = setup.bridge_args();
             let value = |flag: &str| -> f64 {
@@ -594,7 +599,7 @@ mod tests {
                 other => panic!("the cell's law brakes: {other:?}"),
             }
         };
-        assert_eq!(gain(&coarse).0, 4.0);
+        assert_eq!(gain(&coarse).0, COARSE_AT_GOAL);
         let (at_goal, lag_s) = gain(&calibrated);
         assert_eq!(at_goal, CALIBRATED_AT_GOAL);
         // The stiff follower reaches 1 rad/s² at 80 rad/s³ in 12.5 ms: that is the reserve.

@@ -73,7 +73,7 @@ struct Args {
     cell: Arm,
     /// With `--cell franka-sim`: how well servod knows the camera's mount on the flange.
     /// `coarse`: off by the scenario's hand-eye error (the demo's 1 cm and 3°), with the
-    /// scenario's coarse intrinsics, servod steering with the demo's gain at the goal;
+    /// scenario's coarse intrinsics, servod steering at λ_goal 8 at the goal;
     /// `calibrated`: as `servod-vision hand-eye` leaves it (0.4 mm, 0.05°), the intrinsics as
     /// `calibrate` leaves them (0.1 %, 0.2 px), with the higher gain that allows and a
     /// stiffer follower.
