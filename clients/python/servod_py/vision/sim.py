@@ -185,7 +185,7 @@ def finish(img: np.ndarray, blur_px: float, noise_grey: float, gain: float, offs
     img = img.astype(np.float32) * np.float32(gain) + np.float32(offset)
     if noise_grey > 0:
         # OpenCV's generator, seeded from `rng` (the same noise for the same rng): a fifth of
-        # the time of NumPy's at 640×480, where the noise was a fifth of a sim frame's cost.
+        # the time of NumPy's at 640×480, where the noise was a quarter of a sim frame's cost.
         rng = rng or np.random.default_rng()
         noise = np.empty(img.shape, np.float32)
         cv2.setRNGSeed(int(rng.integers(1 << 31)))
