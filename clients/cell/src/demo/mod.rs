@@ -75,8 +75,8 @@ struct Args {
     /// `coarse`: off by the scenario's hand-eye error (the demo's 1 cm and 3°), with the
     /// scenario's coarse intrinsics, servod steering at λ_goal 8 at the goal;
     /// `calibrated`: as `servod-vision hand-eye` leaves it (0.4 mm, 0.05°), the intrinsics as
-    /// `calibrate` leaves them (0.1 %, 0.2 px), with the higher gain that allows and a
-    /// stiffer follower.
+    /// `calibrate` leaves them (0.1 %, 0.2 px), with the higher gain that allows. Both
+    /// run the stiff follower (jerk 40 m/s³, 80 rad/s³).
     #[arg(long, value_enum, default_value_t = HandEyeArg::Coarse)]
     hand_eye: HandEyeArg,
 }
