@@ -139,18 +139,8 @@ fn bench(c: &mut Criterion) {
         for k in 0..100u64 {
             let t = t0 + k * MS;
             let pose = s.current_pose * nalgebra::Isometry3::translation(0.0, 0.0, 1e-4 * k as f64);
-            let (v, q) = (pose.translation.vector, pose.rotation);
-            let _ = p.observe_robot(
-                t,
-                &RobotSample {
-                    publisher: 1,
-                    seq: k + 1,
-                    stamp_ns: t,
-                    position: [v.x, v.y, v.z],
-                    orientation: [q.i, q.j, q.k, q.w],
-                    twist: [0.0, 0.0, 0.1, 0.0, 0.0, 0.0],
-                },
-            );
+            let twist = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0];
+            let _ = p.observe_robot(t, &RobotSample::camera(1, k + 1, t, &pose, twist));
             let frame = Frame {
                 seq: 1,
                 stamp_ns: t0 + 39 * MS,

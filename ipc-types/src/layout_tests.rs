@@ -30,11 +30,15 @@ fn velocity_command_layout_is_as_documented() {
 
 #[test]
 fn robot_state_layout_is_as_documented() {
-    assert_eq!((size_of::<RobotState>(), align_of::<RobotState>()), (128, 8));
+    assert_eq!((size_of::<RobotState>(), align_of::<RobotState>()), (192, 8));
     assert_eq!(offset_of!(RobotState, position), 16);
     assert_eq!(offset_of!(RobotState, orientation), 40);
     assert_eq!(offset_of!(RobotState, twist), 72);
     assert_eq!(offset_of!(RobotState, last_command_seq), 120);
+    assert_eq!(offset_of!(RobotState, camera_in_flange_translation), 128);
+    assert_eq!(offset_of!(RobotState, camera_in_flange_rotation), 152);
+    assert_eq!(offset_of!(RobotState, body), 184);
+    assert_eq!(offset_of!(RobotState, reserved), 185);
 }
 
 #[test]

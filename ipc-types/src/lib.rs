@@ -139,11 +139,26 @@ pub struct VelocityCommand {
     pub reserved: [u8; 6],
 }
 
-/// Pose and twist of the camera, published by a (simulated) robot driver.
+/// Values of [`RobotState::body`]: which rigid body a robot state describes.
+pub mod robot_body {
+    /// Not said (a zeroed message): receivers refuse it.
+    pub const UNSTATED: u8 = 0;
+    /// The camera, found from the flange with the hand-eye transform the state carries.
+    pub const CAMERA: u8 = 1;
+    /// The robot's flange, as the robot measures it (no hand-eye transform applied).
+    pub const FLANGE: u8 = 2;
+    /// Names, by value.
+    pub const NAMES: [&str; 3] = ["unstated", "camera", "flange"];
+}
+
+/// Pose and twist of a body on the robot (the camera or the flange, as `body` says),
+/// published by a robot driver.
 ///
-/// Layout (size 128, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `position` [f64; 3] @16,
+/// Layout (size 192, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `position` [f64; 3] @16,
 /// `orientation` [f64; 4] @40 (quaternion x, y, z, w), `twist` [f64; 6] @72,
-/// `last_command_seq` u64 @120.
+/// `last_command_seq` u64 @120, `camera_in_flange_translation` [f64; 3] @128,
+/// `camera_in_flange_rotation` [f64; 4] @152 (quaternion x, y, z, w), `body` u8 @184,
+/// `reserved` [u8; 7] @185.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::RobotState")]
@@ -152,14 +167,24 @@ pub struct RobotState {
     pub seq: u64,
     /// Time of the state, ns (CLOCK_MONOTONIC).
     pub stamp_ns: u64,
-    /// Camera position in the world, metres.
+    /// The body's position in the world, metres.
     pub position: [f64; 3],
-    /// Camera orientation in the world, unit quaternion (x, y, z, w).
+    /// The body's orientation in the world, unit quaternion (x, y, z, w).
     pub orientation: [f64; 4],
-    /// Camera twist being executed, body frame, m/s and rad/s.
+    /// The body's twist being executed, in its own frame, m/s and rad/s.
     pub twist: [f64; 6],
     /// seq of the command being executed (0 if none).
     pub last_command_seq: u64,
+    /// With `body` camera: the camera's origin in the flange frame (ᶠt_c) the driver used,
+    /// metres; zero otherwise.
+    pub camera_in_flange_translation: [f64; 3],
+    /// With `body` camera: ᶠR_c the driver used, quaternion (x, y, z, w); (0, 0, 0, 1)
+    /// otherwise.
+    pub camera_in_flange_rotation: [f64; 4],
+    /// One of [`robot_body`].
+    pub body: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
 }
 
 /// Values of [`DriverHealth::state`].

@@ -20,10 +20,10 @@ pub mod compensation_source {
 
 /// Slots of [`Status::robot_rejects`]: why servod refused a robot state.
 pub mod robot_reject {
-    /// Slots (one spare).
+    /// Slots.
     pub const COUNT: usize = 8;
     /// Names of the slots in use.
-    pub const NAMES: [&str; 7] = [
+    pub const NAMES: [&str; 8] = [
         "non_finite",
         "not_unit",
         "not_increasing",
@@ -31,6 +31,7 @@ pub mod robot_reject {
         "jump",
         "second_publisher",
         "too_fast",
+        "wrong_body",
     ];
 }
 

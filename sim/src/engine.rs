@@ -139,15 +139,7 @@ impl ClosedLoop {
             // The robot reports where it believes the camera is: the true camera moved
             // back by the hand-eye error (true = believed · error).
             let believed = self.pose * self.hand_eye_inv;
-            let (t, q) = (believed.translation.vector, believed.rotation);
-            let sample = RobotSample {
-                publisher: 1,
-                seq: self.ticks + 1,
-                stamp_ns: now,
-                position: [t.x, t.y, t.z],
-                orientation: [q.i, q.j, q.k, q.w],
-                twist: self.twist.into(),
-            };
+            let sample = RobotSample::camera(1, self.ticks + 1, now, &believed, self.twist.into());
             let _ = self.pipeline.observe_robot(now, &sample);
         }
         let command = self.pipeline.tick(now, frame.as_ref());

@@ -91,15 +91,7 @@ fn ten_thousand_cycles_allocate_nothing() {
     let states: Vec<_> = frames
         .iter()
         .map(|f| {
-            let (t, q) = (s.current_pose.translation.vector, s.current_pose.rotation);
-            let mut r = RobotSample {
-                publisher: 3,
-                seq: f.seq,
-                stamp_ns: f.stamp_ns,
-                position: [t.x, t.y, t.z],
-                orientation: [q.i, q.j, q.k, q.w],
-                twist: [0.0; 6],
-            };
+            let mut r = RobotSample::camera(3, f.seq, f.stamp_ns, &s.current_pose, [0.0; 6]);
             match f.seq % 500 {
                 7 => r.position[0] = f64::NAN,
                 11 => r.position[2] += 0.3,

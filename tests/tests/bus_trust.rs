@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 use iceoryx2::prelude::*;
-use ipc_types::{screw_frame, FeatureFrame, RobotState, VelocityCommand};
+use ipc_types::{robot_body, screw_frame, FeatureFrame, RobotState, VelocityCommand};
 use servod_cell::cell::{Cell, Role};
 use servod_cell::monitor::Monitor;
 use servod_ipc::ports;
@@ -282,6 +282,9 @@ fn servod_refuses_bad_robot_states_each_for_its_reason_and_its_commands_stay_wit
         orientation: [q.i, q.j, q.k, q.w],
         twist: [0.0; 6],
         last_command_seq: 0,
+        camera_in_flange_rotation: [0.0, 0.0, 0.0, 1.0],
+        body: robot_body::CAMERA,
+        ..RobotState::default()
     };
     let (mut seq, mut sent, mut worst) = (0u64, 0u64, 0.0f64);
     let start = Instant::now();
@@ -293,7 +296,9 @@ fn servod_refuses_bad_robot_states_each_for_its_reason_and_its_commands_stay_wit
             2 => s.stamp_ns += 1_000_000_000, // a second in the future
             3 => s.orientation = [0.5, 0.5, 0.5, 0.6],
             4 => s.twist[2] = 50.0,
-            5 => s.position[2] += 0.5, // half a metre in 2 ms: a jump
+            5 => s.position[2] += 0.5,        // half a metre in 2 ms: a jump
+            6 => s.body = robot_body::FLANGE, // a flange, and servod has no hand-eye
+            7 => s.body = robot_body::UNSTATED,
             _ => {}
         }
         states.send_copy(s).unwrap();
@@ -309,7 +314,14 @@ fn servod_refuses_bad_robot_states_each_for_its_reason_and_its_commands_stay_wit
         .is_some_and(|s| s.stamp_ns > 0 && s.frames_used > 20)));
     let st = m.last_status.unwrap();
     let count = |name: &str| st.robot_rejects[robot_reject::NAMES.iter().position(|n| *n == name).unwrap()];
-    for name in ["non_finite", "from_the_future", "not_unit", "too_fast", "jump"] {
+    for name in [
+        "non_finite",
+        "from_the_future",
+        "not_unit",
+        "too_fast",
+        "jump",
+        "wrong_body",
+    ] {
         assert!(count(name) > 50, "{name}: {:?}", st.robot_rejects);
     }
     assert!(st.robot_states_used > 500, "{}", st.robot_states_used);

@@ -43,15 +43,7 @@ fn frame(s: &Scene, pose: &Isometry3<f64>, stamp_ns: u64) -> Frame {
 }
 
 fn robot(seq: u64, stamp_ns: u64, pose: &Isometry3<f64>, twist: &Vector6<f64>) -> RobotSample {
-    let (t, q) = (pose.translation.vector, pose.rotation);
-    RobotSample {
-        publisher: 7,
-        seq,
-        stamp_ns,
-        position: [t.x, t.y, t.z],
-        orientation: [q.i, q.j, q.k, q.w],
-        twist: (*twist).into(),
-    }
+    RobotSample::camera(7, seq, stamp_ns, pose, (*twist).into())
 }
 
 fn config_for(s: &Scene, mode: Compensation) -> servod::config::ConfigFile {

@@ -91,7 +91,11 @@ fn python_mirrors_match_the_rust_layout_field_by_field() {
         position,
         orientation,
         twist,
-        last_command_seq
+        last_command_seq,
+        camera_in_flange_translation,
+        camera_in_flange_rotation,
+        body,
+        reserved
     );
     assert_eq!(python_fields(&json, "servod::RobotState"), rust_state);
     let h = DriverHealth::default();

@@ -23,7 +23,7 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use clap::Parser;
-use ipc_types::{driver_state, services, DriverHealth, RobotState, VelocityCommand};
+use ipc_types::{driver_state, robot_body, services, DriverHealth, RobotState, VelocityCommand};
 use nalgebra::{Isometry3, Vector6};
 use servod_ipc::clock::{now_ns, sleep_until};
 use servod_ipc::ports;
@@ -288,6 +288,10 @@ fn state_message(
         orientation: [q.i, q.j, q.k, q.w],
         twist: [0.0; 6],
         last_command_seq,
+        // mock-robot moves the camera itself: no hand-eye transform of its own.
+        camera_in_flange_rotation: [0.0, 0.0, 0.0, 1.0],
+        body: robot_body::CAMERA,
+        ..RobotState::default()
     };
     state.twist.copy_from_slice(camera_twist.as_slice());
     state

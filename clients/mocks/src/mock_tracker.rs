@@ -10,7 +10,7 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use clap::Parser;
-use ipc_types::{services, FeatureFrame, RobotState, MAX_POINTS};
+use ipc_types::{robot_body, services, FeatureFrame, RobotState, MAX_POINTS};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use servod::cycle::wire::camera_pose_from_wire as camera_pose;
@@ -125,12 +125,21 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut next = now_ns() + period;
     let mut pose: Option<RobotState> = None;
     let mut pending: VecDeque<FeatureFrame> = VecDeque::new();
-    let (mut seq, mut corrupted) = (0u64, 0u64);
+    let (mut seq, mut corrupted, mut not_camera) = (0u64, 0u64, 0u64);
     while running() {
         sleep_until(next.min(pending.front().map_or(u64::MAX, |f| f.capture_stamp_ns + latency_ns)));
         let now = now_ns();
         while let Ok(Some(s)) = states.receive() {
-            pose = Some(*s);
+            // It renders from the camera's pose: a flange's (or an unstated body's) is not one.
+            if s.body == robot_body::CAMERA {
+                pose = Some(*s);
+            } else if not_camera == 0 {
+                eprintln!(
+                    "mock-tracker: ignoring robot states that do not describe the camera (body {})",
+                    s.body
+                );
+                not_camera += 1;
+            }
         }
         if now >= next {
             next += period;

@@ -3,7 +3,7 @@
 //! `screw_frame` 1). Both bodies are rigidly attached, so they share ω, and the flange
 //! origin moves as the camera origin minus ω × (camera offset).
 
-use nalgebra::{Matrix3, Rotation3, Vector3};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use super::Screw;
 
@@ -35,6 +35,28 @@ impl HandEye {
         let w_f = self.rotation * w_c;
         let v_f = self.rotation * v_c + self.translation.cross(&w_f);
         Screw::new(v_f.x, v_f.y, v_f.z, w_f.x, w_f.y, w_f.z)
+    }
+
+    /// The inverse map: the camera's twist in the camera frame from the flange's in the
+    /// flange frame, ω_c = Rᵀ ω_f and v_c = Rᵀ (v_f − t × ω_f).
+    #[inline]
+    pub fn camera_twist(&self, flange: &Screw) -> Screw {
+        let v_f = Vector3::new(flange[0], flange[1], flange[2]);
+        let w_f = Vector3::new(flange[3], flange[4], flange[5]);
+        let r_t = self.rotation.transpose();
+        let w_c = r_t * w_f;
+        let v_c = r_t * (v_f - self.translation.cross(&w_f));
+        Screw::new(v_c.x, v_c.y, v_c.z, w_c.x, w_c.y, w_c.z)
+    }
+
+    /// ᶠT_c as a rigid transform (camera → flange): the camera's pose is the flange's
+    /// times this.
+    pub fn isometry(&self) -> Isometry3<f64> {
+        let r = Rotation3::from_matrix_unchecked(self.rotation);
+        Isometry3::from_parts(
+            Translation3::from(self.translation),
+            UnitQuaternion::from_rotation_matrix(&r),
+        )
     }
 }
 
@@ -90,6 +112,23 @@ mod tests {
         }
         // Second-order terms of the finite difference: O(dt · |ω|²·|t|) ≈ 1e-5.
         assert!(worst < 1e-4, "worst component error {worst}");
+    }
+
+    /// The flange's pose and twist carried to the camera (as servod does with a flange-body
+    /// robot state) give the camera's own: checked against the camera moved directly.
+    #[test]
+    fn the_camera_twist_undoes_the_flange_twist_and_the_isometry_places_the_camera() {
+        let hand_eye = HandEye::from_rotation_vector(Vector3::new(-0.8, 0.4, 2.1), Vector3::new(0.03, 0.07, -0.12));
+        let camera = Screw::new(0.05, -0.1, 0.2, 0.7, -0.2, 0.4);
+        let flange = hand_eye.flange_twist(&camera);
+        let back = hand_eye.camera_twist(&flange);
+        assert!((back - camera).norm() < 1e-12, "{back} vs {camera}");
+        // The isometry maps the camera's origin to ᶠt_c and its z axis to R's third column.
+        let iso = hand_eye.isometry();
+        let origin = iso * nalgebra::Point3::origin();
+        assert!((origin.coords - hand_eye.translation).norm() < 1e-12);
+        let z = iso * Vector3::z();
+        assert!((z - hand_eye.rotation.column(2)).norm() < 1e-12);
     }
 
     #[test]

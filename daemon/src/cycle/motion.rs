@@ -5,8 +5,18 @@
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
+use crate::core::hand_eye::HandEye;
 use crate::core::Screw;
 use crate::cycle::pose_history::PoseHistory;
+
+/// The rigid body a robot state describes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Body {
+    /// The camera, placed by the driver with the hand-eye transform the state carries.
+    Camera,
+    /// The robot's flange, as measured.
+    Flange,
+}
 
 /// One robot state as the loop sees it (copied off the bus, not yet checked).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -17,12 +27,35 @@ pub struct RobotSample {
     pub seq: u64,
     /// Time of the state, CLOCK_MONOTONIC ns.
     pub stamp_ns: u64,
-    /// Camera position in the robot's world, metres.
+    /// The body's position in the robot's world, metres.
     pub position: [f64; 3],
-    /// Camera orientation, quaternion (x, y, z, w).
+    /// The body's orientation, quaternion (x, y, z, w).
     pub orientation: [f64; 4],
-    /// Camera twist, camera frame, m/s and rad/s.
+    /// The body's twist, in its own frame, m/s and rad/s.
     pub twist: [f64; 6],
+    /// Which body (`None`: unstated, or a value servod does not know).
+    pub body: Option<Body>,
+    /// With the camera body: the ᶠt_c (m) and ᶠR_c (quaternion x, y, z, w) the driver used.
+    pub camera_in_flange: ([f64; 3], [f64; 4]),
+}
+
+impl RobotSample {
+    /// A camera-body state of `pose` (camera → world) and body `twist`, from a driver that
+    /// found the camera with no hand-eye transform of its own (it simulates or tracks the
+    /// camera itself).
+    pub fn camera(publisher: u128, seq: u64, stamp_ns: u64, pose: &Isometry3<f64>, twist: [f64; 6]) -> Self {
+        let (t, q) = (pose.translation.vector, pose.rotation);
+        Self {
+            publisher,
+            seq,
+            stamp_ns,
+            position: [t.x, t.y, t.z],
+            orientation: [q.i, q.j, q.k, q.w],
+            twist,
+            body: Some(Body::Camera),
+            camera_in_flange: ([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+        }
+    }
 }
 
 /// Why a robot state was not used. The discriminant is the counter slot.
@@ -50,6 +83,10 @@ pub enum RobotReject {
     /// The twist is beyond the speed bound.
     #[error("twist beyond the speed bound")]
     TooFast = 6,
+    /// The state describes a body servod cannot place the camera from: unstated, the
+    /// flange without servod's hand-eye, or the camera found with another hand-eye.
+    #[error("describes another body, or the camera by another hand-eye, than servod's configuration")]
+    WrongBody = 7,
 }
 
 impl RobotReject {
@@ -60,7 +97,8 @@ impl RobotReject {
 // The wire has a slot for every reason, and the sources are the wire's, value for value.
 const _: () = {
     assert!(
-        RobotReject::COUNT <= ipc_types::robot_reject::COUNT && RobotReject::TooFast as usize + 1 == RobotReject::COUNT
+        RobotReject::COUNT <= ipc_types::robot_reject::COUNT
+            && RobotReject::WrongBody as usize + 1 == RobotReject::COUNT
     );
     use ipc_types::compensation_source as w;
     assert!(MotionSource::Off as u8 == w::OFF && MotionSource::RobotState as u8 == w::ROBOT_STATE);
@@ -110,6 +148,8 @@ pub struct MotionCounters {
 #[derive(Debug, Clone)]
 pub struct CameraMotion {
     rules: MotionRules,
+    /// servod's ᶠT_c (with its quaternion, for comparing a camera-body state's).
+    hand_eye: Option<(HandEye, Isometry3<f64>)>,
     measured: PoseHistory,
     /// The latest accepted state's twist (for the few ms between it and now).
     measured_twist: Screw,
@@ -135,10 +175,12 @@ fn too_fast(linear: f64, angular: f64, max: (f64, f64)) -> bool {
 }
 
 impl CameraMotion {
-    /// Nothing known yet.
-    pub fn new(rules: MotionRules) -> Self {
+    /// Nothing known yet. `hand_eye` is servod's own ᶠT_c: a flange-body state is carried
+    /// to the camera by it, and a camera-body state must have been found with it.
+    pub fn new(rules: MotionRules, hand_eye: Option<HandEye>) -> Self {
         Self {
             rules,
+            hand_eye: hand_eye.map(|h| (h, h.isometry())),
             measured: PoseHistory::default(),
             measured_twist: Screw::zeros(),
             owner: None,
@@ -189,7 +231,14 @@ impl CameraMotion {
             self.measured.clear();
             self.last_seq = 0;
         }
-        let values = s.position.iter().chain(&s.orientation).chain(&s.twist);
+        let (h_t, h_q) = &s.camera_in_flange;
+        let values = s
+            .position
+            .iter()
+            .chain(&s.orientation)
+            .chain(&s.twist)
+            .chain(h_t)
+            .chain(h_q);
         if !values.clone().all(|v| v.is_finite()) {
             return Err(RobotReject::NonFinite);
         }
@@ -205,15 +254,15 @@ impl CameraMotion {
         if !fresh_owner && (s.seq <= self.last_seq || newest.is_some_and(|(t, _)| s.stamp_ns <= t)) {
             return Err(RobotReject::NotIncreasing);
         }
-        let twist = Screw::from_column_slice(&s.twist);
+        let measured = Isometry3::from_parts(
+            Translation3::new(s.position[0], s.position[1], s.position[2]),
+            UnitQuaternion::new_unchecked(q),
+        );
+        let (pose, twist) = self.camera_of(s, measured).ok_or(RobotReject::WrongBody)?;
         let max = self.rules.max_speed;
         if too_fast(twist.fixed_rows::<3>(0).norm(), twist.fixed_rows::<3>(3).norm(), max) {
             return Err(RobotReject::TooFast);
         }
-        let pose = Isometry3::from_parts(
-            Translation3::new(s.position[0], s.position[1], s.position[2]),
-            UnitQuaternion::new_unchecked(q),
-        );
         if let Some((t, before)) = self.measured.newest().filter(|_| !fresh_owner) {
             let dt = (s.stamp_ns - t) as f64 * 1e-9;
             let d = before.inverse() * pose;
@@ -228,6 +277,27 @@ impl CameraMotion {
         }
         self.owner = Some(s.publisher);
         Ok((pose, twist))
+    }
+
+    /// The camera's pose and twist from a state of `measured` pose, or `None` if servod's
+    /// configuration cannot place the camera from it (DESIGN.md, "Conventions": one
+    /// hand-eye, servod's, decides where the camera is).
+    fn camera_of(&self, s: &RobotSample, measured: Isometry3<f64>) -> Option<(Isometry3<f64>, Screw)> {
+        let twist = Screw::from_column_slice(&s.twist);
+        match (s.body, &self.hand_eye) {
+            (Some(Body::Flange), Some((h, f_t_c))) => Some((measured * f_t_c, h.camera_twist(&twist))),
+            (Some(Body::Camera), None) => Some((measured, twist)),
+            (Some(Body::Camera), Some((_, f_t_c))) => {
+                // Found with servod's transform, up to the rounding of its wire form.
+                let ([x, y, z], [qx, qy, qz, qw]) = s.camera_in_flange;
+                let q = Quaternion::new(qw, qx, qy, qz);
+                let same_t = (Vector3::new(x, y, z) - f_t_c.translation.vector).norm() <= 1e-6;
+                let same_r = (q.norm() - 1.0).abs() <= 1e-6
+                    && UnitQuaternion::new_unchecked(q).angle_to(&f_t_c.rotation) <= 1e-6;
+                (same_t && same_r).then_some((measured, twist))
+            }
+            _ => None,
+        }
     }
 
     /// Dead-reckons the screw sent at `now_ns` (camera frame), executed until the next one.
@@ -308,12 +378,14 @@ mod tests {
             position: [t.x, t.y, t.z],
             orientation: [q.i, q.j, q.k, q.w],
             twist: [0.0, 0.0, 0.1, 0.0, 0.0, 0.2],
+            body: Some(Body::Camera),
+            camera_in_flange: ([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
         }
     }
 
     /// A history of 50 states, one per ms up to T0 + 49 ms.
     fn filled() -> CameraMotion {
-        let mut m = CameraMotion::new(rules());
+        let mut m = CameraMotion::new(rules(), None);
         for k in 0..50 {
             m.observe(T0 + k * MS, &sample(k + 1, T0 + k * MS)).unwrap();
         }
@@ -423,5 +495,96 @@ mod tests {
         let (d, source) = m.displacement(T0 + 40 * MS, T0 + 80 * MS).unwrap();
         assert_eq!(source, MotionSource::Commands);
         assert!((d.translation.vector - Vector3::new(0.0, 0.0, 0.008)).norm() < 1e-12);
+    }
+
+    /// A hand-eye transform with a real rotation and offset (a camera 11 cm off the flange).
+    fn hand_eye() -> HandEye {
+        HandEye::from_rotation_vector(Vector3::new(0.2, -0.3, 1.4), Vector3::new(0.04, -0.02, 0.11))
+    }
+
+    /// The flange's state when the camera is at `pose_at(stamp)`: its pose, and its body twist
+    /// by a finite difference of the flange's poses (independent of the adjoint servod uses).
+    fn flange_sample(seq: u64, stamp_ns: u64, h: &HandEye) -> RobotSample {
+        let f_t_c = Isometry3::from_parts(
+            Translation3::from(h.translation),
+            UnitQuaternion::from_matrix(&h.rotation),
+        );
+        let flange = |t: u64| pose_at(t) * f_t_c.inverse();
+        let (p, dt) = (flange(stamp_ns), 1_000u64);
+        let d = p.inverse() * flange(stamp_ns + dt);
+        let (v, w) = (d.translation.vector / 1e-6, d.rotation.scaled_axis() / 1e-6);
+        let (t, q) = (p.translation.vector, p.rotation);
+        RobotSample {
+            publisher: 1,
+            seq,
+            stamp_ns,
+            position: [t.x, t.y, t.z],
+            orientation: [q.i, q.j, q.k, q.w],
+            twist: [v.x, v.y, v.z, w.x, w.y, w.z],
+            body: Some(Body::Flange),
+            camera_in_flange: ([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
+        }
+    }
+
+    #[test]
+    fn flange_states_are_carried_to_the_camera_by_servods_hand_eye() {
+        let h = hand_eye();
+        let mut m = CameraMotion::new(rules(), Some(h));
+        for k in 0..50 {
+            m.observe(T0 + k * MS, &flange_sample(k + 1, T0 + k * MS, &h)).unwrap();
+        }
+        // Between the states and 3 ms past the newest (moved on by the carried twist).
+        let (from, now) = (T0 + 20 * MS + 400_000, T0 + 52 * MS);
+        let (d, source) = m.displacement(from, now).unwrap();
+        assert_eq!(source, MotionSource::RobotState);
+        let want = pose_at(from).inverse() * pose_at(now);
+        let err = (d.to_homogeneous() - want.to_homogeneous()).norm();
+        // The finite-difference twist's error over 3 ms stays far below a micrometre.
+        assert!(err < 1e-7, "{err:e}: {d} vs {want}");
+    }
+
+    #[test]
+    fn a_state_of_another_body_or_another_hand_eye_is_refused() {
+        let h = hand_eye();
+        let with = |body, camera_in_flange| RobotSample {
+            body,
+            camera_in_flange,
+            ..sample(1, T0)
+        };
+        let q = UnitQuaternion::from_matrix(&h.rotation);
+        let servods = (
+            [h.translation.x, h.translation.y, h.translation.z],
+            [q.i, q.j, q.k, q.w],
+        );
+        let refused = |m: &mut CameraMotion, s: &RobotSample| m.observe(T0, s) == Err(RobotReject::WrongBody);
+        // servod without a hand-eye cannot place the camera from a flange.
+        let mut bare = CameraMotion::new(rules(), None);
+        assert!(refused(&mut bare, &with(Some(Body::Flange), servods)));
+        assert!(refused(&mut bare, &with(None, servods)));
+        // With one, a camera found by another transform (a millimetre off, or a degree).
+        let mut m = CameraMotion::new(rules(), Some(h));
+        let mut off = servods;
+        off.0[2] += 1e-3;
+        assert!(refused(&mut m, &with(Some(Body::Camera), off)));
+        let turned = q * UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 1f64.to_radians(), 0.0));
+        assert!(refused(
+            &mut m,
+            &with(
+                Some(Body::Camera),
+                (servods.0, [turned.i, turned.j, turned.k, turned.w])
+            )
+        ));
+        assert!(refused(
+            &mut m,
+            &with(Some(Body::Camera), ([0.0; 3], [0.0, 0.0, 0.0, 1.0]))
+        ));
+        assert!(refused(&mut m, &with(None, servods)));
+        assert_eq!(m.counters().rejected[RobotReject::WrongBody as usize], 4);
+        assert_eq!(m.counters().states_used, 0);
+        // Found with servod's own transform: used.
+        m.observe(T0, &with(Some(Body::Camera), servods)).unwrap();
+        assert_eq!(m.counters().states_used, 1);
+        // And without a hand-eye of servod's, the driver's own camera is taken as it is.
+        bare.observe(T0, &with(Some(Body::Camera), servods)).unwrap();
     }
 }

@@ -112,7 +112,7 @@ impl Pipeline {
             counters: Counters::default(),
             last_points: None,
             stall: StallWatch::default(),
-            motion: CameraMotion::new(cfg.compensation.rules),
+            motion: CameraMotion::new(cfg.compensation.rules, cfg.hand_eye),
             compensation: compensation_for(cfg),
             steered_from: None,
             compensated: (MotionSource::Off, 0),

@@ -1,13 +1,13 @@
 //! The conversions between wire messages and the pipeline's types: plain copies, run in
 //! every cycle.
 
-use ipc_types::{screw_frame, FeatureFrame, RobotState, VelocityCommand};
+use ipc_types::{robot_body, screw_frame, FeatureFrame, RobotState, VelocityCommand};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector2};
 
 use crate::core::hand_eye::HandEye;
 use crate::core::{PointSet, MAX_POINTS};
 use crate::cycle::frame::Frame;
-use crate::cycle::motion::RobotSample;
+use crate::cycle::motion::{Body, RobotSample};
 use crate::cycle::pipeline::Command;
 
 // The core's point capacity is the wire's: a frame fits a PointSet and back.
@@ -39,6 +39,12 @@ pub fn robot_from_wire(w: &RobotState, publisher: u128) -> RobotSample {
         position: w.position,
         orientation: w.orientation,
         twist: w.twist,
+        body: match w.body {
+            robot_body::CAMERA => Some(Body::Camera),
+            robot_body::FLANGE => Some(Body::Flange),
+            _ => None,
+        },
+        camera_in_flange: (w.camera_in_flange_translation, w.camera_in_flange_rotation),
     }
 }
 

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use crate::config::Config;
 use crate::core::PointSet;
 use crate::cycle::frame::Frame;
-use crate::cycle::motion::RobotSample;
+use crate::cycle::motion::{Body, RobotSample};
 use crate::cycle::pipeline::{Command, Pipeline};
 
 /// A refused CSV file: which file, where, and why.
@@ -233,6 +233,9 @@ pub fn read_robot(path: &Path) -> Result<Vec<RobotSample>, CsvError> {
             position: [v[0], v[1], v[2]],
             orientation: [v[3], v[4], v[5], v[6]],
             twist: [v[7], v[8], v[9], v[10], v[11], v[12]],
+            // The rows are the camera's poses (docs: `servod replay --robot`).
+            body: Some(Body::Camera),
+            camera_in_flange: ([0.0; 3], [0.0, 0.0, 0.0, 1.0]),
         });
     }
     Ok(states)
