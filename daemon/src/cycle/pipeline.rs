@@ -53,7 +53,8 @@ pub struct Pipeline {
     last_seq: Option<u64>,
     last_sent: Screw,
     last_sent_ns: Option<u64>,
-    ramp_from: Option<Screw>,
+    /// The stop ramp under way (after a timeout, or a stall).
+    ramp: Option<Ramp>,
     e_norm: f64,
     reference_point: u8,
     frame_seq: u64,
@@ -104,7 +105,7 @@ impl Pipeline {
             last_seq: None,
             last_sent: Screw::zeros(),
             last_sent_ns: None,
-            ramp_from: None,
+            ramp: None,
             e_norm: f64::NAN,
             reference_point: cfg.controller.reference_point as u8,
             frame_seq: 0,
@@ -173,13 +174,13 @@ impl Pipeline {
             self.take_frame(now_ns, f);
         }
         let (mut screw, mut status) = self.watchdog(now_ns);
-        if !matches!(status, StatusCode::Stale | StatusCode::Stalled) {
-            let (s, hit) = saturate(&screw, &self.limits);
-            let (s, limited) = limit_acceleration(&s, &self.last_sent, self.since_last_sent(now_ns), &self.limits);
-            screw = s;
-            if (hit || limited) && matches!(status, StatusCode::Ok | StatusCode::Converged) {
-                status = StatusCode::Saturated;
-            }
+        // Every output, the stop ramps' included, within the limits in force now (a reload
+        // may have lowered them mid-ramp).
+        let (s, hit) = saturate(&screw, &self.limits);
+        let (s, limited) = limit_acceleration(&s, &self.last_sent, self.since_last_sent(now_ns), &self.limits);
+        screw = s;
+        if (hit || limited) && matches!(status, StatusCode::Ok | StatusCode::Converged) {
+            status = StatusCode::Saturated;
         }
         if !screw.iter().all(|v| v.is_finite()) {
             // Unreachable by construction; the guard stays because the robot must never see NaN.
@@ -351,7 +352,7 @@ impl Pipeline {
         };
         if let Some(newly) = self.stall.observe(self.e_norm, stamp_ns, &self.held, stall_time) {
             if newly {
-                self.ramp_from = None; // the stop ramp starts from what is being sent now
+                self.ramp = None; // the stop ramp starts from what is being sent now
             }
             self.count_reason(Reason::Stalled);
             self.frame_status = StatusCode::Stalled;
@@ -365,19 +366,29 @@ impl Pipeline {
             return (Screw::zeros(), StatusCode::Stale);
         };
         if let Some(since) = self.stall.stalled_since() {
-            let from = *self.ramp_from.get_or_insert(self.last_sent);
             let k = ramp_factor(now_ns.saturating_sub(since), self.limits.stop_time_ns);
-            return (from * k, StatusCode::Stalled);
+            return (self.ramped(k), StatusCode::Stalled);
         }
         let age = now_ns.saturating_sub(t);
         if age <= self.limits.frame_timeout_ns {
-            self.ramp_from = None;
+            self.ramp = None;
             let screw = self.compensate(now_ns).unwrap_or(self.held);
             return (screw, self.frame_status);
         }
-        let from = *self.ramp_from.get_or_insert(self.last_sent);
         let k = ramp_factor(age - self.limits.frame_timeout_ns, self.limits.stop_time_ns);
-        (self.land_while_blind(now_ns, from * k), StatusCode::Stale)
+        let ramped = self.ramped(k);
+        (self.land_while_blind(now_ns, ramped), StatusCode::Stale)
+    }
+
+    /// The ramp's screw at factor `k`: the screw sent when the ramp began, scaled by the
+    /// smallest factor seen since. The factor follows the limits in force, so a reload
+    /// (a longer stop time, a shorter timeout) changes it; taking the smallest means no
+    /// reload speeds up a stopping arm. Only a fresh frame ends the ramp.
+    fn ramped(&mut self, k: f64) -> Screw {
+        let from = self.last_sent;
+        let ramp = self.ramp.get_or_insert(Ramp { from, k });
+        ramp.k = ramp.k.min(k);
+        ramp.from * ramp.k
     }
 
     /// Seconds since the last command was sent (one period before the first): the interval
@@ -401,6 +412,13 @@ impl Pipeline {
         let (limited, _) = limit_acceleration(&slowed, &self.last_sent, self.since_last_sent(now_ns), &self.limits);
         slower_parts(&limited, &ramped)
     }
+}
+
+/// A stop ramp: the screw it started from and the smallest factor applied yet.
+#[derive(Debug, Clone, Copy)]
+struct Ramp {
+    from: Screw,
+    k: f64,
 }
 
 /// `v` with its translation and its rotation each scaled down to the speed of `than`'s where

@@ -135,6 +135,70 @@ fn reload_accepts_new_gains_and_refuses_a_new_geometry() {
     assert!((c.screw - b.screw).norm() < 1e-15, "refused reload changed nothing");
 }
 
+/// The shipped file with the watchdog alone deciding (no compensation, no acceleration
+/// limit: the ramp's own shape is what the tests judge).
+fn bare_watchdog() -> ConfigFile {
+    let mut f = example();
+    f.robot.compensation = crate::config::Compensation::Off;
+    let s = &mut f.safety;
+    (
+        s.max_linear_accel,
+        s.max_angular_accel,
+        s.max_linear_accel_norm,
+        s.max_angular_accel_norm,
+    ) = (None, None, None, None);
+    f
+}
+
+#[test]
+fn a_reload_mid_ramp_never_raises_the_command_again() {
+    let mut p = Pipeline::new(&config(&bare_watchdog()));
+    let t0 = 10_000 * MS;
+    let v0 = p.tick(t0, Some(&frame(1, t0))).screw;
+    // 150 ms into the 200 ms ramp (after the 100 ms timeout): a quarter of the screw.
+    let before = p.tick(t0 + 250 * MS, None);
+    assert!((before.screw - v0 * 0.25).norm() < 1e-12, "{:?}", before.screw);
+    // A ten times longer stop time and a longer timeout: the ramp keeps its factor, and
+    // goes on down with the new slope.
+    let mut longer = bare_watchdog();
+    longer.safety.stop_time_ms = 2000.0;
+    longer.safety.frame_timeout_ms = 200.0;
+    assert!(p.reload(&config(&longer)));
+    let mut last = before.screw.norm();
+    for ms in 251..=2400 {
+        let c = p.tick(t0 + ms * MS, None);
+        assert_eq!(c.status, StatusCode::Stale);
+        assert!(
+            c.screw.norm() <= last + 1e-15,
+            "{ms} ms: {} after {last}",
+            c.screw.norm()
+        );
+        last = c.screw.norm();
+    }
+    assert_eq!(last, 0.0);
+}
+
+#[test]
+fn a_reload_that_lowers_the_limits_mid_ramp_bounds_the_ramp() {
+    let mut p = Pipeline::new(&config(&bare_watchdog()));
+    let t0 = 10_000 * MS;
+    let v0 = p.tick(t0, Some(&frame(1, t0))).screw;
+    p.tick(t0 + 110 * MS, None); // 10 ms into the ramp: 0.95 v0
+    let bound = 0.1 * v0.fixed_rows::<3>(0).amax();
+    let mut lower = bare_watchdog();
+    lower.safety.max_linear = bound;
+    assert!(p.reload(&config(&lower)));
+    for ms in [111, 150, 250] {
+        let c = p.tick(t0 + ms * MS, None);
+        assert_eq!(c.status, StatusCode::Stale);
+        assert!(
+            c.screw.fixed_rows::<3>(0).amax() <= bound * (1.0 + 1e-12),
+            "{ms} ms: {:?}",
+            c.screw
+        );
+    }
+}
+
 #[test]
 fn stop_sends_a_zero_screw_marked_stopped() {
     let mut p = Pipeline::new(&config(&example()));
