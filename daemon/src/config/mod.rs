@@ -116,6 +116,34 @@ pub fn load(path: &Path) -> Result<Config, ConfigError> {
     parse(&text, path)
 }
 
+impl Config {
+    /// The first setting that differs between this (running) configuration and `new` but
+    /// cannot change while servod runs, by its key; `None` when `new` only changes what a
+    /// reload applies (gains, visibility, limits, timeouts, compensation, tolerance).
+    pub fn fixed_setting_changed(&self, new: &Config) -> Option<&'static str> {
+        let (c, n) = (&self.controller, &new.controller);
+        let mut live = *c;
+        (live.gain, live.visibility) = (n.gain, n.visibility);
+        let target = c.desired_px != n.desired_px
+            || c.reference_point != n.reference_point
+            || c.d_hat_star != n.d_hat_star
+            || c.normal_star_prior != n.normal_star_prior
+            || c.learn_normal_star != n.learn_normal_star
+            || c.plane_points != n.plane_points;
+        [
+            (self.run != new.run, "run"),
+            (self.services != new.services, "services"),
+            (self.hand_eye != new.hand_eye, "robot.camera_in_flange"),
+            (self.cell != new.cell, "cell"),
+            (c.camera != n.camera || self.image_size != new.image_size, "camera"),
+            (target, "target"),
+            (live != *n, "law"),
+        ]
+        .into_iter()
+        .find_map(|(changed, key)| changed.then_some(key))
+    }
+}
+
 impl fmt::Display for Config {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let c = &self.controller;
@@ -262,6 +290,45 @@ mod tests {
             let msg = parse(&edit.to_ron(), Path::new("x.ron")).unwrap_err().to_string();
             assert!(msg.contains(key), "{msg}");
         }
+    }
+
+    #[test]
+    fn a_reload_names_the_first_setting_that_only_a_restart_changes() {
+        let running = example().validate().unwrap();
+        let changed = |edit: &dyn Fn(&mut ConfigFile)| {
+            let mut f = example();
+            edit(&mut f);
+            running.fixed_setting_changed(&f.validate().unwrap())
+        };
+        // What a reload applies.
+        assert_eq!(changed(&|_| {}), None);
+        assert_eq!(changed(&|f| f.law.gain = GainSection::Constant(0.3)), None);
+        assert_eq!(changed(&|f| f.safety.max_linear = 0.1), None);
+        assert_eq!(changed(&|f| f.safety.stop_time_ms = 900.0), None);
+        assert_eq!(changed(&|f| f.law.converged_tolerance = 1e-3), None);
+        // What it cannot: each named by its key.
+        assert_eq!(changed(&|f| f.run.rate_hz = 500.0), Some("run"));
+        assert_eq!(changed(&|f| f.run.command_validity_ms = 20.0), Some("run"));
+        assert_eq!(
+            changed(&|f| f.services.commands = "other/command".into()),
+            Some("services")
+        );
+        assert_eq!(
+            changed(&|f| {
+                f.robot.camera_in_flange = Some(HandEyeSection {
+                    rotation: (0.0, 0.0, 0.1),
+                    translation: (0.0, 0.0, 0.1),
+                })
+            }),
+            Some("robot.camera_in_flange")
+        );
+        assert_eq!(changed(&|f| f.camera.fx = 801.0), Some("camera"));
+        assert_eq!(changed(&|f| f.target.d_star = 0.6), Some("target"));
+        assert_eq!(
+            changed(&|f| f.target.normal_star = Some((0.0, 0.0, 1.0))),
+            Some("target")
+        );
+        assert_eq!(changed(&|f| f.cell = "other".into()), Some("cell"));
     }
 
     #[test]

@@ -85,8 +85,8 @@ pub(super) fn run(cfg: &Config, shared: &Shared, opts: &RunOptions) {
                 last_ping = std::time::Instant::now();
             }
         }
-        if shared.hangup.swap(false, Ordering::AcqRel) {
-            reload(opts, shared);
+        if shared.hangup.swap(false, Ordering::AcqRel) && !reload(cfg, opts, shared) {
+            totals.status.reloads_refused += 1;
         }
         match shared.reload_result.swap(RELOAD_NONE, Ordering::AcqRel) {
             RELOAD_ACCEPTED => {
@@ -196,13 +196,25 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
     }
 }
 
-fn reload(opts: &RunOptions, shared: &Shared) {
+/// Reads the file again and hands it to the loop; `false` (refused, with the reason printed)
+/// when it is invalid or changes a setting that only a restart applies.
+fn reload(running: &Config, opts: &RunOptions, shared: &Shared) -> bool {
     match config::load(&opts.config_path) {
-        Ok(cfg) => {
+        Ok(new) => {
+            if let Some(key) = running.fixed_setting_changed(&new) {
+                eprintln!(
+                    "servod: reload refused, keeping the running configuration: {key} changed, and it cannot change while servod runs; restart servod to change it"
+                );
+                return false;
+            }
             // A reload still waiting is superseded by this one.
-            drop(Shared::put_ptr(&shared.reload, Box::new(cfg)));
+            drop(Shared::put_ptr(&shared.reload, Box::new(new)));
+            true
         }
-        Err(e) => eprintln!("servod: reload refused, keeping the running configuration: {e}"),
+        Err(e) => {
+            eprintln!("servod: reload refused, keeping the running configuration: {e}");
+            false
+        }
     }
 }
 
