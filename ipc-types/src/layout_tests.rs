@@ -43,41 +43,41 @@ fn robot_state_layout_is_as_documented() {
 
 #[test]
 fn status_layout_is_as_documented() {
-    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1648, 8));
+    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1664, 8));
     assert_eq!(offset_of!(Status, command_subscribers), 72);
     assert_eq!(offset_of!(Status, loop_rate_hz), 80);
     assert_eq!(offset_of!(Status, error_norm), 88);
     assert_eq!(offset_of!(Status, status_counts), 96);
-    assert_eq!(offset_of!(Status, reason_counts), 160);
-    assert_eq!(offset_of!(Status, percentiles_ns), 288);
-    assert_eq!(offset_of!(Status, histogram_counts), 528);
-    assert_eq!(offset_of!(Status, last_screw), 568);
-    assert_eq!(offset_of!(Status, last_status), 616);
-    assert_eq!(offset_of!(Status, rt_flags), 617);
-    assert_eq!(offset_of!(Status, reference_point), 618);
-    assert_eq!(offset_of!(Status, frame_publishers), 619);
-    assert_eq!(offset_of!(Status, command_publishers), 620);
-    assert_eq!(offset_of!(Status, normal_star_source), 621);
-    assert_eq!(offset_of!(Status, compensation_source), 622);
-    assert_eq!(offset_of!(Status, last_robot_reject), 623);
-    assert_eq!(offset_of!(Status, uptime_ns), 624);
-    assert_eq!(offset_of!(Status, reloads), 632);
-    assert_eq!(offset_of!(Status, reloads_refused), 640);
-    assert_eq!(offset_of!(Status, interval_cycles), 648);
-    assert_eq!(offset_of!(Status, interval_overruns), 656);
-    assert_eq!(offset_of!(Status, pid), 664);
-    assert_eq!(offset_of!(Status, rt_heap_allocations), 672);
-    assert_eq!(offset_of!(Status, rt_pool_allocations), 680);
-    assert_eq!(offset_of!(Status, compensated_age_ns), 688);
-    assert_eq!(offset_of!(Status, robot_states_used), 696);
-    assert_eq!(offset_of!(Status, robot_rejects), 704);
-    assert_eq!(offset_of!(Status, normal_star_sigma_rad), 768);
-    assert_eq!(offset_of!(Status, bucket_counts), 776);
-    assert_eq!(offset_of!(Status, histogram_sums_ns), 1576);
-    assert_eq!(offset_of!(Status, frames_fused), 1616);
-    assert_eq!(offset_of!(Status, frame_weight), 1624);
-    assert_eq!(offset_of!(Status, d_star_m), 1632);
-    assert_eq!(offset_of!(Status, d_star_relative), 1640);
+    assert_eq!(offset_of!(Status, reason_counts), 168);
+    assert_eq!(offset_of!(Status, percentiles_ns), 304);
+    assert_eq!(offset_of!(Status, histogram_counts), 544);
+    assert_eq!(offset_of!(Status, last_screw), 584);
+    assert_eq!(offset_of!(Status, last_status), 632);
+    assert_eq!(offset_of!(Status, rt_flags), 633);
+    assert_eq!(offset_of!(Status, reference_point), 634);
+    assert_eq!(offset_of!(Status, frame_publishers), 635);
+    assert_eq!(offset_of!(Status, command_publishers), 636);
+    assert_eq!(offset_of!(Status, normal_star_source), 637);
+    assert_eq!(offset_of!(Status, compensation_source), 638);
+    assert_eq!(offset_of!(Status, last_robot_reject), 639);
+    assert_eq!(offset_of!(Status, uptime_ns), 640);
+    assert_eq!(offset_of!(Status, reloads), 648);
+    assert_eq!(offset_of!(Status, reloads_refused), 656);
+    assert_eq!(offset_of!(Status, interval_cycles), 664);
+    assert_eq!(offset_of!(Status, interval_overruns), 672);
+    assert_eq!(offset_of!(Status, pid), 680);
+    assert_eq!(offset_of!(Status, rt_heap_allocations), 688);
+    assert_eq!(offset_of!(Status, rt_pool_allocations), 696);
+    assert_eq!(offset_of!(Status, compensated_age_ns), 704);
+    assert_eq!(offset_of!(Status, robot_states_used), 712);
+    assert_eq!(offset_of!(Status, robot_rejects), 720);
+    assert_eq!(offset_of!(Status, normal_star_sigma_rad), 784);
+    assert_eq!(offset_of!(Status, bucket_counts), 792);
+    assert_eq!(offset_of!(Status, histogram_sums_ns), 1592);
+    assert_eq!(offset_of!(Status, frames_fused), 1632);
+    assert_eq!(offset_of!(Status, frame_weight), 1640);
+    assert_eq!(offset_of!(Status, d_star_m), 1648);
+    assert_eq!(offset_of!(Status, d_star_relative), 1656);
 }
 
 #[test]

@@ -95,8 +95,11 @@ pub mod status_code {
     pub const STOPPED: u8 = 6;
     /// Motion commanded for the stall time without the error decreasing: zero screw.
     pub const STALLED: u8 = 7;
+    /// The error rose above its best for the divergence time: zero screw until servod is
+    /// reloaded or restarted.
+    pub const DIVERGED: u8 = 8;
     /// Number of codes.
-    pub const COUNT: usize = 8;
+    pub const COUNT: usize = 9;
     /// Names, by value (as in CSV files, logs and metrics).
     pub const NAMES: [&str; COUNT] = [
         "ok",
@@ -107,6 +110,7 @@ pub mod status_code {
         "degenerate",
         "stopped",
         "stalled",
+        "diverged",
     ];
 }
 

@@ -82,7 +82,7 @@ pub mod histogram {
 }
 
 /// Number of frame-rejection and step-failure reasons counted in [`Status::reason_counts`].
-pub const REASON_COUNT: usize = 16;
+pub const REASON_COUNT: usize = 17;
 
 /// The slots of [`Status::reason_counts`].
 pub mod reason {
@@ -103,6 +103,8 @@ pub mod reason {
     pub const BEHIND_PLANE: usize = 14;
     /// The law gave a non-finite screw.
     pub const NON_FINITE_OUTPUT: usize = 15;
+    /// ‖e‖ rose above its best by the divergence share for the divergence time.
+    pub const DIVERGED: usize = 16;
     /// Names, by slot.
     pub const NAMES: [&str; crate::REASON_COUNT] = [
         "wrong_point_count",
@@ -121,6 +123,7 @@ pub mod reason {
         "no_admissible_decomposition",
         "behind_plane",
         "non_finite_output",
+        "diverged",
     ];
 }
 
@@ -165,19 +168,19 @@ pub mod rt_flags {
 
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
-/// Layout (size 1648, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// Layout (size 1664, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
 /// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
 /// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
-/// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 8] @96,
-/// `reason_counts` [u64; 16] @160, `percentiles_ns` [[u64; 6]; 5] @288,
-/// `histogram_counts` [u64; 5] @528, `last_screw` [f64; 6] @568, `last_status` u8 @616,
-/// `rt_flags` u8 @617, `reference_point` u8 @618, `frame_publishers` u8 @619, `command_publishers` u8 @620, `normal_star_source` u8 @621, `compensation_source` u8 @622, `last_robot_reject` u8 @623, `uptime_ns` u64 @624, `reloads` u64 @632,
-/// `reloads_refused` u64 @640, `interval_cycles` u64 @648, `interval_overruns` u64 @656,
-/// `pid` u64 @664, `rt_heap_allocations` u64 @672, `rt_pool_allocations` u64 @680,
-/// `compensated_age_ns` u64 @688, `robot_states_used` u64 @696, `robot_rejects` [u64; 8] @704,
-/// `normal_star_sigma_rad` f64 @768, `bucket_counts` [[u64; 20]; 5] @776,
-/// `histogram_sums_ns` [u64; 5] @1576, `frames_fused` u64 @1616, `frame_weight` f64 @1624,
-/// `d_star_m` f64 @1632, `d_star_relative` f64 @1640.
+/// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 9] @96,
+/// `reason_counts` [u64; 17] @168, `percentiles_ns` [[u64; 6]; 5] @304,
+/// `histogram_counts` [u64; 5] @544, `last_screw` [f64; 6] @584, `last_status` u8 @632,
+/// `rt_flags` u8 @633, `reference_point` u8 @634, `frame_publishers` u8 @635, `command_publishers` u8 @636, `normal_star_source` u8 @637, `compensation_source` u8 @638, `last_robot_reject` u8 @639, `uptime_ns` u64 @640, `reloads` u64 @648,
+/// `reloads_refused` u64 @656, `interval_cycles` u64 @664, `interval_overruns` u64 @672,
+/// `pid` u64 @680, `rt_heap_allocations` u64 @688, `rt_pool_allocations` u64 @696,
+/// `compensated_age_ns` u64 @704, `robot_states_used` u64 @712, `robot_rejects` [u64; 8] @720,
+/// `normal_star_sigma_rad` f64 @784, `bucket_counts` [[u64; 20]; 5] @792,
+/// `histogram_sums_ns` [u64; 5] @1592, `frames_fused` u64 @1632, `frame_weight` f64 @1640,
+/// `d_star_m` f64 @1648, `d_star_relative` f64 @1656.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]
@@ -206,8 +209,8 @@ pub struct Status {
     pub loop_rate_hz: f64,
     /// ‖e‖ of the last valid frame.
     pub error_norm: f64,
-    /// Commands sent per [`status_code`] (8 slots, all used).
-    pub status_counts: [u64; 8],
+    /// Commands sent per [`status_code`].
+    pub status_counts: [u64; crate::status_code::COUNT],
     /// Rejections per reason (servod's `status::Reason::index`).
     pub reason_counts: [u64; REASON_COUNT],
     /// For each [`histogram`], the [`histogram::PERCENTILES`], ns, since start.
@@ -296,7 +299,7 @@ impl Default for Status {
             command_subscribers: 0,
             loop_rate_hz: 0.0,
             error_norm: 0.0,
-            status_counts: [0; 8],
+            status_counts: [0; crate::status_code::COUNT],
             reason_counts: [0; REASON_COUNT],
             percentiles_ns: [[0; 6]; histogram::COUNT],
             histogram_counts: [0; histogram::COUNT],

@@ -137,3 +137,77 @@ fn the_2d_and_3d_laws_converge_from_a_small_displacement() {
         eprintln!("{scheme:?}: converged after {:?} s", r.converged_after_s);
     }
 }
+
+/// A hand-eye transform inverted about the optical axis (the robot turns every command's x
+/// and y the wrong way): ‖e‖ grows, and the divergence watchdog stops the loop, judged on the
+/// simulator's clock, while every point is still in view and long before the camera has
+/// turned far; the arm then stays at rest until a person reloads or restarts servod.
+#[test]
+fn an_inverted_hand_eye_is_stopped_by_the_divergence_watchdog_while_the_target_is_in_view() {
+    let world = planar_grid(3, 0.06); // ±81 px about the centre: room to go the wrong way
+    let desired_pose = look_at(Point3::new(0.02, -0.01, -0.6), Point3::origin(), Vector3::y());
+    let mut exact = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0);
+    let desired_px = exact.render(&desired_pose, &world);
+    let mut file = config_file(&desired_px, &TRUE_K, 0.6, adaptive());
+    (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
+    let cfg = config(&file);
+    let (rise, time_ns) = cfg.safety.divergence.expect("on by default");
+    let stop_s = cfg.safety.stop_time_ns as f64 * 1e-9;
+    let start = desired_pose * Isometry3::new(Vector3::new(0.04, -0.03, 0.05), Vector3::new(0.0, 0.0, 0.2));
+    let cam = Camera::new(
+        TRUE_K,
+        SIZE,
+        Imperfections {
+            noise_px: 0.1,
+            dropout: 0.0,
+        },
+        7,
+    );
+    let inverted = Isometry3::rotation(Vector3::new(0.0, 0.0, std::f64::consts::PI));
+    let mut sim = ClosedLoop::new(&cfg, cam, world.clone(), start, 1e-3, 40).with_hand_eye_error(inverted);
+    let (mut best, mut declared) = (f64::INFINITY, None);
+    for _ in 0..20_000 {
+        let tick = sim.tick();
+        if let Some(f) = &tick.frame {
+            assert_eq!(
+                f.points.count_valid(),
+                world.len(),
+                "a point left the view at {} s",
+                tick.t_s
+            );
+            best = best.min(tick.command.e_norm);
+        }
+        if tick.command.status == StatusCode::Diverged {
+            declared = Some((tick.t_s, tick.command.e_norm, sim.pose));
+            break;
+        }
+    }
+    let (t_declared, e_declared, pose_declared) = declared.expect("the divergence was never declared");
+    eprintln!("declared at {t_declared} s, ‖e‖ {e_declared} against a best of {best}");
+    // Declared on evidence: the error had grown past the configured rise over its best.
+    assert!(e_declared > best * (1.0 + rise), "‖e‖ {e_declared} vs best {best}");
+    assert!(t_declared > time_ns as f64 * 1e-9);
+    // The ramp ends within the stop time, and the arm stays where it stopped.
+    let mut rest = None;
+    for _ in 0..3000 {
+        let tick = sim.tick();
+        assert_eq!(tick.command.status, StatusCode::Diverged);
+        if tick.command.screw == nalgebra::Vector6::zeros() {
+            rest.get_or_insert((tick.t_s, sim.pose));
+        } else {
+            assert!(rest.is_none(), "moved again at {} s", tick.t_s);
+        }
+    }
+    let (t_rest, pose_rest) = rest.expect("never at rest");
+    assert!(
+        t_rest - t_declared <= stop_s + 2e-3,
+        "at rest {} s after",
+        t_rest - t_declared
+    );
+    assert_eq!(sim.pose, pose_rest);
+    // How far the wrong way it went, from the start to rest.
+    let turned = (start.inverse() * pose_rest).rotation.angle();
+    let moved = (start.inverse() * pose_declared).translation.vector.norm();
+    eprintln!("turned {turned} rad, moved {moved} m");
+    assert!(turned < 0.5 && moved < 0.2, "turned {turned} rad, moved {moved} m");
+}

@@ -93,6 +93,29 @@ pub struct SafetySection {
     pub max_angular_accel_norm: Option<f64>,
     #[serde(default = "default_stall")]
     pub stall_time_ms: Option<f64>,
+    #[serde(default = "default_divergence")]
+    pub divergence: Option<DivergenceSection>,
+}
+
+/// The divergence watchdog: ‖e‖ above `rise` × its best (plus its best) for `time_ms` while
+/// motion is commanded stops the loop.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DivergenceSection {
+    /// The share of its best ‖e‖ may rise by, e.g. 0.5: half again.
+    pub rise: f64,
+    /// For this long, ms.
+    pub time_ms: f64,
+}
+
+/// A quarter above its best (and a quarter of the first ‖e‖) for 200 ms: a converging 2½D
+/// loop's ‖e‖ falls (ė = −λe, eq. 22, makes each component decay), so a rise this large and
+/// this long is a loop going the wrong way.
+fn default_divergence() -> Option<DivergenceSection> {
+    Some(DivergenceSection {
+        rise: 0.25,
+        time_ms: 200.0,
+    })
 }
 
 /// 10 s: in a converging run ‖e‖ falls by 1 % far sooner (with λ = 0.1 in 0.1 s; see
@@ -240,6 +263,7 @@ impl SafetySection {
             max_linear_accel_norm: None,
             max_angular_accel_norm: None,
             stall_time_ms: default_stall(),
+            divergence: default_divergence(),
         }
     }
 }

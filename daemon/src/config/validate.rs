@@ -154,6 +154,16 @@ fn safety(c: &Checker, s: &SafetySection) -> Result<SafetyLimits, ConfigError> {
             "None turns the stall check off",
         )?
         .map(ms_to_ns),
+        divergence: s
+            .divergence
+            .map(|d| -> Result<(f64, u64), ConfigError> {
+                let why = "None turns the divergence watchdog off";
+                Ok((
+                    c.up_to("safety.divergence.rise", d.rise, 10.0, "", why)?,
+                    ms_to_ns(c.up_to("safety.divergence.time_ms", d.time_ms, 10_000.0, "ms", why)?),
+                ))
+            })
+            .transpose()?,
     })
 }
 

@@ -4,6 +4,7 @@
 //! types of `ipc-types` and these.
 
 pub mod depth_scale;
+pub mod diverge;
 pub mod frame;
 pub mod frame_fusion;
 pub mod motion;

@@ -7,6 +7,7 @@ use crate::config::{Compensation, Config};
 use crate::core::propagation::propagate;
 use crate::core::step::NormalPrior;
 use crate::core::{Controller, Law, PointSet, Screw, StepOutput};
+use crate::cycle::diverge::DivergeWatch;
 use crate::cycle::frame::{validate, Frame, FrameReject, FrameRules};
 use crate::cycle::frame_fusion::{FrameFusion, FusionState};
 use crate::cycle::motion::{CameraMotion, MotionCounters, MotionSource, RobotReject, RobotSample};
@@ -64,6 +65,8 @@ pub struct Pipeline {
     /// (for the frozen-input check).
     last_points: Option<(PointSet, u64)>,
     stall: StallWatch,
+    /// The divergence watchdog.
+    diverge: DivergeWatch,
     /// The camera's measured and commanded motion, for the frame-age compensation.
     motion: CameraMotion,
     compensation: Compensation,
@@ -113,6 +116,7 @@ impl Pipeline {
             counters: Counters::default(),
             last_points: None,
             stall: StallWatch::default(),
+            diverge: DivergeWatch::default(),
             motion: CameraMotion::new(cfg.compensation.rules, cfg.hand_eye),
             compensation: compensation_for(cfg),
             steered_from: None,
@@ -162,6 +166,8 @@ impl Pipeline {
         self.motion.set_rules(cfg.compensation.rules);
         self.fusion.set_frame_weight(cfg.compensation.frame_weight);
         self.limits = cfg.safety;
+        // A reload is a person's decision: it releases a declared divergence.
+        self.diverge = DivergeWatch::default();
         self.rules.max_age_ns = cfg.safety.frame_timeout_ns;
         self.tolerance = cfg.converged_tolerance;
         true
@@ -262,6 +268,11 @@ impl Pipeline {
         let timed_out = self
             .last_valid_stamp_ns
             .is_none_or(|t| now_ns.saturating_sub(t) > self.limits.frame_timeout_ns);
+        if timed_out {
+            // A stream back after a gap may show another scene: its ‖e‖ is not compared with
+            // the best before.
+            self.diverge.new_episode();
+        }
         if timed_out && self.last_seq.is_some_and(|s| f.seq <= s) {
             self.last_seq = None;
             self.counters.seq_resets += 1;
@@ -334,6 +345,7 @@ impl Pipeline {
                 self.steered_from = Some(f.stamp_ns);
                 if !frozen {
                     self.watch_for_stall(f.stamp_ns);
+                    self.watch_for_divergence(f.stamp_ns);
                 }
             }
             Err(e) => {
@@ -359,12 +371,32 @@ impl Pipeline {
         }
     }
 
+    /// The divergence watchdog (safety.divergence) on a fresh ‖e‖ measured at `stamp_ns`.
+    fn watch_for_divergence(&mut self, stamp_ns: u64) {
+        let Some(rule) = self.limits.divergence else {
+            return;
+        };
+        if self
+            .diverge
+            .observe(self.e_norm, stamp_ns, &self.held, rule, self.tolerance)
+        {
+            self.ramp = None; // the stop ramp starts from what is being sent now
+        }
+        if self.diverge.diverged_since().is_some() {
+            self.count_reason(Reason::Diverged);
+        }
+    }
+
     /// The screw before limits: held while fresh, ramped to zero after the frame timeout or
-    /// once a stall was declared.
+    /// once a stall or a divergence was declared.
     fn watchdog(&mut self, now_ns: u64) -> (Screw, StatusCode) {
         let Some(t) = self.last_valid_stamp_ns else {
             return (Screw::zeros(), StatusCode::Stale);
         };
+        if let Some(since) = self.diverge.diverged_since() {
+            let k = ramp_factor(now_ns.saturating_sub(since), self.limits.stop_time_ns);
+            return (self.ramped(k), StatusCode::Diverged);
+        }
         if let Some(since) = self.stall.stalled_since() {
             let k = ramp_factor(now_ns.saturating_sub(since), self.limits.stop_time_ns);
             return (self.ramped(k), StatusCode::Stalled);

@@ -29,6 +29,9 @@ pub struct SafetyLimits {
     pub max_angular_accel_norm: Option<f64>,
     /// Motion commanded this long without ‖e‖ falling by 1 % ⇒ `stalled`, ns (None: off).
     pub stall_time_ns: Option<u64>,
+    /// ‖e‖ above its best by this share for this long (ns) while motion is commanded ⇒
+    /// `diverged` (None: off).
+    pub divergence: Option<(f64, u64)>,
 }
 
 /// Largest k ∈ (0, 1] with |k·xᵢ| ≤ bound for the three components `x` of `v` from `start`.
@@ -133,6 +136,7 @@ mod tests {
             max_linear_accel_norm: None,
             max_angular_accel_norm: None,
             stall_time_ns: None,
+            divergence: None,
         }
     }
 

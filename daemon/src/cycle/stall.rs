@@ -52,6 +52,12 @@ fn faster_than(v: &Screw, linear: f64, angular: f64) -> bool {
     v.fixed_rows::<3>(0).norm() > linear || v.fixed_rows::<3>(3).norm() > angular
 }
 
+/// Whether `held` commands motion in the progress checks' sense: above the residual screw
+/// at the noise floor near the goal.
+pub fn commands_motion(held: &Screw) -> bool {
+    faster_than(held, STALL_MIN_LINEAR, STALL_MIN_ANGULAR)
+}
+
 /// Whether `held` moves the camera fast enough that its image must change between frames:
 /// a repeated image then means a frozen camera or tracker.
 pub fn moves_a_camera(held: &Screw) -> bool {
@@ -84,7 +90,7 @@ impl StallWatch {
                 return Some(false);
             }
         }
-        if !faster_than(held, STALL_MIN_LINEAR, STALL_MIN_ANGULAR) || e < STALL_FLOOR_SPREADS * self.spread {
+        if !commands_motion(held) || e < STALL_FLOOR_SPREADS * self.spread {
             self.best = None;
             return None;
         }

@@ -25,11 +25,15 @@ pub enum StatusCode {
     /// Motion was commanded for `safety.stall_time_ms` while ‖e‖ did not decrease: the
     /// screw is ramped to zero and held there until the error changes.
     Stalled = 7,
+    /// ‖e‖ rose above its best by `safety.divergence`'s share for its time while motion was
+    /// commanded (a wrong sign, a hand-eye typed in degrees or inverted): the screw is
+    /// ramped to zero and held there until a reload or a restart (a person decides).
+    Diverged = 8,
 }
 
 impl StatusCode {
     /// Every code, in numeric order.
-    pub const ALL: [StatusCode; 8] = [
+    pub const ALL: [StatusCode; 9] = [
         StatusCode::Ok,
         StatusCode::Converged,
         StatusCode::Saturated,
@@ -38,6 +42,7 @@ impl StatusCode {
         StatusCode::Degenerate,
         StatusCode::Stopped,
         StatusCode::Stalled,
+        StatusCode::Diverged,
     ];
 
     /// The name used in CSV and logs.
@@ -63,6 +68,8 @@ pub enum Reason {
     Frozen,
     /// Motion commanded for the stall time without ‖e‖ decreasing.
     Stalled,
+    /// ‖e‖ rose above its best for the divergence time while motion was commanded.
+    Diverged,
     /// A non-planar target's learned structure failed to explain the points on
     /// consecutive frames and was dropped to be learned anew (counted; the frame is used).
     StructureRefuted,
@@ -78,6 +85,7 @@ const _: () = {
     assert!(StatusCode::Saturated as u8 == w::SATURATED && StatusCode::Stale as u8 == w::STALE);
     assert!(StatusCode::InvalidFrame as u8 == w::INVALID_FRAME && StatusCode::Degenerate as u8 == w::DEGENERATE);
     assert!(StatusCode::Stopped as u8 == w::STOPPED && StatusCode::Stalled as u8 == w::STALLED);
+    assert!(StatusCode::Diverged as u8 == w::DIVERGED);
 };
 
 impl Reason {
@@ -95,6 +103,7 @@ impl Reason {
             }
             Reason::Frozen => slot::FROZEN,
             Reason::Stalled => slot::STALLED,
+            Reason::Diverged => slot::DIVERGED,
             Reason::StructureRefuted => slot::STRUCTURE_REFUTED,
             Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::Degenerate)) => {
                 slot::HOMOGRAPHY_DEGENERATE
@@ -119,6 +128,7 @@ impl Reason {
             Reason::Step(_) => StatusCode::Degenerate,
             Reason::Frozen => StatusCode::Stale,
             Reason::Stalled => StatusCode::Stalled,
+            Reason::Diverged => StatusCode::Diverged,
             // Not a rejection: the frame goes on with the structure learned anew.
             Reason::StructureRefuted => StatusCode::Ok,
         }

@@ -130,6 +130,10 @@ pub fn run(scenario: &Scenario, law: &LawChoice, opts: &SimOptions, seed: u64) -
         ..SafetySection::new(150.0, 200.0, 0.5, 1.0)
     };
     let mut cfg = file.validate()?;
+    // The laws as the paper ran them: the 2D laws that drive points out of view, and the
+    // 2½D runs whose ‖e‖ rises on the way, are what the study classifies, so servod's
+    // divergence watchdog (which would stop them first) is off.
+    cfg.safety.divergence = None;
     if !opts.servod_stall_check {
         cfg.safety.stall_time_ns = None;
     }
