@@ -55,7 +55,12 @@ class VelocityCommand(ctypes.Structure):
 
 
 class RobotState(ctypes.Structure):
-    """The robot's camera pose and twist (robot driver -> trackers, monitors); 128 bytes."""
+    """A body's pose and body twist (robot driver -> servod, trackers, monitors); 192 bytes.
+
+    `body` says which body (ROBOT_BODY_*): the camera, whose pose was found from the
+    flange's with the hand-eye transform ᶠT_c carried in `camera_in_flange_*`, or the
+    flange as measured (then the hand-eye fields are the identity). A receiver refuses a
+    state whose body is not the one it needs, UNSTATED (0) included."""
 
     _fields_ = [
         ("seq", ctypes.c_uint64),
@@ -64,6 +69,10 @@ class RobotState(ctypes.Structure):
         ("orientation", ctypes.c_double * 4),
         ("twist", ctypes.c_double * 6),
         ("last_command_seq", ctypes.c_uint64),
+        ("camera_in_flange_translation", ctypes.c_double * 3),
+        ("camera_in_flange_rotation", ctypes.c_double * 4),  # quaternion x, y, z, w of ᶠR_c
+        ("body", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 7),
     ]
 
     @staticmethod
@@ -96,6 +105,10 @@ class DriverHealth(ctypes.Structure):
         return "servod::DriverHealth"
 
 
+#: RobotState.body values (ipc_types::robot_body).
+ROBOT_BODY_UNSTATED, ROBOT_BODY_CAMERA, ROBOT_BODY_FLANGE = 0, 1, 2
+ROBOT_BODY_NAMES = {ROBOT_BODY_UNSTATED: "unstated", ROBOT_BODY_CAMERA: "camera", ROBOT_BODY_FLANGE: "flange"}
+
 #: DriverHealth.state values (ipc_types::driver_state).
 DRIVER_IDLE, DRIVER_MOVING, DRIVER_WAITING_FOR_OPERATOR, DRIVER_FAULT = 0, 1, 2, 3
 
@@ -116,5 +129,5 @@ if __name__ == "__main__":
 
 assert ctypes.sizeof(FeatureFrame) == 1064 and ctypes.alignment(FeatureFrame) == 8
 assert ctypes.sizeof(VelocityCommand) == 96 and ctypes.alignment(VelocityCommand) == 8
-assert ctypes.sizeof(RobotState) == 128 and ctypes.alignment(RobotState) == 8
+assert ctypes.sizeof(RobotState) == 192 and ctypes.alignment(RobotState) == 8
 assert ctypes.sizeof(DriverHealth) == 104 and ctypes.alignment(DriverHealth) == 8

@@ -113,6 +113,7 @@ class ScriptedBus:
         self.states = []
         self.health = []
         self.flange = []
+        self.sim_states = []
         self.gone = False
 
     def commands(self):
@@ -139,3 +140,6 @@ class ScriptedBus:
 
     def put_flange(self, msg):
         self.flange.append(msg)
+
+    def put_sim_state(self, msg):
+        self.sim_states.append(msg)

@@ -21,6 +21,8 @@ def args(**kw):
     a: dict = dict(
         camera_in_flange=None,
         simulated_camera_in_flange=None,
+        simulated_camera_state=None,
+        flange=None,
         max_validity_ms=200.0,
         max_command_age_ms=100.0,
         log="unused",
@@ -347,3 +349,132 @@ def test_the_flange_pose_published_for_hand_eye_is_the_robots_own_without_the_ha
     cam = np.array(bus.states[-1].position[:])
     assert 0.04 < np.linalg.norm(cam - np.array(last.position[:])) < 0.06, "the camera is 5 cm from the flange"
     assert b.fault is None
+
+
+# -- which body RobotState describes ------------------------------------------------------
+def rotation_by_series(rv) -> np.ndarray:
+    """exp([rv]×) summed as a power series: independent of the bridge's Rodrigues formula."""
+    k = np.array([[0.0, -rv[2], rv[1]], [rv[2], 0.0, -rv[0]], [-rv[1], rv[0], 0.0]])
+    out, term = np.eye(3), np.eye(3)
+    for n in range(1, 40):
+        term = term @ k / n
+        out = out + term
+    return out
+
+
+def quaternion_of(rv) -> np.ndarray:
+    """(x, y, z, w) of the rotation vector `rv`, from its axis and half angle."""
+    theta = float(np.linalg.norm(rv))
+    return np.array([*(np.sin(theta / 2) * np.asarray(rv) / theta), np.cos(theta / 2)])
+
+
+def same_rotation(q, r) -> bool:
+    """Quaternion `q` (x, y, z, w) is the rotation matrix `r` (either sign)."""
+    x, y, z, w = q
+    m = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return bool(np.allclose(m, r, atol=1e-9))
+
+
+def posed(rv, t) -> np.ndarray:
+    m = np.eye(4)
+    m[:3, :3] = rotation_by_series(rv)
+    m[:3, 3] = t
+    return m
+
+
+CALIBRATED = [0.1, -0.2, 0.3, 0.04, -0.02, 0.06]
+TRUE_MOUNT = [0.12, -0.17, 0.33, 0.05, -0.01, 0.058]  # the simulated camera: 1 cm, a few degrees off
+
+
+def robot_off_origin():
+    """A robot whose end effector is turned and away from the base, 0.1 m off the flange."""
+    return FakeRobot(o_t_ee=posed([0.4, 0.9, -0.3], [0.4, -0.1, 0.5]), f_t_ee=posed([0.0, 0.0, -0.785], [0.0, 0.0, 0.1]))
+
+
+def published_after_one_step(b, robot, twist):
+    """What the bridge publishes for the robot's pose now with the end effector moving at
+    `twist` (base frame), and the robot's flange pose before and after one period of it."""
+    o_t_f0 = robot.o_t_ee @ np.linalg.inv(robot.f_t_ee)
+    b.publish_state(robot.state(), robot.o_t_ee.copy(), twist)
+    robot.start_cartesian_velocity_control(0).writeOnce(pf.CartesianVelocities(twist))
+    return o_t_f0, robot.o_t_ee @ np.linalg.inv(robot.f_t_ee)
+
+
+def check_state(msg, pose_before, pose_after, body):
+    """`msg` holds `pose_before` (4×4) and the body twist that takes it to `pose_after` in 1 ms."""
+    assert msg.body == body
+    assert np.allclose(msg.position[:], pose_before[:3, 3], atol=1e-12)
+    assert same_rotation(msg.orientation[:], pose_before[:3, :3])
+    r = pose_before[:3, :3]
+    v_body = r.T @ (pose_after[:3, 3] - pose_before[:3, 3]) / 1e-3  # the body's origin, seen from the body
+    assert np.allclose(msg.twist[:3], v_body, atol=2e-4), (msg.twist[:3], v_body)
+
+
+def test_with_a_hand_eye_the_state_is_the_camera_by_that_transform_and_carries_it():
+    from servod_py.messages import ROBOT_BODY_CAMERA
+
+    bus = ScriptedBus()
+    robot = robot_off_origin()
+    b = Bridge(args(camera_in_flange=CALIBRATED, simulated_camera_in_flange=TRUE_MOUNT), robot, pf, bus)
+    twist = [0.05, -0.02, 0.03, 0.2, -0.1, 0.3]
+    f0, f1 = published_after_one_step(b, robot, twist)
+    mount = posed(CALIBRATED[:3], CALIBRATED[3:])
+    (msg,) = bus.states
+    check_state(msg, f0 @ mount, f1 @ mount, ROBOT_BODY_CAMERA)
+    assert np.allclose(msg.twist[3:], (f0 @ mount)[:3, :3].T @ twist[3:], atol=1e-12)
+    assert np.allclose(msg.camera_in_flange_translation[:], CALIBRATED[3:], atol=1e-12)
+    q = np.array(msg.camera_in_flange_rotation[:])
+    assert np.allclose(q * np.sign(q[3]), quaternion_of(CALIBRATED[:3]), atol=1e-12)
+    assert bus.sim_states == [], "the simulated camera's truth goes on its own service only when asked"
+
+
+def test_without_a_hand_eye_the_state_is_the_flange_with_an_identity_hand_eye_even_in_a_simulated_cell():
+    from servod_py.messages import ROBOT_BODY_FLANGE
+
+    bus = ScriptedBus()
+    robot = robot_off_origin()
+    b = Bridge(args(simulated_camera_in_flange=TRUE_MOUNT), robot, pf, bus)
+    twist = [0.05, -0.02, 0.03, 0.2, -0.1, 0.3]
+    f0, f1 = published_after_one_step(b, robot, twist)
+    (msg,) = bus.states
+    check_state(msg, f0, f1, ROBOT_BODY_FLANGE)
+    assert list(msg.camera_in_flange_translation) == [0.0, 0.0, 0.0]
+    assert list(msg.camera_in_flange_rotation) == [0.0, 0.0, 0.0, 1.0]
+
+
+def test_the_simulated_cameras_true_state_goes_only_on_its_own_service():
+    from servod_py.messages import ROBOT_BODY_CAMERA
+
+    bus = ScriptedBus()
+    robot = robot_off_origin()
+    a = args(camera_in_flange=CALIBRATED, simulated_camera_in_flange=TRUE_MOUNT, simulated_camera_state="sim/camera")
+    b = Bridge(a, robot, pf, bus)
+    twist = [0.0, 0.04, -0.03, -0.2, 0.25, 0.1]
+    f0, f1 = published_after_one_step(b, robot, twist)
+    truth = posed(TRUE_MOUNT[:3], TRUE_MOUNT[3:])
+    (sim,) = bus.sim_states
+    check_state(sim, f0 @ truth, f1 @ truth, ROBOT_BODY_CAMERA)
+    assert np.allclose(sim.camera_in_flange_translation[:], TRUE_MOUNT[3:], atol=1e-12)
+    (msg,) = bus.states
+    calibrated = f0 @ posed(CALIBRATED[:3], CALIBRATED[3:])
+    assert np.allclose(msg.position[:], calibrated[:3, 3], atol=1e-12), "servod sees the calibrated camera"
+    assert np.linalg.norm(np.array(msg.position[:]) - np.array(sim.position[:])) > 5e-3
+    assert sim.seq == msg.seq and sim.stamp_ns == msg.stamp_ns
+
+
+def test_the_flange_service_says_its_body_is_the_flange():
+    from servod_py.messages import ROBOT_BODY_FLANGE
+
+    bus = ScriptedBus()
+    robot = robot_off_origin()
+    b = Bridge(args(camera_in_flange=CALIBRATED, flange="robot/flange"), robot, pf, bus)
+    f0, f1 = published_after_one_step(b, robot, [0.02, 0.0, -0.03, 0.1, 0.2, -0.3])
+    (msg,) = bus.flange
+    check_state(msg, f0, f1, ROBOT_BODY_FLANGE)
+    assert list(msg.camera_in_flange_rotation) == [0.0, 0.0, 0.0, 1.0]

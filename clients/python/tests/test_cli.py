@@ -28,6 +28,7 @@ def bridge(*extra, timeout=30):
         (["--end-effector", "0 0 0 0 0 0.9"], "longer than 0.5 m"),
         (["--camera-in-flange", "0 0 nan 0 0 0"], "finite"),
         (["--max-linear", "4"], "Franka's own"),
+        (["--simulated-camera-state", "sim/camera"], "needs --simulated-camera-in-flange"),
     ],
 )
 def test_a_bad_setting_is_refused_at_start_with_the_reason(argv, reason):

@@ -34,7 +34,7 @@ def run_sim(tmp_path, latency_ms=None, extra=(), seconds=3.0, during=None, masks
     import iceoryx2 as iox2
 
     from servod_py.bus import latest_value_service
-    from servod_py.messages import FeatureFrame, RobotState
+    from servod_py.messages import ROBOT_BODY_CAMERA, FeatureFrame, RobotState
 
     prefix = f"pytest-vision/{os.getpid()}/{tmp_path.name}"
     config = tmp_path / "servod.ron"
@@ -53,7 +53,7 @@ def run_sim(tmp_path, latency_ms=None, extra=(), seconds=3.0, during=None, masks
     states = latest_value_service(node, f"{prefix}/state", RobotState).publisher_builder().create()
     frames = latest_value_service(node, f"{prefix}/frames", FeatureFrame).subscriber_builder().buffer_size(1).create()
     # The camera 0.5 m in front of the board, looking at it.
-    state = RobotState(seq=1, stamp_ns=time.clock_gettime_ns(time.CLOCK_MONOTONIC))
+    state = RobotState(seq=1, stamp_ns=time.clock_gettime_ns(time.CLOCK_MONOTONIC), body=ROBOT_BODY_CAMERA)
     state.position[:] = [0.0, 0.0, -0.5]
     state.orientation[:] = [0.0, 0.0, 0.0, 1.0]
     states.loan_uninit().write_payload(state).send()

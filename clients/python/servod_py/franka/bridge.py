@@ -8,7 +8,8 @@ force into the base frame with the measured pose, and pass it through the jerk-l
 follower (follower.py), whose output never leaves the configured limits. A refused or
 expired command, a dead relay, or a non-finite measured pose means a zero target: the
 follower brings the arm to rest and the motion is finished. The arm's state goes back on the
-bus as RobotState (the camera's pose, for the simulated camera and for monitors).
+bus as RobotState: the camera's pose by the hand-eye transform the bridge was given, else
+the flange's, each saying which body it describes.
 """
 
 import math
@@ -30,6 +31,8 @@ from servod_py.messages import (
     DRIVER_IDLE,
     DRIVER_MOVING,
     DRIVER_WAITING_FOR_OPERATOR,
+    ROBOT_BODY_CAMERA,
+    ROBOT_BODY_FLANGE,
     DriverHealth,
     RobotState,
     now_ns,
@@ -57,18 +60,44 @@ def franka_error_names(exc) -> list:
     return found or ["unknown:" + str(exc)[:80]]
 
 
-def flange_state(seq: int, stamp_ns: int, o_t_f: np.ndarray, o_t_ee: np.ndarray, twist_base) -> RobotState:
-    """The flange's pose in the robot's base (as the robot measures it: no hand-eye
-    transform in it) and its body twist, for hand-eye calibration."""
+def body_state(
+    seq: int,
+    stamp_ns: int,
+    o_t_f: np.ndarray,
+    o_t_ee: np.ndarray,
+    twist_base,
+    f_t_c: np.ndarray | None = None,
+    world_from_base: np.ndarray | None = None,
+) -> RobotState:
+    """A RobotState of the camera at ᶠT_c = `f_t_c` on the flange (body CAMERA, carrying
+    that ᶠT_c), or with `f_t_c` None of the flange itself (body FLANGE, identity hand-eye):
+    its pose in the world (the base unless `world_from_base`) and its body twist, from the
+    end effector's twist in the base frame."""
+    pose = o_t_f if f_t_c is None else o_t_f @ f_t_c
     v_ee, w = np.asarray(twist_base[:3]), np.asarray(twist_base[3:])
-    v_f = v_ee + cross(w, o_t_f[:3, 3] - o_t_ee[:3, 3])
-    r = o_t_f[:3, :3].T
+    v = v_ee + cross(w, pose[:3, 3] - o_t_ee[:3, 3])
+    r = pose[:3, :3].T
+    world = pose if world_from_base is None else world_from_base @ pose
     msg = RobotState()
     msg.seq, msg.stamp_ns = seq, stamp_ns
-    msg.position[:] = [float(x) for x in o_t_f[:3, 3]]
-    msg.orientation[:] = [float(x) for x in quaternion_xyzw(o_t_f[:3, :3])]
-    msg.twist[:] = [float(x) for x in (*(r @ v_f), *(r @ w))]
+    msg.position[:] = [float(x) for x in world[:3, 3]]
+    msg.orientation[:] = [float(x) for x in quaternion_xyzw(world[:3, :3])]
+    msg.twist[:] = [float(x) for x in (*(r @ v), *(r @ w))]
+    if f_t_c is None:
+        msg.body = ROBOT_BODY_FLANGE
+        msg.camera_in_flange_translation[:] = [0.0, 0.0, 0.0]
+        msg.camera_in_flange_rotation[:] = [0.0, 0.0, 0.0, 1.0]
+    else:
+        msg.body = ROBOT_BODY_CAMERA
+        msg.camera_in_flange_translation[:] = [float(x) for x in f_t_c[:3, 3]]
+        msg.camera_in_flange_rotation[:] = [float(x) for x in quaternion_xyzw(f_t_c[:3, :3])]
     return msg
+
+
+def flange_state(seq: int, stamp_ns: int, o_t_f: np.ndarray, o_t_ee: np.ndarray, twist_base) -> RobotState:
+    """The flange's pose in the robot's base (as the robot measures it: no hand-eye
+    transform in it) and its body twist, for hand-eye calibration; body FLANGE."""
+    return body_state(seq, stamp_ns, o_t_f, o_t_ee, twist_base)
 
 
 class Bridge:
@@ -76,9 +105,10 @@ class Bridge:
         self.args, self.robot, self.pf, self.bus = args, robot, pf, bus
         # ᶠT_c as calibrated: converts camera-frame screws.
         self.hand_eye = transform(args.camera_in_flange[:3], args.camera_in_flange[3:]) if args.camera_in_flange else None
-        # ᶠT_c of the camera that RobotState reports (a simulated camera's true mount).
-        shown = args.simulated_camera_in_flange or args.camera_in_flange
-        self.state_hand_eye = transform(shown[:3], shown[3:]) if shown else np.eye(4)
+        # ᶠT_c of a simulated camera's true mount: only for the simulated camera's own
+        # service and the anchor, never for --state (servod sees what a real robot gives).
+        sim = getattr(args, "simulated_camera_in_flange", None)
+        self.sim_hand_eye = transform(sim[:3], sim[3:]) if sim else None
         # The follower's step by the bridge's clock (a simulator's stream behind real time).
         self.pace = WallClockPeriod() if args.follow_wall_clock else None
         self.gate = Gate(
@@ -136,28 +166,25 @@ class Bridge:
             self.held = None
 
     def publish_state(self, state, o_t_ee: np.ndarray, twist_base) -> None:
+        """RobotState on --state: the camera by the hand-eye transform the bridge was given
+        (body CAMERA), else the flange (body FLANGE); the flange service and the simulated
+        camera's true state beside it when asked for."""
         if self.fault == "relay_gone":
             return
         f_t_ee = matrix_from_column_major(state.F_T_EE)
         o_t_f = o_t_ee @ rigid_inverse(f_t_ee)
-        camera = o_t_f @ self.state_hand_eye
-        world = self.world_from_base @ camera
-        v_ee, w = np.asarray(twist_base[:3]), np.asarray(twist_base[3:])
-        v_cam = v_ee + cross(w, camera[:3, 3] - o_t_ee[:3, 3])
-        r = camera[:3, :3].T
-        body = [*(r @ v_cam), *(r @ w)]
-        msg = RobotState()
         self.state_seq += 1
-        msg.seq = self.state_seq
-        msg.stamp_ns = now_ns()
-        msg.position[:] = [float(x) for x in world[:3, 3]]
-        msg.orientation[:] = [float(x) for x in quaternion_xyzw(world[:3, :3])]
-        msg.twist[:] = [float(x) for x in body]
+        seq, stamp = self.state_seq, now_ns()
+        msg = body_state(seq, stamp, o_t_f, o_t_ee, twist_base, self.hand_eye, self.world_from_base)
         msg.last_command_seq = self.held.seq if self.held else 0
         try:
             self.bus.put_state(msg)
             if getattr(self.args, "flange", None):
-                self.bus.put_flange(flange_state(msg.seq, msg.stamp_ns, o_t_f, o_t_ee, twist_base))
+                self.bus.put_flange(flange_state(seq, stamp, o_t_f, o_t_ee, twist_base))
+            if getattr(self.args, "simulated_camera_state", None) and self.sim_hand_eye is not None:
+                truth = body_state(seq, stamp, o_t_f, o_t_ee, twist_base, self.sim_hand_eye, self.world_from_base)
+                truth.last_command_seq = msg.last_command_seq
+                self.bus.put_sim_state(truth)
         except RelayGone:
             self.set_fault("relay_gone")
 
@@ -215,7 +242,9 @@ class Bridge:
         """Defines the world frame so that the camera is at `camera_in_world` now."""
         state = self.robot.read_once()
         o_t_f = matrix_from_column_major(state.O_T_EE) @ rigid_inverse(matrix_from_column_major(state.F_T_EE))
-        camera = o_t_f @ self.state_hand_eye
+        # The camera the world is drawn around: the simulated one where there is one.
+        f_t_c = self.sim_hand_eye if self.sim_hand_eye is not None else self.hand_eye
+        camera = o_t_f if f_t_c is None else o_t_f @ f_t_c
         self.world_from_base = camera_in_world @ rigid_inverse(camera)
 
     def target(self, o_t_ee: np.ndarray, f_t_ee: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

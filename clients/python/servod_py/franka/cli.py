@@ -128,6 +128,7 @@ def run_bridge(args):
             args.state,
             *(["--health", args.health] if args.health else []),
             *(["--flange", args.flange] if args.flange else []),
+            *(["--sim-state", args.simulated_camera_state] if args.simulated_camera_state else []),
         ],
         pass_fds=[theirs.fileno()],
     )
@@ -242,16 +243,25 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         metavar="'RX RY RZ TX TY TZ'",
         help="the hand-eye calibration ᶠT_c: rotation vector in rad (angle ≤ π), translation in "
-        f"metres (≤ {MAX_HAND_EYE_M:g} m); converts camera-frame screws, and RobotState then "
-        "carries the camera's pose, else the flange's",
+        f"metres (≤ {MAX_HAND_EYE_M:g} m); converts camera-frame screws, and RobotState on --state "
+        "then carries the camera's pose found with it (body camera, with this ᶠT_c), else the "
+        "flange's (body flange)",
     )
     b.add_argument(
         "--simulated-camera-in-flange",
         type=pose("--simulated-camera-in-flange", MAX_HAND_EYE_M),
         default=None,
         metavar="'RX RY RZ TX TY TZ'",
-        help="simulated cells: where the rendered camera truly sits (rad, m); RobotState reports "
-        "this camera; commands are still converted with --camera-in-flange",
+        help="simulated cells: where the rendered camera truly sits (rad, m); its state goes on "
+        "--simulated-camera-state only (and --anchor places it), never on --state; commands are "
+        "still converted with --camera-in-flange",
+    )
+    b.add_argument(
+        "--simulated-camera-state",
+        default=None,
+        metavar="SERVICE",
+        help="with --simulated-camera-in-flange: also publish the simulated camera's true state "
+        "(a RobotState, body camera) on this service, for the simulated camera's renderer",
     )
     b.add_argument(
         "--follow-wall-clock",
@@ -324,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     relay.add_argument("--state", required=True)
     relay.add_argument("--health", default=None)
     relay.add_argument("--flange", default=None)
+    relay.add_argument("--sim-state", default=None)
     args = parser.parse_args(argv)
     if args.what == "model":
         from servod_py.franka import fr3_mjcf
@@ -334,9 +345,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.what == "relay":
         from servod_py.franka.mailbox import relay as run_relay
 
-        return run_relay(args.fd, args.commands, args.state, args.health, args.flange)
+        return run_relay(args.fd, args.commands, args.state, args.health, args.flange, args.sim_state)
     if args.max_validity_ms > 1000.0 or args.max_command_age_ms > 1000.0:
         parser.error("--max-validity-ms and --max-command-age-ms must be at most 1000 (servod's own validity cap)")
+    if args.simulated_camera_state and not args.simulated_camera_in_flange:
+        parser.error("--simulated-camera-state needs --simulated-camera-in-flange (the simulated camera's mount)")
     if args.log_s > 3600.0:
         parser.error("--log-s must be at most 3600")
     bounded = (

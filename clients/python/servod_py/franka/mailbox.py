@@ -18,6 +18,7 @@ Messages: one kind byte, then
   b"S" + RobotState                                                  control → relay
   b"H" + DriverHealth                                                control → relay
   b"F" + RobotState (the flange's pose in the robot's base)          control → relay
+  b"T" + RobotState (a simulated camera's true pose, for its renderer) control → relay
   b"R"                                                               relay ready
   b"E" + UTF-8 reason                                                relay cannot start
 """
@@ -32,7 +33,7 @@ from typing import Any
 from servod_py.messages import DriverHealth, RobotState, VelocityCommand
 
 KIND_COMMAND, KIND_STATE, KIND_HEALTH, KIND_READY, KIND_ERROR = b"C", b"S", b"H", b"R", b"E"
-KIND_FLANGE = b"F"
+KIND_FLANGE, KIND_SIM_STATE = b"F", b"T"
 ID_BYTES = 16
 MAX_MESSAGE = 1 + ID_BYTES + 1024
 COMMAND_MESSAGE = 1 + ID_BYTES + ctypes.sizeof(VelocityCommand)
@@ -103,6 +104,9 @@ class Mailbox:
     def put_flange(self, msg: RobotState) -> None:
         self.send(KIND_FLANGE, bytes(msg))
 
+    def put_sim_state(self, msg: RobotState) -> None:
+        self.send(KIND_SIM_STATE, bytes(msg))
+
     def wait_ready(self, timeout_s: float) -> str | None:
         """None once the relay said it is ready, else why it is not."""
         deadline = time.monotonic() + timeout_s
@@ -126,10 +130,15 @@ def publisher_id(sample) -> int:
 
 
 def open_relay_ports(
-    node: Any, commands: str, state: str, health: str | None = None, flange: str | None = None
-) -> tuple[Any, Any, Any, Any]:
-    """The relay's subscriber and publishers (health and flange None without a service
-    name); refuses a command service that admits more than one publisher (opening only
+    node: Any,
+    commands: str,
+    state: str,
+    health: str | None = None,
+    flange: str | None = None,
+    sim_state: str | None = None,
+) -> tuple[Any, Any, Any, Any, Any]:
+    """The relay's subscriber and publishers (health, flange and sim_state None without a
+    service name); refuses a command service that admits more than one publisher (opening only
     checks that it admits at least one)."""
     from servod_py.bus import latest_value_service
 
@@ -144,17 +153,20 @@ def open_relay_ports(
     pub = latest_value_service(node, state, RobotState).publisher_builder().create()
     health_pub = latest_value_service(node, health, DriverHealth).publisher_builder().create() if health else None
     flange_pub = latest_value_service(node, flange, RobotState).publisher_builder().create() if flange else None
-    return sub, pub, health_pub, flange_pub
+    sim_pub = latest_value_service(node, sim_state, RobotState).publisher_builder().create() if sim_state else None
+    return sub, pub, health_pub, flange_pub, sim_pub
 
 
-def relay(fd: int, commands: str, state: str, health: str | None = None, flange: str | None = None) -> int:
+def relay(
+    fd: int, commands: str, state: str, health: str | None = None, flange: str | None = None, sim_state: str | None = None
+) -> int:
     """The relay process: iceoryx2 ↔ the mailbox, until the control process goes away."""
     from servod_py.bus import ipc_node
 
     box = Mailbox(socket.socket(fileno=fd))
     try:
         node = ipc_node()
-        sub, pub, health_pub, flange_pub = open_relay_ports(node, commands, state, health, flange)
+        sub, pub, health_pub, flange_pub, sim_pub = open_relay_ports(node, commands, state, health, flange, sim_state)
     except Exception as e:
         box.send(KIND_ERROR, str(e).encode())
         print(f"franka relay: {e}", file=sys.stderr, flush=True)
@@ -169,7 +181,7 @@ def relay(fd: int, commands: str, state: str, health: str | None = None, flange:
                 )
                 box.send(KIND_COMMAND, body)
                 sample = sub.receive()
-            newest, newest_health, newest_flange = None, None, None
+            newest, newest_health, newest_flange, newest_sim = None, None, None, None
             m = box.receive()
             while m is not None:
                 if m[:1] == KIND_STATE:
@@ -178,6 +190,8 @@ def relay(fd: int, commands: str, state: str, health: str | None = None, flange:
                     newest_health = m
                 elif m[:1] == KIND_FLANGE:
                     newest_flange = m
+                elif m[:1] == KIND_SIM_STATE:
+                    newest_sim = m
                 m = box.receive()
             if newest is not None:
                 pub.loan_uninit().write_payload(RobotState.from_buffer_copy(newest, 1)).send()
@@ -185,13 +199,16 @@ def relay(fd: int, commands: str, state: str, health: str | None = None, flange:
                 health_pub.loan_uninit().write_payload(DriverHealth.from_buffer_copy(newest_health, 1)).send()
             if newest_flange is not None and flange_pub is not None:
                 flange_pub.loan_uninit().write_payload(RobotState.from_buffer_copy(newest_flange, 1)).send()
+            if newest_sim is not None and sim_pub is not None:
+                sim_pub.loan_uninit().write_payload(RobotState.from_buffer_copy(newest_sim, 1)).send()
             time.sleep(0.0005)
     except RelayGone:
         return 0
 
 
 def main(argv=None) -> int:
-    """`franka relay --fd N --commands NAME --state NAME [--health NAME] [--flange NAME]`, started by the bridge."""
+    """`franka relay --fd N --commands NAME --state NAME [--health NAME] [--flange NAME]
+    [--sim-state NAME]`, started by the bridge."""
     import argparse
 
     p = argparse.ArgumentParser(prog="servod-franka relay")
@@ -200,6 +217,7 @@ def main(argv=None) -> int:
     p.add_argument("--state", required=True)
     p.add_argument("--health")
     p.add_argument("--flange")
+    p.add_argument("--sim-state")
     a = p.parse_args(argv)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    return relay(a.fd, a.commands, a.state, a.health, a.flange)
+    return relay(a.fd, a.commands, a.state, a.health, a.flange, a.sim_state)

@@ -17,6 +17,7 @@ import time
 import cv2
 import numpy as np
 
+from servod_py.messages import ROBOT_BODY_FLANGE, ROBOT_BODY_NAMES
 from servod_py.vision import handeye
 from servod_py.vision.board import Board
 from servod_py.vision.camera import Camera
@@ -57,6 +58,12 @@ class Arm:
             s = self.state.receive()
             while s is not None:
                 st = s.payload().contents
+                if st.body != ROBOT_BODY_FLANGE:
+                    what = ROBOT_BODY_NAMES.get(st.body, f"unknown ({st.body})")
+                    raise InputError(
+                        f"the state on the flange service describes the {what} body, not the flange: give "
+                        "the bridge's --flange service (the flange as the robot measures it)"
+                    )
                 self.last = handeye.pose(quaternion_matrix(*st.orientation), np.array(st.position[:]))
                 s = self.state.receive()
             if self.last is not None:

@@ -125,6 +125,7 @@ class SimSource:
         self.board = board
         self.rng = np.random.default_rng(7)
         self.state = latest_value_service(node, state_service, RobotState).subscriber_builder().buffer_size(1).create()
+        self.state_service = state_service
         self.pose = None
         self.occlusions = occlusions
         self.t0 = time.monotonic()
@@ -161,6 +162,7 @@ class SimSource:
             s = self.state.receive()
             while s is not None:
                 st = s.payload().contents
+                check_camera_state(st, self.state_service)
                 self.pose = (quaternion_matrix(*st.orientation), np.array(st.position[:]))
                 s = self.state.receive()
             if self.pose is not None:
@@ -185,6 +187,19 @@ class SimSource:
                 occluders.append(apply_homography(h, c + 1.2 * (q - c)))
         img = self.renderer.render(h, blur_px=self.blur, noise_grey=self.noise, occluders=occluders, rng=self.rng)
         return stamp, img
+
+
+def check_camera_state(st, service: str) -> None:
+    """The sim source renders from a camera's pose: a RobotState of any other body (the
+    flange, or one that does not say) would put the camera where it is not."""
+    from servod_py.messages import ROBOT_BODY_CAMERA, ROBOT_BODY_NAMES
+
+    if st.body != ROBOT_BODY_CAMERA:
+        what = ROBOT_BODY_NAMES.get(st.body, f"unknown ({st.body})")
+        raise InputError(
+            f"the RobotState on {service!r} describes the {what} body, not the camera: the sim source needs the "
+            "simulated camera's state (servod-franka bridge --simulated-camera-state SERVICE, or mock-robot's --state)"
+        )
 
 
 def _raised(z: float) -> np.ndarray:
