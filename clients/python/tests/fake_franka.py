@@ -13,6 +13,57 @@ class ControlException(RuntimeError):  # as pylibfranka's: its exceptions are Ru
     pass
 
 
+# The others pylibfranka 0.21 exports: RuntimeErrors too, except FrankaException, libfranka's
+# base, which is an Exception only.
+class CommandException(RuntimeError):
+    pass
+
+
+class NetworkException(RuntimeError):
+    pass
+
+
+class InvalidOperationException(RuntimeError):
+    pass
+
+
+class RealtimeException(RuntimeError):
+    pass
+
+
+class FrankaException(Exception):
+    pass
+
+
+# libfranka's, which pylibfranka does not export: they reach Python as FrankaException.
+class IncompatibleVersionException(FrankaException):
+    pass
+
+
+class ModelException(FrankaException):
+    pass
+
+
+class ProtocolException(FrankaException):
+    pass
+
+
+#: Every libfranka exception the fake robot can raise, by libfranka's name.
+LIBFRANKA_EXCEPTIONS = {
+    e.__name__: e
+    for e in (
+        ControlException,
+        CommandException,
+        NetworkException,
+        InvalidOperationException,
+        RealtimeException,
+        IncompatibleVersionException,
+        ModelException,
+        ProtocolException,
+    )
+}
+
+
 class CartesianVelocities:
     def __init__(self, values):
         self.values = [float(x) for x in values]
@@ -99,6 +150,12 @@ class _Control:
 
 pf = types.SimpleNamespace(
     ControlException=ControlException,
+    CommandException=CommandException,
+    NetworkException=NetworkException,
+    InvalidOperationException=InvalidOperationException,
+    RealtimeException=RealtimeException,
+    FrankaException=FrankaException,
+    RealtimeConfig=types.SimpleNamespace(kIgnore=0),
     CartesianVelocities=CartesianVelocities,
     JointPositions=JointPositions,
     ControllerMode=ControllerMode,

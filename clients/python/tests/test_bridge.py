@@ -8,11 +8,11 @@ import types
 
 import numpy as np
 import pytest
-from fake_franka import ControlException, FakeRobot, ScriptedBus, pf
+from fake_franka import LIBFRANKA_EXCEPTIONS, ControlException, FakeRobot, ScriptedBus, pf
 
 from servod_py.franka.bridge import EXIT_FAULT, EXIT_RELAY_GONE, Bridge, now_ns
 from servod_py.franka.follower import JerkLimitedFollower, WallClockPeriod
-from servod_py.messages import DRIVER_WAITING_FOR_OPERATOR, VelocityCommand
+from servod_py.messages import DRIVER_FAULT, DRIVER_WAITING_FOR_OPERATOR, VelocityCommand
 
 LIMITS = dict(max_linear=0.5, max_angular=1.0, linear_accel=0.5, linear_jerk=5.0, angular_accel=1.0, angular_jerk=10.0)
 
@@ -478,3 +478,137 @@ def test_the_flange_service_says_its_body_is_the_flange():
     (msg,) = bus.flange
     check_state(msg, f0, f1, ROBOT_BODY_FLANGE)
     assert list(msg.camera_in_flange_rotation) == [0.0, 0.0, 0.0, 1.0]
+
+
+# -- libfranka's exceptions: one path, latched ---------------------------------------------
+@pytest.fixture
+def signals_kept():
+    import signal
+
+    kept = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT, signal.SIGUSR1)}
+    yield
+    for s, h in kept.items():
+        signal.signal(s, h)
+
+
+def drive_args(tmp_path, **kw):
+    a: dict = dict(
+        robot="127.0.0.1",
+        lock_memory=False,
+        connect_timeout_s=1.0,
+        end_effector=None,
+        start_q=None,
+        anchor=None,
+        stats=str(tmp_path / "stats.json"),
+        log=None,
+    )
+    a.update(kw)
+    return args(**a)
+
+
+def drive_on(robot, a, bus):
+    """cli.drive, as the bridge's process runs it, on the fake robot."""
+    from servod_py.franka import cli
+
+    fake = types.SimpleNamespace(**vars(pf), Robot=lambda address, config: robot)
+    return cli.drive(a, fake, bus)
+
+
+class RaisingRobot(FakeRobot):
+    """Raises `error` from the control loop's read at cycle `at` (or from read_once, between
+    motions, when `at` is None: the link lost while idle)."""
+
+    def __init__(self, error, at=300, **kw):
+        super().__init__(**kw)
+        self.error, self.at = error, at
+        self.reads = 0
+
+    def read_once(self):
+        self.reads += 1
+        if self.at is None and self.reads > 30:
+            raise self.error("libfranka: UDP receive: Timeout")
+        return super().read_once()
+
+    def start_cartesian_velocity_control(self, mode):
+        ctl = super().start_cartesian_velocity_control(mode)
+        read = ctl.readOnce
+
+        def raising():
+            if self.at is not None and self.cycle == self.at:
+                raise self.error(f"libfranka: {self.error.__name__} raised by the fake robot")
+            return read()
+
+        ctl.readOnce = raising
+        return ctl
+
+
+@pytest.mark.parametrize("name", [n for n in LIBFRANKA_EXCEPTIONS if n != "ControlException"])
+@pytest.mark.parametrize("where", ["moving", "idle"])
+def test_every_libfranka_exception_is_a_latched_fault_with_the_summary_written(tmp_path, signals_kept, name, where):
+    import json
+
+    bus = ScriptedBus()
+    s = Sender(bus)
+    robot = RaisingRobot(LIBFRANKA_EXCEPTIONS[name], at=300 if where == "moving" else None)
+    robot.on_cycle = lambda cycle: s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+    if where == "moving":
+        s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+    a = drive_args(tmp_path, recover=True)
+    assert drive_on(robot, a, bus) == EXIT_FAULT
+    summary = json.loads((tmp_path / "stats.json").read_text())
+    assert summary["faults"] == {f"libfranka_{name}": 1}, summary
+    assert summary["motions"] == (1 if where == "moving" else 0)
+    assert bus.health[-1].state == DRIVER_FAULT
+    assert robot.cycle == (300 if where == "moving" else 0), "no motion after the fault"
+
+
+def test_a_control_exception_keeps_its_own_exit_code_through_drive(tmp_path, signals_kept):
+    import json
+
+    bus = ScriptedBus()
+    s = Sender(bus)
+    robot = AbortingRobot("cartesian_reflex", on_cycle=lambda cycle: s.send((0.1, 0, 0, 0, 0, 0)))
+    s.send((0.1, 0, 0, 0, 0, 0))
+    assert drive_on(robot, drive_args(tmp_path), bus) == 1
+    assert json.loads((tmp_path / "stats.json").read_text())["franka_errors"] == {"cartesian_reflex": 1}
+
+
+def test_the_bridges_own_failure_before_the_motions_is_a_fault_with_the_summary(tmp_path, signals_kept):
+    import json
+
+    bus = ScriptedBus()
+    robot = FakeRobot()
+
+    def broken(_cmd):
+        raise ValueError("not the robot's: the bridge's")
+
+    robot.set_EE = broken  # type: ignore[attr-defined]
+    assert drive_on(robot, drive_args(tmp_path, end_effector=[0.0] * 6), bus) == EXIT_FAULT
+    assert json.loads((tmp_path / "stats.json").read_text())["faults"] == {"internal_error:ValueError": 1}
+
+
+@pytest.mark.parametrize(
+    "message, names",
+    [
+        # libfranka's ControlException text: Errors printed as ["name", ...], then the rate.
+        (
+            'libfranka: Move command aborted: motion aborted by reflex! ["cartesian_reflex"]\ncontrol_command_success_rate: 0.98',
+            ["cartesian_reflex"],
+        ),
+        (
+            "libfranka: Move command aborted: motion aborted by reflex! "
+            '["joint_velocity_violation", "cartesian_motion_generator_joint_acceleration_discontinuity"]\n'
+            "control_command_success_rate: 1",
+            ["joint_velocity_violation", "cartesian_motion_generator_joint_acceleration_discontinuity"],
+        ),
+        (
+            'libfranka: Move command aborted: motion aborted by reflex! ["joint_p2p_insufficient_torque_for_planning", '
+            '"power_limit_violation"]',
+            ["joint_p2p_insufficient_torque_for_planning", "power_limit_violation"],
+        ),
+    ],
+)
+def test_the_error_names_are_read_from_libfrankas_own_message_text(message, names):
+    from servod_py.franka.bridge import franka_error_names
+
+    assert franka_error_names(ControlException(message)) == names

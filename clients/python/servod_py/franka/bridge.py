@@ -54,9 +54,31 @@ RECOVERABLE_BY_DEFAULT = ("communication_constraints_violation",)
 EXIT_FAULT, EXIT_RELAY_GONE = 3, 4
 
 
+#: libfranka's exception types besides ControlException (franka/exception.h). pylibfranka
+#: 0.21 exports some by name; the others reach Python as its FrankaException (the base,
+#: which is not a RuntimeError). Each is a fault: latched, the bridge exits EXIT_FAULT.
+FRANKA_FAULT_EXCEPTIONS = (
+    "CommandException",
+    "NetworkException",
+    "InvalidOperationException",
+    "RealtimeException",
+    "IncompatibleVersionException",
+    "ModelException",
+    "ProtocolException",
+    "FrankaException",
+)
+
+
+def franka_fault_types(pf) -> tuple[type[BaseException], ...]:
+    """The libfranka exception classes `pf` exports, ControlException excepted."""
+    found = (getattr(pf, name, None) for name in FRANKA_FAULT_EXCEPTIONS)
+    return tuple(t for t in found if isinstance(t, type) and issubclass(t, BaseException))
+
+
 def franka_error_names(exc) -> list:
-    """The reflex / error names in a libfranka ControlException's message."""
-    found = re.findall(r'"([a-z_A-Z]+)"', str(exc))
+    """The reflex / error names in a libfranka ControlException's message, as libfranka's
+    Errors prints them: ["name", "name"] (some names hold digits: joint_p2p_...)."""
+    found = re.findall(r'"([A-Za-z0-9_]+)"', str(exc))
     return found or ["unknown:" + str(exc)[:80]]
 
 
@@ -380,6 +402,18 @@ class Bridge:
         self.held = None
         print("franka bridge: error recovery done", file=sys.stderr, flush=True)
         return True
+
+    def franka_fault(self, e: BaseException) -> None:
+        """A libfranka exception other than a ControlException (the link lost, a command
+        refused, a protocol error...; cli.drive catches them): the robot has stopped the
+        motion itself, its control loop having ended with the exception. A fault: counted,
+        on the bus, and the bridge exits EXIT_FAULT, not by a traceback."""
+        name = type(e).__name__
+        self.errors[name] = self.errors.get(name, 0) + 1
+        self.set_fault("libfranka_" + name)
+        print(f"franka bridge: libfranka {name}: {e}", file=sys.stderr, flush=True)
+        self.held = None
+        self.publish_health(now_ns(), DRIVER_FAULT, at_once=True)
 
     def run(self) -> int:
         while self.running:

@@ -5,8 +5,10 @@
   servod-franka bridge [--robot 127.0.0.1] …  servod's commands → the robot (bridge.py)
 
 Exit codes: 0 done, 1 the robot aborted a motion (and --recover did not recover it), 2 bad
-input, no robot or a bus it may not use, 3 a fault (the robot reported a non-finite pose),
-4 the relay (the bridge's bus process) died. On 3 and 4 the arm was brought to rest first.
+input, no robot or a bus it may not use, 3 a fault (the robot reported a non-finite pose,
+libfranka raised anything but a ControlException, or the bridge itself failed), 4 the relay
+(the bridge's bus process) died. On 3 and 4 the arm was brought to rest first. A fault is
+latched: it wants the operator, not a restart (the unit's RestartPreventExitStatus).
 """
 
 import argparse
@@ -168,9 +170,11 @@ def lock_memory() -> bool:
 
 
 def drive(args, pf, bus):
+    import traceback
+
     import numpy as np
 
-    from servod_py.franka.bridge import Bridge, install_acknowledgement, transform
+    from servod_py.franka.bridge import EXIT_FAULT, Bridge, franka_fault_types, install_acknowledgement, transform
 
     if args.lock_memory and lock_memory():
         print("franka bridge: memory locked", file=sys.stderr, flush=True)
@@ -209,6 +213,13 @@ def drive(args, pf, bus):
     except pf.ControlException as e:
         print(f"franka bridge: the robot refused: {e}", file=sys.stderr, flush=True)
         code = 1
+    except franka_fault_types(pf) as e:  # the link, a command, the protocol: a fault, latched
+        bridge.franka_fault(e)
+        code = EXIT_FAULT
+    except Exception as e:  # the bridge's own failure: latched like a fault, with the summary
+        traceback.print_exc()
+        bridge.set_fault("internal_error:" + type(e).__name__)
+        code = EXIT_FAULT
     line = json.dumps(bridge.summary(), sort_keys=True)
     print(f"franka bridge: summary {line}", file=sys.stderr, flush=True)
     if args.stats:
