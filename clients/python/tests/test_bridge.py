@@ -31,6 +31,8 @@ def args(**kw):
         state_rate_hz=250.0,
         recover=False,
         auto_recover=[],
+        recover_budget=3,
+        recover_window_s=60.0,
         follow_wall_clock=False,
         **LIMITS,
     )
@@ -263,7 +265,14 @@ class AbortingRobot(FakeRobot):
         ("joint_velocity_violation", [], True),
         ("cartesian_reflex", [], True),
         ("communication_constraints_violation", [], False),
-        ("joint_velocity_violation", ["joint_velocity_violation"], False),
+        (
+            "cartesian_motion_generator_joint_acceleration_discontinuity",
+            ["cartesian_motion_generator_joint_acceleration_discontinuity"],
+            False,
+        ),
+        # A safety reflex given to --auto-recover past the command line still waits.
+        ("cartesian_reflex", ["cartesian_reflex"], True),
+        ("joint_velocity_violation", ["joint_velocity_violation"], True),
     ],
 )
 def test_after_a_reflex_no_motion_follows_until_the_operator_acknowledges(error, auto, waits):
@@ -612,3 +621,82 @@ def test_the_error_names_are_read_from_libfrankas_own_message_text(message, name
     from servod_py.franka.bridge import franka_error_names
 
     assert franka_error_names(ControlException(message)) == names
+
+
+# -- automatic recovery is bounded -------------------------------------------------------------
+class AlwaysAbortingRobot(FakeRobot):
+    """Every motion is aborted by the link after `after` of its own cycles."""
+
+    def __init__(self, after=300, **kw):
+        super().__init__(**kw)
+        self.after, self.motions = after, 0
+
+    def start_cartesian_velocity_control(self, mode):
+        self.motions += 1
+        ctl = super().start_cartesian_velocity_control(mode)
+        write, start = ctl.writeOnce, self.cycle
+
+        def aborting(cmd):
+            if self.cycle - start == self.after:
+                raise ControlException(
+                    'libfranka: Move command aborted: motion aborted by reflex! ["communication_constraints_violation"]'
+                )
+            write(cmd)
+
+        ctl.writeOnce = aborting
+        return ctl
+
+
+@pytest.mark.parametrize("window_s, waits_at", [(60.0, 4), (1.0, 4), (0.25, None)])
+def test_automatic_recoveries_beyond_the_budget_in_the_robots_time_wait_for_the_operator(window_s, waits_at):
+    # Every motion lasts 0.3 s of the robot's periods, then the link aborts it. Three
+    # automatic recoveries are allowed per window: with a window of 60 s or 1 s the fourth
+    # abort (at 1.2 s) waits for the operator; with 0.25 s each earlier one has left it.
+    bus = ScriptedBus()
+    s = Sender(bus)
+    robot = AlwaysAbortingRobot(on_cycle=lambda cycle: s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0)))
+    b = Bridge(args(recover=True, recover_budget=3, recover_window_s=window_s), robot, pf, bus)
+    waiting_at = []
+
+    def read_once():
+        s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+        if bus.health and bus.health[-1].state == DRIVER_WAITING_FOR_OPERATOR and not b.ack:
+            waiting_at.append(robot.motions)
+            if len(waiting_at) == 30:
+                b.ack = True
+        if robot.motions >= 6:
+            b.running = False
+        return robot.state()
+
+    robot.read_once = read_once  # type: ignore[method-assign]
+    s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+    b.run()
+    # Six motions, each aborted and recovered from.
+    assert b.errors == {"communication_constraints_violation": 6}
+    if waits_at is None:
+        assert waiting_at == [] and b.acknowledged == 0 and b.budget_spent == 0
+        assert b.automatic_recoveries == 6
+    else:
+        # 30 polls while waiting, all after the 4th motion; none after the acknowledgement
+        # (which starts the budget again: the 5th and 6th are automatic).
+        assert waiting_at == [waits_at] * 30 and b.acknowledged == 1 and b.budget_spent == 1
+        assert b.automatic_recoveries == 5
+    assert robot.recoveries == 6 and b.recoveries == 6
+
+
+def test_a_budget_of_none_leaves_every_recovery_to_the_operator():
+    bus = ScriptedBus()
+    s = Sender(bus)
+    robot = AlwaysAbortingRobot(on_cycle=lambda cycle: s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0)))
+    b = Bridge(args(recover=True, recover_budget=0), robot, pf, bus)
+
+    def read_once():
+        s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+        if (bus.health and bus.health[-1].state == DRIVER_WAITING_FOR_OPERATOR) or robot.motions >= 3:
+            b.running = False  # waiting after the first abort: enough (or not waiting: the test fails)
+        return robot.state()
+
+    robot.read_once = read_once  # type: ignore[method-assign]
+    s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+    b.run()
+    assert robot.motions == 1 and robot.recoveries == 0 and b.budget_spent == 1

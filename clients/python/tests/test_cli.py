@@ -29,6 +29,18 @@ def bridge(*extra, timeout=30):
         (["--camera-in-flange", "0 0 nan 0 0 0"], "finite"),
         (["--max-linear", "4"], "Franka's own"),
         (["--simulated-camera-state", "sim/camera"], "needs --simulated-camera-in-flange"),
+        # Only the operator recovers from a safety reflex or limit.
+        (["--recover", "--auto-recover", "cartesian_reflex"], "only the operator"),
+        (["--recover", "--auto-recover", "joint_reflex"], "only the operator"),
+        (["--recover", "--auto-recover", "self_collision_avoidance_violation"], "only the operator"),
+        (["--recover", "--auto-recover", "joint_position_limits_violation"], "only the operator"),
+        (["--recover", "--auto-recover", "power_limit_violation"], "only the operator"),
+        (["--recover", "--auto-recover", "force_control_safety_violation"], "only the operator"),
+        (["--recover", "--auto-recover", "tau_j_range_violation"], "only the operator"),
+        (["--recover", "--auto-recover", "joint_velocity_violation"], "only the operator"),
+        (["--recover", "--auto-recover", "communication_constraints", "--auto-recover", "x"], "not a libfranka error"),
+        (["--recover-budget", "-1"], "--recover-budget"),
+        (["--recover-window-s", "0"], "--recover-window-s"),
     ],
 )
 def test_a_bad_setting_is_refused_at_start_with_the_reason(argv, reason):

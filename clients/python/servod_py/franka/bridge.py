@@ -50,6 +50,103 @@ FRANKA_LIMITS = {"v": 3.0, "a": 9.0, "j": 4500.0, "w": 2.5, "alpha": 17.0, "jerk
 #: arm's surroundings. Anything else (a reflex, a limit) waits for the operator.
 RECOVERABLE_BY_DEFAULT = ("communication_constraints_violation",)
 
+#: libfranka's error names (franka::Errors, as its messages print them).
+LIBFRANKA_ERRORS = (
+    "joint_position_limits_violation",
+    "cartesian_position_limits_violation",
+    "self_collision_avoidance_violation",
+    "joint_velocity_violation",
+    "cartesian_velocity_violation",
+    "force_control_safety_violation",
+    "joint_reflex",
+    "cartesian_reflex",
+    "max_goal_pose_deviation_violation",
+    "max_path_pose_deviation_violation",
+    "cartesian_velocity_profile_safety_violation",
+    "joint_position_motion_generator_start_pose_invalid",
+    "joint_motion_generator_position_limits_violation",
+    "joint_motion_generator_velocity_limits_violation",
+    "joint_motion_generator_velocity_discontinuity",
+    "joint_motion_generator_acceleration_discontinuity",
+    "cartesian_position_motion_generator_start_pose_invalid",
+    "cartesian_motion_generator_elbow_limit_violation",
+    "cartesian_motion_generator_velocity_limits_violation",
+    "cartesian_motion_generator_velocity_discontinuity",
+    "cartesian_motion_generator_acceleration_discontinuity",
+    "cartesian_motion_generator_elbow_sign_inconsistent",
+    "cartesian_motion_generator_start_elbow_invalid",
+    "cartesian_motion_generator_joint_position_limits_violation",
+    "cartesian_motion_generator_joint_velocity_limits_violation",
+    "cartesian_motion_generator_joint_velocity_discontinuity",
+    "cartesian_motion_generator_joint_acceleration_discontinuity",
+    "cartesian_position_motion_generator_invalid_frame",
+    "force_controller_desired_force_tolerance_violation",
+    "controller_torque_discontinuity",
+    "start_elbow_sign_inconsistent",
+    "communication_constraints_violation",
+    "power_limit_violation",
+    "joint_p2p_insufficient_torque_for_planning",
+    "tau_j_range_violation",
+    "instability_detected",
+    "joint_move_in_wrong_direction",
+    "cartesian_spline_motion_generator_violation",
+    "joint_via_motion_generator_planning_joint_limit_violation",
+    "gravity_vector_initialization_timeout",
+    "gravity_vector_invalid_reading",
+)
+
+#: What marks an error as the arm's safety judgement (a collision, a force or torque, a
+#: limit, a reflex, a deviation, an instability): only the operator recovers from those.
+SAFETY_MARKERS = (
+    "collision",
+    "reflex",
+    "force",
+    "torque",
+    "tau_j",
+    "limit",
+    "power",
+    "velocity_violation",
+    "deviation",
+    "safety",
+    "instability",
+)
+
+
+def may_recover_automatically(name: str) -> bool:
+    """A libfranka error that is not a safety reflex: the only kind --auto-recover takes."""
+    return name in LIBFRANKA_ERRORS and not any(m in name for m in SAFETY_MARKERS)
+
+
+def auto_recover_refusal(names) -> str | None:
+    """Why --auto-recover may not take `names`, or None."""
+    for n in names:
+        if n not in LIBFRANKA_ERRORS:
+            return f"--auto-recover {n}: not a libfranka error name"
+        if not may_recover_automatically(n):
+            return f"--auto-recover {n}: a safety reflex or limit; only the operator may recover from it (SIGUSR1)"
+    return None
+
+
+class RecoveryBudget:
+    """At most `count` automatic recoveries within any `window_s` of the robot's clock (the
+    bridge's t_robot: the robot's periods in motion, which stands still between motions, so
+    the window is at least as long in real time)."""
+
+    def __init__(self, count: int, window_s: float) -> None:
+        self.count, self.window_s = count, window_s
+        self.spent: list[float] = []
+
+    def allows(self, t_robot: float) -> bool:
+        self.spent = [t for t in self.spent if t > t_robot - self.window_s]
+        return len(self.spent) < self.count
+
+    def spend(self, t_robot: float) -> None:
+        self.spent.append(t_robot)
+
+    def clear(self) -> None:
+        self.spent = []
+
+
 #: Exit codes beyond 0 (done), 1 (the robot aborted a motion), 2 (bad input, no robot).
 EXIT_FAULT, EXIT_RELAY_GONE = 3, 4
 
@@ -144,6 +241,9 @@ class Bridge:
         self.log = CycleLog(int(args.log_s * 1000)) if args.log else None
         self.errors: dict = {}
         self.recoveries = 0
+        self.automatic_recoveries = 0
+        self.budget_spent = 0  # errors left to the operator because the budget was spent
+        self.budget = RecoveryBudget(getattr(args, "recover_budget", 3), getattr(args, "recover_window_s", 60.0))
         self.acknowledged = 0
         self.motions = 0
         self.world_from_base = np.eye(4)
@@ -390,8 +490,23 @@ class Bridge:
         --auto-recover; False when the bridge is to exit instead."""
         if not self.args.recover:
             return False
-        automatic = set(RECOVERABLE_BY_DEFAULT) | set(self.args.auto_recover or [])
-        if not all(n in automatic for n in names) and not self.wait_for_operator(names):
+        # The command line refuses safety reflexes in --auto-recover; checked again here.
+        allowed = {n for n in (*RECOVERABLE_BY_DEFAULT, *(self.args.auto_recover or [])) if may_recover_automatically(n)}
+        automatic = all(n in allowed for n in names)
+        if automatic and not self.budget.allows(self.t_robot):
+            self.budget_spent += 1
+            print(
+                f"franka bridge: {self.budget.count} automatic recoveries within {self.budget.window_s:g} s of the "
+                "robot's time already: this one is the operator's",
+                file=sys.stderr,
+                flush=True,
+            )
+            automatic = False
+        if automatic:
+            self.budget.spend(self.t_robot)
+        elif self.wait_for_operator(names):
+            self.budget.clear()  # the operator has looked: the budget starts again
+        else:
             return False
         try:
             self.robot.automatic_error_recovery()
@@ -399,6 +514,7 @@ class Bridge:
             print(f"franka bridge: error recovery failed: {e}", file=sys.stderr, flush=True)
             return False
         self.recoveries += 1
+        self.automatic_recoveries += automatic
         self.held = None
         print("franka bridge: error recovery done", file=sys.stderr, flush=True)
         return True
@@ -449,6 +565,8 @@ class Bridge:
             "refused": self.gate.refused,
             "franka_errors": self.errors,
             "recoveries": self.recoveries,
+            "automatic_recoveries": self.automatic_recoveries,
+            "recover_budget_spent": self.budget_spent,
             "acknowledged": self.acknowledged,
             "faults": self.faults,
             "max_linear_sent": self.max_speed[0],

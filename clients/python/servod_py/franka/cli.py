@@ -328,7 +328,23 @@ def main(argv: list[str] | None = None) -> int:
         action="append",
         default=[],
         metavar="ERROR",
-        help="with --recover: also recover from this libfranka error without the operator (repeatable)",
+        help="with --recover: also recover from this libfranka error without the operator (repeatable); "
+        "safety reflexes and limits (collisions, forces, torques, limits, reflexes) are refused",
+    )
+    b.add_argument(
+        "--recover-budget",
+        type=int,
+        default=3,
+        metavar="N",
+        help="with --recover: at most N automatic recoveries within --recover-window-s of the robot's time; "
+        "past that the operator acknowledges (SIGUSR1), which starts the budget again (0: none automatic)",
+    )
+    b.add_argument(
+        "--recover-window-s",
+        type=float,
+        default=60.0,
+        metavar="S",
+        help="the budget's window, seconds of the robot's own clock (its control periods in motion)",
     )
     b.add_argument("--stats", default=None, help="write the summary (JSON) here at exit")
     b.add_argument(
@@ -361,6 +377,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--max-validity-ms and --max-command-age-ms must be at most 1000 (servod's own validity cap)")
     if args.simulated_camera_state and not args.simulated_camera_in_flange:
         parser.error("--simulated-camera-state needs --simulated-camera-in-flange (the simulated camera's mount)")
+    from servod_py.franka.bridge import auto_recover_refusal
+
+    refusal = auto_recover_refusal(args.auto_recover)
+    if refusal is not None:
+        parser.error(refusal)
+    if not 0 <= args.recover_budget <= 1000:
+        parser.error("--recover-budget must be in [0, 1000]")
+    if not (math.isfinite(args.recover_window_s) and 0.0 < args.recover_window_s <= 86400.0):
+        parser.error("--recover-window-s must be in (0, 86400]")
     if args.log_s > 3600.0:
         parser.error("--log-s must be at most 3600")
     bounded = (
