@@ -107,6 +107,8 @@ class FakeRobot:
         self.cycle = 0
         self.recoveries = 0
         self.poison = None  # a cycle from which the reported pose is NaN
+        self.q = [0.0] * 7  # the joints: where the last JointPositions put them
+        self.joint_sent = []  # every JointPositions written: (positions, motion_finished)
 
     def state(self):
         o = self.o_t_ee.copy()
@@ -115,7 +117,7 @@ class FakeRobot:
         return types.SimpleNamespace(
             O_T_EE=list(o.T.reshape(16)),
             F_T_EE=list(self.f_t_ee.T.reshape(16)),
-            q=[0.0] * 7,
+            q=list(self.q),
             control_command_success_rate=1.0,
         )
 
@@ -127,6 +129,30 @@ class FakeRobot:
 
     def start_cartesian_velocity_control(self, _mode):
         return _Control(self)
+
+    def start_joint_position_control(self, _mode):
+        return _JointControl(self)
+
+
+class _JointControl:
+    """A joint position motion: the joints are where they were last sent."""
+
+    def __init__(self, robot):
+        self.robot = robot
+        self.first = True
+
+    def readOnce(self):  # noqa: N802
+        r = self.robot
+        if r.on_cycle is not None:
+            r.on_cycle(r.cycle)
+        period, self.first = (0.0 if self.first else 0.001), False  # libfranka's first period is 0
+        return r.state(), _Period(period)
+
+    def writeOnce(self, cmd):  # noqa: N802
+        r = self.robot
+        r.q = list(cmd.values)
+        r.joint_sent.append((list(cmd.values), cmd.motion_finished))
+        r.cycle += 1
 
 
 class _Control:

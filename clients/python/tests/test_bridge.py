@@ -700,3 +700,84 @@ def test_a_budget_of_none_leaves_every_recovery_to_the_operator():
     s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
     b.run()
     assert robot.motions == 1 and robot.recoveries == 0 and b.budget_spent == 1
+
+
+# -- SIGTERM brakes every motion -------------------------------------------------------------
+def differences(x, dt=1e-3):
+    """Velocity, acceleration and jerk as the robot differences positions x (rows: periods)."""
+    v = np.diff(x, axis=0) / dt
+    a = np.diff(v, axis=0) / dt
+    return v, a, np.diff(a, axis=0) / dt
+
+
+@pytest.mark.parametrize("stop_at", [150, 500, 1200, 2200])
+def test_a_stop_during_the_start_move_brakes_every_joint_to_rest_within_the_moves_limits(stop_at):
+    from servod_py.franka.bridge import start_move_limits
+
+    goal = [1.0, -0.6, 0.3, -1.2, 0.05, 0.8, -0.4]  # 1.2 rad at most: 5.6 s at 0.4 rad/s
+    bus = ScriptedBus()
+    b = Bridge(args(), FakeRobot(), pf, bus)
+    robot = b.robot
+
+    def script(cycle):
+        if cycle == stop_at:
+            b.running = False  # SIGTERM's handler
+
+    robot.on_cycle = script
+    b.move_to_joints(goal)
+    q = np.array([p for p, _ in robot.joint_sent])
+    finished = [f for _, f in robot.joint_sent]
+    assert finished[-1] and not any(finished[:-1]), "one motion, finished once"
+    v_max, a_max, j_max = start_move_limits()
+    # At rest within the move's braking time, well short of the goal (5.6 s).
+    brake_s = 3 * a_max / j_max + v_max / a_max + a_max / (2 * j_max)
+    assert len(q) - stop_at <= brake_s / 1e-3 + 5, (len(q) - stop_at, brake_s)
+    assert np.abs(q[-1] - q[-2]).max() < 1e-9, "at rest at the end"
+    assert np.linalg.norm(q[-1] - goal) > 0.1
+    # Every joint, every period, the move and its braking: within the move's own limits.
+    v, a, j = differences(np.vstack([q[:1], q[:1], q[:1], q]))
+    assert np.abs(v).max() <= v_max * (1 + 1e-6), np.abs(v).max()
+    assert np.abs(a).max() <= a_max * (1 + 1e-6), np.abs(a).max()
+    assert np.abs(j).max() <= j_max * (1 + 1e-6), np.abs(j).max()
+    assert b.summary()["start_move_stopped"]
+    assert b.run() == 0 and robot.sent == [], "the bridge then exits without a motion"
+
+
+def test_the_start_move_without_a_stop_ends_at_its_goal():
+    goal = [0.2, -0.1, 0.0, 0.0, 0.0, 0.1, 0.0]
+    b = Bridge(args(), FakeRobot(), pf, ScriptedBus())
+    b.move_to_joints(goal)
+    assert np.allclose(b.robot.joint_sent[-1][0], goal) and not b.summary()["start_move_stopped"]
+
+
+@pytest.mark.parametrize("stop_at", [300, 900, 2000])
+def test_a_stop_during_a_servo_motion_brakes_to_rest_within_the_followers_limits(stop_at):
+    bus = ScriptedBus()
+    s = Sender(bus)
+    screw = (0.3, -0.2, 0.1, 0.4, 0.0, -0.6)
+
+    def script(cycle):
+        s.send(screw)  # servod goes on commanding: the stop is the bridge's own
+        if cycle == stop_at:
+            b.running = False
+        if cycle == stop_at + 10_000:
+            bus.gone = True  # a bridge that ignored the stop: end the test (and fail it)
+
+    robot = FakeRobot(on_cycle=script)
+    b = Bridge(args(idle_s=100.0), robot, pf, bus)
+    s.send(screw)
+    b.take_commands(now_ns())
+    b.servo()
+    out = sent(robot)
+    assert b.fault is None
+    v0, w0 = np.linalg.norm(out[stop_at - 1, :3]), np.linalg.norm(out[stop_at - 1, 3:])
+    bound = max(time_to_rest_bound(v0, 0.5, 5.0), time_to_rest_bound(w0, 1.0, 10.0))
+    assert (len(out) - stop_at) * 1e-3 <= bound + 2e-3, ((len(out) - stop_at) * 1e-3, bound)
+    assert np.allclose(out[-1], 0.0)
+    v = np.vstack([np.zeros((2, 6)), out])
+    acc = np.diff(v, axis=0) / 1e-3
+    jerk = np.diff(acc, axis=0) / 1e-3
+    for (i, k), (vl, al, jl) in (((0, 3), (0.5, 0.5, 5.0)), ((3, 6), (1.0, 1.0, 10.0))):
+        assert np.linalg.norm(v[:, i:k], axis=1).max() <= vl * 1.001
+        assert np.linalg.norm(acc[:, i:k], axis=1).max() <= al * 1.001
+        assert np.linalg.norm(jerk[:, i:k], axis=1).max() <= jl * 1.001

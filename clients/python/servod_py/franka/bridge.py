@@ -147,6 +147,18 @@ class RecoveryBudget:
         self.spent = []
 
 
+#: The start move's (--start-q) speed parameter, rad/s: no joint moves faster.
+START_SPEED = 0.4
+
+
+def start_move_limits(speed: float = START_SPEED) -> tuple[float, float, float]:
+    """(velocity, acceleration, jerk) no joint of a start move exceeds, rad/s, rad/s², rad/s³.
+    The quintic over Δ in T = max(1 s, 1.875 Δ / speed) peaks at 1.875 Δ/T, 5.7735 Δ/T² and
+    60 Δ/T³; the last two are largest where T = 1 s and Δ = speed / 1.875. Braking on a stop
+    keeps within the same three, so it takes at most 3A/J + V/A + A/2J (0.66 s at 0.4 rad/s)."""
+    return speed, 5.7735 * speed / 1.875, 60.0 * speed / 1.875
+
+
 #: Exit codes beyond 0 (done), 1 (the robot aborted a motion), 2 (bad input, no robot).
 EXIT_FAULT, EXIT_RELAY_GONE = 3, 4
 
@@ -246,6 +258,7 @@ class Bridge:
         self.budget = RecoveryBudget(getattr(args, "recover_budget", 3), getattr(args, "recover_window_s", 60.0))
         self.acknowledged = 0
         self.motions = 0
+        self.start_move_stopped = False  # a stop asked for during the start move braked it
         self.world_from_base = np.eye(4)
         self.lever = np.zeros(3)  # F_T_EE's translation, m (the end effector on the flange)
         self.held: Verdict | None = None
@@ -340,25 +353,59 @@ class Bridge:
         return o_t_ee, f_t_ee
 
     # -- motions ---------------------------------------------------------------------
-    def move_to_joints(self, q_goal, speed=0.4):
-        """A quintic joint move (zero velocity and acceleration at both ends)."""
+    def move_to_joints(self, q_goal, speed: float = START_SPEED):
+        """A quintic joint move (zero velocity and acceleration at both ends). A stop asked
+        for on the way (SIGTERM) brakes every joint to rest within the move's own limits
+        (start_move_limits) and ends the move there."""
         pf = self.pf
         q0 = np.array(self.robot.read_once().q)
         q1 = np.array(q_goal, dtype=np.float64)
         duration = max(1.0, 1.875 * float(np.max(np.abs(q1 - q0))) / speed)
+        v_max, a_max, j_max = start_move_limits(speed)
         ctl = self.robot.start_joint_position_control(pf.ControllerMode.JointImpedance)
         t = 0.0
+        sent = [q0.copy(), q0.copy(), q0.copy()]  # the last three positions commanded
+        brakes: list[JerkLimitedFollower] | None = None
         while True:
             state, period = ctl.readOnce()
-            t += period.to_sec()
-            tau = min(t / duration, 1.0)
-            s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
-            cmd = pf.JointPositions([float(x) for x in q0 + s * (q1 - q0)])
-            if tau >= 1.0:
+            if brakes is None and not self.running:
+                brakes = self.start_move_brakes(sent, v_max, a_max, j_max)
+                print("franka bridge: stop asked for during the start move: braking", file=sys.stderr, flush=True)
+            if brakes is None:
+                t += period.to_sec()
+                tau = min(t / duration, 1.0)
+                s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+                q = q0 + s * (q1 - q0)
+                done = tau >= 1.0
+            else:
+                # Each period the robot reports is stepped through, as in servo().
+                q = sent[-1].copy()
+                for _ in range(max(1, int(round(period.to_sec() / PERIOD_S)))):
+                    v = np.array([f.step((0.0, 0.0, 0.0))[0] for f in brakes])
+                    q = q + v * PERIOD_S
+                done = all(f.at_rest() for f in brakes)
+                self.start_move_stopped = True
+            sent = [sent[1], sent[2], q]
+            cmd = pf.JointPositions([float(x) for x in q])
+            if done:
                 cmd.motion_finished = True
             ctl.writeOnce(cmd)
-            if tau >= 1.0:
+            if done:
                 return state
+
+    @staticmethod
+    def start_move_brakes(sent, v_max: float, a_max: float, j_max: float) -> list[JerkLimitedFollower]:
+        """One follower per joint, started at the joint's velocity and acceleration as the
+        robot differences the positions sent (so no step in either at the switch)."""
+        v1 = (sent[1] - sent[0]) / PERIOD_S
+        v2 = (sent[2] - sent[1]) / PERIOD_S
+        a2 = (v2 - v1) / PERIOD_S
+        brakes = []
+        for v, a in zip(v2, a2, strict=True):
+            f = JerkLimitedFollower(v_max, a_max, j_max)
+            f.v, f.a = (float(v), 0.0, 0.0), (float(a), 0.0, 0.0)
+            brakes.append(f)
+        return brakes
 
     def anchor(self, camera_in_world: np.ndarray) -> None:
         """Defines the world frame so that the camera is at `camera_in_world` now."""
@@ -565,6 +612,7 @@ class Bridge:
             "refused": self.gate.refused,
             "franka_errors": self.errors,
             "recoveries": self.recoveries,
+            "start_move_stopped": self.start_move_stopped,
             "automatic_recoveries": self.automatic_recoveries,
             "recover_budget_spent": self.budget_spent,
             "acknowledged": self.acknowledged,
