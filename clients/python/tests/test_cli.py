@@ -69,3 +69,46 @@ def test_a_command_service_that_admits_two_publishers_is_refused():
     assert r.returncode == 2, r.stderr
     assert "admits 2 publishers" in r.stderr, r.stderr
     del service
+
+
+def refusal(capsys, *argv):
+    """What cli.parse says exiting 2 (argparse), or None when it accepts: no process, and
+    nothing connects to a robot whatever the check does."""
+    from servod_py.franka.cli import parse
+
+    try:
+        parse(["bridge", *argv])
+    except SystemExit as e:
+        assert e.code == 2
+        return capsys.readouterr().err
+    return None
+
+
+ANCHOR = " ".join(str(float(x)) for x in (1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1))
+SIMULATOR_FLAGS = [
+    ["--follow-wall-clock"],
+    ["--simulated-camera-in-flange", "0 0 0 0 0 0.05"],
+    ["--simulated-camera-in-flange", "0 0 0 0 0 0.05", "--simulated-camera-state", "sim/camera"],
+    ["--anchor", ANCHOR],
+]
+
+
+@pytest.mark.parametrize("flags", SIMULATOR_FLAGS)
+@pytest.mark.parametrize("robot", ["172.16.0.2", "10.0.0.2", "fr3.local", "::2", "128.0.0.1"])
+def test_simulator_options_are_refused_against_a_robot_that_is_not_on_this_host(capsys, flags, robot):
+    why = refusal(capsys, "--robot", robot, *flags)
+    assert why is not None and "for simulators only" in why and flags[0] in why, why
+
+
+@pytest.mark.parametrize("flags", SIMULATOR_FLAGS)
+@pytest.mark.parametrize("robot", ["127.0.0.1", "127.4.5.6", "::1", "[::1]", "localhost", "LOCALHOST"])
+def test_a_loopback_robot_takes_the_simulator_options(capsys, flags, robot):
+    assert refusal(capsys, "--robot", robot, *flags) is None
+
+
+@pytest.mark.parametrize("robot", ["172.16.0.2", "fr3.local", "::2", "128.0.0.1", "localhost.example.com", ""])
+def test_a_real_robot_without_simulator_options_is_accepted_and_not_loopback(capsys, robot):
+    from servod_py.franka.cli import is_loopback
+
+    assert refusal(capsys, "--robot", robot) is None
+    assert not is_loopback(robot)

@@ -66,6 +66,24 @@ def pose(name, max_translation_m):
     return parse
 
 
+def is_loopback(address: str) -> bool:
+    """127.0.0.0/8, ::1 or localhost, as written (a name is not resolved: only `localhost`
+    counts, whatever the resolver would say)."""
+    import ipaddress
+
+    text = address.strip()
+    if text.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(text.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+#: Options that describe a simulated cell: never given to a real robot.
+SIMULATOR_ONLY = ("follow_wall_clock", "simulated_camera_in_flange", "simulated_camera_state", "anchor")
+
+
 def model_path():
     """$FR3_MJCF, else the simplified model generated next to the environment."""
     if os.environ.get("FR3_MJCF"):
@@ -229,7 +247,9 @@ def drive(args, pf, bus):
     return code
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, every setting of the bridge checked: a bad one exits 2 with the
+    reason (argparse), before anything connects to a robot."""
     parser = argparse.ArgumentParser(prog="servod-franka", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="what", required=True)
     sim = sub.add_parser("sim", help="franka-sim on 127.0.0.1")
@@ -363,16 +383,8 @@ def main(argv: list[str] | None = None) -> int:
     relay.add_argument("--flange", default=None)
     relay.add_argument("--sim-state", default=None)
     args = parser.parse_args(argv)
-    if args.what == "model":
-        from servod_py.franka import fr3_mjcf
-
-        return fr3_mjcf.main([str(args.out)])
-    if args.what == "sim":
-        return run_sim(args)
-    if args.what == "relay":
-        from servod_py.franka.mailbox import relay as run_relay
-
-        return run_relay(args.fd, args.commands, args.state, args.health, args.flange, args.sim_state)
+    if args.what != "bridge":
+        return args
     if args.max_validity_ms > 1000.0 or args.max_command_age_ms > 1000.0:
         parser.error("--max-validity-ms and --max-command-age-ms must be at most 1000 (servod's own validity cap)")
     if args.simulated_camera_state and not args.simulated_camera_in_flange:
@@ -386,6 +398,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--recover-budget must be in [0, 1000]")
     if not (math.isfinite(args.recover_window_s) and 0.0 < args.recover_window_s <= 86400.0):
         parser.error("--recover-window-s must be in (0, 86400]")
+    given = ["--" + name.replace("_", "-") for name in SIMULATOR_ONLY if getattr(args, name)]
+    if given and not is_loopback(args.robot):
+        parser.error(
+            f"{', '.join(given)}: for simulators only, and --robot {args.robot} is not a loopback address "
+            "(127.0.0.0/8, ::1, localhost): a real robot is never driven with them"
+        )
     if args.log_s > 3600.0:
         parser.error("--log-s must be at most 3600")
     bounded = (
@@ -414,6 +432,21 @@ def main(argv: list[str] | None = None) -> int:
         or args.max_angular > FRANKA_LIMITS["w"]
     ):
         parser.error("a limit above Franka's own Cartesian limits (docs/franka.md)")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    if args.what == "model":
+        from servod_py.franka import fr3_mjcf
+
+        return fr3_mjcf.main([str(args.out)])
+    if args.what == "sim":
+        return run_sim(args)
+    if args.what == "relay":
+        from servod_py.franka.mailbox import relay as run_relay
+
+        return run_relay(args.fd, args.commands, args.state, args.health, args.flange, args.sim_state)
     return run_bridge(args)
 
 
