@@ -107,6 +107,7 @@ class FakeRobot:
         self.cycle = 0
         self.recoveries = 0
         self.poison = None  # a cycle from which the reported pose is NaN
+        self.motion_starts = []  # the cycle at which each Cartesian motion started
         self.q = [0.0] * 7  # the joints: where the last JointPositions put them
         self.joint_sent = []  # every JointPositions written: (positions, motion_finished)
 
@@ -128,6 +129,7 @@ class FakeRobot:
         self.recoveries += 1
 
     def start_cartesian_velocity_control(self, _mode):
+        self.motion_starts.append(self.cycle)
         return _Control(self)
 
     def start_joint_position_control(self, _mode):

@@ -781,3 +781,75 @@ def test_a_stop_during_a_servo_motion_brakes_to_rest_within_the_followers_limits
         assert np.linalg.norm(v[:, i:k], axis=1).max() <= vl * 1.001
         assert np.linalg.norm(acc[:, i:k], axis=1).max() <= al * 1.001
         assert np.linalg.norm(jerk[:, i:k], axis=1).max() <= jl * 1.001
+
+
+# -- a refusal ends the motion ----------------------------------------------------------------
+def test_valid_and_refused_commands_alternating_bring_the_arm_to_rest_and_end_the_motion():
+    # servod sends 0.2 m/s for 500 cycles, then alternates it with an over-limit command
+    # (refused) every cycle, between motions too. The first refusal ends the motion: the
+    # arm brakes to rest and the motion finishes although every other command is valid;
+    # each later motion starts from a valid command at rest and ends at the next refusal,
+    # so the arm never gets going again. (Were a refusal only a zero target for its cycle,
+    # the valid half would keep it moving at about half the speed, in one motion.)
+    bus = ScriptedBus()
+    s = Sender(bus)
+    good, bad = (0.2, 0.0, 0.0, 0.0, 0.0, 0.0), (2.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    ticks = [0]
+
+    def tick(_cycle=None):
+        ticks[0] += 1
+        s.send(bad if ticks[0] > 500 and ticks[0] % 2 else good)
+        if ticks[0] == 3000:
+            b.running = False
+
+    robot = FakeRobot(on_cycle=tick)
+    b = Bridge(args(idle_s=100.0), robot, pf, bus)
+
+    def read_once():
+        tick()
+        return robot.state()
+
+    robot.read_once = read_once  # type: ignore[method-assign]
+    s.send(good)
+    assert b.run() == 0
+    speed = np.linalg.norm(sent(robot)[:, :3], axis=1)
+    starts = robot.motion_starts
+    assert len(starts) >= 3, starts
+    first_end = starts[1]  # the cycle after the first motion's last
+    assert speed[499] > 0.15, "it was moving"
+    assert first_end - 500 <= time_to_rest_bound(speed[499], 0.5, 5.0) / 1e-3 + 2, first_end
+    assert speed[first_end - 1] == 0.0, "the motion finished at rest"
+    assert speed[first_end:].max() < 0.01, "never going again"
+    assert b.ended_by_refusal == len(starts) and b.summary()["motions_ended_by_refusal"] == len(starts)
+    assert b.gate.refused["over_limit"] >= 1000, b.gate.refused
+
+
+def test_a_refusal_while_servod_keeps_sending_valid_commands_ends_the_motion_and_a_new_one_follows():
+    # One refused command in a stream of valid ones: the motion ends at rest, then a new
+    # one starts from the next valid command accepted at rest, and moves again.
+    bus = ScriptedBus()
+    s = Sender(bus)
+    good, ticks = (0.2, 0.0, 0.0, 0.0, 0.0, 0.0), [0]
+
+    def tick(_cycle=None):
+        ticks[0] += 1
+        s.send((0.0, 0.0, 0.0, 9.0, 0.0, 0.0) if ticks[0] == 800 else good)
+        if robot.cycle >= 3000:
+            b.running = False
+
+    robot = FakeRobot(on_cycle=tick)
+    b = Bridge(args(idle_s=100.0), robot, pf, bus)
+
+    def read_once():
+        tick()
+        return robot.state()
+
+    robot.read_once = read_once  # type: ignore[method-assign]
+    s.send(good)
+    b.run()
+    speed = np.linalg.norm(sent(robot)[:, :3], axis=1)
+    starts = robot.motion_starts
+    assert len(starts) == 2 and speed[starts[1] - 1] == 0.0, starts
+    assert starts[1] - 800 <= time_to_rest_bound(0.2, 0.5, 5.0) / 1e-3 + 2
+    assert speed[starts[1] :].max() > 0.15, "moving again in the new motion"
+    assert b.ended_by_refusal == 1 and b.gate.refused["over_limit"] == 1

@@ -7,7 +7,8 @@ Each control cycle: take every command that arrived, judge each with the bridge'
 force into the base frame with the measured pose, and pass it through the jerk-limited
 follower (follower.py), whose output never leaves the configured limits. A refused or
 expired command, a dead relay, or a non-finite measured pose means a zero target: the
-follower brings the arm to rest and the motion is finished. The arm's state goes back on the
+follower brings the arm to rest and the motion is finished (after a refusal nothing more is
+obeyed in that motion: a new one starts from a command accepted at rest). The arm's state goes back on the
 bus as RobotState: the camera's pose by the hand-eye transform the bridge was given, else
 the flange's, each saying which body it describes.
 """
@@ -258,6 +259,7 @@ class Bridge:
         self.budget = RecoveryBudget(getattr(args, "recover_budget", 3), getattr(args, "recover_window_s", 60.0))
         self.acknowledged = 0
         self.motions = 0
+        self.ended_by_refusal = 0  # motions a refused command ended
         self.start_move_stopped = False  # a stop asked for during the start move braked it
         self.world_from_base = np.eye(4)
         self.lever = np.zeros(3)  # F_T_EE's translation, m (the end effector on the flange)
@@ -423,8 +425,11 @@ class Bridge:
         return r_of @ self.held.v, r_of @ self.held.w
 
     def servo(self) -> None:
-        """One Cartesian velocity motion: until no valid command came for `idle_s` (or a
-        fault) and the arm is at rest, then `motion_finished`."""
+        """One Cartesian velocity motion: until no valid command came for `idle_s`, a
+        command was refused, a stop or a fault, and the arm is at rest; then
+        `motion_finished`. A refusal ends the motion: what comes after it, valid or not, is
+        judged but not obeyed, and only a command accepted once the arm is at rest and the
+        motion finished (in idle()) starts the next one."""
         pf, a = self.pf, self.args
         ctl = self.robot.start_cartesian_velocity_control(pf.ControllerMode.JointImpedance)
         self.motions += 1
@@ -436,6 +441,8 @@ class Bridge:
         publish_every = max(1, int(round(1000.0 / a.state_rate_hz)))
         cycle = 0
         zero = np.zeros(3)
+        refusals_at_start = self.gate.refusals
+        refused = False  # a command was refused in this motion: it is ending
         while True:
             state, period = ctl.readOnce()
             t0 = time.perf_counter()
@@ -450,6 +457,12 @@ class Bridge:
             now = now_ns()
             pose = self.measured(state)
             self.take_commands(now)
+            if not refused and self.gate.refusals != refusals_at_start:
+                refused = True
+                self.ended_by_refusal += 1
+                print(f"franka bridge: a command refused: motion {self.motions} ends", file=sys.stderr, flush=True)
+            if refused:
+                self.held = None  # nothing after a refusal is obeyed in this motion
             target_v, target_w = zero, zero
             if self.held is not None and pose is not None and self.running and self.fault is None:
                 last_valid = time.monotonic()
@@ -463,7 +476,7 @@ class Bridge:
             self.max_speed[0] = max(self.max_speed[0], math.hypot(*out_v))
             self.max_speed[1] = max(self.max_speed[1], math.hypot(*out_w))
             cmd = pf.CartesianVelocities(out)
-            stopping = time.monotonic() - last_valid > a.idle_s or not self.running or self.fault is not None
+            stopping = refused or time.monotonic() - last_valid > a.idle_s or not self.running or self.fault is not None
             finishing = stopping and self.linear.at_rest() and self.angular.at_rest()
             if finishing:
                 cmd = pf.CartesianVelocities([0.0] * 6)
@@ -613,6 +626,7 @@ class Bridge:
             "franka_errors": self.errors,
             "recoveries": self.recoveries,
             "start_move_stopped": self.start_move_stopped,
+            "motions_ended_by_refusal": self.ended_by_refusal,
             "automatic_recoveries": self.automatic_recoveries,
             "recover_budget_spent": self.budget_spent,
             "acknowledged": self.acknowledged,

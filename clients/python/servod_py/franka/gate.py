@@ -92,6 +92,7 @@ class Gate:
     retired: list = field(default_factory=list)
     refused: dict = field(default_factory=lambda: {r: 0 for r in REASONS})
     accepted: int = 0
+    refusals: int = 0  # every refusal, whatever its reason
 
     def reason(self, c: VelocityCommand, publisher: int, now: int, lever: np.ndarray) -> tuple[str | None, "Verdict | None"]:
         """(None, Verdict) if `c` may be obeyed, else (reason, None)."""
@@ -124,6 +125,7 @@ class Gate:
         why, verdict = self.reason(c, publisher, now, lever)
         if why is not None:
             self.refused[why] += 1
+            self.refusals += 1
             return None
         if publisher != self.publisher:
             if self.publisher is not None:
