@@ -5,6 +5,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from servod_py.franka.mailbox import KIND_FLANGE, KIND_SIM_STATE, KIND_STATE, Mailbox, pair
 from servod_py.messages import ROBOT_BODY_CAMERA, ROBOT_BODY_FLANGE, RobotState
 
@@ -53,3 +55,73 @@ def test_the_simulated_cameras_state_goes_out_on_its_own_service_and_not_on_the_
     finally:
         box.sock.close()
         proc.wait(5.0)
+
+
+def service_admitting(node, name, publishers):
+    import iceoryx2 as iox2
+
+    return (
+        node.service_builder(iox2.ServiceName.new(name))
+        .publish_subscribe(RobotState)
+        .subscriber_max_buffer_size(1)
+        .history_size(0)
+        .enable_safe_overflow(True)
+        .max_publishers(publishers)
+        .create()
+    )
+
+
+@pytest.mark.parametrize("which", ["state", "health", "flange", "sim"])
+def test_the_relay_refuses_a_service_it_publishes_on_that_admits_two_publishers(which):
+    from servod_py.bus import ipc_node
+    from servod_py.messages import DriverHealth
+
+    prefix = f"pytest-relay/{os.getpid()}/two-{which}"
+    node = ipc_node()
+    if which == "health":
+        import iceoryx2 as iox2
+
+        service = (
+            node.service_builder(iox2.ServiceName.new(f"{prefix}/{which}"))
+            .publish_subscribe(DriverHealth)
+            .subscriber_max_buffer_size(1)
+            .history_size(0)
+            .enable_safe_overflow(True)
+            .max_publishers(2)
+            .create()
+        )
+    else:
+        service = service_admitting(node, f"{prefix}/{which}", 2)
+    proc, box = start_relay(prefix, *RELAY_EXTRA[which](prefix))
+    try:
+        why = box.wait_ready(10.0)
+        assert why is not None and f"{prefix}/{which}" in why and "admits 2 publishers" in why, why
+    finally:
+        box.sock.close()
+        assert proc.wait(5.0) == 2
+    del service
+
+
+@pytest.mark.parametrize("which", ["state", "flange", "sim"])
+def test_the_relay_refuses_a_service_that_has_a_publisher_already(which):
+    from servod_py.bus import ipc_node, latest_value_service
+
+    prefix = f"pytest-relay/{os.getpid()}/taken-{which}"
+    node = ipc_node()
+    other = latest_value_service(node, f"{prefix}/{which}", RobotState).publisher_builder().create()
+    proc, box = start_relay(prefix, *RELAY_EXTRA[which](prefix))
+    try:
+        why = box.wait_ready(10.0)
+        assert why is not None and "has a publisher already" in why, why
+    finally:
+        box.sock.close()
+        assert proc.wait(5.0) == 2
+    del other
+
+
+RELAY_EXTRA = {
+    "state": lambda prefix: [],
+    "health": lambda prefix: ["--health", f"{prefix}/health"],
+    "flange": lambda prefix: ["--flange", f"{prefix}/flange"],
+    "sim": lambda prefix: ["--sim-state", f"{prefix}/sim"],
+}

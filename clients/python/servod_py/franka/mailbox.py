@@ -129,6 +129,27 @@ def publisher_id(sample) -> int:
     return int(sample.header.publisher_id.value)
 
 
+def only_publisher(node: Any, name: str, payload: type) -> Any:
+    """A publisher on `name` that is and stays the only one: refuses a service that admits
+    more than one publisher, or one that has a publisher already (another bridge, or a
+    program impersonating one: a reader could not tell whose sample it got)."""
+    from servod_py.bus import latest_value_service
+
+    service = latest_value_service(node, name, payload)
+    allowed = service.static_config.max_publishers
+    if allowed != 1:
+        raise RuntimeError(
+            f"service {name!r} admits {allowed} publishers; the bridge publishes only where it is the one publisher "
+            "(another program created it: stop that program, or use other service names)"
+        )
+    try:
+        return service.publisher_builder().create()
+    except Exception as e:
+        raise RuntimeError(
+            f"service {name!r} has a publisher already ({e}): is another bridge running? Stop it, or use other service names"
+        ) from None
+
+
 def open_relay_ports(
     node: Any,
     commands: str,
@@ -138,8 +159,9 @@ def open_relay_ports(
     sim_state: str | None = None,
 ) -> tuple[Any, Any, Any, Any, Any]:
     """The relay's subscriber and publishers (health, flange and sim_state None without a
-    service name); refuses a command service that admits more than one publisher (opening only
-    checks that it admits at least one)."""
+    service name); refuses a command service that admits more than one publisher (opening
+    only checks that it admits at least one), and every service it publishes on unless it
+    is that service's one publisher."""
     from servod_py.bus import latest_value_service
 
     command_service = latest_value_service(node, commands, VelocityCommand)
@@ -150,10 +172,10 @@ def open_relay_ports(
             "(another program created it: stop that program, or use other service names)"
         )
     sub = command_service.subscriber_builder().buffer_size(1).create()
-    pub = latest_value_service(node, state, RobotState).publisher_builder().create()
-    health_pub = latest_value_service(node, health, DriverHealth).publisher_builder().create() if health else None
-    flange_pub = latest_value_service(node, flange, RobotState).publisher_builder().create() if flange else None
-    sim_pub = latest_value_service(node, sim_state, RobotState).publisher_builder().create() if sim_state else None
+    pub = only_publisher(node, state, RobotState)
+    health_pub = only_publisher(node, health, DriverHealth) if health else None
+    flange_pub = only_publisher(node, flange, RobotState) if flange else None
+    sim_pub = only_publisher(node, sim_state, RobotState) if sim_state else None
     return sub, pub, health_pub, flange_pub, sim_pub
 
 
