@@ -42,17 +42,29 @@ class Arm:
 
         self.command_type = VelocityCommand
         try:
-            self.publisher = latest_value_service(node, commands, VelocityCommand).publisher_builder().create()
+            self.commands = latest_value_service(node, commands, VelocityCommand).publisher_builder().create()
         except Exception as e:
             raise InputError(
                 f"cannot publish on {commands!r} ({e}): is another program (servod) commanding the arm? Stop it first"
             ) from None
-        self.state = latest_value_service(node, flange, RobotState).subscriber_builder().buffer_size(1).create()
+        flange_service = latest_value_service(node, flange, RobotState)
+        allowed = flange_service.static_config.max_publishers
+        if allowed != 1:
+            raise InputError(
+                f"the flange service {flange!r} admits {allowed} publishers: whose pose would it be? Use the bridge's own"
+            )
+        self.state = flange_service.subscriber_builder().buffer_size(1).create()
         self.seq = 0
         self.last: np.ndarray | None = None
+        self.last_stamp_ns = 0
+        self.sent_ns = 0  # the stamp of the last command sent
+        self.publisher: int | None = None  # the flange service's publisher, once seen
 
-    def flange(self, patience_s: float = 3.0) -> np.ndarray:
-        """ᵇT_f, the newest the bridge published."""
+    def flange(self, patience_s: float = 3.0, newer_than_ns: int = 0) -> np.ndarray:
+        """ᵇT_f, the newest the bridge published, stamped after the last command sent (and
+        after `newer_than_ns`): a pose from before it does not show what the command did."""
+        from servod_py.franka.mailbox import publisher_id
+
         deadline = time.monotonic() + patience_s
         while True:
             s = self.state.receive()
@@ -64,12 +76,25 @@ class Arm:
                         f"the state on the flange service describes the {what} body, not the flange: give "
                         "the bridge's --flange service (the flange as the robot measures it)"
                     )
-                self.last = handeye.pose(quaternion_matrix(*st.orientation), np.array(st.position[:]))
+                who = publisher_id(s)
+                if self.publisher is None:
+                    self.publisher = who
+                elif who != self.publisher:
+                    raise InputError(
+                        "a second publisher on the flange service: the arm is driven from one bridge's poses only "
+                        "(is another bridge, or another program, publishing there?)"
+                    )
+                if st.stamp_ns > self.last_stamp_ns:
+                    self.last = handeye.pose(quaternion_matrix(*st.orientation), np.array(st.position[:]))
+                    self.last_stamp_ns = st.stamp_ns
                 s = self.state.receive()
-            if self.last is not None:
+            if self.last is not None and self.last_stamp_ns > max(self.sent_ns, newer_than_ns):
                 return self.last
             if time.monotonic() > deadline:
-                raise InputError("no flange pose from the bridge: is `servod-franka bridge --flange NAME` running?")
+                raise InputError(
+                    "no fresh flange pose from the bridge (none stamped after the last command): is "
+                    "`servod-franka bridge --flange NAME` running?"
+                )
             time.sleep(0.005)
 
     def send(self, v, w) -> None:
@@ -81,7 +106,8 @@ class Arm:
         c.seq, c.stamp_ns, c.valid_until_ns = self.seq, n, n + COMMAND_VALID_NS
         c.screw[:] = [float(x) for x in (*v, *w)]
         c.screw_frame = 1  # the flange's twist in the flange frame
-        self.publisher.loan_uninit().write_payload(c).send()
+        self.commands.loan_uninit().write_payload(c).send()
+        self.sent_ns = n
 
     def move_to(self, target: np.ndarray, timeout_s: float = 30.0) -> np.ndarray:
         """Servoes the flange to `target` (ᵇT_f), then lets the bridge bring it to rest;
@@ -120,11 +146,12 @@ class Arm:
         t0, p0 = time.monotonic(), self.flange()[:3, 3].copy()
         while True:
             time.sleep(0.02)
-            p = self.flange()[:3, 3]
+            # Each look a new pose: a bridge that stopped publishing is not an arm at rest.
+            p = self.flange(newer_than_ns=self.last_stamp_ns)[:3, 3]
             if np.linalg.norm(p - p0) > still_m:
                 t0, p0 = time.monotonic(), p.copy()
             elif time.monotonic() - t0 >= for_s:
-                return self.flange().copy()
+                return self.flange(newer_than_ns=self.last_stamp_ns).copy()
 
 
 def take_view(source, det: Detector, n_points: int):
