@@ -176,23 +176,37 @@ def test_a_refused_command_stops_the_arm_instead_of_leaving_the_previous_one_in_
 
 
 def test_what_is_sent_never_exceeds_the_limits_with_a_hand_eye_and_an_end_effector_lever():
+    # A new screw every 300 polls of the robot (in motion or between motions); a refused
+    # one ends the motion, and the next valid one starts another: every motion counts.
     rng = np.random.default_rng(3)
     bus = ScriptedBus()
     s = Sender(bus)
     screws = []
+    ticks = [0]
 
-    def script(cycle):
-        if cycle < 6000:
-            if cycle % 300 == 0:
-                screws.append(np.concatenate([rng.uniform(-0.35, 0.35, 3), rng.uniform(-0.7, 0.7, 3)]))
-            s.send(screws[-1], frame=0)
+    def script(_cycle=None):
+        if ticks[0] % 300 == 0:
+            screws.append(np.concatenate([rng.uniform(-0.35, 0.35, 3), rng.uniform(-0.7, 0.7, 3)]))
+        s.send(screws[-1], frame=0)
+        ticks[0] += 1
+        if ticks[0] >= 6000:
+            b.running = False
 
     f_t_ee = np.eye(4)
     f_t_ee[:3, 3] = (0.0, 0.0, 0.1)
     robot = FakeRobot(f_t_ee=f_t_ee, on_cycle=script)
-    b = one_motion(s, robot, np.zeros(6), frame=0, camera_in_flange=[0.2, -0.1, 0.3, 0.2, 0.0, 0.0], idle_s=5.0)
+
+    def read_once():
+        script()
+        return robot.state()
+
+    robot.read_once = read_once  # type: ignore[method-assign]
+    b = Bridge(args(camera_in_flange=[0.2, -0.1, 0.3, 0.2, 0.0, 0.0], idle_s=5.0), robot, pf, bus)
+    b.lever = f_t_ee[:3, 3].copy()
+    b.run()
     out = sent(robot)
     assert b.gate.accepted > 2000 and b.gate.refused["over_limit"] > 300, b.gate
+    assert len(robot.motion_starts) >= 2 and b.ended_by_refusal >= 1, (robot.motion_starts, b.ended_by_refusal)
     v = np.vstack([np.zeros((2, 6)), out])
     acc = np.diff(v, axis=0) / 1e-3
     jerk = np.diff(acc, axis=0) / 1e-3
