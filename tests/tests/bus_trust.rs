@@ -141,6 +141,95 @@ fn moved(a: &RobotState, b: &RobotState) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// A refusal ends mock-robot's motion, as the Franka bridge's does: commands that alternate
+/// valid and refused (a NaN every other one) do not keep the arm moving, because after each
+/// refusal it brakes to rest before it obeys again; and an over-limit screw is refused, not
+/// scaled. Judged on the robot's own states (their stamps and twists).
+#[test]
+fn a_refused_command_ends_mock_robots_motion_and_an_over_limit_one_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cell, mut m) = cell(dir.path());
+    cell.start(Role::Robot).unwrap();
+    assert!(until(&mut m, Duration::from_secs(10), |m| m.last_state.is_some()));
+    let node = attacker();
+    let svc =
+        ports::latest_value_service::<VelocityCommand>(&node, &cell.services.commands, Duration::from_secs(3)).unwrap();
+    let tx = ports::publisher(&svc).unwrap();
+    let speed = |s: &RobotState| s.twist[..3].iter().map(|v| v * v).sum::<f64>().sqrt();
+    // Valid for 5 ms each (a stalled sender cannot let the arm run further than that).
+    let v = [0.05, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let (mut seq, mut cruising) = (0u64, 0.0f64);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_millis(400) {
+        seq += 1;
+        let now = servod_ipc::clock::now_ns();
+        tx.send_copy(command(seq, now, now + 5_000_000, v)).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+        m.poll();
+        cruising = cruising.max(m.last_state.map_or(0.0, |s| speed(&s)));
+    }
+    assert!(
+        cruising > 0.045,
+        "valid commands alone did not move the arm: {cruising} m/s"
+    );
+    // Alternating: judged from 150 robot-ms after the first NaN (the arm's stop at 1 m/s²
+    // takes 50 ms).
+    let alternating_from = servod_ipc::clock::now_ns();
+    let (mut fastest, mut states) = (0.0f64, 0u64);
+    let t1 = Instant::now();
+    while t1.elapsed() < Duration::from_millis(1000) {
+        seq += 1;
+        let now = servod_ipc::clock::now_ns();
+        let screw = if seq % 2 == 0 {
+            [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]
+        } else {
+            v
+        };
+        tx.send_copy(command(seq, now, now + 5_000_000, screw)).unwrap();
+        std::thread::sleep(Duration::from_millis(1));
+        m.poll();
+        if let Some(s) = m.last_state.filter(|s| s.stamp_ns > alternating_from + 150_000_000) {
+            fastest = fastest.max(speed(&s));
+            states += 1;
+        }
+    }
+    assert!(states > 100, "{states} robot states seen");
+    // At most 5 ms at the arm's 4 m/s² after a rest: 0.02 m/s, far below the 0.05 asked.
+    assert!(
+        fastest <= 0.021,
+        "alternating commands kept the arm moving at {fastest} m/s"
+    );
+    // Over the arm's 0.5 m/s per axis: refused, the arm stays at rest.
+    let rest = {
+        std::thread::sleep(Duration::from_millis(200));
+        m.poll();
+        m.last_state.unwrap()
+    };
+    let t2 = Instant::now();
+    while t2.elapsed() < Duration::from_millis(300) {
+        seq += 1;
+        let now = servod_ipc::clock::now_ns();
+        tx.send_copy(command(seq, now, now + 50_000_000, [0.6, 0.0, 0.0, 0.0, 0.0, 0.0]))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    m.poll();
+    assert_eq!(
+        moved(&rest, &m.last_state.unwrap()),
+        0.0,
+        "an over-limit command moved the arm"
+    );
+    cell.signal(Role::Robot, libc::SIGTERM);
+    let log = cell.log(Role::Robot, 1);
+    let over: u64 = log
+        .split("over_limit=")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("over_limit missing in {log}"));
+    assert!(over > 50, "over_limit={over} in {log}");
+}
+
 #[test]
 fn mock_robot_obeys_no_forged_expired_or_non_finite_command() {
     let dir = tempfile::tempdir().unwrap();

@@ -12,6 +12,8 @@ pub(crate) struct Intake {
     pub(crate) refused: [u64; Refusal::COUNT],
     /// The newest admitted command, if the newest sample was admitted.
     pub(crate) newest: Option<VelocityCommand>,
+    /// A refusal ended the motion: no command is obeyed until the arm is at rest.
+    pub(crate) motion_ended: bool,
 }
 
 impl Intake {
@@ -36,6 +38,7 @@ impl Intake {
                     self.refused[r as usize] += 1;
                     health.commands_refused += 1;
                     self.newest = None;
+                    self.motion_ended = true;
                 }
             }
         }
@@ -53,10 +56,11 @@ pub(crate) enum Refusal {
     TooOld,
     WrongFrame,
     RetiredPublisher,
+    OverLimit,
 }
 
 impl Refusal {
-    pub(crate) const COUNT: usize = 8;
+    pub(crate) const COUNT: usize = 9;
     pub(crate) const ALL: [Refusal; Self::COUNT] = [
         Refusal::NonFinite,
         Refusal::SeqNotIncreasing,
@@ -66,6 +70,7 @@ impl Refusal {
         Refusal::TooOld,
         Refusal::WrongFrame,
         Refusal::RetiredPublisher,
+        Refusal::OverLimit,
     ];
     pub(crate) fn name(self) -> &'static str {
         match self {
@@ -77,12 +82,16 @@ impl Refusal {
             Refusal::TooOld => "too_old",
             Refusal::WrongFrame => "wrong_screw_frame",
             Refusal::RetiredPublisher => "retired_publisher",
+            Refusal::OverLimit => "over_limit",
         }
     }
 }
 
 /// The robot's own admission rules for a command.
 pub(crate) struct Gate {
+    /// The arm's speed limits, per axis (m/s, rad/s): a screw beyond them is refused, not
+    /// scaled, as the Franka bridge does.
+    pub(crate) max_speed: (f64, f64),
     pub(crate) max_age_ns: u64,
     pub(crate) max_validity_ns: u64,
     pub(crate) future_tolerance_ns: u64,
@@ -130,6 +139,10 @@ impl Gate {
         if c.screw_frame != ipc_types::screw_frame::CAMERA {
             return Err(Refusal::WrongFrame);
         }
+        let (lin, ang) = self.max_speed;
+        if (0..6).any(|i| c.screw[i].abs() > if i < 3 { lin } else { ang }) {
+            return Err(Refusal::OverLimit);
+        }
         if owner.is_retired(publisher) {
             return Err(Refusal::RetiredPublisher);
         }
@@ -156,10 +169,9 @@ impl Gate {
     }
 }
 
-/// The arm's own limits (not servod's), per axis.
+/// The arm's own acceleration limits (not servod's), per axis; its speed limits are the
+/// gate's.
 pub(crate) struct ArmLimits {
-    pub(crate) max_linear: f64,
-    pub(crate) max_angular: f64,
     pub(crate) decel_linear: f64,
     pub(crate) decel_angular: f64,
     pub(crate) accel_linear: f64,
@@ -167,14 +179,6 @@ pub(crate) struct ArmLimits {
 }
 
 impl ArmLimits {
-    /// One factor for the whole (finite) screw so that every axis is within its limit.
-    pub(crate) fn scale_into(&self, v: &Vector6<f64>) -> Vector6<f64> {
-        let over = (0..6)
-            .map(|i| v[i].abs() / if i < 3 { self.max_linear } else { self.max_angular })
-            .fold(1.0_f64, f64::max);
-        v / over
-    }
-
     /// One step towards `target`: each axis changes by at most its acceleration · dt.
     pub(crate) fn approach(&self, v: &Vector6<f64>, target: &Vector6<f64>, dt: f64) -> Vector6<f64> {
         Vector6::from_fn(|i, _| {

@@ -10,8 +10,11 @@
 //! safety stage, so a bug there is not repeated here): a command is obeyed only when its
 //! numbers are finite, its seq is newer than the last obeyed one of the same publisher, its
 //! stamp is not in the future, `valid_until` is ahead but by no more than
-//! `--max-validity-ms`, and its frame is the camera's; the screw is then scaled into the
-//! arm's own limits, and followed no faster than the arm's own acceleration limits.
+//! `--max-validity-ms` (both capped at 1000 ms, as the Franka bridge caps them), its frame is
+//! the camera's, and no axis is beyond the arm's own limits (refused, not scaled, as the
+//! bridge refuses); it is followed no faster than the arm's own acceleration limits. A
+//! refused command ends the motion: the arm brakes to rest before any command is obeyed
+//! again, so alternating valid and refused commands cannot keep it moving.
 //!
 //! Publishers are told apart by iceoryx2's publisher id: a restarted servod is a new
 //! publisher and counts from 1 again, so it is judged without the old seq, and the
@@ -122,6 +125,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let dt = period as f64 * 1e-9;
     let mut intake = Intake {
         gate: Gate {
+            max_speed: (args.max_linear, args.max_angular),
             max_age_ns: (args.max_command_age_ms * 1e6) as u64,
             max_validity_ns: (args.max_validity_ms * 1e6) as u64,
             future_tolerance_ns: 1_000_000,
@@ -129,6 +133,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         owner: Owner::default(),
         refused: [0; Refusal::COUNT],
         newest: None,
+        motion_ended: false,
     };
     let start = now_ns();
     // `as` saturates; the sum must not wrap either.
@@ -146,8 +151,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         next += period;
         intake.receive(&commands, now, &mut health);
-        // Expiry and age are judged every cycle.
-        let valid = intake.newest.filter(|c| intake.gate.still_valid(c, now));
+        // Expiry and age are judged every cycle; after a refusal nothing is obeyed until the
+        // arm has come to rest (the refusal ended the motion).
+        let valid = intake
+            .newest
+            .filter(|c| !intake.motion_ended && intake.gate.still_valid(c, now));
         if guarded_before && valid.is_none() {
             self_stops += 1;
         }
@@ -158,9 +166,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         // Commands are followed within the arm's acceleration limits; stopping on its own
         // is bounded by its (gentler) stop deceleration.
         twist = match valid {
-            Some(c) => limits.approach(&twist, &limits.scale_into(&Vector6::from_column_slice(&c.screw)), dt),
+            Some(c) => limits.approach(&twist, &Vector6::from_column_slice(&c.screw), dt),
             None => limits.decelerate(&twist, dt),
         };
+        if intake.motion_ended && twist == Vector6::zeros() {
+            intake.motion_ended = false; // at rest: the next valid command starts a new motion
+        }
         // How long the arm keeps moving without a valid command.
         if valid.is_none() && twist.norm() > 0.0 {
             let since = *unguarded_since.get_or_insert(now);
@@ -225,12 +236,20 @@ fn checked_limits(args: &Args) -> anyhow::Result<ArmLimits> {
     ] {
         anyhow::ensure!(v.is_finite() && v > 0.0 && v <= 1e4, "{name} must be in (0, 10000]");
     }
+    // The Franka bridge's caps, and servod's own on command_validity_ms.
+    for (name, v) in [
+        ("--max-command-age-ms", args.max_command_age_ms),
+        ("--max-validity-ms", args.max_validity_ms),
+    ] {
+        anyhow::ensure!(
+            v <= 1000.0,
+            "{name} must be at most 1000 ms (the bridge's and servod's cap)"
+        );
+    }
     if let Some(d) = args.duration_s {
         anyhow::ensure!(d.is_finite() && d > 0.0, "--duration-s must be positive and finite");
     }
     Ok(ArmLimits {
-        max_linear: args.max_linear,
-        max_angular: args.max_angular,
         decel_linear: args.stop_decel_linear,
         decel_angular: args.stop_decel_angular,
         accel_linear: args.max_accel_linear,
