@@ -40,8 +40,13 @@ pub struct Services {
     pub commands: String,
     /// servod status.
     pub status: String,
-    /// Robot state.
+    /// Robot state (what servod reads).
     pub state: String,
+    /// The true camera's state, which the simulated camera renders from and the monitor
+    /// judges by: the robot state where the robot moves the camera itself (mock-robot), the
+    /// bridge's `--simulated-camera-state` in a franka-sim cell (whose robot state is the
+    /// flange's, or the camera placed by the assumed hand-eye, as on a real arm).
+    pub camera: String,
     /// The robot driver's health (DriverHealth).
     pub health: String,
     /// The Franka bridge's flange pose in the robot's base (a RobotState), for hand-eye
@@ -58,6 +63,7 @@ impl Services {
             frames: s.frames,
             commands: s.commands,
             status: s.status,
+            camera: s.robot_state.clone(),
             state: s.robot_state,
             health: format!("{prefix}/health"),
             flange: format!("{prefix}/flange"),
@@ -259,6 +265,7 @@ impl Cell {
         let s = &self.services;
         let file = setup.servod_config(&scenario, s.section())?;
         std::fs::write(&self.config, file.to_ron())?;
+        self.services.camera = format!("{}/simulated_camera", self.services.health.trim_end_matches("/health"));
         self.franka = Some(setup.bridge_args());
         Ok(())
     }
@@ -290,6 +297,8 @@ impl Cell {
                 &s.health,
                 "--flange",
                 &s.flange,
+                "--simulated-camera-state",
+                &s.camera,
                 "--recover",
                 "--stats",
             ])
@@ -311,7 +320,7 @@ impl Cell {
                 .arg(&self.config)
                 .args(["--source", "sim", "--sim"])
                 .arg(sim)
-                .args(["--state", &s.state]);
+                .args(["--state", &s.camera]);
             c.args(&self.extra[idx(role)]);
             return c;
         }

@@ -35,7 +35,7 @@ impl Monitor {
         let node = ports::node("servod-monitor")?;
         let p = Duration::from_secs(5);
         let status = ports::latest_subscriber(&ports::latest_value_service::<Status>(&node, &services.status, p)?)?;
-        let state = ports::latest_subscriber(&ports::latest_value_service::<RobotState>(&node, &services.state, p)?)?;
+        let state = ports::latest_subscriber(&ports::latest_value_service::<RobotState>(&node, &services.camera, p)?)?;
         let frames = ports::latest_subscriber(&ports::latest_value_service::<FeatureFrame>(
             &node,
             &services.frames,

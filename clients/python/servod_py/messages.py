@@ -112,7 +112,7 @@ ROBOT_BODY_NAMES = {ROBOT_BODY_UNSTATED: "unstated", ROBOT_BODY_CAMERA: "camera"
 #: DriverHealth.state values (ipc_types::driver_state).
 DRIVER_IDLE, DRIVER_MOVING, DRIVER_WAITING_FOR_OPERATOR, DRIVER_FAULT = 0, 1, 2, 3
 
-STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped", "stalled"]
+STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped", "stalled", "diverged"]
 
 MIRRORS: list = [FeatureFrame, VelocityCommand, RobotState, DriverHealth]
 
