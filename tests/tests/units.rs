@@ -117,14 +117,42 @@ fn the_cell_starts_bridge_servod_tracker_in_order_and_stops_in_reverse() {
         assert!(!names(&units[n], "BindsTo").contains(&"servod-franka-bridge.service".to_string()));
     }
     // The bridge stops by braking on SIGTERM: it must get the time for its stop from the
-    // configured limits (0.25 m/s at 0.5 m/s², jerk 5 m/s³: under 1 s) before a SIGKILL.
+    // configured limits before a SIGKILL. The follower's worst stop from speed V at
+    // acceleration A and jerk J is 3A/J + V/A + A/(2J) (+ 2 ms), the start move's 0.66 s at
+    // its own limits; then up to 2 s for its log and its relay, on a stream as slow as half
+    // of real time (franka-sim on a busy machine).
     assert_eq!(service_value(bridge, "KillSignal").as_deref(), Some("SIGTERM"));
     let stop_s: f64 = service_value(bridge, "TimeoutStopSec")
         .unwrap()
         .trim_end_matches('s')
         .parse()
         .unwrap();
-    assert!(stop_s >= 5.0, "TimeoutStopSec={stop_s}");
+    let env = env_file(&deploy().join("franka-bridge.env"));
+    let args: Vec<&str> = env["FRANKA_BRIDGE_ARGS"].split_whitespace().collect();
+    let arg = |flag: &str, default: f64| {
+        args.iter()
+            .position(|a| *a == flag)
+            .map_or(default, |i| args[i + 1].parse().unwrap())
+    };
+    let stop = |v: f64, a: f64, j: f64| 3.0 * a / j + v / a + a / (2.0 * j) + 0.002;
+    let braking_s = stop(
+        arg("--max-linear", 0.5),
+        arg("--linear-accel", 0.5),
+        arg("--linear-jerk", 5.0),
+    )
+    .max(stop(
+        arg("--max-angular", 1.0),
+        arg("--angular-accel", 1.0),
+        arg("--angular-jerk", 10.0),
+    ))
+    .max(0.66);
+    assert!(
+        stop_s >= braking_s / 0.5 + 2.0,
+        "TimeoutStopSec={stop_s} against a stop of {braking_s:.2} s at the env file's limits"
+    );
+    // A fault stops the arm until a person acts: systemd never starts the bridge again by
+    // itself (every exit of the bridge is an operator's stop or a fault, exit 1–4).
+    assert_eq!(service_value(bridge, "Restart").as_deref(), Some("no"));
     // Real time: the bridge on its own core under SCHED_FIFO, servod on another.
     assert_eq!(service_value(bridge, "CPUSchedulingPolicy").as_deref(), Some("fifo"));
     let servod = &units["servod.service"];
