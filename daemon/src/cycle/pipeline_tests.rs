@@ -16,6 +16,20 @@ fn example() -> ConfigFile {
     crate::config::shipped::file()
 }
 
+/// The shipped file without its acceleration limits: for the tests that judge a screw's
+/// shape over single cycles (the limits have their own tests).
+fn no_accel() -> ConfigFile {
+    let mut f = example();
+    let s = &mut f.safety;
+    (
+        s.max_linear_accel,
+        s.max_angular_accel,
+        s.max_linear_accel_norm,
+        s.max_angular_accel_norm,
+    ) = (None, None, None, None);
+    f
+}
+
 /// The desired points shifted 20 px right and 10 px down: a plain translation of the image.
 fn frame(seq: u64, stamp_ns: u64) -> Frame {
     let mut p = PointSet::from_slice(&[[270.0, 180.0], [410.0, 180.0], [410.0, 320.0], [270.0, 320.0]]);
@@ -31,7 +45,7 @@ fn frame(seq: u64, stamp_ns: u64) -> Frame {
 #[test]
 fn watchdog_ramps_to_zero_within_the_stop_time_then_holds_zero() {
     // The watchdog alone: the held screw is not brought to now (compensation has its own tests).
-    let mut f = example();
+    let mut f = no_accel();
     f.robot.compensation = crate::config::Compensation::Off;
     let cfg = config(&f);
     let mut p = Pipeline::new(&cfg);
@@ -119,16 +133,16 @@ fn a_restarted_tracker_is_accepted_once_the_stream_has_timed_out() {
 
 #[test]
 fn reload_accepts_new_gains_and_refuses_a_new_geometry() {
-    let cfg = config(&example());
+    let cfg = config(&no_accel());
     let mut p = Pipeline::new(&cfg);
     let t0 = 10_000 * MS;
     let a = p.tick(t0, Some(&frame(1, t0)));
-    let mut slower = example();
+    let mut slower = no_accel();
     slower.law.gain = crate::config::GainSection::Constant(0.05);
     assert!(p.reload(&config(&slower)));
     let b = p.tick(t0 + MS, Some(&frame(2, t0 + MS)));
     assert!((b.screw - a.screw * 0.5).norm() < 1e-12);
-    let mut moved = example();
+    let mut moved = no_accel();
     moved.camera.cx = 321.0;
     assert!(!p.reload(&config(&moved)));
     let c = p.tick(t0 + 2 * MS, Some(&frame(3, t0 + 2 * MS)));
@@ -138,15 +152,8 @@ fn reload_accepts_new_gains_and_refuses_a_new_geometry() {
 /// The shipped file with the watchdog alone deciding (no compensation, no acceleration
 /// limit: the ramp's own shape is what the tests judge).
 fn bare_watchdog() -> ConfigFile {
-    let mut f = example();
+    let mut f = no_accel();
     f.robot.compensation = crate::config::Compensation::Off;
-    let s = &mut f.safety;
-    (
-        s.max_linear_accel,
-        s.max_angular_accel,
-        s.max_linear_accel_norm,
-        s.max_angular_accel_norm,
-    ) = (None, None, None, None);
     f
 }
 
@@ -227,7 +234,7 @@ fn recorded(frames: &[Frame]) -> Vec<crate::offline::replay::Recorded> {
 #[test]
 fn a_frozen_camera_goes_stale_within_timeout_and_stop_time() {
     // The finding: 750 identical frames with fresh seq and stamps, 25 Hz for 30 s.
-    let cfg = config(&example());
+    let cfg = config(&no_accel());
     let (timeout, stop) = (cfg.safety.frame_timeout_ns, cfg.safety.stop_time_ns);
     let frames: Vec<Frame> = (0..750).map(|k| frame(k + 1, 10_000 * MS + k * 40 * MS)).collect();
     let out = crate::offline::replay::run(&cfg, &recorded(&frames), &[]);
@@ -340,7 +347,7 @@ fn a_stop_ramp_that_starts_near_the_goal_lands_on_it_instead_of_coasting_past() 
     // the ramp slows to the law's speed from where the camera is and stops at the goal. The
     // truth: the square is back on its goal when the camera has moved d̂* (20/fx, 10/fy) =
     // (12.5, 6.25) mm along x, y.
-    let mut f = example();
+    let mut f = no_accel();
     f.law.gain = crate::config::GainSection::Braking {
         at_goal: 12.0,
         decel_linear: 2.0,
