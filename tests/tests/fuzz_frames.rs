@@ -99,7 +99,7 @@ fn a_million_arbitrary_frames_never_panic_and_never_give_a_bad_command() {
     let mut rng = StdRng::seed_from_u64(2026);
     let mut frame = Frame::default();
     let mut seq = 0u64;
-    let mut by_status = [0u64; 8];
+    let mut by_status = [0u64; StatusCode::ALL.len()];
     for k in 0..FRAMES {
         let now = 1_000_000_000 + k * 1_000_000;
         seq += 1;
@@ -133,7 +133,11 @@ fn a_million_arbitrary_frames_never_panic_and_never_give_a_bad_command() {
             assert!(
                 matches!(
                     cmd.status,
-                    StatusCode::InvalidFrame | StatusCode::Degenerate | StatusCode::Stale | StatusCode::Stalled
+                    StatusCode::InvalidFrame
+                        | StatusCode::Degenerate
+                        | StatusCode::Stale
+                        | StatusCode::Stalled
+                        | StatusCode::Diverged
                 ),
                 "frame {k}: rejected but status {:?}",
                 cmd.status

@@ -10,11 +10,16 @@ use crate::cycle::stall::commands_motion;
 /// follows: ‖e‖ must also rise by this share of the episode's first ‖e‖. A loop going the
 /// wrong way rises from its first ‖e‖ and passes both bounds.
 const FLOOR_SHARE_OF_FIRST: f64 = 0.25;
+/// Time constant of the ‖e‖ smoothing the watchdog judges, ns: one outlier frame (a low ‖e‖
+/// from a mismatched point) neither sets the best nor trips it.
+const SMOOTHING_NS: f64 = 100e6;
 
 /// The watchdog's state over one episode of control (from the first fresh frame after a
 /// start, a reload or a stale stream).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct DivergeWatch {
+    /// The smoothed ‖e‖ and the stamp of its last frame.
+    smoothed: Option<(f64, u64)>,
     /// The first ‖e‖ of the episode.
     first: Option<f64>,
     /// The smallest ‖e‖ of the episode.
@@ -34,6 +39,7 @@ impl DivergeWatch {
     /// A new episode: what was best before (another scene, a moved target) is not compared
     /// with what comes. A declared divergence stays.
     pub fn new_episode(&mut self) {
+        self.smoothed = None;
         self.first = None;
         self.best = None;
         self.above_since = None;
@@ -42,10 +48,22 @@ impl DivergeWatch {
     /// Takes a fresh ‖e‖ (`e`, measured at `stamp_ns`) while `held` is commanded; `true`
     /// when this frame declares the divergence. `rise` and `time_ns` are the configured
     /// share and time; `floor` is an ‖e‖ too small to judge (the convergence tolerance).
-    pub fn observe(&mut self, e: f64, stamp_ns: u64, held: &Screw, (rise, time_ns): (f64, u64), floor: f64) -> bool {
-        if self.diverged.is_some() || !e.is_finite() {
+    pub fn observe(
+        &mut self,
+        e_now: f64,
+        stamp_ns: u64,
+        held: &Screw,
+        (rise, time_ns): (f64, u64),
+        floor: f64,
+    ) -> bool {
+        if self.diverged.is_some() || !e_now.is_finite() {
             return false;
         }
+        let e = match self.smoothed {
+            Some((s, t)) => s + (stamp_ns.saturating_sub(t) as f64 / SMOOTHING_NS).min(1.0) * (e_now - s),
+            None => e_now,
+        };
+        self.smoothed = Some((e, stamp_ns));
         let first = *self.first.get_or_insert(e);
         let best = *self.best.get_or_insert(e);
         self.best = Some(best.min(e));
@@ -77,8 +95,8 @@ mod tests {
     }
 
     /// ‖e‖ growing 30 %/s from 0.2 at 30 frames/s: it passes 0.3 (1.25 × best plus a quarter
-    /// of the first) after ln(1.5)/0.3 = 1.35 s, and is declared 200 ms later, on the first
-    /// frame at or after it.
+    /// of the first) after ln(1.5)/0.3 = 1.35 s, and is declared 200 ms later, plus the
+    /// smoothing's lag (at most its 100 ms time constant) and a frame.
     #[test]
     fn a_rising_error_is_declared_after_the_time_above_the_bound() {
         let mut w = DivergeWatch::default();
@@ -94,7 +112,7 @@ mod tests {
         let crossing = (1.5f64.ln() / 0.3 * 1e9) as u64;
         let t = declared.expect("declared");
         assert!(
-            t >= crossing + 200 * MS && t <= crossing + 200 * MS + 2 * 33 * MS,
+            t >= crossing + 200 * MS && t <= crossing + 300 * MS + 2 * 33 * MS,
             "{t} vs {crossing}"
         );
         assert_eq!(w.diverged_since(), Some(t));
@@ -131,12 +149,12 @@ mod tests {
         for k in 0..100u64 {
             assert!(!w.observe(0.1 * (1.0 + k as f64), k * 33 * MS, &Screw::zeros(), RULE, 1e-4));
         }
-        // One frame under the bound restarts the time.
+        // One outlier frame with a tiny ‖e‖ (a mismatched point) among frames at 0.2, at
+        // 1 kHz: it does not become the best that the steady error is then judged against.
         let mut w = DivergeWatch::default();
-        w.observe(0.1, 0, &moving(), RULE, 1e-4);
-        for k in 1..40u64 {
-            let e = if k % 8 == 0 { 0.1 } else { 0.5 };
-            assert!(!w.observe(e, k * 33 * MS, &moving(), RULE, 1e-4), "frame {k}");
+        for k in 0..2000u64 {
+            let e = if k == 500 { 0.005 } else { 0.2 };
+            assert!(!w.observe(e, k * MS, &moving(), RULE, 1e-4), "frame {k}");
         }
     }
 }
