@@ -88,8 +88,9 @@ fn hand_eye_in_franka_sim_recovers_the_mount_within_a_millimetre_and_the_cell_th
         .args(["--source", "sim", "--sim"])
         .arg(dir.path().join("vision-sim.json"))
         .args([
+            // The sim source renders the true camera, which the bridge publishes on its own.
             "--state",
-            &s.state,
+            &s.camera,
             "--commands",
             &s.commands,
             "--flange",
