@@ -43,7 +43,7 @@ fn robot_state_layout_is_as_documented() {
 
 #[test]
 fn status_layout_is_as_documented() {
-    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1664, 8));
+    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1680, 8));
     assert_eq!(offset_of!(Status, command_subscribers), 72);
     assert_eq!(offset_of!(Status, loop_rate_hz), 80);
     assert_eq!(offset_of!(Status, error_norm), 88);
@@ -78,11 +78,14 @@ fn status_layout_is_as_documented() {
     assert_eq!(offset_of!(Status, frame_weight), 1640);
     assert_eq!(offset_of!(Status, d_star_m), 1648);
     assert_eq!(offset_of!(Status, d_star_relative), 1656);
+    assert_eq!(offset_of!(Status, driver_limited), 1664);
+    assert_eq!(offset_of!(Status, driver_limits), 1672);
+    assert_eq!(offset_of!(Status, reserved), 1673);
 }
 
 #[test]
 fn driver_health_layout_is_as_documented() {
-    assert_eq!((size_of::<DriverHealth>(), align_of::<DriverHealth>()), (104, 8));
+    assert_eq!((size_of::<DriverHealth>(), align_of::<DriverHealth>()), (176, 8));
     assert_eq!(offset_of!(DriverHealth, pid), 16);
     assert_eq!(offset_of!(DriverHealth, cycles), 24);
     assert_eq!(offset_of!(DriverHealth, late_cycles), 32);
@@ -94,7 +97,15 @@ fn driver_health_layout_is_as_documented() {
     assert_eq!(offset_of!(DriverHealth, faults), 80);
     assert_eq!(offset_of!(DriverHealth, motions), 88);
     assert_eq!(offset_of!(DriverHealth, state), 96);
-    assert_eq!(offset_of!(DriverHealth, reserved), 97);
+    assert_eq!(offset_of!(DriverHealth, limits_frame), 97);
+    assert_eq!(offset_of!(DriverHealth, reserved), 98);
+    assert_eq!(offset_of!(DriverHealth, limit_point), 104);
+    assert_eq!(offset_of!(DriverHealth, max_linear), 128);
+    assert_eq!(offset_of!(DriverHealth, max_angular), 136);
+    assert_eq!(offset_of!(DriverHealth, max_linear_accel), 144);
+    assert_eq!(offset_of!(DriverHealth, max_angular_accel), 152);
+    assert_eq!(offset_of!(DriverHealth, max_validity_ns), 160);
+    assert_eq!(offset_of!(DriverHealth, max_age_ns), 168);
 }
 
 #[test]

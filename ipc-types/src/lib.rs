@@ -206,14 +206,37 @@ pub mod driver_state {
     pub const NAMES: [&str; 4] = ["idle", "moving", "waiting_for_operator", "fault"];
 }
 
-/// A robot driver's own counters (robot driver → monitoring), published about once a
-/// second off its control cycle. The driver checks commands on its own: these count what
+/// The frame a driver's published limits ([`DriverHealth::limits_frame`]) bound.
+pub mod limits_frame {
+    /// The driver publishes no limits.
+    pub const NONE: u8 = 0;
+    /// They bound camera-frame screws (`screw_frame` 0).
+    pub const CAMERA: u8 = 1;
+    /// They bound flange-frame twists (`screw_frame` 1).
+    pub const FLANGE: u8 = 2;
+    /// Names, by value.
+    pub const NAMES: [&str; 3] = ["none", "camera", "flange"];
+}
+
+/// A robot driver's own counters (robot driver → monitoring), published about ten times a
+/// second off its control cycle, and the limits it admits commands within (servod keeps
+/// its commands inside them). The driver checks commands on its own: the counters are what
 /// it refused and what the robot reported, not servod's view.
 ///
-/// Layout (size 104, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `pid` u64 @16, `cycles`
+/// The limits, when `limits_frame` is not [`limits_frame::NONE`]: a command in that frame
+/// with twist (v, ω) is admitted when ‖v + ω × `limit_point`‖ ≤ `max_linear` and
+/// ‖ω‖ ≤ `max_angular` (the speed of the point the driver bounds, e.g. Franka's end
+/// effector on the flange), its `valid_until` lies at most `max_validity_ns` ahead and it is
+/// at most `max_age_ns` old. The driver follows the admitted twist within `max_linear_accel`
+/// and `max_angular_accel` (norms of the same point's acceleration; 0: not bounded).
+///
+/// Layout (size 176, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `pid` u64 @16, `cycles`
 /// u64 @24, `late_cycles` u64 @32, `missed_periods` u64 @40, `commands_accepted` u64 @48,
 /// `commands_refused` u64 @56, `reflexes` u64 @64, `recoveries` u64 @72, `faults` u64 @80,
-/// `motions` u64 @88, `state` u8 @96, `reserved` [u8; 7] @97.
+/// `motions` u64 @88, `state` u8 @96, `limits_frame` u8 @97, `reserved` [u8; 6] @98,
+/// `limit_point` [f64; 3] @104, `max_linear` f64 @128, `max_angular` f64 @136,
+/// `max_linear_accel` f64 @144, `max_angular_accel` f64 @152, `max_validity_ns` u64 @160,
+/// `max_age_ns` u64 @168.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::DriverHealth")]
@@ -244,8 +267,24 @@ pub struct DriverHealth {
     pub motions: u64,
     /// One of [`driver_state`].
     pub state: u8,
+    /// One of [`limits_frame`]: the frame the limits below bound, or none published.
+    pub limits_frame: u8,
     /// Zero.
-    pub reserved: [u8; 7],
+    pub reserved: [u8; 6],
+    /// The point whose speed `max_linear` bounds, in `limits_frame`, m.
+    pub limit_point: [f64; 3],
+    /// Bound on ‖v + ω × limit_point‖, m/s.
+    pub max_linear: f64,
+    /// Bound on ‖ω‖, rad/s.
+    pub max_angular: f64,
+    /// Bound on the norm of that point's acceleration while following, m/s² (0: none).
+    pub max_linear_accel: f64,
+    /// Bound on ‖dω/dt‖ while following, rad/s² (0: none).
+    pub max_angular_accel: f64,
+    /// Longest `valid_until − now` admitted, ns.
+    pub max_validity_ns: u64,
+    /// Oldest command admitted, ns.
+    pub max_age_ns: u64,
 }
 
 mod status;

@@ -166,9 +166,26 @@ pub mod rt_flags {
     pub const IDLE_LIMITED: u8 = 1 << 4;
 }
 
+/// Whether servod keeps its commands within limits its robot driver publishes
+/// ([`Status::driver_limits`]; `crate::DriverHealth`).
+pub mod driver_limits {
+    /// No DriverHealth received yet.
+    pub const UNKNOWN: u8 = 0;
+    /// The driver publishes no limits: servod's own apply alone.
+    pub const NONE_PUBLISHED: u8 = 1;
+    /// servod keeps every command within the driver's limits as well as its own.
+    pub const APPLIED: u8 = 2;
+    /// The driver's limits bound a frame servod does not command in: not applied.
+    pub const OTHER_FRAME: u8 = 3;
+    /// The driver published limits servod cannot use (non-finite, not positive): not applied.
+    pub const INVALID: u8 = 4;
+    /// Names, by value.
+    pub const NAMES: [&str; 5] = ["unknown", "none_published", "applied", "other_frame", "invalid"];
+}
+
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
-/// Layout (size 1664, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// Layout (size 1680, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
 /// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
 /// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 9] @96,
@@ -180,7 +197,8 @@ pub mod rt_flags {
 /// `compensated_age_ns` u64 @704, `robot_states_used` u64 @712, `robot_rejects` [u64; 8] @720,
 /// `normal_star_sigma_rad` f64 @784, `bucket_counts` [[u64; 20]; 5] @792,
 /// `histogram_sums_ns` [u64; 5] @1592, `frames_fused` u64 @1632, `frame_weight` f64 @1640,
-/// `d_star_m` f64 @1648, `d_star_relative` f64 @1656.
+/// `d_star_m` f64 @1648, `d_star_relative` f64 @1656, `driver_limited` u64 @1664,
+/// `driver_limits` u8 @1672, `reserved` [u8; 7] @1673.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]
@@ -281,6 +299,12 @@ pub struct Status {
     pub d_star_m: f64,
     /// That d*'s relative 1-σ uncertainty (0.5 until shown).
     pub d_star_relative: f64,
+    /// Commands servod scaled down further to keep them within the driver's limits.
+    pub driver_limited: u64,
+    /// Whether the driver's limits apply: one of [`driver_limits`].
+    pub driver_limits: u8,
+    /// Zero.
+    pub reserved: [u8; 7],
 }
 
 impl Default for Status {
@@ -330,6 +354,9 @@ impl Default for Status {
             frame_weight: 1.0,
             d_star_m: 0.0,
             d_star_relative: 0.5,
+            driver_limited: 0,
+            driver_limits: driver_limits::UNKNOWN,
+            reserved: [0; 7],
         }
     }
 }

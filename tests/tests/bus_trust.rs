@@ -199,7 +199,8 @@ fn a_refused_command_ends_mock_robots_motion_and_an_over_limit_one_is_refused() 
         fastest <= 0.021,
         "alternating commands kept the arm moving at {fastest} m/s"
     );
-    // Over the arm's 0.5 m/s per axis: refused, the arm stays at rest.
+    // Over the arm's 0.5 m/s as a norm, though within it on each axis (the bridge's
+    // contract): refused, the arm stays at rest.
     let rest = {
         std::thread::sleep(Duration::from_millis(200));
         m.poll();
@@ -209,7 +210,7 @@ fn a_refused_command_ends_mock_robots_motion_and_an_over_limit_one_is_refused() 
     while t2.elapsed() < Duration::from_millis(300) {
         seq += 1;
         let now = servod_ipc::clock::now_ns();
-        tx.send_copy(command(seq, now, now + 50_000_000, [0.6, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        tx.send_copy(command(seq, now, now + 50_000_000, [0.4, -0.4, 0.0, 0.0, 0.0, 0.0]))
             .unwrap();
         std::thread::sleep(Duration::from_millis(2));
     }

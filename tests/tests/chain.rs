@@ -63,6 +63,48 @@ fn the_chain_converges_from_the_default_scenario_to_within_half_a_pixel() {
     assert!(exits.iter().all(|e| e.is_some_and(|e| e.success())), "{exits:?}");
 }
 
+/// The refusal count mock-robot prints at exit for `name`.
+fn refused(log: &str, name: &str) -> u64 {
+    log.split(&format!("{name}="))
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{name} missing in {log}"))
+}
+
+/// An arm slower than servod's own limits (0.05 m/s and 0.15 rad/s as norms against 0.25
+/// and 0.8 per axis; 0.5 m/s² and 1.5 rad/s²): it publishes them, servod keeps every command
+/// inside them, so not one is refused as over the limit, the arm never stops and starts, and
+/// the cell converges. Without servod keeping to them every saturated command is refused.
+#[test]
+fn servod_keeps_within_the_limits_a_slower_arm_publishes_and_none_of_its_commands_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let (s, mut cell, mut m) = cell(dir.path());
+    cell.extra[Role::Robot as usize].extend(
+        [
+            "--max-linear",
+            "0.05",
+            "--max-angular",
+            "0.15",
+            "--max-accel-linear",
+            "0.5",
+            "--max-accel-angular",
+            "1.5",
+        ]
+        .map(String::from),
+    );
+    start_all(&mut cell);
+    converge(&mut m, &s, 0.5, Duration::from_secs(120))
+        .unwrap_or_else(|| panic!("no convergence; servod log:\n{}", cell.log(Role::Servod, 1)));
+    let st = m.last_status.unwrap();
+    assert_eq!(st.driver_limits, ipc_types::driver_limits::APPLIED);
+    assert!(st.driver_limited > 100, "{}", st.driver_limited);
+    cell.stop_all();
+    let log = cell.log(Role::Robot, 1);
+    assert_eq!(refused(&log, "over_limit"), 0, "{log}");
+    assert_eq!(refused(&log, "valid_until_too_far_ahead"), 0, "{log}");
+}
+
 /// The paper's non-planar target through the whole chain: twelve marks on three planes,
 /// the Table I displacement, coarse calibration, 0.2 px tracker noise.
 #[test]

@@ -115,7 +115,15 @@ fn python_mirrors_match_the_rust_layout_field_by_field() {
         faults,
         motions,
         state,
-        reserved
+        limits_frame,
+        reserved,
+        limit_point,
+        max_linear,
+        max_angular,
+        max_linear_accel,
+        max_angular_accel,
+        max_validity_ns,
+        max_age_ns
     );
     assert_eq!(python_fields(&json, "servod::DriverHealth"), rust_health);
 }

@@ -65,7 +65,7 @@ impl Services {
             status: s.status,
             camera: s.robot_state.clone(),
             state: s.robot_state,
-            health: format!("{prefix}/health"),
+            health: s.driver_health,
             flange: format!("{prefix}/flange"),
         }
     }
@@ -77,6 +77,7 @@ impl Services {
             commands: self.commands.clone(),
             status: self.status.clone(),
             robot_state: self.state.clone(),
+            driver_health: self.health.clone(),
         }
     }
 }

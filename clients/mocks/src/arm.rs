@@ -89,7 +89,7 @@ impl Refusal {
 
 /// The robot's own admission rules for a command.
 pub(crate) struct Gate {
-    /// The arm's speed limits, per axis (m/s, rad/s): a screw beyond them is refused, not
+    /// The arm's speed limits, norms of v and ω (m/s, rad/s), as the Franka bridge's: a screw beyond them is refused, not
     /// scaled, as the Franka bridge does.
     pub(crate) max_speed: (f64, f64),
     pub(crate) max_age_ns: u64,
@@ -140,7 +140,8 @@ impl Gate {
             return Err(Refusal::WrongFrame);
         }
         let (lin, ang) = self.max_speed;
-        if (0..6).any(|i| c.screw[i].abs() > if i < 3 { lin } else { ang }) {
+        let norm = |a: &[f64]| a.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm(&c.screw[..3]) > lin || norm(&c.screw[3..]) > ang {
             return Err(Refusal::OverLimit);
         }
         if owner.is_retired(publisher) {

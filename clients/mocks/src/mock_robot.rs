@@ -11,8 +11,9 @@
 //! numbers are finite, its seq is newer than the last obeyed one of the same publisher, its
 //! stamp is not in the future, `valid_until` is ahead but by no more than
 //! `--max-validity-ms` (both capped at 1000 ms, as the Franka bridge caps them), its frame is
-//! the camera's, and no axis is beyond the arm's own limits (refused, not scaled, as the
-//! bridge refuses); it is followed no faster than the arm's own acceleration limits. A
+//! the camera's, and neither ‖v‖ nor ‖ω‖ is beyond the arm's own limits (refused, not
+//! scaled, as the bridge refuses); it is followed no faster than the arm's own acceleration
+//! limits. With `--health` it publishes those limits (DriverHealth), as the bridge does. A
 //! refused command ends the motion: the arm brakes to rest before any command is obeyed
 //! again, so alternating valid and refused commands cannot keep it moving.
 //!
@@ -62,10 +63,10 @@ struct Args {
     /// Deceleration when stopping on its own, rad/s² per axis.
     #[arg(long, default_value_t = 3.0)]
     stop_decel_angular: f64,
-    /// Joint-space-like velocity limit of the arm, m/s per axis.
+    /// Speed limit of the arm, m/s (the norm of v).
     #[arg(long, default_value_t = 0.5)]
     max_linear: f64,
-    /// Velocity limit of the arm, rad/s per axis.
+    /// Turn-rate limit of the arm, rad/s (the norm of ω).
     #[arg(long, default_value_t = 1.5)]
     max_angular: f64,
     /// Refuse a command whose valid_until lies further ahead than this, ms.
@@ -112,8 +113,18 @@ fn run(args: Args) -> anyhow::Result<()> {
         )?)?),
         None => None,
     };
+    // The limits a command is admitted within, for servod to keep to: camera-frame screws,
+    // bounded at the camera's origin; the per-axis acceleration as a norm bound (a change
+    // within the norm is within every axis, so the arm follows it exactly).
     let mut health = DriverHealth {
         pid: std::process::id() as u64,
+        limits_frame: ipc_types::limits_frame::CAMERA,
+        max_linear: args.max_linear,
+        max_angular: args.max_angular,
+        max_linear_accel: args.max_accel_linear,
+        max_angular_accel: args.max_accel_angular,
+        max_validity_ns: (args.max_validity_ms * 1e6) as u64,
+        max_age_ns: (args.max_command_age_ms * 1e6) as u64,
         ..DriverHealth::default()
     };
     let mut log = args.log.as_deref().map(open_log).transpose()?;

@@ -81,7 +81,7 @@ class RobotState(ctypes.Structure):
 
 
 class DriverHealth(ctypes.Structure):
-    """A robot driver's own counters (robot driver -> monitoring); 104 bytes."""
+    """A robot driver's own counters and the limits it admits commands within; 176 bytes."""
 
     _fields_ = [
         ("seq", ctypes.c_uint64),
@@ -97,7 +97,15 @@ class DriverHealth(ctypes.Structure):
         ("faults", ctypes.c_uint64),
         ("motions", ctypes.c_uint64),
         ("state", ctypes.c_uint8),
-        ("reserved", ctypes.c_uint8 * 7),
+        ("limits_frame", ctypes.c_uint8),
+        ("reserved", ctypes.c_uint8 * 6),
+        ("limit_point", ctypes.c_double * 3),
+        ("max_linear", ctypes.c_double),
+        ("max_angular", ctypes.c_double),
+        ("max_linear_accel", ctypes.c_double),
+        ("max_angular_accel", ctypes.c_double),
+        ("max_validity_ns", ctypes.c_uint64),
+        ("max_age_ns", ctypes.c_uint64),
     ]
 
     @staticmethod
@@ -111,6 +119,9 @@ ROBOT_BODY_NAMES = {ROBOT_BODY_UNSTATED: "unstated", ROBOT_BODY_CAMERA: "camera"
 
 #: DriverHealth.state values (ipc_types::driver_state).
 DRIVER_IDLE, DRIVER_MOVING, DRIVER_WAITING_FOR_OPERATOR, DRIVER_FAULT = 0, 1, 2, 3
+
+#: DriverHealth.limits_frame values (ipc_types::limits_frame).
+LIMITS_NONE, LIMITS_CAMERA, LIMITS_FLANGE = 0, 1, 2
 
 STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped", "stalled", "diverged"]
 
@@ -130,4 +141,4 @@ if __name__ == "__main__":
 assert ctypes.sizeof(FeatureFrame) == 1064 and ctypes.alignment(FeatureFrame) == 8
 assert ctypes.sizeof(VelocityCommand) == 96 and ctypes.alignment(VelocityCommand) == 8
 assert ctypes.sizeof(RobotState) == 192 and ctypes.alignment(RobotState) == 8
-assert ctypes.sizeof(DriverHealth) == 104 and ctypes.alignment(DriverHealth) == 8
+assert ctypes.sizeof(DriverHealth) == 176 and ctypes.alignment(DriverHealth) == 8

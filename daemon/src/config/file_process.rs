@@ -209,6 +209,8 @@ pub struct ServicesSection {
     pub status: String,
     #[serde(default = "default_robot_state")]
     pub robot_state: String,
+    #[serde(default = "default_driver_health")]
+    pub driver_health: String,
 }
 
 fn default_frames() -> String {
@@ -223,15 +225,20 @@ fn default_status() -> String {
 fn default_robot_state() -> String {
     "robot/state".into()
 }
+fn default_driver_health() -> String {
+    "robot/health".into()
+}
 
 impl ServicesSection {
-    /// The four names under `prefix`: `<prefix>/frames`, `/command`, `/status`, `/robot-state`.
+    /// The names under `prefix`: `<prefix>/frames`, `/command`, `/status`, `/robot-state`,
+    /// `/health`.
     pub fn under(prefix: &str) -> Self {
         Self {
             frames: format!("{prefix}/frames"),
             commands: format!("{prefix}/command"),
             status: format!("{prefix}/status"),
             robot_state: format!("{prefix}/robot-state"),
+            driver_health: format!("{prefix}/health"),
         }
     }
 }
@@ -243,6 +250,7 @@ impl Default for ServicesSection {
             commands: default_commands(),
             status: default_status(),
             robot_state: default_robot_state(),
+            driver_health: default_driver_health(),
         }
     }
 }

@@ -61,6 +61,8 @@ pub struct Services {
     pub status: String,
     /// Robot state in (the camera's measured pose).
     pub robot_state: String,
+    /// The robot driver's health in (the limits it admits commands within).
+    pub driver_health: String,
 }
 
 /// Frame-age compensation, validated.
@@ -171,8 +173,12 @@ impl fmt::Display for Config {
         writeln!(f, "run: {:?}", self.run)?;
         writeln!(
             f,
-            "services: frames={:?} commands={:?} status={:?} robot_state={:?}",
-            self.services.frames, self.services.commands, self.services.status, self.services.robot_state
+            "services: frames={:?} commands={:?} status={:?} robot_state={:?} driver_health={:?}",
+            self.services.frames,
+            self.services.commands,
+            self.services.status,
+            self.services.robot_state,
+            self.services.driver_health
         )?;
         writeln!(
             f,

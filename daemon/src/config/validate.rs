@@ -251,20 +251,22 @@ fn services(c: &Checker, sv: &ServicesSection) -> Result<Services, ConfigError> 
         ("services.commands", &sv.commands),
         ("services.status", &sv.status),
         ("services.robot_state", &sv.robot_state),
+        ("services.driver_health", &sv.driver_health),
     ] {
         if name.is_empty() || name.len() > 200 {
             return Err(c.fail(key, name, "must be a non-empty service name of at most 200 bytes"));
         }
     }
-    let names = [&sv.frames, &sv.commands, &sv.status, &sv.robot_state];
-    if (0..4).any(|i| (i + 1..4).any(|j| names[i] == names[j])) {
-        return Err(c.fail("services", names, "the four services need four different names"));
+    let names = [&sv.frames, &sv.commands, &sv.status, &sv.robot_state, &sv.driver_health];
+    if (0..5).any(|i| (i + 1..5).any(|j| names[i] == names[j])) {
+        return Err(c.fail("services", names, "the five services need five different names"));
     }
     Ok(Services {
         frames: sv.frames.clone(),
         commands: sv.commands.clone(),
         status: sv.status.clone(),
         robot_state: sv.robot_state.clone(),
+        driver_health: sv.driver_health.clone(),
     })
 }
 

@@ -1,13 +1,16 @@
 //! One cycle of servod from a (possibly absent) frame to the command that goes to the robot:
-//! validation → control core → watchdog → saturation → acceleration limit → non-finite guard.
+//! validation → control core → watchdog → saturation → acceleration limit → the driver's
+//! limits → non-finite guard.
 //! The live loop and `servod replay` both drive this type, so they cannot fork; time is
 //! injected (`now_ns`), which is what makes replay deterministic.
 
 use crate::config::{Compensation, Config};
+use crate::core::hand_eye::HandEye;
 use crate::core::propagation::propagate;
 use crate::core::step::NormalPrior;
 use crate::core::{Controller, Law, PointSet, Screw, StepOutput};
 use crate::cycle::diverge::DivergeWatch;
+use crate::cycle::driver_limits::{Published, Standing};
 use crate::cycle::frame::{validate, Frame, FrameReject, FrameRules};
 use crate::cycle::frame_fusion::{FrameFusion, FusionState};
 use crate::cycle::motion::{CameraMotion, MotionCounters, MotionSource, RobotReject, RobotSample};
@@ -36,6 +39,8 @@ pub struct Command {
     pub compensation: (MotionSource, u64),
     /// The last frame's share of its fused task state, and d* as the run showed it.
     pub fusion: FusionState,
+    /// Whether the robot driver's published limits bound this command.
+    pub driver_limits: Standing,
 }
 
 /// The pipeline's state between cycles.
@@ -76,6 +81,10 @@ pub struct Pipeline {
     compensated: (MotionSource, u64),
     /// Each frame fused with the earlier ones (`robot.frame_weight`).
     fusion: FrameFusion,
+    /// The hand-eye the command goes out through (flange twists), if any.
+    hand_eye: Option<HandEye>,
+    /// The robot driver's limits, as last published.
+    driver: Standing,
 }
 
 /// The compensation in force: only the 2½D law's inputs form a task state that can be
@@ -122,6 +131,22 @@ impl Pipeline {
             steered_from: None,
             compensated: (MotionSource::Off, 0),
             fusion: FrameFusion::new(cfg.compensation.frame_weight),
+            hand_eye: cfg.hand_eye,
+            driver: Standing::Unknown,
+        }
+    }
+
+    /// Takes in the limits the robot driver published (its DriverHealth), for every
+    /// command from now on.
+    pub fn observe_driver(&mut self, limits: &Published) {
+        self.driver = Standing::judge(limits, self.hand_eye.is_some());
+    }
+
+    /// The longest validity a command may carry: `configured`, or less if the driver admits less.
+    pub fn command_validity_ns(&self, configured: u64) -> u64 {
+        match &self.driver {
+            Standing::Applied(d) => configured.min(d.max_validity_ns),
+            _ => configured,
         }
     }
 
@@ -183,9 +208,11 @@ impl Pipeline {
         // Every output, the stop ramps' included, within the limits in force now (a reload
         // may have lowered them mid-ramp).
         let (s, hit) = saturate(&screw, &self.limits);
-        let (s, limited) = limit_acceleration(&s, &self.last_sent, self.since_last_sent(now_ns), &self.limits);
+        let dt_s = self.since_last_sent(now_ns);
+        let (s, limited) = limit_acceleration(&s, &self.last_sent, dt_s, &self.limits);
+        let (s, by_driver) = self.within_driver_limits(&s, dt_s);
         screw = s;
-        if (hit || limited) && matches!(status, StatusCode::Ok | StatusCode::Converged) {
+        if (hit || limited || by_driver) && matches!(status, StatusCode::Ok | StatusCode::Converged) {
             status = StatusCode::Saturated;
         }
         if !screw.iter().all(|v| v.is_finite()) {
@@ -208,7 +235,22 @@ impl Pipeline {
             normal_prior: self.controller.normal_prior(),
             compensation: self.compensated,
             fusion: self.fusion.state(),
+            driver_limits: self.driver,
         }
+    }
+
+    /// `s` within the driver's limits, in the frame the command goes out in: the camera's
+    /// screw, or the flange's twist through the hand-eye (a linear map, as the limits need).
+    fn within_driver_limits(&mut self, s: &Screw, dt_s: f64) -> (Screw, bool) {
+        let Standing::Applied(d) = &self.driver else {
+            return (*s, false);
+        };
+        let hand_eye = self.hand_eye;
+        let (out, hit) = d.apply(s, &self.last_sent, dt_s, |x| hand_eye.map_or(*x, |h| h.flange_twist(x)));
+        if hit {
+            self.counters.driver_limited += 1;
+        }
+        (out, hit)
     }
 
     /// The held frame's screw brought to `now_ns` (core/propagation.rs): the frame's task
@@ -253,6 +295,7 @@ impl Pipeline {
             normal_prior: self.controller.normal_prior(),
             compensation: (MotionSource::Off, 0),
             fusion: self.fusion.state(),
+            driver_limits: self.driver,
         }
     }
 

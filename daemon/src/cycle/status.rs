@@ -152,4 +152,6 @@ pub struct Counters {
     pub seq_gaps: u64,
     /// New tracker sessions accepted after a timeout (seq started again).
     pub seq_resets: u64,
+    /// Commands scaled down further to keep within the robot driver's limits.
+    pub driver_limited: u64,
 }

@@ -1,11 +1,12 @@
 //! The conversions between wire messages and the pipeline's types: plain copies, run in
 //! every cycle.
 
-use ipc_types::{robot_body, screw_frame, FeatureFrame, RobotState, VelocityCommand};
+use ipc_types::{limits_frame, robot_body, screw_frame, DriverHealth, FeatureFrame, RobotState, VelocityCommand};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector2};
 
 use crate::core::hand_eye::HandEye;
 use crate::core::{PointSet, MAX_POINTS};
+use crate::cycle::driver_limits::{LimitsFrame, Published};
 use crate::cycle::frame::Frame;
 use crate::cycle::motion::{Body, RobotSample};
 use crate::cycle::pipeline::Command;
@@ -45,6 +46,25 @@ pub fn robot_from_wire(w: &RobotState, publisher: u128) -> RobotSample {
             _ => None,
         },
         camera_in_flange: (w.camera_in_flange_translation, w.camera_in_flange_rotation),
+    }
+}
+
+/// Copies the limits a driver's health message carries. Never fails: the pipeline judges them.
+#[inline]
+pub fn driver_limits_from_wire(w: &DriverHealth) -> Published {
+    Published {
+        frame: match w.limits_frame {
+            limits_frame::NONE => None,
+            limits_frame::CAMERA => Some(Ok(LimitsFrame::Camera)),
+            limits_frame::FLANGE => Some(Ok(LimitsFrame::Flange)),
+            other => Some(Err(other)),
+        },
+        point: w.limit_point,
+        max_linear: w.max_linear,
+        max_angular: w.max_angular,
+        max_linear_accel: w.max_linear_accel,
+        max_angular_accel: w.max_angular_accel,
+        max_validity_ns: w.max_validity_ns,
     }
 }
 

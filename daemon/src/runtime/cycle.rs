@@ -6,7 +6,7 @@ use ipc_types::{histogram, VelocityCommand};
 
 use super::metrics::Interval;
 use super::rt::{now_ns, wait_readable_until};
-use super::setup::{CommandPublisher, FrameEvent, FrameSubscriber, StateSubscriber};
+use super::setup::{CommandPublisher, FrameEvent, FrameSubscriber, HealthSubscriber, StateSubscriber};
 use crate::config::Config;
 use crate::cycle::frame::Frame;
 use crate::cycle::pipeline::Pipeline;
@@ -52,6 +52,7 @@ impl FramePace {
 pub(super) struct Cycle<'a> {
     pub(super) frames: &'a FrameSubscriber,
     pub(super) states: Option<&'a StateSubscriber>,
+    pub(super) health: Option<&'a HealthSubscriber>,
     pub(super) commands: &'a CommandPublisher,
     pub(super) cfg: &'a Config,
     pub(super) pipeline: Pipeline,
@@ -138,6 +139,12 @@ impl Cycle<'_> {
                 let _ = self.pipeline.observe_robot(now_ns().max(now), &sample);
             }
         }
+        // The driver's limits (its health, about ten times a second).
+        if let Some(health) = self.health {
+            while let Ok(Some(h)) = health.receive() {
+                self.pipeline.observe_driver(&wire::driver_limits_from_wire(&h));
+            }
+        }
         let cmd = self.pipeline.tick(now, published.is_some().then_some(&self.frame));
         self.seq += 1;
         let cfg = self.cfg;
@@ -146,7 +153,7 @@ impl Cycle<'_> {
             &cmd,
             cfg.hand_eye.as_ref(),
             self.seq,
-            cfg.run.command_validity_ns,
+            self.pipeline.command_validity_ns(cfg.run.command_validity_ns),
         );
         let sent = now_ns();
         if let Some(n) = &self.sent {

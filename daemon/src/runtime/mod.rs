@@ -211,6 +211,7 @@ fn control_loop(
     let mut cycle = Cycle {
         frames: &ports.frames,
         states: ports.states.as_ref().map(|(_, sub)| sub),
+        health: ports.health.as_ref().map(|(_, sub)| sub),
         commands: &ports.commands,
         cfg,
         pipeline: Pipeline::new(cfg),
@@ -286,7 +287,7 @@ fn shut_down(
         &stop,
         cfg.hand_eye.as_ref(),
         cycle.seq,
-        cfg.run.command_validity_ns,
+        cycle.pipeline.command_validity_ns(cfg.run.command_validity_ns),
     );
     interval.snapshot = Some(snapshot(&cycle.pipeline, services, &stop, grid, now_ns()));
     let deadline = now_ns() + 500_000_000;

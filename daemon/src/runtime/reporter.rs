@@ -182,6 +182,8 @@ fn absorb(t: &mut Totals, iv: &Interval, started_ns: &mut Option<u64>, shared: &
         s.frame_weight = snap.last.fusion.weight;
         s.d_star_m = snap.last.fusion.d_star_m;
         s.d_star_relative = snap.last.fusion.d_star_relative;
+        s.driver_limited = snap.counters.driver_limited;
+        s.driver_limits = snap.last.driver_limits.code();
         s.robot_states_used = snap.motion.states_used;
         s.robot_rejects[..snap.motion.rejected.len()].copy_from_slice(&snap.motion.rejected);
         s.last_robot_reject = snap.motion.last_reject.map_or(0, |r| r as u8 + 1);

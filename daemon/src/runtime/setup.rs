@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
-use ipc_types::{FeatureFrame, RobotState, VelocityCommand};
+use ipc_types::{DriverHealth, FeatureFrame, RobotState, VelocityCommand};
 use servod_ipc::ports;
 
 use super::rt::{self, RtState};
@@ -14,6 +14,7 @@ use crate::config::{Config, Trigger};
 
 pub(super) type FrameSubscriber = iceoryx2::port::subscriber::Subscriber<ipc::Service, FeatureFrame, ()>;
 pub(super) type StateSubscriber = iceoryx2::port::subscriber::Subscriber<ipc::Service, RobotState, ()>;
+pub(super) type HealthSubscriber = iceoryx2::port::subscriber::Subscriber<ipc::Service, DriverHealth, ()>;
 pub(super) type CommandPublisher = iceoryx2::port::publisher::Publisher<ipc::Service, VelocityCommand, ()>;
 pub(super) type FrameEvent = (iceoryx2::port::listener::Listener<ipc::Service>, i32);
 
@@ -27,6 +28,9 @@ pub(super) struct Ports {
     /// Robot state is optional: without it the frame-age compensation uses the commanded
     /// screws (`robot.compensation`), so a service servod cannot join is a warning.
     pub(super) states: Option<(ports::Service<RobotState>, StateSubscriber)>,
+    /// The driver's health, for the limits it publishes; optional like the robot state
+    /// (without it servod's own limits alone apply, and Status says so).
+    pub(super) health: Option<(ports::Service<DriverHealth>, HealthSubscriber)>,
     /// `run.notify_commands`: the notifier of `<commands>/sent`.
     pub(super) sent: Option<iceoryx2::port::notifier::Notifier<ipc::Service>>,
     /// `run.trigger: Frame`: the listener of the event trackers notify after publishing a
@@ -50,9 +54,21 @@ pub(super) fn open_ports(cfg: &Config) -> Result<Ports, RunError> {
             )
         })
         .ok();
+    let health = ports::latest_value_service::<DriverHealth>(&node, &cfg.services.driver_health, patience)
+        .and_then(|service| ports::latest_subscriber(&service).map(|sub| (service, sub)))
+        .map_err(|e| {
+            eprintln!(
+                "servod: warning: no driver health on {:?} ({e}); a driver's own limits cannot be kept to",
+                cfg.services.driver_health
+            )
+        })
+        .ok();
     let _ = frames.update_connections();
     let _ = commands.update_connections();
     if let Some((_, sub)) = &states {
+        let _ = sub.update_connections();
+    }
+    if let Some((_, sub)) = &health {
         let _ = sub.update_connections();
     }
     let sent = if cfg.run.notify_commands {
@@ -88,6 +104,7 @@ pub(super) fn open_ports(cfg: &Config) -> Result<Ports, RunError> {
         frames,
         commands,
         states,
+        health,
         sent,
         frame_event,
     })

@@ -62,6 +62,7 @@ impl Cell {
             commands: cell.commands.clone(),
             status: cell.status.clone(),
             robot_state: format!("{}/robot-state", cell.frames),
+            driver_health: format!("{}/health", cell.frames),
         };
         // The loop's mechanics, with each frame's screw held as computed (the frame-age
         // compensation has its own tests).
