@@ -142,11 +142,26 @@ fn the_cell_converges_from_30_cm_and_40_degrees_three_runs_of_three() {
         // The claim is convergence, not its time (the demo measures that): franka-sim runs
         // at a quarter of real time on a contended 2-core machine.
         let t = converge(&mut run, Duration::from_secs(180));
+        let status = run.monitor.last_status;
         let summary = bridge_summary(&mut run);
         let logs = format!("{}\n{}", run.cell.log(Role::Robot, 1), run.cell.log(Role::Servod, 1));
         assert!(t.is_some(), "run {run_no} did not converge\n{logs}");
         if let Err(e) = summary.no_reflex() {
             panic!("run {run_no}: {e}");
+        }
+        // servod kept its flange twists within the limits the bridge published (the end
+        // effector's speed, 10 cm off the flange): the bridge refused none of them.
+        assert_eq!(
+            status.map(|s| s.driver_limits),
+            Some(ipc_types::driver_limits::APPLIED),
+            "run {run_no}: {status:?}"
+        );
+        for reason in ["over_limit", "validity_too_long"] {
+            assert_eq!(
+                summary.refused.get(reason).copied().unwrap_or(0),
+                0,
+                "run {run_no}: {summary:?}"
+            );
         }
         eprintln!(
             "run {run_no}: converged at {:.1} s; bridge {} cycles, own work p50 {:.0} µs p99 {:.0} µs max {:.0} µs, {} late",

@@ -867,3 +867,35 @@ def test_a_refusal_while_servod_keeps_sending_valid_commands_ends_the_motion_and
     assert starts[1] - 800 <= time_to_rest_bound(0.2, 0.5, 5.0) / 1e-3 + 2
     assert speed[starts[1] :].max() > 0.15, "moving again in the new motion"
     assert b.ended_by_refusal == 1 and b.gate.refused["over_limit"] == 1
+
+
+def test_the_health_tells_servod_the_limits_in_the_frame_it_commands_in():
+    """DriverHealth carries the gate's and the follower's limits once the lever is known: at
+    the end effector's point in the flange frame, or in the camera frame where servod sends
+    camera screws and the bridge has the hand-eye to judge them."""
+    from servod_py.messages import LIMITS_CAMERA, LIMITS_FLANGE, LIMITS_NONE
+
+    bus = ScriptedBus()
+    s = Sender(bus)
+    f_t_ee = np.eye(4)
+    f_t_ee[:3, 3] = (0.0, 0.0, 0.1034)
+    robot = FakeRobot(f_t_ee=f_t_ee)
+    b = Bridge(args(camera_in_flange=[0.0, 0.0, np.pi / 2, 0.05, 0.0, 0.0]), robot, pf, bus)
+    b.publish_health(now_ns(), 0, at_once=True)
+    assert bus.health[-1].limits_frame == LIMITS_NONE, "no limits before the lever is measured"
+    b.measured(robot.state())
+    b.publish_health(now_ns(), 0, at_once=True)
+    h = bus.health[-1]
+    assert h.limits_frame == LIMITS_FLANGE
+    assert list(h.limit_point) == [0.0, 0.0, 0.1034]
+    assert (h.max_linear, h.max_angular, h.max_linear_accel, h.max_angular_accel) == (0.5, 1.0, 0.5, 1.0)
+    assert (h.max_validity_ns, h.max_age_ns) == (200_000_000, 100_000_000)
+    # Camera screws: the camera sits 5 cm along the flange's x, turned 90° about z, so the
+    # end effector (0, 0, 0.1034) on the flange is at (0, 0.05, 0.1034) from the camera
+    # in the camera's own axes (x_c = y_f, y_c = −x_f).
+    s.send((0.0,) * 6, frame=0)
+    b.take_commands(now_ns())
+    b.publish_health(now_ns(), 0, at_once=True)
+    h = bus.health[-1]
+    assert h.limits_frame == LIMITS_CAMERA
+    assert np.allclose(list(h.limit_point), [0.0, 0.05, 0.1034], atol=1e-12), list(h.limit_point)

@@ -7,7 +7,7 @@ import random
 import numpy as np
 import pytest
 
-from servod_py.franka.gate import SCREW_FRAME_CAMERA, SCREW_FRAME_FLANGE, Gate, end_effector_twist
+from servod_py.franka.gate import SCREW_FRAME_CAMERA, SCREW_FRAME_FLANGE, Gate, bounded_point, end_effector_twist
 from servod_py.messages import VelocityCommand
 from servod_py.rigid import rotation_vector_matrix, transform
 
@@ -141,3 +141,19 @@ def test_an_accepted_command_never_converts_to_more_than_the_limits(frame):
         if verdict is not None:
             assert np.linalg.norm(verdict.v) <= 0.5 and np.linalg.norm(verdict.w) <= 1.0
     assert g.accepted > 50 and g.refused["over_limit"] > 50
+
+
+@pytest.mark.parametrize("frame", [SCREW_FRAME_CAMERA, SCREW_FRAME_FLANGE])
+def test_the_published_point_gives_the_speed_the_gate_judges(frame):
+    """servod bounds ‖v + ω × point‖ in the frame it commands in: that must be the end
+    effector's speed the gate refuses on, for any twist."""
+    rng = random.Random(7)
+    hand_eye = transform([0.3, -1.2, 2.0], [0.05, -0.02, 0.11])
+    lever = np.array([0.01, 0.02, 0.1034])
+    p = bounded_point(frame, hand_eye, lever)
+    for _ in range(200):
+        screw = [rng.uniform(-1, 1) for _ in range(6)]
+        v, w = np.array(screw[:3]), np.array(screw[3:])
+        ee_v, ee_w = end_effector_twist(screw, frame, hand_eye, lever)
+        assert math.isclose(np.linalg.norm(v + np.cross(w, p)), np.linalg.norm(ee_v), rel_tol=1e-12)
+        assert math.isclose(np.linalg.norm(w), np.linalg.norm(ee_w), rel_tol=1e-12)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from servod_py.franka.follower import PERIOD_S, JerkLimitedFollower, WallClockPeriod
-from servod_py.franka.gate import Gate, Verdict, cross
+from servod_py.franka.gate import SCREW_FRAME_CAMERA, SCREW_FRAME_FLANGE, Gate, Verdict, bounded_point, cross
 from servod_py.franka.mailbox import RelayGone
 from servod_py.franka.timing import CycleLog, Timing
 from servod_py.messages import (
@@ -32,6 +32,9 @@ from servod_py.messages import (
     DRIVER_IDLE,
     DRIVER_MOVING,
     DRIVER_WAITING_FOR_OPERATOR,
+    LIMITS_CAMERA,
+    LIMITS_FLANGE,
+    LIMITS_NONE,
     ROBOT_BODY_CAMERA,
     ROBOT_BODY_FLANGE,
     DriverHealth,
@@ -263,6 +266,8 @@ class Bridge:
         self.start_move_stopped = False  # a stop asked for during the start move braked it
         self.world_from_base = np.eye(4)
         self.lever = np.zeros(3)  # F_T_EE's translation, m (the end effector on the flange)
+        self.lever_measured = False  # limits go out only once the lever is known
+        self.commanded_frame = SCREW_FRAME_FLANGE  # the newest command's frame: the limits are told in it
         self.held: Verdict | None = None
         self.state_seq = 0
         self.max_speed = [0.0, 0.0]  # the largest |v|, |ω| ever sent to the robot
@@ -298,6 +303,8 @@ class Bridge:
             except RelayGone:
                 self.set_fault("relay_gone")
         for publisher, c in arrived:
+            if c.screw_frame in (SCREW_FRAME_FLANGE, SCREW_FRAME_CAMERA):
+                self.commanded_frame = c.screw_frame
             self.held = self.gate.check(c, publisher, now, self.lever)
         if self.held is not None and not self.gate.still_valid(self.held, now):
             self.held = None
@@ -339,10 +346,26 @@ class Bridge:
         h.reflexes, h.recoveries = self.reflexes, self.recoveries
         h.faults, h.motions = sum(self.faults.values()), self.motions
         h.state = DRIVER_FAULT if self.fault is not None else state
+        self.put_limits(h)
         try:
             self.bus.put_health(h)
         except RelayGone:
             self.set_fault("relay_gone")
+
+    def put_limits(self, h: DriverHealth) -> None:
+        """The gate's and the follower's limits, for servod to keep its commands inside: in
+        the frame servod commands in (a camera frame only where the gate has a hand-eye),
+        the end effector's speed and acceleration norms, the validity and age caps."""
+        if not self.lever_measured:
+            h.limits_frame = LIMITS_NONE
+            return
+        camera = self.commanded_frame == SCREW_FRAME_CAMERA and self.hand_eye is not None
+        h.limits_frame = LIMITS_CAMERA if camera else LIMITS_FLANGE
+        point = bounded_point(SCREW_FRAME_CAMERA if camera else SCREW_FRAME_FLANGE, self.hand_eye, self.lever)
+        h.limit_point[0], h.limit_point[1], h.limit_point[2] = (float(x) for x in point)
+        h.max_linear, h.max_angular = self.gate.max_linear, self.gate.max_angular
+        h.max_linear_accel, h.max_angular_accel = self.args.linear_accel, self.args.angular_accel
+        h.max_validity_ns, h.max_age_ns = self.gate.max_validity_ns, self.gate.max_age_ns
 
     def measured(self, state: Any) -> tuple[np.ndarray, np.ndarray] | None:
         """(O_T_EE, F_T_EE), or None (and a fault) when the robot reported a non-finite pose."""
@@ -352,6 +375,7 @@ class Bridge:
             self.set_fault("non_finite_state")
             return None
         self.lever = f_t_ee[:3, 3].copy()
+        self.lever_measured = True
         return o_t_ee, f_t_ee
 
     # -- motions ---------------------------------------------------------------------

@@ -60,6 +60,18 @@ def end_effector_twist(
     return v + cross(w, lever), w
 
 
+def bounded_point(screw_frame: int, hand_eye: np.ndarray | None, lever: np.ndarray) -> np.ndarray:
+    """The point, in the command's own frame, whose speed the gate bounds: with it a twist
+    (v, ω) in that frame moves the end effector at ‖v + ω × point‖ (what DriverHealth tells
+    servod). Flange frame: the lever. Camera frame: ᶜR_f (lever − t), since the end
+    effector moves at R v_c + (R ω_c) × (lever − t), whose norm is that of
+    v_c + ω_c × Rᵀ(lever − t)."""
+    if screw_frame == SCREW_FRAME_CAMERA and hand_eye is not None:
+        r, t = hand_eye[:3, :3], hand_eye[:3, 3]
+        return r.T @ (np.asarray(lever, dtype=np.float64) - t)
+    return np.asarray(lever, dtype=np.float64).copy()
+
+
 @dataclass
 class Verdict:
     """A command admitted: the end effector's twist in the flange frame."""
