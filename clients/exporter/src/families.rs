@@ -6,7 +6,7 @@ use ipc_types::{histogram, rt_flags, DriverHealth, Status};
 /// A servod counter: name (without `_total`), help, and how to read it.
 pub(crate) type CounterField = (&'static str, &'static str, fn(&Status) -> u64);
 
-pub(crate) const SERVOD_COUNTERS: [CounterField; 11] = [
+pub(crate) const SERVOD_COUNTERS: [CounterField; 12] = [
     ("servod_cycles", "Loop cycles since servod started.", |s| s.cycles),
     ("servod_overruns", "Cycles that woke more than one period late.", |s| {
         s.overruns
@@ -36,6 +36,11 @@ pub(crate) const SERVOD_COUNTERS: [CounterField; 11] = [
         |s| s.robot_states_used,
     ),
     (
+        "servod_driver_limited",
+        "Commands servod scaled down further to keep within the robot driver's published limits.",
+        |s| s.driver_limited,
+    ),
+    (
         "servod_rt_heap_allocations",
         "Heap allocations made by the loop thread (should stay 0).",
         |s| s.rt_heap_allocations,
@@ -44,11 +49,11 @@ pub(crate) const SERVOD_COUNTERS: [CounterField; 11] = [
 
 pub(crate) type GaugeField = (&'static str, &'static str, fn(&Status) -> f64);
 
-pub(crate) const SERVOD_GAUGES: [GaugeField; 11] = [
+pub(crate) const SERVOD_GAUGES: [GaugeField; 12] = [
     (
         "servod_status_code",
         "Status code of servod's last command (0 ok, 1 converged, 2 saturated, 3 stale, 4 invalid_frame, \
-         5 degenerate, 6 stopped, 7 stalled).",
+         5 degenerate, 6 stopped, 7 stalled, 8 diverged).",
         |s| f64::from(s.last_status),
     ),
     (
@@ -87,6 +92,12 @@ pub(crate) const SERVOD_GAUGES: [GaugeField; 11] = [
         "servod_d_star_meters",
         "d* as the frames' and the robot's motion showed it, m (0 until shown).",
         |s| s.d_star_m,
+    ),
+    (
+        "servod_driver_limits",
+        "Whether the robot driver's published limits bound servod's commands (0 unknown, 1 none published, \
+         2 applied, 3 other frame, 4 invalid).",
+        |s| f64::from(s.driver_limits),
     ),
     (
         "servod_compensated_age_seconds",

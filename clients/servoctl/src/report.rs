@@ -112,6 +112,13 @@ pub fn full(s: &Status) -> String {
         );
     }
     out += &format!("reloads: {} accepted, {} refused\n", s.reloads, s.reloads_refused);
+    out += &format!(
+        "driver limits: {} ({} commands scaled to them)\n",
+        ipc_types::driver_limits::NAMES
+            .get(s.driver_limits as usize)
+            .unwrap_or(&"unknown value"),
+        s.driver_limited
+    );
     out += &stats_table(s);
     out
 }
