@@ -43,44 +43,44 @@ fn robot_state_layout_is_as_documented() {
 
 #[test]
 fn status_layout_is_as_documented() {
-    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1680, 8));
+    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1688, 8));
     assert_eq!(offset_of!(Status, command_subscribers), 72);
     assert_eq!(offset_of!(Status, loop_rate_hz), 80);
     assert_eq!(offset_of!(Status, error_norm), 88);
     assert_eq!(offset_of!(Status, status_counts), 96);
-    assert_eq!(offset_of!(Status, reason_counts), 168);
-    assert_eq!(offset_of!(Status, percentiles_ns), 304);
-    assert_eq!(offset_of!(Status, histogram_counts), 544);
-    assert_eq!(offset_of!(Status, last_screw), 584);
-    assert_eq!(offset_of!(Status, last_status), 632);
-    assert_eq!(offset_of!(Status, rt_flags), 633);
-    assert_eq!(offset_of!(Status, reference_point), 634);
-    assert_eq!(offset_of!(Status, frame_publishers), 635);
-    assert_eq!(offset_of!(Status, command_publishers), 636);
-    assert_eq!(offset_of!(Status, normal_star_source), 637);
-    assert_eq!(offset_of!(Status, compensation_source), 638);
-    assert_eq!(offset_of!(Status, last_robot_reject), 639);
-    assert_eq!(offset_of!(Status, uptime_ns), 640);
-    assert_eq!(offset_of!(Status, reloads), 648);
-    assert_eq!(offset_of!(Status, reloads_refused), 656);
-    assert_eq!(offset_of!(Status, interval_cycles), 664);
-    assert_eq!(offset_of!(Status, interval_overruns), 672);
-    assert_eq!(offset_of!(Status, pid), 680);
-    assert_eq!(offset_of!(Status, rt_heap_allocations), 688);
-    assert_eq!(offset_of!(Status, rt_pool_allocations), 696);
-    assert_eq!(offset_of!(Status, compensated_age_ns), 704);
-    assert_eq!(offset_of!(Status, robot_states_used), 712);
-    assert_eq!(offset_of!(Status, robot_rejects), 720);
-    assert_eq!(offset_of!(Status, normal_star_sigma_rad), 784);
-    assert_eq!(offset_of!(Status, bucket_counts), 792);
-    assert_eq!(offset_of!(Status, histogram_sums_ns), 1592);
-    assert_eq!(offset_of!(Status, frames_fused), 1632);
-    assert_eq!(offset_of!(Status, frame_weight), 1640);
-    assert_eq!(offset_of!(Status, d_star_m), 1648);
-    assert_eq!(offset_of!(Status, d_star_relative), 1656);
-    assert_eq!(offset_of!(Status, driver_limited), 1664);
-    assert_eq!(offset_of!(Status, driver_limits), 1672);
-    assert_eq!(offset_of!(Status, reserved), 1673);
+    assert_eq!(offset_of!(Status, reason_counts), 176);
+    assert_eq!(offset_of!(Status, percentiles_ns), 312);
+    assert_eq!(offset_of!(Status, histogram_counts), 552);
+    assert_eq!(offset_of!(Status, last_screw), 592);
+    assert_eq!(offset_of!(Status, last_status), 640);
+    assert_eq!(offset_of!(Status, rt_flags), 641);
+    assert_eq!(offset_of!(Status, reference_point), 642);
+    assert_eq!(offset_of!(Status, frame_publishers), 643);
+    assert_eq!(offset_of!(Status, command_publishers), 644);
+    assert_eq!(offset_of!(Status, normal_star_source), 645);
+    assert_eq!(offset_of!(Status, compensation_source), 646);
+    assert_eq!(offset_of!(Status, last_robot_reject), 647);
+    assert_eq!(offset_of!(Status, uptime_ns), 648);
+    assert_eq!(offset_of!(Status, reloads), 656);
+    assert_eq!(offset_of!(Status, reloads_refused), 664);
+    assert_eq!(offset_of!(Status, interval_cycles), 672);
+    assert_eq!(offset_of!(Status, interval_overruns), 680);
+    assert_eq!(offset_of!(Status, pid), 688);
+    assert_eq!(offset_of!(Status, rt_heap_allocations), 696);
+    assert_eq!(offset_of!(Status, rt_pool_allocations), 704);
+    assert_eq!(offset_of!(Status, compensated_age_ns), 712);
+    assert_eq!(offset_of!(Status, robot_states_used), 720);
+    assert_eq!(offset_of!(Status, robot_rejects), 728);
+    assert_eq!(offset_of!(Status, normal_star_sigma_rad), 792);
+    assert_eq!(offset_of!(Status, bucket_counts), 800);
+    assert_eq!(offset_of!(Status, histogram_sums_ns), 1600);
+    assert_eq!(offset_of!(Status, frames_fused), 1640);
+    assert_eq!(offset_of!(Status, frame_weight), 1648);
+    assert_eq!(offset_of!(Status, d_star_m), 1656);
+    assert_eq!(offset_of!(Status, d_star_relative), 1664);
+    assert_eq!(offset_of!(Status, driver_limited), 1672);
+    assert_eq!(offset_of!(Status, driver_limits), 1680);
+    assert_eq!(offset_of!(Status, reserved), 1681);
 }
 
 #[test]

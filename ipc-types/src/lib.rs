@@ -98,8 +98,11 @@ pub mod status_code {
     /// The error rose above its best for the divergence time: zero screw until servod is
     /// reloaded or restarted.
     pub const DIVERGED: u8 = 8;
+    /// More than one driver subscribes to the command service (two arms would follow):
+    /// zero screw until servod is reloaded or restarted with one driver left.
+    pub const SECOND_DRIVER: u8 = 9;
     /// Number of codes.
-    pub const COUNT: usize = 9;
+    pub const COUNT: usize = 10;
     /// Names, by value (as in CSV files, logs and metrics).
     pub const NAMES: [&str; COUNT] = [
         "ok",
@@ -111,6 +114,7 @@ pub mod status_code {
         "stopped",
         "stalled",
         "diverged",
+        "second_driver",
     ];
 }
 

@@ -185,20 +185,20 @@ pub mod driver_limits {
 
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
-/// Layout (size 1680, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// Layout (size 1688, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
 /// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
 /// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
-/// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 9] @96,
-/// `reason_counts` [u64; 17] @168, `percentiles_ns` [[u64; 6]; 5] @304,
-/// `histogram_counts` [u64; 5] @544, `last_screw` [f64; 6] @584, `last_status` u8 @632,
-/// `rt_flags` u8 @633, `reference_point` u8 @634, `frame_publishers` u8 @635, `command_publishers` u8 @636, `normal_star_source` u8 @637, `compensation_source` u8 @638, `last_robot_reject` u8 @639, `uptime_ns` u64 @640, `reloads` u64 @648,
-/// `reloads_refused` u64 @656, `interval_cycles` u64 @664, `interval_overruns` u64 @672,
-/// `pid` u64 @680, `rt_heap_allocations` u64 @688, `rt_pool_allocations` u64 @696,
-/// `compensated_age_ns` u64 @704, `robot_states_used` u64 @712, `robot_rejects` [u64; 8] @720,
-/// `normal_star_sigma_rad` f64 @784, `bucket_counts` [[u64; 20]; 5] @792,
-/// `histogram_sums_ns` [u64; 5] @1592, `frames_fused` u64 @1632, `frame_weight` f64 @1640,
-/// `d_star_m` f64 @1648, `d_star_relative` f64 @1656, `driver_limited` u64 @1664,
-/// `driver_limits` u8 @1672, `reserved` [u8; 7] @1673.
+/// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 10] @96,
+/// `reason_counts` [u64; 17] @176, `percentiles_ns` [[u64; 6]; 5] @312,
+/// `histogram_counts` [u64; 5] @552, `last_screw` [f64; 6] @592, `last_status` u8 @640,
+/// `rt_flags` u8 @641, `reference_point` u8 @642, `frame_publishers` u8 @643, `command_publishers` u8 @644, `normal_star_source` u8 @645, `compensation_source` u8 @646, `last_robot_reject` u8 @647, `uptime_ns` u64 @648, `reloads` u64 @656,
+/// `reloads_refused` u64 @664, `interval_cycles` u64 @672, `interval_overruns` u64 @680,
+/// `pid` u64 @688, `rt_heap_allocations` u64 @696, `rt_pool_allocations` u64 @704,
+/// `compensated_age_ns` u64 @712, `robot_states_used` u64 @720, `robot_rejects` [u64; 8] @728,
+/// `normal_star_sigma_rad` f64 @792, `bucket_counts` [[u64; 20]; 5] @800,
+/// `histogram_sums_ns` [u64; 5] @1600, `frames_fused` u64 @1640, `frame_weight` f64 @1648,
+/// `d_star_m` f64 @1656, `d_star_relative` f64 @1664, `driver_limited` u64 @1672,
+/// `driver_limits` u8 @1680, `reserved` [u8; 7] @1681.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]

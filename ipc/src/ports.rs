@@ -47,6 +47,15 @@ pub enum IpcError {
         /// The service name.
         service: String,
     },
+    /// Another live process already follows the service (a robot driver on the commands).
+    #[error(
+        "service {service:?} has another subscriber: another driver follows these commands, and two \
+         arms would move (stop it first; a killed one is cleaned up automatically once it is reaped)"
+    )]
+    SubscriberBeside {
+        /// The service name.
+        service: String,
+    },
 }
 
 fn err(what: impl Into<String>, e: impl std::fmt::Debug) -> IpcError {
@@ -171,6 +180,32 @@ pub fn publisher<T: std::fmt::Debug + ZeroCopySend + 'static>(
             Err(e) => return Err(err("creating a publisher", e)),
         }
     }
+}
+
+/// The service's one subscriber, for a robot driver on the command service: one arm
+/// follows one servod. Refused while another subscriber is there (checked before joining,
+/// so that servod never sees two; and after, for two drivers starting at once). A dead
+/// holder's place is freed by dead-node cleanup, tried again for up to
+/// [`DEAD_PUBLISHER_PATIENCE`].
+pub fn sole_subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    service: &Service<T>,
+) -> Result<Subscriber<ipc::Service, T, ()>, IpcError> {
+    let beside = || IpcError::SubscriberBeside {
+        service: service.name().as_str().to_string(),
+    };
+    let start = Instant::now();
+    while subscriber_count(service) > 0 {
+        if start.elapsed() >= DEAD_PUBLISHER_PATIENCE {
+            return Err(beside());
+        }
+        clean_up_dead_nodes();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let subscriber = latest_subscriber(service)?;
+    if subscriber_count(service) > 1 {
+        return Err(beside());
+    }
+    Ok(subscriber)
 }
 
 /// How many publishers the service has now (servod reports it in Status).

@@ -231,6 +231,74 @@ fn a_refused_command_ends_mock_robots_motion_and_an_over_limit_one_is_refused() 
     assert!(over > 50, "over_limit={over} in {log}");
 }
 
+/// One arm per servod. A second mock-robot on the same commands refuses to start (exit 2,
+/// saying why) without disturbing the first; a subscriber that does not check (plain
+/// iceoryx2) makes servod stop its commands (status `second_driver`): the arm comes to rest
+/// and stays there, the stranger gone or not, until a reload finds one driver again.
+#[test]
+fn a_second_driver_is_refused_and_one_that_slips_in_stops_servod_until_a_reload() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut cell, mut m) = cell(dir.path());
+    for role in [Role::Robot, Role::Tracker, Role::Servod] {
+        cell.start(role).unwrap();
+    }
+    assert!(
+        until(&mut m, Duration::from_secs(30), |m| m.speed() > 0.01),
+        "never moved"
+    );
+    let second = servod_cell::cell::role_command("mock-robot")
+        .args(["--commands", &cell.services.commands, "--state"])
+        .arg(format!("{}-second", cell.services.state))
+        .args(["--duration-s", "20"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(2), "{said}");
+    assert!(said.contains("another subscriber"), "{said}");
+    m.poll();
+    let st = m.last_status.unwrap();
+    assert_eq!(st.status_counts[ipc_types::status_code::SECOND_DRIVER as usize], 0);
+    assert_eq!(st.command_subscribers, 1);
+    // A stranger that joins without asking.
+    let node = attacker();
+    let svc = node
+        .service_builder(&ServiceName::new(&cell.services.commands).unwrap())
+        .publish_subscribe::<VelocityCommand>()
+        .open()
+        .unwrap();
+    let stranger = svc.subscriber_builder().create().unwrap();
+    assert!(
+        until(&mut m, Duration::from_secs(10), |m| m
+            .last_status
+            .is_some_and(|s| s.last_status == ipc_types::status_code::SECOND_DRIVER)),
+        "servod went on commanding beside a second driver"
+    );
+    assert!(
+        until(&mut m, Duration::from_secs(5), |m| m.speed() == 0.0),
+        "the arm never came to rest"
+    );
+    drop(stranger);
+    // Latched: at rest for a second after the stranger left, and still saying why.
+    let rest = m.last_state.unwrap();
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_secs(1) {
+        m.poll();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert_eq!(moved(&rest, &m.last_state.unwrap()), 0.0, "moved before anyone acted");
+    assert!(until(&mut m, Duration::from_secs(5), |m| m.last_status.is_some_and(
+        |s| s.command_subscribers == 1 && s.last_status == ipc_types::status_code::SECOND_DRIVER
+    )));
+    // A person reloads: servod commands again.
+    // SAFETY: plain kill(2) on our own child's pid.
+    unsafe { libc::kill(cell.pid(Role::Servod).unwrap() as i32, libc::SIGHUP) };
+    assert!(
+        until(&mut m, Duration::from_secs(10), |m| m.speed() > 0.001),
+        "no motion after the reload: {}",
+        cell.log(Role::Servod, 1)
+    );
+}
+
 #[test]
 fn mock_robot_obeys_no_forged_expired_or_non_finite_command() {
     let dir = tempfile::tempdir().unwrap();

@@ -86,9 +86,37 @@ fn until(m: &mut Monitor, limit: Duration, pred: impl FnMut(&Monitor) -> bool) -
     m.wait_until(limit, pred).is_some()
 }
 
-/// Seconds until every point stayed within the tolerance for 1 s, or None.
-fn converge(run: &mut Run, limit: Duration) -> Option<f64> {
-    run.monitor.settle(&run.scenario, TOLERANCE_PX, limit)
+/// franka-sim's seconds since its start, by the bridge's RobotState seq (one state every 4
+/// robot cycles of 1 ms).
+fn robot_s(m: &Monitor) -> f64 {
+    m.last_state.map_or(0.0, |s| s.seq as f64 * 0.004)
+}
+
+/// Robot seconds until every point stayed within the tolerance for 1 robot second, or None
+/// within `robot_budget_s` of franka-sim's time. Judged on the robot's clock: franka-sim
+/// runs at a half or a quarter of real time on a contended machine, and a wall-clock budget
+/// there judges the host instead of the cell. Ten times the budget in wall time ends a run
+/// whose robot stands still.
+fn converge(run: &mut Run, robot_budget_s: f64) -> Option<f64> {
+    let m = &mut run.monitor;
+    m.poll();
+    let (start, wall) = (robot_s(m), Instant::now());
+    let mut since: Option<f64> = None;
+    while robot_s(m) - start < robot_budget_s && wall.elapsed() < Duration::from_secs_f64(10.0 * robot_budget_s) {
+        m.poll();
+        let now = robot_s(m);
+        match m.pixel_error(&run.scenario) {
+            Some(e) if e < TOLERANCE_PX => {
+                let s = *since.get_or_insert(now);
+                if now - s >= 1.0 {
+                    return Some(s - start);
+                }
+            }
+            _ => since = None,
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    None
 }
 
 /// The camera's measured position now, in the scenario's world.
@@ -141,7 +169,7 @@ fn the_cell_converges_from_30_cm_and_40_degrees_three_runs_of_three() {
         let mut run = franka_cell(dir.path(), &format!("converge-{run_no}"), true);
         // The claim is convergence, not its time (the demo measures that): franka-sim runs
         // at a quarter of real time on a contended 2-core machine.
-        let t = converge(&mut run, Duration::from_secs(180));
+        let t = converge(&mut run, 120.0);
         let status = run.monitor.last_status;
         let summary = bridge_summary(&mut run);
         let logs = format!("{}\n{}", run.cell.log(Role::Robot, 1), run.cell.log(Role::Servod, 1));
@@ -243,7 +271,7 @@ fn killing_servod_or_the_tracker_stops_the_arm_smoothly_and_a_restart_converges(
             );
         }
     }
-    let t = converge(&mut run, Duration::from_secs(180));
+    let t = converge(&mut run, 120.0);
     let summary = bridge_summary(&mut run);
     assert!(
         t.is_some(),

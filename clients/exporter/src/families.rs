@@ -53,7 +53,7 @@ pub(crate) const SERVOD_GAUGES: [GaugeField; 12] = [
     (
         "servod_status_code",
         "Status code of servod's last command (0 ok, 1 converged, 2 saturated, 3 stale, 4 invalid_frame, \
-         5 degenerate, 6 stopped, 7 stalled, 8 diverged).",
+         5 degenerate, 6 stopped, 7 stalled, 8 diverged, 9 second_driver).",
         |s| f64::from(s.last_status),
     ),
     (

@@ -28,6 +28,9 @@ impl Intake {
         while let Ok(Some(s)) = commands.receive() {
             let c = *s;
             let publisher = s.header().publisher_id().value();
+            // Judged by the clock read after it was taken: a command published while this
+            // cycle was delayed after `now` was read is not from the future.
+            let now = now.max(servod_ipc::clock::now_ns());
             match self.gate.admit(&c, now, &self.owner, publisher) {
                 Ok(()) => {
                     self.owner.obeyed(publisher, c.seq);

@@ -97,11 +97,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     let stop = servod::command_line::stop_flag()?;
     let node = ports::node("mock-robot")?;
     let patience = Duration::from_secs(3);
-    let commands = ports::latest_subscriber(&ports::latest_value_service::<VelocityCommand>(
-        &node,
-        &args.commands,
-        patience,
-    )?)?;
+    let command_service = ports::latest_value_service::<VelocityCommand>(&node, &args.commands, patience)?;
+    // One arm per servod: refused beside another driver (and servod stops when it sees two).
+    let commands = ports::sole_subscriber(&command_service)?;
     let state_pub = ports::publisher(&ports::latest_value_service::<RobotState>(
         &node,
         &args.state,

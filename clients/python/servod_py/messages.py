@@ -123,7 +123,19 @@ DRIVER_IDLE, DRIVER_MOVING, DRIVER_WAITING_FOR_OPERATOR, DRIVER_FAULT = 0, 1, 2,
 #: DriverHealth.limits_frame values (ipc_types::limits_frame).
 LIMITS_NONE, LIMITS_CAMERA, LIMITS_FLANGE = 0, 1, 2
 
-STATUS_NAMES = ["ok", "converged", "saturated", "stale", "invalid_frame", "degenerate", "stopped", "stalled", "diverged"]
+#: VelocityCommand.status names, by value (ipc_types::status_code::NAMES).
+STATUS_NAMES = [
+    "ok",
+    "converged",
+    "saturated",
+    "stale",
+    "invalid_frame",
+    "degenerate",
+    "stopped",
+    "stalled",
+    "diverged",
+    "second_driver",
+]
 
 MIRRORS: list = [FeatureFrame, VelocityCommand, RobotState, DriverHealth]
 

@@ -899,3 +899,20 @@ def test_the_health_tells_servod_the_limits_in_the_frame_it_commands_in():
     h = bus.health[-1]
     assert h.limits_frame == LIMITS_CAMERA
     assert np.allclose(list(h.limit_point), [0.0, 0.05, 0.1034], atol=1e-12), list(h.limit_point)
+
+
+def test_a_command_sent_while_the_cycle_was_delayed_is_not_from_the_future():
+    """A cycle that read its clock, then was held up 5 ms (a busy host), takes a command
+    servod stamped meanwhile: judged by the clock after taking it, it is obeyed, not refused
+    as from the future (which would end the motion); one really from the future still is."""
+    bus = ScriptedBus()
+    s = Sender(bus)
+    b = Bridge(args(), FakeRobot(), pf, bus)
+    cycle_began = now_ns() - 5_000_000
+    s.send((0.01, 0.0, 0.0, 0.0, 0.0, 0.0))
+    b.take_commands(cycle_began)
+    assert b.held is not None and b.gate.refused["future_stamp"] == 0, b.gate.refused
+    s.send((0.01, 0.0, 0.0, 0.0, 0.0, 0.0))
+    bus.pending[-1][1].stamp_ns = now_ns() + 50_000_000
+    b.take_commands(now_ns())
+    assert b.held is None and b.gate.refused["future_stamp"] == 1, b.gate.refused

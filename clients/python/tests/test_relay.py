@@ -125,3 +125,24 @@ RELAY_EXTRA = {
     "flange": lambda prefix: ["--flange", f"{prefix}/flange"],
     "sim": lambda prefix: ["--sim-state", f"{prefix}/sim"],
 }
+
+
+def test_the_relay_refuses_to_follow_commands_another_driver_follows():
+    """One arm per servod: a relay started beside another driver's subscriber exits 2 with
+    the reason, and leaves no subscriber of its own behind (servod would stop for it)."""
+    from servod_py.bus import ipc_node, latest_value_service
+    from servod_py.messages import VelocityCommand
+
+    prefix = f"pytest-relay/{os.getpid()}/second-driver"
+    node = ipc_node()
+    service = latest_value_service(node, f"{prefix}/command", VelocityCommand)
+    other = service.subscriber_builder().buffer_size(1).create()
+    proc, box = start_relay(prefix)
+    try:
+        why = box.wait_ready(10.0)
+        assert why is not None and "another subscriber" in why and f"{prefix}/command" in why, why
+    finally:
+        box.sock.close()
+        assert proc.wait(5.0) == 2
+    assert service.dynamic_config.number_of_subscribers == 1
+    del other

@@ -85,6 +85,10 @@ pub struct Pipeline {
     hand_eye: Option<HandEye>,
     /// The robot driver's limits, as last published.
     driver: Standing,
+    /// Since when more than one driver subscribes to the commands (latched), and how many
+    /// did at the last look.
+    second_driver_since: Option<u64>,
+    command_subscribers: usize,
 }
 
 /// The compensation in force: only the 2½D law's inputs form a task state that can be
@@ -133,6 +137,19 @@ impl Pipeline {
             fusion: FrameFusion::new(cfg.compensation.frame_weight),
             hand_eye: cfg.hand_eye,
             driver: Standing::Unknown,
+            second_driver_since: None,
+            command_subscribers: 0,
+        }
+    }
+
+    /// Takes in how many subscribers the command service has: more than one means two arms
+    /// would follow, and stops the commands (latched: a reload or a restart with one driver
+    /// left releases it).
+    pub fn observe_command_subscribers(&mut self, now_ns: u64, subscribers: usize) {
+        self.command_subscribers = subscribers;
+        if subscribers > 1 && self.second_driver_since.is_none() {
+            self.second_driver_since = Some(now_ns);
+            self.ramp = None; // the stop ramp starts from what is being sent now
         }
     }
 
@@ -191,8 +208,12 @@ impl Pipeline {
         self.motion.set_rules(cfg.compensation.rules);
         self.fusion.set_frame_weight(cfg.compensation.frame_weight);
         self.limits = cfg.safety;
-        // A reload is a person's decision: it releases a declared divergence.
+        // A reload is a person's decision: it releases a declared divergence, and a stop for
+        // a second driver once only one is left.
         self.diverge = DivergeWatch::default();
+        if self.command_subscribers <= 1 {
+            self.second_driver_since = None;
+        }
         self.rules.max_age_ns = cfg.safety.frame_timeout_ns;
         self.tolerance = cfg.converged_tolerance;
         true
@@ -431,8 +452,12 @@ impl Pipeline {
     }
 
     /// The screw before limits: held while fresh, ramped to zero after the frame timeout or
-    /// once a stall or a divergence was declared.
+    /// once a second driver, a stall or a divergence was declared.
     fn watchdog(&mut self, now_ns: u64) -> (Screw, StatusCode) {
+        if let Some(since) = self.second_driver_since {
+            let k = ramp_factor(now_ns.saturating_sub(since), self.limits.stop_time_ns);
+            return (self.ramped(k), StatusCode::SecondDriver);
+        }
         let Some(t) = self.last_valid_stamp_ns else {
             return (Screw::zeros(), StatusCode::Stale);
         };

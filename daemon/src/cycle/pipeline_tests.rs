@@ -374,3 +374,44 @@ fn a_stop_ramp_that_starts_near_the_goal_lands_on_it_instead_of_coasting_past() 
     assert!(landing.norm() <= 1.02 * goal.norm(), "{landing:?} against {goal:?}");
     assert!(landing.norm() >= 0.8 * goal.norm(), "{landing:?} against {goal:?}");
 }
+
+#[test]
+fn a_second_driver_stops_the_commands_until_a_reload_finds_one_again() {
+    let mut p = Pipeline::new(&config(&bare_watchdog()));
+    let t0 = 10_000 * MS;
+    p.observe_command_subscribers(t0, 1);
+    // Live frames: each a little different (a frozen stream goes stale on its own).
+    let live = |seq: u64, t: u64| shifted(seq, t, 1e-3 * (seq % 7) as f64);
+    let v0 = p.tick(t0, Some(&live(1, t0))).screw;
+    assert!(v0.norm() > 0.0);
+    // A second subscriber: ramped to zero over the 200 ms stop time though fresh frames
+    // keep coming, then held at zero.
+    p.observe_command_subscribers(t0 + 10 * MS, 2);
+    let mut last = f64::INFINITY;
+    for ms in (10..=600).step_by(10) {
+        let t = t0 + ms * MS;
+        let c = p.tick(t, Some(&live(1 + ms, t)));
+        assert_eq!(c.status, StatusCode::SecondDriver, "{ms} ms");
+        assert!(c.screw.norm() <= last, "{ms} ms");
+        if ms >= 210 {
+            assert_eq!(c.screw, Screw::zeros(), "{ms} ms");
+        }
+        last = c.screw.norm();
+    }
+    // Latched: the second driver leaving changes nothing by itself…
+    p.observe_command_subscribers(t0 + 610 * MS, 1);
+    let t = t0 + 620 * MS;
+    assert_eq!(p.tick(t, Some(&live(700, t))).status, StatusCode::SecondDriver);
+    // …a reload while two listen releases nothing…
+    p.observe_command_subscribers(t0 + 630 * MS, 2);
+    assert!(p.reload(&config(&bare_watchdog())));
+    let t = t0 + 640 * MS;
+    assert_eq!(p.tick(t, Some(&live(701, t))).status, StatusCode::SecondDriver);
+    // …a reload (a person's decision) with one driver left does.
+    p.observe_command_subscribers(t0 + 650 * MS, 1);
+    assert!(p.reload(&config(&bare_watchdog())));
+    let t = t0 + 660 * MS;
+    let c = p.tick(t, Some(&live(702, t)));
+    assert_ne!(c.status, StatusCode::SecondDriver);
+    assert!(c.screw.norm() > 0.0, "{c:?}");
+}

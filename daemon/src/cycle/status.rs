@@ -29,11 +29,15 @@ pub enum StatusCode {
     /// commanded (a wrong sign, a hand-eye typed in degrees or inverted): the screw is
     /// ramped to zero and held there until a reload or a restart (a person decides).
     Diverged = 8,
+    /// More than one driver subscribes to the command service (two arms would follow one
+    /// servod): the screw is ramped to zero and held there until a reload or a restart
+    /// finds one driver.
+    SecondDriver = 9,
 }
 
 impl StatusCode {
     /// Every code, in numeric order.
-    pub const ALL: [StatusCode; 9] = [
+    pub const ALL: [StatusCode; 10] = [
         StatusCode::Ok,
         StatusCode::Converged,
         StatusCode::Saturated,
@@ -43,6 +47,7 @@ impl StatusCode {
         StatusCode::Stopped,
         StatusCode::Stalled,
         StatusCode::Diverged,
+        StatusCode::SecondDriver,
     ];
 
     /// The name used in CSV and logs.

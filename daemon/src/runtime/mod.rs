@@ -222,6 +222,7 @@ fn control_loop(
     };
     let services = (&ports.frames_service, &ports.commands_service);
     let hand_off_every = (cfg.run.report_interval_ns / cfg.run.period_ns).max(1);
+    let driver_check_every = (100_000_000 / cfg.run.period_ns).max(1);
     let mut grid = Schedule::starting_now(cfg.run.period_ns);
     let end = duration.map(|d| now_ns() + d.as_nanos() as u64);
     shared.loop_started.store(true, Ordering::Release);
@@ -234,6 +235,12 @@ fn control_loop(
         // 1. Sleep to the absolute deadline.
         let wake = grid.sleep(&mut interval);
         // 2–5. Frames, law, safety, send (the watchdog runs on every tick).
+        // Every 100 ms: one driver may follow the commands, never two.
+        if grid.cycles.is_multiple_of(driver_check_every) {
+            cycle
+                .pipeline
+                .observe_command_subscribers(wake, ports::subscriber_count(&ports.commands_service));
+        }
         let fresh = cycle.drain();
         let cmd = cycle.compute_and_send(wake, fresh, &mut interval);
         grid.cycles += 1;

@@ -302,6 +302,11 @@ class Bridge:
                 arrived = self.bus.commands()
             except RelayGone:
                 self.set_fault("relay_gone")
+        # Judged by the clock read after they were taken: one published while this cycle was
+        # delayed after `now` was read is not from the future (a busy host delays a cycle by
+        # milliseconds, and a refusal ends the motion).
+        if arrived:
+            now = max(now, now_ns())
         for publisher, c in arrived:
             if c.screw_frame in (SCREW_FRAME_FLANGE, SCREW_FRAME_CAMERA):
                 self.commanded_frame = c.screw_frame

@@ -150,6 +150,30 @@ def only_publisher(node: Any, name: str, payload: type) -> Any:
         ) from None
 
 
+def sole_subscriber(node: Any, service: Any, name: str, patience_s: float = 2.0) -> Any:
+    """The one subscriber of `name`: refused beside another, whose driver would move a second
+    arm by the same commands (servod stops when it sees two). Checked before joining, so that
+    servod never sees two, and after, for two drivers starting at once. A killed driver's
+    place is freed by dead-node cleanup, tried for `patience_s`."""
+
+    def refused() -> RuntimeError:
+        return RuntimeError(
+            f"service {name!r} has another subscriber: another driver follows these commands, and two arms "
+            "would move (stop it first; a killed one is cleaned up once it is reaped)"
+        )
+
+    deadline = time.monotonic() + patience_s
+    while service.dynamic_config.number_of_subscribers > 0:
+        if time.monotonic() > deadline:
+            raise refused()
+        node.try_cleanup_dead_nodes()
+        time.sleep(0.02)
+    sub = service.subscriber_builder().buffer_size(1).create()
+    if service.dynamic_config.number_of_subscribers > 1:
+        raise refused()
+    return sub
+
+
 def open_relay_ports(
     node: Any,
     commands: str,
@@ -171,7 +195,7 @@ def open_relay_ports(
             f"service {commands!r} admits {allowed} publishers; servod's command service admits exactly one "
             "(another program created it: stop that program, or use other service names)"
         )
-    sub = command_service.subscriber_builder().buffer_size(1).create()
+    sub = sole_subscriber(node, command_service, commands)
     pub = only_publisher(node, state, RobotState)
     health_pub = only_publisher(node, health, DriverHealth) if health else None
     flange_pub = only_publisher(node, flange, RobotState) if flange else None
