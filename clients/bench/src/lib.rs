@@ -13,6 +13,7 @@ mod ping_pong;
 mod processes;
 mod soak;
 mod soak_cell;
+mod soak_faults;
 mod soak_rig;
 
 #[derive(Parser)]

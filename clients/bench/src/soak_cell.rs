@@ -112,7 +112,7 @@ pub(super) fn soak_franka(
             break;
         }
         tally.injected += 1;
-        let kind = rng.random_range(0..7);
+        let kind = rng.random_range(0..9);
         let (what, ok) = inject(&mut rig, kind, &mut rng, &mut tally)?;
         // Then the cell re-targets and converges again, also after the fault.
         let converged = ok && {
@@ -351,6 +351,8 @@ fn inject(rig: &mut Rig, kind: u32, rng: &mut StdRng, tally: &mut Tally) -> anyh
             let alive = rig.servod_alive(after, Duration::from_secs(10));
             ("a CPU hog (two busy processes) beside the cell for 5 s".into(), alive)
         }
+        7 => super::soak_faults::second_driver(rig)?,
+        8 => super::soak_faults::reload_mid_ramp(rig, rng, FOLLOWER_STOP_S, MARGIN_S)?,
         _ => {
             let reloads = rig.monitor.last_status.map_or(0, |s| s.reloads);
             let text = std::fs::read_to_string(&rig.cell.config)?;

@@ -283,7 +283,9 @@ impl Cell {
         }
     }
 
-    fn command(&self, role: Role) -> Command {
+    /// The command line the cell runs `role` with (the soak starts a second bridge by
+    /// mistake with it).
+    pub fn command(&self, role: Role) -> Command {
         let s = &self.services;
         if let (Role::Robot, Some(args)) = (role, &self.franka) {
             let mut c =
