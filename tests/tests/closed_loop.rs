@@ -211,3 +211,67 @@ fn an_inverted_hand_eye_is_stopped_by_the_divergence_watchdog_while_the_target_i
     eprintln!("turned {turned} rad, moved {moved} m");
     assert!(turned < 0.5 && moved < 0.2, "turned {turned} rad, moved {moved} m");
 }
+
+/// A mount typed in radians where degrees were meant: 3.0 rad (172°) about the optical axis
+/// instead of 3°, from a start off to the side, so that the lateral errors grow from the
+/// first motion. The first motion's check declares it once e has changed by a tenth, while
+/// ‖e‖ is still below what the divergence rule needs (its best plus the rise), and the arm
+/// stops within the stop time having gone a few millimetres the wrong way.
+#[test]
+fn a_hand_eye_typed_in_radians_for_degrees_is_stopped_at_the_first_motion() {
+    let world = planar_grid(3, 0.06);
+    let desired_pose = look_at(Point3::new(0.02, -0.01, -0.6), Point3::origin(), Vector3::y());
+    let mut exact = Camera::new(TRUE_K, SIZE, Imperfections::NONE, 0);
+    let desired_px = exact.render(&desired_pose, &world);
+    let mut file = config_file(&desired_px, &TRUE_K, 0.6, adaptive());
+    (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
+    let cfg = config(&file);
+    let (rise, _) = cfg.safety.divergence.expect("on by default");
+    let stop_s = cfg.safety.stop_time_ns as f64 * 1e-9;
+    let start = desired_pose * Isometry3::new(Vector3::new(0.05, -0.04, 0.01), Vector3::new(0.0, 0.0, 0.03));
+    let cam = Camera::new(
+        TRUE_K,
+        SIZE,
+        Imperfections {
+            noise_px: 0.1,
+            dropout: 0.0,
+        },
+        11,
+    );
+    let slip = Isometry3::rotation(Vector3::new(0.0, 0.0, 3.0 - 3f64.to_radians()));
+    let mut sim = ClosedLoop::new(&cfg, cam, world.clone(), start, 1e-3, 40).with_hand_eye_error(slip);
+    let (mut best, mut declared) = (f64::INFINITY, None);
+    for _ in 0..5_000 {
+        let tick = sim.tick();
+        if tick.frame.is_some() {
+            best = best.min(tick.command.e_norm);
+        }
+        if tick.command.status == StatusCode::Diverged {
+            declared = Some((tick.t_s, tick.command.e_norm));
+            break;
+        }
+    }
+    let (t, e) = declared.expect("never stopped");
+    eprintln!("declared at {t} s, ‖e‖ {e} against a best of {best}");
+    assert!(
+        e < best * (1.0 + rise),
+        "the divergence rule could have declared it: {e} vs {best}"
+    );
+    let mut rest = None;
+    for _ in 0..2000 {
+        let tick = sim.tick();
+        assert_eq!(tick.command.status, StatusCode::Diverged);
+        if tick.command.screw == nalgebra::Vector6::zeros() {
+            rest.get_or_insert((tick.t_s, sim.pose));
+        }
+    }
+    let (t_rest, pose_rest) = rest.expect("never at rest");
+    assert!(t_rest - t <= stop_s + 2e-3, "at rest {} s after", t_rest - t);
+    let moved = (start.inverse() * pose_rest).translation.vector.norm();
+    eprintln!(
+        "at rest {:.3} s later, {:.1} mm from the start",
+        t_rest - t,
+        moved * 1e3
+    );
+    assert!(moved < 0.02, "moved {moved} m");
+}
