@@ -214,10 +214,9 @@ fn an_inverted_hand_eye_is_stopped_by_the_divergence_watchdog_while_the_target_i
 
 /// A mount typed in radians where degrees were meant: 3.0 rad (172°) about the optical axis
 /// instead of 3°, from a start off to the side, so that the lateral errors grow from the
-/// first motion. The first motion's check declares it once e has changed by a tenth on two
-/// frames in a row, sooner than the divergence rule can declare anything (it needs its time
-/// above its bound), and the arm stops within the stop time a couple of centimetres from the
-/// start.
+/// first motion. The first motion's check declares it once e has changed by a tenth, while
+/// ‖e‖ is still below what the divergence rule needs (its best plus the rise), and the arm
+/// stops within the stop time having gone a few millimetres the wrong way.
 #[test]
 fn a_hand_eye_typed_in_radians_for_degrees_is_stopped_at_the_first_motion() {
     let world = planar_grid(3, 0.06);
@@ -227,7 +226,7 @@ fn a_hand_eye_typed_in_radians_for_degrees_is_stopped_at_the_first_motion() {
     let mut file = config_file(&desired_px, &TRUE_K, 0.6, adaptive());
     (file.safety.max_linear, file.safety.max_angular) = (0.25, 0.8);
     let cfg = config(&file);
-    let (_, time_ns) = cfg.safety.divergence.expect("on by default");
+    let (rise, _) = cfg.safety.divergence.expect("on by default");
     let stop_s = cfg.safety.stop_time_ns as f64 * 1e-9;
     let start = desired_pose * Isometry3::new(Vector3::new(0.05, -0.04, 0.01), Vector3::new(0.0, 0.0, 0.03));
     let cam = Camera::new(
@@ -254,10 +253,9 @@ fn a_hand_eye_typed_in_radians_for_degrees_is_stopped_at_the_first_motion() {
     }
     let (t, e) = declared.expect("never stopped");
     eprintln!("declared at {t} s, ‖e‖ {e} against a best of {best}");
-    // Before the divergence rule could have: it needs ‖e‖ above its bound for its whole time.
     assert!(
-        t < time_ns as f64 * 1e-9,
-        "declared at {t} s, not before the divergence rule's {time_ns} ns"
+        e < best * (1.0 + rise),
+        "the divergence rule could have declared it: {e} vs {best}"
     );
     let mut rest = None;
     for _ in 0..2000 {
@@ -275,7 +273,5 @@ fn a_hand_eye_typed_in_radians_for_degrees_is_stopped_at_the_first_motion() {
         t_rest - t,
         moved * 1e3
     );
-    // At most the speed limit until the declaration, then the ramp's half of it.
-    let bound = cfg.safety.max_linear * 3f64.sqrt() * (t + stop_s / 2.0);
-    assert!(moved < bound, "moved {moved} m, bound {bound} m");
+    assert!(moved < 0.02, "moved {moved} m");
 }

@@ -23,22 +23,19 @@ const WINDOW_NS: u64 = 3_000_000_000;
 /// The camera's path since e₀ before a change is judged: 5 mm, or 0.02 rad of turn.
 const MOVED_M: f64 = 5e-3;
 const TURNED_RAD: f64 = 2e-2;
-/// Judged frames in a row that must point away: one outlier frame is not a wrong way.
-const IN_A_ROW: u8 = 2;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum State {
     /// At rest, or not yet moving from rest in this episode.
     Waiting,
     /// Moving since `since`, from e₀ with this reference point; the camera's path since
-    /// (m, rad), summed up to the capture `last`; judged frames in a row that pointed away.
+    /// (m, rad), summed up to the capture `last`.
     Watching {
         e0: Vector6<f64>,
         reference: usize,
         since: u64,
         path: (f64, f64),
         last: u64,
-        away: u8,
     },
     /// This episode's first motion went the right way (or could not be judged).
     Passed,
@@ -86,7 +83,6 @@ impl FirstMotion {
                         since: stamp_ns,
                         path: (0.0, 0.0),
                         last: stamp_ns,
-                        away: 0,
                     }
                 } else {
                     State::Passed
@@ -99,7 +95,6 @@ impl FirstMotion {
                 since,
                 path,
                 last,
-                away,
             } => {
                 if !moving || r != reference || stamp_ns.saturating_sub(since) > WINDOW_NS {
                     // A motion that ended unjudged (a stall, a stale stream) leaves the
@@ -116,25 +111,19 @@ impl FirstMotion {
                     since,
                     path,
                     last: stamp_ns,
-                    away,
                 };
                 let change = e - e0;
                 if change.norm() < FLOOR.max(SHARE * e0.norm()) || (path.0 < MOVED_M && path.1 < TURNED_RAD) {
                     return false;
                 }
                 let cos = -change.dot(&e0) / (change.norm() * e0.norm());
-                if cos >= 0.0 {
+                if cos < 0.0 {
+                    self.failed = Some((stamp_ns, cos));
+                    true
+                } else {
                     self.state = State::Passed;
-                    return false;
+                    false
                 }
-                if away + 1 < IN_A_ROW {
-                    if let State::Watching { away, .. } = &mut self.state {
-                        *away += 1;
-                    }
-                    return false;
-                }
-                self.failed = Some((stamp_ns, cos));
-                true
             }
             _ => false,
         }
@@ -197,19 +186,9 @@ mod tests {
         let (cos, sin) = (120f64.to_radians().cos(), 120f64.to_radians().sin());
         // Δ of 0.05, at 120° from −e₀ = (−1, 0, …) towards rz.
         let d = 0.05 * Vector6::new(-cos, 0.0, 0.0, 0.0, 0.0, sin);
-        assert!(
-            !c.observe(&(e(0.3, 0.0, 0.0) + d), 0, S / 5, true, moving),
-            "one frame may be an outlier"
-        );
-        assert!(c.observe(&(e(0.3, 0.0, 0.0) + d * 1.2), 0, S / 4, true, moving));
+        assert!(c.observe(&(e(0.3, 0.0, 0.0) + d), 0, S / 5, true, moving));
         let (_, got) = c.failed().unwrap();
         assert!((got - cos).abs() < 1e-12, "{got}");
-        // One frame away, then towards the goal: an outlier, passed.
-        let mut o = FirstMotion::default();
-        o.observe(&e(0.3, 0.0, 0.0), 0, 0, true, moving);
-        assert!(!o.observe(&(e(0.3, 0.0, 0.0) + d), 0, S / 5, true, moving));
-        assert!(!o.observe(&e(0.25, 0.0, 0.0), 0, S / 4, true, moving));
-        assert_eq!(o.failed(), None);
         // The same change with the camera standing still (a tracker's noise, a robot that
         // does not follow): not judged.
         let mut s = FirstMotion::default();
