@@ -5,9 +5,7 @@
 //! within it. A camera that moves against the prediction (a transform inverted, a rotation
 //! typed in degrees) makes e's first change point away from the goal: the cosine between
 //! that change and −e is negative. The check declares it once e has changed by a tenth of
-//! itself and the camera has truly moved (by the robot's measured poses where it reports
-//! them: a tracker's noise over a still camera is never judged), long before the
-//! divergence watchdog's rise.
+//! itself (well above the noise), long before the divergence watchdog's rise.
 
 use nalgebra::Vector6;
 
@@ -20,22 +18,16 @@ const FLOOR: f64 = 2e-3;
 const MIN_E0: f64 = 2e-2;
 /// Commanded motion this long without a change to judge: the stall check's business, ns.
 const WINDOW_NS: u64 = 3_000_000_000;
-/// The camera's path since e₀ before a change is judged: 5 mm, or 0.02 rad of turn.
-const MOVED_M: f64 = 5e-3;
-const TURNED_RAD: f64 = 2e-2;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum State {
     /// At rest, or not yet moving from rest in this episode.
     Waiting,
-    /// Moving since `since`, from e₀ with this reference point; the camera's path since
-    /// (m, rad), summed up to the capture `last`.
+    /// Moving since `since`, from e₀ with this reference point.
     Watching {
         e0: Vector6<f64>,
         reference: usize,
         since: u64,
-        path: (f64, f64),
-        last: u64,
     },
     /// This episode's first motion went the right way (or could not be judged).
     Passed,
@@ -60,17 +52,8 @@ impl Default for FirstMotion {
 
 impl FirstMotion {
     /// A fresh frame's e (reference point `reference`, captured at `stamp_ns`), while
-    /// motion is (`moving`) or is not commanded; `moved(from, to)` is the camera's
-    /// displacement between two captures (translation m, rotation rad), where known. `true`
-    /// when it declares the wrong way now.
-    pub fn observe(
-        &mut self,
-        e: &Vector6<f64>,
-        reference: usize,
-        stamp_ns: u64,
-        moving: bool,
-        moved: impl FnOnce(u64, u64) -> Option<(f64, f64)>,
-    ) -> bool {
+    /// motion is (`moving`) or is not commanded. `true` when it declares the wrong way now.
+    pub fn observe(&mut self, e: &Vector6<f64>, reference: usize, stamp_ns: u64, moving: bool) -> bool {
         if self.failed.is_some() {
             return false;
         }
@@ -81,8 +64,6 @@ impl FirstMotion {
                         e0: *e,
                         reference,
                         since: stamp_ns,
-                        path: (0.0, 0.0),
-                        last: stamp_ns,
                     }
                 } else {
                     State::Passed
@@ -93,9 +74,8 @@ impl FirstMotion {
                 e0,
                 reference: r,
                 since,
-                path,
-                last,
             } => {
+                let change = e - e0;
                 if !moving || r != reference || stamp_ns.saturating_sub(since) > WINDOW_NS {
                     // A motion that ended unjudged (a stall, a stale stream) leaves the
                     // rest to the other checks; another reference point's e is another
@@ -103,17 +83,7 @@ impl FirstMotion {
                     self.state = State::Passed;
                     return false;
                 }
-                let (m, rad) = moved(last, stamp_ns).unwrap_or((0.0, 0.0));
-                let path = (path.0 + m, path.1 + rad);
-                self.state = State::Watching {
-                    e0,
-                    reference: r,
-                    since,
-                    path,
-                    last: stamp_ns,
-                };
-                let change = e - e0;
-                if change.norm() < FLOOR.max(SHARE * e0.norm()) || (path.0 < MOVED_M && path.1 < TURNED_RAD) {
+                if change.norm() < FLOOR.max(SHARE * e0.norm()) {
                     return false;
                 }
                 let cos = -change.dot(&e0) / (change.norm() * e0.norm());
@@ -157,44 +127,26 @@ mod tests {
         Vector6::new(x, y, 0.0, 0.0, 0.0, rz)
     }
 
-    /// The camera moving 10 mm between any two frames.
-    fn moving(_: u64, _: u64) -> Option<(f64, f64)> {
-        Some((0.01, 0.0))
-    }
-
-    fn still(_: u64, _: u64) -> Option<(f64, f64)> {
-        Some((0.0, 0.0))
-    }
-
     #[test]
     fn an_error_that_falls_passes_and_one_that_turns_away_is_declared() {
         let mut c = FirstMotion::default();
-        assert!(
-            !c.observe(&e(0.2, 0.1, 0.3), 0, 0, false, moving),
-            "at rest: nothing judged"
-        );
-        assert!(!c.observe(&e(0.2, 0.1, 0.3), 0, S / 10, true, moving));
+        assert!(!c.observe(&e(0.2, 0.1, 0.3), 0, 0, false), "at rest: nothing judged");
+        assert!(!c.observe(&e(0.2, 0.1, 0.3), 0, S / 10, true));
         // 5 % of the way: too little to judge.
-        assert!(!c.observe(&e(0.19, 0.095, 0.285), 0, S / 5, true, moving));
+        assert!(!c.observe(&e(0.19, 0.095, 0.285), 0, S / 5, true));
         // A tenth of the way, towards the goal: passes.
-        assert!(!c.observe(&e(0.17, 0.09, 0.25), 0, S / 4, true, moving));
+        assert!(!c.observe(&e(0.17, 0.09, 0.25), 0, S / 4, true));
         assert_eq!(c.failed(), None);
         // The same start, the error turned by 120° about the goal in (x, rz): declared,
         // with the cosine of that turn.
         let mut c = FirstMotion::default();
-        c.observe(&e(0.3, 0.0, 0.0), 0, 0, true, moving);
+        c.observe(&e(0.3, 0.0, 0.0), 0, 0, true);
         let (cos, sin) = (120f64.to_radians().cos(), 120f64.to_radians().sin());
         // Δ of 0.05, at 120° from −e₀ = (−1, 0, …) towards rz.
         let d = 0.05 * Vector6::new(-cos, 0.0, 0.0, 0.0, 0.0, sin);
-        assert!(c.observe(&(e(0.3, 0.0, 0.0) + d), 0, S / 5, true, moving));
+        assert!(c.observe(&(e(0.3, 0.0, 0.0) + d), 0, S / 5, true));
         let (_, got) = c.failed().unwrap();
         assert!((got - cos).abs() < 1e-12, "{got}");
-        // The same change with the camera standing still (a tracker's noise, a robot that
-        // does not follow): not judged.
-        let mut s = FirstMotion::default();
-        s.observe(&e(0.3, 0.0, 0.0), 0, 0, true, still);
-        assert!(!s.observe(&(e(0.3, 0.0, 0.0) + d), 0, S / 5, true, still));
-        assert_eq!(s.failed(), None);
         // Latched through a new episode; a reset releases it.
         c.new_episode();
         assert!(c.failed().is_some());
@@ -205,31 +157,19 @@ mod tests {
     #[test]
     fn near_the_goal_a_slow_start_or_a_switched_reference_is_not_judged() {
         let mut c = FirstMotion::default();
-        c.observe(&e(0.01, 0.0, 0.0), 0, 0, true, moving);
-        assert!(
-            !c.observe(&e(0.02, 0.0, 0.0), 0, S, true, moving),
-            "below MIN_E0 at the start"
-        );
+        c.observe(&e(0.01, 0.0, 0.0), 0, 0, true);
+        assert!(!c.observe(&e(0.02, 0.0, 0.0), 0, S, true), "below MIN_E0 at the start");
         let mut c = FirstMotion::default();
-        c.observe(&e(0.3, 0.0, 0.0), 0, 0, true, moving);
-        assert!(!c.observe(&e(0.3, 0.0, 0.0), 0, 4 * S, true, moving));
-        assert!(
-            !c.observe(&e(0.4, 0.0, 0.0), 0, 5 * S, true, moving),
-            "after the window"
-        );
+        c.observe(&e(0.3, 0.0, 0.0), 0, 0, true);
+        assert!(!c.observe(&e(0.3, 0.0, 0.0), 0, 4 * S, true));
+        assert!(!c.observe(&e(0.4, 0.0, 0.0), 0, 5 * S, true), "after the window");
         let mut c = FirstMotion::default();
-        c.observe(&e(0.3, 0.0, 0.0), 0, 0, true, moving);
-        assert!(
-            !c.observe(&e(0.4, 0.0, 0.0), 1, S, true, moving),
-            "another reference point"
-        );
+        c.observe(&e(0.3, 0.0, 0.0), 0, 0, true);
+        assert!(!c.observe(&e(0.4, 0.0, 0.0), 1, S, true), "another reference point");
         let mut c = FirstMotion::default();
-        c.observe(&e(0.3, 0.0, 0.0), 0, 0, true, moving);
-        assert!(!c.observe(&e(0.3, 0.0, 0.0), 0, S / 2, false, moving));
-        assert!(
-            !c.observe(&e(0.4, 0.0, 0.0), 0, S, true, moving),
-            "the motion ended unjudged"
-        );
+        c.observe(&e(0.3, 0.0, 0.0), 0, 0, true);
+        assert!(!c.observe(&e(0.3, 0.0, 0.0), 0, S / 2, false));
+        assert!(!c.observe(&e(0.4, 0.0, 0.0), 0, S, true), "the motion ended unjudged");
         assert_eq!(c.failed(), None);
     }
 }

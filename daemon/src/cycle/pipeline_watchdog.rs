@@ -50,15 +50,7 @@ impl Pipeline {
         if self.limits.divergence.is_none() || self.controller.config().law != crate::core::Law::TwoAndAHalfD {
             return;
         }
-        // The camera's path between two captures: measured where the robot reports its
-        // poses, dead-reckoned from the commands only where it never has.
-        let (motion, measured_only) = (&self.motion, self.motion.counters().states_used > 0);
-        let moved = |from: u64, to: u64| {
-            let (d, source) = motion.displacement(from, to)?;
-            (!measured_only || source == crate::cycle::motion::MotionSource::RobotState)
-                .then(|| (d.translation.vector.norm(), d.rotation.angle()))
-        };
-        if self.first_motion.observe(e, reference, stamp_ns, moving, moved) {
+        if self.first_motion.observe(e, reference, stamp_ns, moving) {
             self.ramp = None; // the stop ramp starts from what is being sent now
         }
         if self.first_motion.failed().is_some() {
