@@ -43,44 +43,44 @@ fn robot_state_layout_is_as_documented() {
 
 #[test]
 fn status_layout_is_as_documented() {
-    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1696, 8));
+    assert_eq!((size_of::<Status>(), align_of::<Status>()), (1688, 8));
     assert_eq!(offset_of!(Status, command_subscribers), 72);
     assert_eq!(offset_of!(Status, loop_rate_hz), 80);
     assert_eq!(offset_of!(Status, error_norm), 88);
     assert_eq!(offset_of!(Status, status_counts), 96);
     assert_eq!(offset_of!(Status, reason_counts), 176);
-    assert_eq!(offset_of!(Status, percentiles_ns), 320);
-    assert_eq!(offset_of!(Status, histogram_counts), 560);
-    assert_eq!(offset_of!(Status, last_screw), 600);
-    assert_eq!(offset_of!(Status, last_status), 648);
-    assert_eq!(offset_of!(Status, rt_flags), 649);
-    assert_eq!(offset_of!(Status, reference_point), 650);
-    assert_eq!(offset_of!(Status, frame_publishers), 651);
-    assert_eq!(offset_of!(Status, command_publishers), 652);
-    assert_eq!(offset_of!(Status, normal_star_source), 653);
-    assert_eq!(offset_of!(Status, compensation_source), 654);
-    assert_eq!(offset_of!(Status, last_robot_reject), 655);
-    assert_eq!(offset_of!(Status, uptime_ns), 656);
-    assert_eq!(offset_of!(Status, reloads), 664);
-    assert_eq!(offset_of!(Status, reloads_refused), 672);
-    assert_eq!(offset_of!(Status, interval_cycles), 680);
-    assert_eq!(offset_of!(Status, interval_overruns), 688);
-    assert_eq!(offset_of!(Status, pid), 696);
-    assert_eq!(offset_of!(Status, rt_heap_allocations), 704);
-    assert_eq!(offset_of!(Status, rt_pool_allocations), 712);
-    assert_eq!(offset_of!(Status, compensated_age_ns), 720);
-    assert_eq!(offset_of!(Status, robot_states_used), 728);
-    assert_eq!(offset_of!(Status, robot_rejects), 736);
-    assert_eq!(offset_of!(Status, normal_star_sigma_rad), 800);
-    assert_eq!(offset_of!(Status, bucket_counts), 808);
-    assert_eq!(offset_of!(Status, histogram_sums_ns), 1608);
-    assert_eq!(offset_of!(Status, frames_fused), 1648);
-    assert_eq!(offset_of!(Status, frame_weight), 1656);
-    assert_eq!(offset_of!(Status, d_star_m), 1664);
-    assert_eq!(offset_of!(Status, d_star_relative), 1672);
-    assert_eq!(offset_of!(Status, driver_limited), 1680);
-    assert_eq!(offset_of!(Status, driver_limits), 1688);
-    assert_eq!(offset_of!(Status, reserved), 1689);
+    assert_eq!(offset_of!(Status, percentiles_ns), 312);
+    assert_eq!(offset_of!(Status, histogram_counts), 552);
+    assert_eq!(offset_of!(Status, last_screw), 592);
+    assert_eq!(offset_of!(Status, last_status), 640);
+    assert_eq!(offset_of!(Status, rt_flags), 641);
+    assert_eq!(offset_of!(Status, reference_point), 642);
+    assert_eq!(offset_of!(Status, frame_publishers), 643);
+    assert_eq!(offset_of!(Status, command_publishers), 644);
+    assert_eq!(offset_of!(Status, normal_star_source), 645);
+    assert_eq!(offset_of!(Status, compensation_source), 646);
+    assert_eq!(offset_of!(Status, last_robot_reject), 647);
+    assert_eq!(offset_of!(Status, uptime_ns), 648);
+    assert_eq!(offset_of!(Status, reloads), 656);
+    assert_eq!(offset_of!(Status, reloads_refused), 664);
+    assert_eq!(offset_of!(Status, interval_cycles), 672);
+    assert_eq!(offset_of!(Status, interval_overruns), 680);
+    assert_eq!(offset_of!(Status, pid), 688);
+    assert_eq!(offset_of!(Status, rt_heap_allocations), 696);
+    assert_eq!(offset_of!(Status, rt_pool_allocations), 704);
+    assert_eq!(offset_of!(Status, compensated_age_ns), 712);
+    assert_eq!(offset_of!(Status, robot_states_used), 720);
+    assert_eq!(offset_of!(Status, robot_rejects), 728);
+    assert_eq!(offset_of!(Status, normal_star_sigma_rad), 792);
+    assert_eq!(offset_of!(Status, bucket_counts), 800);
+    assert_eq!(offset_of!(Status, histogram_sums_ns), 1600);
+    assert_eq!(offset_of!(Status, frames_fused), 1640);
+    assert_eq!(offset_of!(Status, frame_weight), 1648);
+    assert_eq!(offset_of!(Status, d_star_m), 1656);
+    assert_eq!(offset_of!(Status, d_star_relative), 1664);
+    assert_eq!(offset_of!(Status, driver_limited), 1672);
+    assert_eq!(offset_of!(Status, driver_limits), 1680);
+    assert_eq!(offset_of!(Status, reserved), 1681);
 }
 
 #[test]

@@ -82,7 +82,7 @@ pub mod histogram {
 }
 
 /// Number of frame-rejection and step-failure reasons counted in [`Status::reason_counts`].
-pub const REASON_COUNT: usize = 18;
+pub const REASON_COUNT: usize = 17;
 
 /// The slots of [`Status::reason_counts`].
 pub mod reason {
@@ -105,9 +105,6 @@ pub mod reason {
     pub const NON_FINITE_OUTPUT: usize = 15;
     /// ‖e‖ rose above its best by the divergence share for the divergence time.
     pub const DIVERGED: usize = 16;
-    /// At the first motion the error moved away from the goal: the camera does not move as
-    /// the configured hand-eye predicts (an inverted transform, degrees for radians).
-    pub const WRONG_WAY: usize = 17;
     /// Names, by slot.
     pub const NAMES: [&str; crate::REASON_COUNT] = [
         "wrong_point_count",
@@ -127,7 +124,6 @@ pub mod reason {
         "behind_plane",
         "non_finite_output",
         "diverged",
-        "wrong_way",
     ];
 }
 
@@ -189,20 +185,20 @@ pub mod driver_limits {
 
 /// Periodic state of servod (servod → monitoring), published off the real-time path.
 ///
-/// Layout (size 1696, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
+/// Layout (size 1688, align 8): `seq` u64 @0, `stamp_ns` u64 @8, `config_hash` u64 @16,
 /// `cycles` u64 @24, `overruns` u64 @32, `missed_slots` u64 @40, `frames_seen` u64 @48,
 /// `frames_used` u64 @56, `seq_gaps` u64 @64, `command_subscribers` u64 @72,
 /// `loop_rate_hz` f64 @80, `error_norm` f64 @88, `status_counts` [u64; 10] @96,
-/// `reason_counts` [u64; 18] @176, `percentiles_ns` [[u64; 6]; 5] @320,
-/// `histogram_counts` [u64; 5] @560, `last_screw` [f64; 6] @600, `last_status` u8 @648,
-/// `rt_flags` u8 @649, `reference_point` u8 @650, `frame_publishers` u8 @651, `command_publishers` u8 @652, `normal_star_source` u8 @653, `compensation_source` u8 @654, `last_robot_reject` u8 @655, `uptime_ns` u64 @656, `reloads` u64 @664,
-/// `reloads_refused` u64 @672, `interval_cycles` u64 @680, `interval_overruns` u64 @688,
-/// `pid` u64 @696, `rt_heap_allocations` u64 @704, `rt_pool_allocations` u64 @712,
-/// `compensated_age_ns` u64 @720, `robot_states_used` u64 @728, `robot_rejects` [u64; 8] @736,
-/// `normal_star_sigma_rad` f64 @800, `bucket_counts` [[u64; 20]; 5] @808,
-/// `histogram_sums_ns` [u64; 5] @1608, `frames_fused` u64 @1648, `frame_weight` f64 @1656,
-/// `d_star_m` f64 @1664, `d_star_relative` f64 @1672, `driver_limited` u64 @1680,
-/// `driver_limits` u8 @1688, `reserved` [u8; 7] @1689.
+/// `reason_counts` [u64; 17] @176, `percentiles_ns` [[u64; 6]; 5] @312,
+/// `histogram_counts` [u64; 5] @552, `last_screw` [f64; 6] @592, `last_status` u8 @640,
+/// `rt_flags` u8 @641, `reference_point` u8 @642, `frame_publishers` u8 @643, `command_publishers` u8 @644, `normal_star_source` u8 @645, `compensation_source` u8 @646, `last_robot_reject` u8 @647, `uptime_ns` u64 @648, `reloads` u64 @656,
+/// `reloads_refused` u64 @664, `interval_cycles` u64 @672, `interval_overruns` u64 @680,
+/// `pid` u64 @688, `rt_heap_allocations` u64 @696, `rt_pool_allocations` u64 @704,
+/// `compensated_age_ns` u64 @712, `robot_states_used` u64 @720, `robot_rejects` [u64; 8] @728,
+/// `normal_star_sigma_rad` f64 @792, `bucket_counts` [[u64; 20]; 5] @800,
+/// `histogram_sums_ns` [u64; 5] @1600, `frames_fused` u64 @1640, `frame_weight` f64 @1648,
+/// `d_star_m` f64 @1656, `d_star_relative` f64 @1664, `driver_limited` u64 @1672,
+/// `driver_limits` u8 @1680, `reserved` [u8; 7] @1681.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("servod::Status")]

@@ -6,7 +6,6 @@
 pub mod depth_scale;
 pub mod diverge;
 pub mod driver_limits;
-pub mod first_motion;
 pub mod frame;
 pub mod frame_fusion;
 pub mod motion;

@@ -11,7 +11,6 @@ use crate::core::step::NormalPrior;
 use crate::core::{Controller, Law, PointSet, Screw, StepOutput};
 use crate::cycle::diverge::DivergeWatch;
 use crate::cycle::driver_limits::{Published, Standing};
-use crate::cycle::first_motion::FirstMotion;
 use crate::cycle::frame::{validate, Frame, FrameReject, FrameRules};
 use crate::cycle::frame_fusion::{FrameFusion, FusionState};
 use crate::cycle::motion::{CameraMotion, MotionCounters, MotionSource, RobotReject, RobotSample};
@@ -73,8 +72,6 @@ pub struct Pipeline {
     stall: StallWatch,
     /// The divergence watchdog.
     diverge: DivergeWatch,
-    /// The first motion's check that e starts to fall (the hand-eye's sign and size).
-    first_motion: FirstMotion,
     /// The camera's measured and commanded motion, for the frame-age compensation.
     motion: CameraMotion,
     compensation: Compensation,
@@ -133,7 +130,6 @@ impl Pipeline {
             last_points: None,
             stall: StallWatch::default(),
             diverge: DivergeWatch::default(),
-            first_motion: FirstMotion::default(),
             motion: CameraMotion::new(cfg.compensation.rules, cfg.hand_eye),
             compensation: compensation_for(cfg),
             steered_from: None,
@@ -215,7 +211,6 @@ impl Pipeline {
         // A reload is a person's decision: it releases a declared divergence, and a stop for
         // a second driver once only one is left.
         self.diverge = DivergeWatch::default();
-        self.first_motion.reset();
         if self.command_subscribers <= 1 {
             self.second_driver_since = None;
         }
@@ -341,7 +336,6 @@ impl Pipeline {
             // A stream back after a gap may show another scene: its ‖e‖ is not compared with
             // the best before.
             self.diverge.new_episode();
-            self.first_motion.new_episode();
         }
         if timed_out && self.last_seq.is_some_and(|s| f.seq <= s) {
             self.last_seq = None;
@@ -402,10 +396,6 @@ impl Pipeline {
                 self.held = fused.unwrap_or(out.screw);
                 self.e_norm = out.e_norm;
                 self.reference_point = out.reference_point as u8; // < MAX_POINTS = 64
-                                                                  // The first motion is judged on this frame's own e, against the screw that
-                                                                  // was being sent when it was captured.
-                let moving = moves_a_camera(&self.last_sent);
-                let (e, reference) = (out.task.e, out.reference_point);
                 if !frozen {
                     self.last_valid_stamp_ns = Some(f.stamp_ns);
                 }
@@ -420,7 +410,6 @@ impl Pipeline {
                 if !frozen {
                     self.watch_for_stall(f.stamp_ns);
                     self.watch_for_divergence(f.stamp_ns);
-                    self.watch_first_motion(&e, reference, f.stamp_ns, moving);
                 }
             }
             Err(e) => {

@@ -38,26 +38,6 @@ impl Pipeline {
         }
     }
 
-    /// The first motion's check (cycle/first_motion.rs) on a fresh frame's e: a wrong way
-    /// stops the loop as a divergence does, latched, with its own reason.
-    pub(super) fn watch_first_motion(
-        &mut self,
-        e: &nalgebra::Vector6<f64>,
-        reference: usize,
-        stamp_ns: u64,
-        moving: bool,
-    ) {
-        if self.limits.divergence.is_none() || self.controller.config().law != crate::core::Law::TwoAndAHalfD {
-            return;
-        }
-        if self.first_motion.observe(e, reference, stamp_ns, moving) {
-            self.ramp = None; // the stop ramp starts from what is being sent now
-        }
-        if self.first_motion.failed().is_some() {
-            self.count_reason(Reason::WrongWay);
-        }
-    }
-
     /// The screw before limits: held while fresh, ramped to zero after the frame timeout or
     /// once a second driver, a stall or a divergence was declared.
     pub(super) fn watchdog(&mut self, now_ns: u64) -> (Screw, StatusCode) {
@@ -68,11 +48,7 @@ impl Pipeline {
         let Some(t) = self.last_valid_stamp_ns else {
             return (Screw::zeros(), StatusCode::Stale);
         };
-        if let Some(since) = self
-            .diverge
-            .diverged_since()
-            .or(self.first_motion.failed().map(|f| f.0))
-        {
+        if let Some(since) = self.diverge.diverged_since() {
             let k = ramp_factor(now_ns.saturating_sub(since), self.limits.stop_time_ns);
             return (self.ramped(k), StatusCode::Diverged);
         }

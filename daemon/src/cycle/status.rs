@@ -75,8 +75,6 @@ pub enum Reason {
     Stalled,
     /// ‖e‖ rose above its best for the divergence time while motion was commanded.
     Diverged,
-    /// At the first motion from rest e moved away from the goal (cycle/first_motion.rs).
-    WrongWay,
     /// A non-planar target's learned structure failed to explain the points on
     /// consecutive frames and was dropped to be learned anew (counted; the frame is used).
     StructureRefuted,
@@ -92,7 +90,7 @@ const _: () = {
     assert!(StatusCode::Saturated as u8 == w::SATURATED && StatusCode::Stale as u8 == w::STALE);
     assert!(StatusCode::InvalidFrame as u8 == w::INVALID_FRAME && StatusCode::Degenerate as u8 == w::DEGENERATE);
     assert!(StatusCode::Stopped as u8 == w::STOPPED && StatusCode::Stalled as u8 == w::STALLED);
-    assert!(StatusCode::Diverged as u8 == w::DIVERGED && StatusCode::SecondDriver as u8 == w::SECOND_DRIVER);
+    assert!(StatusCode::Diverged as u8 == w::DIVERGED);
 };
 
 impl Reason {
@@ -111,7 +109,6 @@ impl Reason {
             Reason::Frozen => slot::FROZEN,
             Reason::Stalled => slot::STALLED,
             Reason::Diverged => slot::DIVERGED,
-            Reason::WrongWay => slot::WRONG_WAY,
             Reason::StructureRefuted => slot::STRUCTURE_REFUTED,
             Reason::Step(StepError::Plane(crate::core::virtual_plane::PlaneError::Degenerate)) => {
                 slot::HOMOGRAPHY_DEGENERATE
@@ -136,7 +133,7 @@ impl Reason {
             Reason::Step(_) => StatusCode::Degenerate,
             Reason::Frozen => StatusCode::Stale,
             Reason::Stalled => StatusCode::Stalled,
-            Reason::Diverged | Reason::WrongWay => StatusCode::Diverged,
+            Reason::Diverged => StatusCode::Diverged,
             // Not a rejection: the frame goes on with the structure learned anew.
             Reason::StructureRefuted => StatusCode::Ok,
         }
