@@ -1,4 +1,4 @@
-//! The real cell's safety faults for `servo-bench soak --cell franka-sim` (issue 42): a
+//! The real cell's safety faults for `servo-bench soak --cell franka-sim`: a
 //! second driver started by mistake, and a reload during a stop ramp. Each is judged on
 //! what the processes decided and did: exit codes and messages, servod's Status, the arm's
 //! measured motion.

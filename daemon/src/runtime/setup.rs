@@ -45,24 +45,18 @@ pub(super) fn open_ports(cfg: &Config) -> Result<Ports, RunError> {
     let commands_service = ports::latest_value_service::<VelocityCommand>(&node, &cfg.services.commands, patience)?;
     let frames = ports::latest_subscriber(&frames_service)?;
     let commands = ports::publisher(&commands_service)?;
-    let states = ports::latest_value_service::<RobotState>(&node, &cfg.services.robot_state, patience)
-        .and_then(|service| ports::latest_subscriber(&service).map(|sub| (service, sub)))
-        .map_err(|e| {
-            eprintln!(
-                "servod: warning: no robot state on {:?} ({e}); frames are brought to now with the commanded screws",
-                cfg.services.robot_state
-            )
-        })
-        .ok();
-    let health = ports::latest_value_service::<DriverHealth>(&node, &cfg.services.driver_health, patience)
-        .and_then(|service| ports::latest_subscriber(&service).map(|sub| (service, sub)))
-        .map_err(|e| {
-            eprintln!(
-                "servod: warning: no driver health on {:?} ({e}); a driver's own limits cannot be kept to",
-                cfg.services.driver_health
-            )
-        })
-        .ok();
+    let states = optional_subscriber::<RobotState>(
+        &node,
+        &cfg.services.robot_state,
+        "no robot state",
+        "frames are brought to now with the commanded screws",
+    );
+    let health = optional_subscriber::<DriverHealth>(
+        &node,
+        &cfg.services.driver_health,
+        "no driver health",
+        "a driver's own limits cannot be kept to",
+    );
     let _ = frames.update_connections();
     let _ = commands.update_connections();
     if let Some((_, sub)) = &states {
@@ -108,6 +102,23 @@ pub(super) fn open_ports(cfg: &Config) -> Result<Ports, RunError> {
         sent,
         frame_event,
     })
+}
+
+/// A subscriber to a service the loop can do without: `None`, with a warning that says
+/// what is missing and what the loop does instead, when servod cannot join it.
+fn optional_subscriber<T: std::fmt::Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    missing: &str,
+    instead: &str,
+) -> Option<(
+    ports::Service<T>,
+    iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>,
+)> {
+    ports::latest_value_service::<T>(node, name, Duration::from_secs(3))
+        .and_then(|service| ports::latest_subscriber(&service).map(|sub| (service, sub)))
+        .map_err(|e| eprintln!("servod: warning: {missing} on {name:?} ({e}); {instead}"))
+        .ok()
 }
 
 /// Memory locking, stack prefault, pinning and SCHED_FIFO, each with a clear warning when
