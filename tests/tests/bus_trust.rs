@@ -135,20 +135,31 @@ fn command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> Vel
     servod_tests::forged_command(seq, stamp_ns, valid_until_ns, screw, screw_frame::CAMERA)
 }
 
+/// mock-robot's count of refusals for `reason`, from the summary it prints at exit.
+fn refusals(log: &str, reason: &str) -> u64 {
+    log.split(&format!("{reason}="))
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{reason} missing in {log}"))
+}
+
 fn moved(a: &RobotState, b: &RobotState) -> f64 {
     (0..3)
         .map(|i| (a.position[i] - b.position[i]).abs())
         .fold(0.0, f64::max)
 }
 
-/// A refusal ends mock-robot's motion, as the Franka bridge's does: commands that alternate
-/// valid and refused (a NaN every other one) do not keep the arm moving, because after each
-/// refusal it brakes to rest before it obeys again; and an over-limit screw is refused, not
-/// scaled. Judged on the robot's own states (their stamps and twists).
+/// A refusal ends mock-robot's motion, as the Franka bridge's does: after each refused
+/// command (a NaN) the arm brakes to rest before it obeys a valid one, even one sent while
+/// it still brakes; and an over-limit screw is refused, not scaled. Judged on the robot's
+/// own per-cycle log (which command each cycle obeyed, and the arm's twist), not on times.
 #[test]
 fn a_refused_command_ends_mock_robots_motion_and_an_over_limit_one_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let (mut cell, mut m) = cell(dir.path());
+    let robot_log = dir.path().join("robot.csv");
+    cell.extra[Role::Robot as usize].extend(["--log".to_string(), robot_log.display().to_string()]);
     cell.start(Role::Robot).unwrap();
     assert!(until(&mut m, Duration::from_secs(10), |m| m.last_state.is_some()));
     let node = attacker();
@@ -156,65 +167,64 @@ fn a_refused_command_ends_mock_robots_motion_and_an_over_limit_one_is_refused() 
         ports::latest_value_service::<VelocityCommand>(&node, &cell.services.commands, Duration::from_secs(3)).unwrap();
     let tx = ports::publisher(&svc).unwrap();
     let speed = |s: &RobotState| s.twist[..3].iter().map(|v| v * v).sum::<f64>().sqrt();
-    // Valid for 5 ms each (a stalled sender cannot let the arm run further than that).
     let v = [0.05, 0.0, 0.0, 0.0, 0.0, 0.0];
-    let (mut seq, mut cruising) = (0u64, 0.0f64);
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_millis(400) {
+    // In lock-step with the arm's states, so that every NaN reaches it (the service keeps
+    // only the newest command): a valid command until the arm nears 0.05 m/s under it, a
+    // NaN until the arm no longer obeys, then at once the next valid one. Braking from
+    // 0.045 m/s at 1 m/s² takes 45 ms: the next command arrives while the arm still moves.
+    let (rounds, patience) = (8, Duration::from_secs(20));
+    let (mut seq, mut valid_seqs, mut sent_while_moving) = (0u64, Vec::new(), 0);
+    for _ in 0..rounds {
+        seq += 1;
+        let go = seq;
+        let now = servod_ipc::clock::now_ns();
+        tx.send_copy(command(go, now, now + 150_000_000, v)).unwrap();
+        valid_seqs.push(go);
+        assert!(
+            until(&mut m, patience, |m| m
+                .last_state
+                .is_some_and(|s| s.last_command_seq == go && speed(&s) > 0.045)),
+            "command {go} did not move the arm"
+        );
         seq += 1;
         let now = servod_ipc::clock::now_ns();
-        tx.send_copy(command(seq, now, now + 5_000_000, v)).unwrap();
-        std::thread::sleep(Duration::from_millis(1));
-        m.poll();
-        cruising = cruising.max(m.last_state.map_or(0.0, |s| speed(&s)));
+        tx.send_copy(command(
+            seq,
+            now,
+            now + 150_000_000,
+            [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ))
+        .unwrap();
+        let sent = servod_ipc::clock::now_ns();
+        assert!(
+            until(&mut m, patience, |m| m
+                .last_state
+                .is_some_and(|s| s.stamp_ns > sent && s.last_command_seq == 0)),
+            "the NaN after command {go} was not refused"
+        );
+        sent_while_moving += usize::from(m.last_state.is_some_and(|s| speed(&s) > 0.0));
     }
-    assert!(
-        cruising > 0.045,
-        "valid commands alone did not move the arm: {cruising} m/s"
-    );
-    // Alternating: judged from 150 robot-ms after the first NaN (the arm's stop at 1 m/s²
-    // takes 50 ms).
-    let alternating_from = servod_ipc::clock::now_ns();
-    let (mut fastest, mut states) = (0.0f64, 0u64);
-    let t1 = Instant::now();
-    while t1.elapsed() < Duration::from_millis(1000) {
-        seq += 1;
-        let now = servod_ipc::clock::now_ns();
-        let screw = if seq % 2 == 0 {
-            [f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0]
-        } else {
-            v
-        };
-        tx.send_copy(command(seq, now, now + 5_000_000, screw)).unwrap();
-        std::thread::sleep(Duration::from_millis(1));
-        m.poll();
-        if let Some(s) = m.last_state.filter(|s| s.stamp_ns > alternating_from + 150_000_000) {
-            fastest = fastest.max(speed(&s));
-            states += 1;
-        }
-    }
-    assert!(states > 100, "{states} robot states seen");
-    // At most 5 ms at the arm's 4 m/s² after a rest: 0.02 m/s, far below the 0.05 asked.
-    assert!(
-        fastest <= 0.021,
-        "alternating commands kept the arm moving at {fastest} m/s"
-    );
+    assert!(sent_while_moving > 0, "the arm was never seen braking");
     // Over the arm's 0.5 m/s as a norm, though within it on each axis (the bridge's
     // contract): refused, the arm stays at rest.
-    let rest = {
-        std::thread::sleep(Duration::from_millis(200));
-        m.poll();
-        m.last_state.unwrap()
-    };
-    let t2 = Instant::now();
-    while t2.elapsed() < Duration::from_millis(300) {
+    assert!(
+        until(&mut m, patience, |m| m.last_state.is_some_and(|s| speed(&s) == 0.0)),
+        "the arm did not come to rest"
+    );
+    let rest = m.last_state.unwrap();
+    // Each sent only once the arm has cycled since the one before, so each reaches it.
+    let over_limit_sent = 100;
+    for _ in 0..over_limit_sent {
         seq += 1;
         let now = servod_ipc::clock::now_ns();
         tx.send_copy(command(seq, now, now + 50_000_000, [0.4, -0.4, 0.0, 0.0, 0.0, 0.0]))
             .unwrap();
-        std::thread::sleep(Duration::from_millis(2));
+        // A cycle stamped after this took it (each cycle reads its clock, then takes).
+        let sent = servod_ipc::clock::now_ns();
+        assert!(until(&mut m, patience, |m| m
+            .last_state
+            .is_some_and(|s| s.stamp_ns > sent)));
     }
-    m.poll();
     assert_eq!(
         moved(&rest, &m.last_state.unwrap()),
         0.0,
@@ -222,13 +232,31 @@ fn a_refused_command_ends_mock_robots_motion_and_an_over_limit_one_is_refused() 
     );
     cell.signal(Role::Robot, libc::SIGTERM);
     let log = cell.log(Role::Robot, 1);
-    let over: u64 = log
-        .split("over_limit=")
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("over_limit missing in {log}"));
-    assert!(over > 50, "over_limit={over} in {log}");
+    assert_eq!(refusals(&log, "over_limit"), over_limit_sent, "{log}");
+    // Every NaN reached the arm and was refused.
+    assert_eq!(refusals(&log, "non_finite"), rounds as u64, "{log}");
+    // Between the last cycle that obeyed one valid command and the first that obeyed the
+    // next, the arm came to rest.
+    let rows: Vec<(u64, bool)> = csv::Reader::from_path(&robot_log)
+        .unwrap()
+        .records()
+        .map(|r| {
+            let r = r.unwrap();
+            let at_rest = (16..22).all(|i| r[i].parse::<f64>().unwrap() == 0.0);
+            (r[15].parse().unwrap(), at_rest)
+        })
+        .collect();
+    for pair in valid_seqs.windows(2) {
+        let last = rows.iter().rposition(|r| r.0 == pair[0]).unwrap();
+        let first = rows.iter().position(|r| r.0 == pair[1]).unwrap();
+        assert!(
+            rows[last..first].iter().any(|r| r.1),
+            "command {} was obeyed {} cycles after command {}, without a rest between",
+            pair[1],
+            first - last,
+            pair[0]
+        );
+    }
 }
 
 /// One arm per servod. A second mock-robot on the same commands refuses to start (exit 2,
