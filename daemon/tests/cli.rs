@@ -7,9 +7,13 @@ use servod::config::ConfigFile;
 
 const CONFIG: &str = servod::config::shipped::TEXT;
 
-/// deploy/servod.ron as a typed file the tests change.
+/// deploy/servod.ron as a typed file the tests change, with a constant λ of 0.1: a screw
+/// within the limits at every frame, so what replay writes is the law's own (the shipped
+/// braking law runs at the speed limits, acceleration-limited).
 fn example() -> ConfigFile {
-    servod::config::shipped::file()
+    let mut f = servod::config::shipped::file();
+    f.law.gain = servod::config::GainSection::Constant(0.1);
+    f
 }
 const DESIRED: [(f64, f64); 4] = [(250.0, 170.0), (390.0, 170.0), (390.0, 310.0), (250.0, 310.0)];
 
@@ -69,7 +73,7 @@ fn sequence() -> Vec<Row> {
 #[test]
 fn replay_writes_one_finite_command_per_frame_and_is_byte_for_byte_deterministic() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = write(dir.path(), "servod.ron", CONFIG);
+    let cfg = write(dir.path(), "servod.ron", &example().to_ron());
     let frames = write(dir.path(), "frames.csv", &frames_csv(&sequence()));
     let a = servod(&[
         "replay",

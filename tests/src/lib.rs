@@ -1,7 +1,10 @@
 //! The harness of servod's workspace tests: the Python environment, a pipeline's first
-//! frame, forged commands and their sender, the image overshoot of an approach, and a real
-//! Prometheus server ([`prometheus`]). The ground truth the tests judge by is servod-truth.
+//! frame, forged commands and their sender, the image overshoot of an approach, the
+//! installed cell's units and files ([`installed`]) and a real Prometheus server
+//! ([`prometheus`]). The ground truth the tests judge by is servod-truth.
 
+pub mod franka_cell;
+pub mod installed;
 pub mod prometheus;
 
 use servod::core::PointSet;
@@ -14,7 +17,7 @@ pub fn python() -> std::path::PathBuf {
     let venv = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python");
     assert!(
         venv.exists(),
-        "no Python environment at {}: python3 -m venv .venv && .venv/bin/pip install -r clients/python/requirements.txt && .venv/bin/pip install --no-deps -e clients/python",
+        "no Python environment at {}: run `bash tests/setup.sh`",
         venv.display()
     );
     venv

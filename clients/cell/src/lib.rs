@@ -10,5 +10,6 @@ pub mod franka;
 pub mod least_time;
 pub mod monitor;
 pub mod overshoot;
+pub mod robot_clock;
 pub mod roles;
 pub mod vision;

@@ -11,9 +11,13 @@ fn config(file: &ConfigFile) -> Config {
     file.validate().unwrap()
 }
 
-/// deploy/servod.ron, as a typed file the tests change.
+/// deploy/servod.ron, as a typed file the tests change, with a constant λ of 0.1: these
+/// tests judge screws that scale with λ from one frame (the shipped braking law shapes the
+/// screw by the error's size and the limits; it has its own tests in gain.rs).
 fn example() -> ConfigFile {
-    crate::config::shipped::file()
+    let mut f = crate::config::shipped::file();
+    f.law.gain = crate::config::GainSection::Constant(0.1);
+    f
 }
 
 /// The shipped file without its acceleration limits: for the tests that judge a screw's

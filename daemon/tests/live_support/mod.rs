@@ -9,7 +9,10 @@ pub use servod_testkit::Guard;
 
 /// deploy/servod.ron as a typed file the tests change.
 pub fn example() -> ConfigFile {
-    servod::config::shipped::file()
+    // A constant λ of 0.1: the live tests judge screws that scale with λ.
+    let mut f = servod::config::shipped::file();
+    f.law.gain = servod::config::GainSection::Constant(0.1);
+    f
 }
 pub use std::sync::atomic::{AtomicU32, Ordering};
 pub use std::time::{Duration, Instant};
