@@ -6,7 +6,7 @@ use std::process::{Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
 
 use super::figures::{self as latency, at_us, TABLE_PERCENTILES};
-use super::processes::{start_cyclictest, wait_with_cpu, write_config, FifoGuard};
+use super::processes::{start_cyclictest, wait_with_cpu, write_config, FifoGuard, Settings};
 use hdrhistogram::Histogram;
 use ipc_types::{FeatureFrame, Status, VelocityCommand};
 use nalgebra::Vector2;
@@ -16,21 +16,6 @@ use servod_cell::cell::role_command;
 use servod_ipc::clock::now_ns;
 use servod_ipc::ports;
 use servod_sim::scenario::Scenario;
-
-/// What `servo-bench latency` measures.
-pub(super) struct Settings {
-    pub rate: f64,
-    pub duration: f64,
-    pub priority: Option<i32>,
-    pub cpu: Option<usize>,
-    pub frame_rate: f64,
-    /// Run cyclictest beside servod (when it is installed).
-    pub cyclictest: bool,
-    /// The third run's `run.spin_us` (0: no third run).
-    pub spin_us: f64,
-    /// servod's `run.cpu_dma_latency_us`.
-    pub cpu_dma_latency_us: Option<u32>,
-}
 
 /// One phase: servod in one trigger mode with frames, cyclictest beside it.
 struct Phase {

@@ -107,7 +107,7 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
             cpu_dma_latency_us,
             out,
         } => latency::latency_bench(
-            latency::Settings {
+            processes::Settings {
                 rate,
                 duration,
                 priority,

@@ -8,7 +8,20 @@ use std::time::{Duration, Instant};
 use servod::config::Trigger;
 use servod_sim::scenario::Scenario;
 
-use super::latency::Settings;
+/// What `servo-bench latency` measures.
+pub(super) struct Settings {
+    pub rate: f64,
+    pub duration: f64,
+    pub priority: Option<i32>,
+    pub cpu: Option<usize>,
+    pub frame_rate: f64,
+    /// Run cyclictest beside servod (when it is installed).
+    pub cyclictest: bool,
+    /// The third run's `run.spin_us` (0: no third run).
+    pub spin_us: f64,
+    /// servod's `run.cpu_dma_latency_us`.
+    pub cpu_dma_latency_us: Option<u32>,
+}
 
 /// servod's configuration for one phase, validated (a bad rate or priority is refused
 /// before anything starts) and written to `out/servod.ron`.

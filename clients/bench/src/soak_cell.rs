@@ -22,8 +22,6 @@ use super::soak_rig::{command, cpu_hog, retarget, send_for, setup, start_bridge,
 use servod_cell::cell::Role;
 use servod_cell::franka::BridgeSummary;
 
-/// Every point within this of its goal for a second: converged (as in the cell tests).
-pub(super) const TOLERANCE_PX: f64 = 0.5;
 /// The bridge's follower from its default limits (0.5 m/s, 0.5 m/s², 5 m/s³; 1 rad/s,
 /// 1 rad/s², 10 rad/s³) to rest: 2a/j + (v + a²/2j)/a + a/j, s.
 const FOLLOWER_STOP_S: f64 = 1.35;

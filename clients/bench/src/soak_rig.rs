@@ -20,7 +20,8 @@ use servod_cell::franka::{FrankaSetup, FrankaSim};
 use servod_cell::monitor::Monitor;
 use servod_cell::vision;
 
-use super::soak_cell::TOLERANCE_PX;
+/// Every point within this of its goal for a second: converged (as in the cell tests).
+pub(super) const TOLERANCE_PX: f64 = 0.5;
 
 /// The cell and what watches it.
 pub(super) struct Rig {

@@ -4,18 +4,19 @@
 //! camera on its flange is at the scenario's initial pose, and then drives the arm with
 //! servod's flange twists; servod-vision renders the board from the camera the bridge reports.
 
-use std::net::TcpStream;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+mod launch;
+mod summary;
+
+pub use launch::{
+    realtime_allowed, realtime_command, servod_franka, FrankaSim, BRIDGE_FIFO_PRIORITY, FRANKA_PORT,
+    SERVOD_FIFO_PRIORITY,
+};
+pub use summary::{BridgeSummary, LINK_ERRORS};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use servod::config::{ConfigFile, HandEyeSection};
 
 use servod_sim::scenario::{CameraSpec, Offset, Scenario};
-
-/// libfranka connects to this port, always.
-pub const FRANKA_PORT: u16 = 1337;
 
 /// The start configuration: the flange pointing down, 0.53 m in front of the base and 0.69 m
 /// above it. Chosen so that the demo's goal (the camera 0.3 m lower, turned 70°) lies inside
@@ -23,48 +24,6 @@ pub const FRANKA_PORT: u16 = 1337;
 /// ≥ 0.17 along the way); from Franka's usual "ready" pose the goal needs joint 4 beyond its
 /// limit. franka-sim refuses a Cartesian motion that starts at a singularity.
 pub const START_Q: [f64; 7] = [0.0, -0.1, 0.0, -1.8, 0.0, 1.7, std::f64::consts::FRAC_PI_4];
-
-/// servod-franka's entry point in this checkout (it runs in `.venv-franka`).
-pub fn servod_franka() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../python/servod-franka")
-}
-
-/// The bridge's SCHED_FIFO priority, as servod-franka-bridge.service gives it: libfranka's
-/// 1 kHz cycle is the cell's hard deadline (20 cycles in a row unanswered abort the motion),
-/// and on a 2-core machine shared with franka-sim, servod and the tracker a bridge of normal
-/// priority loses its core for that long.
-pub const BRIDGE_FIFO_PRIORITY: u32 = 80;
-
-/// servod's SCHED_FIFO priority in the Franka cell, as deploy/servod.ron gives it: above the
-/// bridge (its cycle is a few microseconds), so that neither the bridge nor franka-sim makes
-/// it late (13 overruns at most in four runs, against 42-83 at normal priority).
-pub const SERVOD_FIFO_PRIORITY: i32 = 90;
-
-/// Whether this process may give a child real-time priority (root, or an RLIMIT_RTPRIO of
-/// at least [`BRIDGE_FIFO_PRIORITY`]).
-pub fn realtime_allowed() -> bool {
-    static ALLOWED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *ALLOWED.get_or_init(|| {
-        Command::new("chrt")
-            .args(["-f", &BRIDGE_FIFO_PRIORITY.to_string(), "true"])
-            .stderr(Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success())
-    })
-}
-
-/// `program` run under SCHED_FIFO at `priority` where [`realtime_allowed`] (chrt execs it:
-/// the child's pid is the program's), at normal priority elsewhere.
-pub fn realtime_command(program: &Path, priority: u32) -> Command {
-    match realtime_allowed() {
-        true => {
-            let mut c = Command::new("chrt");
-            c.args(["-f", &priority.to_string()]).arg(program);
-            c
-        }
-        false => Command::new(program),
-    }
-}
 
 /// The bridge's follower limits (`servod-franka bridge --max-linear …`): how fast, and how
 /// quickly, the arm follows what servod asks. The bridge checks and limits on its own; the
@@ -323,181 +282,12 @@ fn hand_eye_section(h: &Isometry3<f64>) -> HandEyeSection {
     }
 }
 
-/// franka-sim as a child process on 127.0.0.1; stopped (SIGTERM, then SIGKILL) on drop.
-pub struct FrankaSim {
-    child: Option<Child>,
-    /// Its log.
-    pub log: PathBuf,
-}
-
-impl FrankaSim {
-    /// Starts it and waits (up to `patience`) until it accepts connections.
-    pub fn start(dir: &Path, patience: Duration) -> anyhow::Result<Self> {
-        anyhow::ensure!(
-            TcpStream::connect(("127.0.0.1", FRANKA_PORT)).is_err(),
-            "something already listens on 127.0.0.1:{FRANKA_PORT} (another franka-sim?); libfranka always uses that port"
-        );
-        let log = dir.join("franka-sim.log");
-        let child = Command::new(servod_franka())
-            .args(["sim", "--port", &FRANKA_PORT.to_string()])
-            .stdout(Stdio::null())
-            .stderr(std::fs::File::create(&log)?)
-            .spawn()
-            .map_err(|e| anyhow::anyhow!("starting franka-sim: {e}"))?;
-        let mut sim = Self {
-            child: Some(child),
-            log,
-        };
-        let deadline = Instant::now() + patience;
-        loop {
-            if TcpStream::connect(("127.0.0.1", FRANKA_PORT)).is_ok() {
-                return Ok(sim);
-            }
-            if let Some(c) = sim.child.as_mut() {
-                if let Ok(Some(st)) = c.try_wait() {
-                    anyhow::bail!(
-                        "franka-sim exited ({st}): {}",
-                        std::fs::read_to_string(&sim.log).unwrap_or_default()
-                    );
-                }
-            }
-            anyhow::ensure!(
-                Instant::now() < deadline,
-                "franka-sim did not listen within {patience:?}"
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        }
-    }
-
-    /// Its process id, while it runs.
-    pub fn pid(&self) -> Option<u32> {
-        self.child.as_ref().map(Child::id)
-    }
-
-    /// The lines of its log that report aborted motions.
-    pub fn aborts(&self) -> Vec<String> {
-        std::fs::read_to_string(&self.log)
-            .unwrap_or_default()
-            .lines()
-            .filter(|l| l.contains("aborting the motion"))
-            .map(str::to_string)
-            .collect()
-    }
-}
-
-impl Drop for FrankaSim {
-    fn drop(&mut self) {
-        if let Some(mut c) = self.child.take() {
-            // SAFETY: kill(2) on our own child.
-            unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-            servod::command_line::wait_or_kill(&mut c, Duration::from_secs(5));
-        }
-    }
-}
-
-/// libfranka's errors that the bridge takes for the link's (bridge.py, RECOVERABLE_BY_DEFAULT).
-pub const LINK_ERRORS: [&str; 1] = ["communication_constraints_violation"];
-
-/// The bridge's summary (the JSON it writes at exit), as loosely typed numbers.
-#[derive(Debug, Clone, Default, serde::Deserialize)]
-pub struct BridgeSummary {
-    /// Cartesian motions started.
-    pub motions: u64,
-    /// Commands obeyed.
-    pub accepted: u64,
-    /// Commands refused, per reason.
-    pub refused: std::collections::BTreeMap<String, u64>,
-    /// Errors the robot reported (reflexes, communication), per name.
-    pub franka_errors: std::collections::BTreeMap<String, u64>,
-    /// Error recoveries run.
-    pub recoveries: u64,
-    /// Errors the operator acknowledged (SIGUSR1) before a recovery.
-    #[serde(default)]
-    pub acknowledged: u64,
-    /// Faults of the bridge's own (a dead relay, a non-finite pose), per kind.
-    #[serde(default)]
-    pub faults: std::collections::BTreeMap<String, u64>,
-    /// Control cycles run.
-    pub cycles: u64,
-    /// Cycles after which the robot's clock had moved on by more than one period.
-    pub late_cycles: u64,
-    /// Periods the robot had to extrapolate.
-    pub missed_periods: u64,
-    /// The bridge's own work per cycle, µs.
-    pub callback_us_p50: f64,
-    /// The same, 99th percentile.
-    pub callback_us_p99: f64,
-    /// The same, maximum.
-    pub callback_us_max: f64,
-    /// The largest translational speed sent to the robot, m/s.
-    pub max_linear_sent: f64,
-    /// The largest rotational speed sent, rad/s.
-    pub max_angular_sent: f64,
-    /// How long the Cartesian motions ran by the robot's clock (its periods), s.
-    #[serde(default)]
-    pub motion_robot_s: f64,
-    /// The same by the bridge's clock, s.
-    #[serde(default)]
-    pub motion_wall_s: f64,
-}
-
-impl BridgeSummary {
-    /// Reads a stats file.
-    pub fn load(path: &Path) -> anyhow::Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        Ok(serde_json::from_str(&text)?)
-    }
-
-    /// The robot's seconds per second of the bridge's during the motions: 1 for a real arm,
-    /// less for a simulator that cannot keep up with its 1 kHz on a loaded host (None
-    /// before a second of motion).
-    pub fn realtime_factor(&self) -> Option<f64> {
-        (self.motion_wall_s >= 1.0).then(|| self.motion_robot_s / self.motion_wall_s)
-    }
-
-    /// Errors the robot reported.
-    pub fn error_count(&self) -> u64 {
-        self.franka_errors.values().sum()
-    }
-
-    /// Errors of the link: the bridge's answers missed 20 of the robot's 1 kHz cycles in a
-    /// row. That says how the host schedules the bridge (an RT kernel and a core of its own
-    /// in a real cell, docs/franka.md), not what the bridge sent; the bridge recovers from
-    /// them by itself (bridge.py, RECOVERABLE_BY_DEFAULT).
-    pub fn link_error_count(&self) -> u64 {
-        LINK_ERRORS.iter().filter_map(|n| self.franka_errors.get(*n)).sum()
-    }
-
-    /// Errors of the arm's own judgement: reflexes and limit violations (every error but
-    /// the link's).
-    pub fn reflex_count(&self) -> u64 {
-        self.error_count() - self.link_error_count()
-    }
-
-    /// No reflex, and every error of the link recovered from: what a cell run must show.
-    pub fn no_reflex(&self) -> Result<(), String> {
-        if self.reflex_count() > 0 || self.recoveries < self.link_error_count() {
-            return Err(format!(
-                "Franka errors {:?}, {} recoveries",
-                self.franka_errors, self.recoveries
-            ));
-        }
-        if self.link_error_count() > 0 {
-            eprintln!(
-                "the link: {} communication_constraints_violation, recovered (min success rate over 100 cycles below 1; {} late cycles)",
-                self.link_error_count(),
-                self.late_cycles
-            );
-        }
-        Ok(())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use servod::config::ServicesSection;
     use servod::core::gain::Gain;
+    use std::path::Path;
 
     /// servod in the Franka cell asks no more than the bridge's follower does: its speed and
     /// acceleration norms within the follower's, braking at 0.7 of the follower's

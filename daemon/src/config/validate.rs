@@ -1,12 +1,11 @@
 //! Validation of the raw file: every value checked against its unit and range, each
 //! refusal naming its key, value, position and the reason; the result is a [`Config`].
 
-use std::fmt;
 use std::path::Path;
 
 use nalgebra::Vector3;
 
-use super::error::locate;
+use super::checker::Checker;
 use super::validate_law::{camera, law, target};
 use super::*;
 use crate::core::hand_eye::HandEye;
@@ -16,7 +15,7 @@ use crate::cycle::safety::SafetyLimits;
 
 /// The file's sections validated, in the order of the file.
 pub(super) fn validate(raw: &ConfigFile, text: &str, path: &Path) -> Result<Config, ConfigError> {
-    let c = Checker { path, text };
+    let c = Checker::new(path, text);
     let camera = camera(&c, &raw.camera)?;
     let target = target(&c, &raw.target, &raw.camera)?;
     let law = law(&c, &raw.law, &raw.camera)?;
@@ -49,59 +48,6 @@ pub(super) fn validate(raw: &ConfigFile, text: &str, path: &Path) -> Result<Conf
     })
 }
 
-pub(super) struct Checker<'a> {
-    path: &'a Path,
-    text: &'a str,
-}
-
-impl Checker<'_> {
-    pub(super) fn fail(&self, key: &str, value: impl fmt::Debug, reason: &str) -> ConfigError {
-        ConfigError::Invalid {
-            path: self.path.to_path_buf(),
-            position: locate(self.text, key),
-            key: key.to_string(),
-            value: format!("{value:?}"),
-            reason: reason.to_string(),
-        }
-    }
-
-    pub(super) fn positive(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
-        if v.is_finite() && v > 0.0 {
-            Ok(v)
-        } else {
-            Err(self.fail(key, v, "must be finite and > 0"))
-        }
-    }
-
-    pub(super) fn finite(&self, key: &str, v: f64) -> Result<f64, ConfigError> {
-        if v.is_finite() {
-            Ok(v)
-        } else {
-            Err(self.fail(key, v, "must be finite"))
-        }
-    }
-
-    /// `v` in `(0, max]`; `why` says where the bound comes from.
-    pub(super) fn up_to(&self, key: &str, v: f64, max: f64, unit: &str, why: &str) -> Result<f64, ConfigError> {
-        if v > 0.0 && v <= max {
-            Ok(v)
-        } else {
-            Err(self.fail(key, v, &format!("must be in (0, {max}] {unit} ({why})")))
-        }
-    }
-
-    pub(super) fn interval(&self, key: &str, (a, b): (f64, f64)) -> Result<(f64, f64), ConfigError> {
-        if a.is_finite() && b.is_finite() && a < b {
-            Ok((a, b))
-        } else {
-            Err(self.fail(key, (a, b), "must be a finite interval (min, max) with min < max"))
-        }
-    }
-}
-
-/// Largest gain λ, 1/s: a time constant of 10 ms, shorter than any camera period.
-pub(super) const MAX_GAIN: f64 = 100.0;
-pub(super) const GAIN_WHY: &str = "a time constant of 10 ms at the most, shorter than any camera period";
 const TIMEOUT_WHY: &str = "a watchdog slower than this does not guard anything";
 /// The unit's WatchdogSec (deploy/servod.service) is 2 s; servod pings at the report interval.
 pub const MAX_REPORT_INTERVAL_MS: f64 = 500.0;

@@ -2,7 +2,7 @@
 //! in general position, d̂*, n*, the virtual plane's points), and the law (gain schedule,
 //! visibility D, estimator tuning).
 
-use super::validate::{Checker, GAIN_WHY, MAX_GAIN};
+use super::checker::{Checker, GAIN_WHY, MAX_GAIN};
 use super::*;
 use crate::core::control_law::Interaction;
 use crate::core::gain::Gain;

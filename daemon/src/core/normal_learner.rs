@@ -14,8 +14,7 @@
 
 use nalgebra::{Matrix2, Matrix3, Matrix3x2, Vector2, Vector3};
 
-use super::fixed_normal::{FixedNormal, FixedNormalFit, NormalInformation};
-use super::step::FIXED_NORMAL_ITERATIONS;
+use super::fixed_normal::{FixedNormal, FixedNormalFit, NormalInformation, FIXED_NORMAL_ITERATIONS};
 
 /// Frames whose ‖t/d*‖ is below this teach nothing (and are never learned from): 1.5 cm at
 /// d* = 0.5 m, where one frame's n* is still tens of degrees uncertain.

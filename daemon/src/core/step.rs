@@ -5,11 +5,10 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::control_law::{image_based, position_based, two_and_a_half_d};
 pub use super::controller_config::{ControllerConfig, Law};
-use super::decomposition::{candidates, select, Choice, DecompositionError, Selected, Solution};
-use super::fixed_normal::{FixedNormal, CONVERGED_STEP};
+use super::decomposition::{candidates, select, DecompositionError, Selected};
 use super::gain::Gain;
 use super::homography::{estimate, HomographyError, HomographyFit};
-use super::normal_learner::{tangent_basis, NormalLearner, USE_BELOW_RAD};
+use super::normal_learner::NormalLearner;
 use super::normal_prior::NormalConstraint;
 pub use super::normal_prior::{NormalPrior, PRIOR_DRIFT, RELEARN_AT_MOST};
 use super::points::{PointSet, PointsError, MAX_POINTS};
@@ -17,6 +16,11 @@ use super::task_function::{task_state, TaskError, TaskState};
 use super::virtual_plane::{estimate_plane, PlaneError, PlaneFit, Structure};
 use super::visibility_gain::{Visibility, VisibilityFactors};
 use super::Screw;
+
+mod normal;
+mod steady;
+use steady::Steady;
+pub use steady::{FULL_FIT_EVERY, STEADY_SETTLED, STEADY_SIGMAS};
 
 /// Why a frame gave no command. Each variant is a distinct, countable reason.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
@@ -90,20 +94,6 @@ pub struct Controller {
     steady_frames: u64,
 }
 
-/// An n* in use (configured or learned): the last frame's (R, t/d*) and the one's before, and
-/// the points of the last full fit.
-#[derive(Debug, Clone, Copy)]
-struct Steady {
-    r: Matrix3<f64>,
-    t_over_d: Vector3<f64>,
-    before: Option<(Matrix3<f64>, Vector3<f64>)>,
-    /// The last full fit's inliers, and the points valid in its frame.
-    inliers: u64,
-    valid: u64,
-    /// Frames fitted from the last one's (R, t/d*) since the last full fit.
-    since_full: u32,
-}
-
 /// One frame's homography and the solution chosen from it.
 struct Fitted {
     fit: HomographyFit,
@@ -116,36 +106,6 @@ struct Fitted {
     /// The decomposition's homography (the unconstrained fit's).
     h_free: Matrix3<f64>,
 }
-
-/// Gauss–Newton steps of the fit with n* held fixed, from the decomposition's seed. Two
-/// give the estimation study's screw errors within 0.5 % of three's; one is not enough (the
-/// unconverged cost then counts as evidence against a true prior).
-pub const FIXED_NORMAL_ITERATIONS: u32 = 2;
-
-/// With an n* in use (configured, or learned and known within [`USE_BELOW_RAD`]), a frame
-/// with the same points as the last full fit's is fitted with n* fixed from the last frames'
-/// (R, t/d*) alone, without the 8-dof fit and its decomposition (a steady frame); every this
-/// many frames the full fit runs again: the 8-dof fit that finds outliers, pools the
-/// tracker's noise and judges n*. While evidence against n* stands, a steady frame judges it
-/// by the score test and hands the frames that add to the evidence to the full fit
-/// (normal_prior.rs).
-pub const FULL_FIT_EVERY: u32 = 16;
-
-/// A steady frame is accepted when the fit's cost (px²) is within the χ²(2N − 6) mean at the
-/// pooled noise plus this many of its standard deviations; else the full fit runs on the
-/// frame (an outlier, a target moved, an n* that stops fitting: the evidence is the full
-/// fit's to judge).
-pub const STEADY_SIGMAS: f64 = 2.0;
-
-/// A steady frame's fit starts from the last frame's solution moved on by the last frame's
-/// motion, and takes its second Gauss–Newton step only when the first moved it by more than
-/// this (radians and units of t/d*: the motion changed). At 0.5 px the noise alone moves it
-/// by 1e-2 to 5e-2 (8 points; t/d* along the depth is the least observed): at 5e-3 nearly
-/// every steady frame took two steps (153 062 of 156 187 in the bench's frames), at 5e-2 one
-/// in 25, and the steady frames stayed as accurate (×1.003 of the full fit's screw error
-/// against ×0.997, tests/tests/fixed_normal.rs). Exact data moving smoothly: the moved-on
-/// start is within about 1e-4, and one step lands on the fit.
-pub const STEADY_SETTLED: f64 = 5e-2;
 
 /// D's reference switch: f_u·f_v below this for [`SWITCH_AFTER`] steps (1 s of a 25 Hz
 /// camera) makes the point nearest the border the reference point, whose image the
@@ -331,97 +291,6 @@ impl Controller {
         })
     }
 
-    /// A steady frame (see [`FULL_FIT_EVERY`]): the fit with the n* in use fixed (a learned
-    /// one goes on learning from it), from the last frame's (R, t/d*), over the last full
-    /// fit's inliers. None when the frame needs the full fit.
-    fn steady_fit(&mut self, current_px: &PointSet, normal: &NormalConstraint) -> Option<Fitted> {
-        let n_star = normal.fixed?;
-        let last = self
-            .steady
-            .filter(|s| self.prior.in_use && s.since_full + 1 < FULL_FIT_EVERY && s.valid == current_px.valid)?;
-        let variance = self.prior.noise_variance()?;
-        let problem = FixedNormal {
-            camera: &self.cfg.camera,
-            desired: &self.desired_norm,
-            current_px,
-            mask: last.inliers,
-            n_star,
-        };
-        // From the last two frames' solutions moved on by their motion (the camera moves
-        // smoothly from frame to frame): R_last R_beforeᵀ R_last, brought back onto the
-        // rotations by one Newton step of the polar decomposition, M (3I − MᵀM) / 2. Without it
-        // the product doubles its factors' rounding off the rotations at each frame (1e-15 to
-        // 1e-3 in a 30 s run), and the fit with n* fixed then fits a sheared R.
-        let (r0, t0) = match last.before {
-            Some((r, t)) => {
-                let m = last.r * r.transpose() * last.r;
-                (
-                    m * (Matrix3::identity() * 1.5 - m.transpose() * m * 0.5),
-                    2.0 * last.t_over_d - t,
-                )
-            }
-            None => (last.r, last.t_over_d),
-        };
-        // While one frame's allowance of evidence against n* stands (normal_prior.rs), every
-        // frame is judged: a steady one by the score test, from what it says of n* (in any
-        // coordinates of n*). One that would also teach a learned n* is fitted in full: the
-        // learned-normal study's 1 px ring lost 1 % of its accuracy with such frames steady.
-        let judging = self.prior.evidence >= PRIOR_DRIFT;
-        if judging && normal.learn_now {
-            return None;
-        }
-        // A learned n* in use goes on learning from the frames, from the fit's first pass.
-        let learning = if normal.learn_now { self.learner.tangent() } else { None };
-        let tangent = learning.or_else(|| judging.then(|| tangent_basis(&n_star)));
-        let (f, informed) =
-            problem.fit_informed(&r0, &t0, FIXED_NORMAL_ITERATIONS, STEADY_SETTLED, tangent.as_ref())?;
-        let n = (last.inliers & current_px.valid & self.desired_norm.valid).count_ones() as f64;
-        let dof = 2.0 * n - 6.0;
-        if !(f.cost_px2 <= variance * (dof + STEADY_SIGMAS * (2.0 * dof).sqrt())) {
-            return None;
-        }
-        if judging && !self.prior.weigh_steady(informed.as_ref()?) {
-            return None;
-        }
-        if learning.is_some() {
-            self.learner.learn(&problem, &f.r, &f.t_over_d, Some(f), informed);
-        }
-        let h = f.h(&n_star);
-        self.steady = Some(Steady {
-            r: f.r,
-            t_over_d: f.t_over_d,
-            before: Some((last.r, last.t_over_d)),
-            since_full: last.since_full + 1,
-            ..last
-        });
-        self.steady_frames += 1;
-        let camera = &self.cfg.camera;
-        Some(Fitted {
-            fit: HomographyFit {
-                g: camera.matrix() * h * camera.inverse_matrix(), // at H's own scale
-                rms_px: (f.cost_px2 / n).sqrt(),
-                conditioning: f64::NAN,
-                inliers: last.inliers,
-                iterations: f.iterations,
-            },
-            plane: None,
-            visibility_mask: last.inliers,
-            selected: Selected {
-                solution: Solution {
-                    r: f.r,
-                    t_over_d: f.t_over_d,
-                    n_star,
-                },
-                r: h.determinant(), // eq. (7)
-                admissible: 1,
-                choice: Choice::Prior,
-                pure_rotation: false,
-            },
-            h,
-            h_free: h,
-        })
-    }
-
     /// G (eq. 5 numerator) from pixels: of the target's plane, or of the virtual plane
     /// through three points (Section IV-A). Returns the fit, the virtual plane's details,
     /// and the points the solution choice judges visibility on.
@@ -448,105 +317,6 @@ impl Controller {
             iterations: 0,
         };
         Ok((fit, Some(p), pp.iter().fold(0u64, |m, &i| m | 1 << i)))
-    }
-
-    /// The n* held fixed in a planar fit: the configured one until refuted, else the learned
-    /// one once it is known well enough.
-    fn normal_constraint(&self) -> NormalConstraint {
-        let cfg = &self.cfg;
-        let configured = cfg.normal_star_prior.filter(|_| !self.prior.refuted);
-        let learning = cfg.plane_points.is_none()
-            && configured.is_none()
-            && cfg.learn_normal_star
-            && self.prior.relearned < RELEARN_AT_MOST;
-        let variance = self.prior.noise_variance();
-        let sigma = variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v));
-        let learned = self.learner.estimate().filter(|_| learning && sigma < USE_BELOW_RAD);
-        NormalConstraint {
-            configured,
-            learning,
-            learn_now: false,
-            learned,
-            fixed: configured.or(learned),
-            variance,
-        }
-    }
-
-    /// A planar target's n* is a constant of the run: given it, fit R and t/d* only
-    /// (fixed_normal.rs), seeded from the decomposition the prior selected, and judge the
-    /// n* by that fit; then let the learner learn from the frame. Returns the constrained
-    /// homography, with `selected` updated, when the n* holds.
-    fn fit_with_normal(
-        &mut self,
-        current_px: &PointSet,
-        fit: &HomographyFit,
-        normal: &NormalConstraint,
-        selected: &mut Selected,
-    ) -> Option<nalgebra::Matrix3<f64>> {
-        self.prior.observe_noise(fit.rms_px, fit.inliers.count_ones());
-        let problem = |n_star| FixedNormal {
-            camera: &self.cfg.camera,
-            desired: &self.desired_norm,
-            current_px,
-            mask: fit.inliers,
-            n_star,
-        };
-        let seed = selected.solution;
-        let mut constrained = None;
-        let mut fitted = None;
-        if let Some(n_star) = normal.fixed {
-            // A learned n* in use: what the frame says of it from the fit's own first pass.
-            let learn_here = normal.learn_now && normal.learned.is_some();
-            let tangent = if learn_here { self.learner.tangent() } else { None };
-            let (s_r, s_t) = (&seed.r, &seed.t_over_d);
-            let informed =
-                problem(n_star).fit_informed(s_r, s_t, FIXED_NORMAL_ITERATIONS, CONVERGED_STEP, tangent.as_ref());
-            if let Some((f, information)) = informed {
-                fitted = Some((n_star, f, information));
-                if !self.prior.judge(f.cost_px2, fit.rms_px, fit.inliers.count_ones()) {
-                    let h = f.h(&n_star);
-                    selected.solution = Solution {
-                        r: f.r,
-                        t_over_d: f.t_over_d,
-                        n_star,
-                    };
-                    selected.r = h.determinant(); // eq. (7): d/d* = det(R + t n*ᵀ)
-                    self.prior.in_use = true;
-                    constrained = Some(h);
-                } else if normal.learned.is_some() {
-                    // The learned n* stopped fitting: forget it and learn again.
-                    self.learner = NormalLearner::default();
-                    (self.prior.evidence, fitted) = (0.0, None);
-                    self.prior.relearned += 1;
-                } else {
-                    self.prior.refuted = true;
-                }
-            }
-        }
-        if normal.learn_now {
-            self.learner.start_at(&seed.n_star, &seed.t_over_d);
-            if let Some(n_star) = self.learner.estimate() {
-                // The fit at the learner's estimate: the one above when that is in use.
-                let (first, information) = match fitted.filter(|(n, _, _)| *n == n_star) {
-                    Some((_, f, information)) => (Some(f), information),
-                    None => (None, None),
-                };
-                self.learner
-                    .learn(&problem(n_star), &seed.r, &seed.t_over_d, first, information);
-            }
-        }
-        constrained
-    }
-
-    /// Where n* comes from and how well it is known, for Status.
-    fn report_normal(&mut self, normal: &NormalConstraint) {
-        self.prior.learning = normal.learning;
-        self.prior.learned_frames = self.learner.frames;
-        self.prior.sigma_rad = match (normal.configured, normal.learning) {
-            (Some(_), _) => 0.0,
-            (None, true) => normal.variance.map_or(f64::INFINITY, |v| self.learner.sigma_rad(v)),
-            (None, false) => f64::INFINITY,
-        };
     }
 
     /// The reference point's current image m (normalized).
