@@ -122,3 +122,13 @@ pub fn goal_offsets(
         .map(|(i, p)| camera.project(pose, p).expect("in front").0 - desired.xy[i])
         .collect()
 }
+
+/// mock-robot's count of refusals for `reason` (`over_limit`, `non_finite`, …), from the
+/// summary it prints at exit.
+pub fn mock_robot_refusals(log: &str, reason: &str) -> u64 {
+    log.split(&format!("{reason}="))
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{reason} missing in {log}"))
+}

@@ -135,15 +135,6 @@ fn command(seq: u64, stamp_ns: u64, valid_until_ns: u64, screw: [f64; 6]) -> Vel
     servod_tests::forged_command(seq, stamp_ns, valid_until_ns, screw, screw_frame::CAMERA)
 }
 
-/// mock-robot's count of refusals for `reason`, from the summary it prints at exit.
-fn refusals(log: &str, reason: &str) -> u64 {
-    log.split(&format!("{reason}="))
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("{reason} missing in {log}"))
-}
-
 fn moved(a: &RobotState, b: &RobotState) -> f64 {
     (0..3)
         .map(|i| (a.position[i] - b.position[i]).abs())
@@ -232,9 +223,17 @@ fn a_refused_command_ends_mock_robots_motion_and_an_over_limit_one_is_refused() 
     );
     cell.signal(Role::Robot, libc::SIGTERM);
     let log = cell.log(Role::Robot, 1);
-    assert_eq!(refusals(&log, "over_limit"), over_limit_sent, "{log}");
+    assert_eq!(
+        servod_tests::mock_robot_refusals(&log, "over_limit"),
+        over_limit_sent,
+        "{log}"
+    );
     // Every NaN reached the arm and was refused.
-    assert_eq!(refusals(&log, "non_finite"), rounds as u64, "{log}");
+    assert_eq!(
+        servod_tests::mock_robot_refusals(&log, "non_finite"),
+        rounds as u64,
+        "{log}"
+    );
     // Between the last cycle that obeyed one valid command and the first that obeyed the
     // next, the arm came to rest.
     let rows: Vec<(u64, bool)> = csv::Reader::from_path(&robot_log)

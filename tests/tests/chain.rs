@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use servod_cell::cell::{Cell, Role};
 use servod_cell::monitor::Monitor;
 use servod_sim::scenario::Scenario;
+use servod_tests::mock_robot_refusals as refused;
 
 static N: AtomicU32 = AtomicU32::new(0);
 
@@ -63,15 +64,6 @@ fn the_chain_converges_from_the_default_scenario_to_within_half_a_pixel() {
     assert!(exits.iter().all(|e| e.is_some_and(|e| e.success())), "{exits:?}");
 }
 
-/// The refusal count mock-robot prints at exit for `name`.
-fn refused(log: &str, name: &str) -> u64 {
-    log.split(&format!("{name}="))
-        .nth(1)
-        .and_then(|r| r.split_whitespace().next())
-        .and_then(|v| v.parse().ok())
-        .unwrap_or_else(|| panic!("{name} missing in {log}"))
-}
-
 /// An arm slower than servod's own limits (0.05 m/s and 0.15 rad/s as norms against 0.25
 /// and 0.8 per axis; 0.5 m/s² and 1.5 rad/s²): it publishes them, servod keeps every command
 /// inside them, so not one is refused as over the limit, the arm never stops and starts, and
@@ -103,6 +95,67 @@ fn servod_keeps_within_the_limits_a_slower_arm_publishes_and_none_of_its_command
     let log = cell.log(Role::Robot, 1);
     assert_eq!(refused(&log, "over_limit"), 0, "{log}");
     assert_eq!(refused(&log, "valid_until_too_far_ahead"), 0, "{log}");
+}
+
+/// A flange-commanded arm (mock-robot `--flange-frame`, as the Franka bridge without a
+/// hand-eye of its own): servod, given the camera's true mount as its hand-eye, sends
+/// flange twists and carries the arm's flange states to the camera; the simulated camera
+/// renders from the camera's true state. It converges with none of servod's commands refused
+/// and none of the arm's states refused, within the limits the arm publishes for its
+/// flange. The same arm refuses every command of a servod without a hand-eye (camera-frame
+/// screws) and never moves.
+#[test]
+fn a_flange_commanded_arm_is_driven_through_servods_hand_eye_and_refuses_camera_screws() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = Scenario::default_demo();
+    let prefix = format!("chain-test/{}/{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst));
+    let mut cell = Cell::new(&s, dir.path(), &prefix).unwrap();
+    cell.services.camera = format!("{prefix}/camera");
+    let mut m = Monitor::new(&cell.services, s.target.len()).unwrap();
+    let x = s.hand_eye_error.isometry();
+    let (r, t) = (x.rotation.scaled_axis(), x.translation.vector);
+    let mut file = s
+        .servod_config_file(cell.services.section(), Scenario::demo_law())
+        .unwrap();
+    let calibrated = servod::config::HandEyeSection {
+        rotation: (r.x, r.y, r.z),
+        translation: (t.x, t.y, t.z),
+    };
+    file.robot.camera_in_flange = Some(calibrated);
+    std::fs::write(&cell.config, file.to_ron()).unwrap();
+    cell.extra[Role::Robot as usize] = vec![
+        "--flange-frame".into(),
+        "--camera-state".into(),
+        cell.services.camera.clone(),
+    ];
+    start_all(&mut cell);
+    converge(&mut m, &s, 0.5, Duration::from_secs(90))
+        .unwrap_or_else(|| panic!("no convergence; servod log:\n{}", cell.log(Role::Servod, 1)));
+    let st = m.last_status.unwrap();
+    assert_eq!(st.robot_rejects, [0; ipc_types::robot_reject::COUNT]);
+    assert!(st.robot_states_used > 1000, "{}", st.robot_states_used);
+    assert_eq!(st.driver_limits, ipc_types::driver_limits::APPLIED);
+    cell.stop_all();
+    let log = cell.log(Role::Robot, 1);
+    assert_eq!(refused(&log, "wrong_screw_frame"), 0, "{log}");
+    assert_eq!(refused(&log, "over_limit"), 0, "{log}");
+
+    // servod without a hand-eye sends camera-frame screws: each refused, the arm still.
+    file.robot.camera_in_flange = None;
+    std::fs::write(&cell.config, file.to_ron()).unwrap();
+    start_all(&mut cell); // the arm back at the initial pose, far from the goal
+    until(&mut m, Duration::from_secs(30), |m| {
+        m.last_status
+            .is_some_and(|now| now.pid != st.pid && now.cycles > 2000 && now.command_subscribers == 1)
+    })
+    .expect("servod commands the arm");
+    let still = m.last_state.expect("the arm's camera state");
+    std::thread::sleep(Duration::from_millis(500));
+    m.poll();
+    assert_eq!(m.last_state.unwrap().position, still.position, "the arm moved");
+    cell.stop_all();
+    let log = cell.log(Role::Robot, 2);
+    assert!(refused(&log, "wrong_screw_frame") > 100, "{log}");
 }
 
 /// The paper's non-planar target through the whole chain: twelve marks on three planes,

@@ -345,7 +345,7 @@ impl Cell {
             Role::Tracker => {
                 c.arg("--scenario")
                     .arg(&self.scenario_file)
-                    .args(["--frames", &s.frames, "--state", &s.state]);
+                    .args(["--frames", &s.frames, "--state", &s.camera]);
             }
         }
         c.args(&self.extra[idx(role)]);

@@ -95,6 +95,9 @@ pub(crate) struct Gate {
     /// The arm's speed limits, norms of v and ω (m/s, rad/s), as the Franka bridge's: a screw beyond them is refused, not
     /// scaled, as the Franka bridge does.
     pub(crate) max_speed: (f64, f64),
+    /// The one screw frame obeyed (`ipc_types::screw_frame`): the camera's, or the flange's
+    /// in the flange mode.
+    pub(crate) frame: u8,
     pub(crate) max_age_ns: u64,
     pub(crate) max_validity_ns: u64,
     pub(crate) future_tolerance_ns: u64,
@@ -139,7 +142,7 @@ impl Gate {
         if !c.screw.iter().all(|v| v.is_finite()) {
             return Err(Refusal::NonFinite);
         }
-        if c.screw_frame != ipc_types::screw_frame::CAMERA {
+        if c.screw_frame != self.frame {
             return Err(Refusal::WrongFrame);
         }
         let (lin, ang) = self.max_speed;

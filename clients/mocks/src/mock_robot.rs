@@ -17,6 +17,11 @@
 //! refused command ends the motion: the arm brakes to rest before any command is obeyed
 //! again, so alternating valid and refused commands cannot keep it moving.
 //!
+//! With `--flange-frame` it is a flange-commanded arm, as the Franka bridge without its own
+//! hand-eye: it obeys flange-frame twists only, its states on `--state` are the flange's
+//! (servod carries them to the camera with its own hand-eye), its limits bound the flange,
+//! and the camera's true state goes to `--camera-state` for the simulated camera.
+//!
 //! Publishers are told apart by iceoryx2's publisher id: a restarted servod is a new
 //! publisher and counts from 1 again, so it is judged without the old seq, and the
 //! publisher before it is retired (never obeyed again).
@@ -27,7 +32,7 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use clap::Parser;
-use ipc_types::{driver_state, robot_body, services, DriverHealth, RobotState, VelocityCommand};
+use ipc_types::{driver_state, robot_body, screw_frame, services, DriverHealth, RobotState, VelocityCommand};
 use nalgebra::{Isometry3, Vector6};
 use servod_ipc::clock::{now_ns, sleep_until};
 use servod_ipc::ports;
@@ -48,6 +53,13 @@ struct Args {
     /// Robot state service.
     #[arg(long, default_value = services::ROBOT_STATE)]
     state: String,
+    /// Obey flange-frame twists (not camera-frame screws) and publish the flange's state on
+    /// `--state`; the camera's true state goes to `--camera-state`.
+    #[arg(long, requires = "camera_state")]
+    flange_frame: bool,
+    /// With `--flange-frame`: the camera's true state, for the simulated camera.
+    #[arg(long, requires = "flange_frame")]
+    camera_state: Option<String>,
     /// Publish the arm's own counters (DriverHealth) on this service, ten times a second.
     #[arg(long)]
     health: Option<String>,
@@ -105,18 +117,29 @@ fn run(args: Args) -> anyhow::Result<()> {
         &args.state,
         patience,
     )?)?;
+    let camera_pub = match &args.camera_state {
+        Some(name) => Some(ports::publisher(&ports::latest_value_service::<RobotState>(
+            &node, name, patience,
+        )?)?),
+        None => None,
+    };
+    let (frame, body, limits_frame) = match args.flange_frame {
+        true => (screw_frame::FLANGE, robot_body::FLANGE, ipc_types::limits_frame::FLANGE),
+        false => (screw_frame::CAMERA, robot_body::CAMERA, ipc_types::limits_frame::CAMERA),
+    };
     let health_pub = match &args.health {
         Some(name) => Some(ports::publisher(&ports::latest_value_service::<DriverHealth>(
             &node, name, patience,
         )?)?),
         None => None,
     };
-    // The limits a command is admitted within, for servod to keep to: camera-frame screws,
-    // bounded at the camera's origin; the per-axis acceleration as a norm bound (a change
-    // within the norm is within every axis, so the arm follows it exactly).
+    // The limits a command is admitted within, for servod to keep to: the commanded frame's
+    // (the camera's, or the flange's), bounded at its origin; the per-axis acceleration as a
+    // norm bound (a change within the norm is within every axis, so the arm follows it
+    // exactly).
     let mut health = DriverHealth {
         pid: std::process::id() as u64,
-        limits_frame: ipc_types::limits_frame::CAMERA,
+        limits_frame,
         max_linear: args.max_linear,
         max_angular: args.max_angular,
         max_linear_accel: args.max_accel_linear,
@@ -135,6 +158,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut intake = Intake {
         gate: Gate {
             max_speed: (args.max_linear, args.max_angular),
+            frame,
             max_age_ns: (args.max_command_age_ms * 1e6) as u64,
             max_validity_ns: (args.max_validity_ms * 1e6) as u64,
             future_tolerance_ns: 1_000_000,
@@ -193,7 +217,24 @@ fn run(args: Args) -> anyhow::Result<()> {
         let camera_twist = adjoint(&x_true.inverse(), &twist);
         seq += 1;
         let last_command_seq = valid.map_or(0, |c| c.seq);
-        let _ = state_pub.send_copy(state_message(seq, now, &camera, &camera_twist, last_command_seq));
+        // The commanded body's state; in the flange mode the camera's goes to the simulated
+        // camera alone.
+        let _ = match body {
+            robot_body::FLANGE => {
+                state_pub.send_copy(state_message(seq, now, &effector, &twist, last_command_seq, body))
+            }
+            _ => state_pub.send_copy(state_message(seq, now, &camera, &camera_twist, last_command_seq, body)),
+        };
+        if let Some(p) = &camera_pub {
+            let _ = p.send_copy(state_message(
+                seq,
+                now,
+                &camera,
+                &camera_twist,
+                last_command_seq,
+                robot_body::CAMERA,
+            ));
+        }
         if let Some(p) = &health_pub {
             if (seq - 1) % (args.rate / 10.0).ceil().max(1.0) as u64 == 0 {
                 health.seq += 1;
@@ -299,28 +340,29 @@ fn log_row(
     f.write_record(None::<&[u8]>)
 }
 
-/// The robot state of cycle `seq`: the camera's pose in the world and its twist in its own
+/// The robot state of cycle `seq`: `body`'s pose in the world and its twist in its own
 /// frame.
 fn state_message(
     seq: u64,
     now: u64,
-    camera: &Isometry3<f64>,
-    camera_twist: &Vector6<f64>,
+    pose: &Isometry3<f64>,
+    twist: &Vector6<f64>,
     last_command_seq: u64,
+    body: u8,
 ) -> RobotState {
-    let q = camera.rotation;
+    let q = pose.rotation;
     let mut state = RobotState {
         seq,
         stamp_ns: now,
-        position: [camera.translation.x, camera.translation.y, camera.translation.z],
+        position: [pose.translation.x, pose.translation.y, pose.translation.z],
         orientation: [q.i, q.j, q.k, q.w],
         twist: [0.0; 6],
         last_command_seq,
-        // mock-robot moves the camera itself: no hand-eye transform of its own.
+        // mock-robot moves the camera or the flange itself: no hand-eye transform of its own.
         camera_in_flange_rotation: [0.0, 0.0, 0.0, 1.0],
-        body: robot_body::CAMERA,
+        body,
         ..RobotState::default()
     };
-    state.twist.copy_from_slice(camera_twist.as_slice());
+    state.twist.copy_from_slice(twist.as_slice());
     state
 }
