@@ -24,7 +24,7 @@ use servod_cell::monitor::Monitor;
 use servod_cell::overshoot::Overshoot;
 use servod_cell::{robot_clock, vision};
 use servod_testkit::output_within;
-use servod_tests::installed::{env_file, exec_start, spawn_line, staged_etc};
+use servod_tests::installed::{env_file, exec_start, parse_unit, service_value, spawn_line, staged_etc};
 
 /// `servod config <action> --config <config> <args…>`, which must succeed; its stdout.
 fn servod_config(action: &str, config: &Path, args: &[&str]) -> String {
@@ -219,8 +219,8 @@ fn the_installed_cell_calibrated_as_the_docs_say_converges_with_no_refusal_and_n
     monitor.poll();
     let before = monitor.pixel_error(&scenario).expect("the camera's pose");
     assert!(before > 20.0, "the goal is {before} px away at the start");
-    // servod's unit (its check first, as ExecStartPre), then the tracker's, niced as the
-    // unit runs it, with the sim camera as its source.
+    // servod's unit (its check first, as ExecStartPre), then the tracker's at the unit's
+    // Nice=, with the sim camera as its source.
     let check = servod_tests::installed::command_line("servod.service", "ExecStartPre", &BTreeMap::new(), &etc);
     let checked = output_within(Command::new(&check[0]).args(&check[1..]), Duration::from_secs(30));
     assert!(checked.status.success(), "{}", String::from_utf8_lossy(&checked.stderr));
@@ -236,7 +236,8 @@ fn the_installed_cell_calibrated_as_the_docs_say_converges_with_no_refusal_and_n
     );
     env.insert("SERVOD_VISION_ARGS".into(), args);
     let mut vision_line = exec_start("servod-vision.service", &env, &etc);
-    vision_line.splice(0..0, ["nice", "-n", "10"].map(String::from));
+    let nice = service_value(&parse_unit("servod-vision.service"), "Nice").expect("the unit's Nice=");
+    vision_line.splice(0..0, ["nice".to_string(), "-n".to_string(), nice]);
     let _tracker = spawn_line(
         &vision_line,
         "servod-vision.service",
@@ -274,7 +275,14 @@ fn the_installed_cell_calibrated_as_the_docs_say_converges_with_no_refusal_and_n
         "servod keeps to the bridge's limits"
     );
     for code in [status_code::DIVERGED, status_code::SECOND_DRIVER] {
-        assert_eq!(st.status_counts[code as usize], 0, "status {code}");
+        assert_eq!(
+            st.status_counts[code as usize],
+            0,
+            "status {code}: counts {:?}, reasons {:?}\n{}",
+            st.status_counts,
+            st.reason_counts,
+            logs()
+        );
     }
     eprintln!(
         "the installed cell converged from {before:.0} px in {:.1} robot-s after servod started, {:.2} px past a goal at most, no refusal, no reflex",

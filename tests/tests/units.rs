@@ -141,9 +141,16 @@ fn the_cell_starts_bridge_servod_tracker_in_order_and_stops_in_reverse() {
                 .unwrap()
                 .contains("CAP_SYS_NICE")
     );
-    // The tracker can never delay servod: niced, off servod's core.
+    // The tracker, off servod's core, goes before ordinary load (servod and the bridge are
+    // SCHED_FIFO: no ordinary process delays them).
     let vision = &units["servod-vision.service"];
-    assert!(service_value(vision, "Nice").unwrap().parse::<i32>().unwrap() > 0);
+    let nice = service_value(vision, "Nice").unwrap().parse::<i32>().unwrap();
+    assert!(nice < 0, "Nice={nice}");
+    assert_eq!(
+        nice,
+        servod_cell::vision::TRACKER_NICE,
+        "the cells run the tracker as the unit does"
+    );
     assert_ne!(
         service_value(vision, "CPUAffinity"),
         service_value(servod, "CPUAffinity")

@@ -311,10 +311,11 @@ impl Cell {
             return c;
         }
         if let (Role::Tracker, Tracker::Vision { board, sim }) = (role, &self.tracker) {
-            // Niced, as servod-vision.service runs it: the renderer and the tracker yield to
-            // servod's loop when both want a core.
+            // At servod-vision.service's niceness ([`crate::vision::TRACKER_NICE`]): before
+            // the host's ordinary load, which would otherwise starve servod of frames.
             let mut c = Command::new("nice");
-            c.args(["-n", "10"]).arg(crate::vision::servod_vision());
+            c.args(["-n", &crate::vision::TRACKER_NICE.to_string()])
+                .arg(crate::vision::servod_vision());
             // servod-vision reads servod.ron through `servod config get`.
             c.env("SERVOD_BIN", binary("servod"));
             c.args(["run", "--target"])

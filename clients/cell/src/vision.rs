@@ -207,6 +207,12 @@ pub fn shipped_marks_file() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/marks-table-i.ron")
 }
 
+/// servod-vision's niceness, as deploy/servod-vision.service gives it (the units test holds
+/// the two together): the camera before the host's ordinary load. At 10, two busy processes
+/// on this 2-core VM left the tracker 3 fps and servod stale between its frames. Set by root
+/// only; elsewhere `nice` says so and runs it at the caller's.
+pub const TRACKER_NICE: i32 = -5;
+
 /// servod-vision's entry point in this checkout (it runs in the project's Python environment).
 pub fn servod_vision() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../python/servod-vision")

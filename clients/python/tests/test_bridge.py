@@ -565,6 +565,36 @@ class RaisingRobot(FakeRobot):
         return ctl
 
 
+def test_the_link_lost_while_waiting_for_the_operator_is_a_latched_fault(tmp_path, signals_kept):
+    import json
+    import os
+    import signal
+
+    bus = ScriptedBus()
+    s = Sender(bus)
+    robot = AbortingRobot("cartesian_reflex", on_cycle=lambda cycle: s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0)))
+    polls = []
+
+    def read_once():
+        s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))  # servod keeps sending
+        if robot.motions == 1:  # the reflex is in: the bridge waits for the operator
+            polls.append(1)
+            if len(polls) == 200:  # a bridge that waits on: stopped, as systemd would
+                os.kill(os.getpid(), signal.SIGTERM)
+            if len(polls) > 20:
+                raise LIBFRANKA_EXCEPTIONS["NetworkException"]("libfranka: UDP receive: Timeout")
+        return robot.state()
+
+    robot.read_once = read_once  # type: ignore[method-assign]
+    s.send((0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+    assert drive_on(robot, drive_args(tmp_path, recover=True), bus) == EXIT_FAULT
+    summary = json.loads((tmp_path / "stats.json").read_text())
+    assert summary["faults"] == {"libfranka_NetworkException": 1}, summary
+    assert robot.motions == 1 and robot.recoveries == 0, "no recovery and no motion after it"
+    assert len(polls) == 21, "the first failed read ends the wait"
+    assert bus.health[-1].state == DRIVER_FAULT
+
+
 @pytest.mark.parametrize("name", [n for n in LIBFRANKA_EXCEPTIONS if n != "ControlException"])
 @pytest.mark.parametrize("where", ["moving", "idle"])
 def test_every_libfranka_exception_is_a_latched_fault_with_the_summary_written(tmp_path, signals_kept, name, where):

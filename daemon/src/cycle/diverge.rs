@@ -10,6 +10,12 @@ use crate::cycle::stall::commands_motion;
 /// follows: ‖e‖ must also rise by this share of the episode's first ‖e‖. A loop going the
 /// wrong way rises from its first ‖e‖ and passes both bounds.
 const FLOOR_SHARE_OF_FIRST: f64 = 0.25;
+/// And by at least this much (‖e‖ is dimensionless: 16 px at f = 800 px, or 1.1°): an
+/// episode begins after every stale gap, so on a loaded host one begins near the goal, where
+/// a quarter of its first ‖e‖ is a pixel or two and the braking arm's last approach rose
+/// past it (the installed cell beside two busy processes, latched as diverged at the goal).
+/// A loop going the wrong way from near the goal is stopped within this.
+const MIN_RISE: f64 = 0.02;
 /// Time constant of the ‖e‖ smoothing the watchdog judges, ns: one outlier frame (a low ‖e‖
 /// from a mismatched point) neither sets the best nor trips it.
 const SMOOTHING_NS: f64 = 100e6;
@@ -67,7 +73,7 @@ impl DivergeWatch {
         let first = *self.first.get_or_insert(e);
         let best = *self.best.get_or_insert(e);
         self.best = Some(best.min(e));
-        let bound = best * (1.0 + rise) + floor.max(FLOOR_SHARE_OF_FIRST * first);
+        let bound = best * (1.0 + rise) + floor.max(FLOOR_SHARE_OF_FIRST * first).max(MIN_RISE);
         // Every frame above the bound, with motion commanded, for the whole time: one noisy
         // frame neither trips nor (falling back under) hides a trend for long.
         if e > bound && commands_motion(held) {
@@ -132,6 +138,21 @@ mod tests {
             let e = 0.2 * (-1.5 * t).exp() * (2.0 * t).cos().abs() + 1e-4; // 10 % overshoot
             assert!(!w.observe(e, k * 33 * MS, &moving(), RULE, 1e-4), "frame {k}, ‖e‖ {e}");
         }
+    }
+
+    /// An episode that begins near the goal (after a stale gap): a rise of a few pixels as
+    /// the arm lands is not a divergence; a wrong-way rise is, once past [`MIN_RISE`].
+    #[test]
+    fn an_episode_begun_near_the_goal_declares_only_a_rise_beyond_the_least_one() {
+        let run = |peak: f64| {
+            let mut w = DivergeWatch::default();
+            (0..60u64).any(|k| {
+                let e = if k < 5 { 0.005 } else { peak }; // 4 px, then the peak for 1.8 s
+                w.observe(e, k * 33 * MS, &moving(), RULE, 1e-4)
+            })
+        };
+        assert!(!run(0.015), "12 px after 4 px, landing");
+        assert!(run(0.005 * 1.25 + MIN_RISE + 0.005), "past the least rise");
     }
 
     #[test]

@@ -557,7 +557,12 @@ class Bridge:
                 pose = self.measured(state)
                 if pose is not None:
                     self.publish_state(state, pose[0], [0.0] * 6)
-            except RuntimeError:  # pylibfranka's exceptions are RuntimeErrors
+            except franka_fault_types(self.pf) as e:
+                # The link lost (or another libfranka fault) while waiting: a fault, latched,
+                # not an acknowledgement later recovering a robot nobody can reach.
+                self.franka_fault(e)
+                return False
+            except RuntimeError:  # a ControlException: the robot still reports its reflex
                 pass
             self.publish_health(now_ns(), DRIVER_WAITING_FOR_OPERATOR)
             try:
