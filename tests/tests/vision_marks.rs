@@ -1,11 +1,11 @@
 //! The paper's own features through images, as a user's cell would see them: servod-vision
 //! renders twelve white marks on three plates from the robot's camera pose and tracks their
 //! centres of gravity from seeds in the first image; servod steers with the non-planar law.
-//! Ignored by the default run, run on demand (`cargo test --release -p servod-tests --test
-//! vision_marks -- --ignored`): rendering and tracking twelve marks takes 40-50 ms a frame
-//! on a 2-core machine, so with more load than cores beside it the niced tracker falls to
-//! 1-2 fps and servod rightly refuses its frames as too old. It passed 5 of 5 with one busy
-//! loop beside it (5.2-6.2 s). It used to fail now and then on an idle machine too: marks
+//! Rendering and tracking twelve marks takes 40-50 ms a frame on a 2-core machine: while
+//! the tracker ran at Nice=10, two busy loops beside it left it 1-2 fps and servod rightly
+//! refused its frames as too old, so the test was kept out of the default run. At its
+//! unit's Nice=-5 it converged in 4.9-5.0 s in six runs of six beside two busy loops. It
+//! used to fail now and then on an idle machine too: marks
 //! crossing by parallax were re-acquired on a neighbour's blob, and servod refused the
 //! swapped points; the tracker's projective-camera check mends that (test_marks.py).
 
@@ -19,7 +19,6 @@ use servod_cell::vision;
 /// virtual plane through marks 0, 1, 2), the Table I displacement, coarse calibration,
 /// rendered plates tracked by their centres of gravity from seeds in the first image.
 #[test]
-#[ignore = "needs a machine without more load than cores: the niced tracker then starves (docs/vision.md)"]
 fn the_cell_converges_on_twelve_marks_on_three_planes_through_rendered_images() {
     let dir = tempfile::tempdir().unwrap();
     let target = vision::shipped_marks_file();
