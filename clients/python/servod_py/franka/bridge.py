@@ -188,6 +188,16 @@ def franka_fault_types(pf) -> tuple[type[BaseException], ...]:
     return tuple(t for t in found if isinstance(t, type) and issubclass(t, BaseException))
 
 
+#: Of those, the ones that say the robot cannot be reached (or understood) any more.
+LINK_LOST_EXCEPTIONS = ("NetworkException", "ProtocolException", "IncompatibleVersionException")
+
+
+def link_lost_types(pf) -> tuple[type[BaseException], ...]:
+    """The libfranka exception classes `pf` exports that mean the link is lost."""
+    found = (getattr(pf, name, None) for name in LINK_LOST_EXCEPTIONS)
+    return tuple(t for t in found if isinstance(t, type) and issubclass(t, BaseException))
+
+
 def franka_error_names(exc) -> list:
     """The reflex / error names in a libfranka ControlException's message, as libfranka's
     Errors prints them: ["name", "name"] (some names hold digits: joint_p2p_...)."""
@@ -557,12 +567,12 @@ class Bridge:
                 pose = self.measured(state)
                 if pose is not None:
                     self.publish_state(state, pose[0], [0.0] * 6)
-            except franka_fault_types(self.pf) as e:
-                # The link lost (or another libfranka fault) while waiting: a fault, latched,
-                # not an acknowledgement later recovering a robot nobody can reach.
+            except link_lost_types(self.pf) as e:
+                # The link lost while waiting: a fault, latched, not an acknowledgement later
+                # recovering a robot nobody can reach.
                 self.franka_fault(e)
                 return False
-            except RuntimeError:  # a ControlException: the robot still reports its reflex
+            except RuntimeError:  # pylibfranka's others: the robot is there, the wait goes on
                 pass
             self.publish_health(now_ns(), DRIVER_WAITING_FOR_OPERATOR)
             try:
@@ -629,6 +639,7 @@ class Bridge:
         while self.running:
             if not self.idle():
                 break
+            names = None
             try:
                 self.servo()
             except self.pf.ControlException as e:
@@ -641,8 +652,10 @@ class Bridge:
                     self.errors[n] = self.errors.get(n, 0) + 1
                 print(f"franka bridge: motion aborted by the robot: {', '.join(names)}", file=sys.stderr, flush=True)
                 self.held = None
-                if not self.recover(names):
-                    return 1 if self.fault is None else self.exit_code()
+            # Recovered outside the handler: its traceback holds servo()'s frame and with it
+            # the motion's control object, whose lock would make every read while waiting fail.
+            if names is not None and not self.recover(names):
+                return 1 if self.fault is None else self.exit_code()
             if self.fault is not None:
                 break
         return self.exit_code()
